@@ -28,6 +28,23 @@ def raw(path):
                 first=c["header"]["points"]["first_frame"])
 
 
+def c3d_package(path):
+    """The independent ``c3d`` package's reading (it checks that the header agrees with the
+    parameters): (T, M, 5) x, y, z in file units, residual in file units (-1 invalid), camera
+    byte (high byte of the word); and its Reader."""
+    c3d = pytest.importorskip("c3d", reason="the 'c3d' package is not installed (pip install c3d)")
+    with open(path, "rb") as fh, warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="No analog data")
+        reader = c3d.Reader(fh)
+        frames = [p.astype(float) for _, p, _ in reader.read_frames(copy=True, check_nan=False)]
+    return np.stack(frames), reader
+
+
+def camera_bits(byte, n=7):
+    """(..., n) bool: bit i of an integer camera byte (camera i + 1)."""
+    return ((np.asarray(byte, dtype=np.int64)[..., None] >> np.arange(n)) & 1).astype(bool)
+
+
 def gaps(valid_1d):
     """[(start, length)] of the runs of False."""
     v = np.asarray(valid_1d, bool)
@@ -196,21 +213,28 @@ def test_written_residuals_masks_and_status_follow_the_c3d_conventions(tmp_path)
     masks[::2, :, 3] = True
     out = tmp_path / "w.c3d"
     write_c3d(out, m, rate_hz=100.0, status=status, camera_masks=masks, residual_m=res_m, point_scale=step)
-    r = raw(out)
+    r = raw(out)  # ezc3d: labels, rate, units, coordinates, validity
     assert r["labels"] == ["Tool:T1", "T2 distal", "tip"] and r["rate"] == 100.0 and r["units"] == "mm"
     assert r["scale"] == pytest.approx(-step)
     missing = (status == 2) | np.isnan(pts).any(axis=2)
     measured, filled = (status == 0) & ~missing, status == 1
-    assert np.isnan(r["pts"][missing]).all()
+    assert np.isnan(r["pts"][missing]).all() and (r["res"][missing] == -1).all()
     assert np.allclose(r["pts"][~missing], pts[~missing] * 1e3, rtol=1e-6, atol=1e-4)
-    assert (r["res"][missing] == -1).all() and (r["res"][filled] == 0).all()
+    # the c3d package: residual = low byte x |POINT:SCALE|, cameras = high byte (c3d.org)
+    q, reader = c3d_package(out)
+    assert reader.header.scale_factor == reader.point_scale == np.float32(-step)
+    res, cams = q[..., 3], q[..., 4].astype(int)
+    assert (res[missing] == -1).all() and (res[filled] == 0).all() and (cams[filled] == 0).all()
     expected_res = np.where(np.isnan(res_m), 1, k)[measured] * step  # mm, whole steps, one when unknown
-    assert np.allclose(r["res"][measured], expected_res, rtol=1e-5)
-    assert np.array_equal(r["masks"][..., :4][~missing], masks[~missing])
-    assert not r["masks"][missing].any() and not r["masks"][..., 4:].any()
+    assert np.allclose(res[measured], expected_res, rtol=1e-5)
+    expected_cams = np.zeros((T, M, 7), bool)
+    expected_cams[..., :4] = masks
+    assert np.array_equal(camera_bits(cams[measured]), expected_cams[measured])
+    assert np.allclose(q[..., :3][~missing], pts[~missing] * 1e3, rtol=1e-6, atol=1e-4)
     p = read_c3d(out)
     assert np.array_equal(p.status, np.where(missing, 2, status))
-    assert np.array_equal(p.markers3d.n_cameras[~missing], masks[~missing].sum(axis=1))
+    assert np.array_equal(p.markers3d.n_cameras[measured], masks[measured].sum(axis=1))
+    assert (p.markers3d.n_cameras[filled] == -1).all()  # filled: the whole word is 0, no cameras
 
 
 def test_default_write_metres_and_one_step_residual(tmp_path):
@@ -224,7 +248,9 @@ def test_default_write_metres_and_one_step_residual(tmp_path):
     step = abs(r["scale"])
     assert step == pytest.approx(np.nanmax(np.abs(m.points_m)) / 32000, rel=1e-5)  # the C3D recommendation
     ok = np.isfinite(m.points_m[..., 0])
-    assert np.allclose(r["res"][ok], step, rtol=1e-5) and r["res"][4, 1] == -1  # > 0: measured points
+    q, _ = c3d_package(out)
+    assert np.allclose(q[..., 3][ok], step, rtol=1e-5) and q[4, 1, 3] == -1  # > 0: measured points
+    assert (q[..., 4][ok] == 0).all()  # no cameras given
     st = read_c3d(out).status
     assert (st[ok] == 0).all() and st[4, 1] == 2
 
@@ -350,3 +376,71 @@ def test_no_warning_on_clean_real_file():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         read_c3d(real_data_path("c3d-org-samples") / "ezc3d_BTS.c3d")
+
+
+# --------------------------------------------------------------------------------------
+# the residual / camera word (c3d.org), on files nobody here wrote
+# --------------------------------------------------------------------------------------
+@pytest.mark.parametrize("file", ["Sample01_Eb015pi.c3d", "Sample01_Eb015pr.c3d", "Sample02_pc_real.c3d",
+                                  "ezc3d_BTS.c3d"])
+def test_residual_word_of_real_files_agrees_with_the_c3d_package(file):
+    path = real_data_path("c3d-org-samples") / file
+    p = read_c3d(path)
+    q, reader = c3d_package(path)
+    assert reader.header.scale_factor == reader.point_scale  # these files keep header and parameters in step
+    invalid = q[..., 3] < 0
+    assert np.array_equal(p.status == 2, invalid)
+    ok = ~invalid
+    assert np.allclose(p.residual[ok], q[..., 3][ok], rtol=1e-6, atol=0)
+    masks = p.camera_masks if p.camera_masks is not None else np.zeros(p.status.shape + (7,), bool)
+    assert np.array_equal(masks[ok], camera_bits(q[..., 4][ok].astype(int)))
+
+
+@pytest.mark.parametrize("file", ["Sample01_Eb015pi.c3d", "Sample01_Eb015pr.c3d", "Sample02_pc_real.c3d"])
+def test_measured_points_of_the_c3d_org_samples_were_seen_by_two_cameras_or_more(file):
+    """A 3D reconstruction needs two cameras: a reading of the word that puts the mask in the
+    right byte finds >= 2 bits on every measured point (the swapped reading finds single bits)."""
+    p = read_c3d(real_data_path("c3d-org-samples") / file)
+    measured = p.status == 0
+    n_cam = p.camera_masks.sum(axis=2)
+    assert measured.sum() > 2900 and n_cam[measured].min() == 2
+    assert n_cam[measured].max() <= 7
+    steps = p.residual[measured] / abs(p.point_scale)
+    assert np.allclose(steps, np.round(steps), atol=1e-3) and steps.min() >= 1 and steps.max() <= 255
+    # Sample01: the 19 residual-0 (interpolated) samples name no camera, as the spec says
+    if file.startswith("Sample01"):
+        assert (p.status == 1).sum() == 19 and not p.camera_masks[p.status == 1].any()
+
+
+def test_round_trip_of_a_real_file_reads_the_same_in_the_c3d_package(tmp_path):
+    src = real_data_path("c3d-org-samples") / "Sample01_Eb015pr.c3d"
+    out = tmp_path / "copy.c3d"
+    write_c3d_points(out, read_c3d(src))
+    a, _ = c3d_package(src)
+    b, reader = c3d_package(out)
+    assert reader.header.scale_factor == reader.point_scale == np.float32(-1 / 12)
+    assert np.array_equal(a[..., 3:], b[..., 3:])  # residual and camera byte, word for word
+    ok = a[..., 3] >= 0
+    assert np.allclose(a[..., :3][ok], b[..., :3][ok], rtol=0, atol=1e-4)
+
+
+def test_decode_and_encode_the_point_word():
+    from mocap.io.c3d import decode_point_words, encode_point_words
+
+    # 0x3E10: cameras 2-6 (high byte 0b0111110), 16 steps; 0x0301: cameras 1-2, 1 step
+    res, masks = decode_point_words([0x3E10, 0x0301, 0, -1, np.nan], scale=-0.5)
+    assert res.tolist() == [8.0, 0.5, 0.0, -1.0, -1.0]
+    assert masks[0].tolist() == [False, True, True, True, True, True, False]
+    assert masks[1].tolist() == [True, True, False, False, False, False, False]
+    assert not masks[2:].any()
+    w = encode_point_words(np.array([[0, 0, 1, 2]]), np.array([[16, 1, 9, 9]]), masks[None, [0, 1, 0, 0]])
+    assert w.tolist() == [[0x3E10, 0x0301, 0, -1]]
+
+
+def test_dec_floats():
+    from mocap.io.c3d import dec_to_float
+
+    # DEC F-floating by hand: 1.0 = 0.1b x 2**1 -> word 0x4080, 0x0000; 769 = 0.1100000001b x 2**10
+    # -> exponent 138: words 0x4540, 0x4000; both little-endian on disk
+    raw = bytes([0x80, 0x40, 0x00, 0x00, 0x40, 0x45, 0x00, 0x40])
+    assert dec_to_float(np.frombuffer(raw, np.uint8)).tolist() == [1.0, 769.0]

@@ -15,20 +15,27 @@ A sample (frame, marker) is **missing** when any of these holds, per the C3D con
   residual of 0; a real marker exactly at the lab origin is indistinguishable from a gap).
 
 Residuals and camera masks (C3D User Guide, "3D Data - Integer Format", notes 2-5, and
-"3D Data - Floating-point Format", c3d.org):
+"3D Data - Floating-point Format", c3d.org). The fourth word of each point is a 16-bit
+integer (held as a float in floating-point files):
 
-* residual < 0: the point is invalid (missing);
-* residual > 0: a measured point; the value is the mean residual of the 3D reconstruction in
-  ``POINT:UNITS``, stored in 8 bits in steps of ``|POINT:SCALE|`` (so at most
-  ``255 * |POINT:SCALE|``); the camera mask has one bit for each of up to 7 cameras that
-  contributed to the point;
-* residual = 0: "the 3D point has been filtered, interpolated, or otherwise modified and is
-  not a measured point"; by convention its camera mask is empty.
+* negative (-1): the point is invalid (missing);
+* high byte: the camera mask, one bit for each of up to 7 cameras that contributed to the
+  point (bit 8 = camera 1; the top bit would make the word negative);
+* low byte: the mean residual of the 3D reconstruction in steps of ``|POINT:SCALE|``
+  (file units, so at most ``255 * |POINT:SCALE|``); 0 means "the 3D point has been
+  filtered, interpolated, or otherwise modified and is not a measured point".
 
-:attr:`C3DPoints.status` maps these to the pipeline's codes (0 measured, 1 filled,
-2 missing). Many exporters (BTS, OptiTrack, Vicon without residuals) write a residual of 0
-for every valid sample, so ``status == 1`` on read means "not flagged as measured by the
-file", not proof of interpolation.
+ezc3d 1.7 reads (and writes) the two bytes the other way round, so :func:`read_c3d` decodes
+the words from the file itself (:func:`decode_point_words`) and :func:`write_c3d` stores
+them after ezc3d has written the file. On the c3d.org sample files this reading gives every
+measured point a mask of two cameras or more and every residual-0 point an empty mask, as a
+3D reconstruction must; ezc3d's reading gives single-camera points.
+
+:attr:`C3DPoints.status` maps these to the pipeline's codes (0 measured: residual > 0,
+1 filled: residual 0, 2 missing). Exporters differ: pyomeca and kineticstoolkit write a
+word of 0 (so ``status == 1`` on read means "not flagged as measured by the file", not proof
+of interpolation), BTS writes 247 for every valid sample (a 24.7 mm "residual" with no
+cameras: a placeholder, read as measured).
 
 The C3D residual is a length (file units); the pipeline's ``residual_px`` is a reprojection
 error in pixels. The two are not convertible, so :func:`read_c3d` leaves
@@ -36,18 +43,16 @@ error in pixels. The two are not convertible, so :func:`read_c3d` leaves
 (file units) and :attr:`C3DPoints.residual_m` (metres). ``Markers3D.n_cameras`` is the
 number of bits set in the camera mask, or -1 where the file gives no mask.
 
-Writing (:func:`write_c3d`) produces a floating-point C3D (``POINT:SCALE`` < 0) in "mm"
-(default), "cm" or "m", through a temporary file in the destination folder renamed into
-place (ezc3d insists on a file name, so :func:`mocap.io.atomic.atomic_write` cannot be
-used directly):
+Writing (:func:`write_c3d`) produces a floating-point Intel C3D (``POINT:SCALE`` < 0, the
+header's scale factor equal to it) in "mm" (default), "cm" or "m", through a temporary file
+in the destination folder renamed into place (ezc3d insists on a file name, so
+:func:`mocap.io.atomic.atomic_write` cannot be used directly):
 
-* measured samples: the given residual (metres), rounded to the residual step and at least
-  one step so that readers see a measured point; when no residual is given, one step
-  (the smallest "measured" residual); the given camera mask, else an empty mask;
-* filled samples: residual 0; the given camera mask if any (so a file that lists cameras
-  for residual-0 samples, like BTS exports, round trips), else an empty mask as the
-  convention asks;
-* missing samples: coordinates 0, residual -1, empty mask.
+* measured samples: the given camera mask (else none) in the high byte, the given residual
+  (metres) in whole steps in the low byte, at least one step so that readers see a
+  measured point (one step when no residual is given);
+* filled samples: the whole word 0 (no residual, no cameras), as the spec asks;
+* missing samples: coordinates 0 and the word -1.
 
 C3D → :func:`read_c3d` → :func:`write_c3d_points` → C3D keeps the values (to float32),
 labels, rate, first frame, gaps, residuals and camera masks.
@@ -182,11 +187,7 @@ def read_c3d(path) -> C3DPoints:
     units, units_scale = _point_units(path, point)
     scale = float(np.asarray(_param(point, "SCALE", [-1.0])).ravel()[0])
 
-    meta = c["data"]["meta_points"]
-    res = np.asarray(meta["residuals"], dtype=float)
-    res = res[0].T if res.size else np.zeros((T, M))
-    masks = np.asarray(meta["camera_masks"], dtype=bool)
-    masks = masks.transpose(2, 1, 0) if masks.size else np.zeros((T, M, N_CAMERA_BITS), bool)
+    res, masks = _point_words(path, T, M, scale, c)
 
     xyz = pts[:3].transpose(2, 1, 0) * units_scale  # (T, M, 3) metres
     missing = (~np.isfinite(xyz).all(axis=2)) | ~np.isfinite(res) | (res < 0) | (xyz == 0).all(axis=2)
@@ -229,36 +230,140 @@ def _open_ezc3d(path: Path):
         raise InputFileError(path, f"not a readable C3D file (corrupt or truncated?): {msg}") from None
 
 
+def _layout(path: Path):
+    """What the 512-byte header and the parameter section's first bytes say about the data
+    block, or None when the file is too short or not a C3D (ezc3d will say why)."""
+    with open(path, "rb") as fh:
+        head = fh.read(512)
+        if len(head) < 512:
+            return None
+        fh.seek(max(head[0] - 1, 0) * 512)
+        phead = fh.read(4)
+    if len(phead) < 4 or head[1] != 0x50:
+        return None
+    processor = phead[3]  # 84 Intel, 85 DEC (little-endian words, DEC floats), 86 MIPS (big-endian)
+    endian = ">" if processor == 86 else "<"
+    words = struct.unpack(endian + "12H", head[:24])
+    scale_bytes = head[12:16]
+    if processor == 85:  # DEC float: the sign is the top bit of the first 16-bit word
+        is_float = bool(scale_bytes[1] & 0x80)
+    else:
+        is_float = struct.unpack(endian + "f", scale_bytes)[0] < 0
+    return dict(endian=endian, dec=processor == 85, is_float=is_float, n_points=words[1],
+                analog_words=words[2], first=words[3], last=words[4], data_start=words[8],
+                size=path.stat().st_size)
+
+
 def _header_frames(path: Path):
     """(frames announced by the header, bytes they need, file size), or None if unknown.
 
     ezc3d quietly returns the complete frames of a truncated file and rewrites its frame
     count, so the announced count is read from the 512-byte header here.
     """
-    size = path.stat().st_size
-    with open(path, "rb") as fh:
-        head = fh.read(512)
-        if len(head) < 512:
-            return None  # ezc3d will reject it
-        param_block = head[0]
-        fh.seek(max(param_block - 1, 0) * 512)
-        phead = fh.read(4)
-    if len(phead) < 4 or head[1] != 0x50:
+    lay = _layout(path)
+    if lay is None:
         return None
-    endian = ">" if phead[3] == 86 else "<"  # 84 Intel, 85 DEC (little-endian words), 86 MIPS
-    words = struct.unpack(endian + "12H", head[:24])
-    n_points, n_analog, first, last, data_start = words[1], words[2], words[3], words[4], words[8]
-    if not (first >= 1 and last >= first and last < 65535 and data_start >= 2):
+    first, last = lay["first"], lay["last"]
+    if not (first >= 1 and last >= first and last < 65535 and lay["data_start"] >= 2):
         return None  # long files store their length elsewhere; let ezc3d handle them
-    scale_bytes = head[12:16]
-    if phead[3] == 85:  # DEC float: the sign is the top bit of the first 16-bit word
-        negative = bool(scale_bytes[1] & 0x80)
-    else:
-        negative = struct.unpack(endian + "f", scale_bytes)[0] < 0
-    word = 4 if negative else 2
+    word = 4 if lay["is_float"] else 2
     n_frames = last - first + 1
-    need = (data_start - 1) * 512 + n_frames * (4 * n_points + n_analog) * word
-    return n_frames, need, size
+    need = (lay["data_start"] - 1) * 512 + n_frames * (4 * lay["n_points"] + lay["analog_words"]) * word
+    return n_frames, need, lay["size"]
+
+
+def decode_point_words(words, scale: float):
+    """Residuals and camera masks from the fourth word of each 3D point (c3d.org).
+
+    Parameters
+    ----------
+    words : array_like, shape (...)
+        The fourth value of each point as stored: a 16-bit integer in integer files, a
+        float holding that integer in floating-point files.
+    scale : float
+        ``POINT:SCALE``; ``|scale|`` is the residual step in file units.
+
+    Returns
+    -------
+    residual : ndarray, shape (...)
+        Low byte x ``|scale|`` (file units); -1 where the word is negative or not finite
+        (an invalid point).
+    camera_masks : ndarray of bool, shape (..., 7)
+        Bits 8-14 of the word: bit ``8 + i`` set when camera ``i + 1`` saw the point.
+    """
+    w = np.asarray(words, dtype=float)
+    invalid = ~np.isfinite(w) | (w < 0)
+    word = np.where(invalid, 0.0, np.trunc(np.nan_to_num(w))).astype(np.int64)
+    residual = np.where(invalid, -1.0, (word & 0xFF) * abs(float(scale)))
+    masks = ((word[..., None] >> (8 + np.arange(N_CAMERA_BITS))) & 1).astype(bool)
+    return residual, masks
+
+
+def encode_point_words(status, steps, camera_masks) -> np.ndarray:
+    """The fourth word of each point (c3d.org): the inverse of :func:`decode_point_words`.
+
+    Measured samples: camera mask in the high byte, residual steps (1-255) in the low byte;
+    filled samples: 0 (the whole word: not a measured point, no cameras); missing: -1.
+
+    Parameters
+    ----------
+    status : array_like of int, shape (T, M)
+    steps : array_like of int, shape (T, M)
+        Residual in steps of ``|POINT:SCALE|``, used on measured samples (clipped to 1-255).
+    camera_masks : array_like of bool, shape (T, M, 7)
+
+    Returns
+    -------
+    ndarray of int64, shape (T, M)
+    """
+    st = np.asarray(status)
+    bits = np.asarray(camera_masks, dtype=np.int64)[..., :N_CAMERA_BITS]
+    mask_int = (bits << np.arange(bits.shape[-1])).sum(axis=-1)
+    low = np.clip(np.asarray(steps, dtype=np.int64), 1, 255)
+    return np.where(st == MEASURED, (mask_int << 8) | low, np.where(st == MISSING, -1, 0)).astype(np.int64)
+
+
+def dec_to_float(raw) -> np.ndarray:
+    """DEC F-floating values (4 bytes each, as in DEC-processor C3D files) to float64.
+
+    A DEC float is two little-endian 16-bit words, the first holding the sign, the exponent
+    (bias 128) and the high fraction bits of ``0.1f x 2**e``: swapping the two words gives
+    the IEEE single-precision bit pattern of four times the value.
+    """
+    b = np.ascontiguousarray(np.asarray(raw, dtype=np.uint8).reshape(-1, 4)[:, [2, 3, 0, 1]])
+    return b.view("<f4").ravel().astype(float) / 4.0
+
+
+def _point_words(path: Path, T: int, M: int, scale: float, c):
+    """Residuals (T, M), file units, and camera masks (T, M, 7) decoded from the file itself.
+
+    ezc3d 1.7 swaps the two bytes of the word (it reads the camera mask from the low byte),
+    so the words are read here from the data block. Files this cannot lay out (none seen
+    so far) fall back to ezc3d's reading.
+    """
+    lay = _layout(path)
+    stride = None if lay is None else 4 * lay["n_points"] + lay["analog_words"]
+    start = None if lay is None else (lay["data_start"] - 1) * 512
+    nbytes = 4 if lay is not None and lay["is_float"] else 2
+    if lay is None or lay["n_points"] != M or start <= 0 or start + T * stride * nbytes > lay["size"]:
+        warnings.warn(f"{path}: the C3D data block could not be laid out from the header; residuals and "
+                      "camera masks are ezc3d's reading", MocapWarning, stacklevel=3)
+        meta = c["data"]["meta_points"]
+        res = np.asarray(meta["residuals"], dtype=float)
+        res = res[0].T if res.size else np.zeros((T, M))
+        masks = np.asarray(meta["camera_masks"], dtype=bool)
+        masks = masks.transpose(2, 1, 0) if masks.size else np.zeros((T, M, N_CAMERA_BITS), bool)
+        return res, masks
+    e = lay["endian"]
+    dtype = (e + "i2") if not lay["is_float"] else ("u1" if lay["dec"] else e + "f4")
+    count = T * stride * (4 if lay["dec"] else 1)
+    with open(path, "rb") as fh:
+        fh.seek(start)
+        block = np.fromfile(fh, dtype=dtype, count=count)
+    if lay["dec"]:
+        block = dec_to_float(block)
+    words = block.reshape(T, stride)[:, 3:4 * M:4]
+    return decode_point_words(words, scale)
 
 
 def _param(group, name, default=None):
@@ -342,8 +447,8 @@ def write_c3d(path, markers3d: Markers3D, *, rate_hz, status=None, camera_masks=
         coordinate is NaN, measured elsewhere. Measured or filled samples need finite
         coordinates.
     camera_masks : array_like of bool, shape (T, M, k) with k <= 7, optional
-        Cameras used for each sample (bit i = camera i + 1). Written for measured and filled
-        samples as given, cleared on missing ones. Default: empty masks.
+        Cameras used for each sample (``[..., i]`` = camera i + 1). Written for measured
+        samples; filled and missing samples have no cameras (C3D). Default: empty masks.
     residual_m : array_like, shape (T, M), optional
         Residual of measured samples in metres (NaN = unknown). See the module notes.
     units : {"mm", "cm", "m"}
@@ -420,12 +525,8 @@ def write_c3d(path, markers3d: Markers3D, *, rate_hz, status=None, camera_masks=
         scale = float(point_scale)
         if not (np.isfinite(scale) and scale > 0):
             raise MocapValueError(f"point_scale must be a positive number (file units), got {point_scale!r}")
-    # residual as a whole number of steps: >= 1 on measured samples, 0 filled, -1 missing
+    # residual as a whole number of steps, >= 1 on measured samples (0 would read as "filled")
     steps = np.where(np.isfinite(res_meas), np.round(np.nan_to_num(res_meas) / scale), 1.0)
-    steps = np.clip(steps, 1, 255)
-    steps = np.where(measured, steps, np.where(missing, -1.0, 0.0))
-    # ezc3d stores int(residual / scale): a quarter step above the value survives float rounding
-    residual_word = np.where(steps > 0, (steps + 0.25) * scale, steps)
 
     cm = np.zeros((T, M, N_CAMERA_BITS), dtype=bool)
     if camera_masks is not None:
@@ -434,7 +535,7 @@ def write_c3d(path, markers3d: Markers3D, *, rate_hz, status=None, camera_masks=
             raise MocapValueError(f"camera_masks must have shape ({T}, {M}, k) with k <= {N_CAMERA_BITS} "
                                   f"(C3D masks hold 7 cameras), got {given.shape}")
         cm[..., : given.shape[2]] = given
-        cm[missing] = False
+    words = encode_point_words(st, steps, cm)
 
     if first_frame is None:
         frames = np.asarray(markers3d.frames)
@@ -451,9 +552,11 @@ def write_c3d(path, markers3d: Markers3D, *, rate_hz, status=None, camera_masks=
     data = np.ones((4, M, T))
     data[:3] = xyz.transpose(2, 1, 0)
     c["data"]["points"] = data
-    c["data"]["meta_points"] = {"residuals": residual_word.T[None].copy(),
-                                "camera_masks": np.ascontiguousarray(cm.transpose(2, 1, 0))}
-    _write_via_temp(c, path)
+    # ezc3d writes the residual word with its bytes swapped and a header scale of -1: it
+    # gets "valid" / "invalid" only, and the words and the header scale are set afterwards.
+    c["data"]["meta_points"] = {"residuals": np.where(missing, -1.0, 0.0).T[None].copy(),
+                                "camera_masks": np.zeros((N_CAMERA_BITS, M, T), dtype=bool)}
+    _write_via_temp(c, path, -scale, words)
 
 
 def write_c3d_points(path, points: C3DPoints) -> None:
@@ -492,9 +595,36 @@ def _check_time(time_s, rate: float, T: int) -> None:
                                   "(resample, or pass the rate of the data)")
 
 
-def _write_via_temp(c, path: Path) -> None:
+def _write_via_temp(c, path: Path, point_scale: float, words: np.ndarray) -> None:
     from .atomic import atomic_path
 
     # ezc3d appends ".c3d" to names that lack it, so the temporary name ends with it.
     with atomic_path(path, suffix=".tmp.c3d") as tmp:
         c.write(str(tmp))
+        _set_scale_and_words(tmp, point_scale, words)
+
+
+def _set_scale_and_words(path: Path, point_scale: float, words: np.ndarray) -> None:
+    """Make the header's scale factor equal POINT:SCALE and store the points' fourth words
+    (c3d.org) in a floating-point Intel C3D file that ezc3d has just written."""
+    lay = _layout(path)
+    T, M = words.shape
+    if lay is None or lay["endian"] != "<" or lay["dec"] or not lay["is_float"] or lay["n_points"] != M:
+        raise MocapValueError(f"ezc3d wrote an unexpected C3D layout to {path} (expected an Intel "
+                              f"floating-point file with {M} points)")
+    stride = 4 * M + lay["analog_words"]
+    offset = (lay["data_start"] - 1) * 512
+    if offset + T * stride * 4 > lay["size"]:
+        raise MocapValueError(f"ezc3d wrote a data block shorter than {T} frames to {path}")
+    block = np.memmap(path, dtype="<f4", mode="r+", offset=offset, shape=(T, stride))
+    block[:, 3:4 * M:4] = words.astype(np.float32)  # whole numbers below 2**24: exact in float32
+    block.flush()
+    del block
+    with open(path, "r+b") as fh:
+        fh.seek(12)  # header words 7-8: the scale factor, the same float32 as POINT:SCALE
+        fh.write(struct.pack("<f", point_scale))
+        # ezc3d may add a whole empty block after the data, which readers flag as unread data
+        end = -(-(offset + T * stride * 4) // 512) * 512
+        fh.seek(end)
+        if lay["size"] > end and not fh.read().strip(b"\x00"):
+            fh.truncate(end)
