@@ -642,7 +642,9 @@ def step_export(state: TrialState, *, formats=("csv", "mat"), nan_policy="drop")
     """Write the joint inputs: ``out/joints.csv`` and ``out/joints.mat`` (Simulink From
     Workspace; see :func:`mocap.io.matlab.write_simulink_mat`). Simulink refuses NaN, so
     ``nan_policy="drop"`` leaves missing frames out of the .mat (the block interpolates
-    across them); ``"error"`` refuses a trial with missing frames."""
+    across them); ``"error"`` refuses a trial with missing frames. ``out/joints.mot``
+    (OpenSim) follows the same policy for rows with any missing value, joint or derivative:
+    OpenSim's Storage stops reading at the first NaN (docs/interoperability.md)."""
     from .io.tables import write_table
 
     df = joints_table(state)
@@ -665,7 +667,7 @@ def step_export(state: TrialState, *, formats=("csv", "mat"), nan_policy="drop")
         from .io.opensim import write_mot
 
         cols = ["time_s", *JOINT_COLUMNS, *[c + sfx for sfx in ("_s", "_s2") for c in JOINT_COLUMNS]]
-        write_mot(out / "joints.mot", df[cols], in_degrees=True, name="joints")
+        write_mot(out / "joints.mot", df[cols], in_degrees=True, name="joints", nan_policy=nan_policy)
         state.outputs.append(out / "joints.mot")
 
 

@@ -184,7 +184,7 @@ def _mot_numbers(path):
 def test_mot_in_degrees_layout_and_round_trip(tmp_path):
     df = joints()
     path = tmp_path / "joints.mot"
-    write_mot(path, df)
+    write_mot(path, df, nan_policy="keep")
     name, header, labels, data = _mot_numbers(path)
     assert name == "joints" and header["inDegrees"] == "yes"
     assert header["nRows"] == "50" and header["nColumns"] == "5"
@@ -198,6 +198,25 @@ def test_mot_in_degrees_layout_and_round_trip(tmp_path):
     assert list(back.data.columns) == ["time_s", "phi1_rad", "phi2_rad", "s3_m", "phi1_rad_s"]
     cols = list(back.data.columns)
     assert np.allclose(back.data.to_numpy(), df[cols].to_numpy(), rtol=1e-14, atol=0, equal_nan=True)
+
+
+def test_mot_leaves_out_incomplete_rows_by_default(tmp_path):
+    df = joints()
+    df.loc[[0, 49], "phi1_rad_s"] = np.nan  # derivative edges
+    path = tmp_path / "joints.mot"
+    write_mot(path, df)
+    _, header, labels, data = _mot_numbers(path)
+    assert header["nRows"] == "47" and header["mocap_rows_left_out"] == "3" and len(data) == 47
+    assert np.isfinite(data).all()
+    keep = np.setdiff1d(np.arange(50), [0, 7, 49])
+    assert np.array_equal(data[:, 0], df.time_s.to_numpy()[keep])
+    back = read_mot(path).data
+    assert np.allclose(back.phi2_rad, df.phi2_rad.to_numpy()[keep], rtol=1e-14)
+    with pytest.raises(MocapValueError, match=r"3 row\(s\) with missing values \(first: row 0"):
+        write_mot(tmp_path / "e.mot", df, nan_policy="error")
+    with pytest.raises(MocapValueError, match="nan_policy"):
+        write_mot(tmp_path / "e.mot", df, nan_policy="interpolate")
+    assert not (tmp_path / "e.mot").exists()
 
 
 def test_sto_in_radians(tmp_path):

@@ -38,8 +38,19 @@ this boundary only: :func:`write_mot` maps ``<q>_rad`` to column ``<q>`` (degree
 ``<q>_deg_s``/``<q>_deg_s2`` (when ``in_degrees``), and keeps other columns unchanged. The
 original names go in the extra header key ``mocap_columns`` (OpenSim keeps unknown
 ``key=value`` lines as metadata), so :func:`read_mot` restores names and radians exactly.
-For files from elsewhere, pass ``rotational=`` to say which columns are angles. Missing
-values are written ``NaN`` (OpenSim parses it; an empty cell would not parse).
+For files from elsewhere, pass ``rotational=`` to say which columns are angles.
+
+Missing values: OpenSim's ``Storage`` (the reader behind its tools: IK, ID, Analyze,
+CMC) stops reading at the first row holding NaN, Inf or an empty cell, silently, and
+``TimeSeriesTable`` refuses empty cells. So :func:`write_mot` leaves out every row with a
+missing value by default (``nan_policy="drop"``): the ``time`` column then jumps across
+the gap, which OpenSim tools interpolate as they interpolate between any two rows, and the
+header line ``mocap_rows_left_out=N`` says how many frames were left out. ``"keep"``
+writes ``NaN`` (read by ``TimeSeriesTable`` and :func:`read_mot`, not by ``Storage``);
+``"error"`` refuses missing values.
+
+TRC files keep every frame: OpenSim's ``TRCFileAdapter`` reads an empty cell as NaN and
+its inverse kinematics leaves a marker out of the frames where it is NaN.
 """
 
 from __future__ import annotations
@@ -318,7 +329,12 @@ def _opensim_column(name: str, in_degrees: bool):
     return name, 1.0
 
 
-def write_mot(path, table, *, in_degrees: bool = True, name: str | None = None, columns=None) -> None:
+NAN_POLICIES = ("drop", "keep", "error")
+"""What :func:`write_mot` does with rows holding a missing value (see the module notes)."""
+
+
+def write_mot(path, table, *, in_degrees: bool = True, name: str | None = None, columns=None,
+              nan_policy: str = "drop") -> None:
     """Write joint trajectories as an OpenSim MOT/STO file (same layout), atomically.
 
     Parameters
@@ -335,6 +351,15 @@ def write_mot(path, table, *, in_degrees: bool = True, name: str | None = None, 
     columns : sequence of str, optional
         Columns to write (besides time); default every numeric column except ``frame``
         and ``time_s`` (text columns such as ``status`` cannot go in a MOT file).
+    nan_policy : {"drop", "keep", "error"}
+        Rows with NaN/Inf in a written column: left out (default; counted in the header as
+        ``mocap_rows_left_out``), written as ``NaN``, or refused.
+
+    Raises
+    ------
+    MocapValueError
+        Missing or clashing columns, a bad ``nan_policy``, missing values with
+        ``nan_policy="error"``.
     """
     import pandas as pd
 
@@ -356,9 +381,21 @@ def write_mot(path, table, *, in_degrees: bool = True, name: str | None = None, 
     dup = {n for n in out_names if list(out_names).count(n) > 1} | ({"time"} & set(out_names))
     if dup:
         raise MocapValueError(f"columns would share the OpenSim name(s) {sorted(dup)}; rename them")
+    if nan_policy not in NAN_POLICIES:
+        raise MocapValueError(f"nan_policy must be one of {NAN_POLICIES}, got {nan_policy!r}")
     time = df["time_s"].to_numpy(float)
     vals = df[columns].to_numpy(float) * np.asarray(factors, float) if columns else np.empty((len(df), 0))
     mat = np.column_stack([time, vals])
+    complete = np.isfinite(mat).all(axis=1)
+    extra = []
+    if nan_policy == "error" and not complete.all():
+        i = int(np.flatnonzero(~complete)[0])
+        bad = [c for c, b in zip(["time_s", *columns], ~np.isfinite(mat[i])) if b]
+        raise MocapValueError(f"{int((~complete).sum())} row(s) with missing values (first: row {i}, columns {bad}); "
+                              "OpenSim's Storage stops at such a row: pass nan_policy='drop'")
+    if nan_policy == "drop":
+        extra = [f"mocap_rows_left_out={int((~complete).sum())}"]
+        mat = mat[complete]
     N, C = mat.shape
     header = [
         name if name is not None else Path(path).stem,
@@ -367,6 +404,7 @@ def write_mot(path, table, *, in_degrees: bool = True, name: str | None = None, 
         f"nColumns={C}",
         f"inDegrees={'yes' if in_degrees else 'no'}",
         f"mocap_columns={','.join(columns)}",
+        *extra,
         "endheader",
         "\t".join(("time",) + tuple(out_names)),
     ]
