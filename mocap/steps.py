@@ -243,10 +243,13 @@ def load_markers3d_input(state: TrialState) -> None:
     else:
         from .io.markers3d import read_markers3d
 
+        from .io.tables import rate_from_time
+
         m = read_markers3d(path, rate_hz=cfg.rate_hz)
         dt = np.diff(m.time_s)
         if dt.size and np.all(np.isfinite(dt)) and np.median(dt) > 0:
-            rate = 1.0 / float(np.median(dt))
+            # snapped to the nominal rate when the difference is the rounding of the time column
+            rate = rate_from_time(m.time_s, m.frames) or 1.0 / float(np.median(dt))
             if np.max(np.abs(dt * rate - 1.0)) > 0.01:
                 k = int(np.argmax(np.abs(dt * rate - 1.0)))
                 raise InputFileError(path, f"time_s is not evenly spaced (step {dt[k]:.6g} s at frame "

@@ -65,7 +65,7 @@ import numpy as np
 from ..errors import InputFileError, MocapValueError, MocapWarning
 from .atomic import atomic_write
 from .markers3d import Markers3D
-from .tables import check_input_file
+from .tables import check_input_file, rate_from_time
 
 TRC_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 """Metres per unit for the TRC ``Units`` values understood by :func:`read_trc`."""
@@ -111,7 +111,9 @@ def write_trc(path, markers3d: Markers3D, *, rate_hz: float | None = None, units
         Positions in metres, NaN = missing. Marker names may hold spaces (OpenSim 4 splits
         data on tabs only) but no tabs or line breaks.
     rate_hz : float, optional
-        ``DataRate`` and ``CameraRate``; default ``1 / median(diff(time_s))``.
+        ``DataRate`` and ``CameraRate``; default: inferred from ``time_s`` and ``frames``
+        (:func:`mocap.io.tables.rate_from_time`: 120 Hz, not 120.0048 Hz, for a 120 Hz
+        time column written with 6 decimals).
     units : {"mm", "m"}
     decimals : int, optional
         Digits after the point; default 6 in mm and 9 in m (1 nm either way).
@@ -133,7 +135,7 @@ def write_trc(path, markers3d: Markers3D, *, rate_hz: float | None = None, units
     if rate_hz is None:
         if T < 2:
             raise MocapValueError("rate_hz is needed for a single-frame trajectory")
-        rate_hz = 1.0 / float(np.median(np.diff(time)))
+        rate_hz = rate_from_time(time, frames) or 1.0 / float(np.median(np.diff(time)))
     rate = float(rate_hz)
     if not (np.isfinite(rate) and rate > 0):
         raise MocapValueError(f"rate_hz must be a positive number, got {rate_hz!r}")

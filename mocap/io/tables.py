@@ -152,3 +152,58 @@ def first_duplicate(df, keys):
     i = int(sub.index[np.flatnonzero(later)[0]])
     first = df.index[(df[list(keys)] == df.loc[i, list(keys)]).all(axis=1)][0]
     return i + 2, int(first) + 2
+
+
+def _time_resolution_s(t: np.ndarray) -> float:
+    """Half the last written digit of a time column: 5e-7 s for 6 decimals, 0 when the
+    values are not all whole multiples of a power of ten down to 1e-12 s."""
+    scaled_max = np.max(np.abs(t), initial=0.0)
+    for decimals in range(13):
+        x = t * 10.0 ** decimals
+        # a value parsed from text is within a few float ulps of a whole number of digits
+        if np.all(np.abs(x - np.round(x)) <= 1e-6 + 8 * np.finfo(float).eps * scaled_max * 10.0 ** decimals):
+            return 0.5 * 10.0 ** -decimals
+    return 0.0
+
+
+def rate_from_time(time_s, frames=None) -> float | None:
+    """Sampling rate of an evenly spaced time column, snapped to the nominal rate when the
+    difference is only the rounding of the written times.
+
+    A 120 Hz time column written with 6 decimals (0.008333, 0.016667, ...) gives
+    120.0048 Hz from its median step; every time stamp is nevertheless within 0.5e-6 s of
+    ``t0 + frame / 120``, so the rate is 120 Hz. The candidates, simplest first, are whole
+    numbers of Hz, then one and two decimals, then the NTSC rates ``k * 1000 / 1001``; the
+    first one whose time stamps, rounded as the column was, can give the column is
+    returned, else the least-squares rate.
+
+    Parameters
+    ----------
+    time_s : array_like, shape (T,)
+        Seconds (NaN allowed for frames that are absent).
+    frames : array_like of int, shape (T,), optional
+        Frame numbers of the rows (default ``0 .. T-1``); gaps in them are allowed.
+
+    Returns
+    -------
+    float or None
+        Hz; None when fewer than two finite times or the time does not increase.
+    """
+    t = np.asarray(time_s, dtype=float)
+    f = np.arange(t.size, dtype=float) if frames is None else np.asarray(frames, dtype=float)
+    ok = np.isfinite(t)
+    t, f = t[ok], f[ok]
+    if t.size < 2 or not np.all(np.diff(t) > 0) or f[-1] == f[0]:
+        return None
+    slope = np.polyfit(f - f[0], t - t[0], 1)[0]  # seconds per frame, least squares
+    if not slope > 0:
+        return None
+    raw = 1.0 / slope
+    # every written time is the true one rounded: t = t0 + f / r + e with |e| <= q, so the
+    # spread of t - f / r is at most 2q (plus float noise) for the true rate
+    allowed = 2.0 * _time_resolution_s(t) + 64 * np.finfo(float).eps * max(1.0, float(np.max(np.abs(t))))
+    candidates = [round(raw), round(raw, 1), round(raw, 2), round(raw * 1.001) * 1000.0 / 1001.0]
+    for r in candidates:
+        if r > 0 and np.ptp(t - (f - f[0]) / r) <= allowed:
+            return float(r)
+    return float(raw)
