@@ -6,6 +6,8 @@ checkout; tests that need them are skipped when the folder is absent.
 
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -20,6 +22,33 @@ def real_data_path(name: str) -> Path:
     if not path.is_dir():
         pytest.skip(f"real data set {name!r} not found at {path}")
     return path
+
+
+def _client_absent(reason: str):
+    """Skip with the reason, or fail in CI (.ci/run sets MOCAP_REQUIRE_CLIENTS=1), where
+    every client is installed and a skipped client test would hide a broken install."""
+    if os.environ.get("MOCAP_REQUIRE_CLIENTS"):
+        pytest.fail(f"MOCAP_REQUIRE_CLIENTS is set but {reason}", pytrace=False)
+    pytest.skip(reason)
+
+
+def client_module(name: str, install: str):
+    """Import a Python client (``opensim``, ``c3d``) or skip: "<name> is not installed (<install>)"."""
+    import importlib
+
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        _client_absent(f"the Python package {name!r} is not installed ({install})")
+
+
+def client_program(names, install: str) -> str:
+    """Path of the first of ``names`` on PATH (``octave-cli``, ``chromium``) or skip."""
+    for name in names:
+        path = shutil.which(name)
+        if path:
+            return path
+    _client_absent(f"{' / '.join(names)} not on PATH ({install})")
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ import pytest
 
 ezc3d = pytest.importorskip("ezc3d")
 
-from conftest import real_data_path  # noqa: E402
+from conftest import client_module, real_data_path  # noqa: E402
 
 from mocap.errors import InputFileError, MocapValueError, MocapWarning  # noqa: E402
 from mocap.io.c3d import read_c3d, write_c3d, write_c3d_points  # noqa: E402
@@ -32,7 +32,7 @@ def c3d_package(path):
     """The independent ``c3d`` package's reading (it checks that the header agrees with the
     parameters): (T, M, 5) x, y, z in file units, residual in file units (-1 invalid), camera
     byte (high byte of the word); and its Reader."""
-    c3d = pytest.importorskip("c3d", reason="the 'c3d' package is not installed (pip install c3d)")
+    c3d = client_module("c3d", "pip install c3d, or make install")
     with open(path, "rb") as fh, warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="No analog data")
         reader = c3d.Reader(fh)

@@ -11,7 +11,8 @@ A pipeline run on a synthetic trial writes ``out/``; then
 * GNU Octave (``octave-cli``): ``joints.mat`` has the Simulink From Workspace layout.
 
 Each client test skips, with the reason, when its client is not installed; ``.ci/run``
-installs them all (``pip install -e '.[test,clients]'``, Debian ``octave`` and ``chromium``).
+installs them all (``pip install -e '.[test,clients]'``, Debian ``octave`` and ``chromium``)
+and sets ``MOCAP_REQUIRE_CLIENTS=1``, which turns those skips into failures.
 The report in headless Chromium is tested in ``test_report.py``.
 """
 
@@ -25,6 +26,7 @@ import warnings
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import client_module, client_program
 
 pytestmark = pytest.mark.slow  # the module's pipeline run takes ~10 s
 
@@ -95,7 +97,7 @@ def seen_by(trial, markers, frames) -> np.ndarray:
 
 def c3d_package(path):
     """The ``c3d`` package's reading: labels, (T, M, 5) x, y, z (mm), residual, camera byte."""
-    c3d = pytest.importorskip("c3d", reason="the 'c3d' package is not installed (pip install c3d)")
+    c3d = client_module("c3d", "pip install c3d, or make install")
     with open(path, "rb") as fh, warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="No analog data")
         reader = c3d.Reader(fh)  # asserts that the header agrees with POINT:SCALE, RATE, USED
@@ -167,7 +169,8 @@ def test_c3d_camera_mask_of_each_measured_sample_is_the_cameras_that_saw_it(out,
 # ------------------------------------------------------------------------------------------ OpenSim
 
 def _opensim():
-    return pytest.importorskip("opensim", reason="OpenSim's Python package is not installed (pip install opensim)")
+    return client_module("opensim", "pip install opensim, or make install; wheels for CPython 3.11-3.13 on "
+                                    "Linux x86_64 and Windows")
 
 
 def _complete_joint_rows(out) -> pd.DataFrame:
@@ -248,9 +251,7 @@ printf('ok %d %d\n', rows(j.time), j.signals.dimensions);
 
 
 def test_octave_loads_joints_mat_with_the_simulink_from_workspace_layout(out, tmp_path):
-    octave = shutil.which("octave-cli")
-    if octave is None:
-        pytest.skip("octave-cli not on PATH (Debian: apt-get install octave)")
+    octave = client_program(["octave-cli"], "Debian/Ubuntu: apt-get install octave")
     txt = tmp_path / "joints.txt"
     script = tmp_path / "check.m"
     script.write_text(OCTAVE_CHECK.format(mat=out / "joints.mat", txt=txt))

@@ -274,11 +274,10 @@ def test_html_only_elsewhere_is_deterministic(full_report, tmp_path):
 # ------------------------------------------------------------------ in a browser
 
 def _browser():
-    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
-        path = shutil.which(name)
-        if path:
-            return path
-    pytest.skip("no chromium / chromium-browser / google-chrome on PATH")
+    from conftest import client_program
+
+    return client_program(("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"),
+                          "Debian: apt-get install chromium")
 
 
 def _run_browser(browser, tmp_path, *args):
