@@ -267,3 +267,30 @@ def test_octave_loads_joints_mat_with_the_simulink_from_workspace_layout(out, tm
     assert np.array_equal(got[:, 0], finite.time_s.to_numpy())
     # joints.csv holds 9 significant digits; the .mat holds the doubles
     assert np.allclose(got[:, 1:], finite[list(JOINTS)].to_numpy(), rtol=1e-8, atol=1e-12)
+
+
+def test_c3d_input_keeps_its_camera_masks_in_kinematics_c3d(tmp_path):
+    """A C3D from another system (c3d.org Sample01, AMASS): the measured samples of
+    out/kinematics.c3d carry the cameras the source file gives them, read by the c3d package."""
+    from conftest import real_data_path
+    from mocap.pipeline import load_pipeline, run_trial
+
+    src = real_data_path("c3d-org-samples") / "Sample01_Eb015pr.c3d"
+    trial = tmp_path / "sample01"
+    trial.mkdir()
+    shutil.copy(src, trial / "markers3d.c3d")
+    (trial / "trial.toml").write_text("rate_hz = 50\n")
+    (tmp_path / "p.toml").write_text("name = 'p'\n" + "".join(
+        f"[[stages]]\nstage = '{s}'\n" for s in ("fill", "lowpass", "derivatives", "write_kinematics",
+                                                   "export_markers")))
+    res = run_trial(load_pipeline(tmp_path / "p.toml"), trial)
+    assert res.status == "ok", res.reason
+    labels_in, q_in, _ = c3d_package(src)
+    labels_out, q_out, reader = c3d_package(trial / "out" / "kinematics.c3d")
+    assert labels_out == labels_in[: q_in.shape[1]] and reader.point_rate == 50.0
+    k = pd.read_csv(trial / "out" / "kinematics.csv")
+    status = wide(k, ["status"], labels_out)[..., 0]
+    measured = status == "measured"
+    assert measured.sum() > 10000
+    assert np.array_equal(q_out[..., 4][measured], q_in[..., 4][measured])  # camera bytes of the source
+    assert (q_out[..., 3][measured] > 0).all() and (q_out[..., 4][status == "filled"] == 0).all()

@@ -97,7 +97,8 @@ class C3DPoints:
     markers3d : Markers3D
         Frames from 0, ``time_s = frames / rate_hz``, labels as written, positions in metres
         (NaN where missing), ``residual_px`` NaN (see the module notes),
-        ``n_cameras`` = bits of the camera mask (-1 where there is no mask).
+        ``n_cameras`` = bits of the camera mask (-1 where there is no mask),
+        ``cameras_used`` = the camera masks (None when the file has none).
     rate_hz : float
         ``POINT:RATE``.
     units : str
@@ -211,7 +212,8 @@ def read_c3d(path) -> C3DPoints:
 
     frames = np.arange(T, dtype=np.int64)
     m3d = Markers3D(frames=frames, time_s=frames / rate, markers=tuple(labels), points_m=xyz,
-                    residual_px=np.full(status.shape, np.nan), n_cameras=ncam)
+                    residual_px=np.full(status.shape, np.nan), n_cameras=ncam,
+                    cameras_used=masks if has_mask.any() else None)  # carried to the C3D we write
     first = int(c["header"]["points"].get("first_frame", 0))
     return C3DPoints(markers3d=m3d, rate_hz=rate, units=units, units_scale=units_scale, point_scale=scale,
                      residual=res, camera_masks=masks if has_mask.any() else None, status=status,
