@@ -27,10 +27,10 @@ sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT / "bench"]  # be
 sys.path.insert(0, str(ROOT))
 
 from mocap.conditioning import fill_gaps_lagrange, lowpass_butterworth  # noqa: E402
-from mocap.io.session import write_session  # noqa: E402
-from mocap.pipeline import load_pipeline, run_trial  # noqa: E402
-from mocap.steps import calibrate_folder  # noqa: E402
-from mocap.synth import make_session  # noqa: E402
+from mocap.synth.session import write_session  # noqa: E402
+from mocap.pipeline.runner import load_pipeline, run_trial  # noqa: E402
+from mocap.pipeline.steps_camera import calibrate_folder  # noqa: E402
+from mocap.synth.lab import make_session  # noqa: E402
 
 GROUPS = {
     "position (mm)": (["x_m", "y_m", "z_m"], 1e3),

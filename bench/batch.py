@@ -17,10 +17,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT / "bench"]  # bench/signal.py shadows stdlib
 sys.path.insert(0, str(ROOT))
 
-from mocap.io.session import write_session  # noqa: E402
-from mocap.pipeline import load_pipeline, run_pipeline  # noqa: E402
-from mocap.steps import calibrate_folder  # noqa: E402
-from mocap.synth import make_session  # noqa: E402
+from mocap.synth.session import write_session  # noqa: E402
+from mocap.pipeline.runner import load_pipeline, run_pipeline  # noqa: E402
+from mocap.pipeline.steps_camera import calibrate_folder  # noqa: E402
+from mocap.synth.lab import make_session  # noqa: E402
 
 
 def main():

@@ -33,14 +33,14 @@ sys.path.insert(0, str(_HERE.parent))
 sys.path.insert(0, str(_HERE.parent / "tests"))
 
 from helpers import four_cameras  # noqa: E402
-from mocap.camera import CameraSet  # noqa: E402
-from mocap.detect import detect_blobs  # noqa: E402
-from mocap.digitize import digitize_trial  # noqa: E402
-from mocap.dlt import project  # noqa: E402
+from mocap.camera.cameraset import CameraSet  # noqa: E402
+from mocap.video.detect import detect_blobs  # noqa: E402
+from mocap.pipeline.digitize import digitize_trial  # noqa: E402
+from mocap.camera.dlt import project  # noqa: E402
 from mocap.io.calibration import write_calibration_json  # noqa: E402
 from mocap.io.video import open_video, write_video  # noqa: E402
-from mocap.render import render_frames  # noqa: E402
-from mocap.triangulate import triangulate_dlt  # noqa: E402
+from mocap.video.render import render_frames  # noqa: E402
+from mocap.camera.triangulate import triangulate_dlt  # noqa: E402
 
 RATE_HZ = 100.0
 NAMES = ("cam1", "cam2", "cam3", "cam4")

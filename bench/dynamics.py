@@ -28,8 +28,8 @@ sys.path.insert(0, str(_HERE.parent))
 
 import numpy as np  # noqa: E402
 
-from mocap import dynamics as dyn  # noqa: E402
-from mocap.errors import MocapWarning  # noqa: E402
+from mocap.robot import dynamics as dyn  # noqa: E402
+from mocap.core.errors import MocapWarning  # noqa: E402
 from mocap.io.robot import load_robot_config  # noqa: E402
 
 

@@ -27,7 +27,7 @@ import numpy as np  # noqa: E402
 
 from scipy import stats  # noqa: E402
 
-from mocap import sar  # noqa: E402
+from mocap.robot import sar  # noqa: E402
 
 G = 9.81
 L = 0.40

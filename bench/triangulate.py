@@ -19,8 +19,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from helpers import four_cameras  # noqa: E402
-from mocap.dlt import project  # noqa: E402
-from mocap.triangulate import triangulate_dlt  # noqa: E402
+from mocap.camera.dlt import project  # noqa: E402
+from mocap.camera.triangulate import triangulate_dlt  # noqa: E402
 
 
 def lstsq_loop(dlt, uv):
@@ -69,11 +69,11 @@ def main():
 
 def trial_timing():
     """`mocap triangulate` on 60,000 frames x 2 markers x 4 cameras: where the time goes."""
-    from mocap.camera import CameraSet
+    from mocap.camera.cameraset import CameraSet
     from mocap.io.calibration import write_calibration_json
     from mocap.io.markers3d import Markers3D, write_markers3d
     from mocap.io.points2d import read_points2d, write_points2d
-    from mocap.observations import Observations2D
+    from mocap.core.types import Observations2D
 
     rng = np.random.default_rng(1)
     dlt, *_ = four_cameras()

@@ -1,8 +1,13 @@
-"""mocap: multi-camera DLT capture of surgical tools.
+"""mocap: multi-camera capture of surgical tools, from calibration to robot joint inputs.
 
-Stage modules (``mocap.dlt``, ``mocap.triangulate``, ``mocap.synth`` ...) are pure
-functions on numpy arrays; ``mocap.io`` reads and writes files; ``mocap.cli`` is the
-command-line interface.
+Packages, by layer (docs/architecture.md):
+
+* ``mocap.core``: shared vocabulary (errors, status codes, names, types);
+* ``mocap.camera``, ``mocap.conditioning``, ``mocap.robot``, ``mocap.video``: the stages,
+  pure functions on numpy arrays;
+* ``mocap.io``: file formats; ``mocap.synth``: the synthetic lab; ``mocap.report``: figures
+  and the HTML page; ``mocap.pipeline``: files to stages, and the runner; ``mocap.cli``: the
+  command line.
 """
 
 __version__ = "0.1.0"

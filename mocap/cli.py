@@ -31,7 +31,7 @@ def _guarded(func):
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
-        from .errors import MocapValueError
+        from mocap.core.errors import MocapValueError
 
         old = warnings.showwarning
         warnings.showwarning = _warn_line
@@ -73,8 +73,8 @@ def synth(
     video_codec: str = typer.Option("FFV1", "--video-codec", help="FFV1 (lossless) or MJPG (small, ~0.02 px worse)."),
 ):
     """Write a deterministic synthetic lab session (truth in SESSION_DIR/truth/)."""
-    from .io.session import write_session
-    from .synth import make_session
+    from mocap.synth.session import write_session
+    from mocap.synth.lab import make_session
 
     session = make_session(seed=seed, duration_s=duration, pixel_noise_px=pixel_noise, gap_rate=gap_rate,
                            distortion_k1=distortion, n_trials=trials)
@@ -106,10 +106,10 @@ def calibrate(
     dltdv_out: Optional[Path] = typer.Option(None, "--dltdv-out", help="Also write DLTdv/Argus coefficients (11 x C CSV)."),
 ):
     """Calibrate every camera (11-parameter DLT) and write calibration.json."""
-    from .steps import calibrate_folder
+    from mocap.pipeline.steps_camera import calibrate_folder
 
     if method not in ("hartley", "lstsq"):
-        from .errors import MocapValueError
+        from mocap.core.errors import MocapValueError
 
         raise MocapValueError(f"--method: expected 'hartley' or 'lstsq', got {method!r}")
     result, out, obj = calibrate_folder(calib_dir, object_path=object_file, points_path=points, output=output,
@@ -140,8 +140,8 @@ def triangulate(
     outlier_px: Optional[float] = typer.Option(None, "--outlier-px", help="Outlier threshold, px (default 4 sigma)."),
 ):
     """Triangulate every frame and marker from all cameras that see it; write out/markers3d.csv."""
-    from .errors import MocapValueError
-    from .steps import triangulate_trial
+    from mocap.core.errors import MocapValueError
+    from mocap.pipeline.steps_camera import triangulate_trial
 
     if weighting not in ("depth", "none"):
         raise MocapValueError(f"--weighting: expected 'depth' or 'none', got {weighting!r}")
@@ -175,8 +175,8 @@ def run(
                                          "skill metrics per trial) as CSV."),
 ):
     """Run the stages of a pipeline file over one or many trials."""
-    from .errors import MocapValueError
-    from .pipeline import load_pipeline
+    from mocap.core.errors import MocapValueError
+    from mocap.pipeline.runner import load_pipeline
 
     try:
         if jobs < 1:
@@ -206,7 +206,7 @@ def run(
 
 
 def _run_with_progress(spec, trials, *, jobs, force, quiet):
-    from .pipeline import run_pipeline
+    from mocap.pipeline.runner import run_pipeline
 
     if quiet or len(trials) == 1:
         return run_pipeline(spec, trials, jobs=jobs, force=force)
@@ -242,7 +242,7 @@ def _write_batch_table(path, results):
 
     import pandas as pd
 
-    from .io.tables import write_table
+    from mocap.io.tables import write_table
 
     rows = []
     for r in results:
@@ -279,13 +279,13 @@ def dynamics(
 
     import pandas as pd
 
-    from .io.atomic import write_json_atomic
-    from .io.tables import check_input_file
-    from .steps import dynamics_of_joints
+    from mocap.io.atomic import write_json_atomic
+    from mocap.io.tables import check_input_file
+    from mocap.pipeline.steps_robot import dynamics_of_joints
 
-    from .dynamics import METHODS, MODES
-    from .errors import InputFileError, MocapValueError
-    from .io.tables import read_csv_checked
+    from mocap.robot.dynamics import METHODS, MODES
+    from mocap.core.errors import InputFileError, MocapValueError
+    from mocap.io.tables import read_csv_checked
 
     if mode is not None and mode not in MODES:
         raise MocapValueError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
@@ -341,8 +341,8 @@ def digitize(
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from .digitize import digitize_calibration, digitize_trial
-    from .errors import InputFileError
+    from mocap.pipeline.digitize import digitize_calibration, digitize_trial
+    from mocap.core.errors import InputFileError
 
     folder = Path(folder)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
@@ -382,8 +382,8 @@ def report(
     html_only: bool = typer.Option(False, "--html-only", help="Only report.html (figures embedded), no PNG files."),
 ):
     """Figures (PNG), one self-contained HTML page and out/metrics.json for each trial."""
-    from .report import write_report
-    from .steps import metrics_from_outputs
+    from mocap.report import write_report
+    from mocap.pipeline.steps_output import metrics_from_outputs
 
     for trial in trial_dirs:
         if not (Path(trial) / "out" / "metrics.json").is_file():
@@ -409,10 +409,10 @@ def sar_identify(
     """Identify the manipulator's mass and centre of mass; prints JSON."""
     import json
 
-    from .errors import InputFileError, MocapValueError
-    from .io.atomic import to_jsonable
-    from .io.sar import read_sar_samples
-    from .sar import identify_inertial
+    from mocap.core.errors import InputFileError, MocapValueError
+    from mocap.io.atomic import to_jsonable
+    from mocap.io.sar import read_sar_samples
+    from mocap.robot.sar import identify_inertial
 
     if method not in ("lstsq", "regression"):
         raise MocapValueError(f"--method: expected 'lstsq' or 'regression', got {method!r}")
@@ -447,10 +447,10 @@ def sar_tip_force(
     import numpy as np
     import pandas as pd
 
-    from .errors import InputFileError, MocapValueError
-    from .io.sar import read_sar_samples, vector_columns
-    from .io.tables import write_table
-    from .sar import estimate_tip_force
+    from mocap.core.errors import InputFileError, MocapValueError
+    from mocap.io.sar import read_sar_samples, vector_columns
+    from mocap.io.tables import write_table
+    from mocap.robot.sar import estimate_tip_force
 
     if method not in ("lstsq", "closed-form", "closed_form"):
         raise MocapValueError(f"--method: expected 'lstsq' or 'closed-form', got {method!r}")

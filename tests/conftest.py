@@ -34,9 +34,9 @@ def calibrated_session(tmp_path_factory):
 
     Tests must not modify it: copy a trial first (``copy_trial``) to change inputs.
     """
-    from mocap.io.session import write_session
-    from mocap.steps import calibrate_folder
-    from mocap.synth import make_session
+    from mocap.synth.session import write_session
+    from mocap.pipeline.steps_camera import calibrate_folder
+    from mocap.synth.lab import make_session
 
     root = tmp_path_factory.mktemp("session") / "s"
     write_session(make_session(seed=7, duration_s=12.0, n_trials=2), root)

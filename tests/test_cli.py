@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from helpers import CUBE, four_cameras
 from mocap.cli import app
-from mocap.dlt import project
+from mocap.camera.dlt import project
 
 runner = CliRunner()
 CAMS = ["cam1", "cam2", "cam3", "cam4"]
@@ -258,7 +258,7 @@ def test_nothing_reconstructed_warns(lab):
     path = lab["trial"] / "points2d.csv"
     df = pd.read_csv(path)
     df[df.camera == "cam1"].to_csv(path, index=False)          # one camera: nothing to triangulate
-    from mocap.pipeline import load_pipeline, run_trial
+    from mocap.pipeline.runner import load_pipeline, run_trial
 
     res = run_trial(load_pipeline(Path(__file__).resolve().parents[1] / "pipelines" / "joint-inputs.toml"),
                     lab["trial"])

@@ -62,7 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputFileError, MocapValueError, MocapWarning
+from ..core.errors import InputFileError, MocapValueError, MocapWarning
 from .markers3d import Markers3D
 from .tables import check_input_file
 

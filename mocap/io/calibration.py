@@ -7,8 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import CameraSet
-from ..errors import InputFileError, MocapValueError
+from ..core.errors import InputFileError
 from .atomic import atomic_write, write_json_atomic, write_text_atomic
 from .tables import check_input_file, first_duplicate, read_csv_checked
 
@@ -47,8 +46,8 @@ def write_calibration_json(path, data: dict) -> None:
     write_json_atomic(path, data)
 
 
-def read_calibration(path, *, camera_names=None, image_height_px: float | None = None) -> CameraSet:
-    """Read cameras from ``calibration.json`` or a DLTdv/Argus coefficient CSV.
+def read_calibration_data(path, *, camera_names=None) -> dict:
+    """Read the cameras of ``calibration.json`` or of a DLTdv/Argus coefficient CSV as a dict.
 
     Parameters
     ----------
@@ -56,8 +55,13 @@ def read_calibration(path, *, camera_names=None, image_height_px: float | None =
         ``*.json`` (mocap's format) or ``*.csv`` (11 rows x C columns of L1..L11).
     camera_names : sequence of str, optional
         DLTdv files only: names of the C columns (default ``cam1`` ...).
-    image_height_px : float, optional
-        DLTdv files only: the coefficients use a lower-left pixel origin; convert.
+
+    Returns
+    -------
+    dict
+        The ``calibration.json`` body: ``{"cameras": [{"name": ..., "dlt": [11 floats], ...}], ...}``.
+        A DLTdv file gives ``format`` ``"dltdv"`` and no quality figures. Build the cameras with
+        :meth:`mocap.camera.CameraSet.load`, which also converts DLTdv's lower-left origin.
     """
     path = check_input_file(path)
     if path.suffix.lower() == ".json":
@@ -65,19 +69,14 @@ def read_calibration(path, *, camera_names=None, image_height_px: float | None =
             data = json.loads(path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as exc:
             raise InputFileError(path, f"not valid JSON ({exc.msg})", row=exc.lineno) from None
-        try:
-            return CameraSet.from_dict(data)
-        except MocapValueError as exc:
-            raise InputFileError(path, str(exc).removeprefix("calibration: ")) from None
+        if not isinstance(data, dict):
+            raise InputFileError(path, "expected a JSON object")
+        return data
     dlt = read_dltdv_coefficients(path)
-    if image_height_px is not None:
-        from ..dlt import flip_image_origin
-
-        dlt = flip_image_origin(dlt, image_height_px)
     names = list(camera_names) if camera_names is not None else [f"cam{i}" for i in range(1, len(dlt) + 1)]
     if len(names) != len(dlt):
         raise InputFileError(path, f"{len(dlt)} cameras in the file but {len(names)} camera names given")
-    return CameraSet(tuple(names), dlt)
+    return {"format": "dltdv", "cameras": [{"name": n, "dlt": [float(x) for x in L]} for n, L in zip(names, dlt)]}
 
 
 def read_dltdv_coefficients(path) -> np.ndarray:
@@ -110,13 +109,9 @@ def read_dltdv_coefficients(path) -> np.ndarray:
     return arr
 
 
-def write_dltdv_coefficients(path, cameras: CameraSet, *, image_height_px: float | None = None) -> None:
-    """Write 11 rows x C columns (DLTdv/Argus layout), optionally for a lower-left origin."""
-    dlt = cameras.dlt
-    if image_height_px is not None:
-        from ..dlt import flip_image_origin
-
-        dlt = flip_image_origin(dlt, image_height_px)
+def write_dltdv_coefficients(path, dlt) -> None:
+    """Write DLT parameters ``dlt`` of shape (C, 11) as 11 rows x C columns (DLTdv/Argus layout)."""
+    dlt = np.asarray(dlt, dtype=float)
     with atomic_write(path) as fh:
         for row in dlt.T:
             fh.write(",".join(f"{x:.12g}" for x in row) + "\n")

@@ -10,54 +10,11 @@ missing sample is ``missing``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from ..conditioning import STATUS_NAMES
+from ..core.types import Kinematics  # noqa: F401  (re-exported: the type this module reads and writes)
+from ..core.vocabulary import MISSING, POSITION_COLUMNS, STATUS_CODES, STATUS_NAMES
 from .tables import read_csv_checked, write_table
-
-XYZ = ("x", "y", "z")
-POSITION_COLUMNS = {
-    "filled": [f"{a}_filled_m" for a in XYZ],
-    "position": [f"{a}_m" for a in XYZ],
-    "velocity": [f"v{a}_m_s" for a in XYZ],
-    "acceleration": [f"a{a}_m_s2" for a in XYZ],
-    "jerk": [f"j{a}_m_s3" for a in XYZ],
-}
-
-
-@dataclass(frozen=True)
-class Kinematics:
-    """Conditioned marker trajectories of one trial.
-
-    Attributes
-    ----------
-    frames : ndarray of int, shape (T,)
-    time_s : ndarray, shape (T,)
-    markers : tuple of str, length M
-    filled_m, position_m : ndarray, shape (T, M, 3)
-        Gap-filled raw and filtered positions (m).
-    velocity_m_s, acceleration_m_s2, jerk_m_s3 : ndarray, shape (T, M, 3)
-    status, v_status, a_status, j_status : ndarray of int8, shape (T, M)
-        ``mocap.conditioning.MEASURED / FILLED / MISSING``.
-    """
-
-    frames: np.ndarray
-    time_s: np.ndarray
-    markers: tuple
-    filled_m: np.ndarray
-    position_m: np.ndarray
-    velocity_m_s: np.ndarray
-    acceleration_m_s2: np.ndarray
-    jerk_m_s3: np.ndarray
-    status: np.ndarray
-    v_status: np.ndarray
-    a_status: np.ndarray
-    j_status: np.ndarray
-
-    def marker(self, name) -> int:
-        return self.markers.index(name)
 
 
 def _status_text(codes):
@@ -103,12 +60,10 @@ def read_kinematics(path) -> Kinematics:
         out[idx] = df[names].to_numpy(float)
         return out
 
-    lookup = {n: i for i, n in enumerate(STATUS_NAMES)}
-
     def status(col):
-        out = np.full((T, M), 2, dtype=np.int8)
+        out = np.full((T, M), MISSING, dtype=np.int8)
         if col in df.columns:
-            out[idx] = df[col].map(lookup).fillna(2).to_numpy(np.int8)
+            out[idx] = df[col].map(STATUS_CODES).fillna(MISSING).to_numpy(np.int8)
         return out
 
     time = np.full(T, np.nan)

@@ -7,42 +7,17 @@ Files from other systems may leave out ``residual_px`` and ``n_cameras``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputFileError
+from ..core.errors import InputFileError
+from ..core.types import Markers3D  # noqa: F401  (re-exported: the type this module reads and writes)
+from ..core.vocabulary import MARKERS3D_COLUMNS
 from .atomic import atomic_write
 from .tables import check_frame_jumps, first_duplicate, read_csv_checked
 
-HEADER = "frame,time_s,marker,x_m,y_m,z_m,residual_px,n_cameras"
-
-
-@dataclass(frozen=True)
-class Markers3D:
-    """3D marker data of one trial.
-
-    Attributes
-    ----------
-    frames : ndarray of int, shape (T,)
-    time_s : ndarray, shape (T,)
-    markers : tuple of str, length M
-    points_m : ndarray, shape (T, M, 3)
-    residual_px : ndarray, shape (T, M) (NaN when unknown)
-    n_cameras : ndarray of int, shape (T, M) (-1 when unknown)
-    cameras_used : ndarray of bool, shape (T, M, C), optional
-        Which of the calibration's cameras each position was triangulated from (kept in
-        memory for C3D camera masks; not a column of markers3d.csv).
-    """
-
-    frames: np.ndarray
-    time_s: np.ndarray
-    markers: tuple
-    points_m: np.ndarray
-    residual_px: np.ndarray
-    n_cameras: np.ndarray
-    cameras_used: np.ndarray | None = None
+HEADER = ",".join(MARKERS3D_COLUMNS)
 
 
 def write_markers3d(path, m: Markers3D) -> None:

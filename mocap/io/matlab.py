@@ -37,7 +37,7 @@ import re
 
 import numpy as np
 
-from ..errors import MocapValueError
+from ..core.errors import MocapValueError
 from .atomic import atomic_write
 
 UNIT_SUFFIXES = (

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputFileError, MocapValueError
-from ..observations import Observations2D, observations_from_long
+from ..core.errors import InputFileError, MocapValueError
+from ..core.types import Observations2D, observations_from_long
 from .atomic import atomic_write
 from .tables import check_frame_jumps, check_input_file, first_duplicate, read_csv_checked
 

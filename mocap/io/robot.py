@@ -36,20 +36,27 @@ Every problem is an :class:`~mocap.errors.InputFileError` naming the file and th
 
 from __future__ import annotations
 
-import difflib
 import math
-import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from ..drives import METHODS, Drive, MotorParams, PidGains, Ratings
-from ..dynamics import MODES, JointParams, LinkParams, RobotConfig, SimulationSettings, inertia_matrix
-from ..errors import InputFileError, MocapValueError
+from ..core.errors import InputFileError, MocapValueError
+from ..core.hints import did_you_mean
+from .toml import read_toml
+from ..core.robots import (
+    METHODS,
+    MODES,
+    Drive,
+    JointParams,
+    LinkParams,
+    MotorParams,
+    PidGains,
+    Ratings,
+    RobotConfig,
+    SimulationSettings,
+    inertia_matrix,
+)
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 FORMAT = "mocap.robot/1"
 #: Robots shipped with mocap: name -> TOML file in ``mocap/data``.
@@ -106,13 +113,7 @@ def load_robot_config(path_or_name="rcm") -> RobotConfig:
         path = Path(path_or_name)
     if not path.is_file():
         raise InputFileError(path, "robot configuration not found (expected a TOML file, or 'rcm' / 'sar')")
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise InputFileError(path, f"not valid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise InputFileError(path, "not a text TOML file") from None
+    doc = read_toml(path)
     return parse_robot_config(doc, path=path)
 
 
@@ -237,7 +238,7 @@ def _links(doc, urdf: _Urdf, path: Path):
             if lname == urdf.root_link or lname in urdf.links:
                 raise InputFileError(path, f"link {lname!r} does not move (it is fixed to the base); remove it",
                                      field=f"links.{lname}")
-            raise InputFileError(path, f"no link {lname!r} in the URDF{_hint(lname, urdf.moving_links)}; "
+            raise InputFileError(path, f"no link {lname!r} in the URDF{did_you_mean(lname, urdf.moving_links)}; "
                                        f"moving links: {', '.join(urdf.moving_links)}", field=f"links.{lname}")
     out = []
     for lname in urdf.moving_links:
@@ -265,7 +266,7 @@ def _joints(doc, urdf: _Urdf, path: Path):
     _unknown(defaults, tuple(_SECTIONS), path, "defaults")
     for jname in table:
         if jname not in urdf.order:
-            raise InputFileError(path, f"no movable joint {jname!r} in the URDF{_hint(jname, urdf.order)}; "
+            raise InputFileError(path, f"no movable joint {jname!r} in the URDF{did_you_mean(jname, urdf.order)}; "
                                        f"joints: {', '.join(urdf.order)}", field=f"joints.{jname}")
     out = []
     for jname in urdf.order:
@@ -377,12 +378,9 @@ def _unknown(t, allowed, path, where):
     for k in t:
         if k not in allowed:
             fld = f"{where}.{k}" if where else k
-            raise InputFileError(path, f"unknown key{_hint(k, allowed)}; expected one of {', '.join(allowed)}", field=fld)
+            raise InputFileError(path, f"unknown key{did_you_mean(k, allowed)}; expected one of {', '.join(allowed)}", field=fld)
 
 
-def _hint(name, options) -> str:
-    near = difflib.get_close_matches(str(name), [str(o) for o in options], n=1, cutoff=0.6)
-    return f" (did you mean '{near[0]}'?)" if near else ""
 
 
 def _string(doc, key, path, *, default):

@@ -5,12 +5,12 @@ Rows are numbered as lines of the file: the header is row 1, the first data row 
 
 from __future__ import annotations
 
-import difflib
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputFileError
+from ..core.errors import InputFileError
+from ..core.hints import closest
 
 
 def write_table(path, df, *, float_format: str = "%.9g") -> None:
@@ -73,8 +73,8 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     for col in required:
         if col not in df.columns:
             same_case = [c for c in df.columns if c.lower() == col.lower()]
-            near = same_case or difflib.get_close_matches(col, df.columns, n=1, cutoff=0.6)
-            hint = f" (found '{near[0]}': misspelt?)" if near else ""
+            near = same_case[0] if same_case else closest(col, df.columns)
+            hint = f" (found '{near}': misspelt?)" if near else ""
             expected = header or ",".join(required)
             raise InputFileError(path, f"missing column; expected header '{expected}'{hint}", field=col)
     if df.empty:

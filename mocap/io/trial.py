@@ -11,12 +11,13 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import InputFileError
+from ..core.errors import InputFileError
+from .toml import read_toml
 
 if sys.version_info >= (3, 11):
-    import tomllib
+    pass
 else:  # pragma: no cover
-    import tomli as tomllib
+    pass
 
 TRIAL_FILE = "trial.toml"
 POINTS2D_FILES = ("points2d.csv", "xypts.csv")
@@ -102,17 +103,12 @@ def read_trial(folder) -> TrialConfig:
     path = folder / TRIAL_FILE
     raw: dict = {}
     if path.is_file():
-        try:
-            raw = tomllib.loads(path.read_text(encoding="utf-8"))
-        except UnicodeDecodeError:
-            raise InputFileError(path, "not a text (UTF-8) TOML file") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise InputFileError(path, f"not valid TOML: {exc}") from None
+        raw = read_toml(path)
     unknown = sorted(set(raw) - KNOWN_KEYS)
     if unknown:
         import warnings
 
-        from ..errors import MocapWarning
+        from ..core.errors import MocapWarning
 
         warnings.warn(f"{path}: unknown key(s) {', '.join(unknown)} ignored (known: {', '.join(sorted(KNOWN_KEYS))})",
                       MocapWarning, stacklevel=2)

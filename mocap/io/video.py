@@ -36,7 +36,7 @@ from typing import Iterator
 
 import numpy as np
 
-from ..errors import InputFileError, MocapValueError
+from ..core.errors import InputFileError, MocapValueError
 
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".pgm", ".ppm")
 #: Codec written for each suffix by default.

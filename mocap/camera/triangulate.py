@@ -1,0 +1,320 @@
+"""Least-squares triangulation from any subset of DLT cameras (equations.md §a.5).
+
+Every frame and marker is solved at once: the 3 x 3 normal equations of each point's
+stacked 2k x 3 system (k = cameras that see it) come from one matrix product of
+per-camera features (see :func:`_normal_coefficients`) and are solved in closed form,
+so 10⁶ points cost a handful of array operations, not 10⁶ ``lstsq`` calls. Internally
+points are laid out ``(3, N)`` and observations ``(C, N)`` so every operation streams
+through contiguous memory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocap.core.errors import MocapValueError
+
+#: Rayleigh median / sigma: median of |e| for a 2D isotropic Gaussian residual e.
+_RAYLEIGH_MEDIAN = np.sqrt(2.0 * np.log(2.0))
+
+
+@dataclass(frozen=True)
+class Triangulation:
+    """Triangulated points and their quality figures.
+
+    Shapes use ``...`` for the point layout of the input, e.g. ``(T, M)``.
+
+    Attributes
+    ----------
+    points_m : ndarray, shape (..., 3)
+        Positions in the calibration frame; NaN where fewer than two cameras were used.
+    residual_px : ndarray, shape (...)
+        RMS reprojection error over the cameras used, ``sqrt(mean(du² + dv²))``.
+    n_cameras : ndarray of int, shape (...)
+        Cameras used (after outlier rejection).
+    used : ndarray of bool, shape (C, ...)
+        Which cameras were used for each point.
+    camera_residual_px : ndarray, shape (C, ...)
+        Reprojection error per camera (NaN where the camera did not see the point);
+        computed for rejected cameras too, so a user can see why they were dropped.
+    outlier_threshold_px : float or None
+        Threshold applied by outlier rejection.
+    """
+
+    points_m: np.ndarray
+    residual_px: np.ndarray
+    n_cameras: np.ndarray
+    used: np.ndarray
+    camera_residual_px: np.ndarray
+    outlier_threshold_px: float | None = None
+
+    @property
+    def reconstructed(self) -> np.ndarray:
+        """Boolean mask, shape (...): True where a position was computed."""
+        return self.n_cameras >= 2
+
+
+def _normal_coefficients(dlt):
+    """Constant (4C, 9) matrix turning per-camera features into the normal equations.
+
+    With p1 = L1..3, p2 = L5..7, q = L9..11, the rows of eq (3) are a_u = p1 - u q,
+    b_u = u - L4 (and likewise for v), so each camera's contribution to AᵀA and Aᵀb is
+    linear in the features (1, u, v, u² + v²):
+
+        a_u a_uᵀ + a_v a_vᵀ = (p1p1ᵀ + p2p2ᵀ) - u (p1qᵀ + qp1ᵀ) - v (p2qᵀ + qp2ᵀ) + (u² + v²) qqᵀ
+        a_u b_u + a_v b_v   = -(L4 p1 + L8 p2) + u (p1 + L4 q) + v (p2 + L8 q) - (u² + v²) q
+
+    The 6 unique entries of AᵀA and the 3 of Aᵀb for every point then come from one
+    matrix product (N, 4C) @ (4C, 9).
+    """
+    iu = np.triu_indices(3)
+    blocks = []
+    for L in dlt:
+        p1, p2, q, L4, L8 = L[0:3], L[4:7], L[8:11], L[3], L[7]
+        G = np.outer(p1, p1) + np.outer(p2, p2)
+        H1 = -(np.outer(p1, q) + np.outer(q, p1))
+        H2 = -(np.outer(p2, q) + np.outer(q, p2))
+        Q = np.outer(q, q)
+        rows = [
+            np.concatenate([G[iu], -(L4 * p1 + L8 * p2)]),
+            np.concatenate([H1[iu], p1 + L4 * q]),
+            np.concatenate([H2[iu], p2 + L8 * q]),
+            np.concatenate([Q[iu], -q]),
+        ]
+        blocks.append(np.array(rows))
+    return np.concatenate(blocks, axis=0)                      # (4C, 9)
+
+
+class _Rays:
+    """Observations of n points by C cameras, prepared once for repeated solves."""
+
+    def __init__(self, dlt, coef, P, obs):
+        self.L, self.coef, self.P = dlt, coef, P
+        u = obs[..., 0].copy()
+        v = obs[..., 1].copy()
+        self.seen = np.isfinite(u) & np.isfinite(v)                        # (C, n)
+        unseen = ~self.seen
+        np.copyto(u, 0.0, where=unseen)
+        np.copyto(v, 0.0, where=unseen)
+        self.u, self.v = u, v
+        self.r2 = u * u
+        self.r2 += v * v
+
+    def solve(self, w2):
+        """Weighted LS for squared row weights w2 (C, n); returns X (3, n)."""
+        C, n = w2.shape
+        feats = np.empty((C, 4, n))
+        feats[:, 0] = w2
+        np.multiply(w2, self.u, out=feats[:, 1])
+        np.multiply(w2, self.v, out=feats[:, 2])
+        np.multiply(w2, self.r2, out=feats[:, 3])
+        return _solve3(self.coef.T @ feats.reshape(4 * C, n))             # (9, n) -> (3, n)
+
+    def homogeneous(self, X):
+        """(C, 3, n): projective coordinates (ũ, ṽ, D) of X (3, n) in every camera."""
+        return (self.P[:, :3] @ X + self.P[:, 3:]).reshape(len(self.L), 3, -1)
+
+    def errors(self, X):
+        """Reprojection error per camera and point, (C, n); NaN where not seen."""
+        h = self.homogeneous(X)
+        inv = 1.0 / h[:, 2]
+        du = h[:, 0] * inv
+        du -= self.u
+        dv = h[:, 1] * inv
+        dv -= self.v
+        du *= du
+        dv *= dv
+        du += dv
+        np.sqrt(du, out=du)
+        np.copyto(du, np.nan, where=~self.seen)
+        return du
+
+
+def _solve_points(rays, mask, weighting, depth_iterations):
+    """X (3, n) from the cameras in ``mask`` (C, n); NaN where fewer than two."""
+    w2 = mask.astype(float)
+    X = rays.solve(w2)
+    if weighting == "depth":
+        for _ in range(depth_iterations):
+            D = rays.homogeneous(X)[:, 2]                                      # (C, n)
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                w2 = 1.0 / (D * D)
+            np.copyto(w2, 0.0, where=~mask | ~np.isfinite(w2))
+            X_new = rays.solve(w2)
+            X = np.where(np.isfinite(X_new), X_new, X)
+    X[:, mask.sum(axis=0) < 2] = np.nan
+    return X
+
+
+def _rms_used(cam_err, used):
+    """sqrt(mean(e²)) over the cameras used, (n,); NaN with fewer than two cameras."""
+    n_cam = used.sum(axis=0)
+    sq = np.where(used, cam_err, 0.0)
+    sq *= sq
+    with np.errstate(divide="ignore", invalid="ignore"):
+        resid = np.sqrt(sq.sum(axis=0) / n_cam)
+    resid[n_cam < 2] = np.nan
+    return resid
+
+
+#: Points per block: the ~30 temporaries of a block stay in cache.
+_BLOCK = 16384
+
+
+def _solve3(s):
+    """Solve symmetric 3 x 3 systems by the adjugate, all points at once.
+
+    ``s`` is (9, N): the upper triangle (a, b, c, d, e, f) of [[a, b, c], [b, d, e],
+    [c, e, f]] and the right-hand side. Singular systems (fewer than two cameras, or
+    parallel rays) give NaN.
+    """
+    a, bb, c, d, e, f, r0, r1, r2 = s
+    c00 = d * f
+    c00 -= e * e
+    c01 = c * e
+    c01 -= bb * f
+    c02 = bb * e
+    c02 -= c * d
+    c11 = a * f
+    c11 -= c * c
+    c12 = bb * c
+    c12 -= a * e
+    c22 = a * d
+    c22 -= bb * bb
+    det = a * c00
+    det += bb * c01
+    det += c * c02
+    scale = a * d
+    scale *= f
+    np.abs(scale, out=scale)
+    scale *= 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.divide(1.0, det)
+    np.copyto(inv, np.nan, where=np.abs(det) <= scale)
+    out = np.empty((3, len(a)))
+    for row, (k0, k1, k2) in enumerate(((c00, c01, c02), (c01, c11, c12), (c02, c12, c22))):
+        o = out[row]
+        np.multiply(k0, r0, out=o)
+        o += k1 * r1
+        o += k2 * r2
+        o *= inv
+    return out
+
+
+def triangulate_dlt(
+    dlt,
+    uv,
+    *,
+    weighting: str = "depth",
+    depth_iterations: int = 2,
+    reject_outliers: bool = False,
+    outlier_threshold_px: float | None = None,
+    outlier_sigmas: float = 4.0,
+) -> Triangulation:
+    """Triangulate points seen by two or more DLT cameras.
+
+    Parameters
+    ----------
+    dlt : array_like, shape (C, 11)
+        DLT parameters of the C cameras.
+    uv : array_like, shape (C, ..., 2)
+        Pixel observations; NaN where a camera does not see the point.
+    weighting : {"depth", "none"}
+        ``"depth"``: re-weight each camera's rows by ``1 / D_c(X̂)`` and re-solve
+        ``depth_iterations`` times, which turns the algebraic residual of eq (3) into
+        pixels (approximate reprojection least squares). ``"none"``: eq (4) as printed.
+    depth_iterations : int
+        Re-weighting passes for ``weighting="depth"``.
+    reject_outliers : bool
+        Drop, per point, the worst camera while its reprojection error exceeds the
+        threshold and at least three cameras remain (so two are left), re-solving each
+        time.
+    outlier_threshold_px : float, optional
+        Threshold for rejection. Default: ``outlier_sigmas`` times the per-axis noise
+        estimated robustly from the median residual of all observations.
+    outlier_sigmas : float
+        See above.
+
+    Returns
+    -------
+    Triangulation
+    """
+    L = np.asarray(dlt, dtype=float)
+    obs = np.asarray(uv, dtype=float)
+    if L.ndim != 2 or L.shape[1] != 11:
+        raise MocapValueError(f"DLT parameters must be (C, 11), got {L.shape}")
+    if obs.ndim < 2 or obs.shape[0] != L.shape[0] or obs.shape[-1] != 2:
+        raise MocapValueError(f"observations must be (C, ..., 2) with C = {L.shape[0]} cameras, got {obs.shape}")
+    if weighting not in ("depth", "none"):
+        raise MocapValueError(f"unknown weighting {weighting!r}; expected 'depth' or 'none'")
+    C = L.shape[0]
+    layout = obs.shape[1:-1]
+    obs = obs.reshape(C, -1, 2)
+    N = obs.shape[1]
+    coef = _normal_coefficients(L)
+    P = np.concatenate([L, np.ones((C, 1))], axis=1).reshape(-1, 4)    # (3C, 4)
+    X = np.empty((3, N))
+    cam_err = np.empty((C, N))
+    used = np.empty((C, N), dtype=bool)
+    for s in range(0, N, _BLOCK):
+        blk = slice(s, min(s + _BLOCK, N))
+        rays = _Rays(L, coef, P, obs[:, blk])
+        X[:, blk] = _solve_points(rays, rays.seen, weighting, depth_iterations)
+        cam_err[:, blk] = rays.errors(X[:, blk])
+        used[:, blk] = rays.seen
+    threshold = None
+    if reject_outliers and C >= 3:
+        if outlier_threshold_px is None:
+            e = cam_err[used]
+            e = e[np.isfinite(e)]
+            sigma = np.median(e) / _RAYLEIGH_MEDIAN if e.size else 0.0
+            threshold = float(outlier_sigmas * sigma)
+        else:
+            threshold = float(outlier_threshold_px)
+        for _ in range(C - 2):
+            worst = np.where(used, np.nan_to_num(cam_err, nan=0.0), 0.0).max(axis=0)
+            idx = np.nonzero((worst > threshold) & (used.sum(axis=0) >= 3))[0]
+            if idx.size == 0:
+                break
+            # An outlier drags the solution towards itself, so the camera with the largest
+            # residual need not be the bad one: solve without each camera in turn and drop
+            # the one whose removal leaves the smallest residual on the others.
+            sub, u_sub = _Rays(L, coef, P, obs[:, idx]), used[:, idx]
+            best_rms = np.full(idx.size, np.inf)
+            best_cam = np.full(idx.size, -1)
+            best_X = np.full((3, idx.size), np.nan)
+            for c in range(C):
+                if not u_sub[c].any():
+                    continue
+                m = u_sub.copy()
+                m[c] = False
+                Xc = _solve_points(sub, m, weighting, depth_iterations)
+                ec = sub.errors(Xc)
+                rms = _rms_used(ec, m)
+                better = u_sub[c] & (m.sum(axis=0) >= 2) & (rms < best_rms) & (ec[c] > threshold)
+                best_rms = np.where(better, rms, best_rms)
+                best_cam = np.where(better, c, best_cam)
+                best_X = np.where(better, Xc, best_X)
+            ok = best_cam >= 0
+            if not ok.any():
+                break
+            idx, best_cam, best_X = idx[ok], best_cam[ok], best_X[:, ok]
+            used[best_cam, idx] = False
+            X[:, idx] = best_X
+            cam_err[:, idx] = _Rays(L, coef, P, obs[:, idx]).errors(best_X)
+    n_cam = used.sum(axis=0)
+    resid = np.empty(N)
+    for s in range(0, N, _BLOCK):
+        blk = slice(s, min(s + _BLOCK, N))
+        resid[blk] = _rms_used(cam_err[:, blk], used[:, blk])
+    X = np.ascontiguousarray(X.T)
+    return Triangulation(
+        points_m=X.reshape(layout + (3,)),
+        residual_px=resid.reshape(layout),
+        n_cameras=n_cam.reshape(layout),
+        used=used.reshape((C,) + layout),
+        camera_residual_px=cam_err.reshape((C,) + layout),
+        outlier_threshold_px=threshold,
+    )

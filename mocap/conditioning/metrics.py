@@ -1,0 +1,426 @@
+"""Surgical skill metrics of an instrument-tip trajectory: pure functions on numpy arrays.
+
+Definitions, units and references are in ``docs/metrics.md``; the docstrings repeat the
+formula. Inputs are sampled at a constant ``rate_hz``, time along axis 0, positions in
+metres. NaN marks a missing sample (for ``(T, 3)`` input a frame is missing when any
+coordinate is NaN).
+
+How missing samples are handled (the same rule everywhere):
+
+* *valid segments* are the runs of consecutive valid frames;
+* derivatives (speed, jerk) are taken inside each segment only, never across a gap;
+* sums and counts (path length within segments, idle time, velocity peaks, jerk integral)
+  add up over segments;
+* spectral metrics (SPARC, 95 % frequency) need an unbroken signal: the pure functions
+  refuse NaN, and :func:`skill_metrics` takes the duration-weighted mean over the segments
+  of at least ``min_segment_s``.
+
+Pass low-pass filtered positions (the kinematics stage's ``x_m``): every metric built on
+derivatives amplifies measurement noise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mocap.conditioning._common import _check_rate
+from mocap.core.errors import MocapValueError
+
+__all__ = [
+    "valid_segments",
+    "path_length",
+    "speed",
+    "count_velocity_peaks",
+    "idle_time",
+    "economy_of_volume",
+    "log_dimensionless_jerk",
+    "sparc",
+    "motion_frequency_95",
+    "skill_metrics",
+]
+
+from mocap.core.vocabulary import MISSING  # noqa: E402
+"""Status code of a missing sample (mocap.conditioning)."""
+
+
+# --------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------
+def _as_2d(x, name: str) -> np.ndarray:
+    """(T,) -> (T, 1); (T, D) kept; anything else is an error. Inf is an error."""
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2:
+        raise MocapValueError(f"{name} must have shape (T,) or (T, D), got {np.shape(x)}")
+    if np.isinf(a).any():
+        raise MocapValueError(f"{name} contains infinite values; use NaN for missing samples")
+    return a
+
+
+def _valid_rows(a: np.ndarray) -> np.ndarray:
+    return np.isfinite(a).all(axis=1)
+
+
+def valid_segments(valid) -> list:
+    """``[(start, stop), ...]`` of the runs of True in a 1-D boolean array (stop exclusive)."""
+    v = np.asarray(valid, dtype=bool).ravel()
+    d = np.diff(np.concatenate(([0], v.astype(np.int8), [0])))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
+def _segment_gradient(a: np.ndarray, rate: float) -> np.ndarray:
+    """d/dt along axis 0 inside each valid segment (central differences, one-sided at the
+    ends); NaN on missing frames and on segments of a single frame."""
+    out = np.full_like(a, np.nan)
+    for s, e in valid_segments(_valid_rows(a)):
+        if e - s >= 2:
+            out[s:e] = np.gradient(a[s:e], 1.0 / rate, axis=0)
+    return out
+
+
+def _finite_1d(x, name: str, min_len: int = 2) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.ndim != 1:
+        raise MocapValueError(f"{name} must be one-dimensional (T,), got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise MocapValueError(f"{name} has {int((~np.isfinite(a)).sum())} NaN/Inf samples; spectral metrics need "
+                              "an unbroken signal (pass one valid segment)")
+    if a.size < min_len:
+        raise MocapValueError(f"{name} needs at least {min_len} samples, got {a.size}")
+    return a
+
+
+# --------------------------------------------------------------------------------------
+# metrics
+# --------------------------------------------------------------------------------------
+def path_length(positions) -> float:
+    """Length of the path, metres: ``Σ ‖p[k+1] − p[k]‖`` over consecutive valid frames.
+
+    Parameters
+    ----------
+    positions : array_like, shape (T, 3) (or (T, D))
+        Metres; NaN rows are missing.
+
+    Returns
+    -------
+    float
+        Sum within valid segments; a gap is not bridged (the unseen motion is not counted,
+        so the value is a lower bound when there are gaps). 0 for fewer than 2 valid frames.
+    """
+    p = _as_2d(positions, "positions")
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    return float(np.nansum(step))  # a step touching a missing frame is NaN and skipped
+
+
+def speed(positions, *, rate_hz) -> np.ndarray:
+    """Speed ``‖dp/dt‖``, m/s, shape (T,), from central differences inside valid segments.
+
+    NaN on missing frames and on isolated single valid frames.
+    """
+    rate = _check_rate(rate_hz)
+    v = _segment_gradient(_as_2d(positions, "positions"), rate)
+    return np.linalg.norm(v, axis=1)
+
+
+def count_velocity_peaks(speed_m_s, *, rate_hz, min_prominence, min_interval_s: float = 0.0) -> int:
+    """Number of local maxima of the speed with a prominence of at least ``min_prominence``.
+
+    A smoothness/efficiency count (fewer sub-movements = smoother), see docs/metrics.md.
+
+    Parameters
+    ----------
+    speed_m_s : array_like, shape (T,)
+        Speed (m/s); NaN = missing. Peaks are searched in each valid segment separately.
+    rate_hz : float
+    min_prominence : float
+        m/s; how far a peak must rise above the higher of its two neighbouring troughs
+        (scipy.signal.find_peaks' prominence).
+    min_interval_s : float
+        Minimum time between two counted peaks.
+    """
+    from scipy.signal import find_peaks
+
+    rate = _check_rate(rate_hz)
+    s = np.asarray(speed_m_s, dtype=float)
+    if s.ndim != 1:
+        raise MocapValueError(f"speed must be one-dimensional (T,), got shape {s.shape}")
+    if not (min_prominence >= 0):
+        raise MocapValueError(f"min_prominence must be >= 0 (m/s), got {min_prominence!r}")
+    distance = max(1, int(round(min_interval_s * rate)))
+    n = 0
+    for a, b in valid_segments(np.isfinite(s)):
+        if b - a >= 3:
+            peaks, _ = find_peaks(s[a:b], prominence=min_prominence, distance=distance)
+            n += peaks.size
+    return int(n)
+
+
+def idle_time(speed_m_s, *, rate_hz, threshold_m_s) -> float:
+    """Time spent below a speed threshold, seconds: ``#{k valid : v[k] < threshold} / rate``.
+
+    Missing samples count neither as idle nor as moving.
+    """
+    rate = _check_rate(rate_hz)
+    s = np.asarray(speed_m_s, dtype=float)
+    if s.ndim != 1:
+        raise MocapValueError(f"speed must be one-dimensional (T,), got shape {s.shape}")
+    if not (threshold_m_s > 0):
+        raise MocapValueError(f"threshold_m_s must be positive, got {threshold_m_s!r}")
+    return float(np.count_nonzero(np.isfinite(s) & (s < threshold_m_s)) / rate)
+
+
+def economy_of_volume(positions, path_length_m=None) -> float:
+    """Economy of volume, dimensionless: ``∛(Lx·Ly·Lz) / PL``.
+
+    ``Lx, Ly, Lz`` are the ranges (max − min) of the valid positions along each axis (the
+    bounding box of the tip path, in the frame the positions are given in) and ``PL`` the
+    path length. Oropesa et al., "EVA: laparoscopic instrument tracking based on Endoscopic
+    Video Analysis for psychomotor skills assessment", Surg Endosc 27:1029-1039 (2013),
+    define EOV this way: the volume the instrument occupies relative to how far it travels
+    (higher = more economical use of space per metre travelled; a straight line has a flat
+    box and EOV 0). The bounding box depends on the axes (not rotation invariant).
+
+    Parameters
+    ----------
+    positions : array_like, shape (T, 3)
+    path_length_m : float, optional
+        Default :func:`path_length` of ``positions``.
+
+    Returns
+    -------
+    float
+        NaN when the path length is 0 or fewer than 2 valid frames.
+    """
+    p = _as_2d(positions, "positions")
+    if p.shape[1] != 3:
+        raise MocapValueError(f"positions must have shape (T, 3), got {p.shape}")
+    ok = _valid_rows(p)
+    if ok.sum() < 2:
+        return float("nan")
+    pl = path_length(p) if path_length_m is None else float(path_length_m)
+    if not pl > 0:
+        return float("nan")
+    ranges = np.ptp(p[ok], axis=0)
+    return float(np.cbrt(np.prod(ranges)) / pl)
+
+
+def log_dimensionless_jerk(velocity, *, rate_hz) -> float:
+    """Log dimensionless jerk (LDLJ), dimensionless, of a velocity signal.
+
+    ``LDLJ = −ln( T³ / v_peak² · ∫ ‖d²v/dt²‖² dt )`` (Balasubramanian, Melendez-Calderon,
+    Roby-Brami & Burdet, "On the analysis of movement smoothness", J NeuroEng Rehabil 12:112
+    (2015), the velocity-normalised form of Hogan & Sternad's dimensionless jerk, J Mot Behav
+    41:529 (2009)). Closer to 0 is smoother; a minimum-jerk point-to-point movement gives
+    −ln(204.8) = −5.32.
+
+    Parameters
+    ----------
+    velocity : array_like, shape (T, D) or (T,)
+        The **velocity vector** (m/s), e.g. (T, 3); the jerk is its second derivative and
+        ``v_peak`` the peak of ``‖v‖``. A (T,) input is treated as a one-dimensional
+        velocity (pass the speed to get the speed-profile variant).
+    rate_hz : float
+
+    Notes
+    -----
+    The jerk is the second central difference of the velocity inside each valid segment;
+    the integral sums over segments and ``T`` is the total duration of the segments
+    (``n_valid / rate``), so gaps are skipped, not bridged. NaN with fewer than 3
+    consecutive valid samples or a zero peak speed.
+    """
+    rate = _check_rate(rate_hz)
+    v = _as_2d(velocity, "velocity")
+    ok = _valid_rows(v)
+    dt = 1.0 / rate
+    integral, n_valid, used = 0.0, 0, False
+    for a, b in valid_segments(ok):
+        n_valid += b - a
+        if b - a >= 3:
+            j = np.diff(v[a:b], n=2, axis=0) / dt**2
+            integral += float(np.sum(j * j)) * dt
+            used = True
+    if not used:
+        return float("nan")
+    v_peak = float(np.max(np.linalg.norm(v[ok], axis=1)))
+    if not v_peak > 0:
+        return float("nan")
+    duration = n_valid * dt
+    dlj = integral * duration**3 / v_peak**2
+    return float(-np.log(dlj)) if dlj > 0 else float("inf")
+
+
+def sparc(speed_m_s, *, rate_hz, fc: float = 10.0, amp_th: float = 0.05, pad_level: int = 4) -> float:
+    """Spectral arc length (SPARC), dimensionless, of an unbroken speed profile.
+
+    Balasubramanian et al., J NeuroEng Rehabil 12:112 (2015): with ``V̂(ω) = |V(ω)|/|V(0)|``
+    the magnitude spectrum of the speed normalised to its DC value (their code normalises
+    by the maximum, the same for a non-negative speed profile), and the cut-off ``ωc`` =
+    the highest frequency ≤ ``fc`` where ``V̂ ≥ amp_th``,
+
+    ``SPARC = −∫₀^ωc sqrt( (1/ωc)² + (dV̂/dω)² ) dω``
+
+    computed on the zero-padded FFT (``2**(ceil(log2 T) + pad_level)`` points), as in the
+    authors' reference implementation. −1.416 for a Gaussian speed profile (any width whose
+    5 % point is below ``fc``); closer to 0 is smoother, more negative means more
+    sub-movements.
+
+    Parameters
+    ----------
+    speed_m_s : array_like, shape (T,)
+        Speed (m/s), no NaN (pass one valid segment).
+    rate_hz : float
+    fc : float
+        Upper bound of the cut-off (Hz); 10 Hz covers voluntary human movement.
+    amp_th : float
+        Amplitude threshold of the adaptive cut-off.
+    pad_level : int
+        Zero padding (powers of two beyond the signal length).
+    """
+    rate = _check_rate(rate_hz)
+    s = _finite_1d(speed_m_s, "speed", min_len=3)
+    if not (0 < amp_th < 1):
+        raise MocapValueError(f"amp_th must be in (0, 1), got {amp_th!r}")
+    if not fc > 0:
+        raise MocapValueError(f"fc must be positive (Hz), got {fc!r}")
+    nfft = int(2 ** (math.ceil(math.log2(s.size)) + int(pad_level)))
+    mag = np.abs(np.fft.rfft(s, nfft))
+    peak = mag.max()
+    if not peak > 0:
+        return float("nan")
+    mag = mag / peak
+    f = np.fft.rfftfreq(nfft, 1.0 / rate)
+    sel = f <= fc
+    f, mag = f[sel], mag[sel]
+    above = np.flatnonzero(mag >= amp_th)
+    f, mag = f[above[0]: above[-1] + 1], mag[above[0]: above[-1] + 1]
+    if f.size < 2:
+        return float("nan")
+    df = np.diff(f) / (f[-1] - f[0])
+    return float(-np.sum(np.sqrt(df**2 + np.diff(mag) ** 2)))
+
+
+def motion_frequency_95(signal, *, rate_hz, detrend: str = "linear") -> float:
+    """Frequency below which 95 % of the signal's power lies, Hz.
+
+    One-sided periodogram (Hann window) of the detrended signal, summed over the columns
+    of a (T, D) signal; the result is the lowest frequency ``f`` with
+    ``Σ_{f' ≤ f} P(f') ≥ 0.95 Σ P``. A "95 % power bandwidth" (the spectral-edge frequency
+    of signal processing), used to summarise how fast the instrument moves back and forth.
+
+    Parameters
+    ----------
+    signal : array_like, shape (T,) or (T, D)
+        No NaN (pass one valid segment).
+    rate_hz : float
+    detrend : {"linear", "constant"}
+        Trend removed before the spectrum (the slow drift of a position would otherwise
+        hold most of the power).
+
+    Returns
+    -------
+    float
+        Hz; NaN for a constant (after detrending) signal.
+    """
+    from scipy.signal import periodogram
+
+    rate = _check_rate(rate_hz)
+    x = _as_2d(signal, "signal")
+    if not np.isfinite(x).all():
+        raise MocapValueError("signal has NaN samples; spectral metrics need an unbroken signal")
+    if x.shape[0] < 4:
+        raise MocapValueError(f"signal needs at least 4 samples, got {x.shape[0]}")
+    if detrend not in ("linear", "constant"):
+        raise MocapValueError(f"detrend must be 'linear' or 'constant', got {detrend!r}")
+    f, p = periodogram(x, fs=rate, window="hann", detrend=detrend, axis=0, scaling="spectrum")
+    p = p.sum(axis=1)
+    total = p.sum()
+    if not total > 0:
+        return float("nan")
+    k = int(np.searchsorted(np.cumsum(p), 0.95 * total))
+    return float(f[min(k, f.size - 1)])
+
+
+# --------------------------------------------------------------------------------------
+# all together
+# --------------------------------------------------------------------------------------
+def skill_metrics(time_s, tip_m, *, rate_hz, status=None, idle_threshold_m_s: float = 0.005,
+                  peak_prominence_m_s: float = 0.01, min_segment_s: float = 1.0) -> dict:
+    """All skill metrics of one instrument-tip trajectory.
+
+    Parameters
+    ----------
+    time_s : array_like, shape (T,)
+        Seconds.
+    tip_m : array_like, shape (T, 3)
+        Tip position, metres (filtered); NaN = missing.
+    rate_hz : float
+    status : array_like of int, shape (T,), optional
+        Per-frame status (0 measured, 1 filled, 2 missing); missing frames are ignored even
+        if they hold numbers. Filled frames count as valid.
+    idle_threshold_m_s : float
+        Speed below which the tip counts as idle (default 5 mm/s).
+    peak_prominence_m_s : float
+        Minimum prominence of a counted velocity peak (default 1 cm/s).
+    min_segment_s : float
+        Shortest valid segment used by the spectral metrics (SPARC, 95 % frequency).
+
+    Returns
+    -------
+    dict
+        ``duration_s`` (last − first time, gaps included), ``valid_duration_s`` (valid
+        frames / rate), ``path_length_m``, ``mean_speed_m_s``, ``peak_speed_m_s``,
+        ``n_velocity_peaks``, ``idle_time_s``, ``economy_of_volume``,
+        ``log_dimensionless_jerk`` (on the tip velocity vector), ``sparc`` (on the tip
+        speed), ``motion_frequency_95_hz`` (on the tip position, linear trend removed per
+        segment). Metrics that cannot be computed are NaN.
+    """
+    rate = _check_rate(rate_hz)
+    t = np.asarray(time_s, dtype=float).ravel()
+    p = _as_2d(tip_m, "tip_m").copy()
+    if p.shape[1] != 3 or p.shape[0] != t.size:
+        raise MocapValueError(f"tip_m must have shape ({t.size}, 3) to match time_s, got {np.shape(tip_m)}")
+    if status is not None:
+        st = np.asarray(status).ravel()
+        if st.shape != t.shape:
+            raise MocapValueError(f"status must have shape {t.shape}, got {np.shape(status)}")
+        p[st == MISSING] = np.nan
+    ok = _valid_rows(p)
+    p[~ok] = np.nan
+
+    vel = _segment_gradient(p, rate)
+    spd = np.linalg.norm(vel, axis=1)
+    pl = path_length(p)
+    finite_t = t[np.isfinite(t)]
+    out = {
+        "duration_s": float(finite_t[-1] - finite_t[0]) if finite_t.size else float("nan"),
+        "valid_duration_s": float(ok.sum() / rate),
+        "path_length_m": pl,
+        "mean_speed_m_s": float(np.nanmean(spd)) if np.isfinite(spd).any() else float("nan"),
+        "peak_speed_m_s": float(np.nanmax(spd)) if np.isfinite(spd).any() else float("nan"),
+        "n_velocity_peaks": count_velocity_peaks(spd, rate_hz=rate, min_prominence=peak_prominence_m_s),
+        "idle_time_s": idle_time(spd, rate_hz=rate, threshold_m_s=idle_threshold_m_s),
+        "economy_of_volume": economy_of_volume(p, pl),
+        "log_dimensionless_jerk": log_dimensionless_jerk(vel, rate_hz=rate),
+    }
+    min_len = max(8, int(math.ceil(min_segment_s * rate)))
+    sp, f95, w = [], [], []
+    for a, b in valid_segments(np.isfinite(spd)):
+        if b - a >= min_len:
+            sp.append(sparc(spd[a:b], rate_hz=rate))
+            f95.append(motion_frequency_95(p[a:b], rate_hz=rate))
+            w.append(b - a)
+    out["sparc"] = _weighted_mean(sp, w)
+    out["motion_frequency_95_hz"] = _weighted_mean(f95, w)
+    return out
+
+
+def _weighted_mean(values, weights) -> float:
+    v = np.asarray(values, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    keep = np.isfinite(v)
+    if not keep.any():
+        return float("nan")
+    return float(np.sum(v[keep] * w[keep]) / np.sum(w[keep]))

@@ -1,0 +1,335 @@
+"""Run the steps named in a ``pipelines/*.toml`` file over one trial or many.
+
+A pipeline file is declarative::
+
+    name = "kinematics"
+    [[stages]]
+    stage = "fill"            # a name from mocap.pipeline.registry.STEPS
+    max_gap_s = 0.2           # keyword parameters of that step
+
+Parameters come from the pipeline file; a trial's own ``trial.toml`` overrides the few
+that describe the trial (``[gaps] max_gap_s``, ``[lowpass] cutoff_hz`` and ``order``).
+Every trial records the parameters it used, its warnings and a fingerprint of its
+inputs in ``out/quality.json``; a trial whose fingerprint is unchanged is skipped
+unless ``force``. Trials run in worker processes (``jobs``), and a failing trial is
+reported without stopping the others.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import os
+import shutil
+import sys
+import time
+import traceback
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mocap.core.errors import InputFileError, MocapValueError
+from mocap.core.hints import did_you_mean
+from mocap.io.toml import read_toml
+
+if sys.version_info >= (3, 11):
+    pass
+else:  # pragma: no cover
+    pass
+
+QUALITY_FORMAT = "mocap.quality/1"
+
+#: trial.toml tables whose keys override the parameters of the step of the same name.
+TRIAL_TABLES = ("sar", "dynamics")
+
+#: trial.toml keys that override a step parameter:
+#: (step, parameter) -> (table, key, the checked TrialConfig attribute holding it).
+TRIAL_OVERRIDES = {
+    ("fill", "max_gap_s"): ("gaps", "max_gap_s", "max_gap_s"),
+    ("lowpass", "cutoff_hz"): ("lowpass", "cutoff_hz", "cutoff_hz"),
+    ("lowpass", "order"): ("lowpass", "order", "filter_order"),
+}
+
+
+def _keyword_parameters(step) -> list:
+    """The keyword-only parameters of a step function: what a pipeline may set."""
+    return [p.name for p in inspect.signature(step).parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
+
+
+def _staging(trial_dir) -> Path:
+    """This process's staging folder for a trial's outputs."""
+    return Path(trial_dir) / "out" / f".staging-{os.getpid()}"
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    """A parsed pipeline file: ordered (step name, parameters) pairs."""
+
+    path: Path
+    name: str
+    description: str
+    stages: tuple
+    digest: str
+
+
+@dataclass
+class TrialResult:
+    """Outcome of one trial: ``status`` is ok, failed or up-to-date."""
+
+    trial: str
+    status: str
+    reason: str = ""
+    figures: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+    seconds: float = 0.0
+    bad_input: bool = False
+
+
+def resolve_pipeline(name_or_path) -> Path:
+    """A pipeline path as given, or a bare name looked up in ./pipelines and the project's."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    stem = p.name if p.suffix == ".toml" else p.name + ".toml"
+    for folder in (Path.cwd() / "pipelines", Path(__file__).resolve().parents[2] / "pipelines"):
+        if (folder / stem).is_file():
+            return folder / stem
+    raise InputFileError(p, "pipeline file not found")
+
+
+def load_pipeline(name_or_path) -> Pipeline:
+    """Read and check a pipeline file (unknown steps or parameters are errors)."""
+    from mocap.pipeline.registry import STEPS
+
+    path = resolve_pipeline(name_or_path)
+    data = read_toml(path)
+    stages = data.get("stages")
+    if not isinstance(stages, list) or not stages:
+        raise InputFileError(path, "expected one or more [[stages]] tables", field="stages")
+    parsed = []
+    for i, st in enumerate(stages):
+        where = f"stages[{i}]"
+        if not isinstance(st, dict) or "stage" not in st:
+            raise InputFileError(path, "each [[stages]] table needs a 'stage' name", field=where)
+        name = st["stage"]
+        if name not in STEPS:
+            raise InputFileError(path, f"unknown stage {name!r}{did_you_mean(name, STEPS)}; known: {', '.join(STEPS)}",
+                                 field=f"{where}.stage")
+        params = {k: v for k, v in st.items() if k != "stage"}
+        allowed = _keyword_parameters(STEPS[name])
+        for key in params:
+            if key not in allowed:
+                raise InputFileError(path, f"stage {name!r} has no parameter {key!r}{did_you_mean(key, allowed)}; it takes: "
+                                           f"{', '.join(allowed) or 'none'}", field=f"{where}.{key}")
+        parsed.append((name, params))
+    digest = hashlib.sha256(json.dumps(parsed, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return Pipeline(path, str(data.get("name", path.stem)), str(data.get("description", "")), tuple(parsed), digest)
+
+
+def step_parameters(pipeline: Pipeline, cfg) -> list:
+    """(step, parameters, sources) with trial.toml overrides applied."""
+    out = []
+    for name, params in pipeline.stages:
+        params = dict(params)
+        sources = {k: "pipeline" for k in params}
+        for (step, key), (table, tkey, attr) in TRIAL_OVERRIDES.items():
+            if step == name and isinstance(cfg.raw.get(table), dict) and tkey in cfg.raw[table]:
+                params[key] = getattr(cfg, attr)
+                sources[key] = "trial.toml"
+        if name in TRIAL_TABLES and isinstance(cfg.raw.get(name), dict):
+            from mocap.pipeline.registry import STEPS
+
+            allowed = _keyword_parameters(STEPS[name])
+            for key, value in cfg.raw[name].items():
+                if key not in allowed:
+                    raise InputFileError(cfg.folder / "trial.toml", f"stage {name!r} has no parameter {key!r}; it "
+                                         f"takes: {', '.join(sorted(allowed))}", field=f"{name}.{key}")
+                params[key] = value
+                sources[key] = "trial.toml"
+        out.append((name, params, sources))
+    return out
+
+
+def _fingerprint(pipeline: Pipeline, cfg, steps=()) -> str:
+    """Hash of everything a trial's outputs depend on (contents, or size and mtime):
+    the pipeline, trial.toml, the calibration, the marker data, robot files and videos."""
+    h = hashlib.sha256(pipeline.digest.encode())
+    files = [cfg.folder / "trial.toml", cfg.calibration]
+    files += [cfg.folder / n for n in ("points2d.csv", "xypts.csv", "markers3d.csv", "markers3d.c3d")]
+    for _, params, _ in steps:
+        robot = params.get("robot")
+        if isinstance(robot, str) and robot.endswith(".toml"):
+            p = Path(robot)
+            files.append(p if p.is_absolute() or p.is_file() else cfg.folder / p)
+    h.update(json.dumps([[n, p] for n, p, _ in steps], sort_keys=True, default=str).encode())
+    for f in files:
+        f = Path(f)
+        if f.is_file():
+            st = f.stat()
+            h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+    from mocap import __version__
+
+    h.update(__version__.encode())
+    return h.hexdigest()[:20]
+
+
+def _up_to_date(cfg, fingerprint) -> bool:
+    q = cfg.out / "quality.json"
+    if not q.is_file():
+        return False
+    try:
+        body = json.loads(q.read_text())
+    except (OSError, ValueError):
+        return False
+    return body.get("fingerprint") == fingerprint and all(Path(cfg.folder / o).is_file()
+                                                          for o in body.get("outputs", []))
+
+
+def key_figures(quality: dict) -> dict:
+    """The few numbers shown in the batch table."""
+    fig = {}
+    tri = quality.get("triangulation", {})
+    if "reconstructed_share" in tri:
+        fig["reconstructed_%"] = 100 * tri["reconstructed_share"]
+    gaps = quality.get("gaps", {}).get("markers", {})
+    if gaps:
+        fig["filled_%"] = 100 * max(g["filled_share"] for g in gaps.values())
+    shaft = quality.get("shaft", {}).get("filtered") or quality.get("shaft", {}).get("raw")
+    if shaft and shaft.get("sd_m") is not None:
+        fig["shaft_sd_mm"] = 1e3 * shaft["sd_m"]
+    rcm = quality.get("rcm", {})
+    if "miss_rms_m" in rcm:
+        fig["rcm_miss_mm"] = 1e3 * rcm["miss_rms_m"]
+    return fig
+
+
+def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
+    """Run every step of ``pipeline`` on one trial; never raises for a bad trial."""
+    from mocap.io.atomic import write_json_atomic
+    from mocap.io.trial import read_trial
+    from mocap.pipeline.registry import STEPS
+    from mocap.pipeline.state import TrialState
+
+    if not isinstance(pipeline, Pipeline):
+        pipeline = load_pipeline(pipeline)
+    trial_dir = Path(trial_dir)
+    t0 = time.perf_counter()
+    caught: list = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            cfg = read_trial(trial_dir)
+            steps = step_parameters(pipeline, cfg)
+            fp = _fingerprint(pipeline, cfg, steps)
+            if not force and _up_to_date(cfg, fp):
+                body = json.loads((cfg.out / "quality.json").read_text())
+                return TrialResult(str(trial_dir), "up-to-date", "inputs and pipeline unchanged (use --force)",
+                                   key_figures(body), seconds=time.perf_counter() - t0)
+            # Outputs go to a staging folder and are moved into out/ only when every stage
+            # has succeeded: a failed run leaves the previous outputs as they were.
+            from dataclasses import replace
+
+            staging = _staging(cfg.folder)
+            shutil.rmtree(staging, ignore_errors=True)
+            cfg = replace(cfg, out_dir=staging)
+            state = TrialState(cfg=cfg)
+            used = []
+            for name, params, sources in steps:
+                t_step = time.perf_counter()
+                try:
+                    STEPS[name](state, **params)
+                except InputFileError:
+                    raise
+                except MocapValueError as exc:   # a stage's own message: say which trial and stage
+                    raise MocapValueError(f"{cfg.folder}: stage {name!r}: {exc}") from None
+                used.append({"stage": name, "parameters": params, "sources": sources,
+                             "seconds": round(time.perf_counter() - t_step, 4)})
+                cfg = state.cfg
+        messages = _dedupe(str(w.message) for w in caught)
+        quality = {
+            "format": QUALITY_FORMAT,
+            "trial": str(trial_dir),
+            "pipeline": {"file": str(pipeline.path), "name": pipeline.name, "digest": pipeline.digest},
+            "rate_hz": state.rate_hz,
+            **state.quality,
+            "parameters": used,
+            "warnings": messages,
+            "outputs": [str(Path("out") / Path(o).relative_to(staging)) for o in state.outputs]
+            + ["out/quality.json"],
+            "fingerprint": fp,
+        }
+        write_json_atomic(staging / "quality.json", quality)
+        _publish(staging, cfg.folder / "out")
+        return TrialResult(str(trial_dir), "ok", "", key_figures(quality), messages, time.perf_counter() - t0)
+    except MocapValueError as exc:
+        _discard(trial_dir)
+        return TrialResult(str(trial_dir), "failed", str(exc), warnings=_dedupe(str(w.message) for w in caught),
+                           seconds=time.perf_counter() - t0, bad_input=True)
+    except Exception as exc:  # an internal error in one trial must not stop the batch
+        _discard(trial_dir)
+        tb = traceback.format_exc(limit=-3).strip().splitlines()
+        where = next((ln.strip() for ln in reversed(tb) if ln.strip().startswith("File ")), "")
+        return TrialResult(str(trial_dir), "failed", f"internal error: {type(exc).__name__}: {exc} ({where})",
+                           seconds=time.perf_counter() - t0)
+
+
+def _publish(staging: Path, out: Path) -> None:
+    """Move every staged file into ``out/`` (each by an atomic rename), then drop the folder."""
+    for src in sorted(p for p in staging.rglob("*") if p.is_file()):
+        dst = out / src.relative_to(staging)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(src, dst)
+    shutil.rmtree(staging, ignore_errors=True)
+
+
+def _discard(trial_dir) -> None:
+    shutil.rmtree(_staging(trial_dir), ignore_errors=True)
+
+
+def _dedupe(messages):
+    seen, out = set(), []
+    for m in messages:
+        if m not in seen:
+            seen.add(m)
+            out.append(m)
+    return out
+
+
+def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on_result=None) -> list:
+    """Run ``pipeline`` over many trials, in ``jobs`` worker processes.
+
+    Parameters
+    ----------
+    on_result : callable, optional
+        Called with each :class:`TrialResult` as it completes (progress display).
+
+    Returns
+    -------
+    list of TrialResult, in the order of ``trial_dirs``.
+    """
+    if not isinstance(pipeline, Pipeline):
+        pipeline = load_pipeline(pipeline)
+    trial_dirs = [Path(t) for t in trial_dirs]
+    results: dict = {}
+    if jobs <= 1 or len(trial_dirs) <= 1:
+        for t in trial_dirs:
+            r = run_trial(pipeline, t, force=force)
+            results[t] = r
+            if on_result:
+                on_result(r)
+    else:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = {pool.submit(run_trial, pipeline, t, force=force): t for t in trial_dirs}
+            for fut in as_completed(futures):
+                t = futures[fut]
+                try:
+                    r = fut.result()
+                except Exception as exc:  # a worker that died (memory, signal)
+                    r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
+                results[t] = r
+                if on_result:
+                    on_result(r)
+    return [results[t] for t in trial_dirs]

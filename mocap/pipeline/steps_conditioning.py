@@ -1,0 +1,148 @@
+"""Conditioning steps: gap filling, low-pass, derivatives, kinematics.csv and the rigid-shaft check."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from mocap.core.errors import MocapValueError, MocapWarning
+
+from .state import TrialState
+from .steps_camera import load_markers3d_input
+
+
+def step_fill(state: TrialState, *, max_gap_s=0.2, order=None, neighbours=None):
+    """Lagrange / least-squares polynomial gap filling (mocap.conditioning)."""
+    from mocap.conditioning import FILLED, MISSING, fill_gaps_lagrange, find_segments
+
+    if state.markers3d is None:
+        load_markers3d_input(state)
+    m = state.markers3d
+    filled, status = fill_gaps_lagrange(m.points_m, rate_hz=state.rate_hz, max_gap_s=max_gap_s, order=order,
+                                        neighbours=neighbours)
+    state.filled_m, state.status = filled, status
+    per_marker = {}
+    for j, name in enumerate(m.markers):
+        raw_missing = ~np.isfinite(m.points_m[:, j]).all(axis=-1)
+        starts, stops = find_segments(raw_missing)
+        gap_len = stops - starts
+        per_marker[name] = {
+            "filled_share": float(np.mean(status[:, j] == FILLED)),
+            "missing_share": float(np.mean(status[:, j] == MISSING)),
+            "n_gaps": int(len(starts)),
+            "n_gaps_filled": int(np.sum([np.all(status[a:b, j] == FILLED) for a, b in zip(starts, stops)])),
+            "longest_gap_s": float(gap_len.max() / state.rate_hz) if len(gap_len) else 0.0,
+        }
+        if not np.isfinite(m.points_m[:, j]).any():
+            warnings.warn(f"marker {name!r} is never seen: all its samples are missing", MocapWarning, stacklevel=2)
+    if not np.isfinite(m.points_m).any():
+        raise MocapValueError("no marker has a single 3D sample: nothing to process (fewer than two cameras saw "
+                              "every marker, or the 3D file holds no coordinates)")
+    state.quality["gaps"] = {"markers": per_marker}
+
+
+def step_lowpass(state: TrialState, *, cutoff_hz=5.0, order=4, dual_pass_correction=False,
+                 short_segments="drop"):
+    """Zero-phase Butterworth low-pass, segment by segment; ``cutoff_hz = "auto"`` runs
+    Winter's residual analysis first."""
+    from mocap.conditioning import MISSING, lowpass_butterworth, winter_residual_cutoff
+
+    filled = state.require("filled_m", "lowpass")
+    auto = None
+    if isinstance(cutoff_hz, str):
+        if cutoff_hz != "auto":
+            raise MocapValueError(f"lowpass: cutoff_hz must be a number in Hz or \"auto\", got {cutoff_hz!r}")
+        finite = np.isfinite(filled).all(axis=-1).all(axis=-1)
+        if finite.sum() < 50:
+            raise MocapValueError("lowpass: automatic cut-off needs at least 50 frames where every marker is present")
+        from mocap.conditioning import find_segments
+
+        starts, stops = find_segments(finite)
+        k = int(np.argmax(stops - starts))
+        res = winter_residual_cutoff(filled[starts[k]:stops[k]], rate_hz=state.rate_hz, order=order)
+        cutoff_hz = float(res.cutoff_hz)
+        auto = {"method": "Winter residual analysis", "cutoff_hz": cutoff_hz, "noise_rms_m": float(res.noise_rms)}
+    y = lowpass_butterworth(filled, rate_hz=state.rate_hz, cutoff_hz=cutoff_hz, order=order,
+                            dual_pass_correction=dual_pass_correction, short_segments=short_segments)
+    dropped = np.isfinite(filled).all(axis=-1) & ~np.isfinite(y).all(axis=-1)
+    if dropped.any():
+        state.status = state.status.copy()
+        state.status[dropped] = MISSING
+        warnings.warn(f"{int(dropped.sum())} samples in segments too short to filter were set missing",
+                      MocapWarning, stacklevel=2)
+    state.filtered_m = y
+    gone = [n for j, n in enumerate(state.markers3d.markers)
+            if np.isfinite(filled[:, j]).any() and not np.isfinite(y[:, j]).any()]
+    if gone:
+        warnings.warn(f"marker(s) {', '.join(gone)} left with no sample after filtering: every segment is shorter "
+                      "than the filter needs", MocapWarning, stacklevel=2)
+    state.quality["lowpass"] = {
+        "type": "Butterworth, zero-phase (sosfiltfilt)",
+        "cutoff_hz": float(cutoff_hz),
+        "order_per_pass": int(order),
+        "passes": 2,
+        "effective_order": 2 * int(order),
+        "dual_pass_correction": bool(dual_pass_correction),
+        "short_segments": short_segments,
+        "n_samples_dropped": int(dropped.sum()),
+        **({"automatic": auto} if auto else {}),
+    }
+
+
+def step_derivatives(state: TrialState):
+    """Central-difference velocity, acceleration and jerk, with status propagated."""
+    from mocap.conditioning import central_differences, derivative_status
+    from mocap.io.kinematics import Kinematics
+
+    y = state.filtered_m
+    if y is None:
+        y = state.require("filled_m", "derivatives")
+    v, a, j = central_differences(y, rate_hz=state.rate_hz)
+    m = state.markers3d
+    state.kinematics = Kinematics(
+        frames=m.frames, time_s=m.time_s, markers=m.markers, filled_m=state.filled_m, position_m=y,
+        velocity_m_s=v, acceleration_m_s2=a, jerk_m_s3=j, status=state.status,
+        v_status=derivative_status(state.status, half_width=1),
+        a_status=derivative_status(state.status, half_width=1),
+        j_status=derivative_status(state.status, half_width=2),
+    )
+    state.quality["derivatives"] = {"method": "central differences (equations.md §i)",
+                                    "edges": "v and a lose 1 sample, jerk 2 samples, at each segment edge"}
+
+
+def step_write_kinematics(state: TrialState):
+    from mocap.io.kinematics import write_kinematics
+
+    k = state.require("kinematics", "write_kinematics")
+    path = state.cfg.out / "kinematics.csv"
+    write_kinematics(path, k)
+    state.outputs.append(path)
+
+
+def step_shaft_check(state: TrialState, *, markers=None):
+    """Rigid-shaft check: distance between the two shaft markers (the papers' ±2 mm figure)."""
+    from mocap.conditioning import MEASURED, rigid_distance
+
+    names = tuple(markers) if markers else state.cfg.tool_markers[:2]
+    m = state.markers3d
+    if m is None or any(n not in m.markers for n in names) or len(names) < 2:
+        state.quality["shaft"] = {"skipped": f"tool markers {list(names)} not in the data"}
+        return
+    ia, ib = m.markers.index(names[0]), m.markers.index(names[1])
+    raw = rigid_distance(m.points_m[:, ia], m.points_m[:, ib])
+    out = {"markers": list(names), "raw": _rigid_dict(raw)}
+    if state.kinematics is not None:
+        k = state.kinematics
+        both = (k.status[:, ia] == MEASURED) & (k.status[:, ib] == MEASURED)
+        xa = np.where(both[:, None], k.position_m[:, ia], np.nan)
+        xb = np.where(both[:, None], k.position_m[:, ib], np.nan)
+        out["filtered"] = _rigid_dict(rigid_distance(xa, xb))
+        out["filtered_incl_filled"] = _rigid_dict(rigid_distance(k.position_m[:, ia], k.position_m[:, ib]))
+    state.quality["shaft"] = out
+
+
+def _rigid_dict(r):
+    return {"mean_m": r.mean_m, "sd_m": r.sd_m, "max_abs_dev_m": r.max_abs_dev_m, "n_frames": r.n_frames}
+
+

@@ -1,0 +1,221 @@
+"""What a trial's ``out/`` folder holds, read once for the figures and the page."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mocap.core.errors import InputFileError
+from mocap.core.vocabulary import (
+    JOINT_COLUMNS,
+    JOINT_NAMES,
+    JOINT_UNITS,
+    MEASURED,
+    MISSING,
+    STATUS_CODES,
+)
+
+JOINTS = tuple(zip(JOINT_COLUMNS, ("φ1", "φ2", "s3"), (JOINT_UNITS[j] for j in JOINT_NAMES)))
+"""(column, symbol, unit) of each RCM joint, for axis labels."""
+
+
+JOINT_NUMERIC = ["time_s"] + [j + s for j, _, _ in JOINTS for s in ("", "_s", "_s2")] + \
+    [f"tip_{a}_m" for a in "xyz"] + ["rcm_miss_m"]
+
+
+@dataclass
+class _Outputs:
+    """What a trial's ``out/`` folder holds (None where a file is absent)."""
+
+    trial_dir: Path
+    out: Path
+    quality: dict | None = None
+    triangulation: dict | None = None
+    metrics: dict | None = None
+    kinematics: object = None            # mocap.io.kinematics.Kinematics
+    markers3d: object = None             # mocap.io.markers3d.Markers3D
+    joints: object = None                # pandas.DataFrame
+    torques: object = None               # pandas.DataFrame (torques.csv)
+    motors: object = None                # pandas.DataFrame (motors.csv)
+    sar_forces: object = None            # pandas.DataFrame (sar_forces.csv)
+    notes: list = field(default_factory=list)
+
+    @property
+    def rate_hz(self) -> float | None:
+        r = (self.quality or {}).get("rate_hz")
+        return float(r) if isinstance(r, (int, float)) and r > 0 else None
+
+
+def _read_json(path: Path) -> dict | None:
+    if not path.is_file():
+        return None
+    try:
+        body = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InputFileError(path, f"not valid JSON ({exc.msg})", row=exc.lineno) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(path, f"cannot be read ({exc})") from None
+    if not isinstance(body, dict):
+        raise InputFileError(path, "expected a JSON object")
+    return body
+
+
+class _Folders:
+    """``out/`` files, looked up first in a staging folder (a pipeline run in progress)."""
+
+    def __init__(self, out: Path, staged: Path | None):
+        self.out, self.staged = out, staged
+
+    def __truediv__(self, name) -> Path:
+        if self.staged is not None and (self.staged / name).is_file():
+            return self.staged / name
+        return self.out / name
+
+    def is_dir(self) -> bool:
+        return self.out.is_dir() or (self.staged is not None and self.staged.is_dir())
+
+    def iterdir(self):
+        seen = {}
+        for folder in (self.out, self.staged):
+            if folder is not None and folder.is_dir():
+                for p in folder.iterdir():
+                    seen[p.name] = p
+        return iter(seen.values())
+
+
+def _load(trial_dir, staged=None) -> _Outputs:
+    trial_dir = Path(trial_dir)
+    if not trial_dir.is_dir():
+        raise InputFileError(trial_dir, "trial folder not found")
+    out = _Folders(trial_dir / "out", Path(staged) if staged is not None else None)
+    expected = "kinematics.csv, markers3d.csv, joints.csv or quality.json"
+    hint = "run `mocap run PIPELINE TRIAL_DIR` (e.g. pipelines/joint-inputs.toml) first"
+    if not out.is_dir():
+        raise InputFileError(out.out, f"nothing to report: the folder does not exist (expected {expected}); {hint}")
+    names = ("kinematics.csv", "markers3d.csv", "joints.csv", "quality.json")
+    if not any((out / n).is_file() for n in names):
+        raise InputFileError(out.out, f"nothing to report: expected {expected} in this folder; {hint}")
+    o = _Outputs(trial_dir=trial_dir, out=out)
+    o.quality = _read_json(out / "quality.json")
+    o.triangulation = _read_json(out / "triangulation.json")
+    o.metrics = _read_json(out / "metrics.json")
+    if (out / "kinematics.csv").is_file():
+        from mocap.io.kinematics import read_kinematics
+
+        o.kinematics = read_kinematics(out / "kinematics.csv")
+    if (out / "markers3d.csv").is_file():
+        from mocap.io.markers3d import read_markers3d
+
+        o.markers3d = read_markers3d(out / "markers3d.csv", rate_hz=o.rate_hz)
+    if (out / "joints.csv").is_file():
+        from mocap.io.tables import read_csv_checked
+
+        o.joints = read_csv_checked(out / "joints.csv", required=["time_s", "phi1_rad", "phi2_rad", "s3_m"],
+                                    numeric=JOINT_NUMERIC, optional=["status", "derivative_status"])
+    import pandas as pd
+
+    for attr, name in (("torques", "torques.csv"), ("motors", "motors.csv"), ("sar_forces", "sar_forces.csv")):
+        if (out / name).is_file():
+            try:
+                setattr(o, attr, pd.read_csv(out / name))
+            except (ValueError, pd.errors.ParserError) as exc:
+                raise InputFileError(out / name, f"not a readable CSV table ({exc})") from None
+    return o
+
+
+def _time(t, frames, rate_hz):
+    t = np.asarray(t, dtype=float)
+    if np.isnan(t).any() and rate_hz:
+        t = np.where(np.isnan(t), np.asarray(frames, float) / rate_hz, t)
+    return t
+
+
+def _status_codes(series, n) -> np.ndarray:
+    """Status text column (measured / filled / missing) to codes; measured when absent."""
+    if series is None:
+        return np.zeros(n, dtype=np.int8)
+    s = series.astype(str).str.strip().str.lower().map(STATUS_CODES)
+    return s.fillna(MISSING).to_numpy(np.int8)
+
+
+def _positions(o: _Outputs):
+    """(t, positions (T, M, 3), status (T, M), markers, what) from kinematics, else markers3d."""
+    if o.kinematics is not None:
+        k = o.kinematics
+        return _time(k.time_s, k.frames, o.rate_hz), k.position_m, k.status, k.markers, "filtered"
+    if o.markers3d is not None:
+        m = o.markers3d
+        status = np.where(np.isfinite(m.points_m).all(axis=-1), MEASURED, MISSING).astype(np.int8)
+        return _time(m.time_s, m.frames, o.rate_hz), m.points_m, status, m.markers, "triangulated, unfiltered"
+    return None
+
+
+def _tip(o: _Outputs):
+    j = o.joints
+    if j is None or not all(f"tip_{a}_m" in j.columns for a in "xyz"):
+        return None
+    tip = j[[f"tip_{a}_m" for a in "xyz"]].to_numpy(float)
+    st = _status_codes(j["status"] if "status" in j.columns else None, len(j))
+    return np.where((st == MISSING)[:, None], np.nan, tip), st
+
+
+def _trocar(o: _Outputs):
+    tr = ((o.quality or {}).get("rcm") or {}).get("trocar_m")
+    if isinstance(tr, list) and len(tr) == 3 and all(isinstance(v, (int, float)) for v in tr):
+        return np.asarray(tr, dtype=float)
+    return None
+
+
+def _moving_rms(e, window, *, pool=False):
+    """RMS over a centred moving window of ``window`` samples along axis 0, ignoring NaN.
+
+    ``e`` (T,) or (T, K); with ``pool`` the K columns are pooled into one. Returns (T, K)
+    (or (T, 1)), NaN where the window holds no finite sample.
+    """
+    e = np.asarray(e, dtype=float)
+    e = e[:, None] if e.ndim == 1 else e.reshape(len(e), -1)
+    finite = np.isfinite(e)
+    sq = np.where(finite, e * e, 0.0)
+    cnt = finite.astype(float)
+    if pool:
+        sq, cnt = sq.sum(axis=1, keepdims=True), cnt.sum(axis=1, keepdims=True)
+    zero = np.zeros((1, sq.shape[1]))
+    cs = np.concatenate([zero, np.cumsum(sq, axis=0)])
+    cn = np.concatenate([zero, np.cumsum(cnt, axis=0)])
+    n = e.shape[0]
+    lo = np.clip(np.arange(n) - window // 2, 0, n)
+    hi = np.clip(np.arange(n) + window - window // 2, 0, n)
+    count = cn[hi] - cn[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0.5, np.sqrt(np.maximum(cs[hi] - cs[lo], 0.0) / np.maximum(count, 1.0)), np.nan)
+
+
+def _camera_residuals(o: _Outputs):
+    """Per-camera reprojection residuals (px) of the triangulated points: (cameras, frames, (C, T, M)).
+
+    Reprojects ``markers3d.csv`` through the trial's calibration and compares with its 2D data.
+    None when that is not possible (3D-only trial, inputs moved, or data that no longer match).
+    """
+    if o.markers3d is None or o.triangulation is None:
+        return None
+    from mocap.camera.cameraset import CameraSet
+    from mocap.io.points2d import read_points2d
+    from mocap.io.trial import read_trial
+
+    try:
+        cfg = read_trial(o.trial_dir)
+        path = cfg.points2d_path()
+        obs = read_points2d(path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
+                            require_frame=path.name == "points2d.csv")
+        cams = CameraSet.load(cfg.calibration, camera_names=cfg.dltdv_cameras).subset(obs.cameras)
+    except (OSError, ValueError, KeyError):
+        return None
+    m = o.markers3d
+    if set(obs.markers) != set(m.markers) or not np.isin(obs.frames, m.frames).all():
+        return None
+    pts = m.points_m[np.searchsorted(m.frames, obs.frames)][:, [m.markers.index(k) for k in obs.markers]]
+    err = np.linalg.norm(obs.uv - cams.project(pts), axis=-1)           # (C, T, M), NaN where unseen
+    return obs.cameras, obs.frames, err

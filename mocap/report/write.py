@@ -1,0 +1,122 @@
+"""Trial report: figures (PNG) and one self-contained HTML page from a trial's ``out/`` files.
+
+:func:`write_report` reads what the pipeline wrote (``kinematics.csv``, ``markers3d.csv``,
+``joints.csv``, ``quality.json``, ``triangulation.json``, ``metrics.json``; any subset) and
+writes, in ``out/report/``:
+
+- ``path3d.png``: 3D path of the markers (and of the tip and trocar when the RCM stage ran);
+- ``position.png``, ``velocity.png``, ``acceleration.png``, ``jerk.png``: per axis (and the
+  magnitude for the derivatives) against time, one line per marker, filled samples marked,
+  missing samples shaded;
+- ``joints.png``: φ1, φ2 (rad), s3 (m) and their first and second derivatives;
+- ``residuals.png``: per-camera reprojection residuals;
+- ``report.html``: the quality figures of ``quality.json`` as tables, the skill metrics of
+  ``metrics.json``, and every figure embedded as a base64 PNG (no external resources).
+
+Figures are drawn with matplotlib's Agg canvas on standalone :class:`matplotlib.figure.Figure`
+objects: no pyplot state, no global backend switch, nothing left open after saving.
+Output is deterministic (no timestamps), so an unchanged trial gives byte-identical files.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mocap.core.errors import MocapValueError
+
+from .data import _load
+from .figures import _FIGURE_BUILDERS, _png
+from .page import _page
+
+__all__ = ["write_report", "FIGURES", "REPORT_FORMATS"]
+
+
+REPORT_FORMATS = ("png", "html")
+
+
+#: Figure names, in page order (``<name>.png`` in the report folder).
+FIGURES = ("path3d", "position", "velocity", "acceleration", "jerk", "joints", "dynamics", "sar", "residuals")
+
+
+def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=None, staged=None) -> dict:
+    """Write a trial's figures and its HTML report.
+
+    Parameters
+    ----------
+    trial_dir : path-like
+        A trial folder whose ``out/`` holds the pipeline's outputs (any of
+        ``kinematics.csv``, ``markers3d.csv``, ``joints.csv``, ``quality.json``;
+        ``triangulation.json`` and ``metrics.json`` are used when present).
+    out_dir : path-like, optional
+        Where to write; default ``trial_dir/out/report``.
+    formats : sequence of {"png", "html"}
+        ``"png"`` writes one ``<figure>.png`` per figure (names in :data:`FIGURES`);
+        ``"html"`` writes ``report.html`` with the figures embedded (it needs no PNG files).
+    quality : dict, optional
+        The quality figures to show instead of ``out/quality.json`` (the pipeline's report
+        stage runs before that file is written).
+    staged : path-like, optional
+        A folder of outputs not yet moved into ``out/`` (a pipeline run in progress), read
+        before ``out/``.
+
+    Returns
+    -------
+    dict
+        Paths written: figure name -> PNG path, and ``"html"`` -> the page. Figures that
+        the outputs cannot support (no ``joints.csv`` for a kinematics-only trial ...) are
+        left out, and the page says why.
+
+    Raises
+    ------
+    InputFileError
+        When the trial folder or its ``out/`` is absent or holds nothing to report, or a
+        file there cannot be read (naming the file, row and field).
+    MocapValueError
+        On an unknown format.
+    """
+    from mocap.io.atomic import atomic_write, write_text_atomic
+
+    formats = (formats,) if isinstance(formats, str) else tuple(formats)
+    unknown = [f for f in formats if f not in REPORT_FORMATS]
+    if unknown or not formats:
+        raise MocapValueError(f"report: unknown format {unknown[0]!r}; expected 'png' and/or 'html'" if unknown
+                              else "report: no format given; expected 'png' and/or 'html'")
+    o = _load(trial_dir, staged)
+    if quality is not None:
+        from mocap.io.atomic import to_jsonable
+
+        o.quality = to_jsonable(quality)
+    out_dir = Path(out_dir) if out_dir is not None else o.out.out / "report"
+    figures, skipped = {}, {}
+    for name in FIGURES:
+        fig, text = _FIGURE_BUILDERS[name](o)
+        if fig is None:
+            skipped[name] = text
+        else:
+            figures[name] = (_png(fig), text)
+    notes = []
+    if o.joints is None:
+        notes.append("No joints.csv: this trial was not run through the RCM and export stages "
+                     "(e.g. pipelines/kinematics.toml), so the joint figures and RCM tables are left out.")
+    if o.kinematics is None:
+        notes.append("No kinematics.csv: no filtered positions or derivatives; run a pipeline with the fill, "
+                     "lowpass, derivatives and write_kinematics stages.")
+    if "residuals" in figures and "the trial's 2D data could not be reprojected" in figures["residuals"][1]:
+        notes.append("The residual figure shows summaries only: the trial's 2D data and calibration could not "
+                     "be reprojected (moved, changed, or a trial that starts from 3D data).")
+    written = {}
+    if "png" in formats:
+        for name, (png, _) in figures.items():
+            path = out_dir / f"{name}.png"
+            with atomic_write(path, "wb") as fh:
+                fh.write(png)
+            written[name] = path
+        for name in skipped:                  # a figure from an earlier run would now be stale
+            stale = out_dir / f"{name}.png"
+            if stale.is_file():
+                stale.unlink()
+    if "html" in formats:
+        path = out_dir / "report.html"
+        write_text_atomic(path, _page(o, figures, skipped, notes))
+        written["html"] = path
+    return written

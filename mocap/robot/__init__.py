@@ -1,0 +1,38 @@
+"""The tool and the robots that would reproduce its motion.
+
+* :mod:`~mocap.robot.tool`: the shaft line through the tool's markers and its tip;
+* :mod:`~mocap.robot.trocar`: the trocar (pivot) point from the shaft lines (§g);
+* :mod:`~mocap.robot.rcm`: the RCM frame, inverse and forward kinematics, joint rates (§f);
+* :mod:`~mocap.robot.workspace`: workspace volume, joint ranges and limits (§f.5);
+* :mod:`~mocap.robot.sar`: the surgical assistance robot's kinematics and force models (§b-§e);
+* :mod:`~mocap.robot.dynamics` and :mod:`~mocap.robot.drives`: Pinocchio rigid-body
+  dynamics and DC-motor + PID drives (§h), imported on first use (Pinocchio is heavy).
+
+The RCM functions are re-exported here. Arrays are time-first, metres and radians, lab
+(calibration) frame unless a name says otherwise.
+"""
+
+from .rcm import (
+    DEFAULT_MAX_PHI2_RAD,
+    DEFAULT_MIN_S3_M,
+    forward_kinematics,
+    ik_from_tip,
+    inverse_kinematics,
+    joint_accelerations_from_acceleration,
+    joint_rates_from_velocity,
+    rcm_frame_from_data,
+    tool_velocities,
+    validate_rotation,
+)
+from .tool import shaft_axis, tool_tip
+from .trocar import TrocarDrift, TrocarEstimate, estimate_trocar, estimate_trocar_windows
+from .workspace import JointLimitReport, check_joint_limits, joint_ranges, workspace_volume
+
+__all__ = [
+    "shaft_axis", "tool_tip",
+    "TrocarEstimate", "TrocarDrift", "estimate_trocar", "estimate_trocar_windows",
+    "DEFAULT_MAX_PHI2_RAD", "DEFAULT_MIN_S3_M", "validate_rotation", "rcm_frame_from_data",
+    "inverse_kinematics", "ik_from_tip", "forward_kinematics", "tool_velocities",
+    "joint_rates_from_velocity", "joint_accelerations_from_acceleration",
+    "workspace_volume", "joint_ranges", "JointLimitReport", "check_joint_limits",
+]

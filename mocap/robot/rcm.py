@@ -1,0 +1,463 @@
+"""Remote-centre-of-motion (RCM) kinematics of a shaft tool (equations.md §f, §g).
+
+A laparoscopic tool passes through a fixed point C, the trocar (fulcrum). Its pose is
+described by three joints of an RCM mechanism (§f.1):
+
+* ``phi1`` (rad): rotation about the first axis ``x_C``;
+* ``phi2`` (rad): elevation of the shaft out of the plane perpendicular to ``x_C``;
+* ``s3`` (m): signed insertion, the distance from C to the tip along the shaft
+  (> 0 inside the patient).
+
+In the RCM frame {C} the shaft direction (proximal -> distal, into the patient) is::
+
+    R_tool = Rx(phi1) Ry(phi2),   u = R_tool e_z = (sin phi2, -sin phi1 cos phi2, cos phi1 cos phi2)
+    tip    = C + s3 u
+
+Frames
+------
+The RCM frame {C} is given in the calibration (lab) frame by the trocar point
+``trocar_m`` (3,) and a rotation ``R_lab_rcm`` (3, 3) whose **columns** are the axes
+``x_C, y_C, z_C`` expressed in the lab frame; points convert as
+``p_rcm = R_lab_rcm.T @ (p_lab - trocar_m)``. Every vector this module returns is in the
+**lab frame** unless its name says otherwise.
+
+Markers
+-------
+``markers`` has shape ``(T, K, 3)``: T frames, K >= 2 markers on the shaft ordered
+proximal -> distal (the last one is nearest the tip), xyz in metres in the lab frame.
+A marker with any non-finite coordinate is missing in that frame.
+
+Contents
+--------
+* tool model: :func:`shaft_axis`, :func:`tool_tip`;
+* trocar: :func:`estimate_trocar` (closest-point LS, then the constrained-line maximum
+  likelihood of §g), :func:`estimate_trocar_windows` (drift);
+* RCM frame: :func:`rcm_frame_from_data`, :func:`validate_rotation`;
+* kinematics: :func:`inverse_kinematics`, :func:`ik_from_tip`, :func:`forward_kinematics`;
+* rates: :func:`tool_velocities` (eqs 6-7 with sliding insertion),
+  :func:`joint_rates_from_velocity`, :func:`joint_accelerations_from_acceleration`;
+* workspace: :func:`workspace_volume`, :func:`joint_ranges`, :func:`check_joint_limits`.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+
+from mocap.core.errors import MocapValueError, MocapWarning
+from mocap.core.types import JointTrajectory
+
+from ._common import (
+    _EYE3,
+    _angles_from_rcm_direction,
+    _as_markers,
+    _as_point,
+    _as_vectors,
+    _broadcast_1d,
+    _unit_rows,
+    _unwrap_finite,
+)
+from .tool import _fit_lines, _tips
+
+#: Default |phi2| above which a frame is flagged near-singular (§f.3: keep below ~70 deg).
+DEFAULT_MAX_PHI2_RAD = math.radians(70.0)
+
+
+#: Default insertion at or below which a frame is flagged near-singular (tip at C, §f.3).
+DEFAULT_MIN_S3_M = 0.005
+
+
+#: If the mean shaft direction is within this angle of +/-up, "horizontal and
+#: perpendicular to the shaft" is ill defined and a lab axis is used instead.
+VERTICAL_FALLBACK_DEG = 1.0
+
+
+def validate_rotation(R, *, atol: float = 1e-6) -> np.ndarray:
+    """Check that ``R`` is a rotation matrix (orthonormal, det +1) and return it as floats.
+
+    Parameters
+    ----------
+    R : array_like, shape (3, 3)
+        Columns = RCM axes x_C, y_C, z_C in the lab frame.
+    atol : float
+        Tolerance on ``|R^T R - I|`` entries and on ``det R - 1``.
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+
+    Raises
+    ------
+    MocapValueError
+        Wrong shape, non-finite entries, non-orthonormal columns, or a reflection.
+    """
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise MocapValueError(f"R_lab_rcm must be a 3x3 rotation matrix, got shape {R.shape}")
+    if not np.all(np.isfinite(R)):
+        raise MocapValueError("R_lab_rcm contains non-finite entries")
+    err = float(np.abs(R.T @ R - _EYE3).max())
+    if err > atol:
+        raise MocapValueError(
+            f"R_lab_rcm is not orthonormal (max |R^T R - I| = {err:.2e} > {atol:g}); its columns "
+            f"must be unit, mutually perpendicular axes x_C, y_C, z_C in the lab frame"
+        )
+    det = float(np.linalg.det(R))
+    if abs(det - 1.0) > atol:
+        raise MocapValueError(
+            f"R_lab_rcm has det = {det:.6f}: a reflection, not a rotation; the axes must be "
+            f"right-handed (y_C = z_C x x_C); flip the sign of one axis"
+        )
+    return R
+
+
+def rcm_frame_from_data(directions, *, up=(0.0, 0.0, 1.0), horizontal_tolerance: float = 1.25) -> np.ndarray:
+    """RCM frame orientation chosen from the observed shaft directions.
+
+    * ``z_C`` = normalised mean of the shaft directions (proximal -> distal, into the
+      patient), so phi1 = phi2 = 0 at the mean pose.
+    * ``x_C`` (first joint axis) lies in the plane perpendicular to z_C. Since
+      ``phi2 = asin(u . x_C)``, the trial stays farthest from the singularity
+      |phi2| -> pi/2 when x_C is the direction of that plane along which the directions
+      spread least (minor principal axis of their 2x2 second-moment matrix). The
+      horizontal direction ``h = up x z_C`` (the paper's convention: first axis
+      parallel to the ground) is kept unless the minor axis is clearly better: h is used
+      when RMS(u . h) <= ``horizontal_tolerance`` * RMS(u . x_minor), in particular when
+      the spread is isotropic or zero. If z_C is within 1 deg of +/-up, h is replaced by
+      the lab axis most perpendicular to ``up``, projected on the plane.
+      The sign of x_C makes ``x_C . h >= 0``.
+    * ``y_C = z_C x x_C`` (right-handed).
+
+    Parameters
+    ----------
+    directions : array_like, shape (T, 3)
+        Shaft directions (lab frame), e.g. from :func:`shaft_axis`; NaN rows are ignored,
+        rows need not be unit.
+    up : array_like, shape (3,)
+        Lab vertical (pointing up).
+    horizontal_tolerance : float
+        >= 1; see above. Use ``math.inf`` to always keep the horizontal axis, 1 to always
+        take the minor principal axis.
+
+    Returns
+    -------
+    R_lab_rcm : ndarray, shape (3, 3)
+        Columns x_C, y_C, z_C in the lab frame.
+    """
+    U = _as_vectors(directions, "directions")
+    U = U[np.all(np.isfinite(U), axis=1)]
+    U = _unit_rows(U)
+    U = U[np.all(np.isfinite(U), axis=1)]
+    if len(U) == 0:
+        raise MocapValueError("no finite, non-zero shaft directions to build the RCM frame from")
+    if not horizontal_tolerance >= 1:
+        raise MocapValueError("horizontal_tolerance must be >= 1")
+    z = U.mean(axis=0)
+    if np.linalg.norm(z) < 1e-9:
+        raise MocapValueError(
+            "the shaft directions average to zero; orient them all proximal -> distal"
+        )
+    z = z / np.linalg.norm(z)
+    up = _as_point(up, "up")
+    if np.linalg.norm(up) == 0:
+        raise MocapValueError("up must be a non-zero vector")
+    up = up / np.linalg.norm(up)
+    h = np.cross(up, z)
+    if np.linalg.norm(h) < math.sin(math.radians(VERTICAL_FALLBACK_DEG)):
+        lab = _EYE3[int(np.argmin(np.abs(_EYE3 @ up)))]
+        h = lab - (lab @ z) * z
+    h = h / np.linalg.norm(h)
+    e2 = np.cross(z, h)
+    Q = np.stack([U @ h, U @ e2], axis=1)
+    C2 = Q.T @ Q / len(Q)
+    evals, evecs = np.linalg.eigh(C2)
+    x_minor = evecs[0, 0] * h + evecs[1, 0] * e2
+    rms_h = math.sqrt(max(C2[0, 0], 0.0))
+    rms_minor = math.sqrt(max(evals[0], 0.0))
+    if rms_h <= horizontal_tolerance * rms_minor + 1e-12:
+        x = h
+    else:
+        x = x_minor
+        if x @ h < 0 or (abs(x @ h) < 1e-12 and x @ e2 < 0):
+            x = -x
+    x = x - (x @ z) * z
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.column_stack([x, y, z])
+
+
+def _flag_singular(phi2, s3, max_phi2_rad, min_s3_m) -> np.ndarray:
+    with np.errstate(invalid="ignore"):
+        flag = (np.isfinite(phi2) & (np.abs(phi2) > max_phi2_rad)) | (np.isfinite(s3) & (s3 <= min_s3_m))
+    n = int(flag.sum())
+    if n:
+        warnings.warn(
+            f"{n} of {flag.size} frames are near an RCM singularity (|phi2| > "
+            f"{math.degrees(max_phi2_rad):.0f} deg or s3 <= {min_s3_m:g} m); see near_singular. "
+            f"If |phi2| is large, choose x_C along the direction of least shaft motion "
+            f"(rcm_frame_from_data)",
+            MocapWarning, stacklevel=3,
+        )
+    return flag
+
+
+def inverse_kinematics(markers, *, trocar_m, R_lab_rcm, tip_offset_m,
+                       max_phi2_rad: float = DEFAULT_MAX_PHI2_RAD, min_s3_m: float = DEFAULT_MIN_S3_M,
+                       unwrap: bool = True) -> JointTrajectory:
+    """RCM joints from shaft markers (§f.2, "from two shaft markers").
+
+    ``u`` = shaft direction (see :func:`shaft_axis`) expressed in {C};
+    ``phi2 = asin(u_x)``, ``phi1 = atan2(-u_y, u_z)``, tip ``P`` from :func:`tool_tip`,
+    ``s3 = (P - C) . u``, ``miss = |(I - u u^T)(C - M)|``.
+
+    Parameters
+    ----------
+    markers : array_like, shape (T, K, 3)
+        Metres, lab frame, ordered proximal -> distal; NaN = missing.
+    trocar_m : array_like, shape (3,)
+        Trocar point C (m, lab frame).
+    R_lab_rcm : array_like, shape (3, 3)
+        RCM axes in the lab frame (columns), see :func:`validate_rotation`.
+    tip_offset_m : float or array_like, shape (K,)
+        See :func:`tool_tip`.
+    max_phi2_rad, min_s3_m : float
+        Thresholds of ``near_singular``.
+    unwrap : bool
+        Unwrap phi1 over the valid frames (no 2 pi jumps).
+
+    Returns
+    -------
+    JointTrajectory
+        NaN in frames without a shaft line or tip.
+
+    Warns
+    -----
+    MocapWarning
+        When some frames are near-singular.
+    """
+    M = _as_markers(markers)
+    C = _as_point(trocar_m, "trocar_m")
+    R = validate_rotation(R_lab_rcm)
+    valid = np.all(np.isfinite(M), axis=-1)
+    point, u = _fit_lines(M, valid)
+    tip = _tips(M, valid, point, u, tip_offset_m)
+    phi1, phi2 = _angles_from_rcm_direction(u @ R)
+    if unwrap:
+        phi1 = _unwrap_finite(phi1)
+    s3 = np.einsum("ti,ti->t", tip - C, u)
+    miss = np.linalg.norm(np.cross(C - point, u), axis=1)
+    flag = _flag_singular(phi2, s3, max_phi2_rad, min_s3_m)
+    return JointTrajectory(phi1_rad=phi1, phi2_rad=phi2, s3_m=s3, tip_m=tip, miss_m=miss,
+                           direction=u, near_singular=flag)
+
+
+def ik_from_tip(tip_m, *, trocar_m, R_lab_rcm, max_phi2_rad: float = DEFAULT_MAX_PHI2_RAD,
+                min_s3_m: float = DEFAULT_MIN_S3_M, unwrap: bool = True) -> JointTrajectory:
+    """RCM joints from tip positions (§f.2, "from a tip point").
+
+    With ``r = R^T (P - C)``: ``s3 = |r|``, ``phi2 = asin(r_x / s3)``,
+    ``phi1 = atan2(-r_y, r_z)`` (branch |phi2| < pi/2, s3 >= 0).
+
+    Parameters
+    ----------
+    tip_m : array_like, shape (T, 3)
+        Tip positions (m, lab frame); NaN = missing.
+    trocar_m, R_lab_rcm, max_phi2_rad, min_s3_m, unwrap
+        As in :func:`inverse_kinematics`.
+
+    Returns
+    -------
+    JointTrajectory
+        ``miss_m`` is NaN (not observable from a point); angles are NaN where s3 = 0.
+    """
+    P = _as_vectors(tip_m, "tip_m")
+    C = _as_point(trocar_m, "trocar_m")
+    R = validate_rotation(R_lab_rcm)
+    r = P - C
+    s3 = np.linalg.norm(r, axis=1)
+    u = _unit_rows(r)
+    phi1, phi2 = _angles_from_rcm_direction(u @ R)
+    if unwrap:
+        phi1 = _unwrap_finite(phi1)
+    flag = _flag_singular(phi2, s3, max_phi2_rad, min_s3_m)
+    return JointTrajectory(phi1_rad=phi1, phi2_rad=phi2, s3_m=s3, tip_m=P.copy(),
+                           miss_m=np.full(len(P), np.nan), direction=u, near_singular=flag)
+
+
+def forward_kinematics(phi1, phi2, s3, *, trocar_m, R_lab_rcm) -> tuple[np.ndarray, np.ndarray]:
+    """Tip and shaft direction from RCM joints (§f.1).
+
+    Parameters
+    ----------
+    phi1, phi2 : array_like, shape (T,) (or broadcastable)
+        Joint angles (rad).
+    s3 : array_like, shape (T,) (or broadcastable)
+        Insertion (m).
+    trocar_m : array_like, shape (3,)
+        Trocar point C (m, lab frame).
+    R_lab_rcm : array_like, shape (3, 3)
+        RCM axes in the lab frame (columns).
+
+    Returns
+    -------
+    tip : ndarray, shape (T, 3)
+        ``C + s3 R u_C`` (m, lab frame).
+    u : ndarray, shape (T, 3)
+        Unit shaft direction (lab frame), ``R (sin phi2, -sin phi1 cos phi2, cos phi1 cos phi2)``.
+    """
+    phi1, phi2, s3 = _broadcast_1d({"phi1": phi1, "phi2": phi2, "s3": s3})
+    C = _as_point(trocar_m, "trocar_m")
+    R = validate_rotation(R_lab_rcm)
+    c2 = np.cos(phi2)
+    uc = np.stack([np.sin(phi2), -np.sin(phi1) * c2, np.cos(phi1) * c2], axis=-1)
+    u = uc @ R.T
+    return C + s3[..., None] * u, u
+
+
+def _rcm_basis(phi1, phi2):
+    c1, s1, c2, s2 = np.cos(phi1), np.sin(phi1), np.cos(phi2), np.sin(phi2)
+    zero, one = np.zeros_like(phi1), np.ones_like(phi1)
+    x = np.stack([one, zero, zero], axis=-1)
+    y1 = np.stack([zero, c1, s1], axis=-1)          # second joint axis Rx(phi1) e_y
+    xy1 = np.stack([zero, -s1, c1], axis=-1)        # x_C x y1
+    u = np.stack([s2, -s1 * c2, c1 * c2], axis=-1)
+    return x, y1, xy1, u
+
+
+def tool_velocities(phi1, phi2, s3, dphi1, dphi2, ds3, ddphi1, ddphi2, dds3, *, R_lab_rcm) -> dict:
+    """Shaft angular velocity/acceleration and tip velocity/acceleration (§f.4, eqs 6-7).
+
+    ::
+
+        omega = phi1' x_C + phi2' y1,               y1 = Rx(phi1) e_y
+        eps   = phi1'' x_C + phi2'' y1 + phi1' phi2' (x_C x y1)
+        V     = omega x r + s3' u                   r = tip - C = s3 u
+        a     = eps x r + omega x (omega x r) + 2 s3' (omega x u) + s3'' u
+
+    i.e. eqs (6)-(7) plus the sliding-insertion terms.
+
+    Parameters
+    ----------
+    phi1, phi2, dphi1, dphi2, ddphi1, ddphi2 : array_like, shape (T,)
+        Joint angles (rad) and their first and second time derivatives (rad/s, rad/s^2).
+    s3, ds3, dds3 : array_like, shape (T,)
+        Insertion (m) and its derivatives (m/s, m/s^2).
+    R_lab_rcm : array_like, shape (3, 3)
+        RCM axes in the lab frame; all outputs are rotated into the lab frame (they do
+        not depend on the trocar position).
+
+    Returns
+    -------
+    dict of ndarray, shape (T, 3), lab frame
+        ``omega_rad_s``, ``epsilon_rad_s2`` (shaft), ``tip_velocity_m_s``,
+        ``tip_acceleration_m_s2``, ``tip_rel_m`` (r = tip - trocar) and ``direction`` (u).
+    """
+    R = validate_rotation(R_lab_rcm)
+    (phi1, phi2, s3, d1, d2, ds, dd1, dd2, dds) = _broadcast_1d({
+        "phi1": phi1, "phi2": phi2, "s3": s3, "dphi1": dphi1, "dphi2": dphi2, "ds3": ds3,
+        "ddphi1": ddphi1, "ddphi2": ddphi2, "dds3": dds3})
+    x, y1, xy1, u = _rcm_basis(phi1, phi2)
+    d1, d2, ds, dd1, dd2, dds, s3 = (v[..., None] for v in (d1, d2, ds, dd1, dd2, dds, s3))
+    omega = d1 * x + d2 * y1
+    eps = dd1 * x + dd2 * y1 + d1 * d2 * xy1
+    r = s3 * u
+    w_r = np.cross(omega, r)
+    V = w_r + ds * u
+    a = np.cross(eps, r) + np.cross(omega, w_r) + 2.0 * ds * np.cross(omega, u) + dds * u
+    RT = R.T
+    return {
+        "omega_rad_s": omega @ RT,
+        "epsilon_rad_s2": eps @ RT,
+        "tip_velocity_m_s": V @ RT,
+        "tip_acceleration_m_s2": a @ RT,
+        "tip_rel_m": r @ RT,
+        "direction": u @ RT,
+    }
+
+
+def _rates_core(rc, Vc):
+    s = np.linalg.norm(rc, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = rc / s[..., None]
+        phi1, phi2 = _angles_from_rcm_direction(u)
+        x, y1, xy1, _ = _rcm_basis(phi1, phi2)
+        w_perp = np.cross(rc, Vc) / (s**2)[..., None]
+        ds3 = np.einsum("...i,...i->...", u, Vc)
+        d2 = np.einsum("...i,...i->...", w_perp, y1)
+        c2 = np.cos(phi2)
+        d1 = w_perp[..., 0] / c2**2
+    return s, u, phi1, phi2, x, y1, xy1, ds3, d1, d2
+
+
+def joint_rates_from_velocity(tip_rel, V, *, R_lab_rcm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint rates from the tip velocity (§f.4, inverse).
+
+    ``omega_perp = r x V / |r|^2``, ``s3' = u . V``, ``phi2' = omega_perp . y1``,
+    ``phi1' = (omega_perp . x_C) / cos^2 phi2`` -- ill conditioned as cos phi2 -> 0.
+
+    Parameters
+    ----------
+    tip_rel : array_like, shape (T, 3)
+        ``r = tip - trocar`` (m, lab frame).
+    V : array_like, shape (T, 3)
+        Tip velocity (m/s, lab frame).
+    R_lab_rcm : array_like, shape (3, 3)
+
+    Returns
+    -------
+    dphi1, dphi2 : ndarray, shape (T,)
+        rad/s.
+    ds3 : ndarray, shape (T,)
+        m/s. All NaN where r = 0.
+    """
+    R = validate_rotation(R_lab_rcm)
+    r = _as_vectors(tip_rel, "tip_rel")
+    V = _as_vectors(V, "V")
+    if r.shape != V.shape:
+        raise MocapValueError(f"tip_rel {r.shape} and V {V.shape} must have the same shape")
+    *_, ds3, d1, d2 = _rates_core(r @ R, V @ R)
+    return d1, d2, ds3
+
+
+def joint_accelerations_from_acceleration(tip_rel, V, a, *, R_lab_rcm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint accelerations from tip position, velocity and acceleration (inverse of eq 7).
+
+    With the rates of :func:`joint_rates_from_velocity` and ``omega``,
+    ``q = a - omega x (omega x r) - 2 s3' (omega x u) = eps x r + s3'' u``, so
+    ``s3'' = u . q``, ``eps_perp = r x q / |r|^2``, ``phi2'' = eps_perp . y1`` and
+    ``phi1'' = (eps_perp . x_C + phi1' phi2' sin phi2 cos phi2) / cos^2 phi2``.
+
+    Parameters
+    ----------
+    tip_rel : array_like, shape (T, 3)
+        ``r = tip - trocar`` (m, lab frame).
+    V, a : array_like, shape (T, 3)
+        Tip velocity (m/s) and acceleration (m/s^2), lab frame.
+    R_lab_rcm : array_like, shape (3, 3)
+
+    Returns
+    -------
+    ddphi1, ddphi2 : ndarray, shape (T,)
+        rad/s^2.
+    dds3 : ndarray, shape (T,)
+        m/s^2.
+    """
+    R = validate_rotation(R_lab_rcm)
+    r = _as_vectors(tip_rel, "tip_rel")
+    V = _as_vectors(V, "V")
+    a = _as_vectors(a, "a")
+    if not (r.shape == V.shape == a.shape):
+        raise MocapValueError(f"tip_rel {r.shape}, V {V.shape} and a {a.shape} must have the same shape")
+    rc, ac = r @ R, a @ R
+    s, u, phi1, phi2, x, y1, xy1, ds3, d1, d2 = _rates_core(rc, V @ R)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        omega = d1[..., None] * x + d2[..., None] * y1
+        q = ac - np.cross(omega, np.cross(omega, rc)) - 2.0 * ds3[..., None] * np.cross(omega, u)
+        dds3 = np.einsum("...i,...i->...", u, q)
+        e_perp = np.cross(rc, q) / (s**2)[..., None]
+        dd2 = np.einsum("...i,...i->...", e_perp, y1)
+        c2, s2 = np.cos(phi2), np.sin(phi2)
+        dd1 = (e_perp[..., 0] + d1 * d2 * s2 * c2) / c2**2
+    return dd1, dd2, dds3

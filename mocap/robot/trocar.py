@@ -1,0 +1,402 @@
+"""The trocar (pivot) point from tool-shaft lines (docs/equations.md §g).
+
+The closest-point least-squares estimate is biased toward the markers when the shaft's
+angular excursion is small; :func:`estimate_trocar` refines it by the constrained-line
+maximum likelihood. :func:`estimate_trocar_windows` follows a drifting trocar.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from mocap.core.errors import MocapValueError, MocapWarning
+
+from ._common import _as_markers, _projectors
+from .tool import _fit_lines
+
+#: Lines whose LS normal matrix has lambda_min / lambda_max below this are "all parallel".
+PARALLEL_TOL = 1e-10
+
+
+@dataclass(frozen=True, eq=False)
+class TrocarEstimate:
+    """Trocar (pivot) point fitted to shaft lines (§g).
+
+    Attributes
+    ----------
+    point_m : ndarray, shape (3,)
+        Constrained-line maximum-likelihood estimate (m, lab frame).
+    closest_point_m : ndarray, shape (3,)
+        Closest point to all measured shaft lines (plain LS, the starting value). It is
+        biased toward the markers when the excursion is small (§g).
+    lambda_min : float
+        Smallest eigenvalue of ``A = sum_k w_k (I - u_k u_k^T)`` at the solution, weights
+        scaled to mean 1 over the usable frames, so that ``lambda_min ~ sum_k sin^2`` of
+        the angle between shaft k and the mean shaft. Its eigenvector is (about) the
+        mean shaft axis, the weakly determined direction.
+    condition_number : float
+        ``lambda_max / lambda_min`` of the same matrix.
+    along_axis_sd_factor : float
+        ``1/sqrt(lambda_min)``: SD of the point along the mean shaft axis per unit SD of
+        a line's miss distance (per axis). Multiply by ``rms_miss_m/sqrt(2)`` for a
+        rough along-axis SD in metres.
+    excursion_deg : float
+        Angular spread of the shaft: ``sqrt(3/2)`` times the (weighted) RMS angle between
+        the shaft directions and their mean direction. For shaft tilts uniform in
+        ``[-a, a]`` on both tilt axes this equals ``a``, the "+/-a" of §g's table.
+    mean_direction : ndarray, shape (3,)
+        Unit mean shaft direction (proximal -> distal).
+    n_frames : int
+        Frames used (>= 2 valid markers, positive weight).
+    n_iter : int
+        Alternating ML iterations done.
+    converged : bool
+        Whether the last ML step moved the point by less than ``tol_m``.
+    rms_miss_m : float
+        RMS over the used frames of the distance from ``point_m`` to each frame's
+        measured shaft line (what :func:`inverse_kinematics` reports as ``miss_m``).
+    """
+
+    point_m: np.ndarray
+    closest_point_m: np.ndarray
+    lambda_min: float
+    condition_number: float
+    along_axis_sd_factor: float
+    excursion_deg: float
+    mean_direction: np.ndarray
+    n_frames: int
+    n_iter: int
+    converged: bool
+    rms_miss_m: float
+
+
+def _weights(weights, T: int) -> np.ndarray:
+    if weights is None:
+        return np.ones(T)
+    w = np.asarray(weights, dtype=float)
+    if w.shape != (T,):
+        raise MocapValueError(f"weights must have shape (T,) = ({T},), got {w.shape}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise MocapValueError("weights must be finite and >= 0 (0 drops a frame)")
+    return w
+
+
+def _ml_fit(Mu, vu, w, c_start, *, tol_m, max_iter):
+    """Constrained-line ML of §g: minimise ``F(c) = sum_k w_k sum_j |P_k (M_jk - c)|^2``.
+
+    The §g alternation (best line through c per frame, then c by linear LS) is a
+    majorise-minimise map G that decreases F monotonically but converges only linearly
+    when the excursion is small. Cycles of two G steps are extrapolated with SQUAREM
+    (Varadhan & Roland 2008, scheme S3); an extrapolated point is kept only if F there
+    is not above F after the first plain step, otherwise the plain two-step result is
+    used. Every evaluation of G counts as one iteration.
+
+    Returns (c, u (T,3) best lines through the previous iterate, n_iter, converged, last step).
+    """
+    n = vu.sum(axis=1).astype(float)
+    Msum = np.where(vu[..., None], Mu, 0.0).sum(axis=1)
+    wn = w * n
+
+    def G(c):
+        D = np.where(vu[..., None], Mu - c, 0.0)
+        evals, evecs = np.linalg.eigh(np.einsum("tki,tkj->tij", D, D))
+        u = evecs[:, :, 2]
+        F = float(w @ (evals[:, 0] + evals[:, 1]))   # = sum_j |P (M_j - c)|^2 at the best u
+        P = _projectors(u)
+        c_new = np.linalg.solve(np.einsum("t,tij->ij", wn, P), np.einsum("t,tij,tj->i", w, P, Msum))
+        return c_new, u, F
+
+    c0 = c_start
+    n_iter = 0
+    safe = None        # plain two-step point to fall back to after an extrapolation
+    F_check = math.inf  # F that an extrapolated point must not exceed
+    step = math.inf
+    u = None
+    while n_iter < max_iter:
+        c1, u, F0 = G(c0)
+        n_iter += 1
+        if safe is not None and F0 > F_check + 1e-12 * abs(F_check):
+            c0, safe = safe, None          # extrapolation overshot: take the plain steps
+            continue
+        safe = None
+        step = float(np.linalg.norm(c1 - c0))
+        if step < tol_m:
+            return c1, u, n_iter, True, step
+        if n_iter >= max_iter:
+            c0 = c1
+            break
+        c2, u, F1 = G(c1)
+        n_iter += 1
+        step = float(np.linalg.norm(c2 - c1))
+        if step < tol_m:
+            return c2, u, n_iter, True, step
+        r = c1 - c0
+        v = (c2 - c1) - r
+        nv = float(np.linalg.norm(v))
+        alpha = -float(np.linalg.norm(r)) / nv if nv > 0 else -1.0
+        if alpha >= -1.0:
+            c0 = c2
+        else:
+            c0 = c0 - 2.0 * alpha * r + alpha**2 * v
+            safe, F_check = c2, F1
+    return c0, u, n_iter, False, step
+
+
+def _estimate_trocar(M, *, weights, tol_m, max_iter, min_excursion_deg):
+    """Worker for estimate_trocar; returns (TrocarEstimate, list of warning messages)."""
+    if not (tol_m > 0) or int(max_iter) < 0:
+        raise MocapValueError("tol_m must be > 0 and max_iter >= 0")
+    T = M.shape[0]
+    valid = np.all(np.isfinite(M), axis=-1)
+    point, u_free = _fit_lines(M, valid)
+    w = _weights(weights, T)
+    use = np.all(np.isfinite(u_free), axis=1) & (w > 0)
+    n_use = int(use.sum())
+    if n_use < 2:
+        raise MocapValueError(
+            f"the trocar needs shaft lines from at least 2 frames (with >= 2 valid, distinct markers "
+            f"and positive weight); got {n_use} of {T}"
+        )
+    w = w[use] / w[use].mean()
+    Mu = M[use]
+    vu = valid[use]
+    a = point[use]
+    uf = u_free[use]
+
+    # Closest point to all lines (linear LS).
+    P = _projectors(uf)
+    A = np.einsum("t,tij->ij", w, P)
+    b = np.einsum("t,tij,tj->i", w, P, a)
+    ev = np.linalg.eigvalsh(A)
+    if not ev[0] > PARALLEL_TOL * ev[-1]:
+        raise MocapValueError(
+            "all shaft lines are parallel (rank-deficient normal matrix): the trocar is not "
+            "determined along the shaft. Pivot the tool about the trocar (at least +/-10 deg) "
+            "during the trial or calibration"
+        )
+    c_ls = np.linalg.solve(A, b)
+
+    # Constrained-line ML (alternating, SQUAREM-accelerated).
+    if int(max_iter) > 0:
+        c, u, n_iter, converged, step = _ml_fit(Mu, vu, w, c_ls, tol_m=tol_m, max_iter=int(max_iter))
+    else:
+        c, u, n_iter, converged, step = c_ls, uf, 0, False, math.nan
+    u = u * np.where(np.einsum("ti,ti->t", u, uf) < 0, -1.0, 1.0)[:, None]
+
+    # Quality figures at the solution.
+    A = np.einsum("t,tij->ij", w, _projectors(u))
+    ev = np.linalg.eigvalsh(A)
+    lam_min = float(ev[0])
+    mean_dir = np.einsum("t,ti->i", w, u)
+    mean_dir = mean_dir / np.linalg.norm(mean_dir)
+    theta = np.arctan2(np.linalg.norm(np.cross(u, mean_dir), axis=1), u @ mean_dir)
+    excursion = math.degrees(math.sqrt(1.5 * float(np.sum(w * theta**2) / np.sum(w))))
+    miss = np.linalg.norm(np.cross(c - a, uf), axis=1)
+    est = TrocarEstimate(
+        point_m=c,
+        closest_point_m=c_ls,
+        lambda_min=lam_min,
+        condition_number=float(ev[-1] / lam_min) if lam_min > 0 else math.inf,
+        along_axis_sd_factor=1.0 / math.sqrt(lam_min) if lam_min > 0 else math.inf,
+        excursion_deg=excursion,
+        mean_direction=mean_dir,
+        n_frames=n_use,
+        n_iter=n_iter,
+        converged=converged,
+        rms_miss_m=float(np.sqrt(np.mean(miss**2))),
+    )
+    msgs = []
+    if excursion < min_excursion_deg:
+        msgs.append(
+            f"shaft excursion is only +/-{excursion:.1f} deg (< +/-{min_excursion_deg:g} deg): the "
+            f"trocar is poorly determined along the shaft axis (along-axis SD factor "
+            f"{est.along_axis_sd_factor:.1f}); pivot the tool further about the trocar"
+        )
+    if not converged and max_iter > 0:
+        msgs.append(
+            f"trocar ML fit did not converge in {max_iter} iterations (last step {step:.2e} m > "
+            f"tol_m = {tol_m:g} m); raise max_iter or tol_m"
+        )
+    return est, msgs
+
+
+def estimate_trocar(markers, *, weights=None, tol_m: float = 1e-9, max_iter: int = 200,
+                    min_excursion_deg: float = 10.0) -> TrocarEstimate:
+    """Trocar (pivot) point C from shaft markers over many frames (§g).
+
+    Starts from the closest point to all measured shaft lines,
+    ``(sum w_k P_k) c = sum w_k P_k a_k`` with ``P_k = I - u_k u_k^T``, then iterates the
+    constrained-line maximum likelihood: for fixed c, each frame's line is the best line
+    through c (principal eigenvector of ``sum_j (M_jk - c)(M_jk - c)^T``); for fixed lines,
+    ``c = solve(sum_k w_k n_k P_k, sum_k w_k P_k sum_j M_jk)`` (n_k valid markers).
+    The alternation is accelerated with SQUAREM (monotone, see ``_ml_fit``): 5-10
+    iterations instead of ~100-200 for the plain alternation to reach ``tol_m = 1e-9``.
+    The plain LS is biased toward the markers by about ``-kappa d_c`` when the directions
+    are noisy (§g); the ML removes that bias.
+
+    Parameters
+    ----------
+    markers : array_like, shape (T, K, 3)
+        Metres, lab frame, ordered proximal -> distal; NaN = missing.
+    weights : array_like, shape (T,), optional
+        Non-negative per-frame weights (e.g. inverse noise variance); 0 drops a frame.
+    tol_m : float
+        Stop when an ML step moves the point by less than this (m).
+    max_iter : int
+        Maximum ML iterations (0 returns the closest-point LS).
+    min_excursion_deg : float
+        Warn (:class:`MocapWarning`) when ``excursion_deg`` is below this.
+
+    Returns
+    -------
+    TrocarEstimate
+
+    Raises
+    ------
+    MocapValueError
+        Fewer than 2 usable frames, or all shaft lines parallel.
+
+    Warns
+    -----
+    MocapWarning
+        Excursion below ``min_excursion_deg``, or no convergence within ``max_iter``.
+    """
+    M = _as_markers(markers)
+    est, msgs = _estimate_trocar(M, weights=weights, tol_m=tol_m, max_iter=max_iter,
+                                 min_excursion_deg=min_excursion_deg)
+    for m in msgs:
+        warnings.warn(m, MocapWarning, stacklevel=2)
+    return est
+
+
+@dataclass(frozen=True, eq=False)
+class TrocarDrift:
+    """Summary of trocar estimates over sliding windows.
+
+    Attributes
+    ----------
+    reference_m : ndarray, shape (3,)
+        Component-wise median of the window estimates (m, lab frame).
+    max_deviation_m, rms_deviation_m : float
+        Largest and RMS distance of the window estimates from ``reference_m``.
+    drift_rate_m_s : ndarray, shape (3,)
+        Slope of a straight-line LS fit of the window estimates against time (m/s).
+    n_windows, n_failed : int
+        Windows, and windows where no estimate could be made (NaN rows in ``points``).
+    excursion_deg, along_axis_sd_factor, rms_miss_m : ndarray, shape (W,)
+        Per-window quality figures (see :class:`TrocarEstimate`); NaN for failed windows.
+    converged : ndarray of bool, shape (W,)
+    """
+
+    reference_m: np.ndarray
+    max_deviation_m: float
+    rms_deviation_m: float
+    drift_rate_m_s: np.ndarray
+    n_windows: int
+    n_failed: int
+    excursion_deg: np.ndarray
+    along_axis_sd_factor: np.ndarray
+    rms_miss_m: np.ndarray
+    converged: np.ndarray
+
+
+def estimate_trocar_windows(markers, *, rate_hz: float, window_s: float, step_s: float,
+                            weights=None, tol_m: float = 1e-9, max_iter: int = 200,
+                            min_excursion_deg: float = 10.0):
+    """Trocar estimates over sliding windows, to see whether the fulcrum drifts.
+
+    Parameters
+    ----------
+    markers : array_like, shape (T, K, 3)
+        Metres, lab frame; frame i is at time ``i / rate_hz``.
+    rate_hz : float
+        Sampling rate (Hz).
+    window_s, step_s : float
+        Window length and step (s); rounded to whole frames (window >= 2 frames).
+    weights, tol_m, max_iter, min_excursion_deg
+        As in :func:`estimate_trocar`, applied to every window.
+
+    Returns
+    -------
+    times_s : ndarray, shape (W,)
+        Centre time of each window (s).
+    points : ndarray, shape (W, 3)
+        ML trocar estimate per window (m, lab frame); NaN where a window failed (too few
+        usable frames or parallel lines).
+    drift : TrocarDrift
+
+    Warns
+    -----
+    MocapWarning
+        Once, summarising windows that failed, had a small excursion or did not converge.
+    """
+    M = _as_markers(markers)
+    T = M.shape[0]
+    if not (rate_hz > 0 and window_s > 0 and step_s > 0):
+        raise MocapValueError("rate_hz, window_s and step_s must be > 0")
+    w_all = _weights(weights, T)
+    n_win = max(2, int(round(window_s * rate_hz)))
+    n_step = max(1, int(round(step_s * rate_hz)))
+    if n_win > T:
+        raise MocapValueError(
+            f"window of {window_s:g} s ({n_win} frames at {rate_hz:g} Hz) is longer than the trial "
+            f"({T} frames); shorten window_s"
+        )
+    starts = np.arange(0, T - n_win + 1, n_step)
+    W = len(starts)
+    times = (starts + (n_win - 1) / 2.0) / rate_hz
+    points = np.full((W, 3), np.nan)
+    exc = np.full(W, np.nan)
+    sdf = np.full(W, np.nan)
+    miss = np.full(W, np.nan)
+    conv = np.zeros(W, dtype=bool)
+    n_small = n_nonconv = n_failed = 0
+    for i, s0 in enumerate(starts):
+        sl = slice(s0, s0 + n_win)
+        try:
+            est, _ = _estimate_trocar(M[sl], weights=w_all[sl], tol_m=tol_m, max_iter=max_iter,
+                                      min_excursion_deg=min_excursion_deg)
+        except MocapValueError:
+            n_failed += 1
+            continue
+        points[i] = est.point_m
+        exc[i] = est.excursion_deg
+        sdf[i] = est.along_axis_sd_factor
+        miss[i] = est.rms_miss_m
+        conv[i] = est.converged
+        n_small += est.excursion_deg < min_excursion_deg
+        n_nonconv += (not est.converged) and max_iter > 0
+    ok = np.all(np.isfinite(points), axis=1)
+    if ok.any():
+        ref = np.median(points[ok], axis=0)
+        dev = np.linalg.norm(points[ok] - ref, axis=1)
+        max_dev, rms_dev = float(dev.max()), float(np.sqrt(np.mean(dev**2)))
+    else:
+        ref = np.full(3, np.nan)
+        max_dev = rms_dev = math.nan
+    if ok.sum() >= 2:
+        tc = times[ok] - times[ok].mean()
+        rate = (tc @ (points[ok] - points[ok].mean(axis=0))) / (tc @ tc)
+    else:
+        rate = np.full(3, np.nan)
+    drift = TrocarDrift(reference_m=ref, max_deviation_m=max_dev, rms_deviation_m=rms_dev,
+                        drift_rate_m_s=rate, n_windows=W, n_failed=n_failed, excursion_deg=exc,
+                        along_axis_sd_factor=sdf, rms_miss_m=miss, converged=conv)
+    problems = []
+    if n_failed:
+        problems.append(f"{n_failed} failed (too few frames or parallel lines)")
+    if n_small:
+        problems.append(f"{n_small} with excursion below +/-{min_excursion_deg:g} deg")
+    if n_nonconv:
+        problems.append(f"{n_nonconv} not converged")
+    if problems:
+        warnings.warn(
+            f"trocar windows ({W} of {window_s:g} s): " + "; ".join(problems)
+            + "; their estimates are unreliable (lengthen window_s or pivot more)",
+            MocapWarning, stacklevel=2,
+        )
+    return times, points, drift

@@ -1,0 +1,338 @@
+"""Tests of mocap.drives (DC motor eqs 8-9, PID eq 10, coupling §h.3, integration §h.4).
+
+Expected values come from the motor's closed-form steady state and step response, a
+matrix-exponential solution of the linear motor, finite-difference Jacobians, the
+rigid-body identity ``k i = J_m N q'' + b N q' + τ_rnea/N`` along the coupled run, and the
+comparison of two independent couplings (decoupled load vs forward dynamics).
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+import pytest
+
+from mocap.robot import drives as dr
+from mocap.robot import dynamics as dyn
+from mocap.core.errors import MocapValueError, MocapWarning
+from mocap.io.robot import load_robot_config
+
+ARCSEC = np.pi / 180 / 3600
+MOTOR = dr.MotorParams()  # §h.3 defaults: k 0.06, R 0.8, L_a 1.2 mH, J_m 4e-5, b 1e-5
+
+
+@pytest.fixture(scope="module")
+def rcm_cfg():
+    return load_robot_config("rcm")
+
+
+def with_drives(cfg, **changes):
+    """Copy of cfg with every drive changed: efficiency=, kp_v_rad=, voltage_v=, peak_torque_nm=."""
+    joints = []
+    for j in cfg.joints:
+        d = j.drive
+        if d is not None:
+            if "efficiency" in changes:
+                d = dc.replace(d, efficiency=changes["efficiency"])
+            if "kp_v_rad" in changes:
+                d = dc.replace(d, pid=dc.replace(d.pid, kp_v_rad=changes["kp_v_rad"]))
+            rk = {k: changes[k] for k in ("voltage_v", "peak_torque_nm") if k in changes}
+            if rk:
+                d = dc.replace(d, ratings=dc.replace(d.ratings, **rk))
+        joints.append(dc.replace(j, drive=d))
+    return dc.replace(cfg, joints=tuple(joints))
+
+
+def cosine_ramp(duration=4.0, rate=100.0):
+    """§h.3: joint 1 follows a 20° cosine ramp at 0.25 Hz (peak 15.7°/s); φ2 = 0, s3 = 0.1 m."""
+    t = np.arange(0, duration + 1e-9, 1 / rate)
+    A, w = np.radians(20) / 2, 2 * np.pi * 0.25
+    z = np.zeros_like(t)
+    q = np.c_[A * (1 - np.cos(w * t)), z, z + 0.1]
+    v = np.c_[A * w * np.sin(w * t), z, z]
+    a = np.c_[A * w * w * np.cos(w * t), z, z]
+    return t, q, v, a
+
+
+# --------------------------------------------------------------------------------------
+# open-loop motor
+# --------------------------------------------------------------------------------------
+def test_motor_steady_state_matches_the_analytic_value():
+    """ω = (kU - Rτ)/(k² + Rb), i = (bU + kτ)/(k² + Rb), from setting eqs 8-9 to zero."""
+    U, tau = 12.0, 0.15
+    w_ss, i_ss = dr.motor_steady_state(MOTOR, U, tau)
+    k, R, b = 0.06, 0.8, 1e-5
+    assert w_ss == pytest.approx((k * U - R * tau) / (k * k + R * b), rel=1e-15)
+    # independent route: solve A x + B U + E τ = 0
+    A = dr.motor_state_matrix(MOTOR)
+    x = np.linalg.solve(A, -np.array([0.0, U / 1.2e-3]) - np.array([-tau / 4e-5, 0.0]))
+    np.testing.assert_allclose([w_ss, i_ss], x, rtol=1e-12)
+    # by hand: (0.72 - 0.12)/0.003608 rad/s and (1.2e-4 + 9e-3)/0.003608 A
+    assert w_ss == pytest.approx(166.297, rel=1e-5) and i_ss == pytest.approx(2.52772, rel=1e-5)
+    run = dr.simulate_motor(MOTOR, np.linspace(0, 0.2, 201), voltage_v=U, load_torque_nm=tau)
+    # 0.2 s = 29 slow time constants: the transient has decayed to e^-29
+    assert run.omega_rad_s[-1] == pytest.approx(w_ss, rel=1e-7)
+    assert run.current_a[-1] == pytest.approx(i_ss, rel=1e-7)
+    # a load that the stall torque cannot hold turns the motor backwards
+    assert dr.motor_steady_state(MOTOR, 1.0, 0.2)[0] < 0
+
+
+def test_motor_time_constants_and_step_response():
+    """Overdamped 2nd order: ω(t) = ω_ss [1 - (τ1 e^(-t/τ1) - τ2 e^(-t/τ2)) / (τ1 - τ2)]."""
+    fast, slow = dr.motor_time_constants(MOTOR)
+    k, R, L, J, b = 0.06, 0.8, 1.2e-3, 4e-5, 1e-5
+    # Vieta on s² + (b/J + R/L) s + (k² + R b)/(J L): product and sum of the time constants
+    assert fast * slow == pytest.approx(J * L / (k * k + R * b), rel=1e-12)
+    assert fast + slow == pytest.approx((b * L + R * J) / (k * k + R * b), rel=1e-12)
+    assert 1.85e-3 < fast < 1.95e-3 and 6.9e-3 < slow < 7.0e-3  # vs L/R = 1.5 ms, RJ/k² = 8.9 ms
+    t = np.linspace(0, 0.05, 501)
+    U = 24.0
+    run = dr.simulate_motor(MOTOR, t, voltage_v=U)
+    w_ss = dr.motor_steady_state(MOTOR, U, 0.0)[0]
+    expect = w_ss * (1 - (slow * np.exp(-t / slow) - fast * np.exp(-t / fast)) / (slow - fast))
+    np.testing.assert_allclose(run.omega_rad_s, expect, rtol=1e-6, atol=1e-6 * w_ss)
+    # and the matrix exponential of the state-space model (current included)
+    from scipy.linalg import expm
+
+    A = dr.motor_state_matrix(MOTOR)
+    x_ss = np.array(dr.motor_steady_state(MOTOR, U, 0.0))
+    for tk in (0.002, 0.007, 0.02):
+        xk = x_ss - expm(A * tk) @ x_ss
+        j = int(round(tk / 1e-4))
+        np.testing.assert_allclose([run.omega_rad_s[j], run.current_a[j]], xk, rtol=1e-6, atol=1e-6)
+    # with a tiny inductance the slow constant is the mechanical R J/(k² + R b)
+    tiny = dc.replace(MOTOR, inductance_h=1e-7)
+    assert dr.motor_time_constants(tiny)[1] == pytest.approx(R * J / (k * k + R * b), rel=1e-3)
+
+
+def test_motor_parameters_are_validated():
+    with pytest.raises(MocapValueError, match="resistance_ohm must be > 0"):
+        dr.MotorParams(resistance_ohm=0.0)
+    with pytest.raises(MocapValueError, match="inductance_h must be > 0"):
+        dr.MotorParams(inductance_h=-1e-3)
+    with pytest.raises(MocapValueError, match="viscous_friction_nms_rad must be >= 0"):
+        dr.MotorParams(viscous_friction_nms_rad=-1.0)
+    with pytest.raises(MocapValueError, match=r"efficiency must be in \(0, 1\]"):
+        dr.Drive(efficiency=1.2)
+    with pytest.raises(MocapValueError, match="kp_v_rad must be > 0"):
+        dr.PidGains(kp_v_rad=0)
+
+
+# --------------------------------------------------------------------------------------
+# reference and right-hand side
+# --------------------------------------------------------------------------------------
+def test_reference_interpolation_is_hermite():
+    t = np.array([0.0, 0.1, 0.25, 0.3, 0.5])  # non-uniform
+    f = lambda x: 2 - x + 3 * x**2 - 4 * x**3  # noqa: E731  a cubic is reproduced exactly
+    df = lambda x: -1 + 6 * x - 12 * x**2  # noqa: E731
+    ref = dr.JointReference(t, f(t)[:, None], df(t)[:, None], np.c_[t], extra=np.c_[10 * t])
+    for tt in np.linspace(0, 0.5, 37):
+        q, v, a, ex = ref(tt)
+        assert q[0] == pytest.approx(f(tt), abs=1e-13)
+        assert v[0] == pytest.approx(df(tt), abs=1e-12)
+        assert a[0] == pytest.approx(tt, abs=1e-14) and ex[0] == pytest.approx(10 * tt, abs=1e-13)
+    # uniform fast path, a non-polynomial signal: exact at samples, derivative consistent
+    t = np.arange(0, 1.0001, 0.01)
+    ref = dr.JointReference(t, np.sin(7 * t)[:, None], (7 * np.cos(7 * t))[:, None], np.zeros((t.size, 1)))
+    assert ref._uniform
+    for tt in (0.0, 0.37, 0.5, 1.0):
+        assert ref(tt)[0][0] == pytest.approx(np.sin(7 * tt), abs=1e-15)
+    tt, h = 0.4567, 1e-6
+    fd = (ref(tt + h)[0][0] - ref(tt - h)[0][0]) / (2 * h)
+    assert ref(tt)[1][0] == pytest.approx(fd, abs=1e-7)
+
+
+@pytest.mark.parametrize("voltage", [24.0, 0.05])
+def test_decoupled_jacobian_matches_finite_differences(voltage):
+    """The analytic Jacobian given to the stiff solvers, inside and beyond the voltage clamp."""
+    drives = [dr.Drive(gear_ratio=100, ratings=dr.Ratings(voltage_v=voltage)),
+              dr.Drive(gear_ratio=1500, efficiency=0.8, pid=dr.PidGains(derivative_filter_s=0.0))]
+    bank = dr._DriveBank(drives, anti_windup=True, coupled=False)
+    rng = np.random.default_rng(3)
+    xr = rng.normal(0, 1e-3, 18)
+    J = bank.jacobian(xr)
+    n5 = 10
+    fd = np.empty((n5, n5))
+    for c in range(n5):
+        h = 1e-7
+        xp, xm = xr.copy(), xr.copy()
+        xp[c] += h
+        xm[c] -= h
+        fd[:, c] = (bank.rhs(xp) - bank.rhs(xm)) / (2 * h)
+    np.testing.assert_allclose(J, fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
+    demand = bank.control(xr)[0]
+    assert (np.abs(demand[0]) > voltage) == (voltage < 1)  # the clamp case is really clamped
+
+
+# --------------------------------------------------------------------------------------
+# closed loop
+# --------------------------------------------------------------------------------------
+def test_closed_loop_holds_a_constant_load_with_zero_error():
+    """Integral action: error → 0 and k i → τ/N + (nothing else at rest)."""
+    t = np.arange(0, 2.0001, 0.01)
+    q = np.full((t.size, 1), 0.3)
+    z = np.zeros_like(q)
+    tau = np.full((t.size, 1), 1.7)  # N·m at the joint
+    d = dr.Drive(gear_ratio=100, efficiency=0.9)
+    # tight tolerances: the default atol on the current (1e-5 A) would let it wander by ~1e-5 A
+    r = dr.simulate_drives(t, q, z, z, [d], joint_load=tau, rtol=1e-10, atol_scale=1e-3)
+    assert r.current_a[-1, 0] == pytest.approx(1.7 / 100 / 0.06, rel=1e-7)  # P = 0: no gear loss at rest
+    assert abs(r.error[-1, 0]) < 1e-9
+    assert r.voltage_v[-1, 0] == pytest.approx(0.8 * 1.7 / 100 / 0.06, rel=1e-7)  # U = R i at rest
+    # the start is in equilibrium (holding current, preloaded integrator): no transient at all
+    assert np.abs(r.error).max() < 1e-9
+
+
+def test_ode_methods_agree_and_stiff_ones_are_cheaper(rcm_cfg):
+    robot = dyn.build_robot(rcm_cfg)
+    t, q, v, a = cosine_ramp(2.0)
+    runs = {m: dyn.simulate_robot_drives(robot, t, q, v, a, method=m) for m in ("RK45", "Radau", "LSODA")}
+    ref = runs["RK45"]
+    for m in ("Radau", "LSODA"):
+        np.testing.assert_allclose(runs[m].position, ref.position, atol=0.02 * ARCSEC)
+        np.testing.assert_allclose(runs[m].current_a, ref.current_a, atol=5e-5)
+    # Radau is held to max_step = 10 ms (one sample); LSODA switches to BDF steps of its own
+    assert runs["Radau"].nfev < runs["RK45"].nfev / 2 and runs["LSODA"].nfev < runs["RK45"].nfev / 3
+
+
+def test_decoupled_and_coupled_agree_when_tracking_is_good(rcm_cfg):
+    """§h.3 check: 20° cosine ramp at 0.25 Hz, 2/1/0.3 kg links, k_p 8 V/rad, T_i 80 ms, T_d 4 ms.
+
+    Both runs track with a peak lag of ~53 arcsec. Decoupled evaluates the load along the
+    reference, coupled along the actual motion; their loads differ by M (q'' - a_ref) +
+    (∂g/∂q) e. With e ~ 50 arcsec, (∂g/∂q) e/(N k) is ~0.03 mA; the larger part is the
+    start-up, where q'' departs from a_ref for ~50 ms while the loop builds up its lag (the
+    robot's inertia reflected to the motor, M/N² ≈ 9e-6 kg·m², is a fifth of J_m). Hence the
+    tolerances: 1 arcsec and 5 mA over the whole run (measured 0.45 arcsec, 3.5 mA), 0.05
+    arcsec and 0.5 mA once the start-up has passed (0.005 arcsec, 0.2 mA), against a peak
+    current of 0.27 A. The gear is lossless here (η = 1) to isolate the coupling.
+    """
+    cfg = with_drives(rcm_cfg, efficiency=1.0)
+    robot = dyn.build_robot(cfg)
+    t, q, v, a = cosine_ramp(4.0)
+    dec = dyn.simulate_robot_drives(robot, t, q, v, a, mode="decoupled")
+    cou = dyn.simulate_robot_drives(robot, t, q, v, a, mode="coupled")
+    peak_lag = np.abs(dec.error[:, 0]).max() / ARCSEC
+    assert 40 < peak_lag < 70, peak_lag  # tracking is good: 53 arcsec against a 20° move
+    dq = np.abs(dec.position[:, 0] - cou.position[:, 0]) / ARCSEC
+    di = np.abs(dec.current_a[:, 0] - cou.current_a[:, 0])
+    assert dq.max() < 1.0 and di.max() < 5e-3, (dq.max(), di.max())
+    late = t > 0.5
+    assert dq[late].max() < 0.05 and di[late].max() < 5e-4, (dq[late].max(), di[late].max())
+    assert np.abs(dec.current_a[:, 0]).max() > 0.2  # the comparison is between real currents
+    # the coupled run integrates the rigid body with the rotor as armature:
+    # k i = J_m N q'' + b N q' + τ_rnea(q, q', q'')/N along its own motion (§h.3: 3e-6 N·m)
+    N = np.array([j.drive.gear_ratio for j in cfg.joints])
+    qd = cou.motor_speed_rad_s / N
+    qdd = np.gradient(qd, t, axis=0, edge_order=2)
+    tau = robot.inverse_dynamics(cou.position, qd, qdd)
+    resid = cou.motor_torque_nm - (4e-5 * N * qdd + 1e-5 * N * qd + tau / N)
+    assert np.abs(resid[5:-5, 0]).max() < 2e-5  # finite-difference q'' limits this (measured 7e-6)
+
+
+def test_coupled_and_decoupled_part_when_tracking_is_poor(rcm_cfg):
+    """With k_p 16x lower the lag reaches ~1000 arcsec and the two couplings differ by >10 arcsec."""
+    cfg = with_drives(rcm_cfg, efficiency=1.0, kp_v_rad=0.5)
+    robot = dyn.build_robot(cfg)
+    t, q, v, a = cosine_ramp(4.0)
+    dec = dyn.simulate_robot_drives(robot, t, q, v, a, mode="decoupled", method="LSODA")
+    cou = dyn.simulate_robot_drives(robot, t, q, v, a, mode="coupled", method="LSODA")
+    assert np.abs(dec.error[:, 0]).max() / ARCSEC > 500
+    assert np.abs(dec.position[:, 0] - cou.position[:, 0]).max() / ARCSEC > 5.0
+
+
+def test_shipped_gear_losses_keep_the_couplings_close(rcm_cfg):
+    """With η = 0.9 the loss switches with the power direction at each reversal; the switch
+    happens along the reference (decoupled) or the lagging motion (coupled), a few ms apart,
+    which costs up to ~12 mA briefly; angles still agree within 2 arcsec."""
+    robot = dyn.build_robot(rcm_cfg)
+    t, q, v, a = cosine_ramp(4.0)
+    dec = dyn.simulate_robot_drives(robot, t, q, v, a, mode="decoupled", method="LSODA")
+    cou = dyn.simulate_robot_drives(robot, t, q, v, a, mode="coupled", method="LSODA")
+    assert np.abs(dec.position[:, 0] - cou.position[:, 0]).max() / ARCSEC < 2.0
+    di = dec.current_a[:, 0] - cou.current_a[:, 0]
+    assert np.sqrt(np.mean(di**2)) < 1.5e-3 and np.abs(di).max() < 20e-3
+
+
+def min_jerk(t, t0, t1, q0, q1):
+    s = np.clip((t - t0) / (t1 - t0), 0, 1)
+    d, T = q1 - q0, t1 - t0
+    q = q0 + d * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    v = d / T * (30 * s**2 - 60 * s**3 + 30 * s**4)
+    a = d / T**2 * (60 * s - 180 * s**2 + 120 * s**3)
+    return q, v, a
+
+
+def fast_move(duration=1.5):
+    """φ1: 0 → 0.7 rad in 0.4 s (peak 3.3 rad/s, 330 rad/s at the motor); φ2 = 0, s3 = 0.1 m."""
+    t = np.arange(0, duration + 1e-9, 0.01)
+    q1, v1, a1 = min_jerk(t, 0.1, 0.5, 0.0, 0.7)
+    z = np.zeros_like(t)
+    return {"time_s": t, "phi1_rad": q1, "phi1_rad_s": v1, "phi1_rad_s2": a1, "phi2_rad": z, "phi2_rad_s": z,
+            "phi2_rad_s2": z, "s3_m": z + 0.1, "s3_m_s": z, "s3_m_s2": z}
+
+
+def test_saturated_drive_is_reported(rcm_cfg):
+    cfg = with_drives(rcm_cfg, voltage_v=12.0)
+    J = fast_move()
+    with pytest.warns(MocapWarning, match=r"phi1: voltage clamp ±12 V hit") as rec:
+        torques, motors, summary = dyn.run_dynamics(J, cfg, method="LSODA")
+    assert len(rec) == 1
+    d = summary["drives"]["phi1"]
+    assert summary["saturated"] == ["phi1"] and not summary["ok"]
+    assert d["saturated_fraction"] > 0.05 and d["antiwindup_fraction"] > 0.02
+    assert d["peak_voltage_v"] == pytest.approx(12.0) and d["peak_voltage_demand_v"] > 12.0
+    assert "voltage_v" in d["exceeded"]
+    assert np.abs(motors.phi1_voltage_v).max() <= 12.0 + 1e-12
+    assert motors.phi1_saturated.max() == 1 and motors.phi2_saturated.max() == 0
+    assert summary["drives"]["phi2"]["exceeded"] == [] and summary["drives"]["s3"]["exceeded"] == []
+    assert any(m.startswith("phi1: voltage clamp") and "anti-windup engaged" in m for m in summary["exceeded"])
+    # the clamp limits the speed to about the no-load U/k = 200 rad/s (gravity helps a little),
+    # far below the 330 rad/s the move asks for
+    assert d["peak_speed_rad_s"] < 1.1 * 12.0 / 0.06
+    assert d["max_abs_error_rad"] > 0.05
+
+
+def test_exceeded_ratings_are_named(rcm_cfg):
+    """At 24 V the move needs 330 rad/s (> 3000 rpm) and more than a 0.05 N·m peak torque."""
+    cfg = with_drives(rcm_cfg, peak_torque_nm=0.05)
+    with pytest.warns(MocapWarning) as rec:
+        _, _, summary = dyn.run_dynamics(fast_move(), cfg, method="LSODA")
+    d = summary["drives"]["phi1"]
+    assert "max_speed_rad_s" in d["exceeded"] and "peak_torque_nm" in d["exceeded"]
+    assert d["peak_speed_rad_s"] > 314.16
+    msgs = " | ".join(summary["exceeded"])
+    assert "phi1: peak motor speed" in msgs and "exceeds the rating max_speed_rad_s = 314.2 rad/s" in msgs
+    assert "phi1: peak motor torque" in msgs and "peak_torque_nm = 0.05 N·m" in msgs
+    assert "phi1" in str(rec[0].message)
+
+
+def test_anti_windup_limits_the_overshoot():
+    """Clamping anti-windup: after a saturated move the overshoot is smaller than without it."""
+    J = fast_move(2.0)
+    t = J["time_s"]
+    d = dr.Drive(gear_ratio=100, ratings=dr.Ratings(voltage_v=12.0))
+    args = (t, J["phi1_rad"][:, None], J["phi1_rad_s"][:, None], J["phi1_rad_s2"][:, None], [d])
+    load = np.zeros((t.size, 1))
+    on = dr.simulate_drives(*args, joint_load=load, method="LSODA")
+    off = dr.simulate_drives(*args, joint_load=load, method="LSODA", anti_windup=False)
+    over_on = (on.position[:, 0] - 0.7).max()
+    over_off = (off.position[:, 0] - 0.7).max()
+    assert on.windup_frozen.any() and not off.windup_frozen.any()
+    assert over_off > 0.01 and over_on < 0.5 * over_off, (over_on, over_off)
+
+
+def test_bad_drive_inputs():
+    t = np.arange(0, 1, 0.01)
+    z = np.zeros((t.size, 1))
+    with pytest.raises(MocapValueError, match="unknown ODE method 'rk4'"):
+        dr.simulate_drives(t, z, z, z, [dr.Drive()], joint_load=z, method="rk4")
+    with pytest.raises(MocapValueError, match="decoupled mode needs joint_load"):
+        dr.simulate_drives(t, z, z, z, [dr.Drive()])
+    bad = z.copy()
+    bad[7] = np.nan
+    with pytest.raises(MocapValueError, match="q_ref is NaN or inf at sample 7"):
+        dr.simulate_drives(t, bad, z, z, [dr.Drive()], joint_load=z)
+    with pytest.raises(MocapValueError, match="time must increase strictly"):
+        dr.simulate_drives(t[::-1], z, z, z, [dr.Drive()], joint_load=z)
