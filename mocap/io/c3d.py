@@ -67,12 +67,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputFileError, MocapValueError, MocapWarning
+from ..core.errors import InputFileError, MocapValueError, MocapWarning
+from ..core.vocabulary import FILLED, MEASURED, MISSING
 from .markers3d import Markers3D
 from .tables import check_input_file
-
-MEASURED, FILLED, MISSING = 0, 1, 2
-"""Status codes, the same as :mod:`mocap.conditioning`."""
 
 UNIT_SCALE_M = {"mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "m": 1.0, "in": 0.0254, "ft": 0.3048}
 """Metres per unit for the ``POINT:UNITS`` values understood by :func:`read_c3d`."""
