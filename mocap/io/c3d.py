@@ -339,7 +339,8 @@ def _point_words(path: Path, T: int, M: int, scale: float, c):
 
     ezc3d 1.7 swaps the two bytes of the word (it reads the camera mask from the low byte),
     so the words are read here from the data block. Files this cannot lay out (none seen
-    so far) fall back to ezc3d's reading.
+    so far) fall back to ezc3d's values, put back into a word (its mask holds 7 of the
+    residual's 8 bits: residuals of 128 steps or more lose 128).
     """
     lay = _layout(path)
     stride = None if lay is None else 4 * lay["n_points"] + lay["analog_words"]
@@ -349,11 +350,14 @@ def _point_words(path: Path, T: int, M: int, scale: float, c):
         warnings.warn(f"{path}: the C3D data block could not be laid out from the header; residuals and "
                       "camera masks are ezc3d's reading", MocapWarning, stacklevel=3)
         meta = c["data"]["meta_points"]
-        res = np.asarray(meta["residuals"], dtype=float)
-        res = res[0].T if res.size else np.zeros((T, M))
-        masks = np.asarray(meta["camera_masks"], dtype=bool)
-        masks = masks.transpose(2, 1, 0) if masks.size else np.zeros((T, M, N_CAMERA_BITS), bool)
-        return res, masks
+        high = np.asarray(meta["residuals"], dtype=float)  # ezc3d: high byte x |scale|, -1 invalid
+        high = high[0].T if high.size else np.zeros((T, M))
+        low = np.asarray(meta["camera_masks"], dtype=np.int64)  # ezc3d: bits 0-6 of the low byte
+        low = low.transpose(2, 1, 0) if low.size else np.zeros((T, M, N_CAMERA_BITS), np.int64)
+        step = abs(scale) if scale else 1.0
+        mask_int = (low << np.arange(low.shape[-1])).sum(axis=-1)
+        words = (np.round(np.nan_to_num(high) / step).astype(np.int64) << 8) | mask_int
+        return decode_point_words(np.where(np.isfinite(high) & (high >= 0), words, -1), scale)
     e = lay["endian"]
     dtype = (e + "i2") if not lay["is_float"] else ("u1" if lay["dec"] else e + "f4")
     count = T * stride * (4 if lay["dec"] else 1)
