@@ -1,19 +1,25 @@
-"""A calibrated set of DLT cameras: the object every later stage receives.
+"""A calibrated set of cameras: the object every later stage receives.
 
 Modelled on aniposelib's ``CameraGroup``: it owns projection, triangulation and
 residuals, and converts to and from a plain dict (the body of ``calibration.json``;
 :mod:`mocap.io.calibration` does the file).
+
+Each camera is either an 11-parameter DLT camera (model ``"dlt"``, the default) or a
+pinhole with Brown–Conrady distortion (model ``"brown"``, :class:`BrownCamera`). ``dlt``
+always holds the DLT of the linear part (for a Brown camera, of the undistorted pinhole
+``K [R | t]``); triangulation maps a Brown camera's observations to that pinhole first.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .dlt import camera_center, decompose_dlt, project, projection_from_dlt
 from .errors import MocapValueError
 from .triangulate import Triangulation, triangulate_dlt
+from ._wip_distortion import BrownCamera
 
 CALIBRATION_FORMAT = "mocap.calibration/1"
 
@@ -29,14 +35,25 @@ class CameraSet:
     info : tuple of dict, length C
         Per-camera quality figures from calibration (``rms_px``, ``n_points``,
         ``residuals_px`` ...), carried through ``to_dict`` / ``from_dict``.
+    lenses : tuple of (BrownCamera or None), length C
+        The Brown model of each camera, None for a DLT camera (default: all DLT). A
+        camera's ``dlt`` row is then replaced by its pinhole's DLT.
     """
 
     names: tuple
     dlt: np.ndarray
     info: tuple = field(default=())
+    lenses: tuple = field(default=())
 
     def __post_init__(self):
-        dlt = np.asarray(self.dlt, dtype=float)
+        lenses = tuple(self.lenses) if self.lenses else (None,) * len(self.names)
+        if len(lenses) != len(self.names) or any(x is not None and not isinstance(x, BrownCamera) for x in lenses):
+            raise MocapValueError(f"a camera set needs one BrownCamera or None per camera, got {len(lenses)}")
+        dlt = np.array(self.dlt, dtype=float)
+        if any(x is not None for x in lenses) and dlt.shape == (len(lenses), 11):
+            for c, lens in enumerate(lenses):
+                if lens is not None:
+                    dlt[c] = lens.pinhole_dlt()
         if dlt.ndim != 2 or dlt.shape[1] != 11:
             raise MocapValueError(f"a camera set needs (C, 11) DLT parameters, got shape {dlt.shape}")
         if len(self.names) != len(dlt):
@@ -55,6 +72,25 @@ class CameraSet:
         object.__setattr__(self, "dlt", dlt)
         info = tuple(self.info) if self.info else tuple({} for _ in self.names)
         object.__setattr__(self, "info", info)
+        object.__setattr__(self, "lenses", lenses)
+
+    @classmethod
+    def from_models(cls, names, models, info=()) -> "CameraSet":
+        """Cameras from a list of models: each an (11,) DLT array or a :class:`BrownCamera`."""
+        lenses = tuple(m if isinstance(m, BrownCamera) else None for m in models)
+        dlt = np.array([m.pinhole_dlt() if isinstance(m, BrownCamera) else np.asarray(m, dtype=float)
+                        for m in models])
+        return cls(tuple(names), dlt, tuple(info), lenses)
+
+    @property
+    def models(self) -> tuple:
+        """``"dlt"`` or ``"brown"`` per camera."""
+        return tuple("dlt" if x is None else "brown" for x in self.lenses)
+
+    @property
+    def has_distortion(self) -> bool:
+        """True when some camera has non-zero lens distortion (its DLT alone is not the camera)."""
+        return any(x is not None and x.has_distortion for x in self.lenses)
 
     def __len__(self) -> int:
         return len(self.names)
@@ -72,11 +108,39 @@ class CameraSet:
         -------
         ndarray, shape (C, ..., 2)
         """
-        return project(self.dlt, points)
+        uv = project(self.dlt, points)
+        for c, lens in enumerate(self.lenses):
+            if lens is not None and lens.has_distortion:
+                uv[c] = lens.project(points)
+        return uv
+
+    def undistort(self, uv) -> np.ndarray:
+        """Observations (C, ..., 2) mapped to the pixels of each camera's ideal pinhole (its ``dlt``).
+
+        DLT cameras are returned unchanged; NaN stays NaN.
+        """
+        out = np.array(uv, dtype=float)
+        for c, lens in enumerate(self.lenses):
+            if lens is not None and lens.has_distortion:
+                out[c] = lens.undistort_pixels(out[c])
+        return out
 
     def triangulate(self, uv, **options) -> Triangulation:
-        """Triangulate observations ``uv`` of shape (C, ..., 2); see :func:`mocap.triangulate.triangulate_dlt`."""
-        return triangulate_dlt(self.dlt, uv, **options)
+        """Triangulate observations ``uv`` of shape (C, ..., 2); see :func:`mocap.triangulate.triangulate_dlt`.
+
+        Brown cameras: the observations are undistorted to the ideal pinhole first, and
+        the residuals are then measured against the observed (distorted) pixels.
+        """
+        if not self.has_distortion:
+            return triangulate_dlt(self.dlt, uv, **options)
+        obs = np.asarray(uv, dtype=float)
+        tri = triangulate_dlt(self.dlt, self.undistort(obs), **options)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cam_err = np.linalg.norm(obs - self.project(tri.points_m), axis=-1)          # (C, ...)
+            sq = np.where(tri.used, cam_err, 0.0) ** 2
+            resid = np.sqrt(sq.sum(axis=0) / tri.n_cameras)
+        resid = np.where(tri.n_cameras >= 2, resid, np.nan)
+        return replace(tri, camera_residual_px=cam_err, residual_px=resid)
 
     def residuals(self, points, uv) -> np.ndarray:
         """Reprojection residuals (observed - projected), shape (C, ..., 2), pixels."""
@@ -100,15 +164,22 @@ class CameraSet:
                 f"(it has {', '.join(map(repr, self.names))})"
             )
         idx = [self.names.index(n) for n in names]
-        return CameraSet(tuple(names), self.dlt[idx], tuple(self.info[i] for i in idx))
+        return CameraSet(tuple(names), self.dlt[idx], tuple(self.info[i] for i in idx),
+                         tuple(self.lenses[i] for i in idx))
 
     # ---------------------------------------------------------------- dict form
     def to_dict(self, **extra) -> dict:
         """The ``calibration.json`` body (format ``mocap.calibration/1``)."""
         cams = []
-        for name, L, info in zip(self.names, self.dlt, self.info):
-            cam = {"name": name, "dlt": [float(x) for x in L]}
-            cam.update({k: v for k, v in info.items() if k not in ("name", "dlt")})
+        for name, L, info, lens in zip(self.names, self.dlt, self.info, self.lenses):
+            cam = {"name": name}
+            if lens is not None:
+                cam.update(lens.to_dict())
+            elif "model" in info:
+                cam["model"] = "dlt"
+            cam["dlt"] = [float(x) for x in L]
+            cam.update({k: v for k, v in info.items() if k not in ("name", "dlt", "model", "K", "distortion", "R",
+                                                                    "t_m")})
             cam.setdefault("center_m", [float(x) for x in camera_center(L)])
             cams.append(cam)
         out = {"format": CALIBRATION_FORMAT}
@@ -127,8 +198,20 @@ class CameraSet:
         cams = data.get("cameras")
         if not isinstance(cams, list) or not cams:
             raise MocapValueError("calibration: field 'cameras' must be a non-empty list")
-        names, dlts, infos = [], [], []
+        names, dlts, infos, lenses = [], [], [], []
         for i, cam in enumerate(cams):
+            model = cam.get("model", "dlt") if isinstance(cam, dict) else "dlt"
+            if model not in ("dlt", "brown"):
+                raise MocapValueError(f"calibration: field 'cameras[{i}].model' is {model!r}, expected 'dlt' or 'brown'")
+            if model == "brown" and isinstance(cam, dict) and "name" in cam:
+                lens = BrownCamera.from_dict(cam, where=f"calibration: field 'cameras[{i}]'")
+                lenses.append(lens)
+                dlts.append(lens.pinhole_dlt())
+                names.append(str(cam["name"]))
+                infos.append({k: v for k, v in cam.items() if k not in ("name", "dlt", "model", "K", "distortion",
+                                                                          "R", "t_m")})
+                continue
+            lenses.append(None)
             if not isinstance(cam, dict) or "name" not in cam or "dlt" not in cam:
                 raise MocapValueError(f"calibration: field 'cameras[{i}]' needs 'name' and 'dlt'")
             dlt = cam["dlt"]
@@ -139,5 +222,6 @@ class CameraSet:
             except (TypeError, ValueError):
                 raise MocapValueError(f"calibration: field 'cameras[{i}].dlt' must be a list of 11 numbers") from None
             names.append(str(cam["name"]))
-            infos.append({k: v for k, v in cam.items() if k not in ("name", "dlt")})
-        return cls(tuple(names), np.array(dlts), tuple(infos))
+            info = {k: v for k, v in cam.items() if k not in ("name", "dlt")}
+            infos.append(info)
+        return cls(tuple(names), np.array(dlts), tuple(infos), tuple(lenses))

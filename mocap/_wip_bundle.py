@@ -1,0 +1,554 @@
+"""Bundle adjustment of every camera at once, with the tool's shaft markers as a calibration wand.
+
+The calibration object (the cube) fixes the lab frame and the scale; the two shaft markers,
+a fixed distance ``L`` apart, are seen by every camera in thousands of frames and pin the
+cameras' relative geometry, intrinsics and lens distortion down far better than 8 corners.
+The unknowns are the cameras and, per selected frame, the wand: its midpoint ``m`` (3) and
+its direction (2, a local tangent parametrisation around the first estimate), so the markers
+are ``m ∓ (L/2) d`` and the distance constraint holds exactly. ``L`` is a parameter per
+trial unless it is known. The cost is the reprojection error (px) of the cube's control
+points and of the wand markers, under a robust loss (``soft_l1``) against mislabelled
+points, minimised by :func:`scipy.optimize.least_squares` (``trf``) with a sparse Jacobian
+(each residual depends on one camera and one frame).
+
+Camera parametrisations (``model``):
+
+* ``"dlt"``: ``parametrization="physical"`` (default) is a pinhole with zero skew,
+  ``fx, fy, cx, cy``, rotation vector, ``t`` (10 parameters, still an 11-parameter DLT);
+  ``"free"`` refines the 11 DLT parameters themselves.
+* ``"brown"``: the physical pinhole plus ``k1, k2, p1, p2`` (and ``k3`` with ``k3=True``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mocap._wip_distortion import BrownCamera, distort_normalized
+from mocap.camera import CameraSet
+from mocap.dlt import dlt_from_projection, project
+from mocap.errors import MocapValueError, MocapWarning
+
+#: Fewest frames (>= 2 cameras seeing both markers) a wand trial must offer.
+MIN_WAND_FRAMES = 50
+#: Largest relative disagreement between a given wand distance and the cube-scaled data.
+DISTANCE_TOLERANCE = 0.03
+#: Rayleigh median / sigma (median of |e| for a 2D isotropic Gaussian residual).
+_RAYLEIGH_MEDIAN = np.sqrt(2.0 * np.log(2.0))
+
+
+@dataclass(frozen=True)
+class Wand:
+    """2D observations of one trial's two shaft markers.
+
+    Attributes
+    ----------
+    name : str
+        The trial, named in messages.
+    uv_px : ndarray, shape (C, T, 2, 2)
+        Pixels of the two markers in the calibration's C cameras (NaN where unseen).
+    distance_m : float or None
+        Known marker distance; None to estimate it.
+    """
+
+    name: str
+    uv_px: np.ndarray
+    distance_m: float | None = None
+
+
+@dataclass(frozen=True)
+class WandReport:
+    """Figures of one wand trial.
+
+    Attributes
+    ----------
+    name : str
+    distance_m : float
+        Known, or estimated by the adjustment.
+    distance_estimated : bool
+    initial_distance_m : float
+        Median marker distance triangulated with the initial cameras.
+    n_frames_usable, n_frames_used : int
+        Frames with >= 2 cameras seeing both markers; frames in the adjustment.
+    length_sd_before_m, length_sd_after_m : float
+        SD of the triangulated marker distance over every usable frame.
+    length_sd_predicted_m : float
+        SD the pixel noise alone predicts with the refined cameras.
+    """
+
+    name: str
+    distance_m: float
+    distance_estimated: bool
+    initial_distance_m: float
+    n_frames_usable: int
+    n_frames_used: int
+    length_sd_before_m: float
+    length_sd_after_m: float
+    length_sd_predicted_m: float
+
+    def to_dict(self) -> dict:
+        return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass(frozen=True)
+class BundleResult:
+    """Refined cameras and their figures.
+
+    Attributes
+    ----------
+    cameras : CameraSet
+    initial : CameraSet
+    model, parametrization : str
+    cube_rms_before_px, cube_rms_after_px : ndarray, shape (C,)
+        Reprojection RMS of the control points per camera.
+    wand_rms_before_px, wand_rms_after_px : ndarray, shape (C,)
+        Reprojection RMS of the wand observations in the adjustment per camera (inliers:
+        residual below 5 sigma), NaN for a camera without any.
+    sigma_px : float
+        Robust per-axis pixel noise after the adjustment.
+    n_outliers : int
+        Wand observations beyond 5 sigma after the adjustment.
+    wands : tuple of WandReport
+    cost, nfev, status
+        From :func:`scipy.optimize.least_squares`.
+    """
+
+    cameras: CameraSet
+    initial: CameraSet
+    model: str
+    parametrization: str
+    cube_rms_before_px: np.ndarray
+    cube_rms_after_px: np.ndarray
+    wand_rms_before_px: np.ndarray
+    wand_rms_after_px: np.ndarray
+    sigma_px: float
+    n_outliers: int
+    wands: tuple
+    cost: float
+    nfev: int
+    status: int
+    extra: dict = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------ camera parameters
+
+def _n_camera_params(model, parametrization, k3):
+    if model == "brown":
+        return 15 if k3 else 14
+    return 11 if parametrization == "free" else 10
+
+
+def _pack_camera(cams: CameraSet, c, model, parametrization, k3):
+    """Initial parameter vector of camera c."""
+    from scipy.spatial.transform import Rotation
+
+    if model == "dlt" and parametrization == "free":
+        return cams.dlt[c].copy()
+    lens = cams.lenses[c] or BrownCamera.from_dlt(cams.dlt[c])
+    K = lens.K
+    p = [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *Rotation.from_matrix(lens.R).as_rotvec(), *lens.t_m]
+    if model == "brown":
+        p += list(lens.dist[:5 if k3 else 4])
+    return np.array(p)
+
+
+def _unpack_cameras(params, model, parametrization, k3):
+    """(C, n) parameters -> (K (C, 3, 3), dist (C, 5), R (C, 3, 3), t (C, 3)) or DLT (C, 11)."""
+    from scipy.spatial.transform import Rotation
+
+    if model == "dlt" and parametrization == "free":
+        return params
+    C = len(params)
+    K = np.zeros((C, 3, 3))
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = params[:, 0], params[:, 1], params[:, 2], \
+        params[:, 3], 1.0
+    R = Rotation.from_rotvec(params[:, 4:7]).as_matrix()
+    dist = np.zeros((C, 5))
+    if model == "brown":
+        dist[:, : params.shape[1] - 10] = params[:, 10:]
+    return K, dist, R, params[:, 7:10]
+
+
+def _project_pairs(cam_state, cam_idx, X, model, parametrization):
+    """Pixels (n, 2) of points X (n, 3) in cameras cam_idx (n,)."""
+    if model == "dlt" and parametrization == "free":
+        L = cam_state[cam_idx]
+        den = np.einsum("ni,ni->n", L[:, 8:11], X) + 1.0
+        u = (np.einsum("ni,ni->n", L[:, 0:3], X) + L[:, 3]) / den
+        v = (np.einsum("ni,ni->n", L[:, 4:7], X) + L[:, 7]) / den
+        return np.stack([u, v], axis=-1)
+    K, dist, R, t = cam_state
+    Xc = np.einsum("nij,nj->ni", R[cam_idx], X) + t[cam_idx]
+    xy = Xc[:, :2] / Xc[:, 2:3]
+    if model == "brown":
+        xy = distort_normalized(xy, dist[cam_idx])
+    k = K[cam_idx]
+    return np.stack([k[:, 0, 0] * xy[:, 0] + k[:, 0, 2], k[:, 1, 1] * xy[:, 1] + k[:, 1, 2]], axis=-1)
+
+
+def _camera_set(params, names, model, parametrization, k3, infos=()):
+    state = _unpack_cameras(params, model, parametrization, k3)
+    if model == "dlt" and parametrization == "free":
+        return CameraSet(tuple(names), state, tuple(infos))
+    K, dist, R, t = state
+    if model == "dlt":
+        P = K @ np.concatenate([R, t[:, :, None]], axis=2)
+        return CameraSet(tuple(names), dlt_from_projection(P), tuple(infos))
+    return CameraSet.from_models(names, [BrownCamera(K[c], dist[c], R[c], t[c]) for c in range(len(names))], infos)
+
+
+# ------------------------------------------------------------------ wand frames
+
+def _tangent_basis(d):
+    """Two unit vectors (F, 3) each orthogonal to the unit directions d (F, 3) and to each other."""
+    helper = np.where(np.abs(d[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(d, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, np.cross(d, e1)
+
+
+def usable_frames(uv_px) -> np.ndarray:
+    """Frames where at least two cameras see both markers, boolean (T,), from uv (C, T, 2, 2)."""
+    both = np.isfinite(uv_px).all(axis=(-1, -2))                          # (C, T)
+    return both.sum(axis=0) >= 2
+
+
+def spread_frames(points, k: int) -> np.ndarray:
+    """Indices of ``k`` well-spread frames by farthest-point sampling.
+
+    Parameters
+    ----------
+    points : ndarray, shape (F, 6)
+        Both marker positions per candidate frame (position and orientation of the wand).
+    k : int
+
+    Returns
+    -------
+    ndarray of int, sorted
+    """
+    F = len(points)
+    if F <= k:
+        return np.arange(F)
+    start = int(np.argmin(np.linalg.norm(points - np.median(points, axis=0), axis=1)))
+    chosen = [start]
+    dmin = np.linalg.norm(points - points[start], axis=1)
+    for _ in range(k - 1):
+        nxt = int(np.argmax(dmin))
+        chosen.append(nxt)
+        np.minimum(dmin, np.linalg.norm(points - points[nxt], axis=1), out=dmin)
+    return np.sort(np.array(chosen))
+
+
+def _marker_lengths(cams: CameraSet, uv_px):
+    """Triangulated marker distance per frame (T,), NaN where a marker is not rebuilt."""
+    X = cams.triangulate(uv_px).points_m                                   # (T, 2, 3)
+    return np.linalg.norm(X[:, 1] - X[:, 0], axis=-1), X
+
+
+def _robust_sd(x) -> float:
+    x = x[np.isfinite(x)]
+    if len(x) < 2:
+        return float("nan")
+    return float(np.std(x))
+
+
+# ------------------------------------------------------------------ the problem
+
+class _Problem:
+    """Residuals, sparsity and unpacking of one adjustment (all arrays prepared once)."""
+
+    def __init__(self, cams, model, parametrization, k3, object_points, object_uv, frames):
+        self.names, self.model, self.param, self.k3 = cams.names, model, parametrization, k3
+        C = len(cams)
+        self.nc = _n_camera_params(model, parametrization, k3)
+        self.cam0 = np.array([_pack_camera(cams, c, model, parametrization, k3) for c in range(C)])
+        seen = np.isfinite(object_uv).all(axis=-1)                              # (C, M)
+        self.cube_cam, cube_pt = np.nonzero(seen)
+        self.cube_pt = cube_pt
+        self.cube_X = object_points[cube_pt]
+        self.cube_uv = object_uv[seen]
+        self.cube_weight = np.ones(len(self.cube_cam))
+        # Wand frames: mid (F, 3), first direction d0 (F, 3), length parameter or fixed value per frame.
+        self.mid0, self.d0, self.len_index, self.len_fixed = (frames[k] for k in ("mid", "d0", "len_index",
+                                                                                "len_fixed"))
+        self.e1, self.e2 = _tangent_basis(self.d0)
+        self.n_len = int(frames["n_len"])
+        self.len0 = frames["len0"]
+        uv = frames["uv"]                                                         # (C, F, 2, 2)
+        ok = np.isfinite(uv).all(axis=-1)
+        self.w_cam, self.w_frame, self.w_marker = np.nonzero(ok)
+        self.w_uv = uv[ok]
+        self.w_sign = np.where(self.w_marker == 0, -0.5, 0.5)
+        self.F = len(self.mid0)
+        self.C = C
+
+    # layout: cameras (C * nc) | lengths (n_len) | frames (F * 5)
+    def x0(self):
+        return np.concatenate([self.cam0.ravel(), self.len0, np.concatenate([self.mid0, np.zeros((self.F, 2))],
+                                                                             axis=1).ravel()])
+
+    def split(self, p):
+        nc = self.C * self.nc
+        cam = p[:nc].reshape(self.C, self.nc)
+        lens = p[nc:nc + self.n_len]
+        fr = p[nc + self.n_len:].reshape(self.F, 5)
+        return cam, lens, fr
+
+    def wand_points(self, lens, fr):
+        d = self.d0 + fr[:, 3:4] * self.e1 + fr[:, 4:5] * self.e2
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        L = np.where(self.len_index >= 0, lens[np.maximum(self.len_index, 0)] if self.n_len else 0.0,
+                     self.len_fixed)
+        return fr[:, :3], d, L
+
+    def residuals(self, p):
+        cam, lens, fr = self.split(p)
+        state = _unpack_cameras(cam, self.model, self.param, self.k3)
+        r_cube = (_project_pairs(state, self.cube_cam, self.cube_X, self.model, self.param) - self.cube_uv)
+        r_cube *= self.cube_weight[:, None]
+        mid, d, L = self.wand_points(lens, fr)
+        f = self.w_frame
+        X = mid[f] + (self.w_sign * L[f])[:, None] * d[f]
+        r_wand = _project_pairs(state, self.w_cam, X, self.model, self.param) - self.w_uv
+        return np.concatenate([r_cube.ravel(), r_wand.ravel()])
+
+    def sparsity(self):
+        from scipy.sparse import coo_matrix
+
+        nc, n_cam = self.nc, self.C * self.nc
+        rows, cols = [], []
+        n1 = len(self.cube_cam)
+        for k in range(2):                 # u and v rows
+            r = 2 * np.arange(n1) + k
+            rows.append(np.repeat(r, nc))
+            cols.append((self.cube_cam[:, None] * nc + np.arange(nc)).ravel())
+            r = 2 * (n1 + np.arange(len(self.w_cam))) + k
+            rows.append(np.repeat(r, nc))
+            cols.append((self.w_cam[:, None] * nc + np.arange(nc)).ravel())
+            rows.append(np.repeat(r, 5))
+            cols.append((n_cam + self.n_len + self.w_frame[:, None] * 5 + np.arange(5)).ravel())
+            li = self.len_index[self.w_frame]
+            has = li >= 0
+            rows.append(r[has])
+            cols.append(n_cam + li[has])
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        shape = (2 * (n1 + len(self.w_cam)), n_cam + self.n_len + 5 * self.F)
+        return coo_matrix((np.ones(len(rows)), (rows, cols)), shape=shape).tocsr()
+
+    def cameras(self, p, infos=()):
+        cam, _, _ = self.split(p)
+        return _camera_set(cam, self.names, self.model, self.param, self.k3, infos)
+
+    def n_cube_residuals(self):
+        return 2 * len(self.cube_cam)
+
+
+def _sigma(res) -> float:
+    """Robust per-axis SD of residual components."""
+    r = np.abs(res[np.isfinite(res)])
+    return float(1.4826 * np.median(r)) if r.size else 0.0
+
+
+def _solve(problem, p0, *, loss, f_scale, max_nfev=None):
+    from scipy.optimize import least_squares
+
+    return least_squares(problem.residuals, p0, jac_sparsity=problem.sparsity(), method="trf", loss=loss,
+                         f_scale=f_scale, x_scale="jac", max_nfev=max_nfev,
+                         tr_options={"atol": 1e-12, "btol": 1e-12})
+
+
+# ------------------------------------------------------------------ preparation
+
+def _prepare_wand(cams, wand, *, min_frames, tolerance):
+    """Check one wand trial; its usable frames, cleaned observations and initial figures."""
+    uv = np.array(wand.uv_px, dtype=float)
+    if uv.ndim != 4 or uv.shape[0] != len(cams) or uv.shape[2:] != (2, 2):
+        raise MocapValueError(f"wand trial {wand.name!r}: observations must be (C={len(cams)}, T, 2 markers, 2), "
+                              f"got {uv.shape}")
+    n_usable = int(usable_frames(uv).sum())
+    if n_usable < min_frames:
+        raise MocapValueError(f"wand trial {wand.name!r}: only {n_usable} frames where two or more cameras see "
+                              f"both tool markers, at least {min_frames} needed")
+    lengths, X = _marker_lengths(cams, uv)
+    ok = usable_frames(uv) & np.isfinite(lengths)
+    L_med = float(np.median(lengths[ok]))
+    if wand.distance_m is not None:
+        off = wand.distance_m / L_med - 1.0
+        if abs(off) > tolerance:
+            raise MocapValueError(
+                f"wand trial {wand.name!r}: marker distance {wand.distance_m:g} m disagrees with the data by "
+                f"{off * 100:+.1f} % (the cube-calibrated cameras measure {L_med:.4g} m); correct it or leave it "
+                "out to estimate it")
+    # Gross mislabels: drop observations far off the initial fit and frames of implausible length.
+    err = cams.triangulate(uv).camera_residual_px                         # (C, T, 2)
+    e = err[np.isfinite(err)]
+    limit = max(25.0, 10.0 * float(np.median(e))) if e.size else np.inf
+    uv[err > limit] = np.nan
+    ok &= np.abs(lengths / L_med - 1.0) < 0.25
+    ok &= usable_frames(uv)
+    return {"uv": uv, "X": X, "ok": ok, "lengths": lengths, "L_med": L_med, "n_usable": n_usable,
+            "usable": usable_frames(np.array(wand.uv_px, dtype=float))}
+
+
+def _select(preps, wands, max_frames):
+    """Pool the candidate frames of every trial and pick ``max_frames`` well-spread ones."""
+    feats, owner, frame = [], [], []
+    for w, prep in enumerate(preps):
+        idx = np.nonzero(prep["ok"])[0]
+        feats.append(prep["X"][idx].reshape(len(idx), 6))
+        owner.append(np.full(len(idx), w))
+        frame.append(idx)
+    feats, owner, frame = np.concatenate(feats), np.concatenate(owner), np.concatenate(frame)
+    pick = spread_frames(feats, max_frames)
+    owner, frame = owner[pick], frame[pick]
+    X = np.stack([preps[w]["X"][f] for w, f in zip(owner, frame)])              # (F, 2, 3)
+    uv = np.stack([preps[w]["uv"][:, f] for w, f in zip(owner, frame)], axis=1)  # (C, F, 2, 2)
+    d0 = X[:, 1] - X[:, 0]
+    d0 /= np.linalg.norm(d0, axis=1, keepdims=True)
+    free = [w for w, wand in enumerate(wands) if wand.distance_m is None]
+    len_index = np.array([free.index(w) if w in free else -1 for w in owner])
+    len_fixed = np.array([wands[w].distance_m or 0.0 for w in owner], dtype=float)
+    return {"mid": X.mean(axis=1), "d0": d0, "uv": uv, "len_index": len_index, "len_fixed": len_fixed,
+            "n_len": len(free), "len0": np.array([preps[w]["L_med"] for w in free]), "owner": owner,
+            "free": free}
+
+
+def _camera_rms(cam_idx, res, C, keep=None):
+    """Per-camera sqrt(mean(du² + dv²)) of residual pairs res (n, 2)."""
+    sq = np.sum(res**2, axis=1)
+    if keep is not None:
+        sq = np.where(keep, sq, np.nan)
+    out = np.full(C, np.nan)
+    for c in range(C):
+        s = sq[(cam_idx == c) & np.isfinite(sq)]
+        if s.size:
+            out[c] = np.sqrt(s.mean())
+    return out
+
+
+def predicted_length_sd(cams: CameraSet, X, uv_px, sigma_px: float) -> float:
+    """SD of the marker distance that pixel noise alone gives (first-order propagation).
+
+    Parameters
+    ----------
+    cams : CameraSet
+    X : ndarray, shape (T, 2, 3)
+        Triangulated markers.
+    uv_px : ndarray, shape (C, T, 2, 2)
+        Their observations (which cameras see what).
+    sigma_px : float
+        Per-axis pixel noise.
+
+    Returns
+    -------
+    float
+        RMS over frames of ``sqrt(dᵀ (Σ1 + Σ2) d)``, Σ = σ² (Σ_c J_cᵀ J_c)⁻¹.
+    """
+    ok = np.isfinite(X).all(axis=(-1, -2))
+    X, uv = X[ok], uv_px[:, ok]
+    seen = np.isfinite(uv).all(axis=-1)                                      # (C, T, 2)
+    h = 1e-6
+    J = np.stack([(cams.project(X + h * e) - cams.project(X - h * e)) / (2 * h) for e in np.eye(3)], axis=-1)
+    J = np.where(seen[..., None, None], J, 0.0)                              # (C, T, 2, 2, 3)
+    A = np.einsum("ctmki,ctmkj->tmij", J, J)
+    cov = sigma_px**2 * np.linalg.inv(A)                                     # (T, 2, 3, 3)
+    d = X[:, 1] - X[:, 0]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    var = np.einsum("ti,tij,tj->t", d, cov[:, 0] + cov[:, 1], d)
+    return float(np.sqrt(np.mean(var)))
+
+
+# ------------------------------------------------------------------ entry point
+
+def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model: str = "dlt",
+                  parametrization: str = "physical", k3: bool = False, loss: str = "soft_l1",
+                  max_frames: int = 400, min_frames: int = MIN_WAND_FRAMES,
+                  distance_tolerance: float = DISTANCE_TOLERANCE) -> BundleResult:
+    """Refine every camera from the calibration object and the tool markers of wand trials.
+
+    Parameters
+    ----------
+    cameras : CameraSet
+        Initial cameras (the cube-only DLT calibration), C cameras.
+    object_points : array_like, shape (M, 3)
+        Control points, metres (fix the lab frame and the scale).
+    object_uv : array_like, shape (C, M, 2)
+        Their pixels; NaN where unseen.
+    wands : sequence of Wand
+        Observations in the order of ``cameras.names``.
+    model : {"dlt", "brown"}
+    parametrization : {"physical", "free"}
+        DLT model only: zero-skew pinhole or the 11 free parameters.
+    k3 : bool
+        Brown model: also estimate ``k3``.
+    loss : str
+        :func:`scipy.optimize.least_squares` loss (``soft_l1``, ``huber``, ``cauchy``, ``linear``).
+    max_frames : int
+        Wand frames in the adjustment (pooled over trials, spread by farthest-point sampling).
+    min_frames : int
+        A trial with fewer frames where two cameras see both markers is refused.
+    distance_tolerance : float
+        A given marker distance more than this share off the cube-scaled data is refused.
+
+    Returns
+    -------
+    BundleResult
+
+    Raises
+    ------
+    MocapValueError
+        Naming the trial: wrong shape, too few frames, a disagreeing distance.
+    """
+    if model not in ("dlt", "brown"):
+        raise MocapValueError(f"unknown camera model {model!r}; expected 'dlt' or 'brown'")
+    if parametrization not in ("physical", "free"):
+        raise MocapValueError(f"unknown parametrization {parametrization!r}; expected 'physical' or 'free'")
+    if not wands:
+        raise MocapValueError("bundle adjustment needs at least one wand trial")
+    Xo = np.asarray(object_points, dtype=float)
+    uvo = np.asarray(object_uv, dtype=float)
+    preps = [_prepare_wand(cameras, w, min_frames=min_frames, tolerance=distance_tolerance) for w in wands]
+    frames = _select(preps, wands, max_frames)
+    prob = _Problem(cameras, model, "physical" if model == "brown" else parametrization, k3, Xo, uvo, frames)
+    p0 = prob.x0()
+    r0 = prob.residuals(p0)
+    sol = _solve(prob, p0, loss=loss, f_scale=max(3.0 * _sigma(r0), 0.5))
+    sigma = _sigma(sol.fun)
+    if loss != "linear" and 3.0 * sigma < 0.5 * max(3.0 * _sigma(r0), 0.5):
+        sol = _solve(prob, sol.x, loss=loss, f_scale=max(3.0 * sigma, 0.1))
+        sigma = _sigma(sol.fun)
+    refined = prob.cameras(sol.x)
+    return _report(prob, p0, sol, sigma, cameras, refined, preps, frames, wands, model, parametrization, loss)
+
+
+def _report(prob, p0, sol, sigma, initial, refined, preps, frames, wands, model, parametrization, loss):
+    C, n1 = prob.C, len(prob.cube_cam)
+    r_before, r_after = prob.residuals(p0).reshape(-1, 2), sol.fun.reshape(-1, 2)
+    inlier = np.linalg.norm(r_after[n1:], axis=1) < 5.0 * sigma
+    reports = []
+    _, lens, _ = prob.split(sol.x)
+    for w, (wand, prep) in enumerate(zip(wands, preps)):
+        uv_all = np.array(wand.uv_px, dtype=float)
+        usable = prep["usable"]
+        before = prep["lengths"][usable]
+        after, X = _marker_lengths(refined, uv_all[:, usable])
+        est = wand.distance_m is None
+        L = float(lens[frames["free"].index(w)]) if est else float(wand.distance_m)
+        reports.append(WandReport(
+            name=wand.name, distance_m=L, distance_estimated=est, initial_distance_m=prep["L_med"],
+            n_frames_usable=prep["n_usable"], n_frames_used=int(np.sum(frames["owner"] == w)),
+            length_sd_before_m=_robust_sd(before), length_sd_after_m=_robust_sd(after),
+            length_sd_predicted_m=predicted_length_sd(refined, X, uv_all[:, usable], sigma)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return BundleResult(
+            cameras=refined, initial=initial, model=model, parametrization=parametrization,
+            cube_rms_before_px=_camera_rms(prob.cube_cam, r_before[:n1], C),
+            cube_rms_after_px=_camera_rms(prob.cube_cam, r_after[:n1], C),
+            wand_rms_before_px=_camera_rms(prob.w_cam, r_before[n1:], C),
+            wand_rms_after_px=_camera_rms(prob.w_cam, r_after[n1:], C, keep=inlier),
+            sigma_px=sigma, n_outliers=int(np.sum(~inlier)), wands=tuple(reports), cost=float(sol.cost),
+            nfev=int(sol.nfev), status=int(sol.status), extra={"loss": loss, "n_frames": prob.F,
+                                                               "n_observations": int(len(prob.w_cam))})
