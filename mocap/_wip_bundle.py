@@ -33,6 +33,8 @@ from mocap.errors import MocapValueError, MocapWarning
 
 #: Fewest frames (>= 2 cameras seeing both markers) a wand trial must offer.
 MIN_WAND_FRAMES = 50
+#: Tolerance of the inner LSMR solves of the trust-region steps (too loose: zig-zag steps).
+LSMR_TOL = 1e-9
 #: Largest relative disagreement between a given wand distance and the cube-scaled data.
 DISTANCE_TOLERANCE = 0.03
 #: Rayleigh median / sigma (median of |e| for a 2D isotropic Gaussian residual).
@@ -134,9 +136,15 @@ class BundleResult:
 
 # ------------------------------------------------------------------ camera parameters
 
+def _distortion_index(k3):
+    """Positions in ``(k1, k2, p1, p2, k3)`` of the estimated coefficients (``k3`` a tuple of names or a bool)."""
+    names = k3 if isinstance(k3, tuple) else (("k1", "k2", "p1", "p2", "k3") if k3 else ("k1", "k2", "p1", "p2"))
+    return [("k1", "k2", "p1", "p2", "k3").index(n) for n in names]
+
+
 def _n_camera_params(model, parametrization, k3):
     if model == "brown":
-        return 15 if k3 else 14
+        return 10 + len(_distortion_index(k3))
     return 11 if parametrization == "free" else 10
 
 
@@ -150,7 +158,7 @@ def _pack_camera(cams: CameraSet, c, model, parametrization, k3):
     K = lens.K
     p = [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *Rotation.from_matrix(lens.R).as_rotvec(), *lens.t_m]
     if model == "brown":
-        p += list(lens.dist[:5 if k3 else 4])
+        p += list(lens.dist[_distortion_index(k3)])
     return np.array(p)
 
 
@@ -167,7 +175,7 @@ def _unpack_cameras(params, model, parametrization, k3):
     R = Rotation.from_rotvec(params[:, 4:7]).as_matrix()
     dist = np.zeros((C, 5))
     if model == "brown":
-        dist[:, : params.shape[1] - 10] = params[:, 10:]
+        dist[:, _distortion_index(k3)] = params[:, 10:]
     return K, dist, R, params[:, 7:10]
 
 
@@ -356,7 +364,7 @@ def _solve(problem, p0, *, loss, f_scale, max_nfev=None):
 
     return least_squares(problem.residuals, p0, jac_sparsity=problem.sparsity(), method="trf", loss=loss,
                          f_scale=f_scale, x_scale="jac", max_nfev=max_nfev,
-                         tr_options={"atol": 1e-12, "btol": 1e-12})
+                         tr_options={"atol": LSMR_TOL, "btol": LSMR_TOL})
 
 
 # ------------------------------------------------------------------ preparation
