@@ -10,7 +10,7 @@ import functools
 import sys
 import warnings
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import typer
 
@@ -104,14 +104,29 @@ def calibrate(
     image_height: Optional[float] = typer.Option(None, "--image-height", help="xypts.csv with a lower-left origin: "
                                                  "image height, px."),
     dltdv_out: Optional[Path] = typer.Option(None, "--dltdv-out", help="Also write DLTdv/Argus coefficients (11 x C CSV)."),
+    wand: Optional[List[Path]] = typer.Option(None, "--wand", help="Trial folder whose tool markers refine every camera "
+                                              "by bundle adjustment (repeatable)."),
+    model: str = typer.Option("dlt", "--model", help="With --wand: dlt (11 parameters) or brown (pinhole with "
+                              "Brown-Conrady distortion)."),
+    wand_frames: int = typer.Option(400, "--wand-frames", help="With --wand: frames in the adjustment (well spread)."),
+    distortion: str = typer.Option("k1", "--distortion-terms", help="With --model brown: coefficients to estimate, "
+                                   "comma-separated from k1,k2,p1,p2,k3."),
 ):
-    """Calibrate every camera (11-parameter DLT) and write calibration.json."""
+    """Calibrate every camera (11-parameter DLT) and write calibration.json; --wand refines them with the tool."""
+    from mocap.core.errors import MocapValueError
     from mocap.pipeline.steps_camera import calibrate_folder
 
     if method not in ("hartley", "lstsq"):
-        from mocap.core.errors import MocapValueError
-
         raise MocapValueError(f"--method: expected 'hartley' or 'lstsq', got {method!r}")
+    if model not in ("dlt", "brown"):
+        raise MocapValueError(f"--model: expected 'dlt' or 'brown', got {model!r}")
+    if wand:
+        return _calibrate_with_wand(calib_dir, wand, model=model, object_path=object_file, points_path=points,
+                                    output=output, method=method, leave_one_out=loo, image_height_px=image_height,
+                                    dltdv_out=dltdv_out, max_frames=wand_frames, refine=refine,
+                                    distortion_terms=tuple(t.strip() for t in distortion.split(",") if t.strip()))
+    if model != "dlt":
+        raise MocapValueError("--model brown needs --wand TRIAL_DIR (the cube alone cannot fix lens distortion)")
     result, out, obj = calibrate_folder(calib_dir, object_path=object_file, points_path=points, output=output,
                                         method=method, refine=refine, leave_one_out=loo,
                                         image_height_px=image_height, dltdv_out=dltdv_out)
@@ -127,6 +142,31 @@ def calibrate(
         line += f" (linear {result.unrefined_reconstruction_rms_m * 1e3:.2f} mm)"
     if result.leave_one_out_rms_m is not None:
         line += f", leave-one-out {result.leave_one_out_rms_m * 1e3:.2f} mm RMS"
+    print(line)
+    print(f"wrote {out}")
+
+
+def _calibrate_with_wand(calib_dir, wand_dirs, **options):
+    from mocap.pipeline.steps_camera import wand_calibrate_folder
+
+    cube, bundle, data, out, obj = wand_calibrate_folder(calib_dir, wand_dirs, **options)
+    print(f"object: {obj} ({len(cube.marker_names)} control points); wand bundle adjustment, model {bundle.model}"
+          f" ({bundle.parametrization}), {bundle.extra['n_frames']} frames, {bundle.extra['loss']} loss")
+    print("  reprojection px RMS, before -> after:")
+    for c, name in enumerate(bundle.cameras.names):
+        print(f"  {name}: control points {bundle.cube_rms_before_px[c]:.3f} -> {bundle.cube_rms_after_px[c]:.3f}, "
+              f"wand {bundle.wand_rms_before_px[c]:.3f} -> {bundle.wand_rms_after_px[c]:.3f}")
+    print(f"  pixel noise {bundle.sigma_px:.3f} px, {bundle.n_outliers} wand observations beyond 5 sigma")
+    for w in bundle.wands:
+        how = "estimated" if w.distance_estimated else "given"
+        print(f"  wand {w.name}: distance {w.distance_m * 1e3:.2f} mm ({how}), length SD "
+              f"{w.length_sd_before_m * 1e3:.3f} -> {w.length_sd_after_m * 1e3:.3f} mm (pixel noise predicts "
+              f"{w.length_sd_predicted_m * 1e3:.3f}), {w.n_frames_used} of {w.n_frames_usable} frames used")
+    line = (f"control points rebuilt: {data['reconstruction_rms_m'] * 1e3:.2f} mm RMS "
+            f"(cube only {cube.reconstruction_rms_m * 1e3:.2f})")
+    if data.get("leave_one_out_rms_m") is not None and cube.leave_one_out_rms_m is not None:
+        line += (f", leave-one-out {data['leave_one_out_rms_m'] * 1e3:.2f} mm RMS "
+                 f"(cube only {cube.leave_one_out_rms_m * 1e3:.2f})")
     print(line)
     print(f"wrote {out}")
 

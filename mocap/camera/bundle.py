@@ -16,7 +16,9 @@ Camera parametrisations (``model``):
 * ``"dlt"``: ``parametrization="physical"`` (default) is a pinhole with zero skew,
   ``fx, fy, cx, cy``, rotation vector, ``t`` (10 parameters, still an 11-parameter DLT);
   ``"free"`` refines the 11 DLT parameters themselves.
-* ``"brown"``: the physical pinhole plus ``k1, k2, p1, p2`` (and ``k3`` with ``k3=True``).
+* ``"brown"``: the physical pinhole plus the distortion coefficients named in
+  ``distortion_terms`` (default ``k1`` only: the tool covers the middle of the images, so
+  higher terms rest on the cube's 8 corners alone and cost accuracy; see docs/calibration.md).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mocap.camera.distortion import BrownCamera, distort_normalized
+from mocap.camera.distortion import DISTORTION_NAMES, BrownCamera, distort_normalized
 from mocap.camera.cameraset import CameraSet
 from mocap.camera.dlt import dlt_from_projection, project
 from mocap.core.errors import MocapValueError, MocapWarning
@@ -109,7 +111,7 @@ class BundleResult:
         Reprojection RMS of the wand observations in the adjustment per camera (inliers:
         residual below 5 sigma), NaN for a camera without any.
     sigma_px : float
-        Robust per-axis pixel noise after the adjustment.
+        Robust per-axis pixel noise after the adjustment (corrected for the fitted parameters).
     n_outliers : int
         Wand observations beyond 5 sigma after the adjustment.
     wands : tuple of WandReport
@@ -136,19 +138,18 @@ class BundleResult:
 
 # ------------------------------------------------------------------ camera parameters
 
-def _distortion_index(k3):
-    """Positions in ``(k1, k2, p1, p2, k3)`` of the estimated coefficients (``k3`` a tuple of names or a bool)."""
-    names = k3 if isinstance(k3, tuple) else (("k1", "k2", "p1", "p2", "k3") if k3 else ("k1", "k2", "p1", "p2"))
-    return [("k1", "k2", "p1", "p2", "k3").index(n) for n in names]
+def _distortion_index(terms):
+    """Positions in ``(k1, k2, p1, p2, k3)`` of the estimated coefficients ``terms`` (names)."""
+    return [DISTORTION_NAMES.index(n) for n in terms]
 
 
-def _n_camera_params(model, parametrization, k3):
+def _n_camera_params(model, parametrization, terms):
     if model == "brown":
-        return 10 + len(_distortion_index(k3))
+        return 10 + len(_distortion_index(terms))
     return 11 if parametrization == "free" else 10
 
 
-def _pack_camera(cams: CameraSet, c, model, parametrization, k3):
+def _pack_camera(cams: CameraSet, c, model, parametrization, terms):
     """Initial parameter vector of camera c."""
     from scipy.spatial.transform import Rotation
 
@@ -158,11 +159,11 @@ def _pack_camera(cams: CameraSet, c, model, parametrization, k3):
     K = lens.K
     p = [K[0, 0], K[1, 1], K[0, 2], K[1, 2], *Rotation.from_matrix(lens.R).as_rotvec(), *lens.t_m]
     if model == "brown":
-        p += list(lens.dist[_distortion_index(k3)])
+        p += list(lens.dist[_distortion_index(terms)])
     return np.array(p)
 
 
-def _unpack_cameras(params, model, parametrization, k3):
+def _unpack_cameras(params, model, parametrization, terms):
     """(C, n) parameters -> (K (C, 3, 3), dist (C, 5), R (C, 3, 3), t (C, 3)) or DLT (C, 11)."""
     from scipy.spatial.transform import Rotation
 
@@ -175,7 +176,7 @@ def _unpack_cameras(params, model, parametrization, k3):
     R = Rotation.from_rotvec(params[:, 4:7]).as_matrix()
     dist = np.zeros((C, 5))
     if model == "brown":
-        dist[:, _distortion_index(k3)] = params[:, 10:]
+        dist[:, _distortion_index(terms)] = params[:, 10:]
     return K, dist, R, params[:, 7:10]
 
 
@@ -196,8 +197,8 @@ def _project_pairs(cam_state, cam_idx, X, model, parametrization):
     return np.stack([k[:, 0, 0] * xy[:, 0] + k[:, 0, 2], k[:, 1, 1] * xy[:, 1] + k[:, 1, 2]], axis=-1)
 
 
-def _camera_set(params, names, model, parametrization, k3, infos=()):
-    state = _unpack_cameras(params, model, parametrization, k3)
+def _camera_set(params, names, model, parametrization, terms, infos=()):
+    state = _unpack_cameras(params, model, parametrization, terms)
     if model == "dlt" and parametrization == "free":
         return CameraSet(tuple(names), state, tuple(infos))
     K, dist, R, t = state
@@ -267,11 +268,11 @@ def _robust_sd(x) -> float:
 class _Problem:
     """Residuals, sparsity and unpacking of one adjustment (all arrays prepared once)."""
 
-    def __init__(self, cams, model, parametrization, k3, object_points, object_uv, frames):
-        self.names, self.model, self.param, self.k3 = cams.names, model, parametrization, k3
+    def __init__(self, cams, model, parametrization, terms, object_points, object_uv, frames):
+        self.names, self.model, self.param, self.terms = cams.names, model, parametrization, terms
         C = len(cams)
-        self.nc = _n_camera_params(model, parametrization, k3)
-        self.cam0 = np.array([_pack_camera(cams, c, model, parametrization, k3) for c in range(C)])
+        self.nc = _n_camera_params(model, parametrization, terms)
+        self.cam0 = np.array([_pack_camera(cams, c, model, parametrization, terms) for c in range(C)])
         seen = np.isfinite(object_uv).all(axis=-1)                              # (C, M)
         self.cube_cam, cube_pt = np.nonzero(seen)
         self.cube_pt = cube_pt
@@ -313,7 +314,7 @@ class _Problem:
 
     def residuals(self, p):
         cam, lens, fr = self.split(p)
-        state = _unpack_cameras(cam, self.model, self.param, self.k3)
+        state = _unpack_cameras(cam, self.model, self.param, self.terms)
         r_cube = (_project_pairs(state, self.cube_cam, self.cube_X, self.model, self.param) - self.cube_uv)
         r_cube *= self.cube_weight[:, None]
         mid, d, L = self.wand_points(lens, fr)
@@ -347,16 +348,23 @@ class _Problem:
 
     def cameras(self, p, infos=()):
         cam, _, _ = self.split(p)
-        return _camera_set(cam, self.names, self.model, self.param, self.k3, infos)
+        return _camera_set(cam, self.names, self.model, self.param, self.terms, infos)
 
     def n_cube_residuals(self):
         return 2 * len(self.cube_cam)
 
 
-def _sigma(res) -> float:
-    """Robust per-axis SD of residual components."""
+def _sigma(res, n_params: int = 0) -> float:
+    """Robust per-axis SD of residual components, corrected for the ``n_params`` fitted.
+
+    Each frame's wand absorbs 5 of its ~14 residual components, so the raw spread of the
+    residuals underestimates the pixel noise by ``sqrt((N - P) / N)``.
+    """
     r = np.abs(res[np.isfinite(res)])
-    return float(1.4826 * np.median(r)) if r.size else 0.0
+    if not r.size:
+        return 0.0
+    dof = max(r.size - n_params, 1)
+    return float(1.4826 * np.median(r) * np.sqrt(r.size / dof))
 
 
 def _solve(problem, p0, *, loss, f_scale, max_nfev=None):
@@ -471,9 +479,9 @@ def predicted_length_sd(cams: CameraSet, X, uv_px, sigma_px: float) -> float:
 # ------------------------------------------------------------------ entry point
 
 def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model: str = "dlt",
-                  parametrization: str = "physical", k3: bool = False, loss: str = "soft_l1",
+                  parametrization: str = "free", distortion_terms=("k1",), loss: str = "soft_l1",
                   max_frames: int = 400, min_frames: int = MIN_WAND_FRAMES,
-                  distance_tolerance: float = DISTANCE_TOLERANCE) -> BundleResult:
+                  distance_tolerance: float = DISTANCE_TOLERANCE, leave_one_out: bool = False) -> BundleResult:
     """Refine every camera from the calibration object and the tool markers of wand trials.
 
     Parameters
@@ -487,10 +495,12 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
     wands : sequence of Wand
         Observations in the order of ``cameras.names``.
     model : {"dlt", "brown"}
-    parametrization : {"physical", "free"}
-        DLT model only: zero-skew pinhole or the 11 free parameters.
-    k3 : bool
-        Brown model: also estimate ``k3``.
+    parametrization : {"free", "physical"}
+        DLT model only: the 11 free parameters (default: measured a little more accurate)
+        or a zero-skew pinhole (10 parameters).
+    distortion_terms : sequence of str
+        Brown model: the coefficients estimated, from ``k1, k2, p1, p2, k3`` (the others
+        stay at their initial value, 0 from a DLT).
     loss : str
         :func:`scipy.optimize.least_squares` loss (``soft_l1``, ``huber``, ``cauchy``, ``linear``).
     max_frames : int
@@ -499,6 +509,9 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
         A trial with fewer frames where two cameras see both markers is refused.
     distance_tolerance : float
         A given marker distance more than this share off the cube-scaled data is refused.
+    leave_one_out : bool
+        Also rebuild each control point with cameras adjusted without it (one warm-started
+        refit per point).
 
     Returns
     -------
@@ -515,20 +528,45 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
         raise MocapValueError(f"unknown parametrization {parametrization!r}; expected 'physical' or 'free'")
     if not wands:
         raise MocapValueError("bundle adjustment needs at least one wand trial")
+    terms = tuple(distortion_terms) if model == "brown" else ()
+    bad = [t for t in terms if t not in DISTORTION_NAMES]
+    if bad or len(set(terms)) != len(terms):
+        raise MocapValueError(f"distortion terms {list(terms)}: expected distinct names from {', '.join(DISTORTION_NAMES)}")
     Xo = np.asarray(object_points, dtype=float)
     uvo = np.asarray(object_uv, dtype=float)
     preps = [_prepare_wand(cameras, w, min_frames=min_frames, tolerance=distance_tolerance) for w in wands]
     frames = _select(preps, wands, max_frames)
-    prob = _Problem(cameras, model, "physical" if model == "brown" else parametrization, k3, Xo, uvo, frames)
+    parametrization = "physical" if model == "brown" else parametrization
+    prob = _Problem(cameras, model, parametrization, terms, Xo, uvo, frames)
     p0 = prob.x0()
     r0 = prob.residuals(p0)
     sol = _solve(prob, p0, loss=loss, f_scale=max(3.0 * _sigma(r0), 0.5))
-    sigma = _sigma(sol.fun)
+    sigma = _sigma(sol.fun, p0.size)
     if loss != "linear" and 3.0 * sigma < 0.5 * max(3.0 * _sigma(r0), 0.5):
         sol = _solve(prob, sol.x, loss=loss, f_scale=max(3.0 * sigma, 0.1))
-        sigma = _sigma(sol.fun)
+        sigma = _sigma(sol.fun, p0.size)
     refined = prob.cameras(sol.x)
-    return _report(prob, p0, sol, sigma, cameras, refined, preps, frames, wands, model, parametrization, loss)
+    result = _report(prob, p0, sol, sigma, cameras, refined, preps, frames, wands, model, parametrization, loss)
+    result.extra["distortion_terms"] = list(terms)
+    rec = refined.triangulate(uvo[:, :, None]).points_m[:, 0] - Xo
+    result.extra["reconstruction_error_m"] = rec
+    if leave_one_out:
+        result.extra["leave_one_out_error_m"] = _leave_one_out(prob, sol.x, Xo, uvo, loss=loss,
+                                                               f_scale=max(3.0 * sigma, 0.1))
+    return result
+
+
+def _leave_one_out(prob, x, object_points, object_uv, *, loss, f_scale, max_nfev=6):
+    """Each control point rebuilt by cameras adjusted without it (warm start from ``x``), (M, 3) error."""
+    M = len(object_points)
+    err = np.full((M, 3), np.nan)
+    for j in range(M):
+        prob.cube_weight = (prob.cube_pt != j).astype(float)
+        sol = _solve(prob, x, loss=loss, f_scale=f_scale, max_nfev=max_nfev)
+        X = prob.cameras(sol.x).triangulate(object_uv[:, j:j + 1]).points_m[0]
+        err[j] = X - object_points[j]
+    prob.cube_weight = np.ones(len(prob.cube_cam))
+    return err
 
 
 def _report(prob, p0, sol, sigma, initial, refined, preps, frames, wands, model, parametrization, loss):
@@ -560,3 +598,97 @@ def _report(prob, p0, sol, sigma, initial, refined, preps, frames, wands, model,
             sigma_px=sigma, n_outliers=int(np.sum(~inlier)), wands=tuple(reports), cost=float(sol.cost),
             nfev=int(sol.nfev), status=int(sol.status), extra={"loss": loss, "n_frames": prob.F,
                                                                "n_observations": int(len(prob.w_cam))})
+
+
+# ------------------------------------------------------------------ calibration.json
+
+def _rms3(err) -> float | None:
+    err = err[np.all(np.isfinite(err), axis=1)]
+    return float(np.sqrt(np.mean(np.sum(err**2, axis=1)))) if len(err) else None
+
+
+def wand_calibration_dict(result: BundleResult, cube, object_points, object_uv, *,
+                          object_file: str = "object.csv") -> dict:
+    """The ``calibration.json`` body of a wand-refined calibration.
+
+    Parameters
+    ----------
+    result : BundleResult
+    cube : CalibrationResult
+        The cube-only calibration the adjustment started from (its figures are kept
+        under ``cube_only``).
+    object_points : array_like, shape (M, 3)
+    object_uv : array_like, shape (C, M, 2)
+    object_file : str
+
+    Returns
+    -------
+    dict
+        Per camera ``model``, the parameters, ``rms_px`` / ``residuals_px`` of the control
+        points, ``wand_rms_px`` (and the values before); top level ``model``,
+        ``reconstruction_rms_m``, ``leave_one_out_rms_m``, ``wand`` and ``cube_only``.
+    """
+    X = np.asarray(object_points, dtype=float)
+    uv = np.asarray(object_uv, dtype=float)
+    cams = result.cameras
+    res = uv - cams.project(X)                                                  # (C, M, 2)
+    infos = []
+    for c, name in enumerate(cams.names):
+        seen = np.isfinite(res[c]).all(axis=1)
+        geo = decompose_geometry(cams, c)
+        infos.append({
+            "model": cams.models[c],
+            "rms_px": float(np.sqrt(np.mean(np.sum(res[c][seen] ** 2, axis=1)))),
+            "n_points": int(seen.sum()),
+            "center_m": [float(v) for v in cams.centers()[c]],
+            "residuals_px": {m: [float(r[0]), float(r[1])] for m, r, s in zip(cube.marker_names, res[c], seen) if s},
+            "intrinsics": geo,
+            "cube_only_rms_px": float(cube.cameras.info[c].get("rms_px", np.nan)),
+            "wand_rms_px": _num(result.wand_rms_after_px[c]),
+            "wand_rms_before_px": _num(result.wand_rms_before_px[c]),
+        })
+    refined = CameraSet(cams.names, cams.dlt, tuple(infos), cams.lenses)
+    rec = result.extra["reconstruction_error_m"]
+    loo = result.extra.get("leave_one_out_error_m")
+    extra = {
+        "object": object_file,
+        "model": result.model,
+        "method": "wand bundle adjustment",
+        "reconstruction_rms_m": _rms3(rec),
+        "leave_one_out_rms_m": None if loo is None else _rms3(loo),
+        "reconstruction_error_m": {m: (None if not np.all(np.isfinite(e)) else [float(v) for v in e])
+                                   for m, e in zip(cube.marker_names, rec)},
+        "wand": {
+            "parametrization": result.parametrization,
+            "distortion_terms": result.extra.get("distortion_terms", []),
+            "loss": result.extra["loss"],
+            "n_frames": result.extra["n_frames"],
+            "n_observations": result.extra["n_observations"],
+            "sigma_px": result.sigma_px,
+            "n_outliers": result.n_outliers,
+            "trials": [w.to_dict() for w in result.wands],
+        },
+        "cube_only": {
+            "method": cube.method,
+            "reconstruction_rms_m": cube.reconstruction_rms_m,
+            "leave_one_out_rms_m": cube.leave_one_out_rms_m,
+        },
+    }
+    return refined.to_dict(**extra)
+
+
+def _num(x):
+    return None if not np.isfinite(x) else float(x)
+
+
+def decompose_geometry(cams: CameraSet, c: int) -> dict:
+    """Focal lengths, principal point, skew and rotation of camera c (its lens, else the DLT's decomposition)."""
+    from mocap.camera.dlt import decompose_dlt
+
+    lens = cams.lenses[c]
+    if lens is None:
+        geo = decompose_dlt(cams.dlt[c]).to_dict()
+        return {k: v for k, v in geo.items() if k != "center_m"}
+    K = lens.K
+    return {"focal_px": [float(K[0, 0]), float(K[1, 1])], "principal_point_px": [float(K[0, 2]), float(K[1, 2])],
+            "skew_px": 0.0, "rotation": lens.R.tolist()}

@@ -126,6 +126,14 @@ class CameraSet:
                 out[c] = lens.undistort_pixels(out[c])
         return out
 
+    def distort(self, uv_ideal) -> np.ndarray:
+        """Inverse of :meth:`undistort`: ideal pinhole pixels (C, ..., 2) -> observed pixels."""
+        out = np.array(uv_ideal, dtype=float)
+        for c, lens in enumerate(self.lenses):
+            if lens is not None and lens.has_distortion:
+                out[c] = lens.distort_pixels(out[c])
+        return out
+
     def triangulate(self, uv, **options) -> Triangulation:
         """Triangulate observations ``uv`` of shape (C, ..., 2); see :func:`mocap.triangulate.triangulate_dlt`.
 

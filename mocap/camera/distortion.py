@@ -179,6 +179,12 @@ class BrownCamera:
             return np.array(uv, dtype=float)
         return undistort_normalized(uv, self.dist, camera_matrix=self.K, tolerance=1e-9)
 
+    def distort_pixels(self, uv_ideal) -> np.ndarray:
+        """Inverse of :meth:`undistort_pixels`: ideal pinhole pixels (..., 2) -> observed pixels."""
+        if not self.has_distortion:
+            return np.array(uv_ideal, dtype=float)
+        return self.normalized_to_pixels(distort_normalized(self.pixels_to_normalized(uv_ideal), self.dist))
+
     def to_dict(self) -> dict:
         """``model``, ``K``, ``distortion`` (named coefficients), ``R`` and ``t_m`` for calibration.json."""
         return {

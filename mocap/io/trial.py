@@ -37,6 +37,7 @@ class TrialConfig:
     calibration: Path | None = None
     tool_markers: tuple = ("T1", "T2")
     tip_offset_m: float = 0.25
+    marker_spacing_m: float | None = None
     trocar: object = "estimate"
     max_gap_s: float = 0.2
     cutoff_hz: float = 5.0
@@ -128,6 +129,7 @@ def read_trial(folder) -> TrialConfig:
         calibration=Path(os.path.normpath(folder / calib)),
         tool_markers=_get(tool, "markers", "names", path, ("T1", "T2"), "tool"),
         tip_offset_m=_get(tool, "tip_offset_m", "number", path, 0.25, "tool"),
+        marker_spacing_m=_get(tool, "marker_spacing_m", "positive", path, None, "tool"),
         trocar=trocar if trocar == "estimate" else tuple(float(v) for v in trocar),
         max_gap_s=_get(gaps, "max_gap_s", "number", path, 0.2, "gaps"),
         cutoff_hz=_get(lowpass, "cutoff_hz", "positive", path, 5.0, "lowpass"),

@@ -387,9 +387,16 @@ def digitize_trial(
     # ---- tracking and labelling
     tracks = [link_tracks(detections[c], max_jump_px=float(vcfg["max_jump_px"]), min_length=2) for c in names]
     trocar = cfg.trocar if isinstance(cfg.trocar, tuple) else None
-    lab = label_across_cameras(tracks, cams.dlt, markers=markers, camera_names=names, frames=np.arange(n_frames),
+    # Labelling triangulates with DLT cameras: a lens-distorted camera's tracks are mapped to its
+    # ideal pinhole first, and the labelled observations back to the observed pixels.
+    ideal = [cams.lenses[ci].undistort_pixels(t) if cams.lenses[ci] is not None else t for ci, t in enumerate(tracks)]
+    lab = label_across_cameras(ideal, cams.dlt, markers=markers, camera_names=names, frames=np.arange(n_frames),
                                marker_spacing_m=marker_spacing_m, seed_labels=seed_labels,
                                max_residual_px=float(vcfg["max_residual_px"]), trocar_m=trocar)
+    if cams.has_distortion:
+        from dataclasses import replace
+
+        lab = replace(lab, observations=replace(lab.observations, uv=cams.distort(lab.observations.uv)))
     obs = lab.observations
     seen = obs.seen                                                       # (C, T, M)
     if not seen.any():

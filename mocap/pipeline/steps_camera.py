@@ -19,24 +19,9 @@ def find_calibration_points(calib_dir: Path) -> Path:
     raise InputFileError(calib_dir, "no digitised control points: expected points2d.csv or xypts.csv")
 
 
-def calibrate_folder(calib_dir, *, object_path=None, points_path=None, output=None, method="hartley",
-                     refine=False, leave_one_out=True, image_height_px=None, dltdv_out=None):
-    """Calibrate the cameras of ``calib_dir`` and write ``calibration.json``.
-
-    Returns
-    -------
-    result : CalibrationResult
-    output : Path
-    object_path : Path
-        The control-point file used (the shipped 1 m cube when the folder has none).
-    """
-    from mocap.camera.calibration import calibrate_cameras
-    from mocap.io.calibration import (
-        default_object_path,
-        read_object,
-        write_calibration_json,
-        write_dltdv_coefficients,
-    )
+def _calibration_inputs(calib_dir, object_path, points_path, image_height_px):
+    """Control points, their observations (C, M, 2) and the camera names of a calibration folder."""
+    from mocap.io.calibration import default_object_path, read_object
     from mocap.io.points2d import read_points2d
 
     calib_dir = Path(calib_dir)
@@ -69,20 +54,121 @@ def calibrate_folder(calib_dir, *, object_path=None, points_path=None, output=No
         if seen[c].sum() < 6:
             raise InputFileError(points_path, f"camera {cam!r} sees {int(seen[c].sum())} control points, "
                                               "at least 6 non-coplanar points are needed", field="camera")
+    return calib_dir, object_path, names, xyz, full, obs.cameras
+
+
+def _object_file_entry(object_path, output):
     try:
-        result = calibrate_cameras(xyz, full, camera_names=obs.cameras, marker_names=names, method=method,
+        return str(Path(object_path).resolve().relative_to(output.parent.resolve()))
+    except ValueError:
+        return str(object_path)
+
+
+def calibrate_folder(calib_dir, *, object_path=None, points_path=None, output=None, method="hartley",
+                     refine=False, leave_one_out=True, image_height_px=None, dltdv_out=None):
+    """Calibrate the cameras of ``calib_dir`` and write ``calibration.json``.
+
+    Returns
+    -------
+    result : CalibrationResult
+    output : Path
+    object_path : Path
+        The control-point file used (the shipped 1 m cube when the folder has none).
+    """
+    from mocap.camera.calibration import calibrate_cameras
+    from mocap.io.calibration import write_calibration_json, write_dltdv_coefficients
+
+    calib_dir, object_path, names, xyz, full, cameras = _calibration_inputs(calib_dir, object_path, points_path,
+                                                                           image_height_px)
+    try:
+        result = calibrate_cameras(xyz, full, camera_names=cameras, marker_names=names, method=method,
                                    refine=refine, leave_one_out=leave_one_out)
     except MocapValueError as exc:
         raise InputFileError(object_path, str(exc)) from None
     output = Path(output) if output else calib_dir / "calibration.json"
-    try:
-        rel = str(Path(object_path).resolve().relative_to(output.parent.resolve()))
-    except ValueError:
-        rel = str(object_path)
-    write_calibration_json(output, result.to_dict(object_file=rel))
+    write_calibration_json(output, result.to_dict(object_file=_object_file_entry(object_path, output)))
     if dltdv_out:
         write_dltdv_coefficients(dltdv_out, result.cameras.dltdv_coefficients(image_height_px=image_height_px))
     return result, output, object_path
+
+
+def read_wand_trial(trial_dir, camera_names):
+    """The two shaft markers of a trial as a wand for the calibration's cameras.
+
+    The first and last of ``trial.toml`` ``[tool] markers`` (default T1, T2), with the
+    distance ``[tool] marker_spacing_m`` when given (the key the digitizer reads). Cameras of
+    the calibration that the trial lacks are NaN (with a warning); a trial camera absent from the calibration is an
+    error naming the trial.
+
+    Returns
+    -------
+    Wand
+    """
+    from mocap.camera.bundle import Wand
+    from mocap.io.points2d import read_points2d
+    from mocap.io.trial import read_trial
+
+    cfg = read_trial(trial_dir)
+    name = str(trial_dir)
+    points_path = cfg.points2d_path()
+    obs = read_points2d(points_path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
+                        require_frame=points_path.name == "points2d.csv")
+    extra = [c for c in obs.cameras if c not in camera_names]
+    if extra:
+        raise InputFileError(points_path, f"wand trial {name}: camera {extra[0]!r} is not in the calibration "
+                                          f"(it has {', '.join(camera_names)})", field="camera")
+    absent = [c for c in camera_names if c not in obs.cameras]
+    if absent:
+        warnings.warn(f"wand trial {name}: no observations from camera(s) {', '.join(absent)}; they are refined "
+                      "from the control points only", MocapWarning, stacklevel=2)
+    pair = (cfg.tool_markers[0], cfg.tool_markers[-1])
+    missing = [m for m in pair if m not in obs.markers]
+    if missing or pair[0] == pair[1]:
+        raise InputFileError(points_path, f"wand trial {name}: needs two tool markers ([tool] markers "
+                                          f"{list(cfg.tool_markers)}), the file has {', '.join(obs.markers)}",
+                             field="marker")
+    uv = np.full((len(camera_names), obs.uv.shape[1], 2, 2), np.nan)
+    for c, cam in enumerate(obs.cameras):
+        uv[camera_names.index(cam)] = obs.uv[c][:, [obs.markers.index(m) for m in pair]]
+    return Wand(name=name, uv_px=uv, distance_m=cfg.marker_spacing_m)
+
+
+def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None, points_path=None, output=None,
+                          method="hartley", refine=False, leave_one_out=True, image_height_px=None,
+                          dltdv_out=None, max_frames=400, distortion_terms=("k1",), loss="soft_l1"):
+    """Cube calibration refined by bundle adjustment on the tool markers of ``wand_dirs``.
+
+    Returns
+    -------
+    cube : CalibrationResult
+        The cube-only calibration the adjustment starts from.
+    bundle : BundleResult
+    data : dict
+        The ``calibration.json`` written.
+    output, object_path : Path
+    """
+    from mocap.camera.bundle import bundle_adjust, wand_calibration_dict
+    from mocap.camera.calibration import calibrate_cameras
+    from mocap.io.calibration import write_calibration_json, write_dltdv_coefficients
+
+    calib_dir, object_path, names, xyz, full, cameras = _calibration_inputs(calib_dir, object_path, points_path,
+                                                                           image_height_px)
+    wands = [read_wand_trial(Path(d), list(cameras)) for d in wand_dirs]
+    try:
+        cube = calibrate_cameras(xyz, full, camera_names=cameras, marker_names=names, method=method,
+                                 refine=refine, leave_one_out=leave_one_out)
+    except MocapValueError as exc:
+        raise InputFileError(object_path, str(exc)) from None
+    bundle = bundle_adjust(cube.cameras, xyz, full, wands, model=model, max_frames=max_frames,
+                           distortion_terms=distortion_terms, loss=loss, leave_one_out=leave_one_out)
+    output = Path(output) if output else calib_dir / "calibration.json"
+    data = wand_calibration_dict(bundle, cube, xyz, full, object_file=_object_file_entry(object_path, output))
+    if dltdv_out:
+        coefficients = bundle.cameras.dltdv_coefficients(image_height_px=image_height_px)
+    write_calibration_json(output, data)
+    if dltdv_out:
+        write_dltdv_coefficients(dltdv_out, coefficients)
+    return cube, bundle, data, output, object_path
 
 
 def load_trial_cameras(cfg, obs_cameras, *, points_path):
@@ -107,7 +193,6 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     summary : dict
         Per-camera residuals (px), share of samples reconstructed per marker, options.
     """
-    from mocap.camera.triangulate import triangulate_dlt
     from mocap.io.markers3d import Markers3D, write_markers3d
     from mocap.io.points2d import read_points2d
     from mocap.io.trial import read_trial
@@ -117,8 +202,8 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     obs = read_points2d(points_path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
                         require_frame=points_path.name == "points2d.csv")
     cams = load_trial_cameras(cfg, obs.cameras, points_path=points_path)
-    tri = triangulate_dlt(cams.dlt, obs.uv, weighting=weighting, reject_outliers=reject_outliers,
-                          outlier_threshold_px=outlier_threshold_px)
+    tri = cams.triangulate(obs.uv, weighting=weighting, reject_outliers=reject_outliers,
+                           outlier_threshold_px=outlier_threshold_px)
     markers = Markers3D(
         frames=obs.frames,
         time_s=obs.frames / cfg.rate_hz,
