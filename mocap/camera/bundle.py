@@ -462,7 +462,7 @@ def predicted_length_sd(cams: CameraSet, X, uv_px, sigma_px: float) -> float:
     float
         RMS over frames of ``sqrt(dᵀ (Σ1 + Σ2) d)``, Σ = σ² (Σ_c J_cᵀ J_c)⁻¹.
     """
-    ok = np.isfinite(X).all(axis=(-1, -2))
+    ok = np.isfinite(X).all(axis=(-1, -2)) & (np.isfinite(uv_px).all(axis=-1).sum(axis=0) >= 2).all(axis=-1)
     X, uv = X[ok], uv_px[:, ok]
     seen = np.isfinite(uv).all(axis=-1)                                      # (C, T, 2)
     h = 1e-6
