@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+# bench/signal.py would shadow the standard library's signal module (scipy imports it).
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mocap.camera.bundle import Wand, bundle_adjust  # noqa: E402

@@ -1,10 +1,12 @@
-"""Cameras: the 11-parameter DLT, calibration from control points, triangulation.
+"""Cameras: the 11-parameter DLT, the Brown–Conrady pinhole, calibration, triangulation.
 
 * :mod:`~mocap.camera.dlt`: the DLT model, its calibration, decomposition and refinement (§a);
 * :mod:`~mocap.camera.triangulate`: vectorised least-squares triangulation (§a.5);
 * :mod:`~mocap.camera.cameraset`: :class:`CameraSet`, the named cameras every later stage
   receives (project / triangulate / residuals / load / save);
-* :mod:`~mocap.camera.calibration`: a calibrated set with reconstruction and leave-one-out errors.
+* :mod:`~mocap.camera.calibration`: a calibrated set with reconstruction and leave-one-out errors;
+* :mod:`~mocap.camera.distortion`: the pinhole with Brown–Conrady distortion (OpenCV's convention);
+* :mod:`~mocap.camera.bundle`: bundle adjustment of every camera on the cube and the tool as a wand.
 """
 
 from .calibration import CalibrationResult, calibrate_cameras

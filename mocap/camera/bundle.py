@@ -531,7 +531,8 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
     terms = tuple(distortion_terms) if model == "brown" else ()
     bad = [t for t in terms if t not in DISTORTION_NAMES]
     if bad or len(set(terms)) != len(terms):
-        raise MocapValueError(f"distortion terms {list(terms)}: expected distinct names from {', '.join(DISTORTION_NAMES)}")
+        raise MocapValueError(f"distortion terms {list(terms)}: expected distinct names from "
+                              f"{', '.join(DISTORTION_NAMES)}")
     Xo = np.asarray(object_points, dtype=float)
     uvo = np.asarray(object_uv, dtype=float)
     preps = [_prepare_wand(cameras, w, min_frames=min_frames, tolerance=distance_tolerance) for w in wands]

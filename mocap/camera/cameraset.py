@@ -242,7 +242,8 @@ class CameraSet:
         bent = [n for n, lens in zip(self.names, self.lenses) if lens is not None and lens.has_distortion]
         if bent:
             raise MocapValueError(f"camera {bent[0]!r} has lens distortion (model 'brown'), which DLTdv/Argus "
-                                  "coefficients cannot represent; calibrate with --model dlt to export DLT coefficients")
+                                  "coefficients cannot represent; calibrate with --model dlt to export DLT "
+                                  "coefficients")
         return self.dlt if image_height_px is None else flip_image_origin(self.dlt, image_height_px)
 
     @classmethod
@@ -260,7 +261,8 @@ class CameraSet:
         for i, cam in enumerate(cams):
             model = cam.get("model", "dlt") if isinstance(cam, dict) else "dlt"
             if model not in ("dlt", "brown"):
-                raise MocapValueError(f"calibration: field 'cameras[{i}].model' is {model!r}, expected 'dlt' or 'brown'")
+                raise MocapValueError(f"calibration: field 'cameras[{i}].model' is {model!r}, "
+                                      "expected 'dlt' or 'brown'")
             if model == "brown" and isinstance(cam, dict) and "name" in cam:
                 lens = BrownCamera.from_dict(cam, where=f"calibration: field 'cameras[{i}]'")
                 lenses.append(lens)
