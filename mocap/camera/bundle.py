@@ -528,6 +528,8 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
         raise MocapValueError(f"unknown parametrization {parametrization!r}; expected 'physical' or 'free'")
     if not wands:
         raise MocapValueError("bundle adjustment needs at least one wand trial")
+    if int(max_frames) != max_frames or max_frames < 20:
+        raise MocapValueError(f"wand frames: expected an integer of at least 20, got {max_frames}")
     terms = tuple(distortion_terms) if model == "brown" else ()
     bad = [t for t in terms if t not in DISTORTION_NAMES]
     if bad or len(set(terms)) != len(terms):

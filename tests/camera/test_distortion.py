@@ -164,3 +164,16 @@ def test_decomposition_of_brown_initial_drops_the_skew():
     L = dlt_from_projection(P)
     assert abs(decompose_dlt(L).skew_px) > 1.0
     assert BrownCamera.from_dlt(L).K[0, 1] == 0.0
+
+
+def test_camera_set_undistort_and_distort_are_inverse():
+    # The digitizer labels tracks on the ideal pinhole's pixels and maps the labels back.
+    s = make_session(seed=3, duration_s=6.0, n_short_windows=1, n_long_windows=1, distortion_k1=0.4)
+    cams = _true_brown_cameras(s)
+    uv = s.trials[0].uv_px                                           # (C, T, M, 2) with NaN
+    ideal = cams.undistort(uv)
+    corners = cams.undistort(s.calib_uv_true_px)
+    np.testing.assert_allclose(corners, project(cams.dlt, s.object_points_m), atol=1e-6)
+    assert np.abs(s.calib_uv_true_px - corners).max() > 10.0          # the corners are visibly distorted
+    np.testing.assert_allclose(cams.distort(ideal), uv, atol=1e-7, equal_nan=True)
+    np.testing.assert_array_equal(np.isnan(ideal), np.isnan(uv))
