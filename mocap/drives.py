@@ -41,9 +41,11 @@ Reference between samples: ``q_ref(t)`` and ``q_ref'(t)`` from a **cubic Hermite
 of the sampled ``(q, q')`` (C¹, exact at samples, consistent derivative); ``a_ref`` and the
 decoupled load ``τ_joint`` are interpolated **linearly**.
 
-Integration (§h.4): :func:`scipy.integrate.solve_ivp`, ``RK45`` (Dormand-Prince 5(4), as
-MATLAB/Simulink ode45) by default, ``Radau``/``BDF``/``LSODA`` for the mildly stiff case
-(``L_a/R`` ≪ ``R J_m/k²``); ``max_step`` defaults to the sample period. Start: holding
+Simulation: by default (``method="servo"``) as a digital drive runs, a discrete PID at a
+fixed servo rate with the motor discretised exactly between updates (:mod:`mocap.servo`,
+docs/dynamics.md). Continuous references (§h.4): :func:`scipy.integrate.solve_ivp`, ``RK45``
+(Dormand-Prince 5(4), as MATLAB/Simulink ode45), ``Radau``/``BDF``/``LSODA`` for the mildly
+stiff case (``L_a/R`` ≪ ``R J_m/k²``); ``max_step`` defaults to the sample period. Start: holding
 current ``i0 = (τ_L(0) + b ω0 + J_m N a_ref(0))/k`` and preloaded integrator
 ``z0 = T_i (R i0 + k ω0)/k_p`` (zero initial error), so the run starts in equilibrium.
 """
@@ -62,8 +64,10 @@ from .errors import MocapValueError
 #: "joint back-drives" (1/η); a tanh blend keeps the ODE right-hand side continuous.
 EFFICIENCY_BLEND_W = 1e-3
 
-#: ODE methods accepted by :func:`simulate_drives` (scipy names).
-METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+#: Methods accepted by :func:`simulate_drives`: the discrete servo (default) and the
+#: continuous references (scipy ``solve_ivp`` names).
+METHODS = ("servo", "RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+CONTINUOUS_METHODS = METHODS[1:]
 STIFF_METHODS = ("Radau", "BDF", "LSODA")
 
 
@@ -429,9 +433,11 @@ class DriveResult:
         Anti-windup engaged (integrator frozen) at the sample.
     mode, method : str
     nfev, njev, nlu : int
-        Solver statistics.
+        Solver statistics (``nfev`` = servo ticks simulated for ``method="servo"``).
     wall_time_s : float
         Wall-clock time of the integration.
+    servo_rate_hz : float or None
+        The servo rate actually used (``method="servo"``; ticks are aligned with the samples).
     """
 
     time_s: np.ndarray
@@ -450,6 +456,7 @@ class DriveResult:
     njev: int
     nlu: int
     wall_time_s: float
+    servo_rate_hz: float | None = None
 
 
 class _DriveBank:
@@ -470,6 +477,7 @@ class _DriveBank:
             if not isinstance(d, Drive):
                 raise MocapValueError(f"drives[{j}] must be a mocap.drives.Drive, got {type(d).__name__}")
         f = lambda get: np.array([float(get(d)) for d in drives])  # noqa: E731
+        self.drives = tuple(drives)
         n = self.n = len(drives)
         self.k = f(lambda d: d.motor.torque_constant_nm_a)
         self.R = f(lambda d: d.motor.resistance_ohm)
@@ -569,11 +577,12 @@ def simulate_drives(
     mode: str = "decoupled",
     joint_load=None,
     plant=None,
-    method: str = "RK45",
+    method: str = "servo",
     rtol: float = 1e-6,
     atol_scale: float = 1.0,
     max_step_s: float | None = None,
     anti_windup: bool = True,
+    servo_rate_hz: float | None = None,
 ) -> DriveResult:
     """Simulate the PID-controlled DC drives of n joints tracking a sampled reference.
 
@@ -597,10 +606,12 @@ def simulate_drives(
         called twice per evaluation: the gear efficiency depends on the direction of the
         power through the gear, ``(k i - b ω - J_m ω') ω``, which needs the acceleration.
     method : str, keyword-only
-        ``"RK45"`` (default, Dormand-Prince) or a stiff method ``"Radau"``, ``"BDF"``,
-        ``"LSODA"`` (also ``"RK23"``, ``"DOP853"``).
+        ``"servo"`` (default): a discrete PID at ``servo_rate_hz`` with the motor discretised
+        exactly between updates (:mod:`mocap.servo`; decoupled mode). Continuous references:
+        ``"RK45"`` (Dormand-Prince) or a stiff method ``"Radau"``, ``"BDF"``, ``"LSODA"``
+        (also ``"RK23"``, ``"DOP853"``).
     rtol : float, keyword-only
-        Relative tolerance.
+        Relative tolerance (continuous methods).
     atol_scale : float, keyword-only
         Multiplies the default absolute tolerances: 1e-9 (joint rad or m) on q, 1e-7 on q',
         1e-5 A on i, 1e-9 rad·s on z (motor side), 1e-6 V on the derivative filter state.
@@ -608,6 +619,9 @@ def simulate_drives(
         Largest solver step (s); default the smallest sample interval (§h.4).
     anti_windup : bool, keyword-only
         Clamping anti-windup on (default) or off (for comparison only).
+    servo_rate_hz : float, optional, keyword-only
+        Servo rate for ``method="servo"``; default :func:`mocap.servo.default_servo_rate`
+        (1 kHz for the shipped motors). Rounded up so that every sample time is a tick.
 
     Returns
     -------
@@ -618,14 +632,42 @@ def simulate_drives(
     MocapValueError
         Bad shapes, non-finite inputs, an unknown method, or a solver failure (with its message).
     """
-    from scipy.integrate import solve_ivp
+    if method not in METHODS:
+        raise MocapValueError(f"unknown ODE method {method!r}; choose one of {', '.join(METHODS)}")
+    setup = _setup(time_s, q_ref, v_ref, a_ref, drives, mode=mode, joint_load=joint_load, plant=plant,
+                   anti_windup=anti_windup)
+    if method == "servo":
+        if setup.coupled:
+            raise MocapValueError("method 'servo' simulates the decoupled drives; for mode 'coupled' use a "
+                                  "continuous method (RK45, Radau, LSODA)")
+        return _simulate_servo(setup, servo_rate_hz)
+    return _simulate_continuous(setup, plant, method=method, rtol=rtol, atol_scale=atol_scale,
+                                max_step_s=max_step_s)
 
+
+@dataclass(frozen=True)
+class _Setup:
+    """Checked inputs of a drive simulation: times, reference, load at the motor, start state."""
+
+    t: np.ndarray
+    qr: np.ndarray
+    vr: np.ndarray
+    ar: np.ndarray
+    load_m: np.ndarray
+    x0: np.ndarray
+    bank: _DriveBank
+    mode: str
+
+    @property
+    def coupled(self) -> bool:
+        return self.mode == "coupled"
+
+
+def _setup(time_s, q_ref, v_ref, a_ref, drives, *, mode, joint_load, plant, anti_windup) -> _Setup:
     t = _times(time_s)
     T = t.size
     if mode not in ("decoupled", "coupled"):
         raise MocapValueError(f"mode must be 'decoupled' or 'coupled', got {mode!r}")
-    if method not in METHODS:
-        raise MocapValueError(f"unknown ODE method {method!r}; choose one of {', '.join(METHODS)}")
     coupled = mode == "coupled"
     bank = _DriveBank(list(drives), anti_windup=anti_windup, coupled=coupled)
     n = bank.n
@@ -635,58 +677,31 @@ def simulate_drives(
     if coupled and plant is None:
         raise MocapValueError("coupled mode needs plant(t, q, v, tau, armature) -> q'' (the forward dynamics)")
     tau_joint = np.zeros((T, n)) if joint_load is None else _matrix(joint_load, "joint_load", T, n)
-    N, k, R, b, Jm = bank.N, bank.k, bank.R, bank.b, bank.Jm
     # Load at the motor shaft along the reference (decoupled); efficiency by the reference power.
-    load_m = tau_joint * bank.eta_factor(-(tau_joint * vr)) / N
-    ref = JointReference(t, qr, vr, ar, extra=load_m)
+    load_m = tau_joint * bank.eta_factor(-(tau_joint * vr)) / bank.N
+    return _Setup(t=t, qr=qr, vr=vr, ar=ar, load_m=load_m, x0=_initial_state(bank, qr, vr, ar, load_m),
+                  bank=bank, mode=mode)
 
-    # Initial state: equilibrium on the reference (§h.4).
+
+def _initial_state(bank, qr, vr, ar, load_m) -> np.ndarray:
+    """Equilibrium on the reference (§h.4): holding current and a preloaded integrator."""
+    N, k, R, b, Jm = bank.N, bank.k, bank.R, bank.b, bank.Jm
     q0, v0, a0 = qr[0], vr[0], ar[0]
     w0 = N * v0
     i0 = (load_m[0] + b * w0 + Jm * N * a0) / k
-    # preloaded integrator; the demand is kept within the supply so it does not start wound up
+    # the demand is kept within the supply so it does not start wound up
     u0 = np.clip(R * i0 + k * w0, -bank.umax, bank.umax)
     z0 = np.where(bank.inv_ti > 0, u0 / (bank.kp * np.where(bank.inv_ti > 0, bank.inv_ti, 1.0)), 0.0)
-    x0 = np.concatenate([q0, v0, i0, z0, np.zeros(n)])
+    return np.concatenate([q0, v0, i0, z0, np.zeros(bank.n)])
 
-    xr = np.empty(9 * n)
-    s_v, s_i = slice(n, 2 * n), slice(2 * n, 3 * n)
 
-    if not coupled:
-        def rhs(tt, x):
-            xr[:5 * n] = x
-            xr[5 * n:] = ref.packed(tt)
-            return bank.rhs(xr)
+def _simulate_continuous(setup: _Setup, plant, *, method, rtol, atol_scale, max_step_s) -> DriveResult:
+    """The continuous-time reference: :func:`scipy.integrate.solve_ivp` on the packed state."""
+    from scipy.integrate import solve_ivp
 
-        def jac(tt, x):
-            xr[:5 * n] = x
-            xr[5 * n:] = ref.packed(tt)
-            return bank.jacobian(xr)
-    else:
-        NJm = N * Jm
-        NNJm = N * NJm
-        lossless = bool(np.all(bank.log_eta == 0.0))
-
-        def rhs(tt, x):
-            xr[:5 * n] = x
-            xr[5 * n:] = ref.packed(tt)
-            dx = bank.rhs(xr)
-            q, v = x[:n], x[s_v]
-            w = N * v
-            drive_m = k * x[s_i] - b * w
-            if lossless:
-                dx[s_v] = plant(tt, q, v, N * drive_m, NNJm)
-                return dx
-            # pass 1: efficiency from the power without the rotor's inertial torque,
-            # pass 2: from the power through the gear, (k i - b ω - J_m ω') ω.
-            fac = bank.eta_factor(drive_m * w)
-            qdd = plant(tt, q, v, fac * N * drive_m, fac * NNJm)
-            fac = bank.eta_factor((drive_m - NJm * qdd) * w)
-            dx[s_v] = plant(tt, q, v, fac * N * drive_m, fac * NNJm)
-            return dx
-
-        jac = None
-
+    t, bank = setup.t, setup.bank
+    n, T = bank.n, t.size
+    rhs, jac = _continuous_rhs(setup, plant)
     atol = np.concatenate([np.full(n, 1e-9), np.full(n, 1e-7), np.full(n, 1e-5), np.full(n, 1e-9), np.full(n, 1e-6)])
     atol = atol * float(atol_scale)
     hmax = float(np.min(np.diff(t))) if max_step_s is None else float(max_step_s)
@@ -696,35 +711,116 @@ def simulate_drives(
     if jac is not None and method in STIFF_METHODS:
         kwargs["jac"] = jac
     t_start = _time.perf_counter()
-    sol = solve_ivp(rhs, (t[0], t[-1]), x0, **kwargs)
+    sol = solve_ivp(rhs, (t[0], t[-1]), setup.x0, **kwargs)
     wall = _time.perf_counter() - t_start
     if not sol.success or sol.y.shape[1] != T:
         reached = sol.t[-1] if sol.t.size else t[0]
         raise MocapValueError(
-            f"drive simulation ({mode}, {method}) failed at t = {reached:.6g} s: {sol.message}; "
+            f"drive simulation ({setup.mode}, {method}) failed at t = {reached:.6g} s: {sol.message}; "
             "try method='Radau', a smaller max_step_s, or check the gains and the motor constants"
         )
     X = sol.y.T  # (T, 5n)
-    XR = np.concatenate([X, qr, vr, ar, load_m], axis=1)
+    XR = np.concatenate([X, setup.qr, setup.vr, setup.ar, setup.load_m], axis=1)
     demand, _, U, frozen = bank.control(XR)
-    q, v, i = X[:, :n], X[:, s_v], X[:, s_i]
+    return _result(setup, X[:, :n], X[:, n:2 * n], X[:, 2 * n:3 * n], U, demand, frozen, method=method,
+                   stats=(int(sol.nfev), int(sol.njev), int(sol.nlu)), wall=wall)
+
+
+def _continuous_rhs(setup: _Setup, plant):
+    """``rhs(t, x)`` (and the Jacobian for the stiff methods, decoupled only) of the packed state."""
+    bank = setup.bank
+    n = bank.n
+    ref = JointReference(setup.t, setup.qr, setup.vr, setup.ar, extra=setup.load_m)
+    xr = np.empty(9 * n)
+    s_v, s_i = slice(n, 2 * n), slice(2 * n, 3 * n)
+    if not setup.coupled:
+        def rhs(tt, x):
+            xr[:5 * n] = x
+            xr[5 * n:] = ref.packed(tt)
+            return bank.rhs(xr)
+
+        def jac(tt, x):
+            xr[:5 * n] = x
+            xr[5 * n:] = ref.packed(tt)
+            return bank.jacobian(xr)
+        return rhs, jac
+    N, k, b, Jm = bank.N, bank.k, bank.b, bank.Jm
+    NJm = N * Jm
+    NNJm = N * NJm
+    lossless = bool(np.all(bank.log_eta == 0.0))
+
+    def rhs(tt, x):
+        xr[:5 * n] = x
+        xr[5 * n:] = ref.packed(tt)
+        dx = bank.rhs(xr)
+        q, v = x[:n], x[s_v]
+        w = N * v
+        drive_m = k * x[s_i] - b * w
+        if lossless:
+            dx[s_v] = plant(tt, q, v, N * drive_m, NNJm)
+            return dx
+        # pass 1: efficiency from the power without the rotor's inertial torque,
+        # pass 2: from the power through the gear, (k i - b ω - J_m ω') ω.
+        fac = bank.eta_factor(drive_m * w)
+        qdd = plant(tt, q, v, fac * N * drive_m, fac * NNJm)
+        fac = bank.eta_factor((drive_m - NJm * qdd) * w)
+        dx[s_v] = plant(tt, q, v, fac * N * drive_m, fac * NNJm)
+        return dx
+
+    return rhs, None
+
+
+def _simulate_servo(setup: _Setup, servo_rate_hz) -> DriveResult:
+    """Decoupled drives at servo rate (:mod:`mocap.servo`), joint by joint (they are independent)."""
+    from . import servo
+
+    bank, t = setup.bank, setup.t
+    n = bank.n
+    rate = servo.default_servo_rate(bank.drives) if servo_rate_hz is None else float(servo_rate_hz)
+    Ts, m, ticks = servo.servo_grid(t, rate)
+    t_start = _time.perf_counter()
+    out = {name: np.empty((t.size, n)) for name in ("q", "v", "i", "U", "demand", "frozen")}
+    x0 = setup.x0.reshape(5, n)
+    for j in range(n):
+        joint = servo.ServoJoint(k=bank.k[j], R=bank.R[j], La=bank.La[j], Jm=bank.Jm[j], b=bank.b[j], N=bank.N[j],
+                                 kp=bank.kp[j], inv_ti=bank.inv_ti[j], td=bank.td[j],
+                                 tf=1.0 / bank.inv_tf[j] if bank.filtered[j] else 0.0, umax=bank.umax[j],
+                                 anti_windup=bank.anti_windup, period_s=Ts)
+        if m is not None and joint.lift(m, (t[-1] - t[0]) / (t.size - 1)):
+            P = servo.interval_inputs(t, setup.qr[:, j], setup.vr[:, j], setup.load_m[:, j])
+            X, U, dem, fr = joint.run_lifted(x0[:, j], P)
+        else:  # non-uniform sampling: every tick stepped, outputs interpolated between ticks
+            q_t, v_t = servo.hermite_at(t, setup.qr[:, [j]], setup.vr[:, [j]], ticks)
+            load_t, slope_t = servo.linear_at(t, setup.load_m[:, [j]], ticks)
+            rows = np.column_stack([q_t, v_t, load_t, slope_t])
+            X, U, dem, fr = (servo.sample_ticks(a, ticks, t, m) for a in joint.run_ticks(x0[:, j], rows))
+        for name, col in (("q", X[:, 0]), ("v", X[:, 1]), ("i", X[:, 2]), ("U", U), ("demand", dem), ("frozen", fr)):
+            out[name][:, j] = col
+    wall = _time.perf_counter() - t_start
+    return _result(setup, out["q"], out["v"], out["i"], out["U"], out["demand"], out["frozen"].astype(bool),
+                   method="servo", stats=(int(ticks.size), 0, 0), wall=wall, servo_rate_hz=1.0 / Ts)
+
+
+def _result(setup: _Setup, q, v, i, U, demand, frozen, *, method, stats, wall, servo_rate_hz=None) -> DriveResult:
+    bank = setup.bank
     return DriveResult(
-        time_s=t,
+        time_s=setup.t,
         voltage_v=U,
         voltage_demand_v=demand,
         current_a=i,
-        motor_torque_nm=k * i,
-        motor_speed_rad_s=N * v,
+        motor_torque_nm=bank.k * i,
+        motor_speed_rad_s=bank.N * v,
         position=q,
-        error=qr - q,
+        error=setup.qr - q,
         saturated=np.abs(demand) > bank.umax,
         windup_frozen=frozen,
-        mode=mode,
+        mode=setup.mode,
         method=method,
-        nfev=int(sol.nfev),
-        njev=int(sol.njev),
-        nlu=int(sol.nlu),
+        nfev=stats[0],
+        njev=stats[1],
+        nlu=stats[2],
         wall_time_s=wall,
+        servo_rate_hz=servo_rate_hz,
     )
 
 

@@ -39,6 +39,10 @@ from .errors import MocapValueError, MocapWarning
 
 KINDS = ("revolute", "prismatic")
 MODES = ("decoupled", "coupled")
+REFERENCES = ("samples", "smoothed")
+#: Window of the smoothed drive reference (s): a local cubic over 0.11 s (11 samples at
+#: 100 Hz) passes the 5 Hz motion band and removes the finite-difference noise of q''.
+REFERENCE_WINDOW_S = 0.11
 
 
 # --------------------------------------------------------------------------------------
@@ -178,6 +182,43 @@ class JointParams:
         return "nm" if self.kind == "revolute" else "n"
 
 
+@dataclass(frozen=True, eq=False)
+class SupportParams:
+    """A frictionless support that holds a passive link (the SAR's support B, equations.md §0, §c-§d).
+
+    The support touches the shaft of ``link`` at the distance ``d`` (per frame, from the joints
+    table's ``distance_column``) from the link frame's origin along ``axis_link``; its reaction
+    has no component along the shaft (frictionless) and no moment. Its two components are
+    the ones that make the generalized forces of the passive joints zero (those joints carry
+    no moment), so there must be exactly two passive joints.
+
+    Attributes
+    ----------
+    link : str
+        The URDF link the support touches (the SAR's ``manipulator``; its origin is A).
+    axis_link : ndarray, shape (3,)
+        Unit shaft direction in the link frame.
+    distance_column : str
+        Joints-table column with ``|AB|`` (m) per frame (``ab_m`` in sar_joints.csv).
+    """
+
+    link: str
+    axis_link: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0]))
+    distance_column: str = "ab_m"
+
+    def __post_init__(self):
+        axis = np.asarray(self.axis_link, dtype=float).reshape(-1)
+        norm = float(np.linalg.norm(axis)) if axis.shape == (3,) else 0.0
+        if not np.isfinite(norm) or norm < 1e-12:
+            raise MocapValueError(f"support axis_link must be 3 finite numbers, not all zero, got {self.axis_link!r}")
+        object.__setattr__(self, "axis_link", axis / norm)
+
+
+#: Columns of the support reaction at B in torques.csv (base frame, N).
+SUPPORT_COLUMNS = ("fb_x_n", "fb_y_n", "fb_z_n")
+SUPPORT_GRAVITY_COLUMNS = ("fb_x_gravity_n", "fb_y_gravity_n", "fb_z_gravity_n")
+
+
 @dataclass(frozen=True)
 class SimulationSettings:
     """Defaults of the drive simulation (overridable per call).
@@ -186,19 +227,23 @@ class SimulationSettings:
     ----------
     mode : {"decoupled", "coupled"}
     method : str
-        scipy ``solve_ivp`` method: ``"RK45"`` (default) or ``"Radau"``, ``"BDF"``, ``"LSODA"``.
+        ``"servo"`` (default: discrete PID at ``servo_rate_hz``, :mod:`mocap.servo`) or a scipy
+        ``solve_ivp`` method for the continuous reference: ``"RK45"``, ``"Radau"``, ``"BDF"``, ``"LSODA"``.
     rtol : float
     atol_scale : float
         Multiplies :func:`mocap.drives.simulate_drives`' default absolute tolerances.
     max_step_s : float or None
         Largest solver step; None = the sample period.
+    servo_rate_hz : float or None
+        Servo rate of ``method="servo"``; None = :func:`mocap.servo.default_servo_rate`.
     """
 
     mode: str = "decoupled"
-    method: str = "RK45"
+    method: str = "servo"
     rtol: float = 1e-6
     atol_scale: float = 1.0
     max_step_s: float | None = None
+    servo_rate_hz: float | None = None
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -211,6 +256,8 @@ class SimulationSettings:
             raise MocapValueError(f"atol_scale must be > 0, got {self.atol_scale!r}")
         if self.max_step_s is not None and not float(self.max_step_s) > 0:
             raise MocapValueError(f"max_step_s must be > 0, got {self.max_step_s!r}")
+        if self.servo_rate_hz is not None and not (0 < float(self.servo_rate_hz) < float("inf")):
+            raise MocapValueError(f"servo_rate_hz must be a finite number > 0, got {self.servo_rate_hz!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,6 +278,9 @@ class RobotConfig:
     base_frame : str
         Name of the base frame ("rcm" for {C}, "frame0" for the SAR).
     simulation : SimulationSettings
+    support : SupportParams or None
+        A frictionless support on a passive link (the SAR); None for a robot whose every
+        passive joint is free.
     source : path or None
         The TOML file it came from (for messages).
     urdf_path : path or None
@@ -245,6 +295,7 @@ class RobotConfig:
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     source: object = None
     urdf_path: object = None
+    support: SupportParams | None = None
 
     def __post_init__(self):
         g = np.asarray(self.gravity_m_s2, dtype=float).reshape(-1)
@@ -256,6 +307,13 @@ class RobotConfig:
         names = [j.name for j in self.joints]
         if len(set(names)) != len(names):
             raise MocapValueError(f"duplicate joint names in {names}")
+        if self.support is not None:
+            n_passive = sum(not j.actuated for j in self.joints)
+            if n_passive != 2:
+                raise MocapValueError(
+                    f"robot {self.name}: a frictionless support has two reaction components, so it needs exactly two "
+                    f"passive joints; the configuration has {n_passive}"
+                )
 
     @property
     def joint_names(self) -> list[str]:
@@ -358,6 +416,105 @@ class RobotModel:
         for k in range(q.shape[0]):
             out[k] = grav(m, d, q[k])
         return out[0] if single else out
+
+    def support_basis(self, q, distance_m):
+        """What a unit support reaction does to the joints, for every frame.
+
+        The reaction at B is ``F_B = W φ`` with ``W`` (3, 2) an orthonormal basis of the plane
+        perpendicular to the shaft (frictionless) and φ its two components. Applied at the
+        shaft point ``B = O + d u`` of the support link (O its frame origin, u the shaft axis),
+        it adds ``H φ`` to the joints' generalized forces, ``H = J_Oᵀ [W; [d u]x W]`` with
+        ``J_O`` the link frame's Jacobian in world-aligned axes (pinocchio.computeFrameJacobian).
+
+        Parameters
+        ----------
+        q : array_like, shape (T, n)
+        distance_m : array_like, shape (T,)
+            ``|OB|`` along the shaft (m).
+
+        Returns
+        -------
+        H : ndarray, shape (T, n, 2)
+            Generalized force per unit reaction component (N/N for prismatic, N·m/N for revolute joints).
+        W : ndarray, shape (T, 3, 2)
+            The reaction directions in the base frame.
+        """
+        import pinocchio as pin
+
+        sup = self.config.support
+        (q,), _ = self._rows_one(q)
+        d = np.asarray(distance_m, dtype=float).reshape(-1)
+        if d.size != q.shape[0]:
+            raise MocapValueError(f"support distance needs {q.shape[0]} values (one per frame), got {d.size}")
+        if not self.model.existFrame(sup.link, pin.FrameType.BODY):
+            raise MocapValueError(f"robot {self.config.name}: support link {sup.link!r} is not in the URDF")
+        fid = self.model.getFrameId(sup.link, pin.FrameType.BODY)
+        T, n = q.shape
+        J = np.empty((T, 6, n))
+        R = np.empty((T, 3, 3))
+        m, data, jac, lwa = self.model, self.data, pin.computeFrameJacobian, pin.LOCAL_WORLD_ALIGNED
+        for k in range(T):
+            J[k] = jac(m, data, q[k], fid, lwa)  # also places data.oMf[fid]
+            R[k] = data.oMf[fid].rotation
+        u = R @ sup.axis_link
+        W = _perpendicular_basis(u)
+        r = (d[:, None] * u)[:, :, None]
+        moment = np.cross(r, W, axis=1)  # (T, 3, 2): r x each column of W
+        H = np.einsum("tkn,tkj->tnj", J[:, :3], W) + np.einsum("tkn,tkj->tnj", J[:, 3:], moment)
+        return H, W
+
+    def supported_inverse_dynamics(self, q, v, a, distance_m, *, tau=None):
+        """Joint loads with the support reaction that leaves the passive joints unloaded.
+
+        Solves ``H_p φ = τ_p`` (the passive rows of :meth:`support_basis`, two equations for
+        the two reaction components), so that ``τ - H φ`` is zero at the passive joints:
+        the support carries what the U-joint cannot.
+
+        Parameters
+        ----------
+        q, v, a : array_like, shape (T, n)
+        distance_m : array_like, shape (T,)
+            ``|AB|`` (m) per frame.
+        tau : array_like, shape (T, n), optional, keyword-only
+            ``rnea(q, v, a)`` when already computed.
+
+        Returns
+        -------
+        tau : ndarray, shape (T, n)
+            Generalized forces the joints carry (zero at the passive joints, to rounding).
+        support_force_n : ndarray, shape (T, 3)
+            ``F_B``, the force on the link by the support, in the base frame (N).
+
+        Raises
+        ------
+        MocapValueError
+            Without a configured support, or where the passive rows are singular (the shaft
+            along the first passive axis: gimbal lock, §b.3).
+        """
+        if self.config.support is None:
+            raise MocapValueError(f"robot {self.config.name} has no [support] in its configuration")
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        tau = self.inverse_dynamics(q, v, a) if tau is None else np.atleast_2d(np.asarray(tau, dtype=float))
+        H, W = self.support_basis(q, distance_m)
+        return self.remove_support(tau, H, W)
+
+    def remove_support(self, tau, H, W):
+        """``τ - H φ`` and ``F_B = W φ`` with φ solving the passive rows ``H_p φ = τ_p``.
+
+        See :meth:`supported_inverse_dynamics`; ``H, W`` from :meth:`support_basis`.
+        """
+        pas = [c for c, j in enumerate(self.config.joints) if not j.actuated]
+        Hp = H[:, pas, :]
+        cond = np.linalg.cond(Hp)
+        if not np.all(cond < 1e10):
+            k = int(np.argmax(~(cond < 1e10)))
+            raise MocapValueError(
+                f"support reaction undetermined at sample {k}: the passive joints' rows are singular "
+                "(shaft along the first passive axis, gimbal lock)"
+            )
+        phi = np.linalg.solve(Hp, np.asarray(tau, dtype=float)[:, pas, None])[..., 0]
+        out = tau - np.einsum("tnj,tj->tn", H, phi)  # zero at the passive joints, to rounding
+        return out, np.einsum("tkj,tj->tk", W, phi)
 
     # ---- helpers ---------------------------------------------------------------------
     def _q(self, x) -> np.ndarray:
@@ -464,6 +621,8 @@ class JointSamples:
     frame : ndarray of int, shape (T,)
     time_s : ndarray, shape (T,)
     q, v, a : ndarray, shape (T, n)
+    support_distance_m : ndarray, shape (T,), or None
+        ``|AB|`` per frame when the robot has a support.
     """
 
     frame: np.ndarray
@@ -471,6 +630,7 @@ class JointSamples:
     q: np.ndarray
     v: np.ndarray
     a: np.ndarray
+    support_distance_m: np.ndarray | None = None
 
 
 def joint_samples(joints, config: RobotConfig) -> JointSamples:
@@ -531,7 +691,16 @@ def joint_samples(joints, config: RobotConfig) -> JointSamples:
                 )
             block[:, c] = x
         arrays.append(block)
-    return JointSamples(frame=frame, time_s=t, q=arrays[0], v=arrays[1], a=arrays[2])
+    dist = None
+    if config.support is not None:
+        name = config.support.distance_column
+        dist = get(name)
+        bad = ~(np.isfinite(dist) & (dist > 0))
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise MocapValueError(f"{name} (support distance |AB|) must be a finite length > 0 m; frame {frame[k]} "
+                                  f"(t = {t[k]:.4f} s) has {dist[k]!r}")
+    return JointSamples(frame=frame, time_s=t, q=arrays[0], v=arrays[1], a=arrays[2], support_distance_m=dist)
 
 
 def check_joint_limits(config: RobotConfig, q, *, time_s=None, frame=None) -> None:
@@ -572,8 +741,9 @@ def check_joint_limits(config: RobotConfig, q, *, time_s=None, frame=None) -> No
 # Drives on the robot
 # --------------------------------------------------------------------------------------
 def simulate_robot_drives(robot: RobotModel, time_s, q, v, a, *, tau=None, mode: str = "decoupled",
-                          method: str = "RK45", rtol: float = 1e-6, atol_scale: float = 1.0,
-                          max_step_s: float | None = None, anti_windup: bool = True) -> DriveResult:
+                          method: str = "servo", rtol: float = 1e-6, atol_scale: float = 1.0,
+                          max_step_s: float | None = None, anti_windup: bool = True,
+                          support_distance_m=None, servo_rate_hz: float | None = None) -> DriveResult:
     """Simulate the drives of the robot's actuated joints tracking a joint trajectory.
 
     Parameters
@@ -583,72 +753,180 @@ def simulate_robot_drives(robot: RobotModel, time_s, q, v, a, *, tau=None, mode:
     q, v, a : array_like, shape (T, n)
         Reference trajectory of **all** joints (``robot.config.joints`` order).
     tau : array_like, shape (T, n), optional, keyword-only
-        Inverse dynamics along the reference (computed when omitted).
+        Joint loads along the reference (computed when omitted: inverse dynamics, with the
+        support reaction taken out when the robot has a support).
     mode : {"decoupled", "coupled"}, keyword-only
-        Decoupled: each motor sees ``τ_rnea(q_ref, v_ref, a_ref)`` as its load (the paper's
+        Decoupled: each motor sees ``tau`` along the reference as its load (the paper's
         way). Coupled: the motors drive Pinocchio's forward dynamics of the robot, with the
         reflected rotor inertia ``η N² J_m`` as armature; passive joints follow their
         reference (their motion is imposed by the support) and the actuated accelerations
-        solve ``(M_aa + armature) q_a'' = τ_a - h_a - M_ap a_p``.
-    method, rtol, atol_scale, max_step_s, anti_windup : keyword-only
+        solve ``(M_aa + armature) q_a'' = τ_a - h_a - M_ap a_p`` (plus the support reaction,
+        solved together with them so that the passive joints stay unloaded).
+    method, rtol, atol_scale, max_step_s, anti_windup, servo_rate_hz : keyword-only
         See :func:`mocap.drives.simulate_drives`.
+    support_distance_m : array_like, shape (T,), optional, keyword-only
+        ``|AB|`` per sample; required when the robot has a support.
 
     Returns
     -------
     DriveResult
         One column per actuated joint, in configuration order.
     """
-    import pinocchio as pin
-
     cfg = robot.config
     act = [c for c, j in enumerate(cfg.joints) if j.actuated]
     if not act:
         raise MocapValueError(f"robot {cfg.name} has no actuated joint to simulate")
-    pas = [c for c, j in enumerate(cfg.joints) if not j.actuated]
+    if cfg.support is not None and support_distance_m is None:
+        raise MocapValueError(f"robot {cfg.name} has a support: give support_distance_m (|AB| per sample)")
     drives = [cfg.joints[c].drive for c in act]
     q, v, a = (np.asarray(x, dtype=float) for x in (q, v, a))
     if tau is None:
         tau = robot.inverse_dynamics(q, v, a)
+        if cfg.support is not None:
+            tau, _ = robot.supported_inverse_dynamics(q, v, a, support_distance_m, tau=tau)
     tau = np.asarray(tau, dtype=float)
     if mode not in MODES:
         raise MocapValueError(f"mode must be one of {MODES}, got {mode!r}")
-    plant = None
-    if mode == "coupled":
-        model = robot.model.copy()
-        data = model.createData()
-        nv = model.nv
-        if not pas:
-            def plant(_t, qa, va, ta, arm):
-                model.armature = arm
-                return pin.aba(model, data, qa, va, ta)
-        else:
-            ref_p = JointReference(time_s, q[:, pas], v[:, pas], a[:, pas])
-            act_i, pas_i = np.array(act), np.array(pas)
-            qf, vf = np.zeros(nv), np.zeros(nv)
-            model.armature = np.zeros(nv)
-            aa, ap_ = np.ix_(act_i, act_i), np.ix_(act_i, pas_i)
-            cache = {"key": None}
-
-            def plant(tt, qa, va, ta, arm):
-                key = (tt, qa.tobytes(), va.tobytes())
-                if cache["key"] != key:  # the drive calls twice per evaluation with the same state
-                    qp, vp, ap, _ = ref_p(tt)
-                    qf[act_i], qf[pas_i] = qa, qp
-                    vf[act_i], vf[pas_i] = va, vp
-                    M = pin.crba(model, data, qf)
-                    M = np.triu(M) + np.triu(M, 1).T
-                    h = pin.nonLinearEffects(model, data, qf, vf)
-                    cache.update(key=key, Maa=M[aa], bias=h[act_i] + M[ap_] @ ap)
-                return np.linalg.solve(cache["Maa"] + np.diag(arm), ta - cache["bias"])
+    plant = _coupled_plant(robot, time_s, q, v, a, support_distance_m) if mode == "coupled" else None
     return simulate_drives(
         time_s, q[:, act], v[:, act], a[:, act], drives, mode=mode, joint_load=tau[:, act], plant=plant,
         method=method, rtol=rtol, atol_scale=atol_scale, max_step_s=max_step_s, anti_windup=anti_windup,
+        servo_rate_hz=servo_rate_hz,
     )
+
+
+def _coupled_plant(robot: RobotModel, time_s, q, v, a, support_distance_m):
+    """``plant(t, q_a, v_a, τ_a, armature) -> q_a''`` for the coupled drive simulation.
+
+    Passive joints follow their reference. With a support, the actuated accelerations and the
+    two reaction components φ solve together::
+
+        [M_aa + arm   -H_a] [q_a'']   [τ_a - h_a - M_ap a_p]
+        [M_pa         -H_p] [φ    ] = [   -h_p - M_pp a_p  ]
+
+    (the passive rows say the U-joint carries no moment), H from :meth:`RobotModel.support_basis`.
+    """
+    import pinocchio as pin
+
+    cfg = robot.config
+    act = [c for c, j in enumerate(cfg.joints) if j.actuated]
+    pas = [c for c, j in enumerate(cfg.joints) if not j.actuated]
+    model = robot.model.copy()
+    data = model.createData()
+    nv = model.nv
+    if not pas:
+        def plant(_t, qa, va, ta, arm):
+            model.armature = arm
+            return pin.aba(model, data, qa, va, ta)
+        return plant
+    support = cfg.support is not None
+    extra = np.asarray(support_distance_m, dtype=float)[:, None] if support else None
+    ref_p = JointReference(time_s, q[:, pas], v[:, pas], a[:, pas], extra=extra)
+    helper = RobotModel(cfg, model) if support else None
+    act_i, pas_i = np.array(act), np.array(pas)
+    na = len(act)
+    qf, vf = np.zeros(nv), np.zeros(nv)
+    model.armature = np.zeros(nv)
+    cache = {"key": None}
+
+    def plant(tt, qa, va, ta, arm):
+        key = (tt, qa.tobytes(), va.tobytes())
+        if cache["key"] != key:  # the drive calls twice per evaluation with the same state
+            qp, vp, ap, dist = ref_p(tt)
+            qf[act_i], qf[pas_i] = qa, qp
+            vf[act_i], vf[pas_i] = va, vp
+            M = pin.crba(model, data, qf)
+            M = np.triu(M) + np.triu(M, 1).T
+            h = pin.nonLinearEffects(model, data, qf, vf)
+            order = np.concatenate([act_i, pas_i])
+            K = M[np.ix_(order, order)].copy()
+            rhs = -(h[order] + M[np.ix_(order, pas_i)] @ ap)
+            if support:
+                H, _ = helper.support_basis(qf[None], dist)
+                K = np.concatenate([K[:, :na], -H[0][order]], axis=1)
+            else:
+                K, rhs = K[:na, :na], rhs[:na]
+            cache.update(key=key, K=K, rhs=rhs)
+        K = cache["K"].copy()
+        K[np.arange(na), np.arange(na)] += arm
+        rhs = cache["rhs"].copy()
+        rhs[:na] += ta
+        return np.linalg.solve(K, rhs)[:na]
+
+    return plant
 
 
 # --------------------------------------------------------------------------------------
 # Entry point for the pipeline / CLI
 # --------------------------------------------------------------------------------------
+def smoothed_reference(time_s, q, *, window_s: float = REFERENCE_WINDOW_S):
+    """A smooth drive reference: q, q', q'' of a local cubic least-squares fit (Savitzky-Golay).
+
+    The three come from the same local polynomial, so ``q'`` and ``q''`` are its exact
+    derivatives rather than finite differences of a noisy signal (equations.md §h.4: the
+    noisy FDM acceleration of the reference makes the load, and through it the PID, spike).
+
+    Parameters
+    ----------
+    time_s : array_like, shape (T,)
+        Uniform sample times (s).
+    q : array_like, shape (T, n)
+    window_s : float, keyword-only
+        Fit window (s), rounded to an odd number of samples (at least 5).
+
+    Returns
+    -------
+    q, v, a : ndarray, shape (T, n)
+    """
+    from scipy.signal import savgol_filter
+
+    t = np.asarray(time_s, dtype=float)
+    q = np.asarray(q, dtype=float)
+    h = float(t[-1] - t[0]) / (t.size - 1)
+    if not np.allclose(np.diff(t), h, rtol=1e-6, atol=0.0):
+        raise MocapValueError("reference = \"smoothed\" needs uniformly sampled joints (time_s steps differ)")
+    w = max(5, int(round(float(window_s) / h)) | 1)
+    if w > t.size:
+        raise MocapValueError(f"the smoothed reference needs at least {w} frames ({window_s:g} s), got {t.size}")
+    return tuple(savgol_filter(q, w, 3, deriv=d, delta=h, axis=0, mode="interp") for d in (0, 1, 2))
+
+
+def _frame_status(joints):
+    """The joints table's per-frame ``status`` (measured/filled/missing), or None without one."""
+    cols = list(joints.columns) if hasattr(joints, "columns") else list(joints.keys())
+    if "status" not in cols:
+        return None
+    from .conditioning import STATUS_NAMES
+
+    st = np.asarray(joints["status"]).astype(str)
+    bad = ~np.isin(st, STATUS_NAMES)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise MocapValueError(f"status must be one of {', '.join(STATUS_NAMES)}; row {k} has {st[k]!r}")
+    return st
+
+
+def joint_loads(robot: RobotModel, s: JointSamples):
+    """Full and gravity-only joint loads along a trajectory, with the support reaction taken out.
+
+    Returns
+    -------
+    tau, tau_gravity : ndarray, shape (T, n)
+        ``rnea(q, v, a)`` and ``rnea(q, 0, 0)``, minus what the support carries when the robot
+        has one (then zero at the passive joints).
+    support : tuple of two ndarrays (T, 3), or None
+        ``F_B`` for the full and the gravity-only loads (base frame, N).
+    """
+    tau = robot.inverse_dynamics(s.q, s.v, s.a)
+    tau_g = robot.gravity_torques(s.q)
+    if robot.config.support is None:
+        return tau, tau_g, None
+    H, W = robot.support_basis(s.q, s.support_distance_m)
+    tau, fb = robot.remove_support(tau, H, W)
+    tau_g, fb_g = robot.remove_support(tau_g, H, W)
+    return tau, tau_g, (fb, fb_g)
+
+
 def torque_summary(config: RobotConfig, tau, tau_gravity, time_s) -> dict:
     """Peak (|max|) and RMS of the full and gravity-only joint torques/forces, per joint.
 
@@ -673,7 +951,8 @@ def torque_summary(config: RobotConfig, tau, tau_gravity, time_s) -> dict:
 
 def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method: str | None = None,
                  gravity_m_s2=None, rtol: float | None = None, max_step_s: float | None = None,
-                 simulate: bool = True, check_limits: bool = True):
+                 simulate: bool = True, check_limits: bool = True, servo_rate_hz: float | None = None,
+                 reference: str = "samples", reference_window_s: float = REFERENCE_WINDOW_S):
     """Inverse dynamics and drive simulation of a trial's joint trajectories.
 
     Parameters
@@ -684,8 +963,8 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
         From :func:`mocap.io.robot.load_robot_config` (e.g. ``load_robot_config("rcm")``).
     mode : {"decoupled", "coupled"}, optional, keyword-only
         Default ``config.simulation.mode``.
-    method : {"RK45", "Radau", "LSODA", "BDF", ...}, optional, keyword-only
-        Default ``config.simulation.method``.
+    method : {"servo", "RK45", "Radau", "LSODA", "BDF", ...}, optional, keyword-only
+        Default ``config.simulation.method`` ("servo" in the shipped robots).
     gravity_m_s2 : array_like, shape (3,), optional, keyword-only
         Gravity in the base frame, overriding the configuration (for the RCM: in {C}, i.e.
         ``R_lab_rcm.T @ g_lab`` with the trial's RCM frame).
@@ -695,6 +974,15 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
         False: inverse dynamics only (motors table empty).
     check_limits : bool, keyword-only
         Raise when the trajectory leaves the joint limits (default True).
+    servo_rate_hz : float, optional, keyword-only
+        Servo rate of ``method="servo"`` (default ``config.simulation.servo_rate_hz``, else
+        :func:`mocap.servo.default_servo_rate`).
+    reference : {"samples", "smoothed"}, keyword-only
+        "samples" uses the table's q, q', q'' as they are; "smoothed" refits them with
+        :func:`smoothed_reference` (local cubic, ``reference_window_s``) so that the load and
+        the PID's rate term see consistent, noise-free derivatives (equations.md §h.4).
+    reference_window_s : float, keyword-only
+        Window of the smoothed reference (s).
 
     Returns
     -------
@@ -729,23 +1017,33 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
     method = sim.method if method is None else method
     rtol = sim.rtol if rtol is None else rtol
     max_step_s = sim.max_step_s if max_step_s is None else max_step_s
+    servo_rate_hz = sim.servo_rate_hz if servo_rate_hz is None else servo_rate_hz
     if mode not in MODES:
         raise MocapValueError(f"mode must be one of {MODES}, got {mode!r}")
     if method not in METHODS:
         raise MocapValueError(f"method must be one of {METHODS}, got {method!r}")
     if gravity_m_s2 is not None:
         config = config.with_gravity(gravity_m_s2)
+    if reference not in REFERENCES:
+        raise MocapValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
     s = joint_samples(joints, config)
+    if reference == "smoothed":
+        s = replace(s, **dict(zip(("q", "v", "a"), smoothed_reference(s.time_s, s.q, window_s=reference_window_s))))
     if check_limits:
         check_joint_limits(config, s.q, time_s=s.time_s, frame=s.frame)
     robot = build_robot(config)
-    tau = robot.inverse_dynamics(s.q, s.v, s.a)
-    tau_g = robot.gravity_torques(s.q)
+    tau, tau_g, support = joint_loads(robot, s)
+    status = _frame_status(joints)
     cols = {"frame": s.frame, "time_s": s.time_s}
     for c, j in enumerate(config.joints):
         cols[j.torque_column] = tau[:, c]
     for c, j in enumerate(config.joints):
         cols[j.gravity_column] = tau_g[:, c]
+    if support is not None:
+        for names, f in zip((SUPPORT_COLUMNS, SUPPORT_GRAVITY_COLUMNS), support):
+            cols.update({name: f[:, i] for i, name in enumerate(names)})
+    if status is not None:
+        cols["status"] = status
     torques = pd.DataFrame(cols)
     summary = {
         "robot": config.name,
@@ -756,6 +1054,7 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
         "torques": torque_summary(config, tau, tau_g, s.time_s),
         "mode": mode,
         "method": method,
+        "reference": reference,
         "drives": {},
         "saturated": [],
         "exceeded": [],
@@ -765,7 +1064,8 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
     act = config.actuated
     if simulate and act:
         res = simulate_robot_drives(robot, s.time_s, s.q, s.v, s.a, tau=tau, mode=mode, method=method, rtol=rtol,
-                                    atol_scale=sim.atol_scale, max_step_s=max_step_s)
+                                    atol_scale=sim.atol_scale, max_step_s=max_step_s,
+                                    support_distance_m=s.support_distance_m, servo_rate_hz=servo_rate_hz)
         mcols = {"frame": s.frame, "time_s": s.time_s}
         for c, j in enumerate(act):
             mcols[f"{j.name}_voltage_v"] = res.voltage_v[:, c]
@@ -775,11 +1075,27 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
             mcols[f"{j.name}_error"] = res.error[:, c]   # formats.md's name, kept for existing scripts
             mcols[f"{j.name}_error_{j.unit}"] = res.error[:, c]
             mcols[f"{j.name}_saturated"] = res.saturated[:, c].astype(np.int8)
+        if status is not None:
+            mcols["status"] = status
         motors = pd.DataFrame(mcols)
         sizing = sizing_summary(res, [j.drive for j in act], [j.name for j in act], units=[j.unit for j in act])
         summary.update(sizing)
         summary["solver"] = {"nfev": res.nfev, "njev": res.njev, "nlu": res.nlu,
-                             "wall_time_s": res.wall_time_s}
+                             "wall_time_s": res.wall_time_s, "servo_rate_hz": res.servo_rate_hz}
         if sizing["exceeded"]:
             warnings.warn("drive sizing: " + "; ".join(sizing["exceeded"]), MocapWarning, stacklevel=2)
     return torques, motors, summary
+
+
+def _perpendicular_basis(u) -> np.ndarray:
+    """Orthonormal pairs ``[w1 w2]`` perpendicular to unit vectors u, shape (T, 3, 2).
+
+    ``w1 = unit(u x e)`` with e the base axis least aligned with u (never parallel), ``w2 = u x w1``.
+    """
+    u = np.asarray(u, dtype=float)
+    e = np.zeros_like(u)
+    e[np.arange(u.shape[0]), np.argmin(np.abs(u), axis=1)] = 1.0
+    w1 = np.cross(u, e)
+    w1 /= np.linalg.norm(w1, axis=1, keepdims=True)
+    w2 = np.cross(u, w1)
+    return np.stack([w1, w2], axis=2)

@@ -168,7 +168,8 @@ def test_decoupled_jacobian_matches_finite_differences(voltage):
 # --------------------------------------------------------------------------------------
 # closed loop
 # --------------------------------------------------------------------------------------
-def test_closed_loop_holds_a_constant_load_with_zero_error():
+@pytest.mark.parametrize("method", ["RK45", "servo"])
+def test_closed_loop_holds_a_constant_load_with_zero_error(method):
     """Integral action: error → 0 and k i → τ/N + (nothing else at rest)."""
     t = np.arange(0, 2.0001, 0.01)
     q = np.full((t.size, 1), 0.3)
@@ -176,7 +177,7 @@ def test_closed_loop_holds_a_constant_load_with_zero_error():
     tau = np.full((t.size, 1), 1.7)  # N·m at the joint
     d = dr.Drive(gear_ratio=100, efficiency=0.9)
     # tight tolerances: the default atol on the current (1e-5 A) would let it wander by ~1e-5 A
-    r = dr.simulate_drives(t, q, z, z, [d], joint_load=tau, rtol=1e-10, atol_scale=1e-3)
+    r = dr.simulate_drives(t, q, z, z, [d], joint_load=tau, rtol=1e-10, atol_scale=1e-3, method=method)
     assert r.current_a[-1, 0] == pytest.approx(1.7 / 100 / 0.06, rel=1e-7)  # P = 0: no gear loss at rest
     assert abs(r.error[-1, 0]) < 1e-9
     assert r.voltage_v[-1, 0] == pytest.approx(0.8 * 1.7 / 100 / 0.06, rel=1e-7)  # U = R i at rest
@@ -211,8 +212,8 @@ def test_decoupled_and_coupled_agree_when_tracking_is_good(rcm_cfg):
     cfg = with_drives(rcm_cfg, efficiency=1.0)
     robot = dyn.build_robot(cfg)
     t, q, v, a = cosine_ramp(4.0)
-    dec = dyn.simulate_robot_drives(robot, t, q, v, a, mode="decoupled")
-    cou = dyn.simulate_robot_drives(robot, t, q, v, a, mode="coupled")
+    dec = dyn.simulate_robot_drives(robot, t, q, v, a, mode="decoupled", method="RK45")
+    cou = dyn.simulate_robot_drives(robot, t, q, v, a, mode="coupled", method="RK45")
     peak_lag = np.abs(dec.error[:, 0]).max() / ARCSEC
     assert 40 < peak_lag < 70, peak_lag  # tracking is good: 53 arcsec against a 20° move
     dq = np.abs(dec.position[:, 0] - cou.position[:, 0]) / ARCSEC

@@ -258,8 +258,9 @@ def test_run_dynamics_inverse_dynamics_tables(rcm_cfg):
     J = pd.DataFrame(rcm_trajectory())
     torques, motors, summary = dyn.run_dynamics(J, rcm_cfg, simulate=False)
     assert list(torques.columns) == ["frame", "time_s", "tau_phi1_nm", "tau_phi2_nm", "f_s3_n",
-                                     "tau_phi1_gravity_nm", "tau_phi2_gravity_nm", "f_s3_gravity_n"]
+                                     "tau_phi1_gravity_nm", "tau_phi2_gravity_nm", "f_s3_gravity_n", "status"]
     assert list(motors.columns) == ["frame", "time_s"]
+    np.testing.assert_array_equal(torques.status, J.status)  # the frame's status is carried
     np.testing.assert_array_equal(torques.frame, J.frame)
     robot = dyn.build_robot(rcm_cfg)
     k = 57
@@ -319,7 +320,7 @@ def test_run_dynamics_motor_table_columns(rcm_cfg):
     for j, u in (("phi1", "rad"), ("phi2", "rad"), ("s3", "m")):
         expected += [f"{j}_voltage_v", f"{j}_current_a", f"{j}_torque_nm", f"{j}_speed_rad_s", f"{j}_error",
                      f"{j}_error_{u}", f"{j}_saturated"]                 # formats.md's order, then ours
-    assert list(motors.columns) == expected
+    assert list(motors.columns) == expected + ["status"]
     np.testing.assert_array_equal(motors.s3_error, motors.s3_error_m)
     assert summary["ok"] and summary["saturated"] == [] and summary["exceeded"] == []
     assert set(summary["drives"]) == {"phi1", "phi2", "s3"}
@@ -356,7 +357,8 @@ BAD_CONFIGS = [
     ("rcm", "[links.shaft]", "[links.shaftt]", "links.shaftt", ["did you mean 'shaft'"]),
     ("rcm", "kp_v_rad = 8.0", "kp = 8.0", "defaults.pid.kp", ["unknown key", "kp_v_rad"]),
     ("rcm", "gravity_rcm_m_s2 = [0.0, 0.0, 9.81]", "gravity_rcm_m_s2 = [0.0, 9.81]", "gravity_rcm_m_s2", ["3 numbers"]),
-    ("rcm", 'method = "RK45"', 'method = "rk4"', "simulation.method", ["RK45", "Radau"]),
+    ("rcm", 'method = "servo"', 'method = "rk4"', "simulation.method", ["servo", "RK45", "Radau"]),
+    ("rcm", 'mode = "decoupled"                # or "coupled"', 'mode = "coupled"', "simulation.method", ["servo", "continuous"]),
     ("sar", "[joints.q5]\n", "[joints.q6]\n", "joints.q6", ["no movable joint", "joints: q1, q2, q3, q4, q5"]),
 ]
 
@@ -404,3 +406,235 @@ def test_programmatic_configuration_is_validated(rcm_cfg):
 
     with pytest.raises(MocapValueError, match=r"moving link\(s\) \['shaft'\]"):
         dyn.build_robot(replace(rcm_cfg, links=rcm_cfg.links[:2]))
+
+
+# --------------------------------------------------------------------------------------
+# SAR: the frictionless support at B carries what the passive U-joint cannot
+# --------------------------------------------------------------------------------------
+SAR_CARRIAGES = {"carriage_z": 4.0, "carriage_y": 2.5, "carriage_x": 1.5, "ujoint_yoke": 0.2}
+
+
+@pytest.fixture(scope="module")
+def sar_stick_only(tmp_path_factory):
+    """The shipped SAR with massless carriages and yoke: the joints then carry F_A alone."""
+    text = shipped_robot_path("sar").read_text()
+    for m in ("4.0", "2.5", "1.5", "0.2"):
+        text = text.replace(f"mass_kg = {m}", "mass_kg = 0.0")
+    for inertia in ("[0.02, 0.02, 0.02]", "[0.01, 0.01, 0.01]", "[0.005, 0.005, 0.005]", "[0.0001, 0.0001, 0.0001]"):
+        text = text.replace(f"inertia_kgm2 = {inertia}", "inertia_kgm2 = [0.0, 0.0, 0.0]")
+    p = tmp_path_factory.mktemp("sar") / "sar_stick_only.toml"
+    p.write_text(text)
+    return load_robot_config(p)
+
+
+def sar_poses(n, seed, *, support=(0.0, 0.0, 0.25)):
+    """U-joint centres A around the robot zero and the stick through a fixed support B."""
+    from mocap import sar
+
+    rng = np.random.default_rng(seed)
+    B = np.asarray(support, float)
+    A = rng.uniform([-0.06, -0.05, -0.12], [0.06, 0.05, 0.05], (n, 3))
+    q4, q5 = sar.passive_joints(A, B)
+    q = np.c_[A[:, 2], A[:, 1], A[:, 0], q4, q5]  # q1 along Z0, q2 along Y0, q3 along X0 (§b.1)
+    return A, np.broadcast_to(B, A.shape), q, np.linalg.norm(B - A, axis=1)
+
+
+def test_sar_quasi_static_loads_equal_the_static_model(sar_stick_only):
+    """At rest the q1..q3 forces are F_A of the static model (§c-§d): the drive pushes on the
+    carriage with F_A, i.e. it balances the load -F_A the manipulator puts on the robot."""
+    from mocap import sar
+
+    stick = sar_stick_only.links[-1]
+    A, B, q, ab = sar_poses(50, 11)
+    robot = dyn.build_robot(sar_stick_only)
+    z = np.zeros_like(q)
+    tau, fb = robot.supported_inverse_dynamics(q, z, z, ab)
+    st = sar.static_forces(A, B, mass_kg=stick.mass_kg, com_m=stick.com_m[0], L=0.40, g=G)
+    FA = st.sensor_force_n
+    np.testing.assert_allclose(tau[:, :3], np.c_[FA[:, 2], FA[:, 1], FA[:, 0]], atol=1e-9)
+    np.testing.assert_allclose(fb, st.support_force_n, atol=1e-9)
+    assert np.abs(tau[:, 3:]).max() < 1e-12  # the U-joint carries no moment
+    # without the support the chain puts the whole weight on q2 and a moment on q4 (the bug)
+    raw = robot.inverse_dynamics(q, z, z)
+    assert np.all(raw[:, 1] == pytest.approx(stick.mass_kg * G, rel=1e-12))
+    assert np.abs(raw[:, 3]).min() > 0.5
+
+
+def test_sar_issue_pose_numbers():
+    """Stick horizontal along Z0, |AB| = 0.25 m: F_Ay = m g (1 - |AC|/|AB|) (eq 27) = 8.53 N,
+    not m g = 15.8 N; plus the carriages' own weight on q2 in the shipped robot."""
+    cfg = load_robot_config("sar")
+    robot = dyn.build_robot(cfg)
+    q = np.zeros((1, 5))
+    tau, fb = robot.supported_inverse_dynamics(q, q, q, [0.25])
+    m, c = 1.611, 0.115
+    carried = sum(SAR_CARRIAGES[k] for k in ("carriage_y", "carriage_x", "ujoint_yoke"))
+    assert tau[0, 1] == pytest.approx(m * G * (1 - c / 0.25) + carried * G, rel=1e-12)
+    assert m * G * (1 - c / 0.25) == pytest.approx(8.534, abs=1e-3)
+    assert fb[0] == pytest.approx([0.0, m * G * c / 0.25, 0.0], abs=1e-12)
+    assert np.abs(tau[0, [0, 2, 3, 4]]).max() < 1e-12
+
+
+def test_sar_axial_motion_is_statics_plus_inertia():
+    """Sliding the stick through B along its own axis (no rotation): the support reaction is
+    the static one and every joint adds m·a of what it carries (shipped, massive carriages)."""
+    from mocap import sar
+
+    cfg = load_robot_config("sar")
+    robot = dyn.build_robot(cfg)
+    B = np.array([0.0, 0.0, 0.25])
+    u = np.array([0.2, -0.3, 1.0]) / np.linalg.norm([0.2, -0.3, 1.0])
+    s, sd, sdd = np.array([0.14, 0.2, 0.27]), np.array([0.05, -0.1, 0.02]), np.array([0.8, -1.5, 2.0])
+    A = B - s[:, None] * u
+    aA = -sdd[:, None] * u
+    q4, q5 = sar.passive_joints(A, B)
+    q = np.c_[A[:, 2], A[:, 1], A[:, 0], q4, q5]
+    v = np.c_[-sd[:, None] * u[[2, 1, 0]], np.zeros((3, 2))]
+    a = np.c_[aA[:, [2, 1, 0]], np.zeros((3, 2))]
+    tau, fb = robot.supported_inverse_dynamics(q, v, a, s)
+    stick = cfg.links[-1]
+    st = sar.static_forces(A, np.broadcast_to(B, A.shape), mass_kg=stick.mass_kg, com_m=stick.com_m[0], L=0.40, g=G)
+    FA = st.sensor_force_n + stick.mass_kg * aA  # Newton on the stick; the moment balance is static
+    gy = np.array([0.0, G, 0.0])
+    mz, my, mx, myoke = (SAR_CARRIAGES[k] for k in ("carriage_z", "carriage_y", "carriage_x", "ujoint_yoke"))
+    expect = np.c_[FA[:, 2] + (mz + my + mx + myoke) * aA[:, 2],
+                   FA[:, 1] + (my + mx + myoke) * (aA[:, 1] + G),
+                   FA[:, 0] + (mx + myoke) * (aA[:, 0] + gy[0])]
+    np.testing.assert_allclose(tau[:, :3], expect, atol=1e-9)
+    np.testing.assert_allclose(fb, st.support_force_n, atol=1e-9)
+    assert np.abs(tau[:, 3:]).max() < 1e-12
+
+
+def newton_euler_stick(q, v, a, ab, *, m, c, inertia):
+    """Hand-written Newton-Euler of the stick alone (massless carriages), equations.md §b.2.
+
+    Unknowns F_A (3), F_B ⊥ u (2) and the U-joint's constraint moment μ along n = X0 x z4
+    (it transmits moments only perpendicular to both of its axes):
+    ``F_A + F_B + m g = m a_C`` and, about C, ``r_CA x F_A + r_CB x F_B + μ n = I α + ω x I ω``.
+    Returns the loads (F_Az, F_Ay, F_Ax) on q1, q2, q3 and F_B.
+    """
+    from mocap import sar
+
+    ex = np.array([1.0, 0.0, 0.0])
+    out_q, out_b = [], []
+    for k in range(q.shape[0]):
+        q4, q5 = q[k, 3], q[k, 4]
+        u, z4 = (x[0] for x in sar.tool_axes([q4], [q5]))
+        y5 = np.cross(z4, u)
+        Rl = np.c_[u, y5, z4]
+        I = Rl @ np.diag(inertia) @ Rl.T
+        w = v[k, 3] * ex + v[k, 4] * z4
+        alpha = a[k, 3] * ex + a[k, 4] * z4 + v[k, 4] * v[k, 3] * np.cross(ex, z4)
+        aA = a[k, [2, 1, 0]]
+        rAC = c * u
+        aC = aA + np.cross(alpha, rAC) + np.cross(w, np.cross(w, rAC))
+        e = np.eye(3)[np.argmin(np.abs(u))]
+        w1 = np.cross(u, e) / np.linalg.norm(np.cross(u, e))
+        w2 = np.cross(u, w1)
+        n = np.cross(ex, z4)
+        rCA, rCB = -rAC, (ab[k] - c) * u
+        K = np.zeros((6, 6))
+        K[:3, :3] = np.eye(3)
+        K[:3, 3], K[:3, 4] = w1, w2
+        K[3:, :3] = np.array([np.cross(rCA, col) for col in np.eye(3)]).T
+        K[3:, 3], K[3:, 4], K[3:, 5] = np.cross(rCB, w1), np.cross(rCB, w2), n
+        rhs = np.r_[m * aC - m * np.array([0.0, -G, 0.0]), I @ alpha + np.cross(w, I @ w)]
+        x = np.linalg.solve(K, rhs)
+        out_q.append(x[[2, 1, 0]])
+        out_b.append(x[3] * w1 + x[4] * w2)
+    return np.array(out_q), np.array(out_b)
+
+
+def test_sar_loads_in_motion_match_newton_euler(sar_stick_only):
+    """General motion: the Pinocchio route (rnea minus J_Bᵀ F_B) equals a hand Newton-Euler."""
+    A, B, q, ab = sar_poses(40, 12)
+    rng = np.random.default_rng(13)
+    v = rng.normal(0, 0.3, q.shape)
+    a = rng.normal(0, 2.0, q.shape)
+    robot = dyn.build_robot(sar_stick_only)
+    tau, fb = robot.supported_inverse_dynamics(q, v, a, ab)
+    stick = sar_stick_only.links[-1]
+    ref_q, ref_b = newton_euler_stick(q, v, a, ab, m=stick.mass_kg, c=stick.com_m[0],
+                                      inertia=np.diag(stick.inertia_kgm2))
+    np.testing.assert_allclose(tau[:, :3], ref_q, atol=1e-9)
+    np.testing.assert_allclose(fb, ref_b, atol=1e-9)
+    assert np.abs(tau[:, 3:]).max() < 1e-12
+    # and the motion really matters here: statics alone would be off by newtons
+    z = np.zeros_like(q)
+    static, _ = robot.supported_inverse_dynamics(q, z, z, ab)
+    assert np.abs(static[:, :3] - tau[:, :3]).max() > 1.0
+
+
+def sar_table(duration=4.0, rate=100.0):
+    """A slow SAR joints table (as sar_joints.csv): A circles about the zero, B fixed."""
+    from mocap import sar
+
+    t = np.arange(0, duration + 1e-9, 1 / rate)
+    A = np.c_[0.02 * np.sin(0.8 * t), 0.01 * np.sin(1.1 * t), -0.03 * (1 - np.cos(0.5 * t))]
+    B = np.array([0.0, 0.0, 0.25])
+    q4, q5 = sar.passive_joints(A, B)
+    q = np.c_[A[:, 2], A[:, 1], A[:, 0], q4, q5]
+    v = np.gradient(q, t, axis=0, edge_order=2)
+    acc = np.gradient(v, t, axis=0, edge_order=2)
+    cols = {"frame": np.arange(t.size), "time_s": t, "ab_m": np.linalg.norm(B - A, axis=1)}
+    for c, name in enumerate(["q1_m", "q2_m", "q3_m", "q4_rad", "q5_rad"]):
+        cols[name], cols[name + "_s"], cols[name + "_s2"] = q[:, c], v[:, c], acc[:, c]
+    st = np.array(["measured"] * t.size, dtype=object)
+    st[50:60] = "filled"
+    cols["status"] = st
+    return cols
+
+
+def test_sar_run_dynamics_tables_carry_the_support(sar_cfg):
+    import pandas as pd
+
+    J = pd.DataFrame(sar_table(2.0))
+    torques, motors, summary = dyn.run_dynamics(J, sar_cfg, method="servo")
+    for col in ("fb_x_n", "fb_y_n", "fb_z_n", "fb_x_gravity_n", "status"):
+        assert col in torques.columns
+    assert np.abs(torques[["tau_q4_nm", "tau_q5_nm", "tau_q4_gravity_nm", "tau_q5_gravity_nm"]].to_numpy()).max() < 1e-12
+    # the support pushes up (F_By > 0) and carries a share m g |AC|/|AB| of the weight (eq 27)
+    share = 1.611 * G * 0.115 / J["ab_m"]
+    np.testing.assert_allclose(torques.fb_y_gravity_n, share, rtol=0.02)  # the stick is within 8° of horizontal
+    np.testing.assert_array_equal(torques.status, J.status)
+    np.testing.assert_array_equal(motors.status, J.status)
+    J2 = J.drop(columns="ab_m")
+    with pytest.raises(MocapValueError, match="no column 'ab_m'"):
+        dyn.run_dynamics(J2, sar_cfg, simulate=False)
+
+
+def test_sar_coupled_drives_include_the_support(sar_cfg):
+    """Coupled forward dynamics solve the support reaction with the accelerations: they agree
+    with the decoupled drives (whose load has the reaction taken out) to 1 mA (measured
+    0.03 mA); without the support the q2 current would be off by the supported weight share,
+    m g |AC|/|AB| / (N k) ≈ 96 mA. Lossless screws (η = 1) isolate the coupling: with η < 1 the
+    two switch between driving and back-driven losses a few ms apart at each reversal."""
+    import dataclasses as dc
+
+    import pandas as pd
+
+    cfg = dc.replace(sar_cfg, joints=tuple(dc.replace(j, drive=dc.replace(j.drive, efficiency=1.0)) if j.drive else j
+                                           for j in sar_cfg.joints))
+    J = pd.DataFrame(sar_table(2.0))
+    s = dyn.joint_samples(J, cfg)
+    robot = dyn.build_robot(cfg)
+    dec = dyn.simulate_robot_drives(robot, s.time_s, s.q, s.v, s.a, mode="decoupled", method="LSODA",
+                                    support_distance_m=s.support_distance_m)
+    cou = dyn.simulate_robot_drives(robot, s.time_s, s.q, s.v, s.a, mode="coupled", method="LSODA",
+                                    support_distance_m=s.support_distance_m)
+    N = cfg.joint("q2").drive.gear_ratio
+    share_a = 1.611 * G * 0.115 / 0.25 / (N * 0.06)  # supported weight as motor current, ~0.1 A
+    di = np.abs(dec.current_a - cou.current_a).max()
+    assert di < 1e-3 and share_a > 0.09, (di, share_a)
+    with pytest.raises(MocapValueError, match="support_distance_m"):
+        dyn.simulate_robot_drives(robot, s.time_s, s.q, s.v, s.a)
+
+
+def test_support_configuration_is_checked(tmp_path):
+    p = edit_config(tmp_path, "sar", 'link = "manipulator"              # the link', 'link = "manipulatr"  # the link')
+    with pytest.raises(InputFileError, match=r"support\.link.*did you mean 'manipulator'"):
+        load_robot_config(p)
+    p = edit_config(tmp_path, "sar", "[joints.q5]\nlimits_rad = [-1.3962634, 1.3962634]   # keep |q5| well below 90° (gimbal lock, §b.3)\nactuated = false",
+                    "[joints.q5]\nlimits_rad = [-1.3962634, 1.3962634]\nactuated = true\n[joints.q5.drive]\ngear_ratio = 10.0")
+    with pytest.raises(InputFileError, match="exactly two passive joints"):
+        load_robot_config(p)

@@ -25,8 +25,10 @@ The TOML file is the single place a user edits (format ``mocap.robot/1``; the sh
     [joints.<joint>.ratings] voltage_v, continuous_torque_nm, peak_torque_nm, max_speed_rad_s
                              [, continuous_current_a, peak_current_a]
     [joints.<joint>.pid]     kp_v_rad, ti_s, td_s [, derivative_filter_s = 0]
-    [simulation]             mode = "decoupled" | "coupled", method = "RK45" | "Radau" | "LSODA" | ...,
-                             rtol, atol_scale, max_step_s
+    [simulation]             mode = "decoupled" | "coupled", method = "servo" | "RK45" | "Radau" | "LSODA" | ...,
+                             servo_rate_hz, rtol, atol_scale, max_step_s
+    [support]                link, axis_link = [1, 0, 0], distance_column = "ab_m"  (a frictionless support
+                             on a passive link: the SAR's B; needs exactly two passive joints)
 
 The URDF supplies only the kinematic structure; the TOML's masses, COMs, inertias and joint
 limits replace the URDF's when :func:`mocap.dynamics.build_robot` makes the Pinocchio model.
@@ -43,7 +45,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from ..drives import METHODS, Drive, MotorParams, PidGains, Ratings
-from ..dynamics import MODES, JointParams, LinkParams, RobotConfig, SimulationSettings, inertia_matrix
+from ..dynamics import MODES, JointParams, LinkParams, RobotConfig, SimulationSettings, SupportParams, inertia_matrix
 from ..errors import InputFileError, MocapValueError
 
 if sys.version_info >= (3, 11):
@@ -67,7 +69,7 @@ _SECTIONS = {
     "ratings": (_RATING_KEYS, _RATING_OPTIONAL),
     "pid": (_PID_KEYS, _PID_OPTIONAL),
 }
-_TOP_KEYS = ("format", "name", "urdf", "base_frame", "links", "joints", "defaults", "simulation")
+_TOP_KEYS = ("format", "name", "urdf", "base_frame", "links", "joints", "defaults", "simulation", "support")
 
 
 def data_dir() -> Path:
@@ -157,11 +159,13 @@ def parse_robot_config(doc: dict, *, path, urdf_xml: str | None = None) -> Robot
     links = _links(doc, urdf, path)
     joints = _joints(doc, urdf, path)
     simulation = _simulation(doc, path)
+    support = _support(doc, urdf, path)
     try:
         return RobotConfig(name=name, urdf_xml=urdf_xml, links=links, joints=joints, gravity_m_s2=gravity,
-                           base_frame=base_frame, simulation=simulation, source=path, urdf_path=urdf_path)
-    except MocapValueError as exc:  # pragma: no cover - every field is checked above
-        raise InputFileError(path, str(exc)) from None
+                           base_frame=base_frame, simulation=simulation, source=path, urdf_path=urdf_path,
+                           support=support)
+    except MocapValueError as exc:  # the number of passive joints for a support
+        raise InputFileError(path, str(exc), field="support" if support is not None else None) from None
 
 
 # --------------------------------------------------------------------------------------
@@ -342,11 +346,11 @@ def _drive(t, defaults, jname, kind, path):
 
 def _simulation(doc, path):
     t = _table(doc, "simulation", path, required=False)
-    _unknown(t, ("mode", "method", "rtol", "atol_scale", "max_step_s"), path, "simulation")
+    _unknown(t, ("mode", "method", "rtol", "atol_scale", "max_step_s", "servo_rate_hz"), path, "simulation")
     mode = t.get("mode", "decoupled")
     if mode not in MODES:
         raise InputFileError(path, f"must be one of {', '.join(MODES)}, got {mode!r}", field="simulation.mode")
-    method = t.get("method", "RK45")
+    method = t.get("method", "servo")
     if method not in METHODS:
         raise InputFileError(path, f"must be one of {', '.join(METHODS)}, got {method!r}", field="simulation.method")
     rtol = _checked_number(t.get("rtol", 1e-6), path, "simulation.rtol", positive=True)
@@ -355,7 +359,32 @@ def _simulation(doc, path):
     atol_scale = _checked_number(t.get("atol_scale", 1.0), path, "simulation.atol_scale", positive=True)
     ms = t.get("max_step_s")
     ms = None if ms is None else _checked_number(ms, path, "simulation.max_step_s", positive=True)
-    return SimulationSettings(mode=mode, method=method, rtol=rtol, atol_scale=atol_scale, max_step_s=ms)
+    rate = t.get("servo_rate_hz")
+    rate = None if rate is None else _checked_number(rate, path, "simulation.servo_rate_hz", positive=True)
+    if mode == "coupled" and method == "servo":
+        raise InputFileError(path, "method 'servo' simulates decoupled drives; with mode = \"coupled\" choose a "
+                                   "continuous method (RK45, Radau, LSODA)", field="simulation.method")
+    return SimulationSettings(mode=mode, method=method, rtol=rtol, atol_scale=atol_scale, max_step_s=ms,
+                              servo_rate_hz=rate)
+
+
+def _support(doc, urdf, path):
+    if "support" not in doc:
+        return None
+    t = _table(doc, "support", path, required=True)
+    _unknown(t, ("link", "axis_link", "distance_column"), path, "support")
+    link = _need(t, "link", path, "support", "the URDF link the support touches, e.g. \"manipulator\"")
+    if not isinstance(link, str) or link not in urdf.moving_links:
+        raise InputFileError(path, f"must name a moving URDF link{_hint(str(link), urdf.moving_links)}, got {link!r}",
+                             field="support.link")
+    axis = _vector(t.get("axis_link", [1.0, 0.0, 0.0]), 3, path, "support.axis_link", "(unit shaft direction)")
+    column = t.get("distance_column", "ab_m")
+    if not isinstance(column, str) or not column:
+        raise InputFileError(path, f"must be a column name, got {column!r}", field="support.distance_column")
+    try:
+        return SupportParams(link=link, axis_link=axis, distance_column=column)
+    except MocapValueError as exc:
+        raise InputFileError(path, str(exc), field="support.axis_link") from None
 
 
 # --------------------------------------------------------------------------------------
