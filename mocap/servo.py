@@ -50,7 +50,7 @@ def default_servo_rate(drives) -> float:
     step resolved by the loop (the shipped motors: L_a/R = 1.5 ms, so 1 kHz).
     """
     tau_e = min(d.motor.electrical_time_constant_s for d in drives)
-    return max(DEFAULT_SERVO_RATE_HZ, SERVO_TICKS_PER_TAU / tau_e)
+    return float(max(DEFAULT_SERVO_RATE_HZ, math.ceil(SERVO_TICKS_PER_TAU / tau_e - 1e-6)))  # whole Hz
 
 
 def servo_grid(time_s, rate_hz: float):

@@ -951,7 +951,8 @@ def prepare_joint_inputs(table, columns, *, gaps="bridge"):
 
 
 def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, simulate=True, gaps="bridge",
-                       frame_rotation=None, gravity_lab_m_s2=(0.0, 0.0, -9.81), out_dir=None):
+                       frame_rotation=None, gravity_lab_m_s2=(0.0, 0.0, -9.81), out_dir=None, servo_rate_hz=None,
+                       reference="samples"):
     """Inverse dynamics and drive simulation of a joints table; writes torques.csv and
     motors.csv in ``folder/out``. Returns the summary dict."""
     from .dynamics import run_dynamics
@@ -964,11 +965,16 @@ def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, si
     if info["bridged_frames"]:
         warnings.warn(f"dynamics: {info['bridged_frames']} frames without joint data were bridged with a cubic "
                       "spline (column 'bridged' in torques.csv)", MocapWarning, stacklevel=2)
+    if cfg.support is not None and cfg.support.distance_column in df.columns:
+        d = df[cfg.support.distance_column].to_numpy(float)
+        ok = np.isfinite(d)
+        if ok.any() and not ok.all():  # |AB| of bridged frames, linear between its neighbours
+            df[cfg.support.distance_column] = np.interp(np.arange(d.size), np.flatnonzero(ok), d[ok])
     gravity = None
     if frame_rotation is not None and cfg.base_frame == "rcm":
         gravity = np.asarray(frame_rotation, float).T @ np.asarray(gravity_lab_m_s2, float)
     torques, motors, summary = run_dynamics(df, cfg, mode=mode, method=method, gravity_m_s2=gravity,
-                                            simulate=simulate)
+                                            simulate=simulate, servo_rate_hz=servo_rate_hz, reference=reference)
     torques["bridged"] = df["bridged"].to_numpy()
     out = Path(out_dir) if out_dir is not None else Path(folder) / "out"
     write_table(out / "torques.csv", torques)
@@ -981,7 +987,7 @@ def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, si
 
 
 def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, simulate=True, gaps="bridge",
-                  gravity_lab_m_s2=(0.0, 0.0, -9.81)):
+                  gravity_lab_m_s2=(0.0, 0.0, -9.81), servo_rate_hz=None, reference="samples"):
     """Pinocchio inverse dynamics and DC-motor + PID drives along the trial's joints
     (equations.md §h): ``out/torques.csv`` and ``out/motors.csv``. ``robot`` is "rcm",
     "sar" or a robot TOML (relative to the trial folder); ``[dynamics]`` of trial.toml
@@ -998,7 +1004,8 @@ def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, sim
         R = state.joints["R_lab_rcm"]
     summary, paths = dynamics_of_joints(table, state.cfg.folder, robot=robot, mode=mode, method=method,
                                         simulate=simulate, gaps=gaps, frame_rotation=R,
-                                        gravity_lab_m_s2=gravity_lab_m_s2, out_dir=state.cfg.out)
+                                        gravity_lab_m_s2=gravity_lab_m_s2, out_dir=state.cfg.out,
+                                        servo_rate_hz=servo_rate_hz, reference=reference)
     state.outputs += paths
     state.quality["dynamics"] = summary
 

@@ -337,3 +337,210 @@ def test_bad_drive_inputs():
         dr.simulate_drives(t, bad, z, z, [dr.Drive()], joint_load=z)
     with pytest.raises(MocapValueError, match="time must increase strictly"):
         dr.simulate_drives(t[::-1], z, z, z, [dr.Drive()], joint_load=z)
+
+
+# --------------------------------------------------------------------------------------
+# servo rate (mocap.servo): discrete PID, motor exact between updates
+# --------------------------------------------------------------------------------------
+from mocap import servo  # noqa: E402
+
+
+def servo_joint(drive, period_s, *, anti_windup=True):
+    m, p = drive.motor, drive.pid
+    return servo.ServoJoint(k=m.torque_constant_nm_a, R=m.resistance_ohm, La=m.inductance_h, Jm=m.rotor_inertia_kgm2,
+                            b=m.viscous_friction_nms_rad, N=drive.gear_ratio, kp=p.kp_v_rad, inv_ti=1 / p.ti_s,
+                            td=p.td_s, tf=p.derivative_filter_s, umax=drive.ratings.voltage_v,
+                            anti_windup=anti_windup, period_s=period_s)
+
+
+def test_servo_motor_step_is_the_exact_solution():
+    """Φ, Γ of one period equal an accurate integration of eqs 8-9 under a held voltage and a
+    load ramp (independent route: solve_ivp at rtol 1e-11)."""
+    from scipy.integrate import solve_ivp
+
+    N, Ts, U, tau0, slope = 100.0, 1e-3, 7.0, 0.05, 30.0
+    k, R, L, J, b = 0.06, 0.8, 1.2e-3, 4e-5, 1e-5
+    Phi, Gu, Gt, Gd = servo.discretise_motor(k=k, R=R, La=L, Jm=J, b=b, N=N, period_s=Ts)
+    x0 = np.array([0.01, 0.2, 0.3])
+
+    def rhs(tt, x):
+        w, i = N * x[1], x[2]
+        dw, di = dr.motor_derivatives(MOTOR, w, i, U, tau0 + slope * tt)
+        return [x[1], dw / N, di]
+
+    sol = solve_ivp(rhs, (0, Ts), x0, rtol=1e-11, atol=1e-14, method="DOP853")
+    np.testing.assert_allclose(Phi @ x0 + Gu * U + Gt * tau0 + Gd * slope, sol.y[:, -1], rtol=1e-8, atol=1e-12)
+
+
+def reference_rows(t, q, v, load, ticks):
+    qt, vt = servo.hermite_at(t, q[:, None], v[:, None], ticks)
+    lt, st = servo.linear_at(t, load[:, None], ticks)
+    return np.column_stack([qt, vt, lt, st])
+
+
+@pytest.mark.parametrize("voltage", [24.0, 12.0])
+def test_servo_lifted_recursion_equals_the_per_tick_loop(voltage):
+    """The fast path (loop lifted to the sample rate, lfilter in modal coordinates, per-tick
+    loop only where clamped) against stepping every tick: the same equations to rounding."""
+    J = fast_move(1.5)
+    t = J["time_s"]
+    q, v = J["phi1_rad"], J["phi1_rad_s"]
+    load = 0.01 * np.sin(3 * t)  # N·m at the motor shaft, exercises the first-order hold
+    d = dr.Drive(gear_ratio=100, ratings=dr.Ratings(voltage_v=voltage), pid=dr.PidGains(derivative_filter_s=1e-3))
+    Ts, m, ticks = servo.servo_grid(t, 1000.0)
+    assert m == 10 and Ts == pytest.approx(1e-3)
+    sj = servo_joint(d, Ts)
+    assert sj.lift(m, 0.01)
+    x0 = np.array([q[0], v[0], 0.0, 0.0, 0.0])
+    Xf, Uf, Df, Ff = sj.run_lifted(x0, servo.interval_inputs(t, q, v, load))
+    Xs, Us, Ds, Fs = (a[::m] for a in sj.run_ticks(x0, reference_rows(t, q, v, load, ticks)))
+    scale = np.abs(Xs).max(axis=0) + 1e-30
+    assert np.abs(Xf - Xs).max(axis=0) @ (1 / scale) < 1e-9
+    np.testing.assert_allclose(Uf, Us, atol=1e-9 * voltage)
+    np.testing.assert_array_equal(Ff, Fs)
+    assert (np.abs(Ds) > voltage).any() == (voltage == 12.0)  # the 12 V case really saturates
+
+
+def rk45_reference(robot, t, q, v, a):
+    return dyn.simulate_robot_drives(robot, t, q, v, a, method="RK45", rtol=1e-9, atol_scale=1e-3)
+
+
+def test_servo_agrees_with_rk45_on_a_smooth_reference(rcm_cfg):
+    """§h.3 cosine ramp (peak lag 63 arcsec, peak current 0.31 A, peak voltage 1.8 V). At 1 kHz
+    the servo run differs from the continuous RK45 one by 0.43 arcsec, 0.63 mA and 2.1 mV
+    (measured); the differences are first order in the servo period (ZOH delay, forward-Euler
+    integrator), so 4 kHz brings them down about fourfold."""
+    robot = dyn.build_robot(rcm_cfg)
+    t, q, v, a = cosine_ramp(4.0)
+    ref = rk45_reference(robot, t, q, v, a)
+    diffs = {}
+    for rate in (1000.0, 4000.0):
+        s = dyn.simulate_robot_drives(robot, t, q, v, a, method="servo", servo_rate_hz=rate)
+        assert s.servo_rate_hz == rate and s.method == "servo"
+        diffs[rate] = (np.abs(s.position - ref.position)[:, 0].max() / ARCSEC,
+                       np.abs(s.current_a - ref.current_a).max(), np.abs(s.voltage_v - ref.voltage_v).max())
+    dq, di, du = diffs[1000.0]
+    assert dq < 1.0 and di < 1e-3 and du < 5e-3, diffs
+    assert np.abs(ref.error[:, 0]).max() / ARCSEC > 50  # against a 63 arcsec lag, a 0.31 A current
+    for one, four in zip(diffs[1000.0], diffs[4000.0]):
+        assert four < 0.35 * one, diffs
+
+
+def test_servo_agrees_with_rk45_when_the_drive_saturates(rcm_cfg):
+    """12 V supply, φ1 0 → 0.7 rad in 0.4 s: the clamp is active in 21 % of the samples and
+    the lag reaches 0.16 rad. At 1 kHz (measured): the same saturated samples, tracking error
+    within 0.31 % of its peak, current within 0.069 A RMS (0.62 A at the clamp's switching
+    instants, of 7.5 A), voltage within 0.040 V RMS (0.36 V peak, of 12 V)."""
+    cfg = with_drives(rcm_cfg, voltage_v=12.0)
+    robot = dyn.build_robot(cfg)
+    J = fast_move(1.5)
+    t = J["time_s"]
+    cols = lambda sfx: np.c_[J["phi1_rad" + sfx], J["phi2_rad" + sfx], J["s3_m" + sfx]]  # noqa: E731
+    q, v, a = cols(""), cols("_s"), cols("_s2")
+    ref = rk45_reference(robot, t, q, v, a)
+    s = dyn.simulate_robot_drives(robot, t, q, v, a, method="servo", servo_rate_hz=1000.0)
+    assert ref.saturated[:, 0].mean() > 0.15
+    np.testing.assert_array_equal(s.saturated, ref.saturated)
+    rms = lambda x: np.sqrt(np.mean(x**2))  # noqa: E731
+    assert np.abs(s.error - ref.error)[:, 0].max() < 0.01 * np.abs(ref.error[:, 0]).max()
+    assert rms(s.current_a[:, 0] - ref.current_a[:, 0]) < 0.1
+    assert rms(s.voltage_v[:, 0] - ref.voltage_v[:, 0]) < 0.06
+    assert np.abs(s.voltage_v - ref.voltage_v).max() < 0.5
+    assert s.windup_frozen[:, 0].any() and np.abs(s.voltage_v).max() <= 12.0
+
+
+def test_servo_ramp_steady_state_is_closed_form():
+    """Constant joint speed v and load τ: the loop (plant integrator + PID integral, type 2)
+    settles with zero error, ω = N v, i = (b ω + τ/N)/k and U = R i + k ω (eqs 8-9 at rest)."""
+    t = np.arange(0, 3.0001, 0.01)
+    vel, tau, N = 0.5, 2.0, 100.0
+    q = (vel * t)[:, None]
+    d = dr.Drive(gear_ratio=N, efficiency=1.0)
+    r = dr.simulate_drives(t, q, np.full_like(q, vel), np.zeros_like(q), [d], joint_load=np.full_like(q, tau),
+                           method="servo")
+    k, R, b = 0.06, 0.8, 1e-5
+    w = N * vel
+    i = (b * w + tau / N) / k
+    assert r.current_a[-1, 0] == pytest.approx(i, rel=1e-9)
+    assert r.voltage_v[-1, 0] == pytest.approx(R * i + k * w, rel=1e-9)
+    assert abs(r.error[-1, 0]) < 1e-12
+    assert r.motor_speed_rad_s[-1, 0] == pytest.approx(w, rel=1e-12)
+
+
+def test_default_servo_rate_and_grid():
+    assert servo.default_servo_rate([dr.Drive()]) == 1000.0  # L_a/R = 1.5 ms
+    fast = dr.Drive(motor=dc.replace(MOTOR, inductance_h=0.3e-3))  # L_a/R = 0.375 ms
+    assert servo.default_servo_rate([dr.Drive(), fast]) == pytest.approx(4000.0)
+    t = np.arange(0, 1.0001, 0.01)
+    for rate, m in ((1000.0, 10), (1500.0, 15), (1234.0, 13)):
+        Ts, mm, ticks = servo.servo_grid(t, rate)
+        assert mm == m and Ts == pytest.approx(0.01 / m) and ticks.size == 100 * m + 1
+        np.testing.assert_allclose(ticks[::m], t, atol=1e-12)
+    jitter = t + np.r_[0, np.random.default_rng(1).uniform(-2e-3, 2e-3, t.size - 2), 0]
+    assert servo.servo_grid(jitter, 1000.0)[1] is None
+    with pytest.raises(MocapValueError, match="servo_rate_hz must be"):
+        servo.servo_grid(t, 0.0)
+
+
+def test_servo_on_non_uniform_samples_agrees_with_rk45(rcm_cfg):
+    """Jittered sample times: every tick is stepped and outputs interpolated between ticks."""
+    robot = dyn.build_robot(rcm_cfg)
+    t0, *_ = cosine_ramp(2.0)
+    t = t0 + np.r_[0, np.random.default_rng(2).uniform(-2e-3, 2e-3, t0.size - 2), 0]
+    A, w = np.radians(20) / 2, 2 * np.pi * 0.25
+    z = np.zeros_like(t)
+    q = np.c_[A * (1 - np.cos(w * t)), z, z + 0.1]
+    v = np.c_[A * w * np.sin(w * t), z, z]
+    a = np.c_[A * w * w * np.cos(w * t), z, z]
+    ref = rk45_reference(robot, t, q, v, a)
+    s = dyn.simulate_robot_drives(robot, t, q, v, a, method="servo", servo_rate_hz=1000.0)
+    assert np.abs(s.position - ref.position)[:, 0].max() / ARCSEC < 1.0
+    assert np.abs(s.current_a - ref.current_a).max() < 2e-3
+
+
+def test_servo_is_decoupled_only():
+    t = np.arange(0, 1, 0.01)
+    z = np.zeros((t.size, 1))
+    with pytest.raises(MocapValueError, match="method 'servo' simulates the decoupled drives"):
+        dr.simulate_drives(t, z, z, z, [dr.Drive()], mode="coupled", plant=lambda *a: np.zeros(1))
+
+
+def test_smoothed_reference_is_a_local_cubic_and_removes_fdm_noise(rcm_cfg):
+    """A cubic is reproduced exactly with its derivatives; on a noisy 0.5 Hz motion the
+    reference's q'' noise drops by more than 10x while the motion itself passes (1e-3 rad),
+    and with it the sample-to-sample roughness (RMS second difference) of the joint torque
+    (measured 70x less) and of the drive voltage (7x) that the noise caused."""
+    t = np.arange(0, 4.0001, 0.01)
+    cubic = np.c_[0.1 + 0.2 * t - 0.05 * t**2 + 0.01 * t**3]
+    q, v, a = dyn.smoothed_reference(t, cubic)
+    np.testing.assert_allclose(q, cubic, atol=1e-12)
+    np.testing.assert_allclose(v[:, 0], 0.2 - 0.1 * t + 0.03 * t**2, atol=1e-10)
+    np.testing.assert_allclose(a[:, 0], -0.1 + 0.06 * t, atol=1e-8)
+    J = rcm_trajectory_noisy(t)
+    clean = 0.3 * np.sin(np.pi * t)
+    q, v, a = dyn.smoothed_reference(t, np.c_[J["phi1_rad"]])
+    assert np.abs(q[:, 0] - clean).max() < 1e-3
+    raw_noise = np.std(J["phi1_rad_s2"] + 0.3 * np.pi**2 * np.sin(np.pi * t))
+    smooth_noise = np.std(a[:, 0] + 0.3 * np.pi**2 * np.sin(np.pi * t))
+    assert smooth_noise < raw_noise / 10, (smooth_noise, raw_noise)
+    import pandas as pd
+
+    rough = {}
+    for ref in ("samples", "smoothed"):
+        torques, motors, summary = dyn.run_dynamics(pd.DataFrame(J), rcm_cfg, reference=ref)
+        rough[ref] = [np.std(np.diff(x.to_numpy(), 2)) for x in (torques.tau_phi1_nm, motors.phi1_voltage_v)]
+        assert summary["reference"] == ref
+    assert rough["smoothed"][0] < 0.05 * rough["samples"][0], rough
+    assert rough["smoothed"][1] < 0.25 * rough["samples"][1], rough
+
+
+def rcm_trajectory_noisy(t, sigma=2e-5):
+    """φ1 = 0.3 sin(π t) plus white noise (rad), derivatives by central differences (as joints.csv)."""
+    rng = np.random.default_rng(5)
+    q1 = 0.3 * np.sin(np.pi * t) + rng.normal(0, sigma, t.size)
+    v1 = np.gradient(q1, t)
+    a1 = np.r_[0, (q1[2:] - 2 * q1[1:-1] + q1[:-2]) / 0.01**2, 0]
+    a1[0], a1[-1] = a1[1], a1[-2]
+    z = np.zeros_like(t)
+    return {"time_s": t, "phi1_rad": q1, "phi1_rad_s": v1, "phi1_rad_s2": a1, "phi2_rad": z, "phi2_rad_s": z,
+            "phi2_rad_s2": z, "s3_m": z + 0.1, "s3_m_s": z, "s3_m_s2": z}

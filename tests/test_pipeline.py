@@ -391,6 +391,12 @@ def test_dynamics_stage_outputs(processed):
     # Good tracking: the drives follow phi1 to well under a degree.
     assert np.abs(m.phi1_error_rad).max() < np.radians(1.0)
     assert q["rcm"]["workspace"]["limits"]["phi2_rad"]["within_limits"] is True
+    # every row carries its frame's status from joints.csv (the bridged gap stays "missing")
+    j = pd.read_csv(out / "joints.csv").set_index("frame")
+    for table in (t, m):
+        np.testing.assert_array_equal(table.status.to_numpy(), j.loc[table.frame, "status"].to_numpy())
+    assert (t.status[t.bridged == 1] == "missing").any() and (t.status == "filled").any()
+    assert q["dynamics"]["method"] == "servo" and q["dynamics"]["solver"]["servo_rate_hz"] == 1000.0
 
 
 def test_dynamics_command_and_bad_robot_file(processed, tmp_path):
