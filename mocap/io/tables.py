@@ -14,11 +14,82 @@ from ..errors import InputFileError
 
 
 def write_table(path, df, *, float_format: str = "%.9g") -> None:
-    """Write a DataFrame as CSV atomically (NaN as empty cells, 9 significant digits)."""
+    """Write a DataFrame as CSV atomically (NaN as empty cells, 9 significant digits).
+
+    The bytes are those of ``df.to_csv(index=False, float_format=float_format, na_rep="")``;
+    numeric columns are formatted whole (:func:`format_csv`), which is tens of times faster
+    than pandas' per-value formatter on long tables.
+    """
     from .atomic import atomic_write
 
+    text = format_csv(df, float_format=float_format)
     with atomic_write(path) as fh:
-        df.to_csv(fh, index=False, float_format=float_format, na_rep="")
+        if text is None:  # a column kind the fast writer does not know: pandas writes it
+            df.to_csv(fh, index=False, float_format=float_format, na_rep="")
+        else:
+            fh.write(text)
+
+
+def format_csv(df, *, float_format: str = "%.9g") -> str | None:
+    """CSV text of a DataFrame as pandas writes it (``index=False``, ``na_rep=""``, minimal quoting).
+
+    Float columns go through one ``%`` operation per column (``float_format``, NaN as an empty
+    cell), integer columns as integers, bool columns as ``True``/``False``, text columns as
+    they are (quoted when they hold a comma, a quote or a line break). Returns None for a
+    column of any other kind (dates, categories, mixed objects), for the caller to fall back
+    on pandas.
+    """
+    n = len(df)
+    cells = [_csv_field(str(c)) for c in df.columns]
+    columns = []
+    for name in df.columns:
+        col = _format_column(df[name], float_format, n)
+        if col is None:
+            return None
+        columns.append(col)
+    header = (",".join(cells) if cells != [""] else '""') + "\n"
+    if not columns:
+        return header + "\n" * n if n else header
+    if len(columns) == 1:  # the csv module quotes a lone empty field, so the row is not blank
+        body = "\n".join(c if c else '""' for c in columns[0])
+    else:
+        body = "\n".join(map(",".join, zip(*columns)))
+    return header + body + "\n" if n else header
+
+
+def _format_column(series, float_format, n):
+    """The column's cells as a list of n strings, or None for an unsupported kind."""
+    kind = series.dtype.kind
+    if kind == "f":
+        x = series.to_numpy().astype(float, copy=False)
+        # one C-level % over the whole column: the same text as pandas' per-value formatter
+        cells = ((float_format + "\n") * n % tuple(x.tolist())).split("\n")[:-1]
+        if len(cells) != n:  # a float_format that prints line breaks
+            return None
+        for k in np.flatnonzero(np.isnan(x)).tolist():
+            cells[k] = ""
+        return cells
+    if kind in "iu":
+        return ("%d\n" * n % tuple(series.to_numpy().tolist())).split("\n")[:-1]
+    if kind == "b":
+        return ["True" if v else "False" for v in series.to_numpy().tolist()]
+    if kind == "O" or kind == "U":
+        import pandas as pd
+
+        # text columns repeat a few values (status, marker names): quote each once
+        codes, uniques = pd.factorize(series, use_na_sentinel=True)
+        if not all(isinstance(u, str) for u in uniques):
+            return None
+        table = np.array([_csv_field(u) for u in uniques] + [""], dtype=object)
+        return table[codes].tolist()  # code -1 (None, NaN) picks the trailing ""
+    return None
+
+
+def _csv_field(v: str) -> str:
+    """A text cell with the csv module's minimal quoting (pandas' default)."""
+    if any(c in v for c in ',"\n\r'):
+        return '"' + v.replace('"', '""') + '"'
+    return v
 
 
 def check_input_file(path) -> Path:
