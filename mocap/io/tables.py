@@ -156,13 +156,23 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     for col in [c for c in integer if c in present]:
         df[col] = _to_int(df[col], path, col)
     for col in [c for c in text if c in present]:
-        s = df[col]
-        bad = s.isna() | (s.str.strip() == "")
-        if bad.any():
-            row = int(np.flatnonzero(bad.to_numpy())[0]) + 2
-            raise InputFileError(path, "empty value, expected a name", row=row, field=col)
-        df[col] = s.str.strip()
+        df[col] = _stripped_names(df[col], path, col)
     return df
+
+
+def _stripped_names(s, path, col):
+    """A text column with its values stripped; names repeat (cameras, markers), so each
+    distinct value is stripped once and the column rebuilt from the codes."""
+    import pandas as pd
+
+    codes, uniques = pd.factorize(s, use_na_sentinel=True)
+    stripped = pd.Index(uniques).astype(str).str.strip()
+    bad = (codes < 0) | (np.asarray(stripped == "")[np.maximum(codes, 0)] if len(stripped) else True)
+    if np.any(bad):
+        row = int(np.flatnonzero(bad)[0]) + 2
+        raise InputFileError(path, "empty value, expected a name", row=row, field=col)
+    return pd.Series(pd.array(np.asarray(stripped, dtype=object), dtype=s.dtype).take(codes), index=s.index,
+                     name=s.name)
 
 
 def _to_float(s, path, col, *, allow_empty):

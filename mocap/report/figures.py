@@ -55,13 +55,73 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+#: Most points a time-series line is drawn with: a 10-12 inch figure at 100 dpi has about
+#: 1000 pixel columns, so min/max pairs of 2000 bins draw the same picture as 60,000 samples.
+MAX_LINE_POINTS = 4000
+#: Most markers (crosses of filled samples) per series, and points of a 3D path.
+MAX_MARKERS = 1500
+MAX_PATH_POINTS = 6000
+
+
 def _color(i):
     return COLORS[i % len(COLORS)]
 
 
+def _bin_width(n, most):
+    return max(1, int(np.ceil(n / max(1, most))))
+
+
+def _thin(t, y, most=MAX_LINE_POINTS):
+    """A line ``(t, y)`` reduced to what a screen can show: per bin of consecutive samples
+    its minimum and maximum in time order, with a NaN point where the bin holds missing
+    samples so that gaps still break the line. Short series are returned as they are."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n = y.size
+    if n <= most:
+        return t, y
+    w = _bin_width(n, most // 2)
+    B = -(-n // w)
+    pad = B * w - n
+    yy = np.concatenate([y, np.full(pad, np.nan)]).reshape(B, w)
+    real = np.ones(B * w, dtype=bool)
+    real[n:] = False
+    fin = np.isfinite(yy)
+    gap = (~fin & real.reshape(B, w)).any(axis=1)
+    lo = np.where(fin, yy, np.inf).argmin(axis=1)
+    hi = np.where(fin, yy, -np.inf).argmax(axis=1)
+    base = np.arange(B) * w
+    first = np.minimum(base + np.minimum(lo, hi), n - 1)
+    last = np.minimum(base + np.maximum(lo, hi), n - 1)
+    ta = np.stack([t[first], t[last], t[last]], axis=1).reshape(-1)
+    ya = np.stack([y[first], np.where(gap, np.nan, y[last]), y[last]], axis=1).reshape(-1)
+    return ta, ya
+
+
+def _thin_marks(mask, most=MAX_MARKERS):
+    """Indices of the true samples of ``mask``, at most one per bin of ``len/most`` samples."""
+    idx = np.flatnonzero(mask)
+    w = _bin_width(len(mask), most)
+    if w == 1:
+        return idx
+    return idx[np.unique(idx // w, return_index=True)[1]]
+
+
+def _stride(n, most=MAX_PATH_POINTS):
+    """A slice taking at most ``most`` evenly spaced samples of n (a 3D path)."""
+    return slice(None, None, _bin_width(n, most))
+
+
 def _shade(ax, t, mask, color, label=None):
     """Shade the time intervals where ``mask`` is true (one artist, the full axis height)."""
+    mask = np.asarray(mask, dtype=bool)
     if mask.any():
+        t = np.asarray(t, dtype=float)
+        w = _bin_width(mask.size, MAX_LINE_POINTS)
+        if w > 1:  # a bin is shaded when any of its samples is
+            B = -(-mask.size // w)
+            mask = np.concatenate([mask, np.zeros(B * w - mask.size, bool)]).reshape(B, w).any(axis=1)
+            t = t[::w]
         ax.fill_between(t, 0, 1, where=mask, step="mid", transform=ax.get_xaxis_transform(),
                         color=color, alpha=0.15, lw=0, label=label)
 
@@ -83,9 +143,9 @@ def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude
     for ax, comp, lab in zip(axes, comps, labels):
         for m in range(len(markers)):
             c = _color(m)
-            ax.plot(t, comp[:, m], color=c, lw=0.9)
-            f = filled[:, m] & np.isfinite(comp[:, m])
-            if f.any():
+            ax.plot(*_thin(t, comp[:, m]), color=c, lw=0.9)
+            f = _thin_marks(filled[:, m] & np.isfinite(comp[:, m]))
+            if f.size:
                 ax.plot(t[f], comp[f, m], ls="none", marker="x", ms=3.5, mew=0.9, color=FILLED_COLOR)
             _shade(ax, t, missing[:, m], c)
         ax.set_ylabel(f"{lab} ({unit})")
@@ -162,19 +222,21 @@ def _fig_path3d(o: _Outputs):
     if src is not None:
         _, p, st, markers, what = src
         p = np.where((st == MISSING)[..., None], np.nan, p)
+        every = _stride(p.shape[0])
         for m, name in enumerate(markers):
-            ax.plot(p[:, m, 0], p[:, m, 1], p[:, m, 2], color=_color(m), lw=0.8, label=name)
-            f = (st[:, m] == FILLED) & np.isfinite(p[:, m]).all(axis=-1)
-            if f.any():
+            ax.plot(p[every, m, 0], p[every, m, 1], p[every, m, 2], color=_color(m), lw=0.8, label=name)
+            f = _thin_marks((st[:, m] == FILLED) & np.isfinite(p[:, m]).all(axis=-1))
+            if f.size:
                 ax.scatter(p[f, m, 0], p[f, m, 1], p[f, m, 2], marker="x", s=12, color=FILLED_COLOR,
                            depthshade=False, label=None if filled_labelled else "filled")
                 filled_labelled = True
         pts.append(p.reshape(-1, 3))
     if tip is not None:
         tp, tst = tip
-        ax.plot(tp[:, 0], tp[:, 1], tp[:, 2], color=TIP_COLOR, lw=1.0, label="tip")
-        f = (tst == FILLED) & np.isfinite(tp).all(axis=-1)
-        if f.any():
+        every = _stride(tp.shape[0])
+        ax.plot(tp[every, 0], tp[every, 1], tp[every, 2], color=TIP_COLOR, lw=1.0, label="tip")
+        f = _thin_marks((tst == FILLED) & np.isfinite(tp).all(axis=-1))
+        if f.size:
             ax.scatter(tp[f, 0], tp[f, 1], tp[f, 2], marker="x", s=12, color=FILLED_COLOR, depthshade=False,
                        label=None if filled_labelled else "filled")
         pts.append(tp)
@@ -236,9 +298,9 @@ def _fig_joints(o: _Outputs):
                 continue
             status = st if r == 0 else np.maximum(st, dst)
             y = np.where(status == MISSING, np.nan, j[col].to_numpy(float))
-            ax.plot(t, y, color=_color(c), lw=0.9)
-            f = (status == FILLED) & np.isfinite(y)
-            if f.any():
+            ax.plot(*_thin(t, y), color=_color(c), lw=0.9)
+            f = _thin_marks((status == FILLED) & np.isfinite(y))
+            if f.size:
                 ax.plot(t[f], y[f], ls="none", marker="x", ms=3.5, mew=0.9, color=FILLED_COLOR,
                         label=None if "filled" in labelled else "filled")
                 labelled.add("filled")
@@ -288,7 +350,7 @@ def _fig_residuals(o: _Outputs):
             rms = float(np.sqrt(np.mean(e**2)))
             ax_h.hist(np.minimum(e, bins[-1]), bins=bins, histtype="step", color=_color(c), lw=1.2,
                       label=f"{name}: RMS {rms:.2f} px, n={e.size}")
-            ax_t.plot(t, _moving_rms(err[c], window, pool=True)[:, 0],
+            ax_t.plot(*_thin(t, _moving_rms(err[c], window, pool=True)[:, 0]),
                       color=_color(c), lw=1.0, label=name)
         if isinstance(threshold, (int, float)):
             ax_h.axvline(threshold, color="k", ls=":", lw=1, label=f"outlier threshold {threshold:.2f} px")
@@ -336,7 +398,7 @@ def _fig_residuals(o: _Outputs):
         t = _time(m.time_s, m.frames, o.rate_hz)
         rr = _moving_rms(res, window)
         for k, name in enumerate(m.markers):
-            ax.plot(t, rr[:, k], color=_color(k), lw=1.0, label=name)
+            ax.plot(*_thin(t, rr[:, k]), color=_color(k), lw=1.0, label=name)
         ax.set_xlabel("time (s)")
         ax.set_ylabel(f"RMS over cameras, {window / rate:g} s window (px)")
         ax.set_title("per marker against time (markers3d.csv)")
@@ -366,9 +428,9 @@ def _fig_dynamics(o: _Outputs):
         grav = col.replace("_nm", "_gravity_nm") if col.endswith("_nm") else col.replace("_n", "_gravity_n")
         unit = "N·m" if col.endswith("_nm") else "N"
         ax = axes[0, c]
-        ax.plot(t, tq[col], color=_color(c), lw=0.9, label="full")
+        ax.plot(*_thin(t, tq[col]), color=_color(c), lw=0.9, label="full")
         if grav in tq.columns:
-            ax.plot(t, tq[grav], color="0.4", lw=0.8, ls="--", label="gravity only")
+            ax.plot(*_thin(t, tq[grav]), color="0.4", lw=0.8, ls="--", label="gravity only")
         if "bridged" in tq.columns:
             _shade(ax, t, tq["bridged"].to_numpy() > 0, "0.5", label="bridged gap")
         ax.set_title(j)
@@ -382,7 +444,7 @@ def _fig_dynamics(o: _Outputs):
         sat = mo[f"{j}_saturated"].to_numpy() > 0 if f"{j}_saturated" in mo.columns else np.zeros(len(mo), bool)
         for r, (qty, label) in enumerate((("voltage_v", "voltage (V)"), ("current_a", "current (A)")), start=1):
             ax = axes[r, c]
-            ax.plot(tm, mo[f"{j}_{qty}"], color=_color(c), lw=0.8)
+            ax.plot(*_thin(tm, mo[f"{j}_{qty}"]), color=_color(c), lw=0.8)
             rating = (drives.get(j) or {}).get("voltage_rating_v") if qty == "voltage_v" else None
             if rating:
                 for sgn in (1, -1):
@@ -414,7 +476,7 @@ def _fig_sar(o: _Outputs):
         for i, a in enumerate("xyz"):
             col = f"{prefix}{a}_n"
             if col in f.columns:
-                ax.plot(t, f[col], color=_color(i), lw=0.9, label=f"{a}₀")
+                ax.plot(*_thin(t, f[col]), color=_color(i), lw=0.9, label=f"{a}₀")
         _shade(ax, t, dyn, "#d62728", label="not quasi-static")
         ax.set_title(title)
         ax.set_ylabel("force (N), SAR frame 0 (Y up)")

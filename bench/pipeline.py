@@ -1,0 +1,134 @@
+"""The whole pipeline on a long trial, stage by stage: servo-rate drives beside RK45.
+
+Run from the repository root:
+
+    .venv/bin/python bench/pipeline.py [--minutes 10] [--session DIR] [--methods servo,RK45]
+
+Makes a synthetic session with one trial of the given length at 100 Hz (``mocap synth DIR
+--duration 600 --trials 1``, then ``mocap calibrate``), unless ``--session`` names one
+already made, and runs ``pipelines/joint-inputs.toml`` on a copy of the trial once per
+drive method (the same pipeline otherwise). Stage times come from each run's
+``out/quality.json``. It prints one row per stage with the time of every method and the
+ratio to the first (the new default), the totals, and how closely the drives of the two
+runs agree (tracking error, current, voltage; ``motors.csv``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+# Run as a script, Python puts bench/ first on sys.path, where sibling scripts (e.g. a
+# bench/signal.py) would shadow standard-library modules: drop it, add the repository root.
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+sys.path.insert(0, str(_HERE.parent))
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from mocap.pipeline.runner import load_pipeline, run_trial  # noqa: E402
+
+PIPELINE = _HERE.parent / "pipelines" / "joint-inputs.toml"
+
+
+def make_session(folder: Path, minutes: float) -> Path:
+    mocap = [sys.executable, "-m", "mocap.cli"]
+    t0 = time.perf_counter()
+    subprocess.run([*mocap, "synth", str(folder), "--duration", str(60 * minutes), "--trials", "1"], check=True,
+                   stdout=subprocess.DEVNULL)
+    subprocess.run([*mocap, "calibrate", str(folder / "calib")], check=True, stdout=subprocess.DEVNULL)
+    print(f"session: {folder} ({60 * minutes:g} s trial) made in {time.perf_counter() - t0:.1f} s")
+    return folder
+
+
+def pipeline_with_method(method: str, folder: Path) -> Path:
+    """joint-inputs.toml with the dynamics stage's method replaced (nothing else changes)."""
+    text = PIPELINE.read_text()
+    key = 'method = "servo"'
+    if key not in text:
+        raise SystemExit(f"{PIPELINE}: no line {key!r} in the dynamics stage")
+    path = folder / f"joint-inputs-{method}.toml"
+    path.write_text(text.replace(key, f'method = "{method}"', 1))
+    return path
+
+
+def run(session: Path, method: str, work: Path):
+    trial = session / f"bench_{method}"
+    shutil.rmtree(trial, ignore_errors=True)
+    shutil.copytree(session / "trial_01", trial, ignore=shutil.ignore_patterns("out", ".staging*"))
+    pipe = load_pipeline(pipeline_with_method(method, work))
+    t0 = time.perf_counter()
+    res = run_trial(pipe, trial, force=True)
+    wall = time.perf_counter() - t0
+    if res.status != "ok":
+        raise SystemExit(f"{method}: {res.status}: {res.reason}")
+    q = json.loads((trial / "out" / "quality.json").read_text())
+    stages = {s["stage"]: float(s["seconds"]) for s in q["parameters"]}
+    return trial, stages, wall, q
+
+
+def agreement(a: Path, b: Path) -> list[str]:
+    """Largest and RMS differences of the drives between two runs (motors.csv)."""
+    ma, mb = pd.read_csv(a / "out" / "motors.csv"), pd.read_csv(b / "out" / "motors.csv")
+    lines = []
+    for j, unit, scale, shown in (("phi1", "rad", 180 / np.pi * 3600, "arcsec"), ("phi2", "rad", 180 / np.pi * 3600,
+                                                                                  "arcsec"), ("s3", "m", 1e6, "µm")):
+        e = (ma[f"{j}_error_{unit}"] - mb[f"{j}_error_{unit}"]).to_numpy() * scale
+        i = (ma[f"{j}_current_a"] - mb[f"{j}_current_a"]).to_numpy() * 1e3
+        u = (ma[f"{j}_voltage_v"] - mb[f"{j}_voltage_v"]).to_numpy() * 1e3
+        peak_e = np.abs(mb[f"{j}_error_{unit}"]).max() * scale
+        peak_i = np.abs(mb[f"{j}_current_a"]).max() * 1e3
+        lines.append(f"  {j}: tracking error max {np.abs(e).max():.3g} {shown} (peak {peak_e:.3g}), "
+                     f"current max {np.abs(i).max():.3g} mA RMS {np.sqrt(np.mean(i * i)):.3g} mA (peak {peak_i:.3g}), "
+                     f"voltage max {np.abs(u).max():.3g} mV RMS {np.sqrt(np.mean(u * u)):.3g} mV, "
+                     f"saturated samples {int(ma[f'{j}_saturated'].sum())} vs {int(mb[f'{j}_saturated'].sum())}")
+    return lines
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--session", type=Path, help="an existing synthetic session (skips synth + calibrate)")
+    ap.add_argument("--methods", default="servo,RK45", help="drive methods, the first is the baseline of the ratios")
+    args = ap.parse_args()
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    with tempfile.TemporaryDirectory(prefix="mocap-bench-") as tmp:
+        work = Path(tmp)
+        session = args.session or make_session(work / "session", args.minutes)
+        results = {m: run(session, m, work) for m in methods}
+        stages = list(results[methods[0]][1])
+        first = methods[0]
+        head = f"{'stage':18s}" + "".join(f"{m + ' (s)':>14s}" for m in methods)
+        head += "".join(f"{m + '/' + first:>14s}" for m in methods[1:])
+        print(f"\npipeline {PIPELINE.name}, "
+              f"{results[first][3]['dynamics']['n_frames']} frames at {results[first][3]['rate_hz']:g} Hz")
+        print(head)
+        for s in stages:
+            row = f"{s:18s}" + "".join(f"{results[m][1].get(s, float('nan')):14.2f}" for m in methods)
+            base = results[first][1][s]
+            row += "".join(f"{results[m][1].get(s, float('nan')) / base:14.1f}" if base > 0 else f"{'-':>14s}"
+                           for m in methods[1:])
+            print(row)
+        tot = {m: sum(results[m][1].values()) for m in methods}
+        print(f"{'sum of stages':18s}" + "".join(f"{tot[m]:14.2f}" for m in methods)
+              + "".join(f"{tot[m] / tot[first]:14.1f}" for m in methods[1:]))
+        print(f"{'wall (run_trial)':18s}" + "".join(f"{results[m][2]:14.2f}" for m in methods)
+              + "".join(f"{results[m][2] / results[first][2]:14.1f}" for m in methods[1:]))
+        for m in methods:
+            d = results[m][3]["dynamics"]
+            print(f"{m}: drive simulation {d['solver']['wall_time_s']:.2f} s, servo rate {d['solver'].get('servo_rate_hz')}, "
+                  f"nfev {d['solver']['nfev']}")
+        for m in methods[1:]:
+            print(f"agreement {first} vs {m} (differences; peaks of {m} in brackets):")
+            print("\n".join(agreement(results[first][0], results[m][0])))
+
+
+if __name__ == "__main__":
+    main()
