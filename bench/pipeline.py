@@ -71,7 +71,8 @@ def run(session: Path, method: str, work: Path):
         raise SystemExit(f"{method}: {res.status}: {res.reason}")
     q = json.loads((trial / "out" / "quality.json").read_text())
     stages = {s["stage"]: float(s["seconds"]) for s in q["parameters"]}
-    return trial, stages, wall, q
+    cpu = {s["stage"]: float(s.get("cpu_seconds", float("nan"))) for s in q["parameters"]}
+    return trial, stages, wall, q, cpu
 
 
 def agreement(a: Path, b: Path) -> list[str]:
@@ -103,24 +104,23 @@ def main():
         work = Path(tmp)
         session = args.session or make_session(work / "session", args.minutes)
         results = {m: run(session, m, work) for m in methods}
-        stages = list(results[methods[0]][1])
         first = methods[0]
-        head = f"{'stage':18s}" + "".join(f"{m + ' (s)':>14s}" for m in methods)
-        head += "".join(f"{m + '/' + first:>14s}" for m in methods[1:])
-        print(f"\npipeline {PIPELINE.name}, "
-              f"{results[first][3]['dynamics']['n_frames']} frames at {results[first][3]['rate_hz']:g} Hz")
-        print(head)
-        for s in stages:
-            row = f"{s:18s}" + "".join(f"{results[m][1].get(s, float('nan')):14.2f}" for m in methods)
-            base = results[first][1][s]
-            row += "".join(f"{results[m][1].get(s, float('nan')) / base:14.1f}" if base > 0 else f"{'-':>14s}"
-                           for m in methods[1:])
-            print(row)
-        tot = {m: sum(results[m][1].values()) for m in methods}
-        print(f"{'sum of stages':18s}" + "".join(f"{tot[m]:14.2f}" for m in methods)
-              + "".join(f"{tot[m] / tot[first]:14.1f}" for m in methods[1:]))
-        print(f"{'wall (run_trial)':18s}" + "".join(f"{results[m][2]:14.2f}" for m in methods)
-              + "".join(f"{results[m][2] / results[first][2]:14.1f}" for m in methods[1:]))
+        print(f"\npipeline {PIPELINE.name}, {results[first][3]['dynamics']['n_frames']} frames at "
+              f"{results[first][3]['rate_hz']:g} Hz; wall seconds and CPU seconds of the process per stage "
+              "(quality.json 'seconds', 'cpu_seconds'); on a busy shared machine CPU time is the stable figure")
+        for what, idx in (("wall", 1), ("CPU", 4)):
+            print(f"\n{what} time")
+            print(f"{'stage':18s}" + "".join(f"{m + ' (s)':>14s}" for m in methods)
+                  + "".join(f"{m + '/' + first:>14s}" for m in methods[1:]))
+            for s in results[first][idx]:
+                base = results[first][idx][s]
+                row = f"{s:18s}" + "".join(f"{results[m][idx].get(s, float('nan')):14.2f}" for m in methods)
+                row += "".join(f"{results[m][idx].get(s, float('nan')) / base:14.1f}" if base > 0 else f"{'-':>14s}"
+                               for m in methods[1:])
+                print(row)
+            tot = {m: sum(results[m][idx].values()) for m in methods}
+            print(f"{'whole pipeline':18s}" + "".join(f"{tot[m]:14.2f}" for m in methods)
+                  + "".join(f"{tot[m] / tot[first]:14.1f}" for m in methods[1:]))
         for m in methods:
             d = results[m][3]["dynamics"]
             print(f"{m}: drive simulation {d['solver']['wall_time_s']:.2f} s, servo rate {d['solver'].get('servo_rate_hz')}, "

@@ -15,7 +15,7 @@ from ..core.errors import InputFileError
 from ..core.types import Markers3D  # noqa: F401  (re-exported: the type this module reads and writes)
 from ..core.vocabulary import MARKERS3D_COLUMNS
 from .atomic import atomic_write
-from .tables import check_frame_jumps, first_duplicate, read_csv_checked
+from .tables import check_frame_jumps, first_duplicate, read_csv_checked, write_table
 
 HEADER = ",".join(MARKERS3D_COLUMNS)
 
@@ -35,9 +35,8 @@ def write_markers3d(path, m: Markers3D) -> None:
         "residual_px": m.residual_px.ravel(),
         "n_cameras": m.n_cameras.ravel(),
     })
-    with atomic_write(path) as fh:
-        # 1 µm and 1e-4 px resolution; shorter numbers keep 10-minute trials quick to write.
-        df.to_csv(fh, index=False, float_format="%.6f", na_rep="")
+    # 1 µm and 1e-4 px resolution; shorter numbers keep 10-minute trials quick to write.
+    write_table(path, df, float_format="%.6f")
 
 
 def read_markers3d(path, *, rate_hz: float | None = None) -> Markers3D:

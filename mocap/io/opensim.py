@@ -54,7 +54,7 @@ import numpy as np
 from ..core.errors import InputFileError, MocapValueError, MocapWarning
 from .atomic import atomic_write
 from .markers3d import Markers3D
-from .tables import check_input_file
+from .tables import check_input_file, format_floats, join_rows
 
 TRC_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 """Metres per unit for the TRC ``Units`` values understood by :func:`read_trc`."""
@@ -132,12 +132,10 @@ def write_trc(path, markers3d: Markers3D, *, rate_hz: float | None = None, units
 
     vals = pts.reshape(T, 3 * M) * scale
     fmt = f"%.{int(decimals)}f"
-    cells = np.char.mod(fmt, np.nan_to_num(vals))
-    cells[~np.isfinite(vals)] = ""
-    frame_col = np.char.mod("%d", frames + 1)
-    time_col = np.char.mod("%.9f", time)  # 1 ns
-    table = np.column_stack([frame_col, time_col, cells])
-    body = "\n".join("\t".join(row) + "\t" for row in table)
+    # a column at a time (one C-level % each): the text numpy.char.mod gives, much faster
+    cols = [("%d\n" * T % tuple((frames + 1).tolist())).split("\n")[:-1], format_floats(time, "%.9f")]  # 1 ns
+    cols += [format_floats(np.nan_to_num(vals[:, c]), fmt, missing=~np.isfinite(vals[:, c])) for c in range(3 * M)]
+    body = join_rows(cols, sep="\t", end="\t").rstrip("\n")
 
     first = int(frames[0]) + 1 if T else 1
     rate_s = f"{rate:.10g}"
@@ -370,12 +368,12 @@ def write_mot(path, table, *, in_degrees: bool = True, name: str | None = None, 
         "endheader",
         "\t".join(("time",) + tuple(out_names)),
     ]
-    cells = np.char.mod("%.17g", np.nan_to_num(mat, nan=0.0))
-    cells[np.isnan(mat)] = "NaN"
+    cols = [format_floats(np.nan_to_num(mat[:, c], nan=0.0), "%.17g", na="NaN", missing=np.isnan(mat[:, c]))
+            for c in range(C)]
     with atomic_write(path, "w", newline="\n") as fh:
         fh.write("\n".join(header) + "\n")
         if N:
-            fh.write("\n".join("\t".join(r) for r in cells) + "\n")
+            fh.write(join_rows(cols, sep="\t"))
 
 
 write_sto = write_mot

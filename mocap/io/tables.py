@@ -57,6 +57,44 @@ def format_csv(df, *, float_format: str = "%.9g") -> str | None:
     return header + body + "\n" if n else header
 
 
+def format_floats(x, fmt: str, *, na: str = "", missing=None) -> list[str]:
+    """``fmt % v`` for every value of a 1-D float array, with one C-level ``%`` for the column.
+
+    Parameters
+    ----------
+    x : array_like, shape (n,)
+    fmt : str
+        A single ``%`` conversion such as ``"%.6f"``.
+    na : str, keyword-only
+        Text for the values flagged by ``missing``.
+    missing : array_like of bool, shape (n,), optional, keyword-only
+        Default ``isnan(x)``.
+
+    Returns
+    -------
+    list of str
+        The same text as ``numpy.char.mod(fmt, x)`` element by element.
+    """
+    x = np.asarray(x, dtype=float).reshape(-1)
+    n = x.size
+    cells = ((fmt + "\n") * n % tuple(x.tolist())).split("\n")[:-1] if n else []
+    if len(cells) != n:
+        raise ValueError(f"format {fmt!r} must print one line per value")
+    flag = np.isnan(x) if missing is None else np.asarray(missing, dtype=bool)
+    for k in np.flatnonzero(flag).tolist():
+        cells[k] = na
+    return cells
+
+
+def join_rows(columns, *, sep: str = ",", end: str = "") -> str:
+    """Rows of cells joined: ``sep`` between the columns' cells, ``end`` after each row, a
+    line break after every row (none for no rows)."""
+    if not columns or not len(columns[0]):
+        return ""
+    rows = map(sep.join, zip(*columns)) if len(columns) > 1 else iter(columns[0])
+    return "".join(r + end + "\n" for r in rows)
+
+
 def _format_column(series, float_format, n):
     """The column's cells as a list of n strings, or None for an unsupported kind."""
     kind = series.dtype.kind

@@ -236,7 +236,7 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
             state = TrialState(cfg=cfg)
             used = []
             for name, params, sources in steps:
-                t_step = time.perf_counter()
+                t_step, cpu_step = time.perf_counter(), time.process_time()
                 try:
                     STEPS[name](state, **params)
                 except InputFileError:
@@ -244,7 +244,9 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
                 except MocapValueError as exc:   # a stage's own message: say which trial and stage
                     raise MocapValueError(f"{cfg.folder}: stage {name!r}: {exc}") from None
                 used.append({"stage": name, "parameters": params, "sources": sources,
-                             "seconds": round(time.perf_counter() - t_step, 4)})
+                             "seconds": round(time.perf_counter() - t_step, 4),
+                             # CPU time of this process: the stage's cost on a shared, busy machine
+                             "cpu_seconds": round(time.process_time() - cpu_step, 4)})
                 cfg = state.cfg
         messages = _dedupe(str(w.message) for w in caught)
         quality = {

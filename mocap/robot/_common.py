@@ -55,6 +55,60 @@ def _unit_rows(v: np.ndarray) -> np.ndarray:
         return np.where(n > 0, v / n, np.nan)
 
 
+def principal_axis(S: np.ndarray):
+    """Largest eigenvalue and its unit eigenvector of symmetric PSD 3 x 3 matrices, vectorised.
+
+    Closed form instead of a LAPACK call per matrix (``numpy.linalg.eigh`` costs about a
+    microsecond per 3 x 3, which dominates the trocar fit on long trials): the largest root of
+    the characteristic cubic by the trigonometric formula, the eigenvector as the longest
+    cross product of two rows of ``S - λ I``. Matrices whose largest eigenvalue is not well
+    separated (near-isotropic scatter, where that construction loses accuracy) go to eigh.
+
+    Parameters
+    ----------
+    S : ndarray, shape (T, 3, 3)
+
+    Returns
+    -------
+    lam : ndarray, shape (T,)
+    u : ndarray, shape (T, 3)
+        Sign arbitrary.
+    """
+    S = np.asarray(S, dtype=float)
+    a, b, c = S[:, 0, 0], S[:, 1, 1], S[:, 2, 2]
+    d, e, f = S[:, 0, 1], S[:, 0, 2], S[:, 1, 2]
+    q = (a + b + c) / 3.0
+    A, B, C = a - q, b - q, c - q
+    p = np.sqrt((A * A + B * B + C * C + 2.0 * (d * d + e * e + f * f)) / 6.0)
+    ok = p > 1e-12 * np.maximum(np.abs(q), 1e-300)
+    ps = np.where(ok, p, 1.0)
+    det = A * (B * C - f * f) - d * (d * C - f * e) + e * (d * f - B * e)
+    phi = np.arccos(np.clip(det / (2.0 * ps**3), -1.0, 1.0)) / 3.0
+    lam = q + 2.0 * p * np.cos(phi)
+    lam_mid = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    al, bl, cl = a - lam, b - lam, c - lam
+    cands = (  # r0 x r1, r0 x r2, r1 x r2 with the rows of S - lam I
+        (d * f - e * bl, e * d - al * f, al * bl - d * d),
+        (d * cl - e * f, e * e - al * cl, al * f - d * e),
+        (bl * cl - f * f, f * e - d * cl, d * f - bl * e),
+    )
+    n2 = [x * x + y * y + z * z for x, y, z in cands]
+    u = np.stack(cands[0], axis=1)
+    best = n2[0]
+    for cand, m in zip(cands[1:], n2[1:]):
+        take = m > best
+        u[take] = np.stack(cand, axis=1)[take]
+        best = np.where(take, m, best)
+    norm = np.sqrt(best)
+    u /= np.where(norm > 0, norm, 1.0)[:, None]
+    # well separated: the gap to the middle eigenvalue is a fair share of the largest
+    slow = ~ok | ~(lam - lam_mid > 1e-6 * np.maximum(lam, 1e-300)) | ~(norm > 0)
+    if slow.any():
+        ev, vec = np.linalg.eigh(S[slow])
+        lam[slow], u[slow] = ev[:, 2], vec[:, :, 2]
+    return lam, u
+
+
 def _projectors(u: np.ndarray) -> np.ndarray:
     """``I - u u^T`` for unit rows u, shape (T, 3, 3)."""
     return _EYE3 - u[:, :, None] * u[:, None, :]

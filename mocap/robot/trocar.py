@@ -15,7 +15,7 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError, MocapWarning
 
-from ._common import _as_markers, _projectors
+from ._common import _as_markers, _projectors, principal_axis
 from .tool import _fit_lines
 
 #: Lines whose LS normal matrix has lambda_min / lambda_max below this are "all parallel".
@@ -103,12 +103,13 @@ def _ml_fit(Mu, vu, w, c_start, *, tol_m, max_iter):
 
     def G(c):
         D = np.where(vu[..., None], Mu - c, 0.0)
-        evals, evecs = np.linalg.eigh(np.einsum("tki,tkj->tij", D, D))
-        u = evecs[:, :, 2]
-        F = float(w @ (evals[:, 0] + evals[:, 1]))   # = sum_j |P (M_j - c)|^2 at the best u
-        P = _projectors(u)
-        c_new = np.linalg.solve(np.einsum("t,tij->ij", wn, P), np.einsum("t,tij,tj->i", w, P, Msum))
-        return c_new, u, F
+        S = np.einsum("tki,tkj->tij", D, D)
+        lam, u = principal_axis(S)
+        F = float(w @ (np.trace(S, axis1=1, axis2=2) - lam))   # = sum_j |P (M_j - c)|^2 at the best u
+        # sum_t wn_t (I - u u^T) c = sum_t w_t (I - u u^T) Msum_t, without forming the projectors
+        A = wn.sum() * np.eye(3) - np.einsum("t,ti,tj->ij", wn, u, u)
+        rhs = w @ Msum - np.einsum("t,ti->i", w * np.einsum("ti,ti->t", u, Msum), u)
+        return np.linalg.solve(A, rhs), u, F
 
     c0 = c_start
     n_iter = 0

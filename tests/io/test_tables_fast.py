@@ -42,3 +42,22 @@ def test_write_table_file_bytes_and_fallback(tmp_path):
     assert format_csv(odd) is None
     write_table(tmp_path / "c.csv", odd)
     assert (tmp_path / "c.csv").read_text() == odd.to_csv(index=False, float_format="%.9g", na_rep="")
+
+
+@pytest.mark.parametrize("fmt", ["%.17g", "%.6f", "%.9f", "%d"])
+def test_format_floats_is_numpy_char_mod(fmt):
+    from mocap.io.tables import format_floats, join_rows
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(0, 1, 500) * 10.0 ** rng.integers(-8, 8, 500)
+    if fmt == "%d":
+        x = np.round(x)
+    expect = np.char.mod(fmt, x).tolist()
+    assert format_floats(x, fmt) == expect
+    y = x.copy()
+    y[[4, 9]] = np.nan
+    got = format_floats(np.nan_to_num(y), fmt, na="NaN", missing=np.isnan(y))
+    assert got[4] == got[9] == "NaN" and got[:4] == expect[:4]
+    body = join_rows([got, expect], sep="\t", end="\t")
+    assert body == "".join(f"{a}\t{b}\t\n" for a, b in zip(got, expect))
+    assert join_rows([[], []]) == ""
