@@ -1,7 +1,7 @@
 """Time inverse dynamics and the drive simulation of a long trial against its duration.
 
 Run from the repository root:  .venv/bin/python bench/dynamics.py [--minutes 10] [--rate 100]
-                                    [--methods RK45,LSODA] [--modes decoupled,coupled] [--robot rcm]
+                                    [--methods servo,RK45,LSODA] [--modes decoupled,coupled] [--robot rcm]
 
 The trial is synthetic and smooth: for the RCM, φ1, φ2 and s3 are sums of three slow sines
 (0.05-0.6 Hz, ±25°, ±20°, 0.06-0.16 m; the surgeon-like range of mocap.synth) with exact
@@ -67,12 +67,15 @@ def main(argv=None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--robot", default="rcm", help="rcm, sar or a robot TOML")
-    ap.add_argument("--methods", default="RK45,LSODA", help="comma-separated solve_ivp methods")
+    ap.add_argument("--methods", default="servo,RK45,LSODA",
+                    help="comma-separated: servo (discrete PID at the servo rate) and solve_ivp methods")
     ap.add_argument("--modes", default="decoupled,coupled")
     args = ap.parse_args(argv)
 
     cfg = load_robot_config(args.robot)
     J = synthetic_joints(cfg, args.minutes, args.rate)
+    if cfg.support is not None:  # the SAR's support B at a fixed |AB| (the loads only need the distance)
+        J[cfg.support.distance_column] = np.full_like(J["time_s"], 0.25)
     duration = J["time_s"][-1]
     n = J["time_s"].size
     print(f"robot {cfg.name}: {len(cfg.joints)} joints ({len(cfg.actuated)} driven), trial {duration:.0f} s at "
@@ -81,8 +84,7 @@ def main(argv=None) -> int:
     robot = dyn.build_robot(cfg)
     s = dyn.joint_samples(J, cfg)
     t0 = time.perf_counter()
-    tau = robot.inverse_dynamics(s.q, s.v, s.a)
-    robot.gravity_torques(s.q)
+    tau, _, _ = dyn.joint_loads(robot, s)   # rnea and gravity (minus the support reaction, SAR)
     t_id = time.perf_counter() - t0
     print(f"{'stage':<34}{'wall s':>9}{'trial s':>9}{'RT factor':>11}{'nfev':>10}"
           f"{'peak err':>12}{'peak |i| A':>12}")
@@ -93,11 +95,13 @@ def main(argv=None) -> int:
     scale = 206264.8 if first.kind == "revolute" else 1e6
     for mode in args.modes.split(","):
         for method in args.methods.split(","):
+            if method == "servo" and mode == "coupled":
+                continue  # the servo-rate simulation is decoupled only
             t0 = time.perf_counter()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", MocapWarning)
                 res = dyn.simulate_robot_drives(robot, s.time_s, s.q, s.v, s.a, tau=tau, mode=mode, method=method,
-                                                rtol=cfg.simulation.rtol)
+                                                rtol=cfg.simulation.rtol, support_distance_m=s.support_distance_m)
             wall = time.perf_counter() - t0
             err = np.abs(res.error[:, 0]).max() * scale
             label = f"drives {mode} {method}"

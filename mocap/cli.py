@@ -270,9 +270,12 @@ def dynamics(
     trial_dir: Path = typer.Argument(..., help="Trial folder with out/joints.csv (from the joint-inputs pipeline)."),
     robot: str = typer.Option("rcm", help="rcm, sar (needs out/sar_joints.csv) or a robot TOML file."),
     mode: Optional[str] = typer.Option(None, help="decoupled (load from inverse dynamics) or coupled; default: the robot file's."),
-    method: Optional[str] = typer.Option(None, help="solve_ivp method: RK45 (Dormand-Prince), LSODA, Radau, BDF."),
+    method: Optional[str] = typer.Option(None, help="servo (discrete PID at the servo rate, the default) or a continuous "
+                                         "solve_ivp method: RK45 (Dormand-Prince), LSODA, Radau, BDF."),
     simulate: bool = typer.Option(True, "--simulate/--no-simulate", help="Drive simulation (else inverse dynamics only)."),
     gaps: str = typer.Option("bridge", help="bridge interior gaps with a cubic spline, or error."),
+    servo_rate: Optional[float] = typer.Option(None, help="Servo rate, Hz (method servo; default 1 kHz, docs/dynamics.md)."),
+    reference: str = typer.Option("samples", help="samples (the joints as they are) or smoothed (local cubic fit)."),
 ):
     """Inverse dynamics and DC-motor + PID drives along a trial's joints: out/torques.csv, out/motors.csv."""
     import json
@@ -307,6 +310,7 @@ def dynamics(
             raise InputFileError(q, f"not valid JSON ({exc})") from None
     try:
         summary, paths = dynamics_of_joints(table, trial_dir, robot=robot, mode=mode, method=method,
+                                            servo_rate_hz=servo_rate, reference=reference,
                                             simulate=simulate, gaps=gaps, frame_rotation=R)
     except InputFileError:
         raise
