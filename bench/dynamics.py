@@ -81,6 +81,8 @@ def main(argv=None) -> int:
     print(f"robot {cfg.name}: {len(cfg.joints)} joints ({len(cfg.actuated)} driven), trial {duration:.0f} s at "
           f"{args.rate:g} Hz ({n} frames)")
 
+    import scipy.signal  # noqa: F401  (loaded before timing, as in the pipeline, where the low-pass stage loads it)
+
     robot = dyn.build_robot(cfg)
     s = dyn.joint_samples(J, cfg)
     t0 = time.perf_counter()
