@@ -14,8 +14,10 @@ import numpy as np
 
 from .errors import MocapValueError
 
-#: ODE methods accepted by :func:`simulate_drives` (scipy names).
-METHODS = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+#: Methods accepted by :func:`mocap.robot.drives.simulate_drives`: the discrete servo
+#: (default) and the continuous references (scipy ``solve_ivp`` names).
+METHODS = ("servo", "RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+CONTINUOUS_METHODS = METHODS[1:]
 
 
 STIFF_METHODS = ("Radau", "BDF", "LSODA")
@@ -302,6 +304,38 @@ class JointParams:
         return "nm" if self.kind == "revolute" else "n"
 
 
+@dataclass(frozen=True, eq=False)
+class SupportParams:
+    """A frictionless support that holds a passive link (the SAR's support B, equations.md §0, §c-§d).
+
+    The support touches the shaft of ``link`` at the distance ``d`` (per frame, from the joints
+    table's ``distance_column``) from the link frame's origin along ``axis_link``; its reaction
+    has no component along the shaft (frictionless) and no moment. Its two components are
+    the ones that make the generalized forces of the passive joints zero (those joints carry
+    no moment), so there must be exactly two passive joints.
+
+    Attributes
+    ----------
+    link : str
+        The URDF link the support touches (the SAR's ``manipulator``; its origin is A).
+    axis_link : ndarray, shape (3,)
+        Unit shaft direction in the link frame.
+    distance_column : str
+        Joints-table column with ``|AB|`` (m) per frame (``ab_m`` in sar_joints.csv).
+    """
+
+    link: str
+    axis_link: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0]))
+    distance_column: str = "ab_m"
+
+    def __post_init__(self):
+        axis = np.asarray(self.axis_link, dtype=float).reshape(-1)
+        norm = float(np.linalg.norm(axis)) if axis.shape == (3,) else 0.0
+        if not np.isfinite(norm) or norm < 1e-12:
+            raise MocapValueError(f"support axis_link must be 3 finite numbers, not all zero, got {self.axis_link!r}")
+        object.__setattr__(self, "axis_link", axis / norm)
+
+
 @dataclass(frozen=True)
 class SimulationSettings:
     """Defaults of the drive simulation (overridable per call).
@@ -310,19 +344,24 @@ class SimulationSettings:
     ----------
     mode : {"decoupled", "coupled"}
     method : str
-        scipy ``solve_ivp`` method: ``"RK45"`` (default) or ``"Radau"``, ``"BDF"``, ``"LSODA"``.
+        ``"servo"`` (default: discrete PID at ``servo_rate_hz``, :mod:`mocap.robot.servo`) or a
+        scipy ``solve_ivp`` method for the continuous reference: ``"RK45"``, ``"Radau"``,
+        ``"BDF"``, ``"LSODA"``.
     rtol : float
     atol_scale : float
-        Multiplies :func:`mocap.drives.simulate_drives`' default absolute tolerances.
+        Multiplies :func:`mocap.robot.drives.simulate_drives`' default absolute tolerances.
     max_step_s : float or None
         Largest solver step; None = the sample period.
+    servo_rate_hz : float or None
+        Servo rate of ``method="servo"``; None = :func:`mocap.robot.servo.default_servo_rate`.
     """
 
     mode: str = "decoupled"
-    method: str = "RK45"
+    method: str = "servo"
     rtol: float = 1e-6
     atol_scale: float = 1.0
     max_step_s: float | None = None
+    servo_rate_hz: float | None = None
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -335,6 +374,8 @@ class SimulationSettings:
             raise MocapValueError(f"atol_scale must be > 0, got {self.atol_scale!r}")
         if self.max_step_s is not None and not float(self.max_step_s) > 0:
             raise MocapValueError(f"max_step_s must be > 0, got {self.max_step_s!r}")
+        if self.servo_rate_hz is not None and not (0 < float(self.servo_rate_hz) < float("inf")):
+            raise MocapValueError(f"servo_rate_hz must be a finite number > 0, got {self.servo_rate_hz!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -355,6 +396,9 @@ class RobotConfig:
     base_frame : str
         Name of the base frame ("rcm" for {C}, "frame0" for the SAR).
     simulation : SimulationSettings
+    support : SupportParams or None
+        A frictionless support on a passive link (the SAR); None for a robot whose every
+        passive joint is free.
     source : path or None
         The TOML file it came from (for messages).
     urdf_path : path or None
@@ -369,6 +413,7 @@ class RobotConfig:
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     source: object = None
     urdf_path: object = None
+    support: SupportParams | None = None
 
     def __post_init__(self):
         g = np.asarray(self.gravity_m_s2, dtype=float).reshape(-1)
@@ -380,6 +425,13 @@ class RobotConfig:
         names = [j.name for j in self.joints]
         if len(set(names)) != len(names):
             raise MocapValueError(f"duplicate joint names in {names}")
+        if self.support is not None:
+            n_passive = sum(not j.actuated for j in self.joints)
+            if n_passive != 2:
+                raise MocapValueError(
+                    f"robot {self.name}: a frictionless support has two reaction components, so it needs exactly two "
+                    f"passive joints; the configuration has {n_passive}"
+                )
 
     @property
     def joint_names(self) -> list[str]:

@@ -37,3 +37,8 @@ POSITION_COLUMNS = {
 
 MARKERS3D_COLUMNS = ("frame", "time_s", "marker", "x_m", "y_m", "z_m", "residual_px", "n_cameras")
 """Columns of ``markers3d.csv``, in order."""
+
+#: Support reaction at B (the SAR's frictionless support) in torques.csv, base frame (N):
+#: with the full loads and with the gravity-only loads.
+SUPPORT_COLUMNS = tuple(f"fb_{a}_n" for a in XYZ)
+SUPPORT_GRAVITY_COLUMNS = tuple(f"fb_{a}_gravity_n" for a in XYZ)

@@ -14,11 +14,120 @@ from ..core.hints import closest
 
 
 def write_table(path, df, *, float_format: str = "%.9g") -> None:
-    """Write a DataFrame as CSV atomically (NaN as empty cells, 9 significant digits)."""
+    """Write a DataFrame as CSV atomically (NaN as empty cells, 9 significant digits).
+
+    The bytes are those of ``df.to_csv(index=False, float_format=float_format, na_rep="")``;
+    numeric columns are formatted whole (:func:`format_csv`), which is tens of times faster
+    than pandas' per-value formatter on long tables.
+    """
     from .atomic import atomic_write
 
+    text = format_csv(df, float_format=float_format)
     with atomic_write(path) as fh:
-        df.to_csv(fh, index=False, float_format=float_format, na_rep="")
+        if text is None:  # a column kind the fast writer does not know: pandas writes it
+            df.to_csv(fh, index=False, float_format=float_format, na_rep="")
+        else:
+            fh.write(text)
+
+
+def format_csv(df, *, float_format: str = "%.9g") -> str | None:
+    """CSV text of a DataFrame as pandas writes it (``index=False``, ``na_rep=""``, minimal quoting).
+
+    Float columns go through one ``%`` operation per column (``float_format``, NaN as an empty
+    cell), integer columns as integers, bool columns as ``True``/``False``, text columns as
+    they are (quoted when they hold a comma, a quote or a line break). Returns None for a
+    column of any other kind (dates, categories, mixed objects), for the caller to fall back
+    on pandas.
+    """
+    n = len(df)
+    cells = [_csv_field(str(c)) for c in df.columns]
+    columns = []
+    for name in df.columns:
+        col = _format_column(df[name], float_format, n)
+        if col is None:
+            return None
+        columns.append(col)
+    header = (",".join(cells) if cells != [""] else '""') + "\n"
+    if not columns:
+        return header + "\n" * n if n else header
+    if len(columns) == 1:  # the csv module quotes a lone empty field, so the row is not blank
+        body = "\n".join(c if c else '""' for c in columns[0])
+    else:
+        body = "\n".join(map(",".join, zip(*columns)))
+    return header + body + "\n" if n else header
+
+
+def format_floats(x, fmt: str, *, na: str = "", missing=None) -> list[str]:
+    """``fmt % v`` for every value of a 1-D float array, with one C-level ``%`` for the column.
+
+    Parameters
+    ----------
+    x : array_like, shape (n,)
+    fmt : str
+        A single ``%`` conversion such as ``"%.6f"``.
+    na : str, keyword-only
+        Text for the values flagged by ``missing``.
+    missing : array_like of bool, shape (n,), optional, keyword-only
+        Default ``isnan(x)``.
+
+    Returns
+    -------
+    list of str
+        The same text as ``numpy.char.mod(fmt, x)`` element by element.
+    """
+    x = np.asarray(x, dtype=float).reshape(-1)
+    n = x.size
+    cells = ((fmt + "\n") * n % tuple(x.tolist())).split("\n")[:-1] if n else []
+    if len(cells) != n:
+        raise ValueError(f"format {fmt!r} must print one line per value")
+    flag = np.isnan(x) if missing is None else np.asarray(missing, dtype=bool)
+    for k in np.flatnonzero(flag).tolist():
+        cells[k] = na
+    return cells
+
+
+def join_rows(columns, *, sep: str = ",", end: str = "") -> str:
+    """Rows of cells joined: ``sep`` between the columns' cells, ``end`` after each row, a
+    line break after every row (none for no rows)."""
+    if not columns or not len(columns[0]):
+        return ""
+    rows = map(sep.join, zip(*columns)) if len(columns) > 1 else iter(columns[0])
+    return "".join(r + end + "\n" for r in rows)
+
+
+def _format_column(series, float_format, n):
+    """The column's cells as a list of n strings, or None for an unsupported kind."""
+    kind = series.dtype.kind
+    if kind == "f":
+        x = series.to_numpy().astype(float, copy=False)
+        # one C-level % over the whole column: the same text as pandas' per-value formatter
+        cells = ((float_format + "\n") * n % tuple(x.tolist())).split("\n")[:-1]
+        if len(cells) != n:  # a float_format that prints line breaks
+            return None
+        for k in np.flatnonzero(np.isnan(x)).tolist():
+            cells[k] = ""
+        return cells
+    if kind in "iu":
+        return ("%d\n" * n % tuple(series.to_numpy().tolist())).split("\n")[:-1]
+    if kind == "b":
+        return ["True" if v else "False" for v in series.to_numpy().tolist()]
+    if kind == "O" or kind == "U":
+        import pandas as pd
+
+        # text columns repeat a few values (status, marker names): quote each once
+        codes, uniques = pd.factorize(series, use_na_sentinel=True)
+        if not all(isinstance(u, str) for u in uniques):
+            return None
+        table = np.array([_csv_field(u) for u in uniques] + [""], dtype=object)
+        return table[codes].tolist()  # code -1 (None, NaN) picks the trailing ""
+    return None
+
+
+def _csv_field(v: str) -> str:
+    """A text cell with the csv module's minimal quoting (pandas' default)."""
+    if any(c in v for c in ',"\n\r'):
+        return '"' + v.replace('"', '""') + '"'
+    return v
 
 
 def check_input_file(path) -> Path:
@@ -85,13 +194,23 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     for col in [c for c in integer if c in present]:
         df[col] = _to_int(df[col], path, col)
     for col in [c for c in text if c in present]:
-        s = df[col]
-        bad = s.isna() | (s.str.strip() == "")
-        if bad.any():
-            row = int(np.flatnonzero(bad.to_numpy())[0]) + 2
-            raise InputFileError(path, "empty value, expected a name", row=row, field=col)
-        df[col] = s.str.strip()
+        df[col] = _stripped_names(df[col], path, col)
     return df
+
+
+def _stripped_names(s, path, col):
+    """A text column with its values stripped; names repeat (cameras, markers), so each
+    distinct value is stripped once and the column rebuilt from the codes."""
+    import pandas as pd
+
+    codes, uniques = pd.factorize(s, use_na_sentinel=True)
+    stripped = pd.Index(uniques).astype(str).str.strip()
+    bad = (codes < 0) | (np.asarray(stripped == "")[np.maximum(codes, 0)] if len(stripped) else True)
+    if np.any(bad):
+        row = int(np.flatnonzero(bad)[0]) + 2
+        raise InputFileError(path, "empty value, expected a name", row=row, field=col)
+    return pd.Series(pd.array(np.asarray(stripped, dtype=object), dtype=s.dtype).take(codes), index=s.index,
+                     name=s.name)
 
 
 def _to_float(s, path, col, *, allow_empty):
