@@ -287,24 +287,71 @@ def check_control_points(points, *, who: str = "control points") -> float:
     return ratio
 
 
-def _design_rows(X, uv):
-    """The 2n x 12 homogeneous DLT system (§a.3 step 3): rows [X~, 0, -u X~], [0, X~, -v X~]."""
-    n = len(X)
-    Xh = np.hstack([X, np.ones((n, 1))])
-    A = np.zeros((2 * n, 12))
-    A[0::2, 0:4] = Xh
-    A[0::2, 8:12] = -uv[:, :1] * Xh
-    A[1::2, 4:8] = Xh
-    A[1::2, 8:12] = -uv[:, 1:2] * Xh
+def dlt_design_matrix(points, uv) -> np.ndarray:
+    """The homogeneous DLT system of §a.3 step 3, for one or many sets of correspondences.
+
+    Rows ``[X~, 0, -u X~]`` and ``[0, X~, -v X~]`` per point, ``X~ = (X, Y, Z, 1)``; the 3 x 4
+    projection matrix (row-major) is the null vector of the system.
+
+    Parameters
+    ----------
+    points : ndarray, shape (..., N, 3)
+        Object points (usually Hartley-normalised); leading axes batch candidate sets.
+    uv : ndarray, shape (N, 2) or (..., N, 2)
+        Their image points, broadcast against ``points``.
+
+    Returns
+    -------
+    ndarray, shape (..., 2N, 12)
+
+    Examples
+    --------
+    >>> dlt_design_matrix(np.zeros((6, 3)), np.zeros((6, 2))).shape
+    (12, 12)
+    """
+    X = np.asarray(points, dtype=float)
+    uv = np.asarray(uv, dtype=float)
+    n = X.shape[-2]
+    Xh = np.concatenate([X, np.ones(X.shape[:-1] + (1,))], axis=-1)
+    A = np.zeros(X.shape[:-2] + (2 * n, 12))
+    A[..., 0::2, 0:4] = Xh
+    A[..., 0::2, 8:12] = -uv[..., :1] * Xh
+    A[..., 1::2, 4:8] = Xh
+    A[..., 1::2, 8:12] = -uv[..., 1:2] * Xh
     return A
 
 
-def _hartley(points, target):
-    """Similarity that centres points and scales their mean distance to ``target``."""
+def hartley_normalisation(points, target: float | None = None) -> np.ndarray:
+    """Similarity that centres points and scales their mean distance from the centre to ``target``.
+
+    Hartley's normalisation conditions the DLT system (Hartley & Zisserman, §4.4.4).
+
+    Parameters
+    ----------
+    points : array_like, shape (N, k)
+        Image (k = 2, pixels) or object (k = 3, metres) points.
+    target : float, optional
+        Mean distance after scaling; default ``sqrt(k)``.
+
+    Returns
+    -------
+    T : ndarray, shape (k + 1, k + 1)
+        Homogeneous transform: ``x_n = T[:k, :k] @ x + T[:k, k]``. Identity scale when all
+        points coincide.
+
+    Examples
+    --------
+    >>> T = hartley_normalisation(np.array([[0.0, 0.0], [2.0, 0.0]]))
+    >>> T @ [2.0, 0.0, 1.0]
+    array([1.41421356, 0.        , 1.        ])
+    """
+    points = np.asarray(points, dtype=float)
+    k = points.shape[1]
+    if target is None:
+        target = np.sqrt(k)
     c = points.mean(axis=0)
     d = np.linalg.norm(points - c, axis=1).mean()
     s = target / d if d > 0 else 1.0
-    k = points.shape[1]
     T = np.eye(k + 1)
     T[:k, :k] *= s
     T[:k, k] = -s * c
@@ -367,17 +414,17 @@ def solve_dlt(points, uv, *, method: str = "hartley", refine: bool = False, who:
 
     # The Hartley-normalised system measures the geometry's conditioning whatever the
     # method (the raw system's condition number mostly reflects units).
-    Tw = _hartley(X, np.sqrt(3.0))
-    Ti = _hartley(x, np.sqrt(2.0))
+    Tw = hartley_normalisation(X)
+    Ti = hartley_normalisation(x)
     Xn = X @ Tw[:3, :3].T + Tw[:3, 3]
     xn = x @ Ti[:2, :2].T + Ti[:2, 2]
-    _, s, Vt = np.linalg.svd(_design_rows(Xn, xn))
+    _, s, Vt = np.linalg.svd(dlt_design_matrix(Xn, xn))
     cond = float(s[0] / s[-2]) if s[-2] > 0 else np.inf
     if method == "hartley":
         P = np.linalg.solve(Ti, Vt[-1].reshape(3, 4)) @ Tw
         L = dlt_from_projection(P)
     elif method == "lstsq":
-        A = _design_rows(X, x)
+        A = dlt_design_matrix(X, x)
         # L12 = 1: move the last column to the right-hand side.
         L, *_ = np.linalg.lstsq(A[:, :11], -A[:, 11], rcond=None)
     else:

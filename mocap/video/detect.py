@@ -199,6 +199,78 @@ def bright_pixels(frame, *, threshold="auto", min_contrast=None, adaptive_block_
     return binary, bg
 
 
+def _crop_to_roi(a, roi, mask):
+    """The frame and mask cut to ``roi`` (x, y, width, height), and the ROI's origin x0, y0."""
+    H0, W0 = a.shape
+    x0 = y0 = 0
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != a.shape:
+            raise MocapValueError(f"mask must have the frame's shape {a.shape}, got {mask.shape}")
+    if roi is not None:
+        x0, y0, w, h = (int(round(v)) for v in roi)
+        if w <= 0 or h <= 0 or x0 < 0 or y0 < 0 or x0 + w > W0 or y0 + h > H0:
+            raise MocapValueError(f"roi (x, y, width, height) = {tuple(roi)} is not inside the {W0} x {H0} frame")
+        a = a[y0:y0 + h, x0:x0 + w]
+        if mask is not None:
+            mask = mask[y0:y0 + h, x0:x0 + w]
+    return a, mask, x0, y0
+
+
+def _inside_with_margin(pts, lab, n, m, shape) -> np.ndarray:
+    """(n,) bool: the blob's bounding box grown by ``m`` pixels stays inside the (H, W) frame."""
+    H, W = shape
+    lo_x = np.full(n, W)
+    lo_y = np.full(n, H)
+    hi_x = np.full(n, -1)
+    hi_y = np.full(n, -1)
+    np.minimum.at(lo_x, lab, pts[:, 0])
+    np.minimum.at(lo_y, lab, pts[:, 1])
+    np.maximum.at(hi_x, lab, pts[:, 0])
+    np.maximum.at(hi_y, lab, pts[:, 1])
+    return (lo_x - m >= 0) & (lo_y - m >= 0) & (hi_x + m < W) & (hi_y + m < H)
+
+
+def _roundness(pts, lab, K) -> np.ndarray:
+    """(K,) sqrt(smallest / largest eigenvalue) of each blob's pixel second moments."""
+    px, py = pts[:, 0].astype(float), pts[:, 1].astype(float)
+    cnt = np.bincount(lab, minlength=K).astype(float)
+    mx = np.bincount(lab, px, K) / cnt
+    my = np.bincount(lab, py, K) / cnt
+    sxx = np.bincount(lab, px * px, K) / cnt - mx * mx + 1.0 / 12.0
+    syy = np.bincount(lab, py * py, K) / cnt - my * my + 1.0 / 12.0
+    sxy = np.bincount(lab, px * py, K) / cnt - mx * my
+    half_tr = 0.5 * (sxx + syy)
+    disc = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
+    lmax, lmin = half_tr + disc, np.maximum(half_tr - disc, 0.0)
+    return np.sqrt(lmin / lmax)
+
+
+def _grown_pixels(pts, lab, m, shape, keep_px):
+    """Pixels x, y and blob label of every blob grown by ``m`` (square neighbourhood), inside the
+    frame and not masked; a pixel near two blobs goes to the lower label."""
+    if m <= 0:
+        return pts[:, 0], pts[:, 1], lab
+    H, W = shape
+    oy, ox = np.mgrid[-m:m + 1, -m:m + 1]
+    gx = (pts[:, 0, None] + ox.ravel()[None, :]).ravel()
+    gy = (pts[:, 1, None] + oy.ravel()[None, :]).ravel()
+    glab = np.repeat(lab, ox.size)
+    inside = (gx >= 0) & (gx < W) & (gy >= 0) & (gy < H)
+    gx, gy, glab = gx[inside], gy[inside], glab[inside]
+    lin = gy * W + gx
+    order = np.lexsort((glab, lin))               # per pixel, the lowest blob label wins
+    lin, glab = lin[order], glab[order]
+    first = np.ones(lin.size, dtype=bool)
+    first[1:] = lin[1:] != lin[:-1]
+    lin, glab = lin[first], glab[first]
+    gy, gx = np.divmod(lin, W)
+    if keep_px is not None:
+        k = keep_px[gy, gx]
+        gx, gy, glab = gx[k], gy[k], glab[k]
+    return gx, gy, glab
+
+
 def detect_blobs(
     frame,
     *,
@@ -252,21 +324,7 @@ def detect_blobs(
     """
     import cv2
 
-    a = _check_frame(frame)
-    H0, W0 = a.shape
-    x0 = y0 = 0
-    if mask is not None:
-        mask = np.asarray(mask, dtype=bool)
-        if mask.shape != a.shape:
-            raise MocapValueError(f"mask must have the frame's shape {a.shape}, got {mask.shape}")
-    if roi is not None:
-        x0, y0, w, h = (int(round(v)) for v in roi)
-        if w <= 0 or h <= 0 or x0 < 0 or y0 < 0 or x0 + w > W0 or y0 + h > H0:
-            raise MocapValueError(f"roi (x, y, width, height) = {tuple(roi)} is not inside the {W0} x {H0} frame")
-        a = a[y0:y0 + h, x0:x0 + w]
-        if mask is not None:
-            mask = mask[y0:y0 + h, x0:x0 + w]
-    H, W = a.shape
+    a, mask, x0, y0 = _crop_to_roi(_check_frame(frame), roi, mask)
     binary, bg = bright_pixels(a, threshold=threshold, min_contrast=min_contrast, background=background,
                                adaptive_block_px=adaptive_block_px, adaptive_offset=adaptive_offset)
     keep_px = None
@@ -283,16 +341,7 @@ def detect_blobs(
     area = np.bincount(lab0, minlength=n - 1)
     ok = (area >= min_area_px) & (area <= max_area_px)
     if drop_border:
-        m = int(margin_px)
-        lo_x = np.full(n - 1, W)
-        lo_y = np.full(n - 1, H)
-        hi_x = np.full(n - 1, -1)
-        hi_y = np.full(n - 1, -1)
-        np.minimum.at(lo_x, lab0, pts[:, 0])
-        np.minimum.at(lo_y, lab0, pts[:, 1])
-        np.maximum.at(hi_x, lab0, pts[:, 0])
-        np.maximum.at(hi_y, lab0, pts[:, 1])
-        ok &= (lo_x - m >= 0) & (lo_y - m >= 0) & (hi_x + m < W) & (hi_y + m < H)
+        ok &= _inside_with_margin(pts, lab0, n - 1, int(margin_px), a.shape)
     if not ok.any():
         return _empty()
     # Relabel the kept components 0..K-1 (-1 = rejected).
@@ -302,46 +351,11 @@ def detect_blobs(
     lab = newid[lab0]
     sel = lab >= 0
     pts, lab = pts[sel], lab[sel]
-    px, py = pts[:, 0].astype(float), pts[:, 1].astype(float)
-
-    # Roundness from the second moments of the blob pixels.
-    cnt = np.bincount(lab, minlength=K).astype(float)
-    mx = np.bincount(lab, px, K) / cnt
-    my = np.bincount(lab, py, K) / cnt
-    sxx = np.bincount(lab, px * px, K) / cnt - mx * mx + 1.0 / 12.0
-    syy = np.bincount(lab, py * py, K) / cnt - my * my + 1.0 / 12.0
-    sxy = np.bincount(lab, px * py, K) / cnt - mx * my
-    half_tr = 0.5 * (sxx + syy)
-    disc = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
-    lmax, lmin = half_tr + disc, np.maximum(half_tr - disc, 0.0)
-    roundness = np.sqrt(lmin / lmax)
-
-    # Peak grey level.
+    roundness = _roundness(pts, lab, K)
     vals = a[pts[:, 1], pts[:, 0]].astype(float)
     peak = np.full(K, -np.inf)
     np.maximum.at(peak, lab, vals)
-
-    # Grow every blob by margin_px (square neighbourhood) for the weights.
-    m = int(margin_px)
-    if m > 0:
-        oy, ox = np.mgrid[-m:m + 1, -m:m + 1]
-        gx = (pts[:, 0, None] + ox.ravel()[None, :]).ravel()
-        gy = (pts[:, 1, None] + oy.ravel()[None, :]).ravel()
-        glab = np.repeat(lab, ox.size)
-        inside = (gx >= 0) & (gx < W) & (gy >= 0) & (gy < H)
-        gx, gy, glab = gx[inside], gy[inside], glab[inside]
-        lin = gy * W + gx
-        order = np.lexsort((glab, lin))               # per pixel, the lowest blob label wins
-        lin, glab = lin[order], glab[order]
-        first = np.ones(lin.size, dtype=bool)
-        first[1:] = lin[1:] != lin[:-1]
-        lin, glab = lin[first], glab[first]
-        gy, gx = np.divmod(lin, W)
-        if keep_px is not None:
-            k = keep_px[gy, gx]
-            gx, gy, glab = gx[k], gy[k], glab[k]
-    else:
-        gx, gy, glab = pts[:, 0], pts[:, 1], lab
+    gx, gy, glab = _grown_pixels(pts, lab, int(margin_px), a.shape, keep_px)
     w = a[gy, gx].astype(float) - (bg[gy, gx] if isinstance(bg, np.ndarray) else bg)
     sw = np.bincount(glab, w, K)
     with np.errstate(invalid="ignore", divide="ignore"):

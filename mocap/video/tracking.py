@@ -63,6 +63,7 @@ from scipy.optimize import linear_sum_assignment
 
 from mocap.core.errors import MocapValueError, MocapWarning
 from mocap.core.types import Observations2D
+from mocap.camera.dlt import dlt_design_matrix, hartley_normalisation
 from mocap.camera.triangulate import triangulate_dlt
 
 _BIG = 1e9
@@ -325,6 +326,272 @@ def _seed_list(seed_labels, camera_names, markers, seed_frame):
     return norm
 
 
+@dataclass(frozen=True)
+class _TrackIndex:
+    """All cameras' tracks numbered globally: track ``g`` is column ``g - offset[c]`` of camera ``c``."""
+
+    n_per_camera: list        # N_c
+    offset: np.ndarray        # (C + 1,) first global index of each camera's tracks
+    camera: np.ndarray        # (G,) camera of each track
+    samples: list             # per camera: frame, track, uv of its present samples (_long)
+    first: np.ndarray         # (G,) first frame seen
+    last: np.ndarray          # (G,) last frame seen
+
+    @property
+    def n_tracks(self) -> int:
+        return int(self.offset[-1])
+
+
+def _check_label_inputs(tracks, dlt, markers):
+    """Validated ``(L (C, 11), tracks [(T, N_c, 2)], markers tuple, T)``."""
+    L = np.asarray(dlt, dtype=float)
+    C = len(tracks)
+    if L.shape != (C, 11):
+        raise MocapValueError(f"{C} cameras of tracks but DLT parameters of shape {L.shape}; expected ({C}, 11)")
+    markers = tuple(str(m) for m in markers)
+    if len(markers) == 0:
+        raise MocapValueError("no marker names given")
+    tracks = [np.asarray(tr, dtype=float) for tr in tracks]
+    T = tracks[0].shape[0] if C else 0
+    for c, tr in enumerate(tracks):
+        if tr.ndim != 3 or tr.shape[0] != T or tr.shape[2] != 2:
+            raise MocapValueError(f"tracks of camera {c} have shape {tr.shape}; expected (T={T}, N, 2)")
+    return L, tracks, markers, T
+
+
+def _index_tracks(tracks, T) -> _TrackIndex:
+    N = [tr.shape[1] for tr in tracks]
+    offset = np.concatenate([[0], np.cumsum(N)]).astype(np.int64)
+    G = int(offset[-1])
+    samples = [_long(tr) for tr in tracks]
+    first = np.full(G, T, dtype=np.int64)
+    last = np.full(G, -1, dtype=np.int64)
+    for c, (t, n, _) in enumerate(samples):
+        np.minimum.at(first, offset[c] + n, t)
+        np.maximum.at(last, offset[c] + n, t)
+    return _TrackIndex(N, offset, np.repeat(np.arange(len(tracks)), N), samples, first, last)
+
+
+def _candidate_links(L, idx: _TrackIndex, T, max_residual_px, min_common_frames, min_consistency) -> list:
+    """Track pairs of two cameras consistent on enough common frames (step 1 of the module notes).
+
+    Returns ``[(n_consistent, mean residual px, g1, g2), ...]``, most consistent first.
+    """
+    N, offset = idx.n_per_camera, idx.offset
+    edges = []
+    for a, b in itertools.combinations(range(len(N)), 2):
+        ta, na, uva = idx.samples[a]
+        tb, nb, uvb = idx.samples[b]
+        if ta.size == 0 or tb.size == 0:
+            continue
+        ia, ib = _same_frame_pairs(ta, tb, T)
+        if ia.size == 0:
+            continue
+        tri = triangulate_dlt(L[[a, b]], np.stack([uva[ia], uvb[ib]]))
+        ok = tri.residual_px < max_residual_px
+        key = na[ia] * N[b] + nb[ib]
+        n_over = np.bincount(key, minlength=N[a] * N[b])
+        n_cons = np.bincount(key, weights=ok, minlength=N[a] * N[b])
+        r_cons = np.bincount(key, weights=np.where(ok, tri.residual_px, 0.0), minlength=N[a] * N[b])
+        good = np.flatnonzero((n_cons >= min_common_frames) & (n_cons >= min_consistency * n_over))
+        for k in good:
+            edges.append((int(n_cons[k]), float(r_cons[k] / n_cons[k]), int(offset[a] + k // N[b]),
+                          int(offset[b] + k % N[b])))
+    # Most consistent frames first; among equals, the smallest mean residual.
+    edges.sort(key=lambda e: (-e[0], e[1], e[2], e[3]))
+    return edges
+
+
+def _group_geometry(tracks, idx: _TrackIndex, groups: _Groups, roots, L, T):
+    """Each group's observations ``gobs`` (K, C, T, 2), the group of every track (G,) (-1: none),
+    and the group's 3D track: points (K, T, 3), residual px (K, T) (NaN below two cameras),
+    cameras (K, T)."""
+    K, C = len(roots), len(tracks)
+    gobs = np.full((K, C, T, 2), np.nan)
+    track_group = np.full(idx.n_tracks, -1, dtype=np.int64)
+    for k, r in enumerate(roots):
+        for g in groups.members[r]:
+            c = idx.camera[g]
+            j = g - idx.offset[c]
+            track_group[g] = k
+            sel = np.isfinite(tracks[c][:, j]).all(axis=-1)
+            gobs[k, c, sel] = tracks[c][sel, j]
+    if not K:
+        return gobs, track_group, np.full((0, T, 3), np.nan), np.full((0, T), np.nan), np.zeros((0, T), np.int64)
+    tri = triangulate_dlt(L, gobs.transpose(1, 0, 2, 3))                  # (K, T)
+    res = np.where(tri.n_cameras >= 2, tri.residual_px, np.nan)
+    return gobs, track_group, tri.points_m, res, tri.n_cameras
+
+
+def _ordering_score(X, up, trocar_m) -> np.ndarray:
+    """(T, K) score of the ordering rule: larger = more proximal."""
+    if up is None and trocar_m is None:
+        raise MocapValueError("give an ordering rule: 'up' (a direction) or 'trocar_m' (a point)")
+    if trocar_m is not None:
+        return np.linalg.norm(X - np.asarray(trocar_m, dtype=float), axis=-1).T
+    u = np.asarray(up, dtype=float)
+    return (X @ (u / np.linalg.norm(u))).T
+
+
+def _best_subset(t, ks, M, X, res, ncam, C, max_residual_px, marker_spacing_m, spacing_tol_m):
+    """The M groups of ``ks`` most consistent at frame ``t`` (residual, cameras, spacing)."""
+    best, best_cost = None, np.inf
+    for sub in itertools.combinations(ks, M):
+        sub = np.array(sub)
+        cost = np.sum(res[sub, t]) / max_residual_px + np.sum(C - ncam[sub, t]) / C
+        if marker_spacing_m is not None:
+            d = np.linalg.norm(X[sub[0], t] - X[sub[1], t])
+            cost += abs(d - marker_spacing_m) / spacing_tol_m
+        if cost < best_cost:
+            best, best_cost = sub, cost
+    return best
+
+
+def _rank_by_rule(present, score, X, res, ncam, M, C, max_residual_px, marker_spacing_m, spacing_tol_m):
+    """(T, K) marker index each group gets from the ordering rule per frame, -1 = none."""
+    T, K = present.shape
+    n_present = present.sum(axis=1)
+    ranked_label = np.full((T, K), -1, dtype=np.int64)
+    if M == 1:
+        ranked_label[present] = 0
+        return ranked_label
+    # Frames with exactly M groups: rank them (vectorised).
+    exact = n_present == M
+    if exact.any():
+        s = np.where(present[exact], score[exact], -np.inf)
+        order = np.argsort(-s, axis=1, kind="stable")           # present first, proximal first
+        lab = np.full(s.shape, -1, dtype=np.int64)
+        rows = np.arange(s.shape[0])[:, None]
+        lab[rows, order[:, :M]] = np.arange(M)[None, :]
+        lab[~present[exact]] = -1
+        ranked_label[exact] = lab
+    # Frames with more: choose the M most consistent groups.
+    for t in np.flatnonzero(n_present > M):
+        best = _best_subset(t, np.flatnonzero(present[t]), M, X, res, ncam, C, max_residual_px,
+                            marker_spacing_m, spacing_tol_m)
+        sub = best[np.argsort(-score[t, best], kind="stable")]
+        ranked_label[t, sub] = np.arange(M)
+    ranked = (ranked_label >= 0).sum(axis=1) == M
+    if marker_spacing_m is not None and ranked.any():
+        # Frames whose chosen pair does not have the tool's spacing do not vote.
+        for_t = np.flatnonzero(ranked)
+        k0 = np.argmax(ranked_label[for_t] == 0, axis=1)
+        k1 = np.argmax(ranked_label[for_t] == 1, axis=1)
+        d = np.linalg.norm(X[k0, for_t] - X[k1, for_t], axis=-1)
+        bad = np.abs(d - marker_spacing_m) > spacing_tol_m
+        if bad.mean() <= 0.5:       # otherwise the spacing itself is wrong: warned below
+            ranked_label[for_t[bad]] = -1
+    return ranked_label
+
+
+def _seeded_groups(seeds, tracks, idx: _TrackIndex, track_group, markers, camera_names, seed_radius_px, T):
+    """``[(group, marker index), ...]`` of the seed clicks (the nearest track's group)."""
+    seeded = []
+    for frame, c, m, u, v in seeds:
+        if not 0 <= frame < T:
+            raise MocapValueError(f"seed label on frame index {frame}, outside 0..{T - 1}")
+        pts = tracks[c][frame]
+        d = np.linalg.norm(pts - [u, v], axis=1)
+        d = np.where(np.isfinite(d), d, np.inf)
+        if d.size == 0 or d.min() > seed_radius_px:
+            raise MocapValueError(
+                f"seed label {markers[m]!r} at ({u:.1f}, {v:.1f}) px in camera {camera_names[c]!r}, frame index "
+                f"{frame}: no blob within {seed_radius_px:g} px")
+        k = track_group[idx.offset[c] + int(np.argmin(d))]
+        if k < 0:
+            raise MocapValueError(
+                f"seed label {markers[m]!r} in camera {camera_names[c]!r}: the clicked blob is not seen by a second "
+                "camera on the same frames; click a frame where two cameras see it")
+        seeded.append((int(k), m))
+    return seeded
+
+
+def _continuity_votes(votes, ranked_label, ranked_frames, present, X):
+    """Add a vote per unranked present group-frame for the marker nearest at the nearest ranked frame."""
+    T, M = ranked_label.shape[0], votes.shape[1]
+    Xm = np.full((T, M, 3), np.nan)
+    tt, kk = np.nonzero(ranked_label >= 0)
+    Xm[tt, ranked_label[tt, kk]] = X[kk, tt]
+    unr = present & ~(ranked_label >= 0).any(axis=1)[:, None]
+    tt, kk = np.nonzero(unr)
+    if tt.size:
+        pos = np.searchsorted(ranked_frames, tt)
+        before = ranked_frames[np.clip(pos - 1, 0, None)]
+        after = ranked_frames[np.clip(pos, None, ranked_frames.size - 1)]
+        near = np.where(np.abs(tt - before) <= np.abs(after - tt), before, after)
+        dist = np.linalg.norm(X[kk, tt][:, None, :] - Xm[near], axis=-1)          # (n, M)
+        dist = np.where(np.isfinite(dist), dist, np.inf)
+        has = np.isfinite(dist).any(axis=1)
+        np.add.at(votes, (kk[has], np.argmin(dist[has], axis=1)), 1.0)
+
+
+def _vote(ranked_label, seeded, present, X, markers, seed_labels):
+    """Votes (K, M) of the rule, continuity and seeds, and the frames the rule ranked.
+
+    A seed that contradicts the rule reverses it for the whole trial; a seeded group keeps
+    its marker, and the groups seen with it cannot take that marker.
+    """
+    K, M = present.shape[1], len(markers)
+    votes = np.zeros((K, M))
+    if seeded and M > 1:
+        agree = sum(int(np.sum(ranked_label[:, k] == m)) for k, m in seeded)
+        disagree = sum(int(np.sum(ranked_label[:, k] == M - 1 - m)) for k, m in seeded)
+        if disagree > agree:
+            ranked_label = np.where(ranked_label >= 0, M - 1 - ranked_label, -1)
+    tt, kk = np.nonzero(ranked_label >= 0)
+    np.add.at(votes, (kk, ranked_label[tt, kk]), 1.0)
+    ranked_frames = np.flatnonzero((ranked_label >= 0).any(axis=1))
+    if M > 1 and ranked_frames.size:
+        _continuity_votes(votes, ranked_label, ranked_frames, present, X)
+    elif M > 1 and K and not seed_labels:
+        raise MocapValueError(
+            f"cannot tell the markers {list(markers)} apart: they are never seen together by two cameras; "
+            "give seed labels (a marker clicked in one camera on one frame)")
+    for k, m in seeded:
+        votes[k] = 0.0
+        votes[k, m] = 1e9
+    for k, m in seeded:          # a seeded group's partners cannot take its marker
+        over = (present[:, k][:, None] & present).any(axis=0)
+        over[k] = False
+        votes[over, m] = np.minimum(votes[over, m], 0.0)
+    return votes, ranked_frames
+
+
+def _labelled_pixels(gobs, group_label, strength, M):
+    """(C, T, M, 2) pixels of the labelled groups and the number of samples lost to conflicts."""
+    K, C, T, _ = gobs.shape
+    uv = np.full((C, T, M, 2), np.nan)
+    n_conflict = 0
+    # Groups by increasing strength: the strongest claimant of a (frame, marker) writes last.
+    for k in np.argsort(strength, kind="stable"):
+        m = group_label[k]
+        if m < 0:
+            continue
+        sel = np.isfinite(gobs[k]).all(axis=-1).any(axis=0)           # frames with any member
+        claimed = np.isfinite(uv[:, :, m]).all(axis=-1) & sel[None]
+        n_conflict += int(claimed.sum())
+        uv[:, sel, m] = gobs[k][:, sel]
+    return uv, n_conflict
+
+
+def _median_spacing(L, uv, markers, marker_spacing_m, spacing_tol_m) -> float:
+    """Median distance between the first two labelled markers, m (NaN when M < 2); warns when
+    it is off the tool's spacing by more than the tolerance."""
+    if len(markers) < 2:
+        return np.nan
+    spacing = np.nan
+    tri = triangulate_dlt(L, uv)
+    d = np.linalg.norm(tri.points_m[:, 0] - tri.points_m[:, 1], axis=-1)
+    if np.isfinite(d).any():
+        spacing = float(np.nanmedian(d))
+    if marker_spacing_m is not None and np.isfinite(spacing) and abs(spacing - marker_spacing_m) > spacing_tol_m:
+        warnings.warn(
+            f"labelled markers {markers[0]}-{markers[1]} are {spacing:.4f} m apart (median) but the tool's spacing "
+            f"is {marker_spacing_m:.4f} m: check the calibration, the marker spacing or give seed labels",
+            MocapWarning, stacklevel=3)
+    return spacing
+
+
 def label_across_cameras(
     tracks,
     dlt,
@@ -393,246 +660,57 @@ def label_across_cameras(
         Shapes that do not match, or more than one marker but the groups never seen together
         and no seed (the markers cannot be told apart).
     """
-    L = np.asarray(dlt, dtype=float)
-    C = len(tracks)
-    if L.shape != (C, 11):
-        raise MocapValueError(f"{C} cameras of tracks but DLT parameters of shape {L.shape}; expected ({C}, 11)")
-    markers = tuple(str(m) for m in markers)
-    M = len(markers)
-    if M == 0:
-        raise MocapValueError("no marker names given")
-    tracks = [np.asarray(tr, dtype=float) for tr in tracks]
-    T = tracks[0].shape[0] if C else 0
-    for c, tr in enumerate(tracks):
-        if tr.ndim != 3 or tr.shape[0] != T or tr.shape[2] != 2:
-            raise MocapValueError(f"tracks of camera {c} have shape {tr.shape}; expected (T={T}, N, 2)")
+    L, tracks, markers, T = _check_label_inputs(tracks, dlt, markers)
+    C, M = len(tracks), len(markers)
     camera_names = tuple(camera_names) if camera_names is not None else tuple(f"cam{c + 1}" for c in range(C))
     frames = np.arange(T) if frames is None else np.asarray(frames, dtype=np.int64)
     if spacing_tol_m is None and marker_spacing_m is not None:
         spacing_tol_m = max(0.005, 0.1 * float(marker_spacing_m))
 
-    # ------------------------------------------------------------ 1. correspondence
-    N = [tr.shape[1] for tr in tracks]
-    offset = np.concatenate([[0], np.cumsum(N)]).astype(np.int64)
-    G = int(offset[-1])
-    cam_of = np.repeat(np.arange(C), N)
-    longs = [_long(tr) for tr in tracks]
-    first = np.full(G, T, dtype=np.int64)
-    last = np.full(G, -1, dtype=np.int64)
-    for c, (t, n, _) in enumerate(longs):
-        np.minimum.at(first, offset[c] + n, t)
-        np.maximum.at(last, offset[c] + n, t)
-    edges = []                                          # (n_consistent, mean residual, g1, g2)
-    for a, b in itertools.combinations(range(C), 2):
-        ta, na, uva = longs[a]
-        tb, nb, uvb = longs[b]
-        if ta.size == 0 or tb.size == 0:
-            continue
-        ia, ib = _same_frame_pairs(ta, tb, T)
-        if ia.size == 0:
-            continue
-        tri = triangulate_dlt(L[[a, b]], np.stack([uva[ia], uvb[ib]]))
-        ok = tri.residual_px < max_residual_px
-        key = na[ia] * N[b] + nb[ib]
-        n_over = np.bincount(key, minlength=N[a] * N[b])
-        n_cons = np.bincount(key, weights=ok, minlength=N[a] * N[b])
-        r_cons = np.bincount(key, weights=np.where(ok, tri.residual_px, 0.0), minlength=N[a] * N[b])
-        good = np.flatnonzero((n_cons >= min_common_frames) & (n_cons >= min_consistency * n_over))
-        for k in good:
-            edges.append((int(n_cons[k]), float(r_cons[k] / n_cons[k]), int(offset[a] + k // N[b]),
-                          int(offset[b] + k % N[b])))
-    # Most consistent frames first; among equals, the smallest mean residual.
-    edges.sort(key=lambda e: (-e[0], e[1], e[2], e[3]))
-    groups = _Groups(tracks, offset, cam_of, first, last, L, max_residual_px, min_consistency)
+    # 1. correspondence: link consistent track pairs into groups, one 3D track per group.
+    idx = _index_tracks(tracks, T)
+    edges = _candidate_links(L, idx, T, max_residual_px, min_common_frames, min_consistency)
+    groups = _Groups(tracks, idx.offset, idx.camera, idx.first, idx.last, L, max_residual_px, min_consistency)
     for _, _, g1, g2 in edges:
         groups.union(g1, g2)
     roots = [r for r, mem in groups.members.items() if len(mem) > 1]
-
-    # Each group's observations (C, T, 2) and its 3D track.
     K = len(roots)
-    gobs = np.full((K, C, T, 2), np.nan)
-    track_group = np.full(G, -1, dtype=np.int64)
-    for k, r in enumerate(roots):
-        for g in groups.members[r]:
-            c = cam_of[g]
-            j = g - offset[c]
-            track_group[g] = k
-            sel = np.isfinite(tracks[c][:, j]).all(axis=-1)
-            gobs[k, c, sel] = tracks[c][sel, j]
-    if K:
-        tri = triangulate_dlt(L, gobs.transpose(1, 0, 2, 3))                  # (K, T)
-        X = tri.points_m                                                      # (K, T, 3)
-        res = np.where(tri.n_cameras >= 2, tri.residual_px, np.nan)
-        ncam = tri.n_cameras
-    else:
-        X = np.full((0, T, 3), np.nan)
-        res = np.full((0, T), np.nan)
-        ncam = np.zeros((0, T), dtype=np.int64)
+    gobs, track_group, X, res, ncam = _group_geometry(tracks, idx, groups, roots, L, T)
     present = np.isfinite(res).T                                              # (T, K)
 
-    # ------------------------------------------------------------ 2. identity
-    votes = np.zeros((K, M))
-    if up is None and trocar_m is None:
-        raise MocapValueError("give an ordering rule: 'up' (a direction) or 'trocar_m' (a point)")
-    if trocar_m is not None:
-        score = np.linalg.norm(X - np.asarray(trocar_m, dtype=float), axis=-1).T     # (T, K) larger = proximal
-    else:
-        u = np.asarray(up, dtype=float)
-        score = (X @ (u / np.linalg.norm(u))).T
-    n_present = present.sum(axis=1)
-    ranked_label = np.full((T, K), -1, dtype=np.int64)             # label from the rule, -1 = none
-    if M == 1:
-        ranked_label[present] = 0
-    else:
-        # Frames with exactly M groups: rank them (vectorised).
-        exact = n_present == M
-        if exact.any():
-            s = np.where(present[exact], score[exact], -np.inf)
-            order = np.argsort(-s, axis=1, kind="stable")           # present first, proximal first
-            lab = np.full(s.shape, -1, dtype=np.int64)
-            rows = np.arange(s.shape[0])[:, None]
-            lab[rows, order[:, :M]] = np.arange(M)[None, :]
-            lab[~present[exact]] = -1
-            ranked_label[exact] = lab
-        # Frames with more: choose the M most consistent groups.
-        for t in np.flatnonzero(n_present > M):
-            ks = np.flatnonzero(present[t])
-            best, best_cost = None, np.inf
-            for sub in itertools.combinations(ks, M):
-                sub = np.array(sub)
-                cost = np.sum(res[sub, t]) / max_residual_px + np.sum(C - ncam[sub, t]) / C
-                if marker_spacing_m is not None:
-                    d = np.linalg.norm(X[sub[0], t] - X[sub[1], t])
-                    cost += abs(d - marker_spacing_m) / spacing_tol_m
-                if cost < best_cost:
-                    best, best_cost = sub, cost
-            sub = best[np.argsort(-score[t, best], kind="stable")]
-            ranked_label[t, sub] = np.arange(M)
-        ranked = (ranked_label >= 0).sum(axis=1) == M
-        if marker_spacing_m is not None and ranked.any():
-            # Frames whose chosen pair does not have the tool's spacing do not vote.
-            for_t = np.flatnonzero(ranked)
-            k0 = np.argmax(ranked_label[for_t] == 0, axis=1)
-            k1 = np.argmax(ranked_label[for_t] == 1, axis=1)
-            d = np.linalg.norm(X[k0, for_t] - X[k1, for_t], axis=-1)
-            bad = np.abs(d - marker_spacing_m) > spacing_tol_m
-            if bad.mean() <= 0.5:       # otherwise the spacing itself is wrong: warned below
-                ranked_label[for_t[bad]] = -1
-    # Seeds.
+    # 2. identity: the ordering rule, seeds and continuity vote for each group's marker.
+    score = _ordering_score(X, up, trocar_m)
+    ranked_label = _rank_by_rule(present, score, X, res, ncam, M, C, max_residual_px, marker_spacing_m,
+                                 spacing_tol_m)
     seeds = _seed_list(seed_labels, camera_names, markers, seed_frame)
-    seeded = []
-    for frame, c, m, u, v in seeds:
-        if not 0 <= frame < T:
-            raise MocapValueError(f"seed label on frame index {frame}, outside 0..{T - 1}")
-        pts = tracks[c][frame]
-        d = np.linalg.norm(pts - [u, v], axis=1)
-        d = np.where(np.isfinite(d), d, np.inf)
-        if d.size == 0 or d.min() > seed_radius_px:
-            raise MocapValueError(
-                f"seed label {markers[m]!r} at ({u:.1f}, {v:.1f}) px in camera {camera_names[c]!r}, frame index "
-                f"{frame}: no blob within {seed_radius_px:g} px")
-        k = track_group[offset[c] + int(np.argmin(d))]
-        if k < 0:
-            raise MocapValueError(
-                f"seed label {markers[m]!r} in camera {camera_names[c]!r}: the clicked blob is not seen by a second "
-                "camera on the same frames; click a frame where two cameras see it")
-        seeded.append((int(k), m))
-    # A seed that contradicts the rule reverses it for the whole trial.
-    if seeded and M > 1:
-        agree = sum(int(np.sum(ranked_label[:, k] == m)) for k, m in seeded)
-        disagree = sum(int(np.sum(ranked_label[:, k] == M - 1 - m)) for k, m in seeded)
-        if disagree > agree:
-            ranked_label = np.where(ranked_label >= 0, M - 1 - ranked_label, -1)
-    tt, kk = np.nonzero(ranked_label >= 0)
-    np.add.at(votes, (kk, ranked_label[tt, kk]), 1.0)
-    # Continuity votes where fewer than M groups are ranked.
-    ranked_frames = np.flatnonzero((ranked_label >= 0).any(axis=1))
-    if M > 1 and ranked_frames.size:
-        Xm = np.full((T, M, 3), np.nan)
-        tt, kk = np.nonzero(ranked_label >= 0)
-        Xm[tt, ranked_label[tt, kk]] = X[kk, tt]
-        unr = present & ~(ranked_label >= 0).any(axis=1)[:, None]
-        tt, kk = np.nonzero(unr)
-        if tt.size:
-            pos = np.searchsorted(ranked_frames, tt)
-            before = ranked_frames[np.clip(pos - 1, 0, None)]
-            after = ranked_frames[np.clip(pos, None, ranked_frames.size - 1)]
-            near = np.where(np.abs(tt - before) <= np.abs(after - tt), before, after)
-            dist = np.linalg.norm(X[kk, tt][:, None, :] - Xm[near], axis=-1)          # (n, M)
-            dist = np.where(np.isfinite(dist), dist, np.inf)
-            has = np.isfinite(dist).any(axis=1)
-            np.add.at(votes, (kk[has], np.argmin(dist[has], axis=1)), 1.0)
-    elif M > 1 and K and not seed_labels:
-        raise MocapValueError(
-            f"cannot tell the markers {list(markers)} apart: they are never seen together by two cameras; "
-            "give seed labels (a marker clicked in one camera on one frame)")
-    for k, m in seeded:
-        votes[k] = 0.0
-        votes[k, m] = 1e9
-    for k, m in seeded:          # a seeded group's partners cannot take its marker
-        over = (present[:, k][:, None] & present).any(axis=0)
-        over[k] = False
-        votes[over, m] = np.minimum(votes[over, m], 0.0)
+    seeded = _seeded_groups(seeds, tracks, idx, track_group, markers, camera_names, seed_radius_px, T)
+    votes, ranked_frames = _vote(ranked_label, seeded, present, X, markers, seed_labels)
     group_label = np.where(votes.max(axis=1) > 0, np.argmax(votes, axis=1), -1) if K else np.zeros(0, np.int64)
     strength = votes.max(axis=1) if K else np.zeros(0)
 
-    # ------------------------------------------------------------ 3. observations
-    uv = np.full((C, T, M, 2), np.nan)
-    n_conflict = 0
-    # Groups by increasing strength: the strongest claimant of a (frame, marker) writes last.
-    for k in np.argsort(strength, kind="stable"):
-        m = group_label[k]
-        if m < 0:
-            continue
-        sel = np.isfinite(gobs[k]).all(axis=-1).any(axis=0)           # frames with any member
-        claimed = np.isfinite(uv[:, :, m]).all(axis=-1) & sel[None]
-        n_conflict += int(claimed.sum())
-        uv[:, sel, m] = gobs[k][:, sel]
+    # 3. observations: the labelled pixels, outliers of the re-triangulation dropped.
+    uv, n_conflict = _labelled_pixels(gobs, group_label, strength, M)
     n_before = int(np.isfinite(uv).all(axis=-1).sum())
     tri = triangulate_dlt(L, uv, reject_outliers=True, outlier_threshold_px=max_residual_px)
     drop = np.isfinite(uv).all(axis=-1) & ~tri.used & (tri.n_cameras >= 2)[None]
     uv[drop] = np.nan
-    n_dropped_obs = int(drop.sum()) + n_conflict
-    spacing = np.nan
-    if M >= 2:
-        tri = triangulate_dlt(L, uv)
-        d = np.linalg.norm(tri.points_m[:, 0] - tri.points_m[:, 1], axis=-1)
-        if np.isfinite(d).any():
-            spacing = float(np.nanmedian(d))
-        if marker_spacing_m is not None and np.isfinite(spacing) and abs(spacing - marker_spacing_m) > spacing_tol_m:
-            warnings.warn(
-                f"labelled markers {markers[0]}-{markers[1]} are {spacing:.4f} m apart (median) but the tool's spacing "
-                f"is {marker_spacing_m:.4f} m: check the calibration, the marker spacing or give seed labels",
-                MocapWarning, stacklevel=2)
-    track_labels = []
+    spacing = _median_spacing(L, uv, markers, marker_spacing_m, spacing_tol_m)
     gl = np.where(track_group >= 0, group_label[np.clip(track_group, 0, None)] if K else -1, -1)
-    for c in range(C):
-        track_labels.append(gl[offset[c]:offset[c + 1]].astype(np.int64))
-    n_dropped_tracks = int(np.sum(gl < 0))
-    obs = Observations2D(camera_names, markers, frames, uv)
+    track_labels = tuple(gl[idx.offset[c]:idx.offset[c + 1]].astype(np.int64) for c in range(C))
     details = {
-        "n_tracks": G,
+        "n_tracks": idx.n_tracks,
         "n_links": len(edges),
         "n_before_rejection": n_before,
-        "groups_per_frame_max": int(n_present.max()) if T else 0,
+        "groups_per_frame_max": int(present.sum(axis=1).max()) if T else 0,
         "frames_ranked": int(ranked_frames.size) if M > 1 else int(T),
         "group_votes": votes.tolist(),
     }
-    return Labelling(obs, tuple(track_labels), K, n_dropped_tracks, n_dropped_obs, spacing, details)
+    return Labelling(Observations2D(camera_names, markers, frames, uv), track_labels, K, int(np.sum(gl < 0)),
+                     int(drop.sum()) + n_conflict, spacing, details)
+
 
 
 # ------------------------------------------------------------ calibration objects
-
-def _hartley_similarity(points):
-    c = points.mean(axis=0)
-    d = np.linalg.norm(points - c, axis=1).mean()
-    s = np.sqrt(points.shape[1]) / d if d > 0 else 1.0
-    k = points.shape[1]
-    T = np.eye(k + 1)
-    T[:k, :k] *= s
-    T[:k, k] = -s * c
-    return T
-
 
 def _batch_dlt(Xn, uvn):
     """Homogeneous DLT for many correspondences at once.
@@ -640,16 +718,10 @@ def _batch_dlt(Xn, uvn):
     Xn (P, K, 3) normalised object points, uvn (K, 2) normalised pixels -> P (P, 3, 4).
     The smallest eigenvector of AᵀA per candidate (batched ``eigh`` on 12 x 12).
     """
-    Pn, K, _ = Xn.shape
-    Xh = np.concatenate([Xn, np.ones((Pn, K, 1))], axis=2)                 # (P, K, 4)
-    A = np.zeros((Pn, 2 * K, 12))
-    A[:, 0::2, 0:4] = Xh
-    A[:, 0::2, 8:12] = -uvn[None, :, :1] * Xh
-    A[:, 1::2, 4:8] = Xh
-    A[:, 1::2, 8:12] = -uvn[None, :, 1:2] * Xh
+    A = dlt_design_matrix(Xn, uvn)
     AtA = np.einsum("pki,pkj->pij", A, A)
     _, vec = np.linalg.eigh(AtA)
-    return vec[:, :, 0].reshape(Pn, 3, 4)
+    return vec[:, :, 0].reshape(len(Xn), 3, 4)
 
 
 def _project_P(P, X):
@@ -657,6 +729,75 @@ def _project_P(P, X):
     Xh = np.concatenate([X, np.ones((len(X), 1))], axis=1)
     h = np.einsum("...ij,nj->...ni", P, Xh)
     return h[..., :2] / h[..., 2:3], h[..., 2]
+
+
+def _seeded_blobs(B, seed, names, seed_radius_px) -> dict:
+    """``{point index: blob index}`` of the seeded control points (nearest blob to each click)."""
+    fixed = {}
+    for name, (u, v) in (seed or {}).items():
+        if name not in names:
+            raise MocapValueError(f"seed for unknown control point {name!r}; the object has {list(names)}")
+        if len(B) == 0:
+            raise MocapValueError("no blob found for the seeds")
+        d = np.linalg.norm(B - [u, v], axis=1)
+        if d.min() > seed_radius_px:
+            raise MocapValueError(f"seed {name!r} at ({u:.1f}, {v:.1f}) px: no blob within {seed_radius_px:g} px")
+        k = int(np.argmin(d))
+        if k in fixed.values():
+            raise MocapValueError(f"seed {name!r}: its nearest blob is already seeded as another point")
+        fixed[names.index(name)] = k
+    return fixed
+
+
+def _candidate_assignments(fixed, N, K, max_candidates) -> np.ndarray:
+    """(P, K) every assignment blob -> control point that keeps the seeds ``fixed``."""
+    if K < 7:
+        raise MocapValueError(
+            f"{K} blobs found; telling {N} control points apart without an initial calibration needs at least 7 "
+            "(or seed 6 points by hand)")
+    if K > N:
+        raise MocapValueError(
+            f"{K} blobs found but the object has {N} points: hide reflections (ROI or mask), or give an initial "
+            "calibration or 6 seeded points")
+    free_pts = [i for i in range(N) if i not in fixed]
+    free_blobs = [k for k in range(K) if k not in fixed.values()]
+    n_cand = 1
+    for i in range(len(free_blobs)):
+        n_cand *= len(free_pts) - i
+    if n_cand > max_candidates:
+        raise MocapValueError(f"{n_cand} candidate labellings of {K} blobs: seed a few points by hand")
+    perms = np.array(list(itertools.permutations(free_pts, len(free_blobs))), dtype=np.int64)
+    perms = perms.reshape(-1, len(free_blobs))
+    assign = np.empty((len(perms), K), dtype=np.int64)              # blob k -> point
+    for i, k in fixed.items():
+        assign[:, k] = i
+    assign[:, free_blobs] = perms
+    return assign
+
+
+def _assignment_rms(assign, B, X, up, chunk: int = 20000) -> np.ndarray:
+    """(P,) reprojection RMS px of each assignment's DLT; inf when it puts the object behind the
+    camera or not upright (``up`` more than 45 degrees from image-up)."""
+    T2, T3 = hartley_normalisation(B), hartley_normalisation(X)
+    uvn = B @ T2[:2, :2].T + T2[:2, 2]
+    Xn = X @ T3[:3, :3].T + T3[:3, 3]
+    best_rms = np.full(len(assign), np.inf)
+    for s in range(0, len(assign), chunk):                          # bounded memory
+        a = assign[s:s + chunk]
+        Pn = _batch_dlt(Xn[a], uvn)
+        P = np.linalg.solve(T2, Pn) @ T3                             # denormalise (P, 3, 4)
+        proj, w = _project_P(P, X)                                   # (P, N, 2), (P, N)
+        obs = proj[np.arange(len(a))[:, None], a]                    # projected points of each blob
+        rms = np.sqrt(np.mean(np.sum((obs - B[None]) ** 2, axis=-1), axis=1))
+        sgn = np.sign(np.linalg.det(P[:, :, :3]))
+        front = np.all(sgn[:, None] * w > 0, axis=1)
+        c = X.mean(axis=0)
+        scale = np.linalg.norm(X - c, axis=1).mean()
+        ends, _ = _project_P(P, np.stack([c, c + 0.5 * scale * np.asarray(up, float) / np.linalg.norm(up)]))
+        d = ends[:, 1] - ends[:, 0]
+        upright = -d[:, 1] > np.abs(d[:, 0])
+        best_rms[s:s + chunk] = np.where(front & upright, rms, np.inf)
+    return best_rms
 
 
 def label_control_points(
@@ -737,64 +878,12 @@ def label_control_points(
             uv = match(solve_dlt(X[seen], uv[seen]).dlt)
         return uv
 
-    # Seeds -> blobs.
-    fixed = {}                                      # point index -> blob index
-    for name, (u, v) in (seed or {}).items():
-        if name not in names:
-            raise MocapValueError(f"seed for unknown control point {name!r}; the object has {list(names)}")
-        if K == 0:
-            raise MocapValueError("no blob found for the seeds")
-        d = np.linalg.norm(B - [u, v], axis=1)
-        if d.min() > seed_radius_px:
-            raise MocapValueError(f"seed {name!r} at ({u:.1f}, {v:.1f}) px: no blob within {seed_radius_px:g} px")
-        k = int(np.argmin(d))
-        if k in fixed.values():
-            raise MocapValueError(f"seed {name!r}: its nearest blob is already seeded as another point")
-        fixed[names.index(name)] = k
+    fixed = _seeded_blobs(B, seed, names, seed_radius_px)
     if len(fixed) >= 6:
         idx = np.array(list(fixed))
         return match(solve_dlt(X[idx], B[[fixed[i] for i in idx]]).dlt)
-
-    if K < 7:
-        raise MocapValueError(
-            f"{K} blobs found; telling {N} control points apart without an initial calibration needs at least 7 "
-            "(or seed 6 points by hand)")
-    if K > N:
-        raise MocapValueError(
-            f"{K} blobs found but the object has {N} points: hide reflections (ROI or mask), or give an initial "
-            "calibration or 6 seeded points")
-    free_pts = [i for i in range(N) if i not in fixed]
-    free_blobs = [k for k in range(K) if k not in fixed.values()]
-    n_cand = 1
-    for i in range(len(free_blobs)):
-        n_cand *= len(free_pts) - i
-    if n_cand > max_candidates:
-        raise MocapValueError(f"{n_cand} candidate labellings of {K} blobs: seed a few points by hand")
-    perms = np.array(list(itertools.permutations(free_pts, len(free_blobs))), dtype=np.int64)
-    perms = perms.reshape(-1, len(free_blobs))
-    assign = np.empty((len(perms), K), dtype=np.int64)              # blob k -> point
-    for i, k in fixed.items():
-        assign[:, k] = i
-    assign[:, free_blobs] = perms
-    T2, T3 = _hartley_similarity(B), _hartley_similarity(X)
-    uvn = B @ T2[:2, :2].T + T2[:2, 2]
-    Xn = X @ T3[:3, :3].T + T3[:3, 3]
-    best_rms = np.full(len(assign), np.inf)
-    for s in range(0, len(assign), 20000):                          # bounded memory
-        a = assign[s:s + 20000]
-        Pn = _batch_dlt(Xn[a], uvn)
-        P = np.linalg.solve(T2, Pn) @ T3                             # denormalise (P, 3, 4)
-        proj, w = _project_P(P, X)                                   # (P, N, 2), (P, N)
-        obs = proj[np.arange(len(a))[:, None], a]                    # projected points of each blob
-        rms = np.sqrt(np.mean(np.sum((obs - B[None]) ** 2, axis=-1), axis=1))
-        sgn = np.sign(np.linalg.det(P[:, :, :3]))
-        front = np.all(sgn[:, None] * w > 0, axis=1)
-        c = X.mean(axis=0)
-        scale = np.linalg.norm(X - c, axis=1).mean()
-        ends, _ = _project_P(P, np.stack([c, c + 0.5 * scale * np.asarray(up, float) / np.linalg.norm(up)]))
-        d = ends[:, 1] - ends[:, 0]
-        upright = -d[:, 1] > np.abs(d[:, 0])
-        best_rms[s:s + 20000] = np.where(front & upright, rms, np.inf)
+    assign = _candidate_assignments(fixed, N, K, max_candidates)
+    best_rms = _assignment_rms(assign, B, X, up)
     order = np.argsort(best_rms)
     if not np.isfinite(best_rms[order[0]]):
         raise MocapValueError("no labelling of the blobs puts the object in front of the camera and upright; "
