@@ -317,7 +317,6 @@ def digitize_trial(
     """
     import os
 
-    from mocap.camera.cameraset import CameraSet
     from mocap.io.atomic import write_json_atomic
     from mocap.io.points2d import write_points2d
     from mocap.io.trial import read_trial
@@ -332,19 +331,8 @@ def digitize_trial(
     overrides = dict(threshold=threshold, min_area_px=min_area_px, max_area_px=max_area_px,
                      min_roundness=min_roundness, max_jump_px=max_jump_px, max_residual_px=max_residual_px,
                      reflection_mask=reflection_mask, overlay=overlay)
-    for k, v in overrides.items():
-        if v is not None:
-            vcfg[k] = v
-    cams_all = CameraSet.load(cfg.calibration)
-    missing = [c for c in vcfg["files"] if c not in cams_all.names]
-    if missing:
-        raise InputFileError(toml_path, f"camera {missing[0]!r} is not in the calibration {cfg.calibration} "
-                                        f"(it has {', '.join(cams_all.names)})", field=f"video.files.{missing[0]}")
-    names = [c for c in cams_all.names if c in vcfg["files"]]
-    if len(names) < 2:
-        raise InputFileError(toml_path, "at least two cameras' videos are needed to label and triangulate markers",
-                             field="video.files")
-    cams = cams_all.subset(names)
+    vcfg.update({k: v for k, v in overrides.items() if v is not None})
+    names, cams = _video_cameras(cfg, vcfg, toml_path)
     readers = {c: open_video(folder / vcfg["files"][c], label=c) for c in names}
     n_frames, fps = check_videos(readers, rate_hz=cfg.rate_hz, where=toml_path)
     if fps is not None and abs(fps - cfg.rate_hz) > 1e-3 * cfg.rate_hz:
@@ -352,39 +340,15 @@ def digitize_trial(
                       "are video frames, so set rate_hz to the video rate", MocapWarning, stacklevel=2)
     markers = tuple(cfg.tool_markers)
     if marker_spacing_m is None:
-        tool = cfg.raw.get("tool", {}) if isinstance(cfg.raw.get("tool", {}), dict) else {}
-        sp = tool.get("marker_spacing_m")
-        if sp is not None:
-            if isinstance(sp, bool) or not isinstance(sp, (int, float)) or not sp > 0:
-                raise InputFileError(toml_path, f"expected a positive distance in metres, got {sp!r}",
-                                     field="tool.marker_spacing_m")
-            marker_spacing_m = float(sp)
+        marker_spacing_m = _tool_marker_spacing(cfg, toml_path)
     if seed_labels is None:
         seed_labels = _seed_from_toml(vcfg["seed"], toml_path, markers)
     workers = workers or min(len(names), os.cpu_count() or 1)
     do_overlay = vcfg["overlay"]
     total = n_frames * len(names) * (2 if do_overlay else 1)
 
-    # ---- detection
-    detect_opts = {k: vcfg[k] for k in _DETECT_KEYS}
-    per_cam = {}
-    for c in names:
-        roi, mask = _camera_options(vcfg, c, folder, toml_path, readers[c].info.size)
-        per_cam[c] = {"roi": roi, "mask": mask}
-    sample = (np.unique(np.linspace(0, n_frames - 1, min(MASK_SAMPLE_FRAMES, n_frames)).round().astype(int))
-              if vcfg["reflection_mask"] and n_frames >= 3 else [])
-
-    def job(c):
-        return lambda counter, lock, stop: _detect_camera(
-            readers[c], detect_opts=detect_opts, roi=per_cam[c]["roi"], mask=per_cam[c]["mask"], sample=sample,
-            counter=counter, lock=lock, stop=stop)
-
-    results = _run_parallel([job(c) for c in names], total, progress, workers)
-    detections = {c: r[0] for c, r in zip(names, results)}
-    for c, r in zip(names, results):
-        per_cam[c]["n_masked"] = int(r[1].sum()) if r[1] is not None else 0
-
-    # ---- tracking and labelling
+    detections, per_cam = _detect_cameras(readers, names, vcfg, folder, toml_path, n_frames, total, progress,
+                                          workers)
     tracks = [link_tracks(detections[c], max_jump_px=float(vcfg["max_jump_px"]), min_length=2) for c in names]
     trocar = cfg.trocar if isinstance(cfg.trocar, tuple) else None
     lab = label_across_cameras(tracks, cams.dlt, markers=markers, camera_names=names, frames=np.arange(n_frames),
@@ -403,8 +367,76 @@ def digitize_trial(
         if not seen[ci].any():
             warnings.warn(f"camera {c}: no marker labelled (blobs not consistent with the other cameras); check "
                           "its calibration, threshold or region of interest", MocapWarning, stacklevel=2)
+    report = _digitize_report(readers, names, detections, per_cam, tracks, lab, vcfg, n_frames, fps,
+                              marker_spacing_m, seed_labels)
 
-    # ---- report
+    if output is not False:
+        write_points2d(obs, folder / "points2d.csv" if output is None else Path(output))
+        write_json_atomic(cfg.out / "digitize.json", report)
+    if do_overlay and output is not False:
+        write_overlays(readers, obs, detections, cfg.out / "overlay", fps=fps or cfg.rate_hz,
+                       fmt="png" if do_overlay == "png" else "avi", progress=progress, total=total,
+                       offset=n_frames * len(names), workers=workers)
+    elif progress is not None:
+        progress(total, total)
+    return (obs, report) if return_report else obs
+
+
+def _video_cameras(cfg, vcfg, toml_path):
+    """Names (calibration order) and :class:`CameraSet` of the cameras that have a video."""
+    from mocap.camera.cameraset import CameraSet
+
+    cams_all = CameraSet.load(cfg.calibration)
+    missing = [c for c in vcfg["files"] if c not in cams_all.names]
+    if missing:
+        raise InputFileError(toml_path, f"camera {missing[0]!r} is not in the calibration {cfg.calibration} "
+                                        f"(it has {', '.join(cams_all.names)})", field=f"video.files.{missing[0]}")
+    names = [c for c in cams_all.names if c in vcfg["files"]]
+    if len(names) < 2:
+        raise InputFileError(toml_path, "at least two cameras' videos are needed to label and triangulate markers",
+                             field="video.files")
+    return names, cams_all.subset(names)
+
+
+def _tool_marker_spacing(cfg, toml_path) -> float | None:
+    """``[tool] marker_spacing_m`` of trial.toml (metres), None when absent."""
+    tool = cfg.raw.get("tool", {}) if isinstance(cfg.raw.get("tool", {}), dict) else {}
+    sp = tool.get("marker_spacing_m")
+    if sp is None:
+        return None
+    if isinstance(sp, bool) or not isinstance(sp, (int, float)) or not sp > 0:
+        raise InputFileError(toml_path, f"expected a positive distance in metres, got {sp!r}",
+                             field="tool.marker_spacing_m")
+    return float(sp)
+
+
+def _detect_cameras(readers, names, vcfg, folder, toml_path, n_frames, total, progress, workers):
+    """Blobs of every frame of every camera (threads), and per camera its ROI, mask and masked pixels."""
+    detect_opts = {k: vcfg[k] for k in _DETECT_KEYS}
+    per_cam = {}
+    for c in names:
+        roi, mask = _camera_options(vcfg, c, folder, toml_path, readers[c].info.size)
+        per_cam[c] = {"roi": roi, "mask": mask}
+    sample = (np.unique(np.linspace(0, n_frames - 1, min(MASK_SAMPLE_FRAMES, n_frames)).round().astype(int))
+              if vcfg["reflection_mask"] and n_frames >= 3 else [])
+
+    def job(c):
+        return lambda counter, lock, stop: _detect_camera(
+            readers[c], detect_opts=detect_opts, roi=per_cam[c]["roi"], mask=per_cam[c]["mask"], sample=sample,
+            counter=counter, lock=lock, stop=stop)
+
+    results = _run_parallel([job(c) for c in names], total, progress, workers)
+    detections = {c: r[0] for c, r in zip(names, results)}
+    for c, r in zip(names, results):
+        per_cam[c]["n_masked"] = int(r[1].sum()) if r[1] is not None else 0
+    return detections, per_cam
+
+
+def _digitize_report(readers, names, detections, per_cam, tracks, lab, vcfg, n_frames, fps, marker_spacing_m,
+                     seed_labels) -> dict:
+    """What ``out/digitize.json`` holds: per camera detections and tracks, and the labelling."""
+    markers = lab.observations.markers
+    seen = lab.observations.seen
     cams_report = {}
     for ci, c in enumerate(names):
         k = np.array([len(d) for d in detections[c]])
@@ -421,7 +453,7 @@ def digitize_trial(
             "tracks_dropped": int(np.sum(lab.track_labels[ci] < 0)),
             "seen_share": {m: float(seen[ci, :, j].mean()) for j, m in enumerate(markers)},
         }
-    report = {
+    return {
         "format": "mocap.digitize/1",
         "n_frames": int(n_frames),
         "fps": fps,
@@ -437,18 +469,6 @@ def digitize_trial(
             "seeded": bool(seed_labels),
         },
     }
-
-    # ---- outputs
-    if output is not False:
-        write_points2d(obs, folder / "points2d.csv" if output is None else Path(output))
-        write_json_atomic(cfg.out / "digitize.json", report)
-    if do_overlay and output is not False:
-        write_overlays(readers, obs, detections, cfg.out / "overlay", fps=fps or cfg.rate_hz,
-                       fmt="png" if do_overlay == "png" else "avi", progress=progress, total=total,
-                       offset=n_frames * len(names), workers=workers)
-    elif progress is not None:
-        progress(total, total)
-    return (obs, report) if return_report else obs
 
 
 def write_overlays(readers, obs: Observations2D, detections, folder, *, fps, fmt="avi", progress=None, total=None,

@@ -165,76 +165,13 @@ def identify_inertial(
         raise MocapValueError(f"on_vertical must be 'raise' or 'exclude', got {on_vertical!r}")
     g = positive_scalar(g, "g")
     A, B, F = poses((A, "A"), (B, "B"), (F_A, "F_A"))
-    n_in = A.shape[0]
-    r = A - B
-    rn = norm(r)
-    if np.any(rn == 0):
-        raise MocapValueError(f"A coincides with the support B at pose {int(np.argmin(rn))}; |AB| must be > 0")
-    u = r / rn[:, None]
-    h = np.hypot(u[:, 0], u[:, 2])  # cos(elevation): weight of the pose's rows
-    used = np.ones(n_in, dtype=bool)
-    vertical = h < np.sin(vertical_tol_rad)
-    if np.any(vertical):
-        idx = np.flatnonzero(vertical)
-        what = (
-            f"{idx.size} pose(s) have the manipulator vertical (within {np.degrees(vertical_tol_rad):.3g}°; "
-            f"first: pose {idx[0]}): the weight has no moment about the support there, so their rows of "
-            "eq 17 are zero and carry no information on m or |AC|"
-        )
-        if on_vertical == "raise":
-            raise MocapValueError(what + "; remove them or pass on_vertical='exclude'")
-        warnings.warn(what + "; they were excluded", MocapWarning, stacklevel=2)
-        used = ~vertical
-    A, F, r, rn, u, h = A[used], F[used], r[used], rn[used], u[used], h[used]
-    n = A.shape[0]
-    if n < 2:
-        raise MocapValueError(
-            f"fewer poses than unknowns: {n} usable pose(s) for 2 unknowns (m, m|AC|); "
-            "record at least 2 poses at different |AB| (at least 3 for standard errors; the paper uses a sweep)"
-        )
-    spread = float(rn.max() - rn.min())
-    if spread < min_range_m:
-        raise MocapValueError(
-            f"all {n} poses are at (nearly) the same distance |AB| = {rn.mean():.4f} m "
-            f"(range {spread * 1000:.3g} mm < {min_range_m * 1000:.3g} mm): only m - m|AC|/|AB| is observable, "
-            "so m and |AC| cannot be separated (rank-deficient system); move A along the stick so that |AB| "
-            "spans a wide range, from as close to B as possible to about L - 5 cm"
-        )
+    used, F, rn, u, h = _usable_poses(A, B, F, on_vertical, vertical_tol_rad, min_range_m)
+    n = F.shape[0]
     X = 1.0 / rn
     if method == "regression":
-        elev = np.abs(u[:, 1])
-        if np.max(elev) > np.sin(horizontal_tol_rad):
-            i = int(np.argmax(elev))
-            raise MocapValueError(
-                f"method='regression' needs the horizontal protocol (r_BA,y = 0), but pose {i} is inclined "
-                f"{np.degrees(np.arcsin(elev[i])):.3g}° (tolerance {np.degrees(horizontal_tol_rad):.3g}°); "
-                "level A with B or use method='lstsq'"
-            )
-        Y = F[:, 1]
-        Xm, Ym = X.mean(), Y.mean()
-        Sxx = np.sum((X - Xm) ** 2)
-        b1 = float(np.sum((X - Xm) * (Y - Ym)) / Sxx)
-        b0 = float(Ym - b1 * Xm)
-        theta = np.array([b0 / g, -b1 / g])
-        rows = g * np.column_stack([np.ones(n), -X])[:, None, :]  # (n, 1, 2)
-        Jf = np.broadcast_to(np.array([0.0, 1.0, 0.0]), (n, 1, 3))
-        resid = Y - (b0 + b1 * X)
+        theta, b0, b1, rows, Jf, resid = _fit_regression(X, F, u, g, horizontal_tol_rad)
     else:
-        # Eq 17, each pose's two rows divided by |r| (so the right-hand side is in newtons).
-        rows = g * np.stack(
-            [np.column_stack([u[:, 2], -u[:, 2] * X]), np.column_stack([u[:, 0], -u[:, 0] * X])], axis=1
-        )  # (n, 2, 2)
-        rhs = np.column_stack([u[:, 2] * F[:, 1] - u[:, 1] * F[:, 2], u[:, 0] * F[:, 1] - u[:, 1] * F[:, 0]])
-        theta = np.linalg.lstsq(rows.reshape(2 * n, 2), rhs.reshape(2 * n), rcond=None)[0]
-        b0, b1 = float(g * theta[0]), float(-g * theta[1])
-        zeros = np.zeros(n)
-        Jf = np.stack(
-            [np.column_stack([zeros, u[:, 2], -u[:, 1]]), np.column_stack([-u[:, 1], u[:, 0], zeros])], axis=1
-        )  # d(rhs)/d(F_A), (n, 2, 3)
-        # Scalar residual of each pose: projection of its 2-row residual on its row direction.
-        c = np.column_stack([u[:, 2], u[:, 0]])
-        res2 = rhs - np.einsum("nkj,j->nk", rows, theta)
-        resid = np.einsum("nk,nk->n", c, res2) / h
+        theta, b0, b1, rows, Jf, resid = _fit_stacked(X, F, u, h, g)
     m, M = float(theta[0]), float(theta[1])
     sign_ok = b0 > 0
     if not sign_ok:
@@ -246,47 +183,14 @@ def identify_inertial(
         if sign_check == "raise":
             raise MocapValueError(msg)
         warnings.warn(msg, MocapWarning, stacklevel=2)
-
-    XtX = np.einsum("nki,nkj->ij", rows, rows)
-    XtX_inv = np.linalg.inv(XtX)
-    if force_cov_n2 is not None:
-        S = np.asarray(force_cov_n2, dtype=float)
-        if S.shape != (3, 3) or not np.all(np.isfinite(S)):
-            raise MocapValueError(f"force_cov_n2 must be a finite (3, 3) covariance in N², got shape {S.shape}")
-        Om = np.einsum("nki,ij,nlj->nkl", Jf, S, Jf)
-        meat = np.einsum("nki,nkl,nlj->ij", rows, Om, rows)
-        cov_theta = XtX_inv @ meat @ XtX_inv
-        se_source = "force_cov"
-    else:
-        dof = n - 2
-        if dof > 0:
-            s2 = float(np.sum(resid**2) / dof)
-        else:
-            s2 = np.nan
-            warnings.warn(
-                "only 2 poses: the fit is exact and no standard errors can be estimated; "
-                "record more poses or pass force_cov_n2",
-                MocapWarning,
-                stacklevel=2,
-            )
-        cov_theta = s2 * XtX_inv
-        se_source = "residuals"
+    cov_theta, se_source = _theta_covariance(rows, Jf, resid, force_cov_n2)
     com = M / m if m != 0 else np.nan
     G = np.array([[1.0, 0.0], [-M / m**2, 1.0 / m]]) if m != 0 else np.full((2, 2), np.nan)
     cov = G @ cov_theta @ G.T
     se_m, se_c = float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
     corr = float(cov[0, 1] / (se_m * se_c)) if se_m > 0 and se_c > 0 else np.nan
 
-    Z = rows.reshape(-1, 2)
-    Zs = Z / norm(Z.T)[None, :]
-    cond = float(np.linalg.cond(Zs))
-    if cond > max_condition:
-        warnings.warn(
-            f"poorly conditioned identification (condition number {cond:.3g} > {max_condition:.3g}): "
-            f"|AB| spans only {rn.min():.3f}-{rn.max():.3f} m; widen the range of |AB| for reliable m and |AC|",
-            MocapWarning,
-            stacklevel=2,
-        )
+    cond = _condition_number(rows, rn, max_condition)
     lateral = (u[:, 2] * F[:, 0] - u[:, 0] * F[:, 2]) / h
     return InertialEstimate(
         mass_kg=m,
@@ -307,3 +211,137 @@ def identify_inertial(
         used=used,
         se_source=se_source,
     )
+
+
+def _usable_poses(A, B, F, on_vertical, vertical_tol_rad, min_range_m):
+    """Poses whose stick is not vertical, checked for count and |AB| range.
+
+    Returns the (n_in,) mask of used poses and, for those, F (n, 3), |AB| (n,), the unit
+    vector B -> A (n, 3) and its horizontal length h (n,) (cos elevation).
+    """
+    n_in = A.shape[0]
+    r = A - B
+    rn = norm(r)
+    if np.any(rn == 0):
+        raise MocapValueError(f"A coincides with the support B at pose {int(np.argmin(rn))}; |AB| must be > 0")
+    u = r / rn[:, None]
+    h = np.hypot(u[:, 0], u[:, 2])  # cos(elevation): weight of the pose's rows
+    used = np.ones(n_in, dtype=bool)
+    vertical = h < np.sin(vertical_tol_rad)
+    if np.any(vertical):
+        idx = np.flatnonzero(vertical)
+        what = (
+            f"{idx.size} pose(s) have the manipulator vertical (within {np.degrees(vertical_tol_rad):.3g}°; "
+            f"first: pose {idx[0]}): the weight has no moment about the support there, so their rows of "
+            "eq 17 are zero and carry no information on m or |AC|"
+        )
+        if on_vertical == "raise":
+            raise MocapValueError(what + "; remove them or pass on_vertical='exclude'")
+        warnings.warn(what + "; they were excluded", MocapWarning, stacklevel=3)
+        used = ~vertical
+    F, rn, u, h = F[used], rn[used], u[used], h[used]
+    n = F.shape[0]
+    if n < 2:
+        raise MocapValueError(
+            f"fewer poses than unknowns: {n} usable pose(s) for 2 unknowns (m, m|AC|); "
+            "record at least 2 poses at different |AB| (at least 3 for standard errors; the paper uses a sweep)"
+        )
+    spread = float(rn.max() - rn.min())
+    if spread < min_range_m:
+        raise MocapValueError(
+            f"all {n} poses are at (nearly) the same distance |AB| = {rn.mean():.4f} m "
+            f"(range {spread * 1000:.3g} mm < {min_range_m * 1000:.3g} mm): only m - m|AC|/|AB| is observable, "
+            "so m and |AC| cannot be separated (rank-deficient system); move A along the stick so that |AB| "
+            "spans a wide range, from as close to B as possible to about L - 5 cm"
+        )
+    return used, F, rn, u, h
+
+
+def _fit_regression(X, F, u, g, horizontal_tol_rad):
+    """Eqs 25-28: F_A,y = b0 + b1 / |AB| on horizontal poses.
+
+    Returns theta (m, m|AC|), b0 (N), b1 (N m), the rows (n, 1, 2) of the design, their
+    derivative (n, 1, 3) with respect to F_A, and the residuals (n,) in N.
+    """
+    n = len(X)
+    elev = np.abs(u[:, 1])
+    if np.max(elev) > np.sin(horizontal_tol_rad):
+        i = int(np.argmax(elev))
+        raise MocapValueError(
+            f"method='regression' needs the horizontal protocol (r_BA,y = 0), but pose {i} is inclined "
+            f"{np.degrees(np.arcsin(elev[i])):.3g}° (tolerance {np.degrees(horizontal_tol_rad):.3g}°); "
+            "level A with B or use method='lstsq'"
+        )
+    Y = F[:, 1]
+    Xm, Ym = X.mean(), Y.mean()
+    Sxx = np.sum((X - Xm) ** 2)
+    b1 = float(np.sum((X - Xm) * (Y - Ym)) / Sxx)
+    b0 = float(Ym - b1 * Xm)
+    theta = np.array([b0 / g, -b1 / g])
+    rows = g * np.column_stack([np.ones(n), -X])[:, None, :]  # (n, 1, 2)
+    Jf = np.broadcast_to(np.array([0.0, 1.0, 0.0]), (n, 1, 3))
+    resid = Y - (b0 + b1 * X)
+    return theta, b0, b1, rows, Jf, resid
+
+
+def _fit_stacked(X, F, u, h, g):
+    """Eqs 17-19: the stacked 2n x 2 least squares; returns as :func:`_fit_regression` (rows (n, 2, 2))."""
+    n = len(X)
+    # Eq 17, each pose's two rows divided by |r| (so the right-hand side is in newtons).
+    rows = g * np.stack(
+        [np.column_stack([u[:, 2], -u[:, 2] * X]), np.column_stack([u[:, 0], -u[:, 0] * X])], axis=1
+    )  # (n, 2, 2)
+    rhs = np.column_stack([u[:, 2] * F[:, 1] - u[:, 1] * F[:, 2], u[:, 0] * F[:, 1] - u[:, 1] * F[:, 0]])
+    theta = np.linalg.lstsq(rows.reshape(2 * n, 2), rhs.reshape(2 * n), rcond=None)[0]
+    b0, b1 = float(g * theta[0]), float(-g * theta[1])
+    zeros = np.zeros(n)
+    Jf = np.stack(
+        [np.column_stack([zeros, u[:, 2], -u[:, 1]]), np.column_stack([-u[:, 1], u[:, 0], zeros])], axis=1
+    )  # d(rhs)/d(F_A), (n, 2, 3)
+    # Scalar residual of each pose: projection of its 2-row residual on its row direction.
+    c = np.column_stack([u[:, 2], u[:, 0]])
+    res2 = rhs - np.einsum("nkj,j->nk", rows, theta)
+    resid = np.einsum("nk,nk->n", c, res2) / h
+    return theta, b0, b1, rows, Jf, resid
+
+
+def _theta_covariance(rows, Jf, resid, force_cov_n2):
+    """(2, 2) covariance of (m, m|AC|): propagated from the F_A covariance (N²) when given
+    (sandwich, exact: the fit is linear in F_A), else from the residual scatter."""
+    n = len(resid)
+    XtX = np.einsum("nki,nkj->ij", rows, rows)
+    XtX_inv = np.linalg.inv(XtX)
+    if force_cov_n2 is not None:
+        S = np.asarray(force_cov_n2, dtype=float)
+        if S.shape != (3, 3) or not np.all(np.isfinite(S)):
+            raise MocapValueError(f"force_cov_n2 must be a finite (3, 3) covariance in N², got shape {S.shape}")
+        Om = np.einsum("nki,ij,nlj->nkl", Jf, S, Jf)
+        meat = np.einsum("nki,nkl,nlj->ij", rows, Om, rows)
+        return XtX_inv @ meat @ XtX_inv, "force_cov"
+    dof = n - 2
+    if dof > 0:
+        s2 = float(np.sum(resid**2) / dof)
+    else:
+        s2 = np.nan
+        warnings.warn(
+            "only 2 poses: the fit is exact and no standard errors can be estimated; "
+            "record more poses or pass force_cov_n2",
+            MocapWarning,
+            stacklevel=3,
+        )
+    return s2 * XtX_inv, "residuals"
+
+
+def _condition_number(rows, rn, max_condition) -> float:
+    """Condition number of the column-scaled design; warns above ``max_condition``."""
+    Z = rows.reshape(-1, 2)
+    Zs = Z / norm(Z.T)[None, :]
+    cond = float(np.linalg.cond(Zs))
+    if cond > max_condition:
+        warnings.warn(
+            f"poorly conditioned identification (condition number {cond:.3g} > {max_condition:.3g}): "
+            f"|AB| spans only {rn.min():.3f}-{rn.max():.3f} m; widen the range of |AB| for reliable m and |AC|",
+            MocapWarning,
+            stacklevel=3,
+        )
+    return cond
