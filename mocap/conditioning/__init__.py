@@ -26,7 +26,7 @@ Modules: :mod:`~mocap.conditioning.gaps`, :mod:`~mocap.conditioning.filters`,
 
 from mocap.core.vocabulary import FILLED, MEASURED, MISSING, STATUS_NAMES
 
-from ._common import find_segments
+from ._common import check_rate, find_segments
 from .derivatives import central_differences, derivative_status
 from .filters import (
     ResidualAnalysis,
@@ -49,7 +49,7 @@ __all__ = [
     "MEASURED", "FILLED", "MISSING", "STATUS_NAMES",
     "DEFAULT_FILL_ORDER", "DEFAULT_FILL_WINDOW_S", "default_fill_neighbours",
     "ResidualAnalysis", "RigidDistance",
-    "fill_gaps_lagrange", "fill_gaps_linear", "find_segments",
+    "fill_gaps_lagrange", "fill_gaps_linear", "find_segments", "check_rate",
     "butterworth_sos", "dual_pass_cutoff", "filtfilt_padlen", "lowpass_butterworth", "winter_residual_cutoff",
     "central_differences", "derivative_status", "rigid_distance",
 ]

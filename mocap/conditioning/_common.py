@@ -14,7 +14,14 @@ from mocap.core.vocabulary import FILLED, MEASURED, MISSING, STATUS_NAMES  # noq
 # --------------------------------------------------------------------------------------
 # input checks
 # --------------------------------------------------------------------------------------
-def _check_rate(rate_hz) -> float:
+def check_rate(rate_hz) -> float:
+    """A sampling rate as a positive finite float (Hz), or :class:`MocapValueError`.
+
+    Examples
+    --------
+    >>> check_rate(100)
+    100.0
+    """
     try:
         rate = float(rate_hz)
     except (TypeError, ValueError):

@@ -8,7 +8,7 @@ from scipy import ndimage
 from mocap.core.errors import MocapValueError
 from mocap.core.vocabulary import FILLED, MEASURED, MISSING
 
-from ._common import _as_signal, _check_rate
+from ._common import _as_signal, check_rate
 
 
 # --------------------------------------------------------------------------------------
@@ -43,7 +43,7 @@ def central_differences(x, *, rate_hz):
         one sample at each edge of every segment, j loses two.
     """
     arr = _as_signal(x)
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     T = arr.shape[0]
     v = np.empty(arr.shape)
     a = np.empty(arr.shape)

@@ -10,7 +10,7 @@ from scipy import signal
 
 from mocap.core.errors import MocapValueError
 
-from ._common import _as_signal, _check_rate, _column_name, _segments_2d
+from ._common import _as_signal, check_rate, _column_name, _segments_2d
 
 
 # --------------------------------------------------------------------------------------
@@ -76,7 +76,7 @@ def dual_pass_cutoff(cutoff_hz, *, rate_hz, order=4, n_passes=2) -> float:
     MocapValueError
         If ``cutoff_hz`` or the corrected cut-off is not in (0, rate_hz/2).
     """
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     fc = _check_cutoff(cutoff_hz, rate)
     n = _check_filter_order(order)
     p = _check_filter_order(n_passes)
@@ -99,7 +99,7 @@ def butterworth_sos(*, rate_hz, cutoff_hz=5.0, order=4, dual_pass_correction=Fal
         ``scipy.signal.butter(order, fd, fs=rate_hz, output="sos")`` with ``fd`` the design
         cut-off (``cutoff_hz``, or :func:`dual_pass_cutoff` when corrected).
     """
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     n = _check_filter_order(order)
     fd = (
         dual_pass_cutoff(cutoff_hz, rate_hz=rate, order=n)
@@ -180,7 +180,7 @@ def lowpass_butterworth(
     influenced by the filled values.
     """
     arr = _as_signal(x)
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     if short_segments not in ("error", "keep", "drop"):
         raise MocapValueError(
             f"short_segments must be 'error', 'keep' or 'drop', got {short_segments!r}"
@@ -317,7 +317,7 @@ def winter_residual_cutoff(x, *, rate_hz, cutoffs_hz=None, order=4, fit_range_hz
         range, or the residual never reaches the noise intercept.
     """
     arr = _as_signal(x)
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     nyq = rate / 2
     if cutoffs_hz is None:
         cutoffs = np.arange(1, 161) * (0.005 * nyq)

@@ -18,7 +18,7 @@ from ._common import (
     _as_signal,
     _channel_valid,
     _channels,
-    _check_rate,
+    check_rate,
     _status_shape,
     _strict_int,
 )
@@ -131,7 +131,7 @@ def fill_gaps_lagrange(x, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None
     * Vectorised: all gaps of all channels are solved in one batched least-squares solve.
     """
     arr = _as_signal(x)
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     try:
         max_gap_s = float(max_gap_s)
     except (TypeError, ValueError):

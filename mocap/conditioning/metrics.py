@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from mocap.conditioning._common import _check_rate
+from mocap.conditioning._common import check_rate, find_segments
 from mocap.core.errors import MocapValueError
 
 __all__ = [
@@ -66,9 +66,8 @@ def _valid_rows(a: np.ndarray) -> np.ndarray:
 
 def valid_segments(valid) -> list:
     """``[(start, stop), ...]`` of the runs of True in a 1-D boolean array (stop exclusive)."""
-    v = np.asarray(valid, dtype=bool).ravel()
-    d = np.diff(np.concatenate(([0], v.astype(np.int8), [0])))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+    starts, stops = find_segments(np.asarray(valid, dtype=bool).ravel())
+    return list(zip(starts.tolist(), stops.tolist()))
 
 
 def _segment_gradient(a: np.ndarray, rate: float) -> np.ndarray:
@@ -120,7 +119,7 @@ def speed(positions, *, rate_hz) -> np.ndarray:
 
     NaN on missing frames and on isolated single valid frames.
     """
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     v = _segment_gradient(_as_2d(positions, "positions"), rate)
     return np.linalg.norm(v, axis=1)
 
@@ -143,7 +142,7 @@ def count_velocity_peaks(speed_m_s, *, rate_hz, min_prominence, min_interval_s: 
     """
     from scipy.signal import find_peaks
 
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     s = np.asarray(speed_m_s, dtype=float)
     if s.ndim != 1:
         raise MocapValueError(f"speed must be one-dimensional (T,), got shape {s.shape}")
@@ -163,7 +162,7 @@ def idle_time(speed_m_s, *, rate_hz, threshold_m_s) -> float:
 
     Missing samples count neither as idle nor as moving.
     """
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     s = np.asarray(speed_m_s, dtype=float)
     if s.ndim != 1:
         raise MocapValueError(f"speed must be one-dimensional (T,), got shape {s.shape}")
@@ -231,7 +230,7 @@ def log_dimensionless_jerk(velocity, *, rate_hz) -> float:
     (``n_valid / rate``), so gaps are skipped, not bridged. NaN with fewer than 3
     consecutive valid samples or a zero peak speed.
     """
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     v = _as_2d(velocity, "velocity")
     ok = _valid_rows(v)
     dt = 1.0 / rate
@@ -279,7 +278,7 @@ def sparc(speed_m_s, *, rate_hz, fc: float = 10.0, amp_th: float = 0.05, pad_lev
     pad_level : int
         Zero padding (powers of two beyond the signal length).
     """
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     s = _finite_1d(speed_m_s, "speed", min_len=3)
     if not (0 < amp_th < 1):
         raise MocapValueError(f"amp_th must be in (0, 1), got {amp_th!r}")
@@ -326,7 +325,7 @@ def motion_frequency_95(signal, *, rate_hz, detrend: str = "linear") -> float:
     """
     from scipy.signal import periodogram
 
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     x = _as_2d(signal, "signal")
     if not np.isfinite(x).all():
         raise MocapValueError("signal has NaN samples; spectral metrics need an unbroken signal")
@@ -377,7 +376,7 @@ def skill_metrics(time_s, tip_m, *, rate_hz, status=None, idle_threshold_m_s: fl
         speed), ``motion_frequency_95_hz`` (on the tip position, linear trend removed per
         segment). Metrics that cannot be computed are NaN.
     """
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     t = np.asarray(time_s, dtype=float).ravel()
     p = _as_2d(tip_m, "tip_m").copy()
     if p.shape[1] != 3 or p.shape[0] != t.size:

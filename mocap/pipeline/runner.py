@@ -22,7 +22,6 @@ import inspect
 import json
 import os
 import shutil
-import sys
 import time
 import traceback
 import warnings
@@ -32,11 +31,6 @@ from pathlib import Path
 from mocap.core.errors import InputFileError, MocapValueError
 from mocap.core.hints import did_you_mean
 from mocap.io.toml import read_toml
-
-if sys.version_info >= (3, 11):
-    pass
-else:  # pragma: no cover
-    pass
 
 QUALITY_FORMAT = "mocap.quality/1"
 

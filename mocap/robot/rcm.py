@@ -59,7 +59,7 @@ from ._common import (
     _unit_rows,
     _unwrap_finite,
 )
-from .tool import _fit_lines, _tips
+from .tool import shaft_lines, tips_on_shaft
 
 #: Default |phi2| above which a frame is flagged near-singular (§f.3: keep below ~70 deg).
 DEFAULT_MAX_PHI2_RAD = math.radians(70.0)
@@ -241,8 +241,8 @@ def inverse_kinematics(markers, *, trocar_m, R_lab_rcm, tip_offset_m,
     C = _as_point(trocar_m, "trocar_m")
     R = validate_rotation(R_lab_rcm)
     valid = np.all(np.isfinite(M), axis=-1)
-    point, u = _fit_lines(M, valid)
-    tip = _tips(M, valid, point, u, tip_offset_m)
+    point, u = shaft_lines(M, valid)
+    tip = tips_on_shaft(M, valid, point, u, tip_offset_m)
     phi1, phi2 = _angles_from_rcm_direction(u @ R)
     if unwrap:
         phi1 = _unwrap_finite(phi1)

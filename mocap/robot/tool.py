@@ -13,8 +13,22 @@ from mocap.core.errors import MocapValueError
 from ._common import _EYE3, _as_markers
 
 
-def _fit_lines(M: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-frame shaft line: (point (T,3), unit direction proximal->distal (T,3)); NaN if undefined."""
+def shaft_lines(M: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame shaft line of already-checked markers (the core of :func:`shaft_axis`).
+
+    Parameters
+    ----------
+    M : ndarray, shape (T, K, 3)
+        Markers, metres, proximal -> distal.
+    valid : ndarray of bool, shape (T, K)
+        Which markers are present (all coordinates finite).
+
+    Returns
+    -------
+    point, direction : ndarray, shape (T, 3)
+        A point on the line (m) and the unit direction proximal -> distal; NaN where the
+        line is undefined (fewer than 2 distinct valid markers).
+    """
     T, K, _ = M.shape
     if K == 2:
         d = M[:, 1] - M[:, 0]
@@ -47,7 +61,24 @@ def _fit_lines(M: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return point, u
 
 
-def _tips(M, valid, point, u, tip_offset_m) -> np.ndarray:
+def tips_on_shaft(M, valid, point, u, tip_offset_m) -> np.ndarray:
+    """Tip position from the shaft lines of :func:`shaft_lines` (the core of :func:`tool_tip`).
+
+    Parameters
+    ----------
+    M : ndarray, shape (T, K, 3)
+        Markers, metres, proximal -> distal.
+    valid : ndarray of bool, shape (T, K)
+    point, u : ndarray, shape (T, 3)
+        Shaft line per frame (m; unit vector).
+    tip_offset_m : float or array_like, shape (K,)
+        As :func:`tool_tip`.
+
+    Returns
+    -------
+    ndarray, shape (T, 3)
+        Tip, metres; NaN where it cannot be placed.
+    """
     K = M.shape[1]
     off = np.asarray(tip_offset_m, dtype=float)
     if off.ndim == 0:
@@ -94,7 +125,7 @@ def shaft_axis(markers) -> tuple[np.ndarray, np.ndarray]:
     """
     M = _as_markers(markers)
     valid = np.all(np.isfinite(M), axis=-1)
-    return _fit_lines(M, valid)
+    return shaft_lines(M, valid)
 
 
 def tool_tip(markers, *, tip_offset_m) -> np.ndarray:
@@ -118,5 +149,5 @@ def tool_tip(markers, *, tip_offset_m) -> np.ndarray:
     """
     M = _as_markers(markers)
     valid = np.all(np.isfinite(M), axis=-1)
-    point, u = _fit_lines(M, valid)
-    return _tips(M, valid, point, u, tip_offset_m)
+    point, u = shaft_lines(M, valid)
+    return tips_on_shaft(M, valid, point, u, tip_offset_m)

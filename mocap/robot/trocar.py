@@ -16,7 +16,7 @@ import numpy as np
 from mocap.core.errors import MocapValueError, MocapWarning
 
 from ._common import _as_markers, _projectors
-from .tool import _fit_lines
+from .tool import shaft_lines
 
 #: Lines whose LS normal matrix has lambda_min / lambda_max below this are "all parallel".
 PARALLEL_TOL = 1e-10
@@ -152,7 +152,7 @@ def _estimate_trocar(M, *, weights, tol_m, max_iter, min_excursion_deg):
         raise MocapValueError("tol_m must be > 0 and max_iter >= 0")
     T = M.shape[0]
     valid = np.all(np.isfinite(M), axis=-1)
-    point, u_free = _fit_lines(M, valid)
+    point, u_free = shaft_lines(M, valid)
     w = _weights(weights, T)
     use = np.all(np.isfinite(u_free), axis=1) & (w > 0)
     n_use = int(use.sum())
