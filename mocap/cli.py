@@ -277,15 +277,11 @@ def dynamics(
     """Inverse dynamics and DC-motor + PID drives along a trial's joints: out/torques.csv, out/motors.csv."""
     import json
 
-    import pandas as pd
-
-    from mocap.io.atomic import write_json_atomic
-    from mocap.io.tables import check_input_file
-    from mocap.pipeline.steps_robot import dynamics_of_joints
-
-    from mocap.robot.dynamics import METHODS, MODES
     from mocap.core.errors import InputFileError, MocapValueError
-    from mocap.io.tables import read_csv_checked
+    from mocap.io.atomic import write_json_atomic
+    from mocap.io.results import read_result_table
+    from mocap.pipeline.steps_robot import dynamics_of_joints
+    from mocap.robot.dynamics import METHODS, MODES
 
     if mode is not None and mode not in MODES:
         raise MocapValueError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
@@ -295,9 +291,7 @@ def dynamics(
         raise MocapValueError(f"--gaps: expected 'bridge' or 'error', got {gaps!r}")
     trial_dir = Path(trial_dir)
     src = trial_dir / "out" / ("sar_joints.csv" if robot == "sar" else "joints.csv")
-    header = pd.read_csv(check_input_file(src), nrows=0).columns
-    numeric = [c for c in header if c.endswith(("_rad", "_m", "_s", "_s2")) and c != "frame"]
-    table = read_csv_checked(src, required=["time_s"], numeric=numeric, integer=["frame"])
+    table = read_result_table(src)
     R = None
     q = trial_dir / "out" / "quality.json"
     if robot != "sar" and q.is_file():

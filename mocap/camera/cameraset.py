@@ -30,6 +30,20 @@ class CameraSet:
     info : tuple of dict, length C
         Per-camera quality figures from calibration (``rms_px``, ``n_points``,
         ``residuals_px`` ...), carried through ``to_dict`` / ``from_dict``.
+
+    Examples
+    --------
+    >>> from mocap.camera.dlt import dlt_from_projection
+    >>> K = np.array([[800.0, 0.0, 320.0], [0.0, 800.0, 240.0], [0.0, 0.0, 1.0]])
+    >>> P = [K @ np.hstack([np.eye(3), [[dx], [0.0], [2.0]]]) for dx in (0.0, -0.5)]   # 0.5 m baseline
+    >>> cams = CameraSet(("left", "right"), np.stack([dlt_from_projection(p) for p in P]))
+    >>> uv = cams.project([[0.0, 0.0, 0.0], [0.1, 0.05, 0.2]])  # (C, N, 2) pixels
+    >>> uv[:, 0]
+    array([[320., 240.],
+           [120., 240.]])
+    >>> np.round(cams.triangulate(uv).points_m, 9) + 0.0         # back to metres
+    array([[0.  , 0.  , 0.  ],
+           [0.1 , 0.05, 0.2 ]])
     """
 
     names: tuple

@@ -405,6 +405,15 @@ def solve_dlt(points, uv, *, method: str = "hartley", refine: bool = False, who:
     Returns
     -------
     DLTSolution
+
+    Examples
+    --------
+    >>> L = dlt_from_projection(np.array([[800.0, 0, 320, 100], [0, 800, 240, 50], [0, 0, 1, 2]]))
+    >>> X = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [1, 0, 1], [0, 1, 1],
+    ...               [1, 1, 1]]) * 0.2                          # a 20 cm cube, m
+    >>> sol = solve_dlt(X, project(L, X))
+    >>> bool(np.allclose(sol.dlt, L)), sol.rms_px < 1e-9         # exact pixels give the camera back
+    (True, True)
     """
     X = np.asarray(points, dtype=float)
     x = np.asarray(uv, dtype=float)

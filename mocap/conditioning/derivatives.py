@@ -41,6 +41,15 @@ def central_differences(x, *, rate_hz):
         Sample ``k`` is NaN when any sample of its stencil (``k-1..k+1`` for v and a,
         ``k-2..k+2`` for j, *including* ``x_k``) is NaN or outside the array: v and a lose
         one sample at each edge of every segment, j loses two.
+
+    Examples
+    --------
+    >>> t = np.arange(6) / 10.0                   # 10 Hz
+    >>> v, a, j = central_differences(t**2, rate_hz=10.0)
+    >>> v                                         # d(t²)/dt = 2t; NaN where the stencil leaves the data
+    array([nan, 0.2, 0.4, 0.6, 0.8, nan])
+    >>> a[1:-1]
+    array([2., 2., 2., 2.])
     """
     arr = _as_signal(x)
     rate = check_rate(rate_hz)

@@ -178,6 +178,15 @@ def lowpass_butterworth(
     status array), but a filtered sample mixes its neighbours within the impulse
     response (about ``rate_hz / cutoff_hz`` samples): samples next to filled ones are
     influenced by the filled values.
+
+    Examples
+    --------
+    >>> t = np.arange(200) / 100.0                # 2 s at 100 Hz
+    >>> x = 1.0 + 0.01 * np.sin(2 * np.pi * 30.0 * t)    # offset + 30 Hz ripple
+    >>> y = lowpass_butterworth(x, rate_hz=100.0, cutoff_hz=5.0)
+    >>> ripple = np.abs(y[50:150] - 1.0).max()    # away from the ends (start-up transients)
+    >>> bool(ripple < 1e-4)                       # the ripple is 100 times smaller, the offset kept
+    True
     """
     arr = _as_signal(x)
     rate = check_rate(rate_hz)

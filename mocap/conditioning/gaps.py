@@ -129,6 +129,15 @@ def fill_gaps_lagrange(x, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None
       valid sample of a channel) stay missing; a channel that is never valid stays all
       missing; all-NaN input returns all-NaN output with status MISSING, without error.
     * Vectorised: all gaps of all channels are solved in one batched least-squares solve.
+
+    Examples
+    --------
+    >>> x = np.array([0.0, 1.0, 2.0, np.nan, 4.0, 5.0, 6.0])
+    >>> filled, status = fill_gaps_lagrange(x, rate_hz=10.0, max_gap_s=0.2)
+    >>> filled                                    # a cubic through a line is the line
+    array([0., 1., 2., 3., 4., 5., 6.])
+    >>> status                                    # 0 = MEASURED, 1 = FILLED
+    array([0, 0, 0, 1, 0, 0, 0], dtype=int8)
     """
     arr = _as_signal(x)
     rate = check_rate(rate_hz)

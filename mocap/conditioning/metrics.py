@@ -108,6 +108,15 @@ def path_length(positions) -> float:
     float
         Sum within valid segments; a gap is not bridged (the unseen motion is not counted,
         so the value is a lower bound when there are gaps). 0 for fewer than 2 valid frames.
+
+    Examples
+    --------
+    >>> square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 0]], dtype=float)
+    >>> path_length(square)
+    4.0
+    >>> square[2] = np.nan                        # the two steps touching the gap are not counted
+    >>> path_length(square)
+    2.0
     """
     p = _as_2d(positions, "positions")
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)

@@ -85,11 +85,10 @@ def metrics_from_outputs(trial_dir):
     """Write ``out/metrics.json`` from a processed trial's files (``mocap report``).
 
     Returns the path, or None when the trial has no kinematics.csv to measure."""
-    import pandas as pd
-
     from mocap.conditioning import STATUS_NAMES
     from mocap.io.atomic import write_json_atomic
     from mocap.io.kinematics import read_kinematics
+    from mocap.io.results import read_joints
     from mocap.io.trial import read_trial
 
     cfg = read_trial(trial_dir)
@@ -99,7 +98,7 @@ def metrics_from_outputs(trial_dir):
     k = read_kinematics(kin)
     tip = st = None
     if (cfg.out / "joints.csv").is_file():
-        j = pd.read_csv(cfg.out / "joints.csv")
+        j = read_joints(cfg.out / "joints.csv")
         tip = j[["tip_x_m", "tip_y_m", "tip_z_m"]].to_numpy(float)
         st = j["status"].map({n: i for i, n in enumerate(STATUS_NAMES)}).fillna(2).to_numpy(int)
     q = cfg.out / "quality.json"

@@ -451,9 +451,9 @@ def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, sim
         path = state.cfg.out / "sar_joints.csv"
         if not path.is_file():
             raise MocapValueError("dynamics: robot 'sar' needs the sar stage first (out/sar_joints.csv)")
-        import pandas as pd
+        from mocap.io.results import read_sar_joints
 
-        table, R = pd.read_csv(path), None
+        table, R = read_sar_joints(path), None
     else:
         table = joints_table(state)
         R = state.joints["R_lab_rcm"]

@@ -22,10 +22,6 @@ JOINTS = tuple(zip(JOINT_COLUMNS, ("φ1", "φ2", "s3"), (JOINT_UNITS[j] for j in
 """(column, symbol, unit) of each RCM joint, for axis labels."""
 
 
-JOINT_NUMERIC = ["time_s"] + [j + s for j, _, _ in JOINTS for s in ("", "_s", "_s2")] + \
-    [f"tip_{a}_m" for a in "xyz"] + ["rcm_miss_m"]
-
-
 @dataclass
 class _Outputs:
     """What a trial's ``out/`` folder holds (None where a file is absent)."""
@@ -110,19 +106,14 @@ def _load(trial_dir, staged=None) -> _Outputs:
         from mocap.io.markers3d import read_markers3d
 
         o.markers3d = read_markers3d(out / "markers3d.csv", rate_hz=o.rate_hz)
+    from mocap.io.results import read_joints, read_motors, read_sar_forces, read_torques
+
     if (out / "joints.csv").is_file():
-        from mocap.io.tables import read_csv_checked
-
-        o.joints = read_csv_checked(out / "joints.csv", required=["time_s", "phi1_rad", "phi2_rad", "s3_m"],
-                                    numeric=JOINT_NUMERIC, optional=["status", "derivative_status"])
-    import pandas as pd
-
-    for attr, name in (("torques", "torques.csv"), ("motors", "motors.csv"), ("sar_forces", "sar_forces.csv")):
+        o.joints = read_joints(out / "joints.csv")
+    for attr, name, read in (("torques", "torques.csv", read_torques), ("motors", "motors.csv", read_motors),
+                             ("sar_forces", "sar_forces.csv", read_sar_forces)):
         if (out / name).is_file():
-            try:
-                setattr(o, attr, pd.read_csv(out / name))
-            except (ValueError, pd.errors.ParserError) as exc:
-                raise InputFileError(out / name, f"not a readable CSV table ({exc})") from None
+            setattr(o, attr, read(out / name))
     return o
 
 

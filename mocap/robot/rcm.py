@@ -236,6 +236,15 @@ def inverse_kinematics(markers, *, trocar_m, R_lab_rcm, tip_offset_m,
     -----
     MocapWarning
         When some frames are near-singular.
+
+    Examples
+    --------
+    >>> C, R = np.array([0.0, 0.0, 0.1]), np.eye(3)              # trocar (m), RCM axes = lab axes
+    >>> tip, u = forward_kinematics([0.1, -0.2], [0.05, 0.3], [0.08, 0.12], trocar_m=C, R_lab_rcm=R)
+    >>> markers = np.stack([tip - 0.25 * u, tip - 0.15 * u], axis=1)   # (T, 2, 3) on the shaft
+    >>> j = inverse_kinematics(markers, trocar_m=C, R_lab_rcm=R, tip_offset_m=0.15)
+    >>> np.round(j.phi1_rad, 9), np.round(j.phi2_rad, 9), np.round(j.s3_m, 9)
+    (array([ 0.1, -0.2]), array([0.05, 0.3 ]), array([0.08, 0.12]))
     """
     M = _as_markers(markers)
     C = _as_point(trocar_m, "trocar_m")
@@ -306,6 +315,12 @@ def forward_kinematics(phi1, phi2, s3, *, trocar_m, R_lab_rcm) -> tuple[np.ndarr
         ``C + s3 R u_C`` (m, lab frame).
     u : ndarray, shape (T, 3)
         Unit shaft direction (lab frame), ``R (sin phi2, -sin phi1 cos phi2, cos phi1 cos phi2)``.
+
+    Examples
+    --------
+    >>> tip, u = forward_kinematics([0.0], [0.0], [0.05], trocar_m=[0.0, 0.0, 0.1], R_lab_rcm=np.eye(3))
+    >>> tip, u                                    # zero angles: along z_C, 5 cm past the trocar
+    (array([[0.  , 0.  , 0.15]]), array([[0., 0., 1.]]))
     """
     phi1, phi2, s3 = _broadcast_1d({"phi1": phi1, "phi2": phi2, "s3": s3})
     C = _as_point(trocar_m, "trocar_m")

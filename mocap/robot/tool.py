@@ -146,6 +146,12 @@ def tool_tip(markers, *, tip_offset_m) -> np.ndarray:
     -------
     tip : ndarray, shape (T, 3)
         Metres, lab frame; NaN where the shaft line or the needed markers are missing.
+
+    Examples
+    --------
+    >>> markers = np.array([[[0.0, 0.0, 0.3], [0.0, 0.0, 0.2]]])   # one frame, shaft pointing down
+    >>> tool_tip(markers, tip_offset_m=0.15)
+    array([[0.  , 0.  , 0.05]])
     """
     M = _as_markers(markers)
     valid = np.all(np.isfinite(M), axis=-1)

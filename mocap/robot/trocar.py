@@ -264,6 +264,16 @@ def estimate_trocar(markers, *, weights=None, tol_m: float = 1e-9, max_iter: int
     -----
     MocapWarning
         Excursion below ``min_excursion_deg``, or no convergence within ``max_iter``.
+
+    Examples
+    --------
+    >>> from mocap.robot.rcm import forward_kinematics
+    >>> phi = np.linspace(-0.3, 0.3, 7)                          # pivoting by +-17 degrees
+    >>> tip, u = forward_kinematics(phi, phi[::-1] / 2, np.full(7, 0.1), trocar_m=[0.1, 0.2, 0.3],
+    ...                             R_lab_rcm=np.eye(3))
+    >>> markers = np.stack([tip - 0.3 * u, tip - 0.2 * u], axis=1)
+    >>> np.round(estimate_trocar(markers).point_m, 9)
+    array([0.1, 0.2, 0.3])
     """
     M = _as_markers(markers)
     est, msgs = _estimate_trocar(M, weights=weights, tol_m=tol_m, max_iter=max_iter,

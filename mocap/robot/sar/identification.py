@@ -156,6 +156,16 @@ def identify_inertial(
         Fewer than 2 usable poses; all poses at one distance |AB|; vertical poses (with
         ``on_vertical="raise"``); non-horizontal poses with ``method="regression"``; a
         negative ``b0`` with ``sign_check="raise"``; bad shapes or values.
+
+    Examples
+    --------
+    >>> from mocap.robot.sar.statics import static_forces
+    >>> AB = np.linspace(0.12, 0.35, 8)                          # |AB| sweep, horizontal stick
+    >>> A = np.column_stack([np.zeros(8), np.zeros(8), AB])
+    >>> F_A = static_forces(A, [0.0, 0.0, 0.0], mass_kg=0.5, com_m=0.2, L=0.5).sensor_force_n
+    >>> est = identify_inertial(A, [0.0, 0.0, 0.0], F_A)
+    >>> round(est.mass_kg, 9), round(est.com_m, 9)               # m (kg), |AC| (m) recovered
+    (0.5, 0.2)
     """
     if method not in ("lstsq", "regression"):
         raise MocapValueError(f"method must be 'lstsq' or 'regression', got {method!r}")

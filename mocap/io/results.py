@@ -1,0 +1,125 @@
+"""Readers of the tables the pipeline writes into a trial's ``out/`` (formats.md).
+
+``joints.csv`` (RCM inverse kinematics), ``sar_joints.csv`` and ``sar_forces.csv`` (the SAR
+stage), ``torques.csv`` and ``motors.csv`` (dynamics). ``markers3d.csv`` and
+``kinematics.csv`` have their own modules (:mod:`~mocap.io.markers3d`,
+:mod:`~mocap.io.kinematics`).
+
+Every reader returns a :class:`pandas.DataFrame` with one row per frame: ``frame`` as
+integers, every column whose name ends in an SI unit (``_m``, ``_rad``, ``_s``, ``_n``,
+``_nm``, ``_v``, ``_a`` ...) as floats (empty cells NaN), other columns (``status``,
+``saturated`` flags) as pandas reads them. Problems raise
+:class:`~mocap.core.errors.InputFileError` naming the file, row and column.
+"""
+
+from __future__ import annotations
+
+from mocap.core.errors import InputFileError
+from mocap.core.vocabulary import JOINT_COLUMNS, XYZ
+
+from .tables import check_input_file, read_csv_checked
+
+#: Column-name endings that mark a number in an SI unit (formats.md: the unit is in the name).
+UNIT_SUFFIXES = ("_m", "_rad", "_s", "_s2", "_s3", "_n", "_nm", "_v", "_a", "_w", "_hz", "_px", "_kg")
+
+#: joints.csv columns read as numbers: time, the joints with their rates, the tip, the RCM miss.
+JOINTS_NUMERIC = (["time_s"] + [c + s for c in JOINT_COLUMNS for s in ("", "_s", "_s2")]
+                  + [f"tip_{a}_m" for a in XYZ] + ["rcm_miss_m"])
+
+
+def _header(path) -> list:
+    import pandas as pd
+
+    try:
+        return [str(c).strip() for c in pd.read_csv(path, nrows=0).columns]
+    except pd.errors.EmptyDataError:
+        raise InputFileError(path, "empty file") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        raise InputFileError(path, f"not a readable CSV table ({exc})") from None
+
+
+def read_result_table(path, *, required=("time_s",)):
+    """Read any per-frame table of ``out/``: unit columns as floats, ``frame`` as integers.
+
+    Parameters
+    ----------
+    path : path-like
+    required : sequence of str
+        Columns that must be present.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per frame, the file's columns in its order.
+
+    Raises
+    ------
+    InputFileError
+        Missing or empty file, a missing required column, a non-number in a unit column.
+    """
+    path = check_input_file(path)
+    numeric = [c for c in _header(path) if c.endswith(UNIT_SUFFIXES) and c != "frame"]
+    return read_csv_checked(path, required=list(required), numeric=numeric, integer=["frame"])
+
+
+def read_joints(path):
+    """Read ``joints.csv``: RCM joint trajectories (formats.md).
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``time_s``; ``phi1_rad, phi2_rad, s3_m`` and their ``_s`` / ``_s2`` rates (rad/s,
+        m/s, rad/s², m/s²); ``tip_x_m`` ...; ``rcm_miss_m``; ``status`` and
+        ``derivative_status`` (names of :data:`mocap.core.vocabulary.STATUS_NAMES`) when present.
+    """
+    return read_csv_checked(path, required=["time_s", *JOINT_COLUMNS], numeric=JOINTS_NUMERIC,
+                            optional=["status", "derivative_status"])
+
+
+def read_sar_joints(path):
+    """Read ``sar_joints.csv``: the SAR's joints q1..q5 (m, rad) and points A, D per frame.
+
+    Returns
+    -------
+    pandas.DataFrame
+        See :func:`read_result_table`.
+    """
+    return read_result_table(path)
+
+
+def read_sar_forces(path):
+    """Read ``sar_forces.csv``: forces at A, B and the tip D per frame (``fa_x_n`` ..., N, frame 0).
+
+    Returns
+    -------
+    pandas.DataFrame
+        See :func:`read_result_table`.
+    """
+    return read_result_table(path)
+
+
+def read_torques(path):
+    """Read ``torques.csv``: joint torques (``tau_<joint>_nm``, N·m) or forces (``f_<joint>_n``, N).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``frame, time_s`` and the full and gravity-only loads per joint.
+    """
+    return read_result_table(path)
+
+
+def read_motors(path):
+    """Read ``motors.csv``: per actuated joint the drive's voltage (V), current (A), torque (N·m),
+    speed (rad/s), tracking error and saturation flag.
+
+    Returns
+    -------
+    pandas.DataFrame
+        See :func:`read_result_table`.
+    """
+    return read_result_table(path)
