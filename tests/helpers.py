@@ -1,10 +1,14 @@
-"""Small camera rigs for tests, built from first principles (K, R, C), not from mocap.synth."""
+"""Test helpers built from first principles, independent of the code under test: small camera
+rigs (K, R, C, not mocap.synth), smooth tracks, gap masks, a loop reference of the status rule,
+and a plain C3D point reader."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mocap.camera.dlt import dlt_from_projection
+from mocap.core.vocabulary import FILLED, MEASURED, MISSING
 
 CUBE = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=float)
 
@@ -68,3 +72,64 @@ def pivot_tool(T, rate=100.0, pivot=(0.5, 0.5, 0.6), d1=0.30, d2=0.15, seed=0):
     return np.stack([P + d1 * u, P + d2 * u], 1)
 
 
+# ----------------------------------------------------------------- signals (conditioning)
+RATE = 100.0
+
+
+def surgeon_tracks(T, M, *, rate=RATE, seed=0, fmax=2.0, speed_rms=0.1):
+    """Smooth 3-D tracks (T, M, 3) in m: sums of 12 sinusoids 0.1-fmax Hz, 1/f amplitudes."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) / rate
+    out = np.empty((T, M, 3))
+    for m in range(M):
+        f = rng.uniform(0.1, fmax, (12, 3))
+        ph = rng.uniform(0, 2 * np.pi, (12, 3))
+        x = (np.sin(2 * np.pi * f * t[:, None, None] + ph) / f).sum(axis=1)
+        v = (np.cos(2 * np.pi * f * t[:, None, None] + ph) * 2 * np.pi).sum(axis=1)
+        out[:, m] = x * speed_rms / np.sqrt((v**2).sum(axis=1).mean())
+    return out
+
+
+def random_gap_mask(T, M, *, seed, min_len, max_len, min_sep=20, max_sep=60, margin=30):
+    """(T, M) True = removed: interior gaps of min_len..max_len frames."""
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((T, M), dtype=bool)
+    for m in range(M):
+        t = margin
+        while t < T - margin - max_len:
+            t += int(rng.integers(min_sep, max_sep))
+            n = int(rng.integers(min_len, max_len + 1))
+            mask[t : t + n, m] = True
+            t += n
+    return mask
+
+
+def reference_status(valid, max_gap):
+    """Loop reference of the status rule for a (T, C) validity array."""
+    T, C = valid.shape
+    out = np.where(valid, MEASURED, MISSING)
+    for c in range(C):
+        idx = np.flatnonzero(valid[:, c])
+        for a, b in zip(idx[:-1], idx[1:]):
+            if 1 < b - a <= max_gap + 1:
+                out[a + 1 : b, c] = FILLED
+    return out
+
+
+def rms3(e):
+    """3-D RMS of (N, 3) errors."""
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=-1))))
+
+
+def read_c3d_points(path):
+    """(T, M, 3) points in metres from a C3D; residual < 0 or NaN -> NaN."""
+    ezc3d = pytest.importorskip("ezc3d")
+    c = ezc3d.c3d(str(path))
+    pts = c["data"]["points"][:3].transpose(2, 1, 0).astype(float)
+    res = c["data"]["meta_points"]["residuals"][0].T
+    pts[(res < 0) | np.isnan(res)] = np.nan
+    unit = c["parameters"]["POINT"]["UNITS"]["value"][0].strip()
+    scale = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}[unit]
+    rate = float(c["parameters"]["POINT"]["RATE"]["value"][0])
+    labels = [s.strip() for s in c["parameters"]["POINT"]["LABELS"]["value"]]
+    return pts * scale, rate, labels
