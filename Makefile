@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 MOCAP  := $(VENV)/bin/mocap
 DEMO   := demo/session
 
-.PHONY: install demo demo-video test bench clean
+.PHONY: install demo demo-video test test-fast bench clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,10 @@ demo-video: install
 
 test: install
 	$(PY) -m pytest -q
+
+# Everything but the tests marked slow (end-to-end runs, Monte Carlo, video): under 30 s idle.
+test-fast: install
+	$(PY) -m pytest -q -m "not slow"
 
 bench: install
 	$(PY) bench/triangulate.py

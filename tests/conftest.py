@@ -57,3 +57,19 @@ def copy_trial(calibrated_session, tmp_path):
         return dst / name
 
     return copy
+
+
+@pytest.fixture(scope="session")
+def rcm_cfg():
+    """The shipped RCM robot configuration (mocap/data/rcm_robot.toml)."""
+    from mocap.io.robot import load_robot_config
+
+    return load_robot_config("rcm")
+
+
+@pytest.fixture(scope="session")
+def sar_cfg():
+    """The shipped SAR robot configuration (mocap/data/sar_robot.toml)."""
+    from mocap.io.robot import load_robot_config
+
+    return load_robot_config("sar")

@@ -133,3 +133,32 @@ def read_c3d_points(path):
     rate = float(c["parameters"]["POINT"]["RATE"]["value"][0])
     labels = [s.strip() for s in c["parameters"]["POINT"]["LABELS"]["value"]]
     return pts * scale, rate, labels
+
+
+# ----------------------------------------------------------------- tool shafts (robot)
+def random_rotation(seed):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.random(random_state=seed).as_matrix()
+
+
+def tilt_directions(tx, ty, *, axis=np.array([0.0, 0.0, -1.0])):
+    """Unit directions tilted by angles tx, ty (rad) on two axes about ``axis``."""
+    axis = axis / np.linalg.norm(axis)
+    e1 = np.cross(axis, [1.0, 0.0, 0.0])
+    if np.linalg.norm(e1) < 1e-6:
+        e1 = np.cross(axis, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    u = axis + np.tan(tx)[:, None] * e1 + np.tan(ty)[:, None] * e2
+    return u / np.linalg.norm(u, axis=1)[:, None]
+
+
+def two_marker_shafts(C, u, *, d_c, delta):
+    """Markers on lines through C: centroid at distance d_c from C, separation delta."""
+    m1 = C - (d_c + delta / 2) * u
+    m2 = C - (d_c - delta / 2) * u
+    return np.stack([m1, m2], axis=1)
+
+
+C_LAB = np.array([0.41, -0.27, 1.13])

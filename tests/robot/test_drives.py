@@ -16,15 +16,9 @@ import pytest
 from mocap.robot import drives as dr
 from mocap.robot import dynamics as dyn
 from mocap.core.errors import MocapValueError, MocapWarning
-from mocap.io.robot import load_robot_config
 
 ARCSEC = np.pi / 180 / 3600
 MOTOR = dr.MotorParams()  # §h.3 defaults: k 0.06, R 0.8, L_a 1.2 mH, J_m 4e-5, b 1e-5
-
-
-@pytest.fixture(scope="module")
-def rcm_cfg():
-    return load_robot_config("rcm")
 
 
 def with_drives(cfg, **changes):

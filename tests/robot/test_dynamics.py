@@ -25,16 +25,6 @@ rng_seed = 20240611
 
 
 
-@pytest.fixture(scope="module")
-def rcm_cfg():
-    return load_robot_config("rcm")
-
-
-@pytest.fixture(scope="module")
-def sar_cfg():
-    return load_robot_config("sar")
-
-
 def random_states(cfg, n, seed):
     """Joint states inside 90% of the limits, velocities and accelerations O(1)."""
     rng = np.random.default_rng(seed)
