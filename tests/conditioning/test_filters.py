@@ -129,6 +129,7 @@ def test_lowpass_all_nan_and_shapes():
 # --------------------------------------------------------------------------------------
 # residual analysis
 # --------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_residual_analysis_on_known_content_plus_noise():
     T = 3000
     t = np.arange(T) / RATE
@@ -146,6 +147,7 @@ def test_residual_analysis_on_known_content_plus_noise():
         cond.winter_residual_cutoff(x, rate_hz=RATE, cutoffs_hz=[1, 2, 3])
 
 
+@pytest.mark.slow
 def test_pezzack_filtered_acceleration_against_accelerometer():
     """Vint & Hinrichs' ISB benchmark: angle digitised from film vs accelerometer.
 

@@ -58,6 +58,7 @@ def _monte_carlo(A, B, F0, mount, n_trials, rng, method, cov=None):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mount", ["Zvert", "Zhoriz"])
 def test_identification_monte_carlo_horizontal(mount):
     """Unbiased within 4 SE of the MC mean; reported SE within 10 % of the empirical SD.
@@ -85,6 +86,7 @@ def test_identification_monte_carlo_horizontal(mount):
     assert 0.6 < r_emp < 0.9
 
 
+@pytest.mark.slow
 def test_identification_monte_carlo_inclined_lstsq_propagated_se():
     """Inclined poses make the noise heteroscedastic and, off the Z0 axis, correlate the two
     rows of a pose (at 45° azimuth fully): the propagated SE must still match the spread."""

@@ -60,6 +60,7 @@ def test_prismatic_axes_and_zero_pose():
         np.testing.assert_allclose(a / 0.01, axis, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_pinocchio_chain_equals_closed_form():
     pin = pytest.importorskip("pinocchio")
     rng = np.random.default_rng(2)
@@ -121,6 +122,7 @@ def test_passive_joints_put_random_B_on_the_shaft_axis(d):
     np.testing.assert_allclose(along, np.sqrt(np.sum(r**2, 1) - d * d), atol=1e-14)  # B ahead of A
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(
     q4=st.floats(-3.1, 3.1),

@@ -68,6 +68,7 @@ def test_trocar_ml_is_the_constrained_line_optimum():
     assert np.linalg.norm(est.point_m - est.closest_point_m) > 1e-3  # LS start is off
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("alpha_deg", [5.0, 10.0])
 def test_trocar_bias_ls_vs_ml_monte_carlo(alpha_deg):
     """§g: LS along-axis bias ~ -kappa d_c toward the markers; ML ~ unbiased."""
@@ -153,6 +154,7 @@ def _sksurgery_poses():
     return m[:, :3, :3], m[:, :3, 3]
 
 
+@pytest.mark.slow
 def test_trocar_on_real_ndi_pivot_data():
     """Real NDI pointer pivoting about a fixed point (PROVENANCE.md reference values).
 

@@ -32,6 +32,7 @@ def test_workspace_volume_against_quadrature(ranges):
     assert rcm.workspace_volume((a1, b1), (a2, b2), s0, s1) == pytest.approx(expected, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_workspace_volume_symmetric_widths_and_monte_carlo():
     Phi1, Phi2, s0, s1 = 1.4, 1.1, 0.05, 0.3
     v = rcm.workspace_volume(Phi1, Phi2, s0, s1)
