@@ -52,6 +52,7 @@ def cosine_ramp(duration=4.0, rate=100.0):
 # --------------------------------------------------------------------------------------
 # open-loop motor
 # --------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_motor_steady_state_matches_the_analytic_value():
     """ω = (kU - Rτ)/(k² + Rb), i = (bU + kτ)/(k² + Rb), from setting eqs 8-9 to zero."""
     U, tau = 12.0, 0.15
@@ -162,6 +163,7 @@ def test_decoupled_jacobian_matches_finite_differences(voltage):
 # --------------------------------------------------------------------------------------
 # closed loop
 # --------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_closed_loop_holds_a_constant_load_with_zero_error():
     """Integral action: error → 0 and k i → τ/N + (nothing else at rest)."""
     t = np.arange(0, 2.0001, 0.01)
@@ -178,6 +180,7 @@ def test_closed_loop_holds_a_constant_load_with_zero_error():
     assert np.abs(r.error).max() < 1e-9
 
 
+@pytest.mark.slow
 def test_ode_methods_agree_and_stiff_ones_are_cheaper(rcm_cfg):
     robot = dyn.build_robot(rcm_cfg)
     t, q, v, a = cosine_ramp(2.0)
@@ -190,6 +193,7 @@ def test_ode_methods_agree_and_stiff_ones_are_cheaper(rcm_cfg):
     assert runs["Radau"].nfev < runs["RK45"].nfev / 2 and runs["LSODA"].nfev < runs["RK45"].nfev / 3
 
 
+@pytest.mark.slow
 def test_decoupled_and_coupled_agree_when_tracking_is_good(rcm_cfg):
     """§h.3 check: 20° cosine ramp at 0.25 Hz, 2/1/0.3 kg links, k_p 8 V/rad, T_i 80 ms, T_d 4 ms.
 
@@ -225,6 +229,7 @@ def test_decoupled_and_coupled_agree_when_tracking_is_good(rcm_cfg):
     assert np.abs(resid[5:-5, 0]).max() < 2e-5  # finite-difference q'' limits this (measured 7e-6)
 
 
+@pytest.mark.slow
 def test_coupled_and_decoupled_part_when_tracking_is_poor(rcm_cfg):
     """With k_p 16x lower the lag reaches ~1000 arcsec and the two couplings differ by >10 arcsec."""
     cfg = with_drives(rcm_cfg, efficiency=1.0, kp_v_rad=0.5)
@@ -236,6 +241,7 @@ def test_coupled_and_decoupled_part_when_tracking_is_poor(rcm_cfg):
     assert np.abs(dec.position[:, 0] - cou.position[:, 0]).max() / ARCSEC > 5.0
 
 
+@pytest.mark.slow
 def test_shipped_gear_losses_keep_the_couplings_close(rcm_cfg):
     """With η = 0.9 the loss switches with the power direction at each reversal; the switch
     happens along the reference (decoupled) or the lagging motion (coupled), a few ms apart,
@@ -267,6 +273,7 @@ def fast_move(duration=1.5):
             "phi2_rad_s2": z, "s3_m": z + 0.1, "s3_m_s": z, "s3_m_s2": z}
 
 
+@pytest.mark.slow
 def test_saturated_drive_is_reported(rcm_cfg):
     cfg = with_drives(rcm_cfg, voltage_v=12.0)
     J = fast_move()
@@ -288,6 +295,7 @@ def test_saturated_drive_is_reported(rcm_cfg):
     assert d["max_abs_error_rad"] > 0.05
 
 
+@pytest.mark.slow
 def test_exceeded_ratings_are_named(rcm_cfg):
     """At 24 V the move needs 330 rad/s (> 3000 rpm) and more than a 0.05 N·m peak torque."""
     cfg = with_drives(rcm_cfg, peak_torque_nm=0.05)
@@ -302,6 +310,7 @@ def test_exceeded_ratings_are_named(rcm_cfg):
     assert "phi1" in str(rec[0].message)
 
 
+@pytest.mark.slow
 def test_anti_windup_limits_the_overshoot():
     """Clamping anti-windup: after a saturated move the overshoot is smaller than without it."""
     J = fast_move(2.0)
