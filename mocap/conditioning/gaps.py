@@ -213,5 +213,20 @@ def fill_gaps_linear(x, *, rate_hz, max_gap_s=0.2):
 
     The baseline of :func:`fill_gaps_lagrange` (it is ``order=1, neighbours=1``), with the
     same gap rules, shapes and status codes; see there.
+
+    Parameters
+    ----------
+    x : array_like, shape (T,), (T, K) or (T, M, 3)
+        Time along axis 0 (metres for positions); NaN = missing.
+    rate_hz : float
+        Sampling rate, Hz.
+    max_gap_s : float
+        Longest gap filled, seconds; longer gaps stay NaN.
+
+    Returns
+    -------
+    filled : ndarray, shape of ``x``
+    status : ndarray of int8, shape (T,), (T, K) or (T, M)
+        MEASURED / FILLED / MISSING.
     """
     return fill_gaps_lagrange(x, rate_hz=rate_hz, max_gap_s=max_gap_s, order=1, neighbours=1)

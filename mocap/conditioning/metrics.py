@@ -127,6 +127,18 @@ def speed(positions, *, rate_hz) -> np.ndarray:
     """Speed ``‖dp/dt‖``, m/s, shape (T,), from central differences inside valid segments.
 
     NaN on missing frames and on isolated single valid frames.
+
+    Parameters
+    ----------
+    positions : array_like, shape (T, 3) (or (T, D))
+        Metres; NaN rows are missing.
+    rate_hz : float
+        Sampling rate, Hz.
+
+    Returns
+    -------
+    ndarray, shape (T,)
+        m/s.
     """
     rate = check_rate(rate_hz)
     v = _segment_gradient(_as_2d(positions, "positions"), rate)
@@ -170,6 +182,20 @@ def idle_time(speed_m_s, *, rate_hz, threshold_m_s) -> float:
     """Time spent below a speed threshold, seconds: ``#{k valid : v[k] < threshold} / rate``.
 
     Missing samples count neither as idle nor as moving.
+
+    Parameters
+    ----------
+    speed_m_s : array_like, shape (T,)
+        Speed, m/s (e.g. :func:`speed`); NaN = missing.
+    rate_hz : float
+        Sampling rate, Hz.
+    threshold_m_s : float
+        Speed below which the tool counts as idle, m/s.
+
+    Returns
+    -------
+    float
+        Seconds.
     """
     rate = check_rate(rate_hz)
     s = np.asarray(speed_m_s, dtype=float)

@@ -22,7 +22,14 @@ def _status_text(codes):
 
 
 def write_kinematics(path, k: Kinematics) -> None:
-    """Write ``kinematics.csv`` atomically (frame-major, one row per frame and marker)."""
+    """Write ``kinematics.csv`` atomically (frame-major, one row per frame and marker).
+
+    Parameters
+    ----------
+    path : path-like
+    k : Kinematics
+        Arrays (T, M, 3) in SI units and status (T, M) codes, written as status names.
+    """
     import pandas as pd
 
     T, M = k.status.shape
@@ -43,7 +50,18 @@ def write_kinematics(path, k: Kinematics) -> None:
 
 
 def read_kinematics(path) -> Kinematics:
-    """Read ``kinematics.csv`` back into arrays."""
+    """Read ``kinematics.csv`` back into arrays.
+
+    Parameters
+    ----------
+    path : path-like
+        A ``kinematics.csv`` (formats.md).
+
+    Returns
+    -------
+    Kinematics
+        Positions (T, M, 3) m, velocity m/s, acceleration m/s², jerk m/s³ and their status (T, M).
+    """
     import pandas as pd
 
     numeric = [c for cols in POSITION_COLUMNS.values() for c in cols] + ["time_s"]

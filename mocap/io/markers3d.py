@@ -21,7 +21,14 @@ HEADER = ",".join(MARKERS3D_COLUMNS)
 
 
 def write_markers3d(path, m: Markers3D) -> None:
-    """Write ``markers3d.csv`` atomically."""
+    """Write ``markers3d.csv`` atomically.
+
+    Parameters
+    ----------
+    path : path-like
+    m : Markers3D
+        points (T, M, 3) m, residual (T, M) px, cameras (T, M); one row per frame and marker.
+    """
     import pandas as pd
 
     T, M = m.points_m.shape[:2]
@@ -41,7 +48,20 @@ def write_markers3d(path, m: Markers3D) -> None:
 
 
 def read_markers3d(path, *, rate_hz: float | None = None) -> Markers3D:
-    """Read ``markers3d.csv``; ``time_s`` may be omitted when ``rate_hz`` is given."""
+    """Read ``markers3d.csv``; ``time_s`` may be omitted when ``rate_hz`` is given.
+
+    Parameters
+    ----------
+    path : path-like
+        A ``markers3d.csv`` (formats.md).
+    rate_hz : float, optional
+        Sampling rate, Hz, for files without ``time_s``.
+
+    Returns
+    -------
+    Markers3D
+        points (T, M, 3) m, residual (T, M) px, cameras (T, M).
+    """
     path = Path(path)
     required = ["frame", "marker", "x_m", "y_m", "z_m"] + ([] if rate_hz else ["time_s"])
     df = read_csv_checked(path, required=required, numeric=["time_s", "x_m", "y_m", "z_m", "residual_px"],

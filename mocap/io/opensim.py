@@ -158,6 +158,16 @@ def write_trc(path, markers3d: Markers3D, *, rate_hz: float | None = None, units
 def read_trc(path) -> TRCMarkers:
     """Read a TRC file (OpenSim / Motion Analysis layout; tab, comma or space separated).
 
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    TRCMarkers
+        ``markers3d`` (positions (T, M, 3) in metres, NaN where missing), the rate (Hz) and
+        the file's units.
+
     Raises
     ------
     InputFileError

@@ -117,7 +117,15 @@ def read_xypts(path, *, image_height_px: float | None = None, marker_names=None)
 
 
 def write_points2d(obs: Observations2D, path) -> None:
-    """Write the long format (one row per seen observation), atomically."""
+    """Write the long format (one row per seen observation), atomically.
+
+    Parameters
+    ----------
+    obs : Observations2D
+        uv (C, T, M, 2) pixels; NaN samples are not written.
+    path : path-like
+        Destination ``points2d.csv`` (``frame,camera,marker,u_px,v_px``).
+    """
     import pandas as pd
 
     C, T, M, _ = obs.uv.shape

@@ -90,7 +90,19 @@ def _get(table, key, kind, path, default, section=""):
 
 
 def read_trial(folder) -> TrialConfig:
-    """Read ``folder/trial.toml`` (all keys optional) and check its values."""
+    """Read ``folder/trial.toml`` (all keys optional) and check its values.
+
+    Parameters
+    ----------
+    folder : path-like
+        A trial folder.
+
+    Returns
+    -------
+    TrialConfig
+        Rate (Hz), calibration path, tool markers and tip offset (m), trocar, gap and filter
+        settings, with formats.md's defaults for absent keys.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise InputFileError(folder, "trial folder not found")

@@ -199,7 +199,22 @@ def key_figures(quality: dict) -> dict:
 
 
 def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
-    """Run every step of ``pipeline`` on one trial; never raises for a bad trial."""
+    """Run every step of ``pipeline`` on one trial; never raises for a bad trial.
+
+    Parameters
+    ----------
+    pipeline : Pipeline
+        From :func:`load_pipeline`.
+    trial_dir : path-like
+    force : bool
+        Run even when the inputs and the pipeline are unchanged since the last run.
+
+    Returns
+    -------
+    TrialResult
+        ``status`` "ok", "failed" or "up-to-date", the reason, figures, warnings and the
+        time taken (s); the outputs reach ``trial_dir/out`` only when every step succeeded.
+    """
     from mocap.io.atomic import write_json_atomic
     from mocap.io.trial import read_trial
     from mocap.pipeline.registry import STEPS

@@ -185,6 +185,16 @@ def build_robot(config: RobotConfig) -> RobotModel:
     axes) moved to the frame of the joint that carries it; the URDF's own ``<inertial>``
     values are discarded. Joint limits and ``model.gravity`` come from the configuration.
 
+    Parameters
+    ----------
+    config : RobotConfig
+        From :func:`mocap.io.robot.load_robot_config` (URDF path, links, joints, drives, gravity).
+
+    Returns
+    -------
+    RobotModel
+        The Pinocchio model and data, one DOF per joint in ``config.joints`` order.
+
     Raises
     ------
     MocapValueError
