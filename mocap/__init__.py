@@ -28,9 +28,9 @@ Dynamics and drives (:mod:`mocap.robot.dynamics`, :mod:`mocap.robot.drives`)
 Readers and writers (:mod:`mocap.io`)
     read_points2d, write_points2d, read_markers3d, write_markers3d, read_kinematics,
     write_kinematics, read_joints, read_sar_joints, read_sar_forces, read_torques,
-    read_motors, read_result_table, read_sar_samples, read_c3d, write_c3d, read_trc,
-    write_trc, read_mot, write_mot, write_mat, write_simulink_mat, read_trial,
-    read_calibration_data
+    read_motors, read_tip_forces, read_batch_table, read_result_table, read_sar_samples,
+    read_c3d, write_c3d, read_trc, write_trc, read_mot, write_mot, write_mat,
+    write_simulink_mat, read_trial, read_calibration_data
 Types and errors (:mod:`mocap.core`)
     Observations2D, Markers3D, Kinematics, JointTrajectory, MEASURED, FILLED, MISSING,
     STATUS_NAMES, MocapValueError, InputFileError, MocapWarning
@@ -120,6 +120,8 @@ _API = {
     "read_torques": "mocap.io.results",
     "read_motors": "mocap.io.results",
     "read_result_table": "mocap.io.results",
+    "read_tip_forces": "mocap.io.results",
+    "read_batch_table": "mocap.io.results",
     "read_sar_samples": "mocap.io.sar",
     "read_c3d": "mocap.io.c3d",
     "write_c3d": "mocap.io.c3d",

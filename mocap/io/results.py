@@ -1,7 +1,8 @@
 """Readers of the tables the pipeline writes into a trial's ``out/`` (formats.md).
 
 ``joints.csv`` (RCM inverse kinematics), ``sar_joints.csv`` and ``sar_forces.csv`` (the SAR
-stage), ``torques.csv`` and ``motors.csv`` (dynamics). ``markers3d.csv`` and
+stage), ``torques.csv`` and ``motors.csv`` (dynamics), ``*_tipforce.csv`` (``mocap sar
+tipforce``) and the batch table of ``mocap run --table``. ``markers3d.csv`` and
 ``kinematics.csv`` have their own modules (:mod:`~mocap.io.markers3d`,
 :mod:`~mocap.io.kinematics`).
 
@@ -123,3 +124,30 @@ def read_motors(path):
         See :func:`read_result_table`.
     """
     return read_result_table(path)
+
+
+def read_tip_forces(path):
+    """Read a ``*_tipforce.csv`` of ``mocap sar tipforce``: the tip force per sample.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``frame`` / ``time_s`` when the input had them; ``fdx_n, fdy_n, fdz_n`` (force on the
+        tip, N, frame 0), ``fbx_n ...`` (support reaction, N), ``valid`` (1 = solved),
+        ``reason`` and ``noise_gain``.
+    """
+    return read_result_table(path, required=[f"fd{a}_n" for a in XYZ])
+
+
+def read_batch_table(path):
+    """Read the batch table of ``mocap run ... --table FILE``: one row per trial.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``trial``, ``status`` (ok, failed, up-to-date), ``reason``, then the key figures and
+        the numeric skill metrics of each trial.
+    """
+    path = check_input_file(path)
+    numeric = [c for c in _header(path) if c.endswith(UNIT_SUFFIXES)]
+    return read_csv_checked(path, required=["trial", "status"], numeric=numeric, text=["trial", "status"])
