@@ -253,6 +253,7 @@ def test_singular_dlt_in_calibration_is_refused(lab):
     _bad(["triangulate", lab["trial"]], "calibration.json", "cam2", "no camera")
 
 
+@pytest.mark.slow
 def test_nothing_reconstructed_warns(lab):
     _ok(["calibrate", lab["calib"]])
     path = lab["trial"] / "points2d.csv"

@@ -101,6 +101,7 @@ def test_tip_force_round_trip(tmp_path):
         assert set(out.reason[~ok]) == {"tip_near_support"}
 
 
+@pytest.mark.slow
 def test_sar_stage_on_a_trial(copy_trial):
     trial = copy_trial()
     res = run_trial(load_pipeline(REPO / "pipelines" / "sar-forces.toml"), trial)
@@ -126,6 +127,7 @@ def test_sar_stage_on_a_trial(copy_trial):
     assert q["sar"]["mass_kg"] == 1.611 and f.quasi_static.isin([0, 1]).all()
 
 
+@pytest.mark.slow
 def test_sar_stage_needs_its_parameters(copy_trial, tmp_path):
     trial = copy_trial()
     text = (REPO / "pipelines" / "sar-forces.toml").read_text().replace("mass_kg = 1.611\n", "")

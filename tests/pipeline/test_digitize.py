@@ -68,6 +68,7 @@ def digitized(tmp_path_factory):
     return root, dlt, uv, visible, obs, report, calls
 
 
+@pytest.mark.slow
 def test_centroids_labels_and_3d_match_the_truth(digitized):
     root, dlt, uv, visible, obs, report, calls = digitized
     assert obs.cameras == NAMES and obs.markers == ("T1", "T2") and obs.uv.shape == (4, 100, 2, 2)
@@ -87,6 +88,7 @@ def test_centroids_labels_and_3d_match_the_truth(digitized):
     assert not seen[:, 80:83].any()
 
 
+@pytest.mark.slow
 def test_outputs_written(digitized):
     root, dlt, uv, visible, obs, report, calls = digitized
     trial = root / "trial_01"
@@ -104,6 +106,7 @@ def test_outputs_written(digitized):
     assert all(a <= b for a, b in calls)
 
 
+@pytest.mark.slow
 def test_more_blobs_than_markers_and_image_folders(tmp_path):
     T = 40
     extra = {1: np.stack([np.linspace(40, 280, T), np.full(T, 200.0)], -1)}   # seen by cam2 only
@@ -118,6 +121,7 @@ def test_more_blobs_than_markers_and_image_folders(tmp_path):
     assert len(list((tmp_path / "trial_01" / "out" / "overlay" / "cam1").glob("*.png"))) == T
 
 
+@pytest.mark.slow
 def test_seed_from_trial_toml_reverses_the_rule(tmp_path):
     T = 30
     dlt = small_cameras()
@@ -136,6 +140,7 @@ def _tiny(path, n=5, size=(64, 48), fps=100, codec="FFV1"):
     write_video(path, frames, fps=fps, codec=codec)
 
 
+@pytest.mark.slow
 def test_missing_unreadable_and_mismatched_videos(tmp_path):
     dlt = small_cameras()
     write_calibration_json(tmp_path / "calib" / "calibration.json", CameraSet(NAMES, dlt).to_dict())
@@ -163,6 +168,7 @@ def test_missing_unreadable_and_mismatched_videos(tmp_path):
     assert not (trial / "points2d.csv").exists()
 
 
+@pytest.mark.slow
 def test_bad_trial_toml(tmp_path):
     dlt = small_cameras()
     write_calibration_json(tmp_path / "calib" / "calibration.json", CameraSet(NAMES, dlt).to_dict())
@@ -184,6 +190,7 @@ def test_bad_trial_toml(tmp_path):
 
 # ------------------------------------------------------------------ video I/O
 
+@pytest.mark.slow
 def test_video_round_trips_and_atomic_writes(tmp_path):
     frames = render_video_array(np.array([[[20.0, 20.0]]] * 4), size=(48, 40), rng=0)
     for name, codec in [("a.avi", "FFV1"), ("b.mkv", None), ("c.avi", "GREY")]:
@@ -218,6 +225,7 @@ def test_video_round_trips_and_atomic_writes(tmp_path):
 
 # ------------------------------------------------------------------ calibration
 
+@pytest.mark.slow
 def test_digitize_calibration_images_of_the_cube(tmp_path):
     names, X = read_object(default_object_path())
     dlt = small_cameras(focal=450.0, target=(0.5, 0.5, 0.5))

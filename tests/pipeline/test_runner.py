@@ -37,6 +37,7 @@ def _truth_markers(root):
     return t[t.marker != "tip"]
 
 
+@pytest.mark.slow
 def test_outputs_and_columns(processed):
     out = processed / "trial_01" / "out"
     for name in ("markers3d.csv", "kinematics.csv", "joints.csv", "joints.mat", "quality.json"):
@@ -58,6 +59,7 @@ def test_outputs_and_columns(processed):
     assert [p["stage"] for p in q["parameters"]] == [s for s, _ in load_pipeline(JOINT_INPUTS).stages]
 
 
+@pytest.mark.slow
 def test_status_matches_occlusion_windows(processed):
     k = pd.read_csv(processed / "trial_01" / "out" / "kinematics.csv")
     windows = pd.read_csv(processed / "truth" / "occlusions.csv", keep_default_na=False)
@@ -73,6 +75,7 @@ def test_status_matches_occlusion_windows(processed):
     assert t1.j_status[first - 2] != "measured" and t1.a_status[first - 2] == "measured"
 
 
+@pytest.mark.slow
 def test_kinematics_against_truth(processed):
     k = pd.read_csv(processed / "trial_01" / "out" / "kinematics.csv")
     m = k.merge(_truth_markers(processed), on=["frame", "marker"], suffixes=("", "_t"))
@@ -88,6 +91,7 @@ def test_kinematics_against_truth(processed):
     assert np.sqrt(np.mean(np.sum(vel[okv] ** 2, axis=1))) < 0.15 * truth_speed
 
 
+@pytest.mark.slow
 def test_shaft_length_check(processed):
     q = json.loads((processed / "trial_01" / "out" / "quality.json").read_text())
     sh = q["shaft"]
@@ -95,6 +99,7 @@ def test_shaft_length_check(processed):
     assert sh["filtered"]["sd_m"] < sh["raw"]["sd_m"] < 2e-3
 
 
+@pytest.mark.slow
 def test_rcm_against_truth(processed):
     q = json.loads((processed / "trial_01" / "out" / "quality.json").read_text())
     truth = json.loads((processed / "truth" / "trocar.json").read_text())
@@ -110,6 +115,7 @@ def test_rcm_against_truth(processed):
     assert np.nanmax(j.rcm_miss_m) < 0.01
 
 
+@pytest.mark.slow
 def test_rcm_joints_in_the_true_frame(copy_trial, calibrated_session):
     trial = copy_trial()
     truth = json.loads((calibrated_session / "truth" / "trocar.json").read_text())
@@ -130,6 +136,7 @@ def test_rcm_joints_in_the_true_frame(copy_trial, calibrated_session):
         assert err < tol, (col, err)
 
 
+@pytest.mark.slow
 def test_fdm_joint_rates_agree_with_velocity_inversion(calibrated_session, tmp_path):
     """§f.4: joint rates by finite differences of the IK equal those inverted from the tip
     velocity, on noise-free markers (the truth) run through the whole chain."""
@@ -160,6 +167,7 @@ def test_fdm_joint_rates_agree_with_velocity_inversion(calibrated_session, tmp_p
     assert err < 0.05 * np.sqrt(np.mean(tj.phi1_rad_s**2))
 
 
+@pytest.mark.slow
 def test_mat_export_for_simulink(processed):
     mat = loadmat(processed / "trial_01" / "out" / "joints.mat", squeeze_me=False)
     j = pd.read_csv(processed / "trial_01" / "out" / "joints.csv")
@@ -176,6 +184,7 @@ def test_mat_export_for_simulink(processed):
     assert mat["trocar_m"].size == 3 and mat["frame_rotation"].shape == (3, 3)
 
 
+@pytest.mark.slow
 def test_trial_toml_overrides_are_recorded(copy_trial):
     trial = copy_trial()
     text = (trial / "trial.toml").read_text().replace("cutoff_hz = 5.0", "cutoff_hz = 6.5")
@@ -187,6 +196,7 @@ def test_trial_toml_overrides_are_recorded(copy_trial):
     assert q["lowpass"]["cutoff_hz"] == 6.5
 
 
+@pytest.mark.slow
 def test_automatic_cutoff(copy_trial, tmp_path):
     trial = copy_trial()
     text = JOINT_INPUTS.read_text().replace("cutoff_hz = 5.0", 'cutoff_hz = "auto"')
@@ -199,6 +209,7 @@ def test_automatic_cutoff(copy_trial, tmp_path):
     assert 3.0 < q["lowpass"]["automatic"]["cutoff_hz"] < 15.0
 
 
+@pytest.mark.slow
 def test_up_to_date_and_force(copy_trial):
     trial = copy_trial()
     spec = load_pipeline(JOINT_INPUTS)
@@ -209,6 +220,7 @@ def test_up_to_date_and_force(copy_trial):
     assert run_trial(spec, trial).status == "ok"
 
 
+@pytest.mark.slow
 def test_batch_isolates_failures(copy_trial):
     good1 = copy_trial("trial_01")
     good2 = copy_trial("trial_02")
@@ -224,6 +236,7 @@ def test_batch_isolates_failures(copy_trial):
     assert "failed" in r.stdout and r.stdout.count(" ok ") + r.stdout.count(" ok\n") >= 2
 
 
+@pytest.mark.slow
 def test_single_bad_trial_exits_2(copy_trial):
     trial = copy_trial()
     (trial / "trial.toml").write_text("[tool]\nmarkers = ['T1', 'X9']\n")
@@ -232,6 +245,7 @@ def test_single_bad_trial_exits_2(copy_trial):
     assert "trial.toml" in r.stderr and "tool.markers" in r.stderr and "X9" in r.stderr
 
 
+@pytest.mark.slow
 def test_start_from_3d_data(calibrated_session, tmp_path):
     """A trial holding markers3d.csv from another system: no calibration needed."""
     t = _truth_markers(calibrated_session)
@@ -252,6 +266,7 @@ def test_start_from_3d_data(calibrated_session, tmp_path):
     assert (trial / "markers3d.csv").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_kinematics_pipeline_needs_3d_data(copy_trial):
     trial = copy_trial()
     res = run_trial(load_pipeline(KINEMATICS), trial)
@@ -275,6 +290,7 @@ def test_pipeline_file_errors(tmp_path):
     assert r.exit_code == 2 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_cutoff_above_nyquist_is_a_clear_error(copy_trial):
     trial = copy_trial()
     (trial / "trial.toml").write_text((trial / "trial.toml").read_text().replace("cutoff_hz = 5.0", "cutoff_hz = 60.0"))
@@ -283,6 +299,7 @@ def test_cutoff_above_nyquist_is_a_clear_error(copy_trial):
     assert "Nyquist" in res.reason or "50" in res.reason
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_default_fill_no_worse_than_linear_on_synthetic_sessions(seed):
     """The default gap filler beats linear interpolation on triangulated synthetic data."""
@@ -309,6 +326,7 @@ def test_default_fill_no_worse_than_linear_on_synthetic_sessions(seed):
     assert err <= err_lin
 
 
+@pytest.mark.slow
 def test_start_from_c3d(calibrated_session, tmp_path):
     """A trial holding markers3d.c3d (e.g. from Vicon/Qualisys): units, labels and rate from the file."""
     from mocap.io.c3d import write_c3d
@@ -335,6 +353,7 @@ def test_start_from_c3d(calibrated_session, tmp_path):
     assert res.status == "failed" and "POINT:RATE" in res.reason and "100" in res.reason
 
 
+@pytest.mark.slow
 def test_trajectory_exports_and_metrics(processed):
     """kinematics.c3d read back by ezc3d itself; TRC and MOT parse back; metrics.json."""
     import ezc3d
@@ -374,6 +393,7 @@ def test_trajectory_exports_and_metrics(processed):
     assert met["signal"] == "tip (RCM stage)" and np.isfinite(met["sparc"])
 
 
+@pytest.mark.slow
 def test_dynamics_stage_outputs(processed):
     out = processed / "trial_01" / "out"
     t = pd.read_csv(out / "torques.csv")
@@ -393,6 +413,7 @@ def test_dynamics_stage_outputs(processed):
     assert q["rcm"]["workspace"]["limits"]["phi2_rad"]["within_limits"] is True
 
 
+@pytest.mark.slow
 def test_dynamics_command_and_bad_robot_file(processed, tmp_path):
     import shutil
 
@@ -416,6 +437,7 @@ def _edit_toml(trial, old, new):
     (trial / "trial.toml").write_text(text.replace(old, new))
 
 
+@pytest.mark.slow
 def test_trocar_given_outside_the_volume_is_refused(copy_trial, calibrated_session):
     trial = copy_trial()
     _edit_toml(trial, 'trocar_m = "estimate"', "trocar_m = [500.0, 500.0, 778.0]")   # millimetres by mistake
@@ -427,6 +449,7 @@ def test_trocar_given_outside_the_volume_is_refused(copy_trial, calibrated_sessi
     assert run_trial(load_pipeline(JOINT_INPUTS), trial).status == "ok"
 
 
+@pytest.mark.slow
 def test_tool_that_barely_moves_warns(calibrated_session, tmp_path):
     """Markers of a tool held still (±1°): the trocar cannot be placed along the shaft."""
     rng = np.random.default_rng(3)
@@ -450,6 +473,7 @@ def test_tool_that_barely_moves_warns(calibrated_session, tmp_path):
     assert any("excursion" in w for w in res.warnings), res.warnings
 
 
+@pytest.mark.slow
 def test_singular_pose_is_flagged(calibrated_session, tmp_path):
     """Tip at the trocar (s3 <= 0) in part of the trial: flagged per frame and warned about."""
     t = _truth_markers(calibrated_session)
@@ -471,6 +495,7 @@ def test_singular_pose_is_flagged(calibrated_session, tmp_path):
     assert any("singular" in w for w in res.warnings)
 
 
+@pytest.mark.slow
 def test_markers3d_rate_is_taken_from_the_file_or_checked(calibrated_session, tmp_path):
     t = _truth_markers(calibrated_session)
     trial = tmp_path / "rate"
@@ -493,6 +518,7 @@ def test_markers3d_rate_is_taken_from_the_file_or_checked(calibrated_session, tm
     assert res.status == "failed" and "time_s" in res.reason and "200" in res.reason
 
 
+@pytest.mark.slow
 def test_stage_errors_name_the_trial_and_stage(copy_trial, tmp_path):
     trial = copy_trial()
     text = JOINT_INPUTS.read_text().replace('weighting = "depth"', 'weighting = "sideways"')
@@ -501,6 +527,7 @@ def test_stage_errors_name_the_trial_and_stage(copy_trial, tmp_path):
     assert res.status == "failed" and str(trial) in res.reason and "'triangulate'" in res.reason
 
 
+@pytest.mark.slow
 def test_cli_run_option_and_file_errors(copy_trial, tmp_path):
     trial = copy_trial()
     r = runner.invoke(app, ["run", str(KINEMATICS), str(trial), "--jobs", "0"])
@@ -512,6 +539,7 @@ def test_cli_run_option_and_file_errors(copy_trial, tmp_path):
     assert r.exit_code == 2 and "UTF-8" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_dynamics_command_bad_inputs(processed, tmp_path):
     import shutil
 
@@ -534,6 +562,7 @@ def test_dynamics_command_bad_inputs(processed, tmp_path):
     assert r.exit_code == 2 and "--method" in r.stderr
 
 
+@pytest.mark.slow
 def test_robot_file_edit_triggers_a_rerun(copy_trial):
     trial = copy_trial()
     shutil.copy(REPO / "mocap" / "data" / "rcm_robot.toml", trial / "robot.toml")
@@ -552,6 +581,7 @@ def test_robot_file_edit_triggers_a_rerun(copy_trial):
     assert run_trial(spec, trial).status == "ok"
 
 
+@pytest.mark.slow
 def test_failed_run_leaves_the_previous_outputs_as_they_were(copy_trial):
     trial = copy_trial()
     spec = load_pipeline(JOINT_INPUTS)
@@ -568,6 +598,7 @@ def test_failed_run_leaves_the_previous_outputs_as_they_were(copy_trial):
     assert not any(p.name.startswith(".staging") for p in out.iterdir())
 
 
+@pytest.mark.slow
 def test_c3d_camera_masks_are_the_cameras_used(processed):
     import ezc3d
 

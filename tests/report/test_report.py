@@ -89,6 +89,7 @@ def kin_report(session):
 
 # ------------------------------------------------------------------------- files
 
+@pytest.mark.slow
 def test_every_figure_and_the_page_are_written(full_report):
     trial, paths = full_report
     assert set(paths) == set(FIGURES) | {"html"}
@@ -100,6 +101,7 @@ def test_every_figure_and_the_page_are_written(full_report):
     assert sorted(p.name for p in report_dir.iterdir()) == sorted([f"{n}.png" for n in FIGURES] + ["report.html"])
 
 
+@pytest.mark.slow
 def test_figures_are_valid_images_of_sensible_size(full_report):
     import matplotlib.image as mpimg
 
@@ -115,6 +117,7 @@ def test_figures_are_valid_images_of_sensible_size(full_report):
         assert (rgb.min(axis=1) < 0.5).mean() > 0.01, f"{name}.png has almost nothing drawn"
 
 
+@pytest.mark.slow
 def test_page_is_self_contained_and_embeds_every_figure(full_report):
     _, paths = full_report
     page = paths["html"].read_text(encoding="utf-8")
@@ -130,6 +133,7 @@ def test_page_is_self_contained_and_embeds_every_figure(full_report):
         assert f"id='fig-{name}'" in page
 
 
+@pytest.mark.slow
 def test_page_shows_the_quality_figures(full_report):
     trial, paths = full_report
     page = paths["html"].read_text(encoding="utf-8")
@@ -164,6 +168,7 @@ def test_page_shows_the_quality_figures(full_report):
     assert "No joints.csv" not in page
 
 
+@pytest.mark.slow
 def test_page_shows_the_metrics_table(full_report):
     trial, paths = full_report
     page = paths["html"].read_text(encoding="utf-8")
@@ -174,6 +179,7 @@ def test_page_shows_the_metrics_table(full_report):
     assert f"<td>n velocity peaks</td><td>–</td><td>{m['n_velocity_peaks']}</td>" in page
 
 
+@pytest.mark.slow
 def test_page_lists_pipeline_warnings(session, tmp_path):
     trial = tmp_path / "t"
     shutil.copytree(session / "trial_01" / "out", trial / "out")
@@ -189,6 +195,7 @@ def test_page_lists_pipeline_warnings(session, tmp_path):
 
 # ------------------------------------------------------------------ other trials
 
+@pytest.mark.slow
 def test_kinematics_only_trial_has_no_joint_figures(kin_report):
     trial, paths = kin_report
     assert set(paths) == (set(FIGURES) - {"joints", "dynamics", "sar"}) | {"html"}
@@ -204,6 +211,7 @@ def test_kinematics_only_trial_has_no_joint_figures(kin_report):
     assert f"<td>{q['shaft']['filtered']['sd_m'] * 1e3:.3f}</td>" in page
 
 
+@pytest.mark.slow
 def test_residual_figure_reprojects_the_trial(full_report, session):
     """The per-camera residuals drawn are those the triangulation reported."""
     from mocap import report
@@ -219,6 +227,7 @@ def test_residual_figure_reprojects_the_trial(full_report, session):
         assert np.median(e) == pytest.approx(tri["cameras"][name]["median_px"], rel=5e-3)
 
 
+@pytest.mark.slow
 def test_trial_with_only_markers3d_still_reports(session, tmp_path):
     """Without kinematics, joints or 2D data: path, positions and a residual summary."""
     trial = tmp_path / "only3d"
@@ -257,12 +266,14 @@ def test_bad_json_names_the_file(tmp_path):
     assert exc.value.path == out / "quality.json" and exc.value.row == 2
 
 
+@pytest.mark.slow
 def test_unknown_format_is_refused(full_report):
     trial, _ = full_report
     with pytest.raises(MocapValueError, match="unknown format 'pdf'"):
         write_report(trial, formats=("png", "pdf"))
 
 
+@pytest.mark.slow
 def test_html_only_elsewhere_is_deterministic(full_report, tmp_path):
     trial, paths = full_report
     got = write_report(trial, out_dir=tmp_path / "r", formats=("html",))
@@ -288,6 +299,7 @@ def _run_browser(browser, tmp_path, *args):
     return subprocess.run(cmd, capture_output=True, text=True, timeout=90, check=False)
 
 
+@pytest.mark.slow
 def test_page_renders_in_headless_chromium(full_report, tmp_path):
     import matplotlib.image as mpimg
 

@@ -65,6 +65,7 @@ def _u_lab(tool):
 
 # ------------------------------------------------------------------ determinism
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_arrays_and_other_seed_differs():
     a = _arrays(synth.make_session(seed=7, duration_s=5.0))
     b = _arrays(synth.make_session(seed=7, duration_s=5.0))
@@ -76,6 +77,7 @@ def test_same_seed_gives_identical_arrays_and_other_seed_differs():
         assert a[key].shape != c[key].shape or not np.array_equal(a[key], c[key], equal_nan=True), key
 
 
+@pytest.mark.slow
 def test_streams_are_independent_of_duration_and_trial_count():
     short = synth.make_session(seed=3, duration_s=6.0)
     long = synth.make_session(seed=3, duration_s=12.0, n_trials=2)
@@ -90,6 +92,7 @@ def test_streams_are_independent_of_duration_and_trial_count():
         assert np.array_equal(val, _arrays(long)[key], equal_nan=val.dtype.kind == "f"), key
 
 
+@pytest.mark.slow
 def test_written_files_are_byte_identical(tmp_path):
     sess = synth.make_session(seed=5, duration_s=4.0, n_trials=2, n_short_windows=2, n_long_windows=1)
     files_a = write_session(sess, tmp_path / "a")
@@ -107,6 +110,7 @@ def test_written_files_are_byte_identical(tmp_path):
 
 # --------------------------------------------------------------------- cameras
 
+@pytest.mark.slow
 def test_camera_placement(session):
     cams = session.cameras
     assert cams.names == ("cam1", "cam2", "cam3", "cam4")
@@ -134,6 +138,7 @@ def test_camera_placement(session):
     assert np.all(depth0 > 0.5 * np.median(cams.depth_m(session.object_points_m), axis=1))
 
 
+@pytest.mark.slow
 def test_true_dlt_is_recovered_from_noise_free_cube(session):
     for c in range(session.cameras.n_cameras):
         sol = solve_dlt(session.object_points_m, session.calib_uv_true_px[c])
@@ -141,6 +146,7 @@ def test_true_dlt_is_recovered_from_noise_free_cube(session):
         assert sol.rms_px < 1e-8
 
 
+@pytest.mark.slow
 def test_calibration_digitisation_noise(session):
     err = session.calib_uv_px - session.calib_uv_true_px
     assert err.shape == (4, 8, 2)
@@ -148,6 +154,7 @@ def test_calibration_digitisation_noise(session):
     assert np.all(session.calib_uv_true_px == synth.make_session(seed=0, pixel_noise_px=0.0).calib_uv_px)
 
 
+@pytest.mark.slow
 def test_geometry_that_leaves_the_image_is_refused():
     with pytest.raises(MocapValueError, match="outside camera"):
         synth.make_cameras(np.random.default_rng(0), focal_px=(6000.0, 6000.0))
@@ -159,6 +166,7 @@ def test_geometry_that_leaves_the_image_is_refused():
 
 # ------------------------------------------------------------------- projection
 
+@pytest.mark.slow
 def test_noise_free_points_are_the_dlt_projection(session, trial):
     X = trial.tool.positions_m[:, :2]
     for c in range(4):
@@ -173,6 +181,7 @@ def test_noise_free_points_are_the_dlt_projection(session, trial):
     assert abs(err.std() - 0.5) < 0.02 and abs(err.mean()) < 0.02
 
 
+@pytest.mark.slow
 def test_distortion_changes_projection_and_matches_opencv():
     cv2 = pytest.importorskip("cv2")
     plain = synth.make_session(seed=2, duration_s=4.0, n_short_windows=1, n_long_windows=1)
@@ -193,6 +202,7 @@ def test_distortion_changes_projection_and_matches_opencv():
 
 # ------------------------------------------------------------------- tool truth
 
+@pytest.mark.slow
 def test_tool_geometry_and_rcm_joints(trial):
     tool = trial.tool
     assert tool.marker_names == ("T1", "T2", "tip") and tool.tool_markers == ("T1", "T2")
@@ -223,6 +233,7 @@ def test_tool_geometry_and_rcm_joints(trial):
     assert np.linalg.norm(tool.trocar_m - np.array(synth.TROCAR_NOMINAL_M)) < 0.06
 
 
+@pytest.mark.slow
 def test_motion_statistics():
     for seed in range(4):
         tool = synth.make_session(seed=seed).trials[0].tool
@@ -239,6 +250,7 @@ def test_motion_statistics():
         assert np.all((pauses >= 0.2) & (pauses <= 1.0))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("tremor_scale, tol", [
     (1.0, (0.01, 0.08, 0.15, 0.25, 0.01, 0.04)),   # 8-12 Hz tremor: 100 Hz differences are biased
     (0.0, (0.003, 0.01, 0.03, 0.04, 0.003, 0.005)),
@@ -261,6 +273,7 @@ def test_truth_derivatives_match_finite_differences(tremor_scale, tol):
     assert rel_err((q[2:] - 2 * q[1:-1] + q[:-2]) / dt**2, qdd[1:-1]) < tol[5]
 
 
+@pytest.mark.slow
 def test_truth_jerk_is_exact_step_size_convergence(trial):
     motion = trial.tool.motion
     t = trial.time_s[5:-5]
@@ -283,6 +296,7 @@ def test_truth_jerk_is_exact_step_size_convergence(trial):
     assert np.abs(jl - jr).max() < 1e-4 * scale
 
 
+@pytest.mark.slow
 def test_tremor_is_present_at_8_to_12_hz():
     def band_stats(tool):
         sos = signal.butter(4, 6.0, "highpass", fs=100.0, output="sos")
@@ -304,6 +318,7 @@ def test_tremor_is_present_at_8_to_12_hz():
 
 # ------------------------------------------------------------------- occlusions
 
+@pytest.mark.slow
 def test_occlusion_windows(trial):
     vis, N = trial.visible, trial.n_frames
     n_seen = vis.sum(axis=0)  # (T, M)
@@ -337,6 +352,7 @@ def test_occlusion_windows(trial):
     assert np.all(n_none[~in_window] == 4) and len(none.windows) == len(trial.windows)
 
 
+@pytest.mark.slow
 def test_edge_windows_on_request():
     tr = synth.make_session(seed=4, duration_s=6.0, edge_windows=True).trials[0]
     firsts = [w.frame_first for w in tr.windows]
@@ -362,6 +378,7 @@ def test_random_occlusion_intervals():
 
 # ------------------------------------------------------------------------ files
 
+@pytest.mark.slow
 def test_written_layout_and_columns(written, session, trial):
     assert sorted(p.name for p in written.iterdir()) == ["calib", "trial_01", "truth"]
     assert not (written / "calib" / "calibration.json").exists()
@@ -390,6 +407,7 @@ def test_written_layout_and_columns(written, session, trial):
     assert np.allclose(pts[["u_px", "v_px"]].to_numpy(), trial.uv_px[cam_idx, pts.frame, mk_idx], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_written_truth(written, session, trial):
     truth = written / "truth"
     m3 = pd.read_csv(truth / "markers3d.csv")
@@ -433,6 +451,7 @@ def test_written_truth(written, session, trial):
         (w.marker, w.frame_first, w.frame_last) for w in trial.windows]
 
 
+@pytest.mark.slow
 def test_several_trials_layout(tmp_path):
     sess = synth.make_session(seed=9, duration_s=4.0, n_trials=2, n_short_windows=2, n_long_windows=1)
     write_session(sess, tmp_path / "s")
@@ -444,6 +463,7 @@ def test_several_trials_layout(tmp_path):
     assert np.array_equal(t2["trocar_m"], sess.trials[1].tool.trocar_m)
 
 
+@pytest.mark.slow
 def test_write_refuses_non_empty_folder(tmp_path):
     sess = synth.make_session(seed=0, duration_s=3.0, n_short_windows=1, n_long_windows=1)
     root = tmp_path / "existing"

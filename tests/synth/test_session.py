@@ -26,6 +26,7 @@ def _calibrate(session):
                                  marker_names=list(session.object_names), leave_one_out=False)
 
 
+@pytest.mark.slow
 def test_calibration_recovers_synthetic_cameras(calibrated_session):
     truth = json.loads((calibrated_session / "truth" / "cameras.json").read_text())
     cal = json.loads((calibrated_session / "calib" / "calibration.json").read_text())
@@ -41,6 +42,7 @@ def test_calibration_recovers_synthetic_cameras(calibrated_session):
         assert f_est == pytest.approx(np.array(true["K"])[0][0], rel=0.05)
 
 
+@pytest.mark.slow
 def test_triangulation_error_scales_with_pixel_noise():
     errs = {}
     for noise in (0.25, 1.0):
@@ -59,6 +61,7 @@ def test_triangulation_error_scales_with_pixel_noise():
     assert errs[0.25][1] < 1.5e-3 and errs[0.25][0] < errs[0.25][1]
 
 
+@pytest.mark.slow
 def test_lens_distortion_shows_in_the_residuals():
     clean = _calibrate(make_session(seed=5, duration_s=8.0, pixel_noise_px=0.1))
     bent = _calibrate(make_session(seed=5, duration_s=8.0, pixel_noise_px=0.1, distortion_k1=-0.2))

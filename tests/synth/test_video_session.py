@@ -22,6 +22,7 @@ def video_session(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 def test_synth_writes_videos_and_their_table(video_session):
     toml = (video_session / "trial_01" / "trial.toml").read_text()
     assert "[video]" in toml and 'cam4 = "video/cam4.avi"' in toml
@@ -32,6 +33,7 @@ def test_synth_writes_videos_and_their_table(video_session):
     assert set(seed) == {"cam1", "cam2", "cam3", "cam4"} and "P1" in seed["cam1"]
 
 
+@pytest.mark.slow
 def test_digitize_cube_and_trial_match_the_truth(video_session):
     r = runner.invoke(app, ["digitize", str(video_session / "calib"), "--calibration", "--no-overlay"])
     assert r.exit_code == 0, r.stderr
@@ -71,6 +73,7 @@ def test_digitize_cube_and_trial_match_the_truth(video_session):
     assert ok.mean() > 0.95 and np.sqrt(np.mean(np.sum(e[ok] ** 2, axis=1))) < 1e-3
 
 
+@pytest.mark.slow
 def test_digitize_missing_video_is_a_clear_error(video_session, tmp_path):
     import shutil
 
