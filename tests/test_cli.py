@@ -228,6 +228,7 @@ def test_inputs_never_modified(lab):
     assert [f.read_bytes() for f in files] == before
 
 
+@pytest.mark.slow
 def test_console_script_exit_status_without_traceback(lab):
     exe = Path(sys.executable).with_name("mocap")
     (lab["calib"] / "points2d.csv").write_text("frame,camera,marker,u_px\n0,cam1,P1,3\n")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -49,7 +50,9 @@ def _imports(path: Path):
                 yield mod
 
 
+@functools.lru_cache(maxsize=None)
 def _graph():
+    """Layer -> {(target layer, file, module)}; parsed once per session."""
     edges = {}
     for path in PACKAGE.rglob("*.py"):
         layer = _layer(path)

@@ -47,6 +47,7 @@ def test_hartley_condition_number_is_small_for_the_cube():
     assert 1.0 < sol.condition_number < 10.0
 
 
+@pytest.mark.slow
 def test_noisy_calibration_accuracy_matches_noise():
     rng = np.random.default_rng(3)
     dlt, _, _, Cs = four_cameras()

@@ -190,6 +190,7 @@ def test_label_shape_errors():
 
 # -------------------------------------------------------- label_control_points
 
+@pytest.mark.slow
 def test_control_points_from_a_seed_an_initial_dlt_or_refused_when_ambiguous():
     dlt, *_ = four_cameras()
     names = tuple(f"P{i}" for i in range(1, 9))
