@@ -18,7 +18,7 @@ from ._common import (
     _as_signal,
     _channel_valid,
     _channels,
-    _check_rate,
+    check_rate,
     _status_shape,
     _strict_int,
 )
@@ -129,9 +129,18 @@ def fill_gaps_lagrange(x, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None
       valid sample of a channel) stay missing; a channel that is never valid stays all
       missing; all-NaN input returns all-NaN output with status MISSING, without error.
     * Vectorised: all gaps of all channels are solved in one batched least-squares solve.
+
+    Examples
+    --------
+    >>> x = np.array([0.0, 1.0, 2.0, np.nan, 4.0, 5.0, 6.0])
+    >>> filled, status = fill_gaps_lagrange(x, rate_hz=10.0, max_gap_s=0.2)
+    >>> filled                                    # a cubic through a line is the line
+    array([0., 1., 2., 3., 4., 5., 6.])
+    >>> status                                    # 0 = MEASURED, 1 = FILLED
+    array([0, 0, 0, 1, 0, 0, 0], dtype=int8)
     """
     arr = _as_signal(x)
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     try:
         max_gap_s = float(max_gap_s)
     except (TypeError, ValueError):
@@ -204,5 +213,20 @@ def fill_gaps_linear(x, *, rate_hz, max_gap_s=0.2):
 
     The baseline of :func:`fill_gaps_lagrange` (it is ``order=1, neighbours=1``), with the
     same gap rules, shapes and status codes; see there.
+
+    Parameters
+    ----------
+    x : array_like, shape (T,), (T, K) or (T, M, 3)
+        Time along axis 0 (metres for positions); NaN = missing.
+    rate_hz : float
+        Sampling rate, Hz.
+    max_gap_s : float
+        Longest gap filled, seconds; longer gaps stay NaN.
+
+    Returns
+    -------
+    filled : ndarray, shape of ``x``
+    status : ndarray of int8, shape (T,), (T, K) or (T, M)
+        MEASURED / FILLED / MISSING.
     """
     return fill_gaps_lagrange(x, rate_hz=rate_hz, max_gap_s=max_gap_s, order=1, neighbours=1)

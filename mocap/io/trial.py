@@ -7,17 +7,11 @@ Every key of ``trial.toml`` has a default (formats.md), so a folder holding only
 from __future__ import annotations
 
 import os
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..core.errors import InputFileError
 from .toml import read_toml
-
-if sys.version_info >= (3, 11):
-    pass
-else:  # pragma: no cover
-    pass
 
 TRIAL_FILE = "trial.toml"
 POINTS2D_FILES = ("points2d.csv", "xypts.csv")
@@ -97,7 +91,19 @@ def _get(table, key, kind, path, default, section=""):
 
 
 def read_trial(folder) -> TrialConfig:
-    """Read ``folder/trial.toml`` (all keys optional) and check its values."""
+    """Read ``folder/trial.toml`` (all keys optional) and check its values.
+
+    Parameters
+    ----------
+    folder : path-like
+        A trial folder.
+
+    Returns
+    -------
+    TrialConfig
+        Rate (Hz), calibration path, tool markers and tip offset (m), trocar, gap and filter
+        settings, with formats.md's defaults for absent keys.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         raise InputFileError(folder, "trial folder not found")

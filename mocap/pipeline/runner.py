@@ -22,7 +22,6 @@ import inspect
 import json
 import os
 import shutil
-import sys
 import time
 import traceback
 import warnings
@@ -32,11 +31,6 @@ from pathlib import Path
 from mocap.core.errors import InputFileError, MocapValueError
 from mocap.core.hints import did_you_mean
 from mocap.io.toml import read_toml
-
-if sys.version_info >= (3, 11):
-    pass
-else:  # pragma: no cover
-    pass
 
 QUALITY_FORMAT = "mocap.quality/1"
 
@@ -205,7 +199,22 @@ def key_figures(quality: dict) -> dict:
 
 
 def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
-    """Run every step of ``pipeline`` on one trial; never raises for a bad trial."""
+    """Run every step of ``pipeline`` on one trial; never raises for a bad trial.
+
+    Parameters
+    ----------
+    pipeline : Pipeline
+        From :func:`load_pipeline`.
+    trial_dir : path-like
+    force : bool
+        Run even when the inputs and the pipeline are unchanged since the last run.
+
+    Returns
+    -------
+    TrialResult
+        ``status`` "ok", "failed" or "up-to-date", the reason, figures, warnings and the
+        time taken (s); the outputs reach ``trial_dir/out`` only when every step succeeded.
+    """
     from mocap.io.atomic import write_json_atomic
     from mocap.io.trial import read_trial
     from mocap.pipeline.registry import STEPS

@@ -16,7 +16,7 @@ import numpy as np
 from mocap.core.errors import MocapValueError, MocapWarning
 
 from ._common import _as_markers, _projectors, principal_axis
-from .tool import _fit_lines
+from .tool import shaft_lines
 
 #: Lines whose LS normal matrix has lambda_min / lambda_max below this are "all parallel".
 PARALLEL_TOL = 1e-10
@@ -153,7 +153,7 @@ def _estimate_trocar(M, *, weights, tol_m, max_iter, min_excursion_deg):
         raise MocapValueError("tol_m must be > 0 and max_iter >= 0")
     T = M.shape[0]
     valid = np.all(np.isfinite(M), axis=-1)
-    point, u_free = _fit_lines(M, valid)
+    point, u_free = shaft_lines(M, valid)
     w = _weights(weights, T)
     use = np.all(np.isfinite(u_free), axis=1) & (w > 0)
     n_use = int(use.sum())
@@ -265,6 +265,16 @@ def estimate_trocar(markers, *, weights=None, tol_m: float = 1e-9, max_iter: int
     -----
     MocapWarning
         Excursion below ``min_excursion_deg``, or no convergence within ``max_iter``.
+
+    Examples
+    --------
+    >>> from mocap.robot.rcm import forward_kinematics
+    >>> phi = np.linspace(-0.3, 0.3, 7)                          # pivoting by +-17 degrees
+    >>> tip, u = forward_kinematics(phi, phi[::-1] / 2, np.full(7, 0.1), trocar_m=[0.1, 0.2, 0.3],
+    ...                             R_lab_rcm=np.eye(3))
+    >>> markers = np.stack([tip - 0.3 * u, tip - 0.2 * u], axis=1)
+    >>> np.round(estimate_trocar(markers).point_m, 9)
+    array([0.1, 0.2, 0.3])
     """
     M = _as_markers(markers)
     est, msgs = _estimate_trocar(M, weights=weights, tol_m=tol_m, max_iter=max_iter,
