@@ -30,8 +30,8 @@ import numpy as np
 
 from mocap.camera.distortion import DISTORTION_NAMES, BrownCamera, distort_normalized
 from mocap.camera.cameraset import CameraSet
-from mocap.camera.dlt import dlt_from_projection, project
-from mocap.core.errors import MocapValueError, MocapWarning
+from mocap.camera.dlt import dlt_from_projection
+from mocap.core.errors import MocapValueError
 
 #: Fewest frames (>= 2 cameras seeing both markers) a wand trial must offer.
 MIN_WAND_FRAMES = 50

@@ -14,7 +14,6 @@ import numpy as np
 from ..core.errors import InputFileError
 from ..core.types import Markers3D  # noqa: F401  (re-exported: the type this module reads and writes)
 from ..core.vocabulary import MARKERS3D_COLUMNS
-from .atomic import atomic_write
 from .tables import check_frame_jumps, first_duplicate, read_csv_checked, write_table
 
 HEADER = ",".join(MARKERS3D_COLUMNS)
