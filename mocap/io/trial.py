@@ -6,22 +6,35 @@ Every key of ``trial.toml`` has a default (formats.md), so a folder holding only
 
 from __future__ import annotations
 
+import math
 import os
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..core.errors import InputFileError
+from ..core.hints import did_you_mean
 from .toml import read_toml
-
-if sys.version_info >= (3, 11):
-    pass
-else:  # pragma: no cover
-    pass
 
 TRIAL_FILE = "trial.toml"
 POINTS2D_FILES = ("points2d.csv", "xypts.csv")
-KNOWN_KEYS = {"rate_hz", "calibration", "tool", "rcm", "gaps", "lowpass", "video", "dltdv", "sar", "dynamics"}
+
+#: Every key trial.toml may hold, per table ("" is the top level), with the kind of value
+#: checked here ("any": checked by the stage that reads it, e.g. ``[video]`` by digitize).
+#: ``[sar]`` and ``[dynamics]`` hold step parameters: the runner checks them against the
+#: step's own parameters (mocap.pipeline.runner.step_parameters).
+TRIAL_SCHEMA = {
+    "": {"rate_hz": "positive", "calibration": "str", "tool": "table", "rcm": "table", "gaps": "table",
+         "lowpass": "table", "video": "table", "dltdv": "table", "sar": "table", "dynamics": "table"},
+    "tool": {"markers": "names", "tip_offset_m": "number", "marker_spacing_m": "positive"},
+    "rcm": {"trocar_m": "any", "frame_rotation": "any"},
+    "gaps": {"max_gap_s": "non-negative"},
+    "lowpass": {"cutoff_hz": "positive", "order": "int"},
+    "dltdv": {"markers": "names", "cameras": "names", "image_height_px": "positive"},
+    "video": {"files": "table", "threshold": "any", "min_area_px": "any", "max_area_px": "any",
+              "min_roundness": "any", "max_jump_px": "any", "max_residual_px": "any",
+              "reflection_mask": "bool", "overlay": "any", "roi": "table", "mask": "table", "seed": "table"},
+}
+KNOWN_KEYS = set(TRIAL_SCHEMA[""])
 
 
 @dataclass(frozen=True)
@@ -65,14 +78,25 @@ def _get(table, key, kind, path, default, section=""):
     if key not in table:
         return default
     value = table[key]
+    if kind == "any":
+        return value
     if kind == "number":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputFileError(path, f"expected a number, got {value!r}", field=name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise InputFileError(path, f"expected a finite number, got {value!r}", field=name)
         return float(value)
     if kind == "positive":
         value = _get(table, key, "number", path, default, section)
         if not value > 0:
             raise InputFileError(path, f"expected a positive number, got {value!r}", field=name)
+        return value
+    if kind == "non-negative":
+        value = _get(table, key, "number", path, default, section)
+        if value < 0:
+            raise InputFileError(path, f"expected a number >= 0, got {value!r}", field=name)
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise InputFileError(path, f"expected true or false, got {value!r}", field=name)
         return value
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -104,14 +128,7 @@ def read_trial(folder) -> TrialConfig:
     raw: dict = {}
     if path.is_file():
         raw = read_toml(path)
-    unknown = sorted(set(raw) - KNOWN_KEYS)
-    if unknown:
-        import warnings
-
-        from ..core.errors import MocapWarning
-
-        warnings.warn(f"{path}: unknown key(s) {', '.join(unknown)} ignored (known: {', '.join(sorted(KNOWN_KEYS))})",
-                      MocapWarning, stacklevel=2)
+    check_trial_keys(raw, path)
     tool = _get(raw, "tool", "table", path, {})
     rcm = _get(raw, "rcm", "table", path, {})
     gaps = _get(raw, "gaps", "table", path, {})
@@ -129,7 +146,7 @@ def read_trial(folder) -> TrialConfig:
         tool_markers=_get(tool, "markers", "names", path, ("T1", "T2"), "tool"),
         tip_offset_m=_get(tool, "tip_offset_m", "number", path, 0.25, "tool"),
         trocar=trocar if trocar == "estimate" else tuple(float(v) for v in trocar),
-        max_gap_s=_get(gaps, "max_gap_s", "number", path, 0.2, "gaps"),
+        max_gap_s=_get(gaps, "max_gap_s", "non-negative", path, 0.2, "gaps"),
         cutoff_hz=_get(lowpass, "cutoff_hz", "positive", path, 5.0, "lowpass"),
         filter_order=_get(lowpass, "order", "int", path, 4, "lowpass"),
         dltdv_markers=_get(dltdv, "markers", "names", path, None, "dltdv"),
@@ -137,3 +154,24 @@ def read_trial(folder) -> TrialConfig:
         image_height_px=_get(dltdv, "image_height_px", "positive", path, None, "dltdv"),
         raw=raw,
     )
+
+
+def check_trial_keys(raw: dict, path) -> None:
+    """Unknown keys and wrongly typed values in trial.toml are errors, with a near-miss hint.
+
+    A misspelt key would otherwise be ignored and its default used without a word
+    (``[lowpass] cutof_hz = 2`` filtering at 5 Hz).
+    """
+    for section, allowed in TRIAL_SCHEMA.items():
+        table = raw if section == "" else raw.get(section)
+        if not isinstance(table, dict):
+            continue                        # absent, or not a table: _get says so
+        for key in table:
+            name = f"{section}.{key}" if section else key
+            if key not in allowed:
+                where = f"[{section}]" if section else "the top level"
+                raise InputFileError(path, f"unknown key{did_you_mean(key, allowed)}; {where} takes: "
+                                           f"{', '.join(allowed)}", field=name)
+            kind = allowed[key]
+            if kind != "any":
+                _get(table, key, kind, path, None, section)

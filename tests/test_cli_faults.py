@@ -1,0 +1,214 @@
+"""Bad input and faults through the CLI (issue 13): nothing silently wrong, nothing left behind.
+
+Every refusal is one line on stderr naming the file and the row or key, exit status 2;
+an interrupt is exit 130 with one line; a rerun gives byte-identical files.
+"""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from mocap.cli import app
+
+runner = CliRunner()
+REPO = Path(__file__).resolve().parents[1]
+
+#: A short pipeline (no report, no dynamics): the stages that triangulate and condition a trial.
+MINI = """name = "mini"
+[[stages]]
+stage = "triangulate"
+[[stages]]
+stage = "fill"
+[[stages]]
+stage = "lowpass"
+[[stages]]
+stage = "derivatives"
+[[stages]]
+stage = "write_kinematics"
+"""
+
+
+def _invoke(args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def _error_line(result, code=2):
+    """The single stderr line of a refusal (no traceback, nothing else)."""
+    assert result.exit_code == code, result.stdout + result.stderr
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("error: ")
+    return lines[0]
+
+
+@pytest.fixture
+def mini(tmp_path):
+    path = tmp_path / "mini.toml"
+    path.write_text(MINI)
+    return path
+
+
+def _set_toml(trial, old, new):
+    p = trial / "trial.toml"
+    text = p.read_text()
+    assert old in text
+    p.write_text(text.replace(old, new))
+
+
+def _snapshot(folder):
+    """{relative path: bytes} of every file under ``folder``."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(Path(folder).rglob("*")) if p.is_file()}
+
+
+# ------------------------------------------------------------------ trial.toml keys and types
+
+@pytest.mark.parametrize("old, new, field, hint", [
+    ("cutoff_hz = 5.0", "cutof_hz = 2", "lowpass.cutof_hz", "did you mean 'cutoff_hz'"),
+    ("rate_hz = 100", "ratehz = 100", "ratehz", "did you mean 'rate_hz'"),
+    ("max_gap_s = 0.2", "max_gap = 0.2", "gaps.max_gap", "did you mean 'max_gap_s'"),
+    ("tip_offset_m = 0.25", "tip_ofset_m = 0.25", "tool.tip_ofset_m", "did you mean 'tip_offset_m'"),
+    ('trocar_m = "estimate"', 'trocar = "estimate"', "rcm.trocar", "did you mean 'trocar_m'"),
+    ("order = 4", "order = 4\n[dltdv]\nimage_height = 1080", "dltdv.image_height", "did you mean 'image_height_px'"),
+    ("order = 4", "order = 4\n[video]\nfiles = { cam1 = \"a.avi\" }\nmin_area = 3", "video.min_area",
+     "did you mean 'min_area_px'"),
+])
+def test_unknown_trial_key_is_an_error_with_a_hint(copy_trial, old, new, field, hint):
+    trial = copy_trial()
+    _set_toml(trial, old, new)
+    line = _error_line(_invoke(["triangulate", trial]))
+    assert "trial.toml" in line and f"field '{field}'" in line and hint in line
+    assert not (trial / "out").exists()
+
+
+@pytest.mark.parametrize("old, new, field, expected", [
+    ("max_gap_s = 0.2", "max_gap_s = true", "gaps.max_gap_s", "number"),
+    ("max_gap_s = 0.2", "max_gap_s = -1", "gaps.max_gap_s", ">= 0"),
+    ("rate_hz = 100", "rate_hz = inf", "rate_hz", "finite"),
+    ("rate_hz = 100", "rate_hz = nan", "rate_hz", "number"),
+    ("cutoff_hz = 5.0", "cutoff_hz = inf", "lowpass.cutoff_hz", "finite"),
+    ("order = 4", "order = 4.5", "lowpass.order", "whole number"),
+    ("tip_offset_m = 0.25", 'tip_offset_m = "25 cm"', "tool.tip_offset_m", "number"),
+    ('markers = ["T1", "T2"]', 'markers = "T1 T2"', "tool.markers", "list of names"),
+    ("order = 4", "order = 4\n[video]\nreflection_mask = 1", "video.reflection_mask", "true or false"),
+    ("order = 4", "order = 4\n[tool.more]\nx = 1", "tool.more", "unknown key"),
+    ("rate_hz = 100", "rate_hz = 100\ndynamics = 1", "dynamics", "table"),
+    ("max_gap_s = 0.2", "max_gap_s = 0.2\norder = 3", "gaps.order", "unknown key"),   # a key in the wrong table
+])
+def test_wrong_trial_value_is_an_error(copy_trial, old, new, field, expected):
+    trial = copy_trial()
+    _set_toml(trial, old, new)
+    line = _error_line(_invoke(["triangulate", trial]))
+    assert "trial.toml" in line and f"field '{field}'" in line and expected in line
+
+
+def test_misspelt_sar_override_gets_a_hint(copy_trial, tmp_path):
+    trial = copy_trial()
+    _set_toml(trial, "order = 4", "order = 4\n[dynamics]\nmodee = \"coupled\"")
+    line = _error_line(_invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
+    assert "trial.toml" in line and "dynamics.modee" in line and "did you mean 'mode'" in line
+
+
+@pytest.mark.parametrize("param, value, expected", [
+    ("max_gap_s", "true", "number"),
+    ("max_gap_s", "inf", "finite"),
+])
+def test_wrongly_typed_pipeline_parameter_is_an_error(copy_trial, tmp_path, param, value, expected):
+    trial = copy_trial()
+    pipe = tmp_path / "bad.toml"
+    pipe.write_text(MINI.replace('stage = "fill"', f'stage = "fill"\n{param} = {value}'))
+    line = _error_line(_invoke(["run", pipe, trial]))
+    assert "bad.toml" in line and f"stages[1].{param}" in line and expected in line
+
+
+# ------------------------------------------------------------------ data that cannot make a trial
+
+def test_single_frame_trial_is_refused_and_outputs_kept(copy_trial, mini):
+    trial = copy_trial()
+    assert _invoke(["run", mini, trial]).exit_code == 0
+    before = _snapshot(trial / "out")
+    p = pd.read_csv(trial / "points2d.csv")
+    p[p.frame == p.frame.min()].to_csv(trial / "points2d.csv", index=False)
+    line = _error_line(_invoke(["run", mini, trial]))
+    assert "points2d.csv" in line and "1 frame" in line
+    assert _snapshot(trial / "out") == before
+
+
+def test_marker_missing_in_every_frame_is_one_line(copy_trial):
+    trial = copy_trial()
+    p = pd.read_csv(trial / "points2d.csv")
+    p[p.marker != "T2"].to_csv(trial / "points2d.csv", index=False)
+    line = _error_line(_invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
+    assert "'T2'" in line and "trocar" not in line
+
+
+def test_marker_seen_by_one_camera_only_is_one_line(copy_trial):
+    trial = copy_trial()
+    p = pd.read_csv(trial / "points2d.csv")
+    p[(p.marker != "T2") | (p.camera == "cam3")].to_csv(trial / "points2d.csv", index=False)
+    line = _error_line(_invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
+    assert "'T2'" in line and "cam3" in line and "trocar" not in line
+
+
+def test_trial_seen_by_one_camera_is_one_line(copy_trial):
+    trial = copy_trial()
+    p = pd.read_csv(trial / "points2d.csv")
+    p[p.camera == "cam2"].to_csv(trial / "points2d.csv", index=False)
+    line = _error_line(_invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
+    assert "points2d.csv" in line and "cam2" in line and "two" in line and "trocar" not in line
+    line = _error_line(_invoke(["triangulate", trial]))
+    assert "points2d.csv" in line and "cam2" in line
+
+
+# ------------------------------------------------------------------ output folder not writable
+
+def _deny_writes_under(monkeypatch, folder):
+    """Simulate a read-only folder for root too (root ignores permission bits)."""
+    import tempfile
+
+    real_mkstemp, real_mkdir = tempfile.mkstemp, Path.mkdir
+    folder = Path(folder).resolve()
+
+    def inside(p):
+        p = Path(p).resolve()
+        return p == folder or folder in p.parents
+
+    def mkstemp(*args, dir=None, **kwargs):
+        if dir is not None and inside(dir):
+            raise PermissionError(13, "Permission denied", str(Path(dir) / "x.tmp"))
+        return real_mkstemp(*args, dir=dir, **kwargs)
+
+    def mkdir(self, *args, **kwargs):
+        if inside(self) and not self.exists():
+            raise PermissionError(13, "Permission denied", str(self))
+        return real_mkdir(self, *args, **kwargs)
+
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    monkeypatch.setattr(Path, "mkdir", mkdir)
+
+
+@pytest.mark.parametrize("command", ["run", "triangulate"])
+def test_read_only_out_says_what_to_fix(copy_trial, mini, monkeypatch, command):
+    trial = copy_trial()
+    out = trial / "out"
+    out.mkdir()
+    if os.geteuid() == 0:
+        _deny_writes_under(monkeypatch, out)
+    else:
+        out.chmod(0o555)
+    try:
+        args = ["run", mini, trial] if command == "run" else ["triangulate", trial]
+        line = _error_line(_invoke(args))
+    finally:
+        out.chmod(0o755)
+    assert str(out) in line and "not writable" in line and "internal error" not in line
+    assert list(out.iterdir()) == []
