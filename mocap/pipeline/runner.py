@@ -57,6 +57,26 @@ def _keyword_parameters(step) -> list:
     return [p.name for p in inspect.signature(step).parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
 
 
+def _parameter_defaults(step) -> dict:
+    """Default value of each keyword-only parameter of a step."""
+    return {p.name: p.default for p in inspect.signature(step).parameters.values()
+            if p.kind is inspect.Parameter.KEYWORD_ONLY}
+
+
+def check_parameter_value(step, key, value, path, field) -> None:
+    """A value of the wrong kind for a parameter whose default is a number or a flag is an
+    error (TOML ``true`` would otherwise count as 1, ``inf`` pass as a number)."""
+    import math
+
+    default = _parameter_defaults(step).get(key)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise InputFileError(path, f"expected true or false, got {value!r}", field=field)
+    elif isinstance(default, (int, float)):
+        if isinstance(value, bool) or (isinstance(value, (int, float)) and not math.isfinite(value)):
+            raise InputFileError(path, f"expected a finite number, got {value!r}", field=field)
+
+
 def _staging(trial_dir) -> Path:
     """This process's staging folder for a trial's outputs."""
     return Path(trial_dir) / "out" / f".staging-{os.getpid()}"
@@ -122,6 +142,7 @@ def load_pipeline(name_or_path) -> Pipeline:
             if key not in allowed:
                 raise InputFileError(path, f"stage {name!r} has no parameter {key!r}{did_you_mean(key, allowed)}; it takes: "
                                            f"{', '.join(allowed) or 'none'}", field=f"{where}.{key}")
+            check_parameter_value(STEPS[name], key, params[key], path, f"{where}.{key}")
         parsed.append((name, params))
     digest = hashlib.sha256(json.dumps(parsed, sort_keys=True, default=str).encode()).hexdigest()[:16]
     return Pipeline(path, str(data.get("name", path.stem)), str(data.get("description", "")), tuple(parsed), digest)
@@ -143,8 +164,10 @@ def step_parameters(pipeline: Pipeline, cfg) -> list:
             allowed = _keyword_parameters(STEPS[name])
             for key, value in cfg.raw[name].items():
                 if key not in allowed:
-                    raise InputFileError(cfg.folder / "trial.toml", f"stage {name!r} has no parameter {key!r}; it "
-                                         f"takes: {', '.join(sorted(allowed))}", field=f"{name}.{key}")
+                    raise InputFileError(cfg.folder / "trial.toml", f"stage {name!r} has no parameter {key!r}"
+                                         f"{did_you_mean(key, allowed)}; it takes: {', '.join(sorted(allowed))}",
+                                         field=f"{name}.{key}")
+                check_parameter_value(STEPS[name], key, value, cfg.folder / "trial.toml", f"{name}.{key}")
                 params[key] = value
                 sources[key] = "trial.toml"
         out.append((name, params, sources))
