@@ -262,7 +262,10 @@ def test_nothing_reconstructed_warns(lab):
 
     res = run_trial(load_pipeline(Path(__file__).resolve().parents[1] / "pipelines" / "joint-inputs.toml"),
                     lab["trial"])
-    assert res.status == "failed" and "nothing to process" in res.reason
-    assert any("never seen by two or more cameras" in w for w in res.warnings)
+    # One line naming the only camera, before any stage has run (issue 13: it used to be
+    # warnings about every marker and an error from a later stage).
+    assert res.status == "failed" and res.bad_input and "only camera 'cam1'" in res.reason
+    assert res.warnings == []
     r = runner.invoke(app, ["triangulate", str(lab["trial"])])
-    assert r.exit_code == 0 and "0.0 % of samples reconstructed" in r.stdout
+    assert r.exit_code == 2 and "only camera 'cam1'" in r.stderr
+    assert not (lab["trial"] / "out" / "markers3d.csv").exists()

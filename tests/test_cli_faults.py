@@ -143,10 +143,26 @@ def test_single_frame_trial_is_refused_and_outputs_kept(copy_trial, mini):
     assert _snapshot(trial / "out") == before
 
 
-def test_marker_missing_in_every_frame_is_one_line(copy_trial):
+def test_too_short_to_filter_is_refused_and_outputs_kept(copy_trial, mini):
+    trial = copy_trial()
+    assert _invoke(["run", mini, trial]).exit_code == 0
+    before = _snapshot(trial / "out")
+    p = pd.read_csv(trial / "points2d.csv")
+    p[p.frame < p.frame.min() + 4].to_csv(trial / "points2d.csv", index=False)
+    line = _error_line(_invoke(["run", mini, trial]))
+    assert "'lowpass'" in line and "4 frames" in line
+    assert _snapshot(trial / "out") == before
+
+
+@pytest.mark.parametrize("how", ["rows removed", "cells empty"])
+def test_marker_missing_in_every_frame_is_one_line(copy_trial, how):
     trial = copy_trial()
     p = pd.read_csv(trial / "points2d.csv")
-    p[p.marker != "T2"].to_csv(trial / "points2d.csv", index=False)
+    if how == "rows removed":
+        p = p[p.marker != "T2"]
+    else:
+        p.loc[p.marker == "T2", ["u_px", "v_px"]] = np.nan
+    p.to_csv(trial / "points2d.csv", index=False)
     line = _error_line(_invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
     assert "'T2'" in line and "trocar" not in line
 

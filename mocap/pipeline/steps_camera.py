@@ -97,9 +97,39 @@ def load_trial_cameras(cfg, obs_cameras, *, points_path):
     return cams.subset(obs_cameras)
 
 
+def check_observations(obs, points_path, *, whole_trial=False) -> None:
+    """Refuse 2D data that cannot give a 3D trajectory, in one line naming the camera or marker.
+
+    Always: two or more cameras must have observations. With ``whole_trial`` (a pipeline
+    run, which goes on to filter and differentiate): at least two frames, and every marker
+    seen by two or more cameras in some frame.
+    """
+    seen = obs.seen                                                     # (C, T, M)
+    cams = [c for c, s in zip(obs.cameras, seen.any(axis=(1, 2))) if s]
+    if len(cams) < 2:
+        only = f"only camera {cams[0]!r} has observations" if cams else "no camera has an observation"
+        raise InputFileError(points_path, f"{only}: triangulation needs two or more cameras", field="camera")
+    if not whole_trial:
+        return
+    if len(obs.frames) < 2:
+        raise InputFileError(points_path, f"1 frame (frame {int(obs.frames[0])}): a trial needs at least 2 frames "
+                                          "to fill, filter and differentiate", field="frame")
+    together = seen.sum(axis=0) >= 2                                    # (T, M)
+    for j, marker in enumerate(obs.markers):
+        if not together[:, j].any():
+            by = [c for c, s in zip(obs.cameras, seen[:, :, j].any(axis=1)) if s]
+            who = f"seen by {by[0]} only" if len(by) == 1 else ("in no frame" if not by else
+                                                                   f"seen by {', '.join(by)} but never two at once")
+            raise InputFileError(points_path, f"marker {marker!r} is never seen by two cameras in the same frame "
+                                              f"({who}): nothing to triangulate", field="marker")
+
+
 def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
-                      write=True, out_dir=None):
+                      write=True, out_dir=None, whole_trial=False):
     """Triangulate a trial's 2D observations and write ``out/markers3d.csv``.
+
+    ``whole_trial`` (pipeline runs) refuses a single frame or a marker that cannot be
+    reconstructed anywhere (:func:`check_observations`), before anything is written.
 
     Returns
     -------
@@ -116,6 +146,7 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     points_path = cfg.points2d_path()
     obs = read_points2d(points_path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
                         require_frame=points_path.name == "points2d.csv")
+    check_observations(obs, points_path, whole_trial=whole_trial)
     cams = load_trial_cameras(cfg, obs.cameras, points_path=points_path)
     tri = triangulate_dlt(cams.dlt, obs.uv, weighting=weighting, reject_outliers=reject_outliers,
                           outlier_threshold_px=outlier_threshold_px)
@@ -227,6 +258,9 @@ def load_markers3d_input(state: TrialState) -> None:
         from dataclasses import replace
 
         state.cfg = replace(cfg, rate_hz=float(rate))
+    if len(m.frames) < 2:
+        raise InputFileError(path, f"{len(m.frames)} frame(s): a trial needs at least 2 frames to fill, filter and "
+                                   "differentiate", field="frame")
     state.markers3d = m
     state.quality["input"] = {"source": str(path), "n_frames": int(len(m.frames)), "markers": list(m.markers)}
 
@@ -240,13 +274,14 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
         state.quality["triangulation"] = {"skipped": "the trial holds 3D data"}
         return
     markers, summary = triangulate_trial(cfg.folder, weighting=weighting, reject_outliers=reject_outliers,
-                                         outlier_threshold_px=outlier_threshold_px, out_dir=cfg.out)
+                                         outlier_threshold_px=outlier_threshold_px, out_dir=cfg.out,
+                                         whole_trial=True)
     state.markers3d = markers
     state.outputs += [cfg.out / "markers3d.csv", cfg.out / "triangulation.json"]
     never = [n for n, v in summary["markers"].items() if v["reconstructed_share"] == 0]
     if never:
-        warnings.warn(f"marker(s) {', '.join(never)} never seen by two or more cameras: nothing reconstructed",
-                      MocapWarning, stacklevel=2)
+        warnings.warn(f"marker(s) {', '.join(never)} never reconstructed (every frame seen by two or more cameras "
+                      "was rejected)", MocapWarning, stacklevel=2)
     elif summary["reconstructed_share"] < 0.5:
         warnings.warn(f"only {100 * summary['reconstructed_share']:.0f} % of the samples were reconstructed",
                       MocapWarning, stacklevel=2)

@@ -65,6 +65,9 @@ def step_lowpass(state: TrialState, *, cutoff_hz=5.0, order=4, dual_pass_correct
         auto = {"method": "Winter residual analysis", "cutoff_hz": cutoff_hz, "noise_rms_m": float(res.noise_rms)}
     y = lowpass_butterworth(filled, rate_hz=state.rate_hz, cutoff_hz=cutoff_hz, order=order,
                             dual_pass_correction=dual_pass_correction, short_segments=short_segments)
+    if np.isfinite(filled).any() and not np.isfinite(y).any():
+        raise MocapValueError(f"every stretch of data is shorter than the order-{order} filter needs "
+                              f"({len(y)} frames in the trial): nothing is left to differentiate")
     dropped = np.isfinite(filled).all(axis=-1) & ~np.isfinite(y).all(axis=-1)
     if dropped.any():
         state.status = state.status.copy()
