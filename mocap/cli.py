@@ -49,6 +49,12 @@ def _guarded(func):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             raise typer.Exit(0) from None
         except (OSError, UnicodeDecodeError) as exc:
+            from mocap.core.errors import output_folder_error
+
+            fault = output_folder_error(exc) if isinstance(exc, OSError) else None
+            if fault is not None:
+                print(f"error: {fault}", file=sys.stderr)
+                raise typer.Exit(2) from None
             name = getattr(exc, "filename", None)
             print(f"error: {name + ': ' if name else ''}{getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
             raise typer.Exit(2) from None

@@ -44,3 +44,24 @@ class InputFileError(MocapValueError):
 
 class MocapWarning(UserWarning):
     """Poor but usable input: the result is computed and the user is told why to doubt it."""
+
+
+#: errno values that mean "the outputs cannot be written here", and what the user must do.
+_WRITE_FAULTS = {
+    13: ("not writable (permission denied)", "make it writable (chmod u+w) or run on a copy of the trial"),  # EACCES
+    1: ("not writable (operation not permitted)", "make it writable or run on a copy of the trial"),         # EPERM
+    30: ("not writable (read-only file system)", "run on a copy of the trial on a writable disk"),           # EROFS
+    28: ("full (no space left on the device)", "free some space and run again"),                             # ENOSPC
+}
+
+
+def output_folder_error(exc: OSError) -> InputFileError | None:
+    """The one-line error for an output that cannot be written, naming the folder to fix;
+    None when ``exc`` is some other OS error."""
+    if exc.errno not in _WRITE_FAULTS or not getattr(exc, "filename", None):
+        return None
+    folder = Path(exc.filename)
+    while not folder.is_dir() and folder != folder.parent:
+        folder = folder.parent
+    what, fix = _WRITE_FAULTS[exc.errno]
+    return InputFileError(folder, f"folder {what}: {fix}")

@@ -29,7 +29,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mocap.core.errors import InputFileError, MocapValueError
+from mocap.core.errors import InputFileError, MocapValueError, output_folder_error
 from mocap.core.hints import did_you_mean
 from mocap.io.toml import read_toml
 
@@ -291,6 +291,9 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
                            seconds=time.perf_counter() - t0, bad_input=True)
     except Exception as exc:  # an internal error in one trial must not stop the batch
         _discard(trial_dir)
+        fault = output_folder_error(exc) if isinstance(exc, OSError) else None
+        if fault is not None:  # an output folder the user must make writable
+            return TrialResult(str(trial_dir), "failed", str(fault), seconds=time.perf_counter() - t0, bad_input=True)
         tb = traceback.format_exc(limit=-3).strip().splitlines()
         where = next((ln.strip() for ln in reversed(tb) if ln.strip().startswith("File ")), "")
         return TrialResult(str(trial_dir), "failed", f"internal error: {type(exc).__name__}: {exc} ({where})",
