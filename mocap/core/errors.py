@@ -61,6 +61,8 @@ def output_folder_error(exc: OSError) -> InputFileError | None:
     if exc.errno not in _WRITE_FAULTS or not getattr(exc, "filename", None):
         return None
     folder = Path(exc.filename)
+    if exc.errno in (1, 13) and folder.is_file():        # an existing file: its own permissions
+        return InputFileError(folder, "permission denied: check the permissions of this file")
     while not folder.is_dir() and folder != folder.parent:
         folder = folder.parent
     what, fix = _WRITE_FAULTS[exc.errno]
