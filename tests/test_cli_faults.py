@@ -228,3 +228,82 @@ def test_read_only_out_says_what_to_fix(copy_trial, mini, monkeypatch, command):
         out.chmod(0o755)
     assert str(out) in line and "not writable" in line and "internal error" not in line
     assert list(out.iterdir()) == []
+
+
+# ------------------------------------------------------------------ calibration units
+
+def _object_in(calib, unit, scale, header=None):
+    obj = pd.read_csv(calib / "object.csv")
+    names = header or ["x_m", "y_m", "z_m"]
+    out = pd.DataFrame({"marker": obj.marker, names[0]: obj.x_m * scale, names[1]: obj.y_m * scale,
+                        names[2]: obj.z_m * scale})
+    out.to_csv(calib / "object.csv", index=False)
+
+
+def test_object_in_millimetres_is_refused(calibrated_session, tmp_path):
+    calib = tmp_path / "calib"
+    shutil.copytree(calibrated_session / "calib", calib)
+    (calib / "calibration.json").unlink()
+    _object_in(calib, "mm", 1000.0)
+    line = _error_line(_invoke(["calibrate", calib]))
+    assert str(calib / "object.csv") in line and "millimetres" in line and "x_mm" in line
+    assert not (calib / "calibration.json").exists()
+
+
+def test_object_with_declared_millimetres_is_converted(calibrated_session, tmp_path):
+    calib = tmp_path / "calib"
+    shutil.copytree(calibrated_session / "calib", calib)
+    metres = json.loads((calib / "calibration.json").read_text())
+    _object_in(calib, "mm", 1000.0, header=["x_mm", "y_mm", "z_mm"])
+    r = _invoke(["calibrate", calib])
+    assert r.exit_code == 0, r.stderr
+    mm = json.loads((calib / "calibration.json").read_text())
+    for a, b in zip(metres["cameras"], mm["cameras"]):
+        np.testing.assert_allclose(b["center_m"], a["center_m"], rtol=1e-9)
+        np.testing.assert_allclose(b["dlt"], a["dlt"], rtol=1e-6)
+
+
+def test_tiny_object_in_millimetres_is_caught_by_the_camera_distance(tmp_path):
+    """A 1 cm cube written in millimetres spans only 17 'm': the cameras, 4 km away, give it away."""
+    from helpers import CUBE, four_cameras
+    from mocap.camera.dlt import project
+
+    dlt, *_ = four_cameras(target=(0.005, 0.005, 0.005))
+    calib = tmp_path / "calib"
+    calib.mkdir()
+    names = [f"P{i}" for i in range(1, 9)]
+    uv = project(dlt, CUBE * 0.01)                                   # (4, 8, 2) of the real 1 cm cube
+    rows = [(0, f"cam{c + 1}", names[m], *uv[c, m]) for c in range(4) for m in range(8)]
+    pd.DataFrame(rows, columns=["frame", "camera", "marker", "u_px", "v_px"]).to_csv(calib / "points2d.csv",
+                                                                                     index=False)
+    pd.DataFrame({"marker": names, "x_m": CUBE[:, 0] * 10, "y_m": CUBE[:, 1] * 10,
+                  "z_m": CUBE[:, 2] * 10}).to_csv(calib / "object.csv", index=False)   # 10 mm written as metres
+    line = _error_line(_invoke(["calibrate", calib, "--no-loo"]))
+    assert "object.csv" in line and "km" in line and "millimetres" in line
+    assert not (calib / "calibration.json").exists()
+
+
+def test_real_vaila_frame_in_metres_passes_the_scale_check(real_data):
+    """vailá's 2.4 x 4.9 x 1.2 m frame (PROVENANCE.md: metres) still calibrates with the check on."""
+    import warnings
+
+    from mocap.camera.calibration import calibrate_cameras
+    from mocap.core.errors import MocapWarning
+
+    base = real_data("vaila-dlt3d-8cam")
+    X = np.loadtxt(base / "ref3d" / "ref3d_realworld.csv", delimiter=",")
+    obs = np.array([pd.read_csv(base / "pixelcoords" / f"c0{c}_markers_1_line.csv").iloc[0].to_numpy(float)[1:]
+                    .reshape(-1, 2) for c in range(1, 9)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapWarning)
+        res = calibrate_cameras(X, obs, camera_names=[f"c{i}" for i in range(1, 9)],
+                                marker_names=[str(i) for i in range(25)], method="lstsq", leave_one_out=False,
+                                check_scale=True)
+    # PROVENANCE.md: 4.99 px RMS for camera 1; the cameras stand a few metres from the frame.
+    assert res.solutions[0].rms_px == pytest.approx(4.99, abs=0.01)
+    d = np.linalg.norm(np.array([i["center_m"] for i in res.cameras.info]) - X.mean(axis=0), axis=1)
+    assert np.all((d > 2) & (d < 20))
+    from mocap.camera.calibration import check_object_scale
+
+    with pytest.raises(Exception, match="millimetres"):
+        check_object_scale(X * 1000)

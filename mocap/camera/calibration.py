@@ -19,6 +19,43 @@ from mocap.camera.dlt import DLTSolution, decompose_dlt, solve_dlt
 from mocap.core.errors import MocapValueError
 
 
+#: Largest control-object extent (m) taken as a lab volume; beyond, the file's unit is
+#: doubted (a 1 m cube written in millimetres spans 1732 "m").
+MAX_OBJECT_EXTENT_M = 20.0
+#: Largest distance (m) of a calibrated camera centre from the control points; beyond, the
+#: unit is doubted (a small object in millimetres puts the cameras kilometres away).
+MAX_CAMERA_DISTANCE_M = 1000.0
+
+
+def _unit_hint(size_m: float, limit_m: float) -> str:
+    """Which unit the numbers were probably written in."""
+    for unit, scale in (("millimetres", 1e-3), ("centimetres", 1e-2)):
+        if size_m * scale <= limit_m:
+            return f"they look like {unit}"
+    return "their unit is not metres"
+
+
+def check_object_scale(object_points) -> None:
+    """Refuse control points that cannot be metres (MocapValueError); see MAX_OBJECT_EXTENT_M."""
+    X = np.asarray(object_points, dtype=float)
+    extent = float(np.linalg.norm(np.ptp(X, axis=0)))
+    if extent > MAX_OBJECT_EXTENT_M:
+        raise MocapValueError(f"control points span {extent:.4g} m, more than a lab volume "
+                              f"({MAX_OBJECT_EXTENT_M:g} m): {_unit_hint(extent, MAX_OBJECT_EXTENT_M)}; convert "
+                              "them to metres, or name the columns x_mm,y_mm,z_mm to have them converted")
+
+
+def check_camera_distances(object_points, centers_m, camera_names) -> None:
+    """Refuse cameras calibrated implausibly far from the control points (a unit mistake)."""
+    X = np.asarray(object_points, dtype=float)
+    d = np.linalg.norm(np.asarray(centers_m, dtype=float) - X.mean(axis=0), axis=1)
+    far = int(np.nanargmax(d)) if np.isfinite(d).any() else None
+    if far is not None and d[far] > MAX_CAMERA_DISTANCE_M:
+        raise MocapValueError(f"camera {camera_names[far]!r} is calibrated {d[far] / 1e3:.3g} km from the control "
+                              f"points (more than {MAX_CAMERA_DISTANCE_M:g} m): the control points are probably "
+                              "not in metres (millimetres?); convert them, or name the columns x_mm,y_mm,z_mm")
+
+
 @dataclass(frozen=True)
 class CalibrationResult:
     """Calibrated cameras and their quality figures.
@@ -81,13 +118,15 @@ def calibrate_cameras(
     method: str = "hartley",
     refine: bool = False,
     leave_one_out: bool = True,
+    check_scale: bool = False,
 ) -> CalibrationResult:
     """Calibrate every camera from the control points it sees.
 
     Parameters
     ----------
     object_points : array_like, shape (M, 3)
-        Known control points, metres.
+        Known control points, metres (any unit works when ``check_scale`` is off; the
+        camera figures are then in that unit).
     observations : array_like, shape (C, M, 2)
         Their pixels in each camera; NaN where a camera does not see a point.
     camera_names, marker_names : sequence of str
@@ -99,6 +138,10 @@ def calibrate_cameras(
         refinement are kept (``refined_from_rms_px``, ``unrefined_reconstruction_rms_m``).
     leave_one_out : bool
         Compute the leave-one-out error (M extra calibrations per camera).
+    check_scale : bool
+        Insist on metres: control points spanning more than ``MAX_OBJECT_EXTENT_M``, or a
+        camera calibrated farther than ``MAX_CAMERA_DISTANCE_M`` from them, raise
+        MocapValueError (before the leave-one-out work); see docs/errors.md.
 
     Returns
     -------
@@ -110,12 +153,16 @@ def calibrate_cameras(
     if X.shape != (M, 3) or obs.shape != (C, M, 2):
         raise MocapValueError(f"expected object points ({M}, 3) and observations ({C}, {M}, 2), "
                               f"got {X.shape} and {obs.shape}")
+    if check_scale:
+        check_object_scale(X)
     seen = np.isfinite(obs).all(axis=-1)
     solutions, infos = [], []
     for c, name in enumerate(camera_names):
         sol = solve_dlt(X[seen[c]], obs[c, seen[c]], method=method, refine=refine, who=f"camera {name!r}")
         solutions.append(sol)
         infos.append(_camera_info(sol, np.asarray(marker_names)[seen[c]]))
+    if check_scale:
+        check_camera_distances(X, [i["center_m"] for i in infos], camera_names)
     cams = CameraSet(tuple(camera_names), np.array([s.dlt for s in solutions]), tuple(infos))
 
     err = cams.triangulate(obs).points_m - X

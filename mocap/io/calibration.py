@@ -19,8 +19,29 @@ def default_object_path() -> Path:
     return Path(__file__).resolve().parents[1] / "data" / "cube_1m.csv"
 
 
+#: Units an object file may declare in its column names (``x_mm``), to metres.
+OBJECT_UNITS = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
+
+
+def _declared_unit(path) -> str:
+    """The unit named by the object file's columns (``x_mm,y_mm,z_mm``), default metres."""
+    import pandas as pd
+
+    try:
+        cols = [str(c).strip() for c in pd.read_csv(check_input_file(path), nrows=0, encoding="utf-8-sig").columns]
+    except (ValueError, UnicodeDecodeError, pd.errors.ParserError):
+        return "m"                                  # read_csv_checked says what is wrong
+    for unit in OBJECT_UNITS:
+        if all(f"{a}_{unit}" in cols for a in "xyz"):
+            return unit
+    return "m"
+
+
 def read_object(path):
     """Read control points ``marker,x_m,y_m,z_m``.
+
+    Columns ``x_mm,y_mm,z_mm`` (or ``_cm``) declare another unit and are converted to metres;
+    numbers in another unit under ``x_m`` are caught by the calibration's scale check.
 
     Returns
     -------
@@ -28,12 +49,14 @@ def read_object(path):
     points : ndarray, shape (M, 3), metres
     """
     path = Path(path)
-    df = read_csv_checked(path, required=["marker", "x_m", "y_m", "z_m"], numeric=["x_m", "y_m", "z_m"],
-                          text=["marker"], allow_empty_numeric=False, header=OBJECT_HEADER)
+    unit = _declared_unit(path)
+    xyz = [f"{a}_{unit}" for a in "xyz"]
+    df = read_csv_checked(path, required=["marker", *xyz], numeric=xyz, text=["marker"], allow_empty_numeric=False,
+                          header=OBJECT_HEADER)
     dup = first_duplicate(df, ["marker"])
     if dup is not None:
         raise InputFileError(path, f"marker listed twice (first at row {dup[1]})", row=dup[0], field="marker")
-    return tuple(df["marker"]), df[["x_m", "y_m", "z_m"]].to_numpy(float)
+    return tuple(df["marker"]), df[xyz].to_numpy(float) * OBJECT_UNITS[unit]
 
 
 def write_object(path, names, points) -> None:

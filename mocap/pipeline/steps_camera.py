@@ -71,7 +71,7 @@ def calibrate_folder(calib_dir, *, object_path=None, points_path=None, output=No
                                               "at least 6 non-coplanar points are needed", field="camera")
     try:
         result = calibrate_cameras(xyz, full, camera_names=obs.cameras, marker_names=names, method=method,
-                                   refine=refine, leave_one_out=leave_one_out)
+                                   refine=refine, leave_one_out=leave_one_out, check_scale=True)
     except MocapValueError as exc:
         raise InputFileError(object_path, str(exc)) from None
     output = Path(output) if output else calib_dir / "calibration.json"
