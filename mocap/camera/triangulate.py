@@ -19,6 +19,17 @@ from mocap.core.errors import MocapValueError
 #: Rayleigh median / sigma: median of |e| for a 2D isotropic Gaussian residual e.
 _RAYLEIGH_MEDIAN = np.sqrt(2.0 * np.log(2.0))
 
+#: Gross-error rule (docs/errors.md): an observation whose reprojection error exceeds
+#: GROSS_ERROR_FACTOR x the calibration's RMS, and at least GROSS_ERROR_FLOOR_PX, is not
+#: noise: it is dropped. At 20 x, Gaussian noise never reaches it (P ~ e^-200).
+GROSS_ERROR_FACTOR = 20.0
+GROSS_ERROR_FLOOR_PX = 10.0
+
+
+def gross_error_threshold(rms_px: float) -> float:
+    """The gross-error threshold (px) for cameras whose reprojection RMS is ``rms_px``."""
+    return max(GROSS_ERROR_FLOOR_PX, GROSS_ERROR_FACTOR * float(rms_px))
+
 
 @dataclass(frozen=True)
 class Triangulation:
@@ -41,6 +52,10 @@ class Triangulation:
         computed for rejected cameras too, so a user can see why they were dropped.
     outlier_threshold_px : float or None
         Threshold applied by outlier rejection.
+    gross_rejected : ndarray of bool, shape (C, ...) or None
+        Observations dropped as gross errors (``gross_error_px``).
+    gross_error_px : float or None
+        The gross-error threshold applied.
     """
 
     points_m: np.ndarray
@@ -49,6 +64,8 @@ class Triangulation:
     used: np.ndarray
     camera_residual_px: np.ndarray
     outlier_threshold_px: float | None = None
+    gross_rejected: np.ndarray | None = None
+    gross_error_px: float | None = None
 
     @property
     def reconstructed(self) -> np.ndarray:
@@ -203,6 +220,62 @@ def _solve3(s):
     return out
 
 
+def _drop_worst_cameras(L, coef, P, obs, X, cam_err, used, threshold, weighting, depth_iterations):
+    """Drop, per point, the camera whose removal best explains a residual over ``threshold``
+    while three or more cameras remain; updates X (3, N), cam_err and used (C, N) in place."""
+    C = L.shape[0]
+    for _ in range(C - 2):
+        worst = np.where(used, np.nan_to_num(cam_err, nan=0.0), 0.0).max(axis=0)
+        idx = np.nonzero((worst > threshold) & (used.sum(axis=0) >= 3))[0]
+        if idx.size == 0:
+            break
+        # An outlier drags the solution towards itself, so the camera with the largest
+        # residual need not be the bad one: solve without each camera in turn and drop
+        # the one whose removal leaves the smallest residual on the others.
+        sub, u_sub = _Rays(L, coef, P, obs[:, idx]), used[:, idx]
+        best_rms = np.full(idx.size, np.inf)
+        best_cam = np.full(idx.size, -1)
+        best_X = np.full((3, idx.size), np.nan)
+        for c in range(C):
+            if not u_sub[c].any():
+                continue
+            m = u_sub.copy()
+            m[c] = False
+            Xc = _solve_points(sub, m, weighting, depth_iterations)
+            ec = sub.errors(Xc)
+            rms = _rms_used(ec, m)
+            better = u_sub[c] & (m.sum(axis=0) >= 2) & (rms < best_rms) & (ec[c] > threshold)
+            best_rms = np.where(better, rms, best_rms)
+            best_cam = np.where(better, c, best_cam)
+            best_X = np.where(better, Xc, best_X)
+        ok = best_cam >= 0
+        if not ok.any():
+            break
+        idx, best_cam, best_X = idx[ok], best_cam[ok], best_X[:, ok]
+        used[best_cam, idx] = False
+        X[:, idx] = best_X
+        cam_err[:, idx] = _Rays(L, coef, P, obs[:, idx]).errors(best_X)
+
+
+def _drop_gross_errors(L, coef, P, obs, X, cam_err, used, threshold, weighting, depth_iterations):
+    """Remove observations whose reprojection error exceeds ``threshold`` (a typo, a swapped
+    marker): re-triangulate from the other cameras while two or more remain, else leave the
+    point unreconstructed. Updates X, cam_err and used in place.
+
+    Returns
+    -------
+    ndarray of bool, shape (C, N)
+        The observations dropped.
+    """
+    before = used.copy()
+    _drop_worst_cameras(L, coef, P, obs, X, cam_err, used, threshold, weighting, depth_iterations)
+    worst = np.where(used, np.nan_to_num(cam_err, nan=0.0), 0.0).max(axis=0)
+    lost = worst > threshold                      # two cameras that disagree: which is wrong is unknown
+    used[:, lost] = False
+    X[:, lost] = np.nan
+    return before & ~used
+
+
 def triangulate_dlt(
     dlt,
     uv,
@@ -212,6 +285,7 @@ def triangulate_dlt(
     reject_outliers: bool = False,
     outlier_threshold_px: float | None = None,
     outlier_sigmas: float = 4.0,
+    gross_error_px: float | str | None = None,
 ) -> Triangulation:
     """Triangulate points seen by two or more DLT cameras.
 
@@ -236,6 +310,12 @@ def triangulate_dlt(
         estimated robustly from the median residual of all observations.
     outlier_sigmas : float
         See above.
+    gross_error_px : float, optional
+        Observations whose reprojection error exceeds this are dropped whatever
+        ``reject_outliers`` says (a pixel typo would move the point by metres): the point
+        is re-solved from the other cameras while two remain, else left unreconstructed.
+        They are marked in ``gross_rejected``. ``"auto"``: :func:`gross_error_threshold`
+        of the RMS estimated robustly from the residuals. None (default) or inf: none dropped.
 
     Returns
     -------
@@ -264,6 +344,16 @@ def triangulate_dlt(
         X[:, blk] = _solve_points(rays, rays.seen, weighting, depth_iterations)
         cam_err[:, blk] = rays.errors(X[:, blk])
         used[:, blk] = rays.seen
+    gross = np.zeros((C, N), dtype=bool)
+    if isinstance(gross_error_px, str):
+        if gross_error_px != "auto":
+            raise MocapValueError(f"gross_error_px: expected a number of pixels or 'auto', got {gross_error_px!r}")
+        e = cam_err[used & np.isfinite(cam_err)]
+        # RMS of a 2D Gaussian residual from its median, which a few typos cannot move.
+        gross_error_px = gross_error_threshold(np.sqrt(2.0) * np.median(e) / _RAYLEIGH_MEDIAN if e.size else 0.0)
+    if gross_error_px is not None and np.isfinite(gross_error_px):
+        gross = _drop_gross_errors(L, coef, P, obs, X, cam_err, used, float(gross_error_px), weighting,
+                                   depth_iterations)
     threshold = None
     if reject_outliers and C >= 3:
         if outlier_threshold_px is None:
@@ -273,37 +363,7 @@ def triangulate_dlt(
             threshold = float(outlier_sigmas * sigma)
         else:
             threshold = float(outlier_threshold_px)
-        for _ in range(C - 2):
-            worst = np.where(used, np.nan_to_num(cam_err, nan=0.0), 0.0).max(axis=0)
-            idx = np.nonzero((worst > threshold) & (used.sum(axis=0) >= 3))[0]
-            if idx.size == 0:
-                break
-            # An outlier drags the solution towards itself, so the camera with the largest
-            # residual need not be the bad one: solve without each camera in turn and drop
-            # the one whose removal leaves the smallest residual on the others.
-            sub, u_sub = _Rays(L, coef, P, obs[:, idx]), used[:, idx]
-            best_rms = np.full(idx.size, np.inf)
-            best_cam = np.full(idx.size, -1)
-            best_X = np.full((3, idx.size), np.nan)
-            for c in range(C):
-                if not u_sub[c].any():
-                    continue
-                m = u_sub.copy()
-                m[c] = False
-                Xc = _solve_points(sub, m, weighting, depth_iterations)
-                ec = sub.errors(Xc)
-                rms = _rms_used(ec, m)
-                better = u_sub[c] & (m.sum(axis=0) >= 2) & (rms < best_rms) & (ec[c] > threshold)
-                best_rms = np.where(better, rms, best_rms)
-                best_cam = np.where(better, c, best_cam)
-                best_X = np.where(better, Xc, best_X)
-            ok = best_cam >= 0
-            if not ok.any():
-                break
-            idx, best_cam, best_X = idx[ok], best_cam[ok], best_X[:, ok]
-            used[best_cam, idx] = False
-            X[:, idx] = best_X
-            cam_err[:, idx] = _Rays(L, coef, P, obs[:, idx]).errors(best_X)
+        _drop_worst_cameras(L, coef, P, obs, X, cam_err, used, threshold, weighting, depth_iterations)
     n_cam = used.sum(axis=0)
     resid = np.empty(N)
     for s in range(0, N, _BLOCK):
@@ -317,4 +377,6 @@ def triangulate_dlt(
         used=used.reshape((C,) + layout),
         camera_residual_px=cam_err.reshape((C,) + layout),
         outlier_threshold_px=threshold,
+        gross_rejected=gross.reshape((C,) + layout),
+        gross_error_px=None if gross_error_px is None else float(gross_error_px),
     )

@@ -124,12 +124,62 @@ def check_observations(obs, points_path, *, whole_trial=False) -> None:
                                               f"({who}): nothing to triangulate", field="marker")
 
 
+def gross_error_rule(calibration_figures, cameras, gross_error_px=None):
+    """The gross-error threshold for a trial's cameras (px), and how it was chosen.
+
+    Default: :func:`mocap.camera.triangulate.gross_error_threshold` of the worst
+    calibration RMS of these cameras; ``"auto"`` (the residuals' own RMS) when the
+    calibration has none (a DLTdv coefficient file); a number is taken as given.
+    """
+    from mocap.camera.triangulate import GROSS_ERROR_FACTOR, GROSS_ERROR_FLOOR_PX, gross_error_threshold
+
+    if gross_error_px is not None:
+        if gross_error_px != "auto" and (isinstance(gross_error_px, bool) or not isinstance(gross_error_px, (int, float))
+                                         or not gross_error_px > 0):
+            raise MocapValueError(f"gross_error_px: expected a positive number of pixels or \"auto\", "
+                                  f"got {gross_error_px!r}")
+        return gross_error_px, "given" if gross_error_px != "auto" else "the residuals' own RMS"
+    rms = [v for c, v in (calibration_figures.get("rms_px") or {}).items()
+           if c in cameras and isinstance(v, (int, float)) and np.isfinite(v)]
+    if not rms:
+        return "auto", f"{GROSS_ERROR_FACTOR:g} x the residuals' RMS, at least {GROSS_ERROR_FLOOR_PX:g} px"
+    return gross_error_threshold(max(rms)), (f"{GROSS_ERROR_FACTOR:g} x the calibration's RMS ({max(rms):.3g} px), "
+                                             f"at least {GROSS_ERROR_FLOOR_PX:g} px")
+
+
+def gross_error_report(tri, *, cameras, markers, frames, limit=1000) -> dict:
+    """The observations dropped as gross errors, for triangulation.json (first ``limit``)."""
+    c, t, m = np.nonzero(tri.gross_rejected) if tri.gross_rejected is not None else ((), (), ())
+    rows = [{"camera": cameras[ci], "marker": markers[mi], "frame": int(frames[ti]),
+             "error_px": float(tri.camera_residual_px[ci, ti, mi]),
+             "point": "re-triangulated" if tri.reconstructed[ti, mi] else "not reconstructed"}
+            for ci, ti, mi in zip(c[:limit], t[:limit], m[:limit])]
+    return {"threshold_px": tri.gross_error_px, "n_dropped": int(len(c)), "observations": rows}
+
+
+def _warn_gross_errors(report, points_path, rule) -> None:
+    """One warning line naming the first dropped observations (camera, marker, frame)."""
+    rows = report["observations"]
+    if not rows:
+        return
+    shown = "; ".join(f"{r['camera']} {r['marker']} frame {r['frame']} ({r['error_px']:.4g} px, point "
+                      f"{r['point']})" for r in rows[:3])
+    more = f"; and {report['n_dropped'] - 3} more (triangulation.json)" if report["n_dropped"] > 3 else ""
+    warnings.warn(f"{points_path}: {report['n_dropped']} observation(s) with a reprojection error over "
+                  f"{report['threshold_px']:.3g} px ({rule}) dropped: {shown}{more}", MocapWarning, stacklevel=3)
+
+
 def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
-                      write=True, out_dir=None, whole_trial=False):
+                      write=True, out_dir=None, whole_trial=False, gross_error_px=None):
     """Triangulate a trial's 2D observations and write ``out/markers3d.csv``.
 
     ``whole_trial`` (pipeline runs) refuses a single frame or a marker that cannot be
     reconstructed anywhere (:func:`check_observations`), before anything is written.
+
+    ``gross_error_px``: observations with a larger reprojection error are dropped and the
+    point re-triangulated (:func:`gross_error_rule`; default from the calibration's RMS,
+    ``float("inf")`` keeps every observation). Each drop is named in one warning line and
+    listed in ``triangulation.json`` (``gross_errors``).
 
     Returns
     -------
@@ -148,8 +198,13 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
                         require_frame=points_path.name == "points2d.csv")
     check_observations(obs, points_path, whole_trial=whole_trial)
     cams = load_trial_cameras(cfg, obs.cameras, points_path=points_path)
+    cal_figures = _calibration_figures(cfg.calibration)
+    gross_px, rule = gross_error_rule(cal_figures, obs.cameras, gross_error_px)
     tri = triangulate_dlt(cams.dlt, obs.uv, weighting=weighting, reject_outliers=reject_outliers,
-                          outlier_threshold_px=outlier_threshold_px)
+                          outlier_threshold_px=outlier_threshold_px, gross_error_px=gross_px)
+    gross = gross_error_report(tri, cameras=obs.cameras, markers=obs.markers, frames=obs.frames)
+    gross["rule"] = rule
+    _warn_gross_errors(gross, points_path, rule)
     markers = Markers3D(
         frames=obs.frames,
         time_s=obs.frames / cfg.rate_hz,
@@ -162,8 +217,9 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     summary = triangulation_summary(tri, cameras=obs.cameras, markers=obs.markers)
     summary["options"] = {"weighting": weighting, "reject_outliers": reject_outliers,
                           "outlier_threshold_px": tri.outlier_threshold_px}
+    summary["gross_errors"] = gross
     summary["calibration"] = str(cfg.calibration)
-    summary["calibration_quality"] = _calibration_figures(cfg.calibration)
+    summary["calibration_quality"] = cal_figures
     if write:
         from mocap.io.atomic import write_json_atomic
 
@@ -265,7 +321,8 @@ def load_markers3d_input(state: TrialState) -> None:
     state.quality["input"] = {"source": str(path), "n_frames": int(len(m.frames)), "markers": list(m.markers)}
 
 
-def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None):
+def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
+                     gross_error_px=None):
     """Triangulate the trial's 2D data; a trial that holds 3D data skips to reading it."""
     cfg = state.cfg
     has_2d = any((cfg.folder / n).is_file() for n in ("points2d.csv", "xypts.csv"))
@@ -275,7 +332,7 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
         return
     markers, summary = triangulate_trial(cfg.folder, weighting=weighting, reject_outliers=reject_outliers,
                                          outlier_threshold_px=outlier_threshold_px, out_dir=cfg.out,
-                                         whole_trial=True)
+                                         whole_trial=True, gross_error_px=gross_error_px)
     state.markers3d = markers
     state.outputs += [cfg.out / "markers3d.csv", cfg.out / "triangulation.json"]
     never = [n for n, v in summary["markers"].items() if v["reconstructed_share"] == 0]
