@@ -33,13 +33,17 @@ def _guarded(func):
     def wrapper(*args, **kwargs):
         from mocap.core.errors import MocapValueError
 
+        from mocap.pipeline.interrupt import signals_raise
+
         old = warnings.showwarning
         warnings.showwarning = _warn_line
         try:
-            with warnings.catch_warnings():
+            with warnings.catch_warnings(), signals_raise():
                 warnings.simplefilter("default")
                 warnings.showwarning = _warn_line
                 return func(*args, **kwargs)
+        except KeyboardInterrupt as exc:
+            _interrupted(exc, "files being written were discarded; the previous outputs were kept")
         except MocapValueError as exc:
             print(f"error: {exc}", file=sys.stderr)
             raise typer.Exit(2) from None
@@ -62,6 +66,14 @@ def _guarded(func):
             warnings.showwarning = old
 
     return wrapper
+
+
+def _interrupted(exc, what):
+    """One line for an interrupt, then exit status 130."""
+    from mocap.pipeline.interrupt import EXIT_INTERRUPTED, signal_name
+
+    print(f"interrupted ({signal_name(exc)}): {what}", file=sys.stderr)
+    raise typer.Exit(EXIT_INTERRUPTED) from None
 
 
 @app.command()
@@ -144,6 +156,9 @@ def triangulate(
     weighting: str = typer.Option("depth", help="depth (re-weight rows by 1/D, ~reprojection LS) or none."),
     reject_outliers: bool = typer.Option(False, "--reject-outliers", help="Drop a camera whose residual is an outlier."),
     outlier_px: Optional[float] = typer.Option(None, "--outlier-px", help="Outlier threshold, px (default 4 sigma)."),
+    gross_px: Optional[float] = typer.Option(None, "--gross-error-px", help="Drop observations with a larger "
+                                             "reprojection error, px (default: 20 x the calibration's RMS, at least "
+                                             "10 px; inf: keep all)."),
 ):
     """Triangulate every frame and marker from all cameras that see it; write out/markers3d.csv."""
     from mocap.core.errors import MocapValueError
@@ -152,7 +167,7 @@ def triangulate(
     if weighting not in ("depth", "none"):
         raise MocapValueError(f"--weighting: expected 'depth' or 'none', got {weighting!r}")
     markers, summary = triangulate_trial(trial_dir, weighting=weighting, reject_outliers=reject_outliers,
-                                         outlier_threshold_px=outlier_px)
+                                         outlier_threshold_px=outlier_px, gross_error_px=gross_px)
     T, M = markers.points_m.shape[:2]
     print(f"{T} frames x {M} markers, {summary['reconstructed_share'] * 100:.1f} % of samples reconstructed")
     cal = summary.get("calibration_quality", {})
@@ -193,7 +208,7 @@ def run(
     except MocapValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None
-    results = _run_with_progress(spec, trials, jobs=jobs, force=force, quiet=quiet)
+    results = _run_interruptibly(spec, trials, jobs=jobs, force=force, quiet=quiet)
     for r in results:
         for w in r.warnings:
             print(f"warning: {r.trial}: {w}", file=sys.stderr)
@@ -209,6 +224,22 @@ def run(
         for r in failed:
             print(f"error: {r.reason if r.trial in r.reason else r.trial + ': ' + r.reason}", file=sys.stderr)
         raise typer.Exit(1)
+
+
+def _run_interruptibly(spec, trials, *, jobs, force, quiet):
+    """Sweep staging folders of dead runs (one line), then run; an interrupt is one line, exit 130."""
+    from mocap.pipeline.interrupt import signals_raise
+    from mocap.pipeline.runner import sweep_stale_staging
+
+    try:
+        with signals_raise():
+            swept = sweep_stale_staging(trials)
+            if swept:
+                print(f"note: removed {len(swept)} staging folder(s) left by interrupted runs: "
+                      f"{', '.join(str(p) for p in swept)}", file=sys.stderr)
+            return _run_with_progress(spec, trials, jobs=jobs, force=force, quiet=quiet)
+    except KeyboardInterrupt as exc:
+        _interrupted(exc, "unfinished trials were not published; their previous outputs in out/ were kept")
 
 
 def _run_with_progress(spec, trials, *, jobs, force, quiet):

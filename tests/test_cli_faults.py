@@ -307,3 +307,167 @@ def test_real_vaila_frame_in_metres_passes_the_scale_check(real_data):
 
     with pytest.raises(Exception, match="millimetres"):
         check_object_scale(X * 1000)
+
+
+# ------------------------------------------------------------------ gross pixel errors
+
+def _markers3d(trial):
+    return pd.read_csv(trial / "out" / "markers3d.csv").set_index(["frame", "marker"])
+
+
+def _typo(trial, n_cameras):
+    """Set u_px = 1e6 on one observation of T1 in a frame where ``n_cameras`` cameras see it."""
+    p = pd.read_csv(trial / "points2d.csv")
+    seen = p[p.marker == "T1"].dropna(subset=["u_px"]).groupby("frame").camera.count()
+    frame = int(seen[seen == n_cameras].index[len(seen[seen == n_cameras]) // 2])
+    row = p.index[(p.frame == frame) & (p.marker == "T1") & p.u_px.notna()][1]
+    cam = p.loc[row, "camera"]
+    p.loc[row, "u_px"] = 1e6
+    p.to_csv(trial / "points2d.csv", index=False, float_format="%.6f")
+    return frame, cam
+
+
+def test_pixel_typo_is_dropped_and_the_point_retriangulated(copy_trial):
+    trial = copy_trial()
+    assert _invoke(["triangulate", trial]).exit_code == 0
+    good = _markers3d(trial)
+    frame, cam = _typo(trial, 4)
+    r = _invoke(["triangulate", trial])
+    assert r.exit_code == 0, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(warn) == 1 and f"{cam} T1 frame {frame}" in warn[0] and "re-triangulated" in warn[0]
+    fixed = _markers3d(trial)
+    d = np.linalg.norm(fixed.loc[(frame, "T1"), ["x_m", "y_m", "z_m"]].to_numpy(float)
+                       - good.loc[(frame, "T1"), ["x_m", "y_m", "z_m"]].to_numpy(float))
+    assert d < 0.003                                     # noise of 3 cameras instead of 4; it was metres
+    assert fixed.loc[(frame, "T1"), "n_cameras"] == 3
+    assert fixed.loc[(frame, "T1"), "residual_px"] < 5
+    other = fixed.drop(index=(frame, "T1"))
+    pd.testing.assert_frame_equal(other, good.drop(index=(frame, "T1")))
+    tri = json.loads((trial / "out" / "triangulation.json").read_text())
+    g = tri["gross_errors"]
+    assert g["n_dropped"] == 1 and g["observations"][0]["camera"] == cam and g["observations"][0]["frame"] == frame
+    assert g["observations"][0]["error_px"] > 1e4
+
+
+def test_pixel_typo_seen_by_two_cameras_leaves_the_point_missing(copy_trial):
+    trial = copy_trial()
+    frame, cam = _typo(trial, 2)
+    r = _invoke(["triangulate", trial])
+    assert r.exit_code == 0, r.stderr
+    warn = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
+    assert len(warn) == 1 and f"frame {frame}" in warn[0] and "not reconstructed" in warn[0]
+    row = _markers3d(trial).loc[(frame, "T1")]
+    assert np.isnan(row.x_m) and row.n_cameras == 0
+
+
+def test_normal_data_is_unchanged_by_the_gross_error_rule(copy_trial):
+    """No observation of clean data comes near the threshold: the default output equals the
+    triangulation with the rule switched off, byte for byte."""
+    from mocap.pipeline.steps_camera import triangulate_trial
+
+    trial = copy_trial()
+    r = _invoke(["triangulate", trial])
+    assert r.exit_code == 0 and "warning" not in r.stderr
+    default = (trial / "out" / "markers3d.csv").read_bytes()
+    tri = json.loads((trial / "out" / "triangulation.json").read_text())
+    assert tri["gross_errors"]["n_dropped"] == 0 and tri["gross_errors"]["threshold_px"] >= 10
+    triangulate_trial(trial, gross_error_px=float("inf"))
+    assert (trial / "out" / "markers3d.csv").read_bytes() == default
+
+
+# ------------------------------------------------------------------ interrupts and stale staging
+
+def _start(args, **kwargs):
+    return subprocess.Popen([sys.executable, "-m", "mocap.cli", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=REPO, **kwargs)
+
+
+def _wait_for_staging(trials, proc, timeout=120.0):
+    """Wait until every trial has a staging folder with a file in it (the run is writing)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if all(any(p.is_file() for p in Path(t, "out").glob(".staging-*/*")) for t in trials):
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended before it could be interrupted: {proc.communicate()}")
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail("no staging folder appeared")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum, to_group, jobs", [
+    (signal.SIGINT, True, 1),        # Ctrl-C: the terminal signals the whole process group
+    (signal.SIGTERM, False, 1),      # kill PID
+    (signal.SIGINT, True, 2),
+    (signal.SIGTERM, False, 2),
+])
+def test_interrupt_leaves_nothing_behind_and_keeps_outputs(copy_trial, mini, tmp_path, signum, to_group, jobs):
+    trials = [copy_trial("trial_01"), copy_trial("trial_02")][:jobs]
+    slow = tmp_path / "slow.toml"
+    slow.write_text(MINI + '[[stages]]\nstage = "report"\n')     # the report takes seconds: time to interrupt
+    before = {}
+    for t in trials:
+        assert _invoke(["run", mini, t]).exit_code == 0
+        before[t] = _snapshot(t / "out")
+    proc = _start(["run", slow, *trials, "--force", "--quiet", "--jobs", jobs], start_new_session=True)
+    _wait_for_staging(trials, proc)
+    if to_group:
+        os.killpg(proc.pid, signum)
+    else:
+        proc.send_signal(signum)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (out, err)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"interrupted ({signal.Signals(signum).name})"), err
+    assert "previous outputs" in lines[0] and "kept" in lines[0]
+    for t in trials:
+        assert list((t / "out").glob(".staging-*")) == []
+        assert _snapshot(t / "out") == before[t]
+
+
+def test_stale_staging_is_swept_with_one_line(copy_trial, mini):
+    trial = copy_trial()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()                                          # its pid now names no process
+    stale = trial / "out" / f".staging-{dead.pid}"
+    stale.mkdir(parents=True)
+    (stale / "markers3d.csv").write_text("half a file")
+    live = trial / "out" / f".staging-{os.getppid()}"     # a live process: a concurrent run
+    live.mkdir()
+    r = _invoke(["run", mini, trial])
+    assert r.exit_code == 0, r.stderr
+    notes = [ln for ln in r.stderr.splitlines() if "staging" in ln]
+    assert len(notes) == 1 and str(stale) in notes[0] and notes[0].startswith("note: removed 1 ")
+    assert not stale.exists() and live.is_dir()
+
+
+# ------------------------------------------------------------------ reruns and concurrent runs
+
+def _csvs(trial):
+    return {k: v for k, v in _snapshot(trial / "out").items() if k.endswith(".csv")}
+
+
+def test_same_run_twice_gives_byte_identical_csvs(copy_trial, mini):
+    trial = copy_trial()
+    assert _invoke(["run", mini, trial]).exit_code == 0
+    first = _csvs(trial)
+    assert set(first) >= {"markers3d.csv", "kinematics.csv"}
+    assert _invoke(["run", mini, trial, "--force"]).exit_code == 0
+    assert _csvs(trial) == first
+
+
+@pytest.mark.slow
+def test_two_concurrent_runs_keep_out_consistent(copy_trial, mini):
+    trial = copy_trial()
+    assert _invoke(["run", mini, trial]).exit_code == 0
+    reference = _csvs(trial)
+    procs = [_start(["run", mini, trial, "--force", "--quiet"]) for _ in range(2)]
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
+    assert _csvs(trial) == reference
+    quality = json.loads((trial / "out" / "quality.json").read_text())
+    assert all((trial / o).is_file() for o in quality["outputs"])
+    assert list((trial / "out").glob(".staging-*")) == []

@@ -77,9 +77,41 @@ def check_parameter_value(step, key, value, path, field) -> None:
             raise InputFileError(path, f"expected a finite number, got {value!r}", field=field)
 
 
+STAGING_PREFIX = ".staging-"
+
+
 def _staging(trial_dir) -> Path:
     """This process's staging folder for a trial's outputs."""
-    return Path(trial_dir) / "out" / f".staging-{os.getpid()}"
+    return Path(trial_dir) / "out" / f"{STAGING_PREFIX}{os.getpid()}"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:      # another user's live process
+        return True
+    return True
+
+
+def sweep_stale_staging(trial_dirs) -> list:
+    """Remove staging folders left in ``out/`` by runs that died (their process is gone).
+
+    A live process's folder (a concurrent run) is left alone. Returns the folders removed.
+    """
+    removed = []
+    for trial in trial_dirs:
+        out = Path(trial) / "out"
+        if not out.is_dir():
+            continue
+        for folder in sorted(out.glob(f"{STAGING_PREFIX}*")):
+            pid = folder.name[len(STAGING_PREFIX):]
+            if folder.is_dir() and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                shutil.rmtree(folder, ignore_errors=True)
+                if not folder.exists():
+                    removed.append(folder)
+    return removed
 
 
 @dataclass(frozen=True)
@@ -283,8 +315,14 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
             "fingerprint": fp,
         }
         write_json_atomic(staging / "quality.json", quality)
-        _publish(staging, cfg.folder / "out")
+        from mocap.pipeline.interrupt import signals_deferred
+
+        with signals_deferred():        # all of the trial's new outputs, or none of them
+            _publish(staging, cfg.folder / "out")
         return TrialResult(str(trial_dir), "ok", "", key_figures(quality), messages, time.perf_counter() - t0)
+    except KeyboardInterrupt:   # Ctrl-C, or SIGTERM inside signals_raise: leave nothing behind
+        _discard(trial_dir)
+        raise
     except MocapValueError as exc:
         _discard(trial_dir)
         return TrialResult(str(trial_dir), "failed", str(exc), warnings=_dedupe(str(w.message) for w in caught),
@@ -347,15 +385,22 @@ def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on
     else:
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run_trial, pipeline, t, force=force): t for t in trial_dirs}
-            for fut in as_completed(futures):
-                t = futures[fut]
-                try:
-                    r = fut.result()
-                except Exception as exc:  # a worker that died (memory, signal)
-                    r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
-                results[t] = r
-                if on_result:
-                    on_result(r)
+        from mocap.pipeline.interrupt import call_interruptibly, init_worker, stop_workers
+
+        with ProcessPoolExecutor(max_workers=jobs, initializer=init_worker) as pool:
+            try:
+                futures = {pool.submit(call_interruptibly, run_trial, pipeline, t, force=force): t
+                           for t in trial_dirs}
+                for fut in as_completed(futures):
+                    t = futures[fut]
+                    try:
+                        r = fut.result()
+                    except Exception as exc:  # a worker that died (memory, signal)
+                        r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
+                    results[t] = r
+                    if on_result:
+                        on_result(r)
+            except BaseException:     # an interrupt: queued trials never start, running ones clean up
+                stop_workers(pool)
+                raise
     return [results[t] for t in trial_dirs]
