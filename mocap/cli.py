@@ -1,7 +1,9 @@
 """The ``mocap`` command line: thin typer commands over :mod:`mocap.pipeline`.
 
-Exit status: 0 success; 2 bad input or configuration (one line on stderr naming the
-file, row and field; warnings one line each before it).
+Exit status: 0 success; 1 a batch in which some trial failed; 2 bad input or
+configuration (one line on stderr naming the file, row and field; warnings one line each
+before it); 130 interrupted (SIGINT or SIGTERM; one line; previous outputs kept).
+See docs/errors.md.
 """
 
 from __future__ import annotations
