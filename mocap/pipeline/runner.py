@@ -28,7 +28,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mocap.core.errors import InputFileError, MocapValueError
+from mocap.core.errors import InputFileError, MocapValueError, output_folder_error
 from mocap.core.hints import did_you_mean
 from mocap.io.toml import read_toml
 
@@ -51,9 +51,61 @@ def _keyword_parameters(step) -> list:
     return [p.name for p in inspect.signature(step).parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
 
 
+def _parameter_defaults(step) -> dict:
+    """Default value of each keyword-only parameter of a step."""
+    return {p.name: p.default for p in inspect.signature(step).parameters.values()
+            if p.kind is inspect.Parameter.KEYWORD_ONLY}
+
+
+def check_parameter_value(step, key, value, path, field) -> None:
+    """A value of the wrong kind for a parameter whose default is a number or a flag is an
+    error (TOML ``true`` would otherwise count as 1, ``inf`` pass as a number)."""
+    import math
+
+    default = _parameter_defaults(step).get(key)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise InputFileError(path, f"expected true or false, got {value!r}", field=field)
+    elif isinstance(default, (int, float)):
+        if isinstance(value, bool) or (isinstance(value, (int, float)) and not math.isfinite(value)):
+            raise InputFileError(path, f"expected a finite number, got {value!r}", field=field)
+
+
+STAGING_PREFIX = ".staging-"
+
+
 def _staging(trial_dir) -> Path:
     """This process's staging folder for a trial's outputs."""
-    return Path(trial_dir) / "out" / f".staging-{os.getpid()}"
+    return Path(trial_dir) / "out" / f"{STAGING_PREFIX}{os.getpid()}"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:      # another user's live process
+        return True
+    return True
+
+
+def sweep_stale_staging(trial_dirs) -> list:
+    """Remove staging folders left in ``out/`` by runs that died (their process is gone).
+
+    A live process's folder (a concurrent run) is left alone. Returns the folders removed.
+    """
+    removed = []
+    for trial in trial_dirs:
+        out = Path(trial) / "out"
+        if not out.is_dir():
+            continue
+        for folder in sorted(out.glob(f"{STAGING_PREFIX}*")):
+            pid = folder.name[len(STAGING_PREFIX):]
+            if folder.is_dir() and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                shutil.rmtree(folder, ignore_errors=True)
+                if not folder.exists():
+                    removed.append(folder)
+    return removed
 
 
 @dataclass(frozen=True)
@@ -116,6 +168,7 @@ def load_pipeline(name_or_path) -> Pipeline:
             if key not in allowed:
                 raise InputFileError(path, f"stage {name!r} has no parameter {key!r}{did_you_mean(key, allowed)}; it takes: "
                                            f"{', '.join(allowed) or 'none'}", field=f"{where}.{key}")
+            check_parameter_value(STEPS[name], key, params[key], path, f"{where}.{key}")
         parsed.append((name, params))
     digest = hashlib.sha256(json.dumps(parsed, sort_keys=True, default=str).encode()).hexdigest()[:16]
     return Pipeline(path, str(data.get("name", path.stem)), str(data.get("description", "")), tuple(parsed), digest)
@@ -137,8 +190,10 @@ def step_parameters(pipeline: Pipeline, cfg) -> list:
             allowed = _keyword_parameters(STEPS[name])
             for key, value in cfg.raw[name].items():
                 if key not in allowed:
-                    raise InputFileError(cfg.folder / "trial.toml", f"stage {name!r} has no parameter {key!r}; it "
-                                         f"takes: {', '.join(sorted(allowed))}", field=f"{name}.{key}")
+                    raise InputFileError(cfg.folder / "trial.toml", f"stage {name!r} has no parameter {key!r}"
+                                         f"{did_you_mean(key, allowed)}; it takes: {', '.join(sorted(allowed))}",
+                                         field=f"{name}.{key}")
+                check_parameter_value(STEPS[name], key, value, cfg.folder / "trial.toml", f"{name}.{key}")
                 params[key] = value
                 sources[key] = "trial.toml"
         out.append((name, params, sources))
@@ -271,14 +326,23 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
             "fingerprint": fp,
         }
         write_json_atomic(staging / "quality.json", quality)
-        _publish(staging, cfg.folder / "out")
+        from mocap.pipeline.interrupt import signals_deferred
+
+        with signals_deferred():        # all of the trial's new outputs, or none of them
+            _publish(staging, cfg.folder / "out")
         return TrialResult(str(trial_dir), "ok", "", key_figures(quality), messages, time.perf_counter() - t0)
+    except KeyboardInterrupt:   # Ctrl-C, or SIGTERM inside signals_raise: leave nothing behind
+        _discard(trial_dir)
+        raise
     except MocapValueError as exc:
         _discard(trial_dir)
         return TrialResult(str(trial_dir), "failed", str(exc), warnings=_dedupe(str(w.message) for w in caught),
                            seconds=time.perf_counter() - t0, bad_input=True)
     except Exception as exc:  # an internal error in one trial must not stop the batch
         _discard(trial_dir)
+        fault = output_folder_error(exc) if isinstance(exc, OSError) else None
+        if fault is not None:  # an output folder the user must make writable
+            return TrialResult(str(trial_dir), "failed", str(fault), seconds=time.perf_counter() - t0, bad_input=True)
         tb = traceback.format_exc(limit=-3).strip().splitlines()
         where = next((ln.strip() for ln in reversed(tb) if ln.strip().startswith("File ")), "")
         return TrialResult(str(trial_dir), "failed", f"internal error: {type(exc).__name__}: {exc} ({where})",
@@ -332,15 +396,22 @@ def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on
     else:
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run_trial, pipeline, t, force=force): t for t in trial_dirs}
-            for fut in as_completed(futures):
-                t = futures[fut]
-                try:
-                    r = fut.result()
-                except Exception as exc:  # a worker that died (memory, signal)
-                    r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
-                results[t] = r
-                if on_result:
-                    on_result(r)
+        from mocap.pipeline.interrupt import call_interruptibly, init_worker, stop_workers
+
+        with ProcessPoolExecutor(max_workers=jobs, initializer=init_worker) as pool:
+            try:
+                futures = {pool.submit(call_interruptibly, run_trial, pipeline, t, force=force): t
+                           for t in trial_dirs}
+                for fut in as_completed(futures):
+                    t = futures[fut]
+                    try:
+                        r = fut.result()
+                    except Exception as exc:  # a worker that died (memory, signal)
+                        r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
+                    results[t] = r
+                    if on_result:
+                        on_result(r)
+            except BaseException:     # an interrupt: queued trials never start, running ones clean up
+                stop_workers(pool)
+                raise
     return [results[t] for t in trial_dirs]
