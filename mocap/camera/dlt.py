@@ -1,6 +1,6 @@
 """Direct linear transformation (DLT): 11-parameter camera model and its calibration.
 
-The model (equations.md §a.1) maps a point ``X = (X, Y, Z)`` in the calibration frame
+The model (docs/equations.md §a.1) maps a point ``X = (X, Y, Z)`` in the calibration frame
 to pixels ``(u, v)``::
 
     u = (L1 X + L2 Y + L3 Z + L4) / (L9 X + L10 Y + L11 Z + 1)
@@ -192,7 +192,7 @@ class CameraGeometry:
 
 
 def decompose_dlt(dlt) -> CameraGeometry:
-    """Camera centre, intrinsics and rotation of a DLT camera (equations.md §a.4).
+    """Camera centre, intrinsics and rotation of a DLT camera (docs/equations.md §a.4).
 
     Uses :func:`cv2.decomposeProjectionMatrix`, with the overall sign of ``P`` chosen so
     that points in front of the camera have positive depth and ``K`` has a positive
@@ -348,7 +348,7 @@ def solve_dlt(points, uv, *, method: str = "hartley", refine: bool = False, who:
     method : {"hartley", "lstsq"}
         ``"hartley"``: Hartley-normalised homogeneous solution (SVD), independent of
         the L12 = 1 gauge and of units (default). ``"lstsq"``: the plain 2n x 11 least
-        squares of equations.md §a.2 (reproduces vailá/DLTdv coefficients).
+        squares of docs/equations.md §a.2 (reproduces vailá/DLTdv coefficients).
     refine : bool
         Then minimise the reprojection error over the 11 parameters
         (:func:`scipy.optimize.least_squares`, Levenberg-Marquardt).

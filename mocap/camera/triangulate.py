@@ -1,4 +1,4 @@
-"""Least-squares triangulation from any subset of DLT cameras (equations.md §a.5).
+"""Least-squares triangulation from any subset of DLT cameras (docs/equations.md §a.5).
 
 Every frame and marker is solved at once: the 3 x 3 normal equations of each point's
 stacked 2k x 3 system (k = cameras that see it) come from one matrix product of

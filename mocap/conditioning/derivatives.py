@@ -1,4 +1,4 @@
-"""Central-difference velocity, acceleration and jerk, and the status of each derivative (equations.md §i)."""
+"""Central-difference velocity, acceleration and jerk, and the status of each derivative (docs/equations.md §i)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from ._common import _as_signal, _check_rate
 # derivatives and status
 # --------------------------------------------------------------------------------------
 def central_differences(x, *, rate_hz):
-    """Velocity, acceleration and jerk by central differences (equations.md §i).
+    """Velocity, acceleration and jerk by central differences (docs/equations.md §i).
 
     ::
 

@@ -1,4 +1,4 @@
-"""Zero-phase Butterworth low-pass and Winter's residual analysis (equations.md §i)."""
+"""Zero-phase Butterworth low-pass and Winter's residual analysis (docs/equations.md §i)."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ def dual_pass_cutoff(cutoff_hz, *, rate_hz, order=4, n_passes=2) -> float:
         tan(pi fd/fs) = tan(pi fc/fs) / (2^(1/p) - 1)^(1/(2n))
 
     For fc = 5 Hz at 100 Hz and p = 2 (filtfilt) this is 6.20 Hz for n = 2 and 5.57 Hz for
-    n = 4 (equations.md §i). Thanks to the pre-warping the result is always below Nyquist
+    n = 4 (docs/equations.md §i). Thanks to the pre-warping the result is always below Nyquist
     (without it, ``fc / C`` would exceed Nyquist for targets close to it).
 
     Parameters

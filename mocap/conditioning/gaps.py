@@ -1,4 +1,4 @@
-"""Gap filling of marker trajectories (equations.md §i, "Gap filling").
+"""Gap filling of marker trajectories (docs/equations.md §i, "Gap filling").
 
 Short gaps are bridged by a least-squares polynomial through the valid samples on each
 side; longer gaps stay missing and split the trajectory into segments.
@@ -63,7 +63,7 @@ def fill_gaps_lagrange(x, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None
     samples before it and the ``neighbours`` nearest valid samples after it are fitted by a
     polynomial of degree ``order`` in the least-squares sense, and the polynomial is
     evaluated at the missing frames. With ``order == 2*neighbours - 1`` this is the
-    interpolating Lagrange polynomial (equations.md §i: cubic through 2 + 2 samples); with a
+    interpolating Lagrange polynomial (docs/equations.md §i: cubic through 2 + 2 samples); with a
     lower order it is a least-squares polynomial, which averages measurement noise instead
     of amplifying it. Time is centred on the gap and scaled to [-1, 1] over the fitted
     samples, and the fit uses a Legendre basis, so the problem stays well conditioned.

@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!--
-  RCM (remote centre of motion) mechanism of mocap, equations.md §f.1.
+  RCM (remote centre of motion) mechanism of mocap, docs/equations.md §f.1.
 
   Kinematic structure only is authoritative here; masses, centres of mass, inertias and joint
   limits are read from rcm_robot.toml, whose values replace the <inertial> and <limit> below when

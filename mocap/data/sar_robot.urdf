@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!--
-  SAR (surgical assistance robot) of mocap, equations.md §b.1-b.2: a cartesian robot (three
+  SAR (surgical assistance robot) of mocap, docs/equations.md §b.1-b.2: a cartesian robot (three
   prismatic joints q1, q2, q3) carrying a passive universal joint (q4, q5) that holds the
   manipulator (stick). Standard DH rows (theta, d, a, alpha) of Table 1:
     1: (0, q1, 0, -pi/2)  2: (-pi/2, q2, 0, -pi/2)  3: (0, q3, 0, 0)  4: (q4, 0, 0, pi/2)  5: (q5, d, L, 0)

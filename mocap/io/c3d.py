@@ -1,6 +1,6 @@
 """C3D marker trajectories (3D points only), read and written with ezc3d.
 
-Reading (:func:`read_c3d`) follows formats.md: labels are kept as written in the file
+Reading (:func:`read_c3d`) follows docs/formats.md: labels are kept as written in the file
 (a ``Subject:`` prefix included; only trailing blanks and NULs are stripped), coordinates
 are converted from ``POINT:UNITS`` to metres, and frames are numbered from 0 whatever the
 file's first frame (kept in :attr:`C3DPoints.first_frame`). Integer and floating-point

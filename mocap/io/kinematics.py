@@ -1,8 +1,8 @@
 """``kinematics.csv`` and ``joints.csv``: the conditioned trajectories and the RCM joints.
 
-kinematics.csv (formats.md): one row per frame and marker, ``frame,time_s,marker,status``,
+kinematics.csv (docs/formats.md): one row per frame and marker, ``frame,time_s,marker,status``,
 gap-filled unfiltered position ``x_filled_m ...``, filtered position ``x_m ...``, velocity
-``vx_m_s ...``, acceleration ``ax_m_s2 ...`` and jerk ``jx_m_s3 ...``. Beyond formats.md,
+``vx_m_s ...``, acceleration ``ax_m_s2 ...`` and jerk ``jx_m_s3 ...``. Beyond docs/formats.md,
 ``v_status``, ``a_status`` and ``j_status`` give the status of each derivative (a
 derivative whose stencil touches a filled sample is ``filled``, one that touches a
 missing sample is ``missing``).

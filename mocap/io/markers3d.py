@@ -1,4 +1,4 @@
-"""3D marker trajectories: ``markers3d.csv`` (formats.md).
+"""3D marker trajectories: ``markers3d.csv`` (docs/formats.md).
 
 ``frame,time_s,marker,x_m,y_m,z_m,residual_px,n_cameras``, one row per frame and
 marker (frame-major), NaN coordinates where fewer than two cameras saw the marker.

@@ -52,7 +52,7 @@ _IDENT = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,62}$")
 
 
 def unit_from_name(name: str) -> str:
-    """Unit of a column from its name suffix (formats.md), "" if the name carries none."""
+    """Unit of a column from its name suffix (docs/formats.md), "" if the name carries none."""
     low = str(name).lower()
     for suffix, unit in UNIT_SUFFIXES:
         if low.endswith(suffix) and len(low) > len(suffix):

@@ -1,6 +1,6 @@
 """2D marker observations: the long ``points2d.csv`` and DLTdv/Argus ``xypts.csv``.
 
-Long format (formats.md): ``frame,camera,marker,u_px,v_px``, one row per observation;
+Long format (docs/formats.md): ``frame,camera,marker,u_px,v_px``, one row per observation;
 ``frame`` may be omitted in calibration files (then 0). DLTdv/Argus: one row per frame,
 columns ``pt1_cam1_X, pt1_cam1_Y, pt1_cam2_X, ...``, NaN when not seen; those tools
 put the pixel origin at the lower-left, so give ``image_height_px`` to convert

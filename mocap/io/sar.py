@@ -1,6 +1,6 @@
-"""SAR tables: identification samples and force trajectories (formats.md).
+"""SAR tables: identification samples and force trajectories (docs/formats.md).
 
-Samples / trajectories: one row per pose, frame 0 of equations.md §0 (Y up),
+Samples / trajectories: one row per pose, frame 0 of docs/equations.md §0 (Y up),
 ``ax_m,ay_m,az_m`` (A, the U-joint centre), ``bx_m,by_m,bz_m`` (B, the support) and
 ``fx_n,fy_n,fz_n`` (the force on the manipulator at A, i.e. the sensor reading converted
 to that sign). Trajectories may add ``frame`` and ``time_s``.

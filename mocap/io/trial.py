@@ -1,6 +1,6 @@
 """A trial folder: ``trial.toml`` (optional), 2D or 3D marker data, ``out/``.
 
-Every key of ``trial.toml`` has a default (formats.md), so a folder holding only
+Every key of ``trial.toml`` has a default (docs/formats.md), so a folder holding only
 ``points2d.csv`` next to ``../calib/calibration.json`` is a valid trial.
 """
 
@@ -21,12 +21,13 @@ else:  # pragma: no cover
 
 TRIAL_FILE = "trial.toml"
 POINTS2D_FILES = ("points2d.csv", "xypts.csv")
-KNOWN_KEYS = {"rate_hz", "calibration", "tool", "rcm", "gaps", "lowpass", "video", "dltdv", "sar", "dynamics"}
+KNOWN_KEYS = {"rate_hz", "calibration", "tool", "rcm", "gaps", "lowpass", "video", "dltdv", "sar", "dynamics",
+              "metrics"}
 
 
 @dataclass(frozen=True)
 class TrialConfig:
-    """Settings of one trial, with formats.md's defaults.
+    """Settings of one trial, with docs/formats.md's defaults.
 
     Attributes are SI. ``raw`` keeps the whole parsed TOML for stages that read their
     own tables (``[rcm]``, ``[video]`` ...).

@@ -41,7 +41,7 @@ else:  # pragma: no cover
 QUALITY_FORMAT = "mocap.quality/1"
 
 #: trial.toml tables whose keys override the parameters of the step of the same name.
-TRIAL_TABLES = ("sar", "dynamics")
+TRIAL_TABLES = ("sar", "dynamics", "metrics")
 
 #: trial.toml keys that override a step parameter:
 #: (step, parameter) -> (table, key, the checked TrialConfig attribute holding it).
@@ -233,7 +233,7 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
             staging = _staging(cfg.folder)
             shutil.rmtree(staging, ignore_errors=True)
             cfg = replace(cfg, out_dir=staging)
-            state = TrialState(cfg=cfg)
+            state = TrialState(cfg=cfg, caught=caught)   # the report stage shows the warnings so far
             used = []
             for name, params, sources in steps:
                 t_step = time.perf_counter()
@@ -253,6 +253,7 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
             "pipeline": {"file": str(pipeline.path), "name": pipeline.name, "digest": pipeline.digest},
             "rate_hz": state.rate_hz,
             **state.quality,
+            "skipped": dict(state.skipped),
             "parameters": used,
             "warnings": messages,
             "outputs": [str(Path("out") / Path(o).relative_to(staging)) for o in state.outputs]

@@ -179,7 +179,7 @@ def triangulation_summary(tri, *, cameras, markers) -> dict:
 
 
 def find_markers3d_input(folder: Path) -> Path | None:
-    """A trial's own 3D input (formats.md: a trial that starts from 3D data)."""
+    """A trial's own 3D input (docs/formats.md: a trial that starts from 3D data)."""
     for name in ("markers3d.csv", "markers3d.c3d"):
         if (folder / name).is_file():
             return folder / name

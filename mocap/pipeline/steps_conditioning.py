@@ -107,7 +107,7 @@ def step_derivatives(state: TrialState):
         a_status=derivative_status(state.status, half_width=1),
         j_status=derivative_status(state.status, half_width=2),
     )
-    state.quality["derivatives"] = {"method": "central differences (equations.md §i)",
+    state.quality["derivatives"] = {"method": "central differences (docs/equations.md §i)",
                                     "edges": "v and a lose 1 sample, jerk 2 samples, at each segment edge"}
 
 
@@ -121,14 +121,17 @@ def step_write_kinematics(state: TrialState):
 
 
 def step_shaft_check(state: TrialState, *, markers=None):
-    """Rigid-shaft check: distance between the two shaft markers (the papers' ±2 mm figure)."""
+    """Rigid-shaft check: distance between the two shaft markers (the papers' ±2 mm figure).
+
+    Skips, with the reason in quality.json ``skipped``, when the trial has no tool markers."""
     from mocap.conditioning import MEASURED, rigid_distance
 
-    names = tuple(markers) if markers else state.cfg.tool_markers[:2]
-    m = state.markers3d
-    if m is None or any(n not in m.markers for n in names) or len(names) < 2:
-        state.quality["shaft"] = {"skipped": f"tool markers {list(names)} not in the data"}
+    m = state.require("markers3d", "shaft_check")
+    names = state.tool_markers_for("shaft_check", markers)
+    if names is None:
+        state.quality["shaft"] = {"skipped": state.skipped["shaft_check"]}
         return
+    names = names[:2]
     ia, ib = m.markers.index(names[0]), m.markers.index(names[1])
     raw = rigid_distance(m.points_m[:, ia], m.points_m[:, ib])
     out = {"markers": list(names), "raw": _rigid_dict(raw)}

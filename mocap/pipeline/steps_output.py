@@ -45,37 +45,76 @@ def step_export_markers(state: TrialState, *, formats=("c3d", "trc"), units="mm"
         state.outputs.append(out / "kinematics.trc")
 
 
-def tip_metrics(k, *, tip=None, tip_status=None, tool_markers=("T1", "T2"), marker=None, rate_hz,
-                folder=None, idle_threshold_m_s=0.005, peak_prominence_m_s=0.01) -> dict:
-    """The ``metrics.json`` body: skill metrics of the RCM tip when given, else of the
-    distal tool marker (or ``marker``) of the kinematics ``k``."""
+def _marker_signal(k, name, where):
+    if name not in k.markers:
+        from mocap.core.hints import did_you_mean
+
+        listed = ", ".join(k.markers[:12]) + (" ..." if len(k.markers) > 12 else "")
+        raise MocapValueError(f"{where}: marker {name!r} is not in the data{did_you_mean(name, k.markers)} "
+                              f"(it has {listed})")
+    j = k.markers.index(name)
+    return k.position_m[:, j], k.status[:, j]
+
+
+def tip_metrics(k, *, tip=None, tip_status=None, tool_markers=("T1", "T2"), marker=None, markers=None, rate_hz,
+                folder=None, idle_threshold_m_s=0.005, peak_prominence_m_s=0.01, where="metrics"):
+    """The ``metrics.json`` body, or None when there is nothing to measure.
+
+    The top level holds the metrics of one signal: ``marker`` when given, else the RCM tip
+    when given, else the first of ``markers``, else the distal tool marker when the data
+    has it. With
+    ``markers`` (any marker names of the data), ``"markers"`` holds the metrics of each.
+    Returns None when no signal applies (a trial without tool markers and no named marker).
+    """
     from mocap.conditioning.metrics import skill_metrics
 
-    if marker is None and tip is not None:
-        signal, st, source = tip, tip_status, "tip (RCM stage)"
+    def measure(x, st):
+        return skill_metrics(k.time_s, x, rate_hz=rate_hz, status=st, idle_threshold_m_s=idle_threshold_m_s,
+                             peak_prominence_m_s=peak_prominence_m_s)
+
+    per_marker = {name: measure(*_marker_signal(k, name, where)) for name in (markers or ())}
+    if marker:
+        res, source = measure(*_marker_signal(k, marker, where)), f"marker {marker}"
+    elif tip is not None:
+        res, source = measure(tip, tip_status), "tip (RCM stage)"
+    elif markers:
+        res, source = per_marker[markers[0]], f"marker {markers[0]}"
+    elif tool_markers and tool_markers[-1] in k.markers:
+        res, source = measure(*_marker_signal(k, tool_markers[-1], where)), f"marker {tool_markers[-1]}"
     else:
-        name = marker or tool_markers[-1]
-        if name not in k.markers:
-            raise MocapValueError(f"metrics: marker {name!r} is not in the data (it has {', '.join(k.markers)})")
-        j = k.markers.index(name)
-        signal, st, source = k.position_m[:, j], k.status[:, j], f"marker {name}"
-    res = skill_metrics(k.time_s, signal, rate_hz=rate_hz, status=st, idle_threshold_m_s=idle_threshold_m_s,
-                        peak_prominence_m_s=peak_prominence_m_s)
-    return {"format": "mocap.metrics/1", "trial": str(folder), "signal": source, "definitions": "docs/metrics.md",
+        return None
+    body = {"format": "mocap.metrics/1", "trial": str(folder), "signal": source, "definitions": "docs/metrics.md",
             **res}
+    if markers:
+        body["markers"] = per_marker
+    return body
 
 
-def step_metrics(state: TrialState, *, idle_threshold_m_s=0.005, peak_prominence_m_s=0.01, marker=None):
-    """Skill metrics of the instrument tip (docs/metrics.md) into ``out/metrics.json``.
+def step_metrics(state: TrialState, *, idle_threshold_m_s=0.005, peak_prominence_m_s=0.01, marker=None,
+                 markers=None):
+    """Skill metrics (docs/metrics.md) into ``out/metrics.json``.
 
-    Uses the RCM stage's tip when it ran, else the distal tool marker (or ``marker``)."""
+    Of the RCM stage's tip when it ran, else of the distal tool marker; ``markers = [...]``
+    (pipeline file, or trial.toml ``[metrics] markers``) adds the metrics of any named
+    markers, and ``marker`` measures one named marker instead of the tip. A trial without
+    tool markers and without named markers skips this stage, with the reason in
+    quality.json ``skipped``."""
     from mocap.io.atomic import write_json_atomic
 
     k = state.require("kinematics", "metrics")
+    if markers is not None and (isinstance(markers, str) or not all(isinstance(n, str) for n in markers)):
+        raise MocapValueError(f"metrics: markers must be a list of marker names, got {markers!r}")
     j = state.joints or {}
-    body = tip_metrics(k, tip=j.get("tip_m"), tip_status=j.get("status"), tool_markers=state.cfg.tool_markers,
-                       marker=marker, rate_hz=state.rate_hz, folder=state.cfg.folder,
+    tool = state.tool_markers_for("metrics") or ()     # records a skip reason, replaced below if needed
+    state.skipped.pop("metrics", None)
+    body = tip_metrics(k, tip=j.get("tip_m"), tip_status=j.get("status"), tool_markers=tool,
+                       marker=marker, markers=markers, rate_hz=state.rate_hz, folder=state.cfg.folder,
                        idle_threshold_m_s=idle_threshold_m_s, peak_prominence_m_s=peak_prominence_m_s)
+    if body is None:
+        state.skip("metrics", "no signal to measure: the data has no tool markers (trial.toml [tool] markers, "
+                              "default T1, T2) and no marker is named (metrics stage `markers = [...]` or "
+                              "trial.toml [metrics] markers)")
+        return
     write_json_atomic(state.cfg.out / "metrics.json", body)
     state.outputs.append(state.cfg.out / "metrics.json")
     state.quality["metrics"] = {k2: v for k2, v in body.items() if k2 not in ("format", "trial", "definitions")}
@@ -108,7 +147,11 @@ def metrics_from_outputs(trial_dir):
         import json
 
         rate = json.loads(q.read_text()).get("rate_hz", rate)
-    body = tip_metrics(k, tip=tip, tip_status=st, tool_markers=cfg.tool_markers, rate_hz=rate, folder=cfg.folder)
+    named = (cfg.raw.get("metrics") or {}).get("markers") if isinstance(cfg.raw.get("metrics"), dict) else None
+    body = tip_metrics(k, tip=tip, tip_status=st, tool_markers=cfg.tool_markers, markers=named, rate_hz=rate,
+                       folder=cfg.folder)
+    if body is None:
+        return None
     write_json_atomic(cfg.out / "metrics.json", body)
     return cfg.out / "metrics.json"
 
@@ -118,7 +161,10 @@ def step_report(state: TrialState, *, formats=("png", "html")):
     stages whose outputs it shows, and writes quality.json first so the page can show it."""
     from mocap.report import write_report
 
-    paths = write_report(state.cfg.folder, formats=tuple(formats), quality=state.quality, staged=state.cfg.out,
+    # The page shows every warning and skipped stage of the run so far (quality.json gets
+    # the same lists once the last stage has run).
+    quality = {**state.quality, "warnings": state.warning_messages(), "skipped": dict(state.skipped)}
+    paths = write_report(state.cfg.folder, formats=tuple(formats), quality=quality, staged=state.cfg.out,
                          out_dir=state.cfg.out / "report")
     state.outputs += list(paths.values())
 

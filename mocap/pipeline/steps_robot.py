@@ -15,17 +15,10 @@ JOINT_COLUMNS = ("phi1_rad", "phi2_rad", "s3_m")
 
 
 def _tool_indices(state, step):
+    """Indices of the tool markers in the kinematics, or None when the step skips (no tool)."""
     k = state.require("kinematics", step)
-    names = state.cfg.tool_markers
-    missing = [n for n in names if n not in k.markers]
-    if missing:
-        raise InputFileError(state.cfg.folder / "trial.toml",
-                             f"tool marker {missing[0]!r} is not in the trial's data (it has "
-                             f"{', '.join(k.markers)})", field="tool.markers")
-    if len(names) < 2:
-        raise InputFileError(state.cfg.folder / "trial.toml", "the tool needs at least two shaft markers",
-                             field="tool.markers")
-    return [k.markers.index(n) for n in names]
+    names = state.tool_markers_for(step)
+    return None if names is None else [k.markers.index(n) for n in names]
 
 
 def _rotation_param(value, where):
@@ -40,7 +33,7 @@ def _rotation_param(value, where):
 def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1.0), max_phi2_deg=70.0,
              min_s3_m=0.005, min_excursion_deg=10.0, drift_window_s=0.0, limits=None, robot="rcm",
              max_trocar_miss_m=0.02):
-    """Trocar point, RCM frame and inverse kinematics of the tool (equations.md §f-§g).
+    """Trocar point, RCM frame and inverse kinematics of the tool (docs/equations.md §f-§g).
 
     Parameters (pipeline file)
     --------------------------
@@ -70,6 +63,8 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
 
     k = state.require("kinematics", "rcm")
     idx = _tool_indices(state, "rcm")
+    if idx is None:
+        return
     X = k.position_m[:, idx]                                   # (T, K, 3) filtered
     st = k.status[:, idx].max(axis=1)                          # worst status of the tool markers
     cfg = state.cfg
@@ -189,7 +184,7 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
 
 
 def joints_table(state: TrialState):
-    """The joints.csv table (formats.md) as a pandas DataFrame."""
+    """The joints.csv table (docs/formats.md) as a pandas DataFrame."""
     import pandas as pd
 
     from mocap.conditioning import STATUS_NAMES
@@ -226,6 +221,8 @@ def step_export(state: TrialState, *, formats=("csv", "mat"), nan_policy="drop")
     across them); ``"error"`` refuses a trial with missing frames."""
     from mocap.io.tables import write_table
 
+    if state.joints is None and state.skip_after("export", "rcm"):
+        return
     df = joints_table(state)
     out = state.cfg.out
     unknown = [f for f in formats if f not in ("csv", "mat", "mot")]
@@ -256,7 +253,7 @@ def step_sar(state: TrialState, *, length_m=None, mass_kg=None, com_m=None, tip_
     sensor force and support reaction of the static model (``out/sar_joints.csv``,
     ``out/sar_forces.csv``). Parameters may also come from trial.toml ``[sar]``.
 
-    Frame 0 is Y-up (equations.md §0); ``rotation_sar_lab`` maps calibration-frame vectors
+    Frame 0 is Y-up (docs/equations.md §0); ``rotation_sar_lab`` maps calibration-frame vectors
     into it (default: lab X -> Z0, lab Y -> X0, lab Z (up) -> Y0). ``p_home_m`` is the
     robot's zero in frame 0; "mean" puts it at the mean U-joint position of the trial, so
     q1..q3 are the carriages' excursions about it.
@@ -268,6 +265,8 @@ def step_sar(state: TrialState, *, length_m=None, mass_kg=None, com_m=None, tip_
     from mocap.io.tables import write_table
     from mocap.robot.sar import sar_joints_from_tool, static_forces
 
+    if state.joints is None and state.skip_after("sar", "rcm"):
+        return
     missing = [n for n, v in (("length_m", length_m), ("mass_kg", mass_kg), ("com_m", com_m)) if v is None]
     if missing:
         raise MocapValueError(f"sar: set {', '.join(missing)} in the pipeline file or in trial.toml [sar]")
@@ -339,7 +338,7 @@ def step_sar(state: TrialState, *, length_m=None, mass_kg=None, com_m=None, tip_
     state.outputs += [out / "sar_joints.csv", out / "sar_forces.csv"]
     fa = np.linalg.norm(f.sensor_force_n, axis=1)
     state.quality["sar"] = {
-        "frame": "SAR frame 0 (Y up), equations.md §0",
+        "frame": "SAR frame 0 (Y up), docs/equations.md §0",
         "length_m": float(length_m), "mass_kg": float(mass_kg), "com_m": float(com_m), "p_home_m": home,
         "support_m": sj.support_m, "ab_range_m": [float(sj.ab_m.min()), float(sj.ab_m.max())],
         "joint_ranges": {n: [float(np.nanmin(q[:, i])), float(np.nanmax(q[:, i]))]
@@ -437,16 +436,23 @@ def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, si
     if simulate:
         write_table(out / "motors.csv", motors)
         paths.append(out / "motors.csv")
-    summary = {**summary, **info, "robot_config": str(cfg.source) if cfg.source else str(robot)}
+    from dataclasses import asdict
+
+    ratings = {j.name: asdict(j.drive.ratings) for j in cfg.joints if j.actuated and j.drive is not None}
+    summary = {**summary, **info, "robot_config": str(cfg.source) if cfg.source else str(robot), "ratings": ratings}
     return summary, paths
 
 
 def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, simulate=True, gaps="bridge",
                   gravity_lab_m_s2=(0.0, 0.0, -9.81)):
     """Pinocchio inverse dynamics and DC-motor + PID drives along the trial's joints
-    (equations.md §h): ``out/torques.csv`` and ``out/motors.csv``. ``robot`` is "rcm",
+    (docs/equations.md §h): ``out/torques.csv`` and ``out/motors.csv``. ``robot`` is "rcm",
     "sar" or a robot TOML (relative to the trial folder); ``[dynamics]`` of trial.toml
     overrides these parameters."""
+    if robot == "sar" and state.skip_after("dynamics", "sar"):
+        return
+    if robot != "sar" and state.joints is None and state.skip_after("dynamics", "rcm"):
+        return
     if robot == "sar":
         path = state.cfg.out / "sar_joints.csv"
         if not path.is_file():

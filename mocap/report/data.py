@@ -10,6 +10,7 @@ import numpy as np
 
 from mocap.core.errors import InputFileError
 from mocap.core.vocabulary import (
+    FILLED,
     JOINT_COLUMNS,
     JOINT_NAMES,
     JOINT_UNITS,
@@ -219,3 +220,36 @@ def _camera_residuals(o: _Outputs):
     pts = m.points_m[np.searchsorted(m.frames, obs.frames)][:, [m.markers.index(k) for k in obs.markers]]
     err = np.linalg.norm(obs.uv - cams.project(pts), axis=-1)           # (C, T, M), NaN where unseen
     return obs.cameras, obs.frames, err
+
+
+def _status_counts(o: _Outputs):
+    """Samples per marker by status, of the positions the figures draw (kinematics.csv, else
+    markers3d.csv): ``(markers, {marker: {"frames", "measured", "filled", "missing"}})``,
+    or None. The markers table and the figure captions both count from here, so they agree."""
+    src = _positions(o)
+    if src is None:
+        return None
+    _, _, st, markers, _ = src
+    counts = {}
+    for i, name in enumerate(markers):
+        s = np.asarray(st[:, i])
+        counts[name] = {"frames": int(s.size), "measured": int(np.sum(s == MEASURED)),
+                        "filled": int(np.sum(s == FILLED)), "missing": int(np.sum(s == MISSING))}
+    return tuple(markers), counts
+
+
+def _saturation(o: _Outputs) -> dict:
+    """Per drive of motors.csv: ``{joint: (samples with the voltage clamp hit, samples)}``."""
+    mo = o.motors
+    if mo is None or not len(mo):
+        return {}
+    return {c[: -len("_saturated")]: (int((mo[c].to_numpy(float) > 0).sum()), int(len(mo)))
+            for c in mo.columns if c.endswith("_saturated")}
+
+
+def _bridged(o: _Outputs):
+    """(frames bridged by the dynamics stage, frames of torques.csv), or None."""
+    tq = o.torques
+    if tq is None or "bridged" not in tq.columns:
+        return None
+    return int((tq["bridged"].to_numpy(float) > 0).sum()), int(len(tq))

@@ -10,11 +10,14 @@ from mocap.core.vocabulary import FILLED, MISSING
 
 from .data import (
     JOINTS,
+    _bridged,
     _camera_residuals,
     _moving_rms,
     _Outputs,
     _positions,
+    _saturation,
     _status_codes,
+    _status_counts,
     _time,
     _tip,
     _trocar,
@@ -126,7 +129,19 @@ def _fig_position(o: _Outputs):
                          title=f"Marker positions ({what}), calibration frame")
     cap = (f"Marker positions ({what}) against time, calibration frame. Crosses: gap-filled samples; "
            "shaded: missing samples (gaps too long to fill), where the line is broken.")
-    return fig, cap
+    return fig, cap + _count_caption(o)
+
+
+def _count_caption(o: _Outputs) -> str:
+    """The sample counts drawn, worded for a caption (the markers table counts the same)."""
+    counted = _status_counts(o)
+    if counted is None:
+        return ""
+    markers, c = counted
+    filled, missing = (sum(c[m][k] for m in markers) for k in ("filled", "missing"))
+    frames = c[markers[0]]["frames"] if markers else 0
+    return (f" {filled} filled and {missing} missing samples are drawn ({len(markers)} markers × "
+            f"{frames} frames).")
 
 
 _DERIVATIVES = {
@@ -395,9 +410,14 @@ def _fig_dynamics(o: _Outputs):
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     fig.suptitle("Dynamics: joint loads (Pinocchio inverse dynamics) and the DC-motor drives")
+    sat = _saturation(o)
+    counts = "; ".join(f"{j}: {n} of {total}" for j, (n, total) in sat.items())
+    br = _bridged(o)
     return fig, ("Joint torques and forces along the trial, full and gravity-only. With a drive simulation, "
                  "each motor's voltage and current; the dotted lines are the voltage rating and red shading "
-                 "marks the samples where the PID output is clamped.")
+                 "marks the samples where the PID output is clamped"
+                 + (f" (samples clamped, {counts})" if counts else "") + "."
+                 + (f" Grey shading: {br[0]} frames bridged across gaps." if br and br[0] else ""))
 
 
 def _fig_sar(o: _Outputs):
@@ -423,7 +443,7 @@ def _fig_sar(o: _Outputs):
         _axes_legend(ax, fontsize="small")
     fig.suptitle("SAR driven by the trial (support at the trocar): static forces")
     return fig, ("The static model of the surgical assistance robot along the trial: the force the robot applies "
-                 "at the U-joint (what its sensor reads, with the sign of equations.md §0) and the support "
+                 "at the U-joint (what its sensor reads, with the sign of docs/equations.md §0) and the support "
                  "reaction. Red shading marks frames whose centre-of-mass acceleration exceeds the quasi-static "
                  "limit, where these static forces are only indicative.")
 

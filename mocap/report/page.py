@@ -10,9 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mocap.core.vocabulary import FILLED, MISSING
-
-from .data import _Outputs, _trocar
+from .data import _bridged, _Outputs, _saturation, _status_counts, _trocar
 
 
 def _num(x) -> bool:
@@ -79,16 +77,31 @@ def _section_summary(o: _Outputs) -> str:
     return "<section id='summary'><h2>Summary</h2>" + _kv(rows) + "</section>"
 
 
+def _skipped_stages(q) -> dict:
+    """Stage -> reason for every stage that did nothing (quality.json ``skipped``)."""
+    out = {str(k): str(v) for k, v in _d(q.get("skipped")).items()}
+    shaft = _d(q.get("shaft"))
+    if shaft.get("skipped") and "shaft_check" not in out:       # quality.json of round 1
+        out["shaft_check"] = str(shaft["skipped"])
+    return out
+
+
 def _section_warnings(o: _Outputs, notes) -> str:
-    warns = [str(w) for w in (o.quality or {}).get("warnings") or []]
+    q = o.quality or {}
+    warns = [str(w) for w in q.get("warnings") or []]
     parts = ["<section id='warnings'><h2>Warnings and notes</h2>"]
     if o.quality is None:
         parts.append("<p class='warn'>No quality.json: the tables below are incomplete.</p>")
     if warns:
-        parts.append("<p>Warnings recorded by the pipeline:</p><ul class='warn'>"
+        parts.append(f"<p>Warnings recorded by the pipeline (<span id='n-warnings'>{len(warns)}</span>):</p>"
+                     "<ul class='warn' id='warning-list'>"
                      + "".join(f"<li>{html.escape(w)}</li>" for w in warns) + "</ul>")
     elif o.quality is not None:
-        parts.append("<p>The pipeline recorded no warnings.</p>")
+        parts.append("<p>The pipeline recorded no warnings (<span id='n-warnings'>0</span>).</p>")
+    skipped = _skipped_stages(q)
+    if skipped:
+        parts.append("<p>Stages skipped, with the reason:</p>"
+                     + _table(("stage", "reason"), list(skipped.items()), cls="skipped"))
     if notes:
         parts.append("<p>Report notes:</p><ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>")
     return "".join(parts) + "</section>"
@@ -131,23 +144,28 @@ def _section_markers(o: _Outputs) -> str:
     q = o.quality or {}
     tri_m = _d((_d(q.get("triangulation")) or _d(o.triangulation)).get("markers"))
     gaps = _d(_d(q.get("gaps")).get("markers"))
-    names = list(dict.fromkeys([*tri_m, *gaps]))
-    if not names and o.kinematics is not None:
-        k = o.kinematics
-        names = list(k.markers)
-        gaps = {n: {"filled_share": float(np.mean(k.status[:, i] == FILLED)),
-                    "missing_share": float(np.mean(k.status[:, i] == MISSING))} for i, n in enumerate(names)}
+    counted = _status_counts(o)
+    counts = counted[1] if counted else {}
+    names = list(dict.fromkeys([*(counted[0] if counted else ()), *tri_m, *gaps]))
     if not names:
         return ""
     rows = []
     for n in names:
-        t, g = _d(tri_m.get(n)), _d(gaps.get(n))
+        t, g, c = _d(tri_m.get(n)), _d(gaps.get(n)), _d(counts.get(n))
+        frames = c.get("frames") or 0
+        share = (lambda key: _f(100.0 * c[key] / frames, 1)) if frames else (lambda key: "–")
         rows.append((n, _f(t.get("reconstructed_share"), 1, 100.0), _f(t.get("median_residual_px"), 3),
-                     _f(g.get("filled_share"), 1, 100.0), _f(g.get("missing_share"), 1, 100.0),
+                     _f(c.get("filled")), share("filled"), _f(c.get("missing")), share("missing"),
                      _f(g.get("n_gaps")), _f(g.get("n_gaps_filled")), _f(g.get("longest_gap_s"), 2)))
+    total = [sum(_d(counts.get(n)).get(k, 0) for n in names) for k in ("filled", "missing")]
+    what = "kinematics.csv" if o.kinematics is not None else "markers3d.csv"
     return ("<section id='markers'><h2>Markers: reconstruction and gaps</h2>"
-            + _table(("marker", "reconstructed (%)", "median residual (px)", "filled (%)", "missing (%)", "gaps",
-                      "gaps filled", "longest gap (s)"), rows) + "</section>")
+            f"<p>Sample counts by status in {what}, the samples the figures draw: <span id='n-filled'>{total[0]}"
+            f"</span> filled and <span id='n-missing'>{total[1]}</span> missing in all. Gaps are those of the 3D "
+            "input before filling.</p>"
+            + _table(("marker", "reconstructed (%)", "median residual (px)", "filled samples", "filled (%)",
+                      "missing samples", "missing (%)", "gaps", "gaps filled", "longest gap (s)"), rows,
+                     cls="markers") + "</section>")
 
 
 def _stage_params(q, stage) -> dict:
@@ -188,7 +206,7 @@ def _section_shaft(o: _Outputs) -> str:
     variants = [(k, _d(sh.get(k))) for k in ("raw", "filtered", "filtered_incl_filled") if _d(sh.get(k))]
     if not variants:
         msg = sh.get("skipped") if sh else None
-        return ("<section id='shaft'><h2>Rigid shaft</h2><p>" + html.escape(str(msg)) + "</p></section>") if msg else ""
+        return ("<section id='shaft'><h2>Rigid shaft</h2><p>Skipped: " + html.escape(str(msg)) + "</p></section>") if msg else ""
     labels = {"raw": "raw (triangulated)", "filtered": "filtered, measured frames",
               "filtered_incl_filled": "filtered, measured + filled frames"}
     rows = [(labels[k], _f(v.get("mean_m"), 2, 1e3), _f(v.get("sd_m"), 3, 1e3), _f(v.get("max_abs_dev_m"), 3, 1e3),
@@ -202,8 +220,10 @@ def _section_shaft(o: _Outputs) -> str:
 def _section_rcm(o: _Outputs) -> str:
     rcm = _d((o.quality or {}).get("rcm"))
     if not rcm:
+        skipped = _skipped_stages(o.quality or {}).get("rcm")
         why = ("no RCM figures in quality.json" if o.joints is None else "quality.json has no rcm section")
-        why = html.escape(f"{why[0].upper()}{why[1:]} (this trial's pipeline has no RCM stage).")
+        why = html.escape(f"The RCM stage skipped: {skipped}." if skipped else
+                          f"{why[0].upper()}{why[1:]} (this trial's pipeline has no RCM stage).")
         return f"<section id='rcm'><h2>RCM and trocar</h2><p>{why}</p></section>"
     parts = ["<section id='rcm'><h2>RCM and trocar</h2>"]
     tr = _trocar(o)
@@ -258,27 +278,86 @@ def _section_rcm(o: _Outputs) -> str:
     return "".join(parts) + "</section>"
 
 
+def _ratio(value, limit) -> str:
+    return f"{100.0 * value / limit:.0f}" if _num(value) and _num(limit) and limit > 0 and math.isfinite(limit) else "–"
+
+
+def _section_dynamics(o: _Outputs) -> str:
+    dyn = _d((o.quality or {}).get("dynamics"))
+    if not dyn:
+        return ""
+    parts = ["<section id='dynamics'><h2>Dynamics: loads and drives against their ratings</h2>"]
+    tq = _d(dyn.get("torques"))
+    if tq:
+        rows = []
+        for j, v in tq.items():
+            v = _d(v)
+            unit = "N·m" if "peak_nm" in v else "N"
+            sfx = "nm" if unit == "N·m" else "n"
+            rows.append((j, unit, _g(v.get(f"peak_{sfx}")), _g(v.get(f"rms_{sfx}")), _g(v.get(f"peak_gravity_{sfx}")),
+                         _f(v.get("time_of_peak_s"), 2)))
+        parts.append("<h3>Joint loads (inverse dynamics)</h3>"
+                     + _table(("joint", "unit", "peak", "RMS", "peak, gravity only", "time of peak (s)"), rows))
+    drives, ratings, sat = _d(dyn.get("drives")), _d(dyn.get("ratings")), _saturation(o)
+    if drives:
+        rows = []
+        for j, d in drives.items():
+            d, r = _d(d), _d(ratings.get(j))
+            n_sat, n = sat.get(j, (None, None))
+            share = d.get("saturated_fraction")
+            rows.append((j, f"{_g(d.get('peak_voltage_demand_v'))} / {_g(d.get('voltage_rating_v'))}",
+                         _f(n_sat), _f(share, 2, 100.0),
+                         f"{_g(d.get('peak_torque_nm'))} / {_g(r.get('peak_torque_nm'))}",
+                         f"{_g(d.get('rms_torque_nm'))} / {_g(r.get('continuous_torque_nm'))}",
+                         f"{_g(d.get('peak_speed_rad_s'))} / {_g(r.get('max_speed_rad_s'))}",
+                         _ratio(d.get("peak_speed_rad_s"), r.get("max_speed_rad_s")),
+                         f"{_g(d.get('peak_current_a'))} / {_g(r.get('peak_current_a'))}",
+                         ", ".join(d.get("exceeded") or []) or "none"))
+        parts.append("<h3>Drives (motor side): run against rating</h3>"
+                     + _table(("joint", "peak voltage demand / rating (V)", "saturated samples", "saturated (%)",
+                               "peak torque / rating (N·m)", "RMS torque / continuous rating (N·m)",
+                               "peak speed / rating (rad/s)", "peak speed (% of rating)",
+                               "peak current / rating (A)", "ratings exceeded"), rows, cls="drives"))
+    msgs = [str(m) for m in dyn.get("exceeded") or []]
+    parts.append("<p class='warn'>" + html.escape("; ".join(msgs)) + ".</p>" if msgs
+                 else "<p>Every drive stays within its ratings.</p>")
+    br = _bridged(o)
+    parts.append(_kv([
+        ("robot configuration", Path(str(dyn.get("robot_config", "–"))).name),
+        ("mode, integrator", f"{dyn.get('mode', '–')}, {dyn.get('method', '–')}"),
+        ("frames simulated", _f(dyn.get("n_frames"))),
+        ("frames bridged (cubic spline across gaps)", _f(br[0] if br else dyn.get("bridged_frames"))),
+        ("frames trimmed at the ends", _f(dyn.get("trimmed_frames"))),
+    ]))
+    return "".join(parts) + "</section>"
+
+
 _METRIC_UNITS = (("_m_s", "m/s"), ("_hz", "Hz"), ("_m3", "m³"), ("_s", "s"), ("_m", "m"))
+
+
+def _metric_label(key):
+    for sfx, u in _METRIC_UNITS:
+        if key.endswith(sfx):
+            return key[: -len(sfx)].replace("_", " "), u
+    return key.replace("_", " "), "–"
 
 
 def _section_metrics(o: _Outputs) -> str:
     m = o.metrics
     if m is None:
-        return ""
-    rows = []
-    for key, value in m.items():
-        if key in ("format", "trial", "definitions", "signal") or isinstance(value, (dict, list)):
-            continue
-        label, unit = key, ""
-        for sfx, u in _METRIC_UNITS:
-            if key.endswith(sfx):
-                label, unit = key[: -len(sfx)], u
-                break
-        rows.append((label.replace("_", " "), unit or "–", _g(value, 4) if _num(value) else _f(value)))
+        why = _skipped_stages(o.quality or {}).get("metrics")
+        return (f"<section id='metrics'><h2>Skill metrics</h2><p>Not computed: {html.escape(why)}.</p></section>"
+                if why else "")
+    keys = [k for k, v in m.items() if k not in ("format", "trial", "definitions", "signal")
+            and not isinstance(v, (dict, list))]
+    per = {str(n): _d(v) for n, v in _d(m.get("markers")).items()}
+    rows = [(*_metric_label(k), _g(m[k], 4) if _num(m[k]) else _f(m[k]),
+             *(_g(v.get(k), 4) if _num(v.get(k)) else _f(v.get(k)) for v in per.values())) for k in keys]
     sig = f" of the {html.escape(str(m['signal']))}" if m.get("signal") else ""
     ref = f" Definitions: {html.escape(str(m['definitions']))}." if m.get("definitions") else ""
+    head = ("metric", "unit", str(m.get("signal", "value")), *(f"marker {n}" for n in per))
     return (f"<section id='metrics'><h2>Skill metrics</h2><p>From metrics.json{sig}.{ref}</p>"
-            + _table(("metric", "unit", "value"), rows) + "</section>")
+            + _table(head, rows) + "</section>")
 
 
 def _section_parameters(o: _Outputs) -> str:
@@ -337,11 +416,12 @@ def _page(o: _Outputs, figures, skipped, notes) -> str:
             f"<li>{html.escape(k)}: {html.escape(v)}</li>" for k, v in skipped.items()) + "</ul>")
     sections = [
         _section_summary(o), _section_warnings(o, notes), _section_calibration(o), _section_markers(o),
-        _section_filter(o), _section_shaft(o), _section_rcm(o), _section_metrics(o),
+        _section_filter(o), _section_shaft(o), _section_rcm(o), _section_dynamics(o), _section_metrics(o),
         "<section id='figures'><h2>Figures</h2>" + "".join(figs) + "</section>", _section_parameters(o),
     ]
     nav = "".join(f"<a href='#{s}'>{s}</a>" for s in ("summary", "warnings", "calibration", "markers", "filter",
-                                                       "shaft", "rcm", "metrics", "figures", "parameters")
+                                                       "shaft", "rcm", "dynamics", "metrics", "figures",
+                                                       "parameters")
                   if f"id='{s}'" in "".join(sections))
     raw = ""
     if o.quality is not None:

@@ -1,4 +1,4 @@
-"""DC-motor drives with PID position control (equations.md §h).
+"""DC-motor drives with PID position control (docs/equations.md §h).
 
 One drive per actuated joint: a gear (ratio N, efficiency η), a brushed DC motor and a PID
 position loop on the motor angle. Pure numerics: arrays in, dataclasses out.

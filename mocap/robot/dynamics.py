@@ -1,4 +1,4 @@
-"""Robot dynamics along a trial's joint trajectories (equations.md §h.3): models, inverse dynamics, drives.
+"""Robot dynamics along a trial's joint trajectories (docs/equations.md §h.3): models, inverse dynamics, drives.
 
 The robots (the RCM mechanism of §f.1 and the SAR of §b) are described by a **URDF**, which
 supplies the kinematic structure, and a **TOML configuration** (``mocap/data/*_robot.toml``,
@@ -13,7 +13,7 @@ Conventions
   ``+g e_z`` in it by default; joints ``phi1`` (about x_C), ``phi2`` (about ``Rx(φ1) e_y``),
   ``s3`` (along the tool axis). SAR: frame 0 with Y0 up, gravity ``(0, -g, 0)``; joints
   q1..q3 prismatic, q4, q5 the passive universal joint (no drive).
-* Joint columns follow formats.md's joints.csv: ``<joint>_<unit>``, ``<joint>_<unit>_s``,
+* Joint columns follow docs/formats.md's joints.csv: ``<joint>_<unit>``, ``<joint>_<unit>_s``,
   ``<joint>_<unit>_s2`` with unit ``rad`` (revolute) or ``m`` (prismatic).
 * Torque columns (torques.csv): ``tau_<joint>_nm`` / ``f_<joint>_n`` (full inverse dynamics)
   and ``tau_<joint>_gravity_nm`` / ``f_<joint>_gravity_n`` (gravity only, ``rnea(q, 0, 0)``).
@@ -273,7 +273,7 @@ def joint_samples(joints, config: RobotConfig) -> JointSamples:
     ----------
     joints : pandas.DataFrame or mapping of str -> array_like
         Columns ``time_s``, optional ``frame``, and for every joint ``<joint>_<unit>``,
-        ``<joint>_<unit>_s`` and ``<joint>_<unit>_s2`` (formats.md joints.csv; other columns
+        ``<joint>_<unit>_s`` and ``<joint>_<unit>_s2`` (docs/formats.md joints.csv; other columns
         are ignored).
     config : RobotConfig
 
@@ -470,7 +470,7 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
     Parameters
     ----------
     joints : pandas.DataFrame or mapping of str -> array_like
-        The trial's joints (formats.md joints.csv columns; see :func:`joint_samples`).
+        The trial's joints (docs/formats.md joints.csv columns; see :func:`joint_samples`).
     config : RobotConfig
         From :func:`mocap.io.robot.load_robot_config` (e.g. ``load_robot_config("rcm")``).
     mode : {"decoupled", "coupled"}, optional, keyword-only
@@ -563,7 +563,7 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
             mcols[f"{j.name}_current_a"] = res.current_a[:, c]
             mcols[f"{j.name}_torque_nm"] = res.motor_torque_nm[:, c]
             mcols[f"{j.name}_speed_rad_s"] = res.motor_speed_rad_s[:, c]
-            mcols[f"{j.name}_error"] = res.error[:, c]   # formats.md's name, kept for existing scripts
+            mcols[f"{j.name}_error"] = res.error[:, c]   # docs/formats.md's name, kept for existing scripts
             mcols[f"{j.name}_error_{j.unit}"] = res.error[:, c]
             mcols[f"{j.name}_saturated"] = res.saturated[:, c].astype(np.int8)
         motors = pd.DataFrame(mcols)

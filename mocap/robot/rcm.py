@@ -1,4 +1,4 @@
-"""Remote-centre-of-motion (RCM) kinematics of a shaft tool (equations.md §f, §g).
+"""Remote-centre-of-motion (RCM) kinematics of a shaft tool (docs/equations.md §f, §g).
 
 A laparoscopic tool passes through a fixed point C, the trocar (fulcrum). Its pose is
 described by three joints of an RCM mechanism (§f.1):

@@ -1,6 +1,6 @@
 """Deterministic synthetic lab sessions with known truth (the input of ``make demo`` and of the tests).
 
-A session (formats.md) is four calibrated cameras looking at a 1 m calibration cube and at an
+A session (docs/formats.md) is four calibrated cameras looking at a 1 m calibration cube and at an
 endoscopic tool that pivots through a trocar:
 
 * **Lab frame** = calibration frame of the cube ``[0, 1]^3``, z up, metres.
@@ -11,7 +11,7 @@ endoscopic tool that pivots through a trocar:
 * **Calibration**: the 8 cube corners digitised in every camera (frame 0) with Gaussian pixel noise.
 * **Trials**: shaft markers ``T1`` (proximal) and ``T2`` (distal), 0.15 m apart, the tip
   ``tip_offset_m`` beyond ``T2``; the shaft pivots about a fixed trocar ``C`` with the RCM joints of
-  equations.md §f.1 (``u = (sin φ2, -sin φ1 cos φ2, cos φ1 cos φ2)`` in the RCM frame,
+  docs/equations.md §f.1 (``u = (sin φ2, -sin φ1 cos φ2, cos φ1 cos φ2)`` in the RCM frame,
   ``tip = C + s3 u``). Surgeon-like motion: point-to-point movements with a minimum-snap
   (7th-order smoothstep) profile, pauses, peak tip speed about 0.6 m/s, plus an 8-12 Hz
   physiological tremor on the joints (so the shaft always passes exactly through ``C``).
@@ -316,7 +316,7 @@ def make_cameras(
         names, check_points = load_cube()
     pts = np.asarray(check_points, dtype=float)
     # The world origin must be well in front of every camera: the L12 = 1 gauge breaks down
-    # near the principal plane (equations.md §a.1).
+    # near the principal plane (docs/equations.md §a.1).
     depth_origin = cams.depth_m(np.zeros(3))
     depth_pts = np.median(cams.depth_m(pts), axis=-1)
     for c, cam in enumerate(cams.names):
@@ -473,6 +473,15 @@ class ToolMotion:
         return self.marker_jets(t)[..., 0]
 
 
+SMOOTHSTEP7_PEAK_RATE = 35.0 / 16.0
+"""Peak of ds/dτ of :func:`smoothstep7` (at τ = 1/2)."""
+
+
+def _with_insertion(peaks, q_from, q_to, T) -> np.ndarray:
+    """The marker peak speeds of a movement followed by its peak insertion speed |ds3/dt| (m/s)."""
+    return np.append(peaks, SMOOTHSTEP7_PEAK_RATE * abs(float(q_to[2] - q_from[2])) / T)
+
+
 def _movement_peaks(q_from, q_to, T, offsets_m, n=201) -> np.ndarray:
     """Peak speeds (m/s) of shaft points at ``s3 + offset`` during one tremor-free movement.
 
@@ -553,6 +562,7 @@ def simulate_tool(
     peak_tip_speed_m_s: float = 0.6,
     peak_marker_speed_m_s: float = 1.0,
     tremor_scale: float = 1.0,
+    peak_insertion_speed_m_s: float = 0.15,
 ) -> ToolTruth:
     """Surgeon-like RCM tool motion about a trocar, sampled at ``rate_hz``.
 
@@ -564,8 +574,13 @@ def simulate_tool(
     * Movements: targets φ1, φ2 uniform in ±``phi_max_rad``, s3 in ``s3_range_m``; duration
       uniform in ``move_duration_s``; a movement whose peak tip speed would exceed
       ``peak_tip_speed_m_s`` (or a marker's ``peak_marker_speed_m_s``) is shortened in
-      amplitude until it peaks there; if no movement brings the tip to 97 % of its cap, the
-      one that can come closest is sped up (not below 0.4 s, nor beyond either cap).
+      amplitude until it peaks there; likewise for the insertion speed |ds3/dt| and
+      ``peak_insertion_speed_m_s``; if no movement brings the tip to 97 % of its cap, the
+      one that can come closest is sped up (not below 0.4 s, nor beyond any cap).
+    * The insertion cap (0.15 m/s by default) keeps the demo within the shipped RCM robot
+      (``mocap/data/rcm_robot.toml``): its s3 lead screw (4 mm per turn) at the motor's
+      rated 3000 rpm moves the tool 0.2 m/s, and the cap leaves room for the tremor, the
+      measurement noise and the drive's tracking.
     * Tremor: two frequencies in 8-12 Hz shared by the joints; per joint two sinusoids of
       0.2-0.4 mrad (φ1, φ2) and 0.04-0.08 mm (s3), times ``tremor_scale``, giving
       about 0.1-0.3 mm at the markers.
@@ -606,7 +621,8 @@ def simulate_tool(
     rest = np.array([*rng.uniform(-0.8 * phi_max_rad, 0.8 * phi_max_rad, 2),
                      rng.uniform(0.7 * s3_range_m[0] + 0.3 * s3_range_m[1], 0.3 * s3_range_m[0] + 0.7 * s3_range_m[1])])
     offsets = np.array([-tip_offset_m - marker_spacing_m, -tip_offset_m, 0.0])
-    caps = np.array([peak_marker_speed_m_s, peak_marker_speed_m_s, peak_tip_speed_m_s])
+    caps = np.array([peak_marker_speed_m_s, peak_marker_speed_m_s, peak_tip_speed_m_s, peak_insertion_speed_m_s])
+    tip_col = len(offsets) - 1
     pauses, durs, q_from, q_to, peaks = [], [], [], [], []
     q = rest.copy()
     elapsed = 0.0
@@ -614,14 +630,15 @@ def simulate_tool(
         pause = rng.uniform(*pause_s)
         T = rng.uniform(*move_duration_s)
         target = rng.uniform(lo, hi)
-        peak = _movement_peaks(q, target, T, offsets)
+        peak = _with_insertion(_movement_peaks(q, target, T, offsets), q, target, T)
         alpha = 1.0
         for _ in range(30):  # shrink the amplitude until the movement peaks at its cap
             ratio = np.max(peak / caps)
             if ratio <= 1.002:
                 break
             alpha /= ratio
-            peak = _movement_peaks(q, q + alpha * (target - q), T, offsets)
+            peak = _with_insertion(_movement_peaks(q, q + alpha * (target - q), T, offsets), q,
+                                   q + alpha * (target - q), T)
         target = q + alpha * (target - q)
         pauses.append(pause)
         durs.append(T)
@@ -634,8 +651,8 @@ def simulate_tool(
     peaks = np.array(peaks)  # (n, M): speeds scale as 1 / duration
     speedup = np.minimum(np.min(caps / np.maximum(peaks, 1e-300), axis=1), durs / move_duration_s[0])
     speedup = np.maximum(speedup, 1.0)
-    if peaks[:, -1].max() < 0.97 * peak_tip_speed_m_s:
-        k = int(np.argmax(peaks[:, -1] * speedup))
+    if peaks[:, tip_col].max() < 0.97 * peak_tip_speed_m_s:
+        k = int(np.argmax(peaks[:, tip_col] * speedup))
         durs[k] /= speedup[k]
     starts = np.cumsum(np.array(pauses)) + np.concatenate([[0.0], np.cumsum(durs)[:-1]])
 
@@ -769,9 +786,9 @@ def occlusion_windows(
     lens = [max(L, 1) for L in lens]
     order = rng.permutation(len(lens))
     lens = [lens[i] for i in order]
+    lens, margin, sep = _fit_windows(lens, n_short, n_frames=n_frames, rate_hz=rate_hz, margin_s=margin_s,
+                                     separation_s=separation_s, order=order)
     k = len(lens)
-    margin = int(round(margin_s * rate_hz))
-    sep = int(round(separation_s * rate_hz))
     free = n_frames - 2 * margin - sum(lens) - max(k - 1, 0) * sep
     if k and free < 0:
         raise MocapValueError(
@@ -797,6 +814,41 @@ def occlusion_windows(
             a = 0 if at_start else n_frames - L
             windows.append(OcclusionWindow(marker, a, a + L - 1, (), float(rate_hz)))
     return tuple(sorted(windows, key=lambda w: (w.frame_first, w.marker)))
+
+
+#: Shortest margin and separation of the occlusion windows in a short trial, s: the gap
+#: filler needs valid samples on both sides of a gap (0.08 s by default).
+MIN_WINDOW_SPACING_S = 0.1
+
+
+def _fit_windows(lens, n_short, *, n_frames, rate_hz, margin_s, separation_s, order):
+    """Make the windows fit a short trial: ``(lens, margin, separation)`` in frames.
+
+    The nominal margins and separations are kept when the windows fit (every trial of
+    round 1, so long trials are unchanged). Otherwise both shrink in proportion, down to
+    :data:`MIN_WINDOW_SPACING_S`; if the windows still do not fit, short windows are left
+    out first (keeping one), then the long ones, until they do.
+    """
+    def need(ls, m, s):
+        return 2 * m + sum(ls) + max(len(ls) - 1, 0) * s
+
+    margin, sep = int(round(margin_s * rate_hz)), int(round(separation_s * rate_hz))
+    if not lens or need(lens, margin, sep) <= n_frames:
+        return lens, margin, sep
+    floor_m = min(margin, max(1, int(round(MIN_WINDOW_SPACING_S * rate_hz))))
+    floor_s = min(sep, max(1, int(round(MIN_WINDOW_SPACING_S * rate_hz))))
+    spacing = 2 * margin + max(len(lens) - 1, 0) * sep
+    room = n_frames - sum(lens)
+    f = max(room / spacing, 0.0) if spacing else 1.0
+    margin, sep = max(floor_m, int(f * margin)), max(floor_s, int(f * sep))
+    is_short = [int(i) < n_short for i in order]
+    lens = list(lens)
+    while lens and need(lens, margin, sep) > n_frames:
+        shorts = [i for i, sh in enumerate(is_short) if sh]
+        drop = shorts[-1] if len(shorts) > 1 or len(shorts) == len(lens) else \
+            [i for i, sh in enumerate(is_short) if not sh][-1]
+        del lens[drop], is_short[drop]
+    return lens, margin, sep
 
 
 def apply_windows(visible, windows, *, cameras, markers) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Write a synthetic session (:mod:`mocap.synth`) in the formats.md layout.
+"""Write a synthetic session (:mod:`mocap.synth`) in the docs/formats.md layout.
 
 ```
 session/
@@ -59,7 +59,7 @@ def _toml_number(x: float) -> str:
 
 
 def trial_toml(trial, *, seed=None, video_files=None) -> str:
-    """The ``trial.toml`` text of a synthetic trial (formats.md); ``video_files`` (camera ->
+    """The ``trial.toml`` text of a synthetic trial (docs/formats.md); ``video_files`` (camera ->
     path) adds the ``[video]`` table of ``mocap digitize``."""
     markers = ", ".join(f'"{m}"' for m in trial.tool.tool_markers)
     origin = f" (seed {seed})" if seed is not None else ""
@@ -212,7 +212,7 @@ def _render_videos(session, root: Path, written: list, *, codec: str, marker_rad
 def write_session(session, session_dir, *, overwrite: bool = False, video: bool = False,
                   video_codec: str = "FFV1", marker_radius_m: float = 0.006, cube_radius_m: float = 0.015,
                   progress=None) -> list[Path]:
-    """Write a :class:`mocap.synth.SyntheticSession` to ``session_dir`` (formats.md layout).
+    """Write a :class:`mocap.synth.SyntheticSession` to ``session_dir`` (docs/formats.md layout).
 
     Parameters
     ----------

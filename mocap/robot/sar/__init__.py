@@ -1,4 +1,4 @@
-"""SAR models (equations.md §b-§e): kinematics, inertial identification, tip force.
+"""SAR models (docs/equations.md §b-§e): kinematics, inertial identification, tip force.
 
 A surgical assistance robot (cartesian robot, q1..q3) holds a straight manipulator through a
 passive U-joint (q4, q5) at A; the manipulator rests on a fixed support B; a force sensor at

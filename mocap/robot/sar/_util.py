@@ -6,7 +6,7 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError
 
-#: Unit vertical of SAR frame 0 (Y0 points up, equations.md §0).
+#: Unit vertical of SAR frame 0 (Y0 points up, docs/equations.md §0).
 E_Y = np.array([0.0, 1.0, 0.0])
 
 

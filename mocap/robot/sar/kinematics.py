@@ -1,4 +1,4 @@
-"""SAR kinematics (equations.md §b): DH chain, forward kinematics, passive joints.
+"""SAR kinematics (docs/equations.md §b): DH chain, forward kinematics, passive joints.
 
 Frame 0 (§0): X0 lateral, **Y0 up**, Z0 horizontal; with all joints at zero the manipulator
 lies along +Z0. The cartesian robot places the U-joint centre ``A = O3 = O4`` at
