@@ -20,6 +20,7 @@ Output is deterministic (no timestamps), so an unchanged trial gives byte-identi
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 from mocap.core.errors import MocapValueError
@@ -88,14 +89,26 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
         o.quality = to_jsonable(quality)
     out_dir = Path(out_dir) if out_dir is not None else o.out.out / "report"
     figures, skipped = {}, {}
-    for name in FIGURES:
-        fig, text = _FIGURE_BUILDERS[name](o)
-        if fig is None:
-            skipped[name] = text
-        else:
-            figures[name] = (_png(fig), text)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for name in FIGURES:
+            fig, text = _FIGURE_BUILDERS[name](o)
+            if fig is None:
+                skipped[name] = text
+            else:
+                figures[name] = (_png(fig), text)
+    # Warnings raised while drawing belong on the page too, and are passed on to the caller.
+    if caught and o.quality is not None:
+        listed = [str(w) for w in o.quality.get("warnings") or []]
+        o.quality["warnings"] = listed + [m for m in dict.fromkeys(str(w.message) for w in caught) if m not in listed]
+    for w in caught:
+        warnings.warn(w.message if isinstance(w.message, Warning) else str(w.message), w.category, stacklevel=2)
     notes = []
-    if o.joints is None:
+    rcm_skipped = "rcm" in ((o.quality or {}).get("skipped") or {})
+    if o.joints is None and rcm_skipped:
+        notes.append("No joints.csv: the RCM stage skipped (see the stages skipped above), so the joint figures "
+                     "and RCM tables are left out.")
+    elif o.joints is None:
         notes.append("No joints.csv: this trial was not run through the RCM and export stages "
                      "(e.g. pipelines/kinematics.toml), so the joint figures and RCM tables are left out.")
     if o.kinematics is None:
