@@ -156,7 +156,12 @@ def test_page_shows_the_quality_figures(full_report):
     for marker, g in q["gaps"]["markers"].items():
         share = q["triangulation"]["markers"][marker]["reconstructed_share"]
         assert f"<td>{marker}</td><td>{share * 100:.1f}</td>" in page
-        assert f"<td>{g['filled_share'] * 100:.1f}</td><td>{g['missing_share'] * 100:.1f}</td>" in page
+        # The table counts the samples of the final status (kinematics.csv); without samples
+        # dropped by the filter they are the fill stage's shares.
+        assert q["lowpass"]["n_samples_dropped"] == 0
+        n = q["triangulation"]["n_frames"]
+        assert (f"<td>{round(g['filled_share'] * n)}</td><td>{g['filled_share'] * 100:.1f}</td>"
+                f"<td>{round(g['missing_share'] * n)}</td><td>{g['missing_share'] * 100:.1f}</td>") in page
     # Filter settings.
     assert f"<td>low-pass cut-off (Hz)</td><td>{q['lowpass']['cutoff_hz']:.2f}</td>" in page
     assert f"<td>low-pass effective order</td><td>{q['lowpass']['effective_order']}</td>" in page
