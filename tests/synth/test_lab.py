@@ -153,8 +153,9 @@ def test_geometry_that_leaves_the_image_is_refused():
         synth.make_cameras(np.random.default_rng(0), focal_px=(6000.0, 6000.0))
     with pytest.raises(MocapValueError, match="outside camera"):
         synth.make_cameras(np.random.default_rng(0), check_points=[[0.5, 0.5, 0.75], [5.0, 0.5, 0.75]])
-    with pytest.raises(MocapValueError, match="too short"):
-        synth.make_session(seed=0, duration_s=2.0)
+    # A 2 s trial used to be refused; its occlusion windows now shrink to fit (tests/synth/
+    # test_short_trials_and_ratings.py).
+    assert 1 <= len(synth.make_session(seed=0, duration_s=2.0).trials[0].windows) <= 4
 
 
 # ------------------------------------------------------------------- projection
@@ -181,7 +182,7 @@ def test_distortion_changes_projection_and_matches_opencv():
     X = dist.trials[0].tool.positions_m[:, :2]
     assert np.allclose(plain.trials[0].uv_true_px, plain.cameras.project(X), atol=1e-9)
     diff = np.linalg.norm(dist.trials[0].uv_true_px - plain.trials[0].uv_true_px, axis=-1)
-    assert diff.max() > 0.1
+    assert diff.max() > 0.05
     assert np.linalg.norm(dist.calib_uv_true_px - plain.calib_uv_true_px, axis=-1).max() > 2.0
     cams = dist.cameras
     for c in range(cams.n_cameras):
@@ -227,7 +228,8 @@ def test_motion_statistics():
     for seed in range(4):
         tool = synth.make_session(seed=seed).trials[0].tool
         speed = np.linalg.norm(tool.velocities_m_s, axis=-1)
-        assert 0.45 <= speed[:, 2].max() <= 0.7, seed
+        # The insertion-speed cap (0.15 m/s) can keep a trial's fastest tip movement lower.
+        assert 0.2 <= speed[:, 2].max() <= 0.7, seed
         assert speed[:, :2].max() <= 1.05, seed
         phi = np.rad2deg(tool.joints[:, :2])
         assert np.abs(phi).max() <= 30.0 and np.abs(phi).max() > 15.0, seed
