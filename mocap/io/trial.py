@@ -1,6 +1,6 @@
 """A trial folder: ``trial.toml`` (optional), 2D or 3D marker data, ``out/``.
 
-Every key of ``trial.toml`` has a default (formats.md), so a folder holding only
+Every key of ``trial.toml`` has a default (docs/formats.md), so a folder holding only
 ``points2d.csv`` next to ``../calib/calibration.json`` is a valid trial.
 """
 
@@ -24,7 +24,8 @@ POINTS2D_FILES = ("points2d.csv", "xypts.csv")
 #: step's own parameters (mocap.pipeline.runner.step_parameters).
 TRIAL_SCHEMA = {
     "": {"rate_hz": "positive", "calibration": "str", "tool": "table", "rcm": "table", "gaps": "table",
-         "lowpass": "table", "video": "table", "dltdv": "table", "sar": "table", "dynamics": "table"},
+         "lowpass": "table", "video": "table", "dltdv": "table", "sar": "table", "dynamics": "table",
+         "metrics": "table"},
     "tool": {"markers": "names", "tip_offset_m": "number", "marker_spacing_m": "positive"},
     "rcm": {"trocar_m": "any", "frame_rotation": "any"},
     "gaps": {"max_gap_s": "non-negative"},
@@ -39,7 +40,7 @@ KNOWN_KEYS = set(TRIAL_SCHEMA[""])
 
 @dataclass(frozen=True)
 class TrialConfig:
-    """Settings of one trial, with formats.md's defaults.
+    """Settings of one trial, with docs/formats.md's defaults.
 
     Attributes are SI. ``raw`` keeps the whole parsed TOML for stages that read their
     own tables (``[rcm]``, ``[video]`` ...).
