@@ -61,8 +61,8 @@ def tip_metrics(k, *, tip=None, tip_status=None, tool_markers=("T1", "T2"), mark
     """The ``metrics.json`` body, or None when there is nothing to measure.
 
     The top level holds the metrics of one signal: ``marker`` when given, else the RCM tip
-    when given, else the first of ``markers``, else the distal tool marker when the data
-    has it. With
+    when given, else the distal tool marker when the data has it, else the first of
+    ``markers``. With
     ``markers`` (any marker names of the data), ``"markers"`` holds the metrics of each.
     Returns None when no signal applies (a trial without tool markers and no named marker).
     """
@@ -77,10 +77,10 @@ def tip_metrics(k, *, tip=None, tip_status=None, tool_markers=("T1", "T2"), mark
         res, source = measure(*_marker_signal(k, marker, where)), f"marker {marker}"
     elif tip is not None:
         res, source = measure(tip, tip_status), "tip (RCM stage)"
-    elif markers:
-        res, source = per_marker[markers[0]], f"marker {markers[0]}"
     elif tool_markers and tool_markers[-1] in k.markers:
         res, source = measure(*_marker_signal(k, tool_markers[-1], where)), f"marker {tool_markers[-1]}"
+    elif markers:
+        res, source = per_marker[markers[0]], f"marker {markers[0]}"
     else:
         return None
     body = {"format": "mocap.metrics/1", "trial": str(folder), "signal": source, "definitions": "docs/metrics.md",
