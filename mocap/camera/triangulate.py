@@ -318,3 +318,100 @@ def triangulate_dlt(
         camera_residual_px=cam_err.reshape((C,) + layout),
         outlier_threshold_px=threshold,
     )
+
+
+def triangulation_covariance(dlt, points_m, used, *, pixel_sd_px) -> np.ndarray:
+    """First-order covariance of triangulated points from the pixel noise of each camera.
+
+    For reprojection least squares the covariance is ``(JᵀWJ)⁻¹`` with ``J`` the 2k x 3
+    Jacobian of the reprojections of the k cameras used and ``W = diag(1/σ_c²)``. For a
+    DLT camera ``∂u/∂X = (p1 - u q)/D`` and ``∂v/∂X = (p2 - v q)/D`` (``D = q·X + 1``,
+    p1, p2, q as in :func:`_normal_coefficients`), so ``JᵀWJ`` is the normal matrix of
+    eq (3) at the reprojected pixels with row weights ``1/(σ_c D_c)²``: it comes from the
+    same matrix product as the solve, for every point at once.
+
+    Parameters
+    ----------
+    dlt : array_like, shape (C, 11)
+    points_m : array_like, shape (..., 3)
+        Triangulated points (NaN where none).
+    used : array_like of bool, shape (C, ...)
+        Cameras each point was triangulated from (:attr:`Triangulation.used`).
+    pixel_sd_px : float or array_like, shape (C,)
+        Per-axis pixel noise SD of each camera (px).
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+        Covariance (m²); NaN where the point is missing or fewer than two cameras were used.
+    """
+    L = np.asarray(dlt, dtype=float)
+    X = np.asarray(points_m, dtype=float)
+    C = L.shape[0]
+    layout = X.shape[:-1]
+    Xf = X.reshape(-1, 3).T                                               # (3, N)
+    mask = np.asarray(used, dtype=bool).reshape(C, -1) & np.isfinite(Xf).all(axis=0)
+    sd = np.broadcast_to(np.asarray(pixel_sd_px, dtype=float), (C,))
+    if not (np.isfinite(sd).all() and (sd > 0).all()):
+        raise MocapValueError(f"pixel_sd_px must be positive and finite for every camera, got {sd.tolist()}")
+    coef = _normal_coefficients(L)[:, :6]                                  # (4C, 6): the normal matrix only
+    P = np.concatenate([L, np.ones((C, 1))], axis=1).reshape(-1, 4)
+    N = Xf.shape[1]
+    cov = np.full((N, 3, 3), np.nan)
+    iu = np.triu_indices(3)
+    for s in range(0, N, _BLOCK):
+        blk = slice(s, min(s + _BLOCK, N))
+        Xb = np.nan_to_num(Xf[:, blk])
+        h = (P[:, :3] @ Xb + P[:, 3:]).reshape(C, 3, -1)                   # (C, 3, n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, v = h[:, 0] / h[:, 2], h[:, 1] / h[:, 2]
+            w2 = np.where(mask[:, blk], 1.0 / (sd[:, None] * h[:, 2]) ** 2, 0.0)
+        u, v = np.where(mask[:, blk], u, 0.0), np.where(mask[:, blk], v, 0.0)
+        feats = np.stack([w2, w2 * u, w2 * v, w2 * (u * u + v * v)], axis=1)  # (C, 4, n)
+        a, b, c, d, e, f = coef.T @ feats.reshape(4 * C, -1)               # JᵀWJ, upper triangle
+        normal = np.empty((a.size, 3, 3))
+        for (i, j), val in zip(zip(*iu), (a, b, c, d, e, f)):
+            normal[:, i, j] = normal[:, j, i] = val
+        ok = mask[:, blk].sum(axis=0) >= 2
+        inv = np.full_like(normal, np.nan)
+        if ok.any():
+            inv[ok] = np.linalg.inv(normal[ok])
+        cov[blk] = inv
+    return cov.reshape(layout + (3, 3))
+
+
+def pixel_sd_from_residuals(camera_residual_px, used) -> np.ndarray:
+    """Per-axis pixel noise SD of each camera from a trial's own reprojection residuals.
+
+    A point seen by k cameras leaves ``2k - 3`` degrees of freedom in its residuals, so
+    ``σ² = Σ e² / Σ (2k - 3)`` pooled over points estimates the common per-axis variance;
+    each camera's share is scaled by its own mean squared residual relative to the pool.
+
+    Parameters
+    ----------
+    camera_residual_px : array_like, shape (C, ...)
+        Reprojection error per camera (:attr:`Triangulation.camera_residual_px`).
+    used : array_like of bool, shape (C, ...)
+
+    Returns
+    -------
+    ndarray, shape (C,)
+        NaN for a camera that was never used.
+    """
+    e = np.asarray(camera_residual_px, dtype=float)
+    C = e.shape[0]
+    e = e.reshape(C, -1)
+    m = np.asarray(used, dtype=bool).reshape(C, -1) & np.isfinite(e)
+    k = m.sum(axis=0)
+    pts = k >= 2
+    e2 = np.where(m & pts, e, 0.0) ** 2
+    dof = float(np.sum(2 * k[pts] - 3))
+    if dof <= 0:
+        return np.full(C, np.nan)
+    pooled = e2.sum() / dof                                 # per-axis variance, all cameras
+    per_cam = e2.sum(axis=1) / np.maximum((m & pts).sum(axis=1), 1)    # mean |e|² per camera
+    mean_all = e2.sum() / max(int((m & pts).sum()), 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sd = np.sqrt(pooled * per_cam / mean_all)
+    sd[(m & pts).sum(axis=1) == 0] = np.nan
+    return sd

@@ -130,6 +130,44 @@ def fill_gaps_lagrange(x, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None
       missing; all-NaN input returns all-NaN output with status MISSING, without error.
     * Vectorised: all gaps of all channels are solved in one batched least-squares solve.
     """
+    filled, status, _ = _fill_gaps(x, None, rate_hz=rate_hz, max_gap_s=max_gap_s, order=order,
+                                   neighbours=neighbours)
+    return filled, status
+
+
+def fill_gaps_with_covariance(x, covariance, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None):
+    """:func:`fill_gaps_lagrange`, plus the prediction covariance of every sample.
+
+    A filled sample is a fixed linear combination ``x̂ = Σ_i w_i x_i`` of the neighbours
+    used for its gap (``w = v(τ)ᵀ (VᵀV)⁻¹ Vᵀ``, the least-squares polynomial's hat row),
+    so with independent neighbour errors its covariance is ``Σ_i w_i² Cov_i``: the
+    prediction variance of the fit, which grows towards the middle of a long gap.
+
+    Parameters
+    ----------
+    x : array_like, shape (T, M, 3)
+        As for :func:`fill_gaps_lagrange`.
+    covariance : array_like, shape (T, M, 3, 3)
+        Covariance of each measured sample (m²); ignored where ``x`` is missing.
+    rate_hz, max_gap_s, order, neighbours
+        As for :func:`fill_gaps_lagrange`.
+
+    Returns
+    -------
+    filled, status
+        As for :func:`fill_gaps_lagrange`.
+    covariance : ndarray, shape (T, M, 3, 3)
+        The input's where measured, the prediction covariance where filled, NaN elsewhere.
+    """
+    cov = np.asarray(covariance, dtype=float)
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim != 3 or cov.shape != arr.shape + (3,):
+        raise MocapValueError(f"covariance must have shape (T, M, 3, 3) = {arr.shape + (3,)}, got {cov.shape}")
+    return _fill_gaps(arr, cov, rate_hz=rate_hz, max_gap_s=max_gap_s, order=order, neighbours=neighbours)
+
+
+def _fill_gaps(x, cov, *, rate_hz, max_gap_s, order, neighbours):
+    """Worker of the two public fillers; ``cov`` (T, M, 3, 3) or None."""
     arr = _as_signal(x)
     rate = _check_rate(rate_hz)
     try:
@@ -147,6 +185,9 @@ def fill_gaps_lagrange(x, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None
     out3 = x3.copy()
     out3[~valid] = np.nan  # partly-NaN marker-frames become all-NaN
     status = np.where(valid, MEASURED, MISSING).astype(np.int8)
+    cov_out = None
+    if cov is not None:
+        cov_out = np.where(valid[:, :, None, None], cov, np.nan)
 
     # Valid samples of all channels, channel-major, as one sorted list.
     ch_v, t_v = np.nonzero(valid.T)
@@ -195,8 +236,23 @@ def fill_gaps_lagrange(x, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None
             vals += Vf[:, k : k + 1] * coef[gap_of, k, :]
         out3.reshape(T * C, D)[t_fill * C + ch_g[gap_of]] = vals
         status[t_fill, ch_g[gap_of]] = FILLED
+        if cov_out is not None:
+            cov_out[t_fill, ch_g[gap_of]] = _prediction_covariance(A, Vt, Vf, gap_of, cov_out[t_nb, ch_g[:, None]],
+                                                                   used)
 
-    return out3.reshape(arr.shape), status.reshape(_status_shape(arr))
+    return out3.reshape(arr.shape), status.reshape(_status_shape(arr)), cov_out
+
+
+def _prediction_covariance(A, Vt, Vf, gap_of, cov_nb, used):
+    """Σ_i w_i² Cov_i for every filled sample: (F, 3, 3).
+
+    ``w = v(τ)ᵀ A⁻¹ Vᵀ`` is the hat row of the gap's polynomial fit (A, Vt per gap, Vf the
+    basis at the filled samples); unused neighbours have zero columns in V, hence w = 0.
+    """
+    hat = np.linalg.solve(A, Vt)                                    # (G, p, 2n)
+    w = np.einsum("fp,fpn->fn", Vf, hat[gap_of])                    # (F, 2n)
+    cov_nb = np.where(used[:, :, None, None], np.nan_to_num(cov_nb), 0.0)   # (G, 2n, 3, 3)
+    return np.einsum("fn,fnij->fij", w * w, cov_nb[gap_of])
 
 
 def fill_gaps_linear(x, *, rate_hz, max_gap_s=0.2):

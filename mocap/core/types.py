@@ -96,6 +96,12 @@ class Markers3D:
     cameras_used : ndarray of bool, shape (T, M, C), optional
         Which of the calibration's cameras each position was triangulated from (kept in
         memory for C3D camera masks; not a column of markers3d.csv).
+    covariance_m2 : ndarray, shape (T, M, 3, 3), optional
+        Per-sample covariance of the independent (pixel-noise) error (m²); None when the
+        uncertainty is off or unknown. From a file with ``x_sd_m ...`` columns: diagonal.
+    calibration_var_m2 : float
+        Per-axis variance of the calibration's error, common to all samples (m²): it
+        enters absolute positions, not velocities, angles or insertion depth.
     """
 
     frames: np.ndarray
@@ -105,6 +111,16 @@ class Markers3D:
     residual_px: np.ndarray
     n_cameras: np.ndarray
     cameras_used: np.ndarray | None = None
+    covariance_m2: np.ndarray | None = None
+    calibration_var_m2: float = 0.0
+
+    @property
+    def sd_m(self) -> np.ndarray | None:
+        """Per-axis standard deviation (T, M, 3) of each position (m), or None."""
+        if self.covariance_m2 is None:
+            return None
+        d = np.diagonal(self.covariance_m2, axis1=-2, axis2=-1) + self.calibration_var_m2
+        return np.sqrt(np.maximum(d, 0.0))
 
 
 @dataclass(frozen=True)
@@ -121,6 +137,8 @@ class Kinematics:
     velocity_m_s, acceleration_m_s2, jerk_m_s3 : ndarray, shape (T, M, 3)
     status, v_status, a_status, j_status : ndarray of int8, shape (T, M)
         ``mocap.core.vocabulary.MEASURED / FILLED / MISSING``.
+    position_sd_m, velocity_sd_m_s, acceleration_sd_m_s2, jerk_sd_m_s3 : ndarray, shape (T, M, 3), optional
+        Per-axis standard deviations (docs/uncertainty.md); None when not computed.
     """
 
     frames: np.ndarray
@@ -135,6 +153,10 @@ class Kinematics:
     v_status: np.ndarray
     a_status: np.ndarray
     j_status: np.ndarray
+    position_sd_m: np.ndarray | None = None
+    velocity_sd_m_s: np.ndarray | None = None
+    acceleration_sd_m_s2: np.ndarray | None = None
+    jerk_sd_m_s3: np.ndarray | None = None
 
     def marker(self, name) -> int:
         return self.markers.index(name)

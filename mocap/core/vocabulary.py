@@ -37,3 +37,26 @@ POSITION_COLUMNS = {
 
 MARKERS3D_COLUMNS = ("frame", "time_s", "marker", "x_m", "y_m", "z_m", "residual_px", "n_cameras")
 """Columns of ``markers3d.csv``, in order."""
+
+UNIT_TOKENS = ("m", "rad", "px", "n", "nm", "s")
+"""First word of a unit in a column name (``x_m``, ``phi1_rad_s``, ``residual_px``)."""
+
+
+def sd_column(column: str) -> str:
+    """Name of the standard-deviation column beside ``column``: ``_sd`` before the unit.
+
+    ``x_m -> x_sd_m``, ``vx_m_s -> vx_sd_m_s``, ``phi1_rad_s -> phi1_sd_rad_s``,
+    ``tip_x_m -> tip_x_sd_m`` (formats.md, "Round 2 additions").
+    """
+    parts = column.split("_")
+    for i in range(1, len(parts)):
+        if parts[i] in UNIT_TOKENS:
+            return "_".join(parts[:i] + ["sd"] + parts[i:])
+    raise ValueError(f"column {column!r} has no unit to insert _sd before")
+
+
+SD_POSITION_COLUMNS = {key: [sd_column(c) for c in cols] for key, cols in POSITION_COLUMNS.items()
+                       if key != "filled"}
+"""Standard-deviation columns of ``kinematics.csv`` by quantity (``x_sd_m``, ``vx_sd_m_s`` ...)."""
+MARKERS3D_SD_COLUMNS = tuple(sd_column(f"{a}_m") for a in XYZ)
+"""Optional standard-deviation columns of ``markers3d.csv``: ``x_sd_m, y_sd_m, z_sd_m``."""

@@ -13,7 +13,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.types import Kinematics  # noqa: F401  (re-exported: the type this module reads and writes)
-from ..core.vocabulary import MISSING, POSITION_COLUMNS, STATUS_CODES, STATUS_NAMES
+from ..core.vocabulary import MISSING, POSITION_COLUMNS, SD_POSITION_COLUMNS, STATUS_CODES, STATUS_NAMES
+
+#: Kinematics attribute holding each quantity's standard deviations.
+_SD_FIELDS = {"position": "position_sd_m", "velocity": "velocity_sd_m_s",
+              "acceleration": "acceleration_sd_m_s2", "jerk": "jerk_sd_m_s3"}
 from .tables import read_csv_checked, write_table
 
 
@@ -36,6 +40,11 @@ def write_kinematics(path, k: Kinematics) -> None:
                      ("acceleration", k.acceleration_m_s2), ("jerk", k.jerk_m_s3)):
         for i, name in enumerate(POSITION_COLUMNS[key]):
             cols[name] = arr[..., i].ravel()
+    for key, attr in _SD_FIELDS.items():     # optional _sd columns (docs/uncertainty.md)
+        sd = getattr(k, attr)
+        if sd is not None:
+            for i, name in enumerate(SD_POSITION_COLUMNS[key]):
+                cols[name] = sd[..., i].ravel()
     cols["v_status"] = _status_text(k.v_status)
     cols["a_status"] = _status_text(k.a_status)
     cols["j_status"] = _status_text(k.j_status)
@@ -47,8 +56,9 @@ def read_kinematics(path) -> Kinematics:
     import pandas as pd
 
     numeric = [c for cols in POSITION_COLUMNS.values() for c in cols] + ["time_s"]
-    df = read_csv_checked(path, required=["frame", "time_s", "marker", "status"] + numeric, numeric=numeric,
-                          integer=["frame"], text=["marker", "status"])
+    sd_cols = [c for cols in SD_POSITION_COLUMNS.values() for c in cols]
+    df = read_csv_checked(path, required=["frame", "time_s", "marker", "status"] + numeric,
+                          numeric=numeric + sd_cols, integer=["frame"], text=["marker", "status"])
     codes, markers = pd.factorize(df["marker"].to_numpy(), sort=False)
     frame = df["frame"].to_numpy()
     f0 = int(frame.min())
@@ -68,7 +78,9 @@ def read_kinematics(path) -> Kinematics:
 
     time = np.full(T, np.nan)
     time[frame - f0] = df["time_s"].to_numpy(float)
+    sds = {attr: (grid(SD_POSITION_COLUMNS[key]) if all(c in df.columns for c in SD_POSITION_COLUMNS[key]) else None)
+           for key, attr in _SD_FIELDS.items()}
     return Kinematics(np.arange(f0, f0 + T), time, tuple(map(str, markers)), grid(POSITION_COLUMNS["filled"]),
                       grid(POSITION_COLUMNS["position"]), grid(POSITION_COLUMNS["velocity"]),
                       grid(POSITION_COLUMNS["acceleration"]), grid(POSITION_COLUMNS["jerk"]), status("status"),
-                      status("v_status"), status("a_status"), status("j_status"))
+                      status("v_status"), status("a_status"), status("j_status"), **sds)

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..core.errors import InputFileError
 from ..core.types import Markers3D  # noqa: F401  (re-exported: the type this module reads and writes)
-from ..core.vocabulary import MARKERS3D_COLUMNS
+from ..core.vocabulary import MARKERS3D_COLUMNS, MARKERS3D_SD_COLUMNS
 from .atomic import atomic_write
 from .tables import check_frame_jumps, first_duplicate, read_csv_checked
 
@@ -35,6 +35,10 @@ def write_markers3d(path, m: Markers3D) -> None:
         "residual_px": m.residual_px.ravel(),
         "n_cameras": m.n_cameras.ravel(),
     })
+    sd = m.sd_m
+    if sd is not None:           # optional columns (formats.md, Round 2): after the contract's
+        for i, name in enumerate(MARKERS3D_SD_COLUMNS):
+            df[name] = sd[..., i].ravel()
     with atomic_write(path) as fh:
         # 1 µm and 1e-4 px resolution; shorter numbers keep 10-minute trials quick to write.
         df.to_csv(fh, index=False, float_format="%.6f", na_rep="")
@@ -44,7 +48,8 @@ def read_markers3d(path, *, rate_hz: float | None = None) -> Markers3D:
     """Read ``markers3d.csv``; ``time_s`` may be omitted when ``rate_hz`` is given."""
     path = Path(path)
     required = ["frame", "marker", "x_m", "y_m", "z_m"] + ([] if rate_hz else ["time_s"])
-    df = read_csv_checked(path, required=required, numeric=["time_s", "x_m", "y_m", "z_m", "residual_px"],
+    df = read_csv_checked(path, required=required,
+                          numeric=["time_s", "x_m", "y_m", "z_m", "residual_px", *MARKERS3D_SD_COLUMNS],
                           integer=["frame", "n_cameras"], text=["marker"], header=HEADER)
     check_frame_jumps(path, df["frame"].to_numpy())
     dup = first_duplicate(df, ["frame", "marker"])
@@ -63,6 +68,14 @@ def read_markers3d(path, *, rate_hz: float | None = None) -> Markers3D:
         res[frame - f0, mk_codes] = df["residual_px"].to_numpy(float)
     if "n_cameras" in df.columns:
         ncam[frame - f0, mk_codes] = df["n_cameras"].to_numpy()
+    cov = None
+    if all(c in df.columns for c in MARKERS3D_SD_COLUMNS):
+        sd = np.full((T, M, 3), np.nan)
+        sd[frame - f0, mk_codes] = df[list(MARKERS3D_SD_COLUMNS)].to_numpy(float)
+        cov = np.zeros((T, M, 3, 3))
+        idx3 = np.arange(3)
+        cov[..., idx3, idx3] = sd**2
+        cov[~np.isfinite(sd).all(axis=-1)] = np.nan
     frames = np.arange(f0, f0 + T)
     if "time_s" in df.columns:
         time = np.full(T, np.nan)
@@ -73,4 +86,4 @@ def read_markers3d(path, *, rate_hz: float | None = None) -> Markers3D:
             time = np.where(np.isnan(time), frames / rate_hz, time)
     else:
         time = frames / float(rate_hz)
-    return Markers3D(frames, time, tuple(map(str, markers)), pts, res, ncam)
+    return Markers3D(frames, time, tuple(map(str, markers)), pts, res, ncam, covariance_m2=cov)

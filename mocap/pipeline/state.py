@@ -24,6 +24,8 @@ class TrialState:
     filtered_m: np.ndarray | None = None
     kinematics: object = None        # mocap.io.kinematics.Kinematics
     joints: dict | None = None
+    cov_m2: np.ndarray | None = None          # (T, M, 3, 3) per-sample covariance after filling
+    kinematics_cov: dict | None = None        # position/velocity/acceleration/jerk (T, M, 3, 3)
     quality: dict = field(default_factory=dict)
     outputs: list = field(default_factory=list)
 

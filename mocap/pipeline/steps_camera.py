@@ -98,8 +98,12 @@ def load_trial_cameras(cfg, obs_cameras, *, points_path):
 
 
 def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
-                      write=True, out_dir=None):
+                      write=True, out_dir=None, uncertainty=False, pixel_sd_px="trial"):
     """Triangulate a trial's 2D observations and write ``out/markers3d.csv``.
+
+    With ``uncertainty`` the markers carry their covariance (docs/uncertainty.md) and the
+    file its ``x_sd_m, y_sd_m, z_sd_m`` columns; ``pixel_sd_px`` is "trial" (the trial's
+    own reprojection residuals), "calibration" (calibration.json's) or a number.
 
     Returns
     -------
@@ -128,7 +132,20 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
         n_cameras=tri.n_cameras,
         cameras_used=np.moveaxis(tri.used & tri.reconstructed[None], 0, -1),
     )
+    unc = None
+    if uncertainty:
+        from dataclasses import replace
+
+        from .steps_uncertainty import triangulation_covariance_for
+
+        cov, sd_px, cal_var, source = triangulation_covariance_for(
+            tri, cams.dlt, pixel_sd_px=pixel_sd_px, calibration_path=cfg.calibration, camera_names=obs.cameras)
+        markers = replace(markers, covariance_m2=cov, calibration_var_m2=cal_var)
+        unc = {"pixel_sd_px": dict(zip(obs.cameras, map(float, sd_px))), "pixel_sd_source": source,
+               "calibration_sd_m": float(np.sqrt(cal_var))}
     summary = triangulation_summary(tri, cameras=obs.cameras, markers=obs.markers)
+    if unc is not None:
+        summary["uncertainty"] = unc
     summary["options"] = {"weighting": weighting, "reject_outliers": reject_outliers,
                           "outlier_threshold_px": tri.outlier_threshold_px}
     summary["calibration"] = str(cfg.calibration)
@@ -231,8 +248,13 @@ def load_markers3d_input(state: TrialState) -> None:
     state.quality["input"] = {"source": str(path), "n_frames": int(len(m.frames)), "markers": list(m.markers)}
 
 
-def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None):
-    """Triangulate the trial's 2D data; a trial that holds 3D data skips to reading it."""
+def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
+                     uncertainty=True, pixel_sd_px="trial"):
+    """Triangulate the trial's 2D data; a trial that holds 3D data skips to reading it.
+
+    ``uncertainty = false`` writes the round-1 files exactly (no ``_sd`` columns anywhere
+    downstream); ``pixel_sd_px``: see :func:`triangulate_trial`.
+    """
     cfg = state.cfg
     has_2d = any((cfg.folder / n).is_file() for n in ("points2d.csv", "xypts.csv"))
     if not has_2d and find_markers3d_input(cfg.folder) is not None:
@@ -240,7 +262,8 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
         state.quality["triangulation"] = {"skipped": "the trial holds 3D data"}
         return
     markers, summary = triangulate_trial(cfg.folder, weighting=weighting, reject_outliers=reject_outliers,
-                                         outlier_threshold_px=outlier_threshold_px, out_dir=cfg.out)
+                                         outlier_threshold_px=outlier_threshold_px, out_dir=cfg.out,
+                                         uncertainty=bool(uncertainty), pixel_sd_px=pixel_sd_px)
     state.markers3d = markers
     state.outputs += [cfg.out / "markers3d.csv", cfg.out / "triangulation.json"]
     never = [n for n, v in summary["markers"].items() if v["reconstructed_share"] == 0]

@@ -12,15 +12,25 @@ from .state import TrialState
 from .steps_camera import load_markers3d_input
 
 
-def step_fill(state: TrialState, *, max_gap_s=0.2, order=None, neighbours=None):
-    """Lagrange / least-squares polynomial gap filling (mocap.conditioning)."""
+def step_fill(state: TrialState, *, max_gap_s=0.2, order=None, neighbours=None, uncertainty=True):
+    """Lagrange / least-squares polynomial gap filling (mocap.conditioning).
+
+    With ``uncertainty`` (and markers that carry a covariance) filled samples get the
+    polynomial's prediction covariance; ``false`` drops the uncertainty from here on.
+    """
     from mocap.conditioning import FILLED, MISSING, fill_gaps_lagrange, find_segments
 
     if state.markers3d is None:
         load_markers3d_input(state)
     m = state.markers3d
-    filled, status = fill_gaps_lagrange(m.points_m, rate_hz=state.rate_hz, max_gap_s=max_gap_s, order=order,
-                                        neighbours=neighbours)
+    kw = dict(rate_hz=state.rate_hz, max_gap_s=max_gap_s, order=order, neighbours=neighbours)
+    if uncertainty and m.covariance_m2 is not None:
+        from .steps_uncertainty import fill_with_covariance
+
+        filled, status = fill_with_covariance(state, kw)
+    else:
+        state.cov_m2 = None
+        filled, status = fill_gaps_lagrange(m.points_m, **kw)
     state.filled_m, state.status = filled, status
     per_marker = {}
     for j, name in enumerate(m.markers):
@@ -98,14 +108,18 @@ def step_derivatives(state: TrialState):
     y = state.filtered_m
     if y is None:
         y = state.require("filled_m", "derivatives")
+    from .steps_uncertainty import kinematics_covariances, kinematics_sd
+
     v, a, j = central_differences(y, rate_hz=state.rate_hz)
     m = state.markers3d
+    statuses = dict(v_status=derivative_status(state.status, half_width=1),
+                    a_status=derivative_status(state.status, half_width=1),
+                    j_status=derivative_status(state.status, half_width=2))
+    covs = kinematics_covariances(state, **statuses)
     state.kinematics = Kinematics(
         frames=m.frames, time_s=m.time_s, markers=m.markers, filled_m=state.filled_m, position_m=y,
-        velocity_m_s=v, acceleration_m_s2=a, jerk_m_s3=j, status=state.status,
-        v_status=derivative_status(state.status, half_width=1),
-        a_status=derivative_status(state.status, half_width=1),
-        j_status=derivative_status(state.status, half_width=2),
+        velocity_m_s=v, acceleration_m_s2=a, jerk_m_s3=j, status=state.status, **statuses,
+        **kinematics_sd(state, covs),
     )
     state.quality["derivatives"] = {"method": "central differences (equations.md §i)",
                                     "edges": "v and a lose 1 sample, jerk 2 samples, at each segment edge"}

@@ -59,63 +59,89 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
     robot : str
         When ``limits`` is not given, the joint limits of this robot configuration ("rcm":
         the shipped one, or a robot TOML relative to the trial folder; "" for none).
+
+    With marker covariances from the earlier stages the joints, their rates, the tip and
+    the trocar get their uncertainty too (docs/uncertainty.md).
     """
     from mocap import robot as rcm
-    from mocap.conditioning import (
-        MEASURED,
-        MISSING,
-        central_differences,
-        derivative_status,
-    )
+    from mocap.conditioning import MEASURED
 
     k = state.require("kinematics", "rcm")
     idx = _tool_indices(state, "rcm")
     X = k.position_m[:, idx]                                   # (T, K, 3) filtered
-    st = k.status[:, idx].max(axis=1)                          # worst status of the tool markers
-    cfg = state.cfg
-    rcm_cfg = cfg.raw.get("rcm", {}) if isinstance(cfg.raw.get("rcm", {}), dict) else {}
+    measured = (k.status[:, idx] == MEASURED).all(axis=1)
+    X_measured = np.where(measured[:, None, None], X, np.nan)
+    C, estimate = _rcm_trocar(state, trocar, X_measured, min_excursion_deg)
+    R, frame_source = _rcm_frame(state, frame, X_measured, up)
+    ik = rcm.inverse_kinematics(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=state.cfg.tip_offset_m,
+                                max_phi2_rad=np.radians(max_phi2_deg), min_s3_m=min_s3_m)
+    if estimate is None:
+        _check_given_trocar(state, C, ik.miss_m[np.isfinite(ik.miss_m) & measured], max_trocar_miss_m)
+    quality = _rcm_joints(state, idx, ik, C, R)
+    quality.update({"trocar_source": "estimate" if estimate is not None else "given",
+                    "frame_source": frame_source})
+    if estimate is not None:
+        quality["trocar_estimate"] = _trocar_estimate_quality(estimate)
+    from .steps_uncertainty import joint_uncertainty
+
+    quality.update(joint_uncertainty(state, idx, X_measured, estimate))
+    if drift_window_s and drift_window_s > 0:
+        quality["trocar_drift"] = _trocar_drift(state, X_measured, drift_window_s, min_excursion_deg)
+    quality["workspace"] = _workspace_quality(state.joints["q"], limits, robot, state.cfg.folder)
+    state.quality["rcm"] = quality
+
+
+def _rcm_trocar(state, trocar, X_measured, min_excursion_deg):
+    """The trocar point (3,) and the TrocarEstimate (None when given)."""
+    from mocap import robot as rcm
 
     if isinstance(trocar, str) and trocar == "trial":
-        trocar = cfg.trocar
-    estimate = None
-    measured = (k.status[:, idx] == MEASURED).all(axis=1)
+        trocar = state.cfg.trocar
     if isinstance(trocar, str):
         if trocar != "estimate":
             raise MocapValueError(f"rcm: trocar must be \"trial\", \"estimate\" or [x, y, z], got {trocar!r}")
-        estimate = rcm.estimate_trocar(np.where(measured[:, None, None], X, np.nan),
-                                       min_excursion_deg=min_excursion_deg)
-        C = estimate.point_m
-    else:
-        C = np.asarray(trocar, dtype=float)
-        if C.shape != (3,) or not np.isfinite(C).all():
-            raise MocapValueError(f"rcm: trocar must be [x, y, z] in metres, got {trocar!r}")
+        estimate = rcm.estimate_trocar(X_measured, min_excursion_deg=min_excursion_deg)
+        return estimate.point_m, estimate
+    C = np.asarray(trocar, dtype=float)
+    if C.shape != (3,) or not np.isfinite(C).all():
+        raise MocapValueError(f"rcm: trocar must be [x, y, z] in metres, got {trocar!r}")
+    return C, None
 
-    if isinstance(frame, str):
-        if frame != "auto":
-            raise MocapValueError(f"rcm: frame must be \"auto\" or a 3 x 3 rotation, got {frame!r}")
-        if "frame_rotation" in rcm_cfg:
-            R = _rotation_param(rcm_cfg["frame_rotation"], f"{cfg.folder / 'trial.toml'}: field 'rcm.frame_rotation'")
-            frame_source = "trial.toml"
-        else:
-            _, u = rcm.shaft_axis(np.where(measured[:, None, None], X, np.nan))
-            R = rcm.rcm_frame_from_data(u, up=up)
-            frame_source = "auto"
-    else:
-        R = _rotation_param(frame, "rcm: frame")
-        frame_source = "pipeline"
 
-    tip_offset = cfg.tip_offset_m
-    ik = rcm.inverse_kinematics(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=tip_offset,
-                                max_phi2_rad=np.radians(max_phi2_deg), min_s3_m=min_s3_m)
-    if estimate is None:
-        # A given trocar must lie on the shaft lines: far from them the joints are garbage.
-        miss = ik.miss_m[np.isfinite(ik.miss_m) & measured]
-        if miss.size and np.median(miss) > max_trocar_miss_m:
-            raise InputFileError(cfg.folder / "trial.toml",
-                                 f"the trocar {np.round(C, 4).tolist()} m is {np.median(miss) * 1e3:.0f} mm (median) "
-                                 f"from the tool's shaft lines, more than {max_trocar_miss_m * 1e3:.0f} mm: it is not "
-                                 "the point the tool pivots about (wrong units or frame?); give it in metres in the "
-                                 "calibration frame, or use \"estimate\"", field="rcm.trocar_m")
+def _rcm_frame(state, frame, X_measured, up):
+    """RCM axes (3, 3) and where they came from."""
+    from mocap import robot as rcm
+
+    cfg = state.cfg
+    rcm_cfg = cfg.raw.get("rcm", {}) if isinstance(cfg.raw.get("rcm", {}), dict) else {}
+    if not isinstance(frame, str):
+        return _rotation_param(frame, "rcm: frame"), "pipeline"
+    if frame != "auto":
+        raise MocapValueError(f"rcm: frame must be \"auto\" or a 3 x 3 rotation, got {frame!r}")
+    if "frame_rotation" in rcm_cfg:
+        where = f"{cfg.folder / 'trial.toml'}: field 'rcm.frame_rotation'"
+        return _rotation_param(rcm_cfg["frame_rotation"], where), "trial.toml"
+    _, u = rcm.shaft_axis(X_measured)
+    return rcm.rcm_frame_from_data(u, up=up), "auto"
+
+
+def _check_given_trocar(state, C, miss, max_trocar_miss_m):
+    """A given trocar must lie on the shaft lines: far from them the joints are garbage."""
+    if miss.size and np.median(miss) > max_trocar_miss_m:
+        raise InputFileError(state.cfg.folder / "trial.toml",
+                             f"the trocar {np.round(C, 4).tolist()} m is {np.median(miss) * 1e3:.0f} mm (median) "
+                             f"from the tool's shaft lines, more than {max_trocar_miss_m * 1e3:.0f} mm: it is not "
+                             "the point the tool pivots about (wrong units or frame?); give it in metres in the "
+                             "calibration frame, or use \"estimate\"", field="rcm.trocar_m")
+
+
+def _rcm_joints(state, idx, ik, C, R) -> dict:
+    """Joints, their rates and the tool velocities into state.joints; the IK quality figures."""
+    from mocap import robot as rcm
+    from mocap.conditioning import MISSING, central_differences, derivative_status
+
+    k = state.kinematics
+    st = k.status[:, idx].max(axis=1)                          # worst status of the tool markers
     q = np.stack([ik.phi1_rad, ik.phi2_rad, ik.s3_m], axis=1)   # (T, 3)
     q[st == MISSING] = np.nan
     dq, ddq, _ = central_differences(q, rate_hz=state.rate_hz)
@@ -132,34 +158,42 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
     tip_v_fd, _, _ = central_differences(ik.tip_m, rate_hz=state.rate_hz)
     dv = np.linalg.norm(vel["tip_velocity_m_s"] - tip_v_fd, axis=1)
     ok = np.isfinite(ik.miss_m) & (st != MISSING)
-    quality = {
+    return {
         "trocar_m": C,
-        "trocar_source": "estimate" if estimate is not None else "given",
         "frame_rotation": R,
-        "frame_source": frame_source,
-        "tip_offset_m": tip_offset,
+        "tip_offset_m": state.cfg.tip_offset_m,
         "miss_rms_m": float(np.sqrt(np.mean(ik.miss_m[ok] ** 2))) if ok.any() else None,
         "miss_max_m": float(np.max(ik.miss_m[ok])) if ok.any() else None,
         "n_near_singular": int(ik.near_singular.sum()),
         "tip_velocity_eq6_vs_fd_rms_m_s": float(np.sqrt(np.nanmean(dv**2))) if np.isfinite(dv).any() else None,
     }
-    if estimate is not None:
-        quality["trocar_estimate"] = {
-            "closest_point_m": estimate.closest_point_m, "lambda_min": estimate.lambda_min,
-            "condition_number": estimate.condition_number, "along_axis_sd_factor": estimate.along_axis_sd_factor,
-            "excursion_deg": estimate.excursion_deg, "n_frames": estimate.n_frames, "n_iter": estimate.n_iter,
-            "converged": estimate.converged, "rms_miss_m": estimate.rms_miss_m,
-        }
-    if drift_window_s and drift_window_s > 0 and len(X) < 2 * drift_window_s * state.rate_hz:
-        quality["trocar_drift"] = {"skipped": f"the trial is shorter than two {drift_window_s:g} s windows"}
-    elif drift_window_s and drift_window_s > 0:
-        _, pts, drift = rcm.estimate_trocar_windows(np.where(measured[:, None, None], X, np.nan),
-                                                    rate_hz=state.rate_hz, window_s=drift_window_s,
-                                                    step_s=drift_window_s / 2, min_excursion_deg=min_excursion_deg)
-        quality["trocar_drift"] = {"window_s": drift_window_s, "reference_m": drift.reference_m,
-                                   "max_deviation_m": drift.max_deviation_m,
-                                   "rms_deviation_m": drift.rms_deviation_m, "drift_rate_m_s": drift.drift_rate_m_s,
-                                   "n_windows": drift.n_windows, "n_failed": drift.n_failed}
+
+
+def _trocar_estimate_quality(estimate) -> dict:
+    return {
+        "closest_point_m": estimate.closest_point_m, "lambda_min": estimate.lambda_min,
+        "condition_number": estimate.condition_number, "along_axis_sd_factor": estimate.along_axis_sd_factor,
+        "excursion_deg": estimate.excursion_deg, "n_frames": estimate.n_frames, "n_iter": estimate.n_iter,
+        "converged": estimate.converged, "rms_miss_m": estimate.rms_miss_m,
+    }
+
+
+def _trocar_drift(state, X_measured, drift_window_s, min_excursion_deg) -> dict:
+    from mocap import robot as rcm
+
+    if len(X_measured) < 2 * drift_window_s * state.rate_hz:
+        return {"skipped": f"the trial is shorter than two {drift_window_s:g} s windows"}
+    _, _, drift = rcm.estimate_trocar_windows(X_measured, rate_hz=state.rate_hz, window_s=drift_window_s,
+                                              step_s=drift_window_s / 2, min_excursion_deg=min_excursion_deg)
+    return {"window_s": drift_window_s, "reference_m": drift.reference_m, "max_deviation_m": drift.max_deviation_m,
+            "rms_deviation_m": drift.rms_deviation_m, "drift_rate_m_s": drift.drift_rate_m_s,
+            "n_windows": drift.n_windows, "n_failed": drift.n_failed}
+
+
+def _workspace_quality(q, limits, robot, folder) -> dict:
+    """Joint ranges, workspace volume and the check against the robot's joint limits."""
+    from mocap import robot as rcm
+
     ranges = rcm.joint_ranges(q[:, 0], q[:, 1], q[:, 2])
     ws = {"ranges": {kk: list(v) for kk, v in ranges.items()}}
     try:
@@ -172,7 +206,7 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
     if not limits and robot:
         from mocap.io.robot import load_robot_config
 
-        rc = load_robot_config(_resolve_robot(robot, cfg.folder))
+        rc = load_robot_config(_resolve_robot(robot, folder))
         limits = {j.position_column: tuple(j.limits) for j in rc.joints if j.position_column in JOINT_COLUMNS}
         limits_source = str(rc.source or robot)
     if limits:
@@ -183,9 +217,8 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
         bad = [kk for kk, r in rep.items() if not r.within_limits]
         if bad:
             warnings.warn(f"joint(s) {', '.join(bad)} leave their limits in "
-                          f"{sum(rep[b].n_outside for b in bad)} samples", MocapWarning, stacklevel=2)
-    quality["workspace"] = ws
-    state.quality["rcm"] = quality
+                          f"{sum(rep[b].n_outside for b in bad)} samples", MocapWarning, stacklevel=3)
+    return ws
 
 
 def joints_table(state: TrialState):
@@ -206,6 +239,11 @@ def joints_table(state: TrialState):
         cols[c + "_s2"] = j["ddq"][:, i]
     for i, a in enumerate("xyz"):
         cols[f"tip_{a}_m"] = j["tip_m"][:, i]
+    if "sd" in j:              # docs/uncertainty.md: _sd before the unit
+        from mocap.core.vocabulary import sd_column
+
+        for name, values in j["sd"].items():
+            cols[sd_column(name)] = values
     cols["rcm_miss_m"] = j["miss_m"]
     cols["status"] = names[j["status"]]
     cols["derivative_status"] = names[j["d_status"]]

@@ -16,6 +16,8 @@ from .rcm import (
     DEFAULT_MAX_PHI2_RAD,
     DEFAULT_MIN_S3_M,
     forward_kinematics,
+    ik_jacobian,
+    joint_covariance,
     ik_from_tip,
     inverse_kinematics,
     joint_accelerations_from_acceleration,
@@ -25,7 +27,15 @@ from .rcm import (
     validate_rotation,
 )
 from .tool import shaft_axis, tool_tip
-from .trocar import TrocarDrift, TrocarEstimate, estimate_trocar, estimate_trocar_windows
+from .trocar import (
+    TrocarCovariance,
+    TrocarDrift,
+    TrocarEstimate,
+    estimate_trocar,
+    estimate_trocar_windows,
+    trocar_covariance,
+    trocar_covariance_sandwich,
+)
 from .workspace import JointLimitReport, check_joint_limits, joint_ranges, workspace_volume
 
 __all__ = [
@@ -34,5 +44,6 @@ __all__ = [
     "DEFAULT_MAX_PHI2_RAD", "DEFAULT_MIN_S3_M", "validate_rotation", "rcm_frame_from_data",
     "inverse_kinematics", "ik_from_tip", "forward_kinematics", "tool_velocities",
     "joint_rates_from_velocity", "joint_accelerations_from_acceleration",
+    "ik_jacobian", "joint_covariance", "TrocarCovariance", "trocar_covariance", "trocar_covariance_sandwich",
     "workspace_volume", "joint_ranges", "JointLimitReport", "check_joint_limits",
 ]

@@ -461,3 +461,87 @@ def joint_accelerations_from_acceleration(tip_rel, V, a, *, R_lab_rcm) -> tuple[
         c2, s2 = np.cos(phi2), np.sin(phi2)
         dd1 = (e_perp[..., 0] + d1 * d2 * s2 * c2) / c2**2
     return dd1, dd2, dds3
+
+
+def _ik_outputs(M, C, R, tip_offset_m):
+    """(T, 6): phi1, phi2, s3, tip xyz of the two-marker IK, without unwrapping or warnings."""
+    valid = np.all(np.isfinite(M), axis=-1)
+    point, u = _fit_lines(M, valid)
+    tip = _tips(M, valid, point, u, tip_offset_m)
+    phi1, phi2 = _angles_from_rcm_direction(u @ R)
+    s3 = np.einsum("ti,ti->t", tip - C, u)
+    return np.column_stack([phi1, phi2, s3, tip])
+
+
+def ik_jacobian(markers, *, trocar_m, R_lab_rcm, tip_offset_m, step_m: float = 1e-6) -> np.ndarray:
+    """Jacobian of ``(phi1, phi2, s3, tip_x, tip_y, tip_z)`` w.r.t. the shaft-marker coordinates.
+
+    Central differences of :func:`inverse_kinematics` with step ``step_m`` on each of the
+    3K marker coordinates, every frame at once (the IK is smooth away from the §f.3
+    singularities; the relative truncation error is ~ (step / marker spacing)², 1e-10
+    here). The derivative of s3 w.r.t. the trocar is ``-u``, not included.
+
+    Parameters
+    ----------
+    markers : array_like, shape (T, K, 3)
+        Metres, lab frame, proximal -> distal.
+    trocar_m, R_lab_rcm, tip_offset_m
+        As for :func:`inverse_kinematics`.
+    step_m : float
+        Finite-difference step (m).
+
+    Returns
+    -------
+    ndarray, shape (T, 6, 3K)
+        Rows phi1 (rad/m), phi2 (rad/m), s3 (m/m), tip xyz (m/m); columns marker k's
+        x, y, z in order. NaN in frames without a shaft line.
+    """
+    M = _as_markers(markers)
+    C = _as_point(trocar_m, "trocar_m")
+    R = validate_rotation(R_lab_rcm)
+    T, K, _ = M.shape
+    jac = np.empty((T, 6, 3 * K))
+    for col in range(3 * K):            # 3K columns, each vectorised over all frames
+        k, axis = divmod(col, 3)
+        plus, minus = M.copy(), M.copy()
+        plus[:, k, axis] += step_m
+        minus[:, k, axis] -= step_m
+        diff = _ik_outputs(plus, C, R, tip_offset_m) - _ik_outputs(minus, C, R, tip_offset_m)
+        diff[:, 0] = np.angle(np.exp(1j * diff[:, 0]))     # phi1 may wrap at ±pi
+        jac[:, :, col] = diff / (2.0 * step_m)
+    return jac
+
+
+def joint_covariance(jacobian, marker_covariance, *, trocar_covariance=None, s3_trocar_gradient=None) -> np.ndarray:
+    """First-order covariance of ``(phi1, phi2, s3, tip xyz)`` (or of their rates).
+
+    ``Cov = J blockdiag(Σ_1 .. Σ_K) Jᵀ`` (markers independent of each other), plus
+    ``gᵀ Σ_C g`` on s3 for the trocar, with ``g = ∂s3/∂C = -u`` for s3 itself and
+    ``-u̇`` (``-ü``) for its rate (acceleration), the trocar being constant.
+
+    Parameters
+    ----------
+    jacobian : array_like, shape (T, 6, 3K)
+        :func:`ik_jacobian`.
+    marker_covariance : array_like, shape (T, K, 3, 3)
+        Covariance of the markers (or of their velocities / accelerations) used by the IK.
+    trocar_covariance : array_like, shape (3, 3), optional
+        Covariance of the trocar estimate (m²).
+    s3_trocar_gradient : array_like, shape (T, 3), optional
+        ``∂s3/∂C`` (or its time derivative) per frame.
+
+    Returns
+    -------
+    ndarray, shape (T, 6, 6)
+    """
+    J = np.asarray(jacobian, dtype=float)
+    S = np.asarray(marker_covariance, dtype=float)
+    T, K = S.shape[:2]
+    block = np.zeros((T, 3 * K, 3 * K))
+    for k in range(K):
+        block[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3] = S[:, k]
+    cov = J @ block @ np.swapaxes(J, 1, 2)
+    if trocar_covariance is not None and s3_trocar_gradient is not None:
+        g = np.asarray(s3_trocar_gradient, dtype=float)
+        cov[:, 2, 2] += np.einsum("ti,ij,tj->t", g, np.asarray(trocar_covariance, dtype=float), g)
+    return cov

@@ -400,3 +400,147 @@ def estimate_trocar_windows(markers, *, rate_hz: float, window_s: float, step_s:
             MocapWarning, stacklevel=2,
         )
     return times, points, drift
+
+
+@dataclass(frozen=True, eq=False)
+class TrocarCovariance:
+    """First-order covariance of the constrained-line ML trocar.
+
+    Attributes
+    ----------
+    covariance_m2 : ndarray, shape (3, 3)
+        Covariance of ``point_m`` (m²), already multiplied by ``scale``.
+    chi2_per_dof : float
+        Weighted residual sum of squares per degree of freedom at the solution; about 1
+        when the marker covariances are right and the shaft passes through one point.
+    dof : int
+        ``2 n_obs - 2 n_frames - 3``.
+    scale : float
+        ``max(1, chi2_per_dof)``: a fit worse than its noise (a drifting trocar, a bent
+        shaft) widens the covariance rather than trusting the model.
+    """
+
+    covariance_m2: np.ndarray
+    chi2_per_dof: float
+    dof: int
+    scale: float
+
+
+def trocar_covariance(markers, marker_covariance, point_m) -> TrocarCovariance:
+    """Covariance of the trocar of :func:`estimate_trocar` from the markers' covariances.
+
+    Linearised at the solution c, each frame k's line through c has direction u_k (best
+    line, as in the fit) and a basis B_k (3 x 2) of the plane across it. A marker's
+    offset across the line, ``z_jk = B_kᵀ (M_jk - c) = -B_kᵀ δc + d_jk φ_k + e_jk``
+    (``d_jk`` its distance along the line, ``φ_k`` the line's tilt), has noise covariance
+    ``S_jk = B_kᵀ Σ_jk B_k``. The Fisher information of c, with every tilt profiled out
+    (Schur complement), is
+
+        F = Σ_k [B W B_kᵀ - (B w_d)(W_dd)⁻¹(B w_d)ᵀ],  W = Σ_j S_jk⁻¹,
+        w_d = Σ_j d_jk S_jk⁻¹,  W_dd = Σ_j d_jk² S_jk⁻¹
+
+    and ``Cov(c) = F⁻¹`` (the Gauss-Newton covariance of the ML).
+
+    Parameters
+    ----------
+    markers : array_like, shape (T, K, 3)
+        The markers the trocar was fitted to (NaN = not used).
+    marker_covariance : array_like, shape (T, K, 3, 3)
+        Their covariances (m²), independent between samples.
+    point_m : array_like, shape (3,)
+        The fitted trocar.
+
+    Returns
+    -------
+    TrocarCovariance
+    """
+    M = _as_markers(markers)
+    S = np.asarray(marker_covariance, dtype=float)
+    if S.shape != M.shape + (3,):
+        raise MocapValueError(f"marker_covariance must have shape {M.shape + (3,)}, got {S.shape}")
+    c = np.asarray(point_m, dtype=float)
+    valid = np.isfinite(M).all(axis=-1) & np.isfinite(S).all(axis=(-1, -2))
+    frames = valid.sum(axis=1) >= 2
+    M, S, valid = M[frames], S[frames], valid[frames]
+    if M.shape[0] < 2:
+        raise MocapValueError("the trocar covariance needs at least 2 frames with 2 valid markers")
+    D = np.where(valid[..., None], M - c, 0.0)
+    _, evecs = np.linalg.eigh(np.einsum("tki,tkj->tij", D, D))
+    u, B = evecs[:, :, 2], evecs[:, :, :2]                              # (T, 3), (T, 3, 2)
+    d = np.einsum("tki,ti->tk", D, u)                                   # (T, K)
+    S2 = np.einsum("tia,tkij,tjb->tkab", B, np.where(valid[..., None, None], S, 0.0), B)
+    S2[~valid] = np.eye(2)
+    W = np.linalg.inv(S2) * valid[..., None, None]                      # (T, K, 2, 2)
+    z = np.einsum("tia,tki->tka", B, D)
+    resid = z - d[..., None] * _tilts(W, d, z)[:, None, :]
+    chi2 = float(np.einsum("tka,tkab,tkb->", resid, W, resid))
+    Wsum, Wd, Wdd = W.sum(axis=1), np.einsum("tk,tkab->tab", d, W), np.einsum("tk,tkab->tab", d * d, W)
+    Fcc = np.einsum("tia,tab,tjb->ij", B, Wsum, B)
+    BWd = np.einsum("tia,tab->tib", B, Wd)
+    Fred = Fcc - np.einsum("tia,tab,tjb->ij", BWd, np.linalg.inv(Wdd), BWd)
+    dof = int(2 * valid.sum() - 2 * M.shape[0] - 3)
+    chi2_dof = chi2 / dof if dof > 0 else math.nan
+    scale = max(1.0, chi2_dof) if np.isfinite(chi2_dof) else 1.0
+    return TrocarCovariance(covariance_m2=np.linalg.inv(Fred) * scale, chi2_per_dof=chi2_dof, dof=dof, scale=scale)
+
+
+def _tilts(W, d, z):
+    """Weighted LS tilt of each frame's line through c: (T, 2)."""
+    lhs = np.einsum("tk,tkab->tab", d * d, W)
+    rhs = np.einsum("tk,tkab,tkb->ta", d, W, z)
+    return np.linalg.solve(lhs, rhs[..., None])[..., 0]
+
+
+def trocar_covariance_sandwich(markers, point_m, *, block_frames: int = 1) -> np.ndarray:
+    """Empirical (block-sandwich) covariance of the trocar of :func:`estimate_trocar`.
+
+    The estimator minimises the unweighted ``Σ_k Σ_j |P_k (M_jk - c)|²``; with each frame's
+    tilt profiled out its score is ``s_k = -B_k Σ_j r_jk`` (r the offsets across the best
+    line through c) and its information ``F = Σ_k f_k B_k B_kᵀ`` with
+    ``f_k = n_k - (Σ_j d_jk)² / Σ_j d_jk²``. Then
+
+        Cov(c) = F⁻¹ (Σ_b S_b S_bᵀ) F⁻¹ · n_b / (n_b - 1),   S_b = Σ_{k in block b} s_k
+
+    which needs no noise model: it measures the scatter the data actually have, including
+    the correlation a low-pass puts between neighbouring frames (hence blocks of
+    ``block_frames`` consecutive frames, longer than that correlation) and model errors
+    (a shaft line that misses the trocar because of filtering lag or calibration distortion).
+
+    Parameters
+    ----------
+    markers : array_like, shape (T, K, 3)
+        The markers the trocar was fitted to (NaN = not used), in time order.
+    point_m : array_like, shape (3,)
+    block_frames : int
+        Frames per block (1 for independent frames).
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+        Covariance (m²).
+    """
+    M = _as_markers(markers)
+    c = np.asarray(point_m, dtype=float)
+    valid = np.isfinite(M).all(axis=-1)
+    frames = np.flatnonzero(valid.sum(axis=1) >= 2)
+    M, valid = M[frames], valid[frames]
+    D = np.where(valid[..., None], M - c, 0.0)
+    _, evecs = np.linalg.eigh(np.einsum("tki,tkj->tij", D, D))
+    u, B = evecs[:, :, 2], evecs[:, :, :2]
+    d = np.einsum("tki,ti->tk", D, u)
+    z = np.einsum("tia,tki->tka", B, D)
+    sdd = np.sum(d * d, axis=1)
+    tilt = np.einsum("tk,tka->ta", d, z) / sdd[:, None]
+    r = np.where(valid[..., None], z - d[..., None] * tilt[:, None, :], 0.0)
+    score = -np.einsum("tia,ta->ti", B, r.sum(axis=1))                     # (T, 3)
+    f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
+    F = np.einsum("t,tia,tja->ij", f, B, B)
+    block = frames // max(int(block_frames), 1)
+    _, inverse = np.unique(block, return_inverse=True)
+    S = np.zeros((inverse.max() + 1, 3))
+    np.add.at(S, inverse, score)
+    n_b = S.shape[0]
+    if n_b < 4:
+        raise MocapValueError(f"the sandwich covariance needs at least 4 blocks of frames, got {n_b}")
+    Finv = np.linalg.inv(F)
+    return Finv @ (S.T @ S) @ Finv * (n_b / (n_b - 1.0))

@@ -1,0 +1,186 @@
+"""Uncertainty glue (docs/uncertainty.md): the steps call these to carry covariances along.
+
+Pixels -> triangulation covariance (+ the calibration's common error) -> gap-filling
+prediction covariance -> low-pass and central differences (composite kernels) -> RCM joints,
+rates and tip through the IK Jacobian, with the trocar's covariance from its fit. Each helper
+does nothing when the covariance of the previous stage is absent (``uncertainty = false`` on
+the triangulate or fill stage, or 3D input without ``_sd`` columns).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mocap.core.errors import MocapValueError
+
+from .state import TrialState
+
+PIXEL_SD_CHOICES = ("trial", "calibration")
+
+#: Block length of the trocar's sandwich covariance (s): longer than the low-pass's memory.
+TROCAR_BLOCK_S = 1.0
+
+
+def calibration_pixel_sd(calibration_path, camera_names) -> np.ndarray:
+    """Per-axis pixel SD of each camera from calibration.json's residuals.
+
+    ``rms_px² = mean(du² + dv²)`` over n control points leaves ``2n - 11`` degrees of
+    freedom (the DLT has 11 parameters), so ``σ² = rms_px² n / (2n - 11)`` per axis, not
+    ``rms_px² / 2``, which underestimates σ by a factor 1.3 with the 8-point cube.
+    """
+    body = json.loads(Path(calibration_path).read_text(encoding="utf-8"))
+    cams = {c.get("name"): c for c in body.get("cameras", []) if isinstance(c, dict)}
+    sd = []
+    for name in camera_names:
+        c = cams.get(name, {})
+        rms, n = c.get("rms_px"), c.get("n_points")
+        if rms is None or not n or 2 * n <= 11:
+            raise MocapValueError(f"{calibration_path}: camera {name!r} has no rms_px / n_points > 5 to take the "
+                                  "pixel noise from; use pixel_sd_px = \"trial\" or a number")
+        sd.append(float(rms) * np.sqrt(n / (2.0 * n - 11.0)))
+    return np.asarray(sd)
+
+
+def calibration_variance(calibration_path) -> float:
+    """Per-axis variance of the calibration's own error, common to every sample (m²).
+
+    ``reconstruction_rms_m² / 3``: the control points rebuilt with the calibrated cameras
+    (on synthetic sessions this matched the calibration-only error of trial points within
+    a factor 1.1-1.5; the leave-one-out RMS overstated it 3-6 times, being an
+    extrapolation from 7 points that includes the left-out point's own pixel noise).
+    0 when the file has no such figure.
+    """
+    try:
+        body = json.loads(Path(calibration_path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return 0.0
+    rms = body.get("reconstruction_rms_m") if isinstance(body, dict) else None
+    return float(rms) ** 2 / 3.0 if isinstance(rms, (int, float)) and np.isfinite(rms) else 0.0
+
+
+def triangulation_covariance_for(tri, dlt, *, pixel_sd_px, calibration_path, camera_names):
+    """(covariance (T, M, 3, 3), pixel SD per camera (C,), calibration variance, source)."""
+    from mocap.camera.triangulate import pixel_sd_from_residuals, triangulation_covariance
+
+    if isinstance(pixel_sd_px, str):
+        if pixel_sd_px == "trial":
+            sd = pixel_sd_from_residuals(tri.camera_residual_px, tri.used)
+        elif pixel_sd_px == "calibration":
+            sd = calibration_pixel_sd(calibration_path, camera_names)
+        else:
+            raise MocapValueError(f"triangulate: pixel_sd_px must be \"trial\", \"calibration\" or a number of "
+                                  f"pixels, got {pixel_sd_px!r}")
+        source = pixel_sd_px
+    else:
+        try:
+            sd = np.broadcast_to(np.asarray(pixel_sd_px, dtype=float), (len(camera_names),)).copy()
+        except (TypeError, ValueError):
+            raise MocapValueError(f"triangulate: pixel_sd_px must be \"trial\", \"calibration\" or a number of "
+                                  f"pixels (or one per camera), got {pixel_sd_px!r}") from None
+        source = "given"
+    sd = np.where(np.isfinite(sd), sd, np.nanmax(sd) if np.isfinite(sd).any() else 1.0)
+    cov = triangulation_covariance(dlt, tri.points_m, tri.used, pixel_sd_px=sd)
+    return cov, sd, calibration_variance(calibration_path), source
+
+
+def fill_with_covariance(state: TrialState, filled_kw: dict):
+    """Gap filling with the prediction covariance; returns (filled, status) and sets state.cov_m2."""
+    from mocap.conditioning import fill_gaps_with_covariance
+
+    m = state.markers3d
+    filled, status, cov = fill_gaps_with_covariance(m.points_m, m.covariance_m2, **filled_kw)
+    state.cov_m2 = cov
+    return filled, status
+
+
+def kinematics_covariances(state: TrialState, v_status, a_status, j_status):
+    """Propagate state.cov_m2 through the low-pass and the differences; None when off."""
+    from mocap.conditioning import MISSING, butterworth_sos, composite_kernels, propagate_covariance
+
+    if state.cov_m2 is None:
+        return None
+    lp = state.quality.get("lowpass")
+    sos = None
+    if state.filtered_m is not None and lp is not None:
+        sos = butterworth_sos(rate_hz=state.rate_hz, cutoff_hz=lp["cutoff_hz"], order=lp["order_per_pass"],
+                              dual_pass_correction=lp["dual_pass_correction"])
+    kernels = composite_kernels(rate_hz=state.rate_hz, sos=sos)
+    position = state.filtered_m if state.filtered_m is not None else state.filled_m
+    defined = {"position": np.isfinite(position).all(axis=-1), "velocity": v_status != MISSING,
+               "acceleration": a_status != MISSING, "jerk": j_status != MISSING}
+    covs = propagate_covariance(state.cov_m2, kernels, defined=defined)
+    state.kinematics_cov = covs
+    state.quality["uncertainty"] = {
+        "calibration_sd_m": float(np.sqrt(state.markers3d.calibration_var_m2)),
+        "kernel_length": int(len(kernels["position"])),
+        "filter": "Butterworth filtfilt" if sos is not None else "none",
+    }
+    return covs
+
+
+def kinematics_sd(state: TrialState, covs) -> dict:
+    """The Kinematics _sd fields: per-axis SDs, the calibration's common error on positions only."""
+    from mocap.conditioning import sd_from_covariance
+
+    if covs is None:
+        return {}
+    cal = state.markers3d.calibration_var_m2
+    pos = covs["position"] + cal * np.eye(3)
+    return {"position_sd_m": sd_from_covariance(pos), "velocity_sd_m_s": sd_from_covariance(covs["velocity"]),
+            "acceleration_sd_m_s2": sd_from_covariance(covs["acceleration"]),
+            "jerk_sd_m_s3": sd_from_covariance(covs["jerk"])}
+
+
+def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
+    """SDs of the joints, their rates and the tip into state.joints["sd"]; quality figures.
+
+    Angles, insertion and rates use the noise covariance only: the calibration's common
+    error moves the markers and the trocar together, which changes neither the shaft's
+    direction nor the distance along it. The tip and the trocar (absolute positions) get
+    it added.
+    """
+    from mocap import robot as rcm
+    from mocap.conditioning import central_differences, sd_from_covariance
+
+    covs = state.kinematics_cov
+    if covs is None:
+        return {}
+    j = state.joints
+    k = state.kinematics
+    X = k.position_m[:, idx]
+    cal = state.markers3d.calibration_var_m2
+    C, R, u = j["trocar_m"], j["R_lab_rcm"], j["direction"]
+    trocar_cov, out = None, {}
+    if estimate is not None:
+        # Model-based (pixel noise of the raw samples) and empirical (block sandwich on the
+        # filtered samples the fit used: it also sees filter lag and calibration distortion
+        # that bend the lines off one point); the larger, in trace, is reported.
+        raw = np.where(np.isfinite(X_measured).all(axis=-1)[..., None, None], state.cov_m2[:, idx], np.nan)
+        model = rcm.trocar_covariance(X_measured, raw, C).covariance_m2
+        block = max(1, int(round(TROCAR_BLOCK_S * state.rate_hz)))
+        empirical = rcm.trocar_covariance_sandwich(X_measured, C, block_frames=block)
+        trocar_cov = empirical if np.trace(empirical) > np.trace(model) else model
+        out = {"trocar_cov_m2": trocar_cov + cal * np.eye(3), "trocar_sd_m": np.sqrt(np.diag(trocar_cov) + cal),
+               "trocar_cov_source": "sandwich" if trocar_cov is empirical else "pixel noise",
+               "trocar_model_sd_m": np.sqrt(np.diag(model)), "trocar_sandwich_sd_m": np.sqrt(np.diag(empirical))}
+    jac = rcm.ik_jacobian(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=state.cfg.tip_offset_m)
+    du, ddu, _ = central_differences(u, rate_hz=state.rate_hz)
+    sd = {}
+    # rates: d/dt of the IK ≈ J(t) times the markers' rate, whose covariance the composite kernel gave
+    for suffix, key, grad, values in (("", "position", -u, j["q"]), ("_s", "velocity", -du, j["dq"]),
+                                      ("_s2", "acceleration", -ddu, j["ddq"])):
+        cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_cov, s3_trocar_gradient=grad)
+        s = sd_from_covariance(cov)                                        # (T, 6)
+        for i, name in enumerate(("phi1_rad", "phi2_rad", "s3_m")):
+            sd[name + suffix] = np.where(np.isfinite(values[:, i]), s[:, i], np.nan)
+        if key == "position":
+            tip_sd = np.sqrt(s[:, 3:] ** 2 + cal)
+            for i, a in enumerate("xyz"):
+                sd[f"tip_{a}_m"] = np.where(np.isfinite(j["tip_m"][:, i]), tip_sd[:, i], np.nan)
+    j["sd"] = sd
+    out["joint_sd_median"] = {name: (float(np.nanmedian(v)) if np.isfinite(v).any() else None)
+                              for name, v in sd.items()}
+    return out
