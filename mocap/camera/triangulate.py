@@ -415,3 +415,42 @@ def pixel_sd_from_residuals(camera_residual_px, used) -> np.ndarray:
         sd = np.sqrt(pooled * per_cam / mean_all)
     sd[(m & pts).sum(axis=1) == 0] = np.nan
     return sd
+
+
+#: Σ of the squared coefficients of the 4th difference (1, -4, 6, -4, 1).
+_D4_GAIN = 70.0
+#: Median of a chi-square variable with one degree of freedom.
+_CHI2_1_MEDIAN = 0.45493642
+
+
+def pixel_sd_from_tracks(uv) -> np.ndarray:
+    """Per-axis pixel noise SD of each camera from the frame-to-frame jitter of its tracks.
+
+    The 4th difference ``x_{t+2} - 4x_{t+1} + 6x_t - 4x_{t-1} + x_{t-2}`` of independent
+    noise has variance ``70 σ²``, while it suppresses smooth motion (gain
+    ``(2 sin(π f / f_s))⁴``: 0.15 at 10 Hz of 100 Hz, 6e-4 at 2 Hz). So
+    ``σ² = median(Δ⁴²) / (70 · 0.455)`` over every marker and both axes estimates the
+    per-frame noise alone, robust to occasional jumps and blind to calibration errors
+    (which are constant in time, unlike the reprojection residuals that include them).
+
+    Parameters
+    ----------
+    uv : array_like, shape (C, T, M, 2)
+        Pixel observations, time along axis 1; NaN where not seen.
+
+    Returns
+    -------
+    ndarray, shape (C,)
+        NaN for a camera with no five consecutive observations of a marker.
+    """
+    x = np.asarray(uv, dtype=float)
+    if x.ndim != 4 or x.shape[-1] != 2:
+        raise MocapValueError(f"uv must have shape (C, T, M, 2), got {x.shape}")
+    d4 = x[:, 4:] - 4 * x[:, 3:-1] + 6 * x[:, 2:-2] - 4 * x[:, 1:-3] + x[:, :-4]
+    d4 = d4.reshape(x.shape[0], -1)
+    out = np.full(x.shape[0], np.nan)
+    for c in range(x.shape[0]):             # one median per camera
+        e = d4[c][np.isfinite(d4[c])]
+        if e.size:
+            out[c] = np.sqrt(np.median(e * e) / (_D4_GAIN * _CHI2_1_MEDIAN))
+    return out

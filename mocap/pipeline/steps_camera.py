@@ -139,7 +139,7 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
         from .steps_uncertainty import triangulation_covariance_for
 
         cov, sd_px, cal_var, source = triangulation_covariance_for(
-            tri, cams.dlt, pixel_sd_px=pixel_sd_px, calibration_path=cfg.calibration, camera_names=obs.cameras)
+            tri, cams.dlt, obs.uv, pixel_sd_px=pixel_sd_px, calibration_path=cfg.calibration, camera_names=obs.cameras)
         markers = replace(markers, covariance_m2=cov, calibration_var_m2=cal_var)
         unc = {"pixel_sd_px": dict(zip(obs.cameras, map(float, sd_px))), "pixel_sd_source": source,
                "calibration_sd_m": float(np.sqrt(cal_var))}

@@ -18,30 +18,33 @@ from mocap.core.errors import MocapValueError
 
 from .state import TrialState
 
-PIXEL_SD_CHOICES = ("trial", "calibration")
+PIXEL_SD_CHOICES = ("trial", "residuals", "calibration")
 
 #: Block length of the trocar's sandwich covariance (s): longer than the low-pass's memory.
 TROCAR_BLOCK_S = 1.0
 
 
 def calibration_pixel_sd(calibration_path, camera_names) -> np.ndarray:
-    """Per-axis pixel SD of each camera from calibration.json's residuals.
+    """Per-axis pixel SD from calibration.json's residuals, pooled over the cameras.
 
-    ``rms_px² = mean(du² + dv²)`` over n control points leaves ``2n - 11`` degrees of
-    freedom (the DLT has 11 parameters), so ``σ² = rms_px² n / (2n - 11)`` per axis, not
-    ``rms_px² / 2``, which underestimates σ by a factor 1.3 with the 8-point cube.
+    ``rms_px² = mean(du² + dv²)`` over a camera's n control points leaves ``2n - 11``
+    degrees of freedom (the DLT has 11 parameters), so ``σ² = Σ_c n_c rms_c² / Σ_c (2n_c - 11)``
+    per axis, not ``rms_px² / 2`` (which underestimates σ by a factor 1.3 with the 8-point
+    cube). Pooled, because one camera's 5 degrees of freedom give a σ anywhere within
+    ±60 % of the truth (0.14-0.52 px for a true 0.5 px on synthetic sessions).
     """
     body = json.loads(Path(calibration_path).read_text(encoding="utf-8"))
     cams = {c.get("name"): c for c in body.get("cameras", []) if isinstance(c, dict)}
-    sd = []
+    ss, dof = 0.0, 0
     for name in camera_names:
         c = cams.get(name, {})
         rms, n = c.get("rms_px"), c.get("n_points")
         if rms is None or not n or 2 * n <= 11:
             raise MocapValueError(f"{calibration_path}: camera {name!r} has no rms_px / n_points > 5 to take the "
                                   "pixel noise from; use pixel_sd_px = \"trial\" or a number")
-        sd.append(float(rms) * np.sqrt(n / (2.0 * n - 11.0)))
-    return np.asarray(sd)
+        ss += n * float(rms) ** 2
+        dof += 2 * n - 11
+    return np.full(len(camera_names), np.sqrt(ss / dof))
 
 
 def calibration_variance(calibration_path) -> float:
@@ -61,18 +64,26 @@ def calibration_variance(calibration_path) -> float:
     return float(rms) ** 2 / 3.0 if isinstance(rms, (int, float)) and np.isfinite(rms) else 0.0
 
 
-def triangulation_covariance_for(tri, dlt, *, pixel_sd_px, calibration_path, camera_names):
-    """(covariance (T, M, 3, 3), pixel SD per camera (C,), calibration variance, source)."""
-    from mocap.camera.triangulate import pixel_sd_from_residuals, triangulation_covariance
+def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path, camera_names):
+    """(covariance (T, M, 3, 3), pixel SD per camera (C,), calibration variance, source).
+
+    ``pixel_sd_px``: "trial" (default: the jitter of the trial's own 2D tracks,
+    :func:`~mocap.camera.triangulate.pixel_sd_from_tracks`), "residuals" (the trial's
+    reprojection residuals: they include the calibration's misfit, so σ comes out 10-25 %
+    high on synthetic sessions), "calibration" (calibration.json, pooled) or a number.
+    """
+    from mocap.camera.triangulate import pixel_sd_from_residuals, pixel_sd_from_tracks, triangulation_covariance
 
     if isinstance(pixel_sd_px, str):
         if pixel_sd_px == "trial":
+            sd = pixel_sd_from_tracks(uv)
+        elif pixel_sd_px == "residuals":
             sd = pixel_sd_from_residuals(tri.camera_residual_px, tri.used)
         elif pixel_sd_px == "calibration":
             sd = calibration_pixel_sd(calibration_path, camera_names)
         else:
-            raise MocapValueError(f"triangulate: pixel_sd_px must be \"trial\", \"calibration\" or a number of "
-                                  f"pixels, got {pixel_sd_px!r}")
+            raise MocapValueError(f"triangulate: pixel_sd_px must be \"trial\", \"residuals\", \"calibration\" or "
+                                  f"a number of pixels, got {pixel_sd_px!r}")
         source = pixel_sd_px
     else:
         try:
