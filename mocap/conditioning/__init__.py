@@ -45,7 +45,7 @@ from .gaps import (
     fill_gaps_with_covariance,
 )
 from .rigid import RigidDistance, rigid_distance
-from .uncertainty import composite_kernels, propagate_covariance, sd_from_covariance
+from .uncertainty import carry_nearest, composite_kernels, propagate_covariance, sd_from_covariance
 
 __all__ = [
     "MEASURED", "FILLED", "MISSING", "STATUS_NAMES",
@@ -54,5 +54,5 @@ __all__ = [
     "fill_gaps_lagrange", "fill_gaps_linear", "find_segments",
     "butterworth_sos", "dual_pass_cutoff", "filtfilt_padlen", "lowpass_butterworth", "winter_residual_cutoff",
     "central_differences", "derivative_status", "rigid_distance",
-    "fill_gaps_with_covariance", "composite_kernels", "propagate_covariance", "sd_from_covariance",
+    "fill_gaps_with_covariance", "carry_nearest", "composite_kernels", "propagate_covariance", "sd_from_covariance",
 ]

@@ -84,6 +84,17 @@ def _carry_nearest(cov, valid):
     return cov[nearest, np.arange(valid.shape[1])[None, :]]
 
 
+def carry_nearest(covariance) -> np.ndarray:
+    """Covariance (T, M, 3, 3) with every non-finite sample replaced by its marker's nearest finite one.
+
+    For errors that vary slowly along the trajectory (the calibration's), so that filled
+    samples get the value of their neighbours. All-NaN markers stay NaN.
+    """
+    cov = np.asarray(covariance, dtype=float)
+    valid = np.isfinite(cov).all(axis=(-1, -2))
+    return _carry_nearest(cov, valid) if valid.any() else cov.copy()
+
+
 def propagate_covariance(covariance, kernels, *, defined=None) -> dict:
     """Per-sample covariance after the linear operators whose impulse responses are ``kernels``.
 

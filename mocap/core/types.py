@@ -100,8 +100,14 @@ class Markers3D:
         Per-sample covariance of the independent (pixel-noise) error (m²); None when the
         uncertainty is off or unknown. From a file with ``x_sd_m ...`` columns: diagonal.
     calibration_var_m2 : float
-        Per-axis variance of the calibration's error, common to all samples (m²): it
-        enters absolute positions, not velocities, angles or insertion depth.
+        Per-axis variance of the calibration's error when only an isotropic figure is
+        known (m²): it then enters absolute positions, not velocities, angles or depth.
+    calibration_cov_m2 : ndarray, shape (T, M, 3, 3), optional
+        Covariance of the calibration's error at each sample (from the DLT parameter
+        covariances); the same δL for every sample, so it does not average out.
+    calibration_model : dict, optional
+        ``dlt``, ``parameter_covariances`` (C, 11, 11), ``pixel_sd_px`` (C,): what the
+        RCM stage needs to carry the calibration's error into the joints with its correlation.
     """
 
     frames: np.ndarray
@@ -113,13 +119,21 @@ class Markers3D:
     cameras_used: np.ndarray | None = None
     covariance_m2: np.ndarray | None = None
     calibration_var_m2: float = 0.0
+    calibration_cov_m2: np.ndarray | None = None
+    calibration_model: dict | None = None
+
+    def calibration_covariance(self) -> np.ndarray | float:
+        """The calibration's per-sample covariance (T, M, 3, 3), or ``var · I`` broadcastable."""
+        if self.calibration_cov_m2 is not None:
+            return self.calibration_cov_m2
+        return self.calibration_var_m2 * np.eye(3)
 
     @property
     def sd_m(self) -> np.ndarray | None:
         """Per-axis standard deviation (T, M, 3) of each position (m), or None."""
         if self.covariance_m2 is None:
             return None
-        d = np.diagonal(self.covariance_m2, axis1=-2, axis2=-1) + self.calibration_var_m2
+        d = np.diagonal(self.covariance_m2 + self.calibration_covariance(), axis1=-2, axis2=-1)
         return np.sqrt(np.maximum(d, 0.0))
 
 

@@ -136,13 +136,15 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     if uncertainty:
         from dataclasses import replace
 
-        from .steps_uncertainty import triangulation_covariance_for
+        from .steps_uncertainty import calibration_errors, triangulation_covariance_for
 
-        cov, sd_px, cal_var, source = triangulation_covariance_for(
+        cov, sd_px, source = triangulation_covariance_for(
             tri, cams.dlt, obs.uv, pixel_sd_px=pixel_sd_px, calibration_path=cfg.calibration, camera_names=obs.cameras)
-        markers = replace(markers, covariance_m2=cov, calibration_var_m2=cal_var)
+        cal = calibration_errors(cfg.calibration, obs.cameras, cams.dlt, tri, sd_px)
+        markers = replace(markers, covariance_m2=cov, calibration_var_m2=cal["variance_m2"],
+                          calibration_cov_m2=cal["covariance_m2"], calibration_model=cal["model"])
         unc = {"pixel_sd_px": dict(zip(obs.cameras, map(float, sd_px))), "pixel_sd_source": source,
-               "calibration_sd_m": float(np.sqrt(cal_var))}
+               "calibration_error": cal["source"]}
     summary = triangulation_summary(tri, cameras=obs.cameras, markers=obs.markers)
     if unc is not None:
         summary["uncertainty"] = unc

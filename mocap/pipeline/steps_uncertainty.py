@@ -64,6 +64,52 @@ def calibration_variance(calibration_path) -> float:
     return float(rms) ** 2 / 3.0 if isinstance(rms, (int, float)) and np.isfinite(rms) else 0.0
 
 
+def calibration_parameter_covariances(calibration_path, camera_names, dlt):
+    """(C, 11, 11) DLT parameter covariances from calibration.json and its object file, or None.
+
+    Each camera's covariance comes from the control points it saw (the keys of its
+    ``residuals_px``) with the pooled, dof-corrected σ of :func:`calibration_pixel_sd`.
+    None when the file does not say which points or the object file cannot be read (then
+    the isotropic :func:`calibration_variance` is used).
+    """
+    from mocap.camera.uncertainty import dlt_parameter_covariance
+    from mocap.io.calibration import read_object
+
+    path = Path(calibration_path)
+    try:
+        body = json.loads(path.read_text(encoding="utf-8"))
+        obj = Path(body["object"])
+        names, points = read_object(obj if obj.is_absolute() else path.parent / obj)
+        sd = calibration_pixel_sd(path, camera_names)
+        cams = {c["name"]: c for c in body["cameras"]}
+        covs = []
+        for c, name in enumerate(camera_names):
+            seen = [names.index(m) for m in cams[name]["residuals_px"] if m in names]
+            covs.append(dlt_parameter_covariance(dlt[c], points[seen], pixel_sd_px=sd[c]))
+        return np.asarray(covs)
+    except (OSError, ValueError, KeyError, TypeError, MocapValueError, np.linalg.LinAlgError):
+        return None
+
+
+#: Frames per block when computing calibration sensitivities (memory ~ block x M x 3 x 11C).
+_SENSITIVITY_BLOCK = 4096
+
+
+def calibration_covariance_samples(dlt, parameter_covariances, points_m, used, pixel_sd_px) -> np.ndarray:
+    """Per-sample covariance (T, M, 3, 3) of the calibration's error, ``S Sᵀ`` blockwise."""
+    from mocap.camera.uncertainty import calibration_sensitivity
+
+    T, M = points_m.shape[:2]
+    out = np.empty((T, M, 3, 3))
+    for s in range(0, T, _SENSITIVITY_BLOCK):
+        blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
+        n = blk.stop - blk.start
+        S = calibration_sensitivity(dlt, parameter_covariances, points_m[blk].reshape(-1, 3),
+                                    used[:, blk].reshape(len(dlt), -1), pixel_sd_px=pixel_sd_px)
+        out[blk] = (S @ np.swapaxes(S, 1, 2)).reshape(n, M, 3, 3)
+    return out
+
+
 def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path, camera_names):
     """(covariance (T, M, 3, 3), pixel SD per camera (C,), calibration variance, source).
 
@@ -94,7 +140,7 @@ def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path,
         source = "given"
     sd = np.where(np.isfinite(sd), sd, np.nanmax(sd) if np.isfinite(sd).any() else 1.0)
     cov = triangulation_covariance(dlt, tri.points_m, tri.used, pixel_sd_px=sd)
-    return cov, sd, calibration_variance(calibration_path), source
+    return cov, sd, source
 
 
 def fill_with_covariance(state: TrialState, filled_kw: dict):
@@ -124,8 +170,9 @@ def kinematics_covariances(state: TrialState, v_status, a_status, j_status):
                "acceleration": a_status != MISSING, "jerk": j_status != MISSING}
     covs = propagate_covariance(state.cov_m2, kernels, defined=defined)
     state.kinematics_cov = covs
+    cal = state.markers3d.calibration_covariance()
     state.quality["uncertainty"] = {
-        "calibration_sd_m": float(np.sqrt(state.markers3d.calibration_var_m2)),
+        "calibration_sd_m": float(np.sqrt(np.nanmedian(np.trace(cal, axis1=-2, axis2=-1)) / 3)),
         "kernel_length": int(len(kernels["position"])),
         "filter": "Butterworth filtfilt" if sos is not None else "none",
     }
@@ -138,8 +185,12 @@ def kinematics_sd(state: TrialState, covs) -> dict:
 
     if covs is None:
         return {}
-    cal = state.markers3d.calibration_var_m2
-    pos = covs["position"] + cal * np.eye(3)
+    from mocap.conditioning import carry_nearest
+
+    cal = state.markers3d.calibration_covariance()
+    if np.ndim(cal) == 4:                  # a smooth field: filled samples take their neighbours'
+        cal = carry_nearest(cal)
+    pos = covs["position"] + cal
     return {"position_sd_m": sd_from_covariance(pos), "velocity_sd_m_s": sd_from_covariance(covs["velocity"]),
             "acceleration_sd_m_s2": sd_from_covariance(covs["acceleration"]),
             "jerk_sd_m_s3": sd_from_covariance(covs["jerk"])}
@@ -148,10 +199,13 @@ def kinematics_sd(state: TrialState, covs) -> dict:
 def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
     """SDs of the joints, their rates and the tip into state.joints["sd"]; quality figures.
 
-    Angles, insertion and rates use the noise covariance only: the calibration's common
-    error moves the markers and the trocar together, which changes neither the shaft's
-    direction nor the distance along it. The tip and the trocar (absolute positions) get
-    it added.
+    Noise: ``J Σ Jᵀ`` with the filtered markers' covariances (rates: the composite-kernel
+    covariances of their velocity / acceleration) plus the trocar's noise covariance on s3.
+    Calibration: one error δL for the whole trial, carried as sensitivities of the markers
+    and of the trocar so that what it does to the direction and to the distance along the
+    shaft comes out with its correlation (a common shift cancels in angles and s3). Without
+    a parameter model only an isotropic variance is known: then it is added to the absolute
+    positions (tip, trocar) only. Rates get no calibration term (δL is constant in time).
     """
     from mocap import robot as rcm
     from mocap.conditioning import central_differences, sd_from_covariance
@@ -159,39 +213,90 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
     covs = state.kinematics_cov
     if covs is None:
         return {}
-    j = state.joints
-    k = state.kinematics
-    X = k.position_m[:, idx]
-    cal = state.markers3d.calibration_var_m2
+    j, X = state.joints, state.kinematics.position_m[:, idx]
     C, R, u = j["trocar_m"], j["R_lab_rcm"], j["direction"]
-    trocar_cov, out = None, {}
-    if estimate is not None:
-        # Model-based (pixel noise of the raw samples) and empirical (block sandwich on the
-        # filtered samples the fit used: it also sees filter lag and calibration distortion
-        # that bend the lines off one point); the larger, in trace, is reported.
-        raw = np.where(np.isfinite(X_measured).all(axis=-1)[..., None, None], state.cov_m2[:, idx], np.nan)
-        model = rcm.trocar_covariance(X_measured, raw, C).covariance_m2
-        block = max(1, int(round(TROCAR_BLOCK_S * state.rate_hz)))
-        empirical = rcm.trocar_covariance_sandwich(X_measured, C, block_frames=block)
-        trocar_cov = empirical if np.trace(empirical) > np.trace(model) else model
-        out = {"trocar_cov_m2": trocar_cov + cal * np.eye(3), "trocar_sd_m": np.sqrt(np.diag(trocar_cov) + cal),
-               "trocar_cov_source": "sandwich" if trocar_cov is empirical else "pixel noise",
-               "trocar_model_sd_m": np.sqrt(np.diag(model)), "trocar_sandwich_sd_m": np.sqrt(np.diag(empirical))}
+    trocar_noise, out = (None, {}) if estimate is None else _trocar_noise(state, idx, X_measured, C)
     jac = rcm.ik_jacobian(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=state.cfg.tip_offset_m)
+    cal_q, cal_trocar = _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimate is not None)
+    if trocar_noise is not None:
+        out.update({"trocar_cov_m2": trocar_noise + cal_trocar,
+                    "trocar_sd_m": np.sqrt(np.diag(trocar_noise + cal_trocar))})
     du, ddu, _ = central_differences(u, rate_hz=state.rate_hz)
     sd = {}
     # rates: d/dt of the IK ≈ J(t) times the markers' rate, whose covariance the composite kernel gave
     for suffix, key, grad, values in (("", "position", -u, j["q"]), ("_s", "velocity", -du, j["dq"]),
                                       ("_s2", "acceleration", -ddu, j["ddq"])):
-        cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_cov, s3_trocar_gradient=grad)
+        cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_noise, s3_trocar_gradient=grad)
+        if key == "position":
+            cov = cov + cal_q
         s = sd_from_covariance(cov)                                        # (T, 6)
         for i, name in enumerate(("phi1_rad", "phi2_rad", "s3_m")):
             sd[name + suffix] = np.where(np.isfinite(values[:, i]), s[:, i], np.nan)
         if key == "position":
-            tip_sd = np.sqrt(s[:, 3:] ** 2 + cal)
             for i, a in enumerate("xyz"):
-                sd[f"tip_{a}_m"] = np.where(np.isfinite(j["tip_m"][:, i]), tip_sd[:, i], np.nan)
+                sd[f"tip_{a}_m"] = np.where(np.isfinite(j["tip_m"][:, i]), s[:, 3 + i], np.nan)
     j["sd"] = sd
     out["joint_sd_median"] = {name: (float(np.nanmedian(v)) if np.isfinite(v).any() else None)
                               for name, v in sd.items()}
     return out
+
+
+def _trocar_noise(state, idx, X_measured, C):
+    """The trocar's noise covariance (3, 3) and its quality figures.
+
+    Model-based (pixel noise of the raw samples) and empirical (block sandwich on the
+    filtered samples the fit used, which also sees filter lag bending the lines off one
+    point); the larger, in trace, is used.
+    """
+    from mocap import robot as rcm
+
+    raw = np.where(np.isfinite(X_measured).all(axis=-1)[..., None, None], state.cov_m2[:, idx], np.nan)
+    model = rcm.trocar_covariance(X_measured, raw, C).covariance_m2
+    block = max(1, int(round(TROCAR_BLOCK_S * state.rate_hz)))
+    empirical = rcm.trocar_covariance_sandwich(X_measured, C, block_frames=block)
+    use_empirical = np.trace(empirical) > np.trace(model)
+    cov = empirical if use_empirical else model
+    return cov, {"trocar_noise_cov_source": "block sandwich" if use_empirical else "pixel noise",
+                 "trocar_model_sd_m": np.sqrt(np.diag(model)), "trocar_sandwich_sd_m": np.sqrt(np.diag(empirical))}
+
+
+def _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimated):
+    """The calibration's covariance of (q, tip) per frame (T, 6, 6) and of the trocar (3, 3)."""
+    from mocap.camera.uncertainty import calibration_sensitivity
+    from mocap.robot import trocar_point_sensitivity
+
+    m = state.markers3d
+    T, K = X.shape[:2]
+    if m.calibration_model is None or m.cameras_used is None:
+        var = m.calibration_var_m2
+        cal_q = np.zeros((T, 6, 6))
+        cal_q[:, 3:, 3:] = var * np.eye(3)                # tip: absolute position
+        return cal_q, var * np.eye(3)
+    model = m.calibration_model
+    used = np.moveaxis(m.cameras_used[:, idx], -1, 0)      # (C, T, K)
+    # The filtered samples of a filled stretch take the cameras of the nearest measured sample.
+    used = used | ~used.any(axis=0, keepdims=True)
+    S = calibration_sensitivity(model["dlt"], model["parameter_covariances"], X.reshape(-1, 3),
+                                used.reshape(len(model["dlt"]), -1), pixel_sd_px=model["pixel_sd_px"])
+    S = np.nan_to_num(S.reshape(T, K * 3, -1))             # (T, 3K, P)
+    Sq = jac @ S                                           # (T, 6, P)
+    dC = np.zeros((3, S.shape[-1]))
+    if estimated:
+        G = trocar_point_sensitivity(X_measured, state.joints["trocar_m"])     # (T, K, 3, 3)
+        dC = np.einsum("tkij,tkjp->ip", G, S.reshape(T, K, 3, -1))
+        Sq[:, 2] -= np.einsum("ti,ip->tp", np.nan_to_num(u), dC)             # s3 = (tip - C)·u
+    return Sq @ np.swapaxes(Sq, 1, 2), dC @ dC.T
+
+
+def calibration_errors(calibration_path, camera_names, dlt, tri, pixel_sd_px) -> dict:
+    """The calibration's contribution: per-sample covariance from the DLT parameter
+    covariances when they can be had, else an isotropic variance (reconstruction RMS)."""
+    pcov = calibration_parameter_covariances(calibration_path, camera_names, dlt)
+    if pcov is None:
+        return {"variance_m2": calibration_variance(calibration_path), "covariance_m2": None, "model": None,
+                "source": "isotropic, reconstruction_rms_m² / 3"}
+    cov = calibration_covariance_samples(dlt, pcov, tri.points_m, tri.used, pixel_sd_px)
+    model = {"dlt": np.asarray(dlt, dtype=float), "parameter_covariances": pcov,
+             "pixel_sd_px": np.asarray(pixel_sd_px, dtype=float)}
+    return {"variance_m2": 0.0, "covariance_m2": cov, "model": model,
+            "source": "DLT parameter covariance from the control points"}

@@ -35,6 +35,7 @@ from .trocar import (
     estimate_trocar_windows,
     trocar_covariance,
     trocar_covariance_sandwich,
+    trocar_point_sensitivity,
 )
 from .workspace import JointLimitReport, check_joint_limits, joint_ranges, workspace_volume
 
@@ -45,5 +46,6 @@ __all__ = [
     "inverse_kinematics", "ik_from_tip", "forward_kinematics", "tool_velocities",
     "joint_rates_from_velocity", "joint_accelerations_from_acceleration",
     "ik_jacobian", "joint_covariance", "TrocarCovariance", "trocar_covariance", "trocar_covariance_sandwich",
+    "trocar_point_sensitivity",
     "workspace_volume", "joint_ranges", "JointLimitReport", "check_joint_limits",
 ]

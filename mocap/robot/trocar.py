@@ -544,3 +544,36 @@ def trocar_covariance_sandwich(markers, point_m, *, block_frames: int = 1) -> np
         raise MocapValueError(f"the sandwich covariance needs at least 4 blocks of frames, got {n_b}")
     Finv = np.linalg.inv(F)
     return Finv @ (S.T @ S) @ Finv * (n_b / (n_b - 1.0))
+
+
+def trocar_point_sensitivity(markers, point_m) -> np.ndarray:
+    """``∂c/∂M_jk`` of the trocar of :func:`estimate_trocar` w.r.t. every marker sample.
+
+    Linearising the unweighted constrained-line fit at its solution (see
+    :func:`trocar_covariance_sandwich` for ``B_k, d_jk, f_k, F``):
+    ``δc = F⁻¹ Σ_k B_k Σ_j a_jk B_kᵀ δM_jk`` with ``a_jk = 1 - d_jk Σ_i d_ik / Σ_i d_ik²``
+    (each frame's tilt re-fitted), so ``∂c/∂M_jk = a_jk F⁻¹ B_k B_kᵀ``. Used to carry an
+    error common to all markers (the calibration's) into the trocar with its correlation.
+
+    Returns
+    -------
+    ndarray, shape (T, K, 3, 3)
+        Zero for samples not used by the fit.
+    """
+    M = _as_markers(markers)
+    c = np.asarray(point_m, dtype=float)
+    valid = np.isfinite(M).all(axis=-1)
+    valid &= (valid.sum(axis=1) >= 2)[:, None]
+    D = np.where(valid[..., None], M - c, 0.0)
+    S = np.einsum("tki,tkj->tij", D, D)
+    S[~valid.any(axis=1)] = np.eye(3)
+    _, evecs = np.linalg.eigh(S)
+    u, B = evecs[:, :, 2], evecs[:, :, :2]
+    d = np.where(valid, np.einsum("tki,ti->tk", D, u), 0.0)
+    sdd = np.sum(d * d, axis=1)
+    sdd[sdd == 0] = 1.0
+    a = np.where(valid, 1.0 - d * np.sum(d, axis=1, keepdims=True) / sdd[:, None], 0.0)
+    f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
+    BB = np.einsum("tia,tja->tij", B, B)
+    Finv = np.linalg.inv(np.einsum("t,tij->ij", f, BB))
+    return np.einsum("tk,ij,tjl->tkil", a, Finv, BB)

@@ -1,0 +1,98 @@
+"""The calibration's own contribution to 3D uncertainty (docs/uncertainty.md).
+
+A camera's DLT parameters were fitted to a few control points with noisy pixels, so they
+are wrong by some δL with covariance ``Σ_L = σ² (J_Lᵀ J_L)⁻¹`` (Gauss-Newton, J_L the
+2n x 11 Jacobian of the control points' projections w.r.t. L). That error is the same for
+every sample of every trial: it does not average out over time, and it moves nearby points
+almost together (a smooth error field). It is carried as *sensitivities* ``∂X/∂ξ`` of each
+point to whitened parameter errors ``ξ ~ N(0, I)`` (``δL_c = chol(Σ_L,c) ξ_c``), so
+quantities built from several points (a shaft direction, an insertion depth against the
+fitted trocar) get the correlation right: ``Cov = S Sᵀ`` with S their sensitivity.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mocap.core.errors import MocapValueError
+
+
+def _projection_jacobians(L, X):
+    """(u, v) of X (N, 3) in one DLT camera L (11,), with ∂(u,v)/∂X (N, 2, 3) and ∂(u,v)/∂L (N, 2, 11)."""
+    D = X @ L[8:11] + 1.0
+    u = (X @ L[0:3] + L[3]) / D
+    v = (X @ L[4:7] + L[7]) / D
+    jx = np.empty((len(X), 2, 3))
+    jx[:, 0] = (L[0:3][None] - u[:, None] * L[8:11][None]) / D[:, None]
+    jx[:, 1] = (L[4:7][None] - v[:, None] * L[8:11][None]) / D[:, None]
+    jl = np.zeros((len(X), 2, 11))
+    jl[:, 0, 0:3] = X / D[:, None]
+    jl[:, 0, 3] = 1.0 / D
+    jl[:, 1, 4:7] = X / D[:, None]
+    jl[:, 1, 7] = 1.0 / D
+    jl[:, 0, 8:11] = -u[:, None] * X / D[:, None]
+    jl[:, 1, 8:11] = -v[:, None] * X / D[:, None]
+    return jx, jl
+
+
+def dlt_parameter_covariance(dlt, object_points_m, *, pixel_sd_px) -> np.ndarray:
+    """First-order covariance (11, 11) of one camera's DLT from its control points.
+
+    Parameters
+    ----------
+    dlt : array_like, shape (11,)
+    object_points_m : array_like, shape (n, 3)
+        The control points this camera saw (n >= 6).
+    pixel_sd_px : float
+        Per-axis pixel noise of the digitised control points.
+    """
+    L = np.asarray(dlt, dtype=float)
+    X = np.asarray(object_points_m, dtype=float)
+    if L.shape != (11,) or X.ndim != 2 or X.shape[1] != 3 or len(X) < 6:
+        raise MocapValueError(f"need 11 DLT parameters and >= 6 control points (n, 3), got {L.shape}, {X.shape}")
+    _, jl = _projection_jacobians(L, X)
+    J = jl.reshape(-1, 11)
+    return float(pixel_sd_px) ** 2 * np.linalg.inv(J.T @ J)
+
+
+def calibration_sensitivity(dlt, parameter_covariances, points_m, used, *, pixel_sd_px) -> np.ndarray:
+    """Sensitivity ``∂X/∂ξ`` of triangulated points to the whitened calibration errors.
+
+    Triangulation minimises ``Σ_c |uv_c - π_c(X; L_c)|² / σ_c²``; at its minimum a change
+    δL moves X by ``δX = -A⁻¹ Σ_c J_X,cᵀ J_L,c δL_c / σ_c²`` (implicit function theorem,
+    ``A = Σ_c J_X,cᵀ J_X,c / σ_c²``).
+
+    Parameters
+    ----------
+    dlt : array_like, shape (C, 11)
+    parameter_covariances : array_like, shape (C, 11, 11)
+        :func:`dlt_parameter_covariance` of each camera.
+    points_m : array_like, shape (N, 3)
+    used : array_like of bool, shape (C, N)
+        Cameras each point was triangulated from.
+    pixel_sd_px : array_like, shape (C,)
+        Per-axis pixel noise of the trial's observations (weights of the triangulation).
+
+    Returns
+    -------
+    ndarray, shape (N, 3, 11 C)
+        NaN where a point is missing or seen by fewer than two cameras.
+    """
+    L = np.asarray(dlt, dtype=float)
+    X = np.asarray(points_m, dtype=float)
+    C, N = L.shape[0], X.shape[0]
+    chol = np.linalg.cholesky(np.asarray(parameter_covariances, dtype=float))       # (C, 11, 11)
+    w = np.asarray(used, dtype=bool) & np.isfinite(X).all(axis=1)[None]
+    w = w / np.broadcast_to(np.asarray(pixel_sd_px, dtype=float), (C,))[:, None] ** 2   # (C, N)
+    Xz = np.nan_to_num(X)
+    A = np.zeros((N, 3, 3))
+    B = np.empty((C, N, 3, 11))
+    for c in range(C):                                   # one pass per camera, all points at once
+        jx, jl = _projection_jacobians(L[c], Xz)
+        A += w[c][:, None, None] * np.einsum("nai,naj->nij", jx, jx)
+        B[c] = w[c][:, None, None] * np.einsum("nai,naj->nij", jx, jl @ chol[c])
+    ok = (np.asarray(used, dtype=bool).sum(axis=0) >= 2) & np.isfinite(X).all(axis=1)
+    A[~ok] = np.eye(3)
+    S = -np.linalg.solve(A, np.concatenate(list(B), axis=2))                  # (N, 3, 11C)
+    S[~ok] = np.nan
+    return S
