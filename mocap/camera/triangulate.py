@@ -323,11 +323,14 @@ def triangulate_dlt(
 def triangulation_covariance(dlt, points_m, used, *, pixel_sd_px) -> np.ndarray:
     """First-order covariance of triangulated points from the pixel noise of each camera.
 
-    For reprojection least squares the covariance is ``(JᵀWJ)⁻¹`` with ``J`` the 2k x 3
-    Jacobian of the reprojections of the k cameras used and ``W = diag(1/σ_c²)``. For a
-    DLT camera ``∂u/∂X = (p1 - u q)/D`` and ``∂v/∂X = (p2 - v q)/D`` (``D = q·X + 1``,
-    p1, p2, q as in :func:`_normal_coefficients`), so ``JᵀWJ`` is the normal matrix of
-    eq (3) at the reprojected pixels with row weights ``1/(σ_c D_c)²``: it comes from the
+    :func:`triangulate_dlt` weights every camera alike (its depth re-weighting only turns
+    algebraic into pixel residuals), so with per-camera noise σ_c the first-order
+    covariance is the sandwich ``(JᵀJ)⁻¹ (JᵀΣJ) (JᵀJ)⁻¹`` (``Σ = diag(σ_c²)``; it is
+    ``σ² (JᵀJ)⁻¹`` when all σ_c are equal), ``J`` the 2k x 3 Jacobian of the reprojections
+    of the k cameras used. For a DLT camera ``∂u/∂X = (p1 - u q)/D`` and
+    ``∂v/∂X = (p2 - v q)/D`` (``D = q·X + 1``, p1, p2, q as in
+    :func:`_normal_coefficients`), so JᵀJ and JᵀΣJ are normal matrices of eq (3) at the
+    reprojected pixels with row weights ``1/D_c²`` and ``σ_c²/D_c²``: they come from the
     same matrix product as the solve, for every point at once.
 
     Parameters
@@ -365,19 +368,27 @@ def triangulation_covariance(dlt, points_m, used, *, pixel_sd_px) -> np.ndarray:
         h = (P[:, :3] @ Xb + P[:, 3:]).reshape(C, 3, -1)                   # (C, 3, n)
         with np.errstate(divide="ignore", invalid="ignore"):
             u, v = h[:, 0] / h[:, 2], h[:, 1] / h[:, 2]
-            w2 = np.where(mask[:, blk], 1.0 / (sd[:, None] * h[:, 2]) ** 2, 0.0)
+            w2 = np.where(mask[:, blk], 1.0 / h[:, 2] ** 2, 0.0)
         u, v = np.where(mask[:, blk], u, 0.0), np.where(mask[:, blk], v, 0.0)
-        feats = np.stack([w2, w2 * u, w2 * v, w2 * (u * u + v * v)], axis=1)  # (C, 4, n)
-        a, b, c, d, e, f = coef.T @ feats.reshape(4 * C, -1)               # JᵀWJ, upper triangle
-        normal = np.empty((a.size, 3, 3))
-        for (i, j), val in zip(zip(*iu), (a, b, c, d, e, f)):
-            normal[:, i, j] = normal[:, j, i] = val
+        normal, meat = (_normal_matrices(coef, w, u, v, iu) for w in (w2, w2 * sd[:, None] ** 2))
         ok = mask[:, blk].sum(axis=0) >= 2
-        inv = np.full_like(normal, np.nan)
+        out = np.full_like(normal, np.nan)
         if ok.any():
-            inv[ok] = np.linalg.inv(normal[ok])
-        cov[blk] = inv
+            inv = np.linalg.inv(normal[ok])
+            out[ok] = inv @ meat[ok] @ inv
+        cov[blk] = out
     return cov.reshape(layout + (3, 3))
+
+
+def _normal_matrices(coef, w2, u, v, iu):
+    """(n, 3, 3) Σ_c w2_c (a_u a_uᵀ + a_v a_vᵀ) from the (4C, 6) coefficients."""
+    C = w2.shape[0]
+    feats = np.stack([w2, w2 * u, w2 * v, w2 * (u * u + v * v)], axis=1)      # (C, 4, n)
+    entries = coef.T @ feats.reshape(4 * C, -1)                              # (6, n) upper triangle
+    out = np.empty((entries.shape[1], 3, 3))
+    for (i, j), val in zip(zip(*iu), entries):
+        out[:, i, j] = out[:, j, i] = val
+    return out
 
 
 def pixel_sd_from_residuals(camera_residual_px, used) -> np.ndarray:

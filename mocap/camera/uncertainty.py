@@ -55,12 +55,13 @@ def dlt_parameter_covariance(dlt, object_points_m, *, pixel_sd_px) -> np.ndarray
     return float(pixel_sd_px) ** 2 * np.linalg.inv(J.T @ J)
 
 
-def calibration_sensitivity(dlt, parameter_covariances, points_m, used, *, pixel_sd_px) -> np.ndarray:
+def calibration_sensitivity(dlt, parameter_covariances, points_m, used) -> np.ndarray:
     """Sensitivity ``∂X/∂ξ`` of triangulated points to the whitened calibration errors.
 
-    Triangulation minimises ``Σ_c |uv_c - π_c(X; L_c)|² / σ_c²``; at its minimum a change
-    δL moves X by ``δX = -A⁻¹ Σ_c J_X,cᵀ J_L,c δL_c / σ_c²`` (implicit function theorem,
-    ``A = Σ_c J_X,cᵀ J_X,c / σ_c²``).
+    Triangulation minimises ``Σ_c |uv_c - π_c(X; L_c)|²`` (every camera alike, as
+    :func:`~mocap.camera.triangulate.triangulate_dlt`); at its minimum a change δL moves X
+    by ``δX = -A⁻¹ Σ_c J_X,cᵀ J_L,c δL_c`` (implicit function theorem,
+    ``A = Σ_c J_X,cᵀ J_X,c``).
 
     Parameters
     ----------
@@ -70,8 +71,6 @@ def calibration_sensitivity(dlt, parameter_covariances, points_m, used, *, pixel
     points_m : array_like, shape (N, 3)
     used : array_like of bool, shape (C, N)
         Cameras each point was triangulated from.
-    pixel_sd_px : array_like, shape (C,)
-        Per-axis pixel noise of the trial's observations (weights of the triangulation).
 
     Returns
     -------
@@ -82,8 +81,7 @@ def calibration_sensitivity(dlt, parameter_covariances, points_m, used, *, pixel
     X = np.asarray(points_m, dtype=float)
     C, N = L.shape[0], X.shape[0]
     chol = np.linalg.cholesky(np.asarray(parameter_covariances, dtype=float))       # (C, 11, 11)
-    w = np.asarray(used, dtype=bool) & np.isfinite(X).all(axis=1)[None]
-    w = w / np.broadcast_to(np.asarray(pixel_sd_px, dtype=float), (C,))[:, None] ** 2   # (C, N)
+    w = (np.asarray(used, dtype=bool) & np.isfinite(X).all(axis=1)[None]).astype(float)   # (C, N)
     Xz = np.nan_to_num(X)
     A = np.zeros((N, 3, 3))
     B = np.empty((C, N, 3, 11))

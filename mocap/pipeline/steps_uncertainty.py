@@ -95,7 +95,7 @@ def calibration_parameter_covariances(calibration_path, camera_names, dlt):
 _SENSITIVITY_BLOCK = 4096
 
 
-def calibration_covariance_samples(dlt, parameter_covariances, points_m, used, pixel_sd_px) -> np.ndarray:
+def calibration_covariance_samples(dlt, parameter_covariances, points_m, used) -> np.ndarray:
     """Per-sample covariance (T, M, 3, 3) of the calibration's error, ``S Sᵀ`` blockwise."""
     from mocap.camera.uncertainty import calibration_sensitivity
 
@@ -105,7 +105,7 @@ def calibration_covariance_samples(dlt, parameter_covariances, points_m, used, p
         blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
         n = blk.stop - blk.start
         S = calibration_sensitivity(dlt, parameter_covariances, points_m[blk].reshape(-1, 3),
-                                    used[:, blk].reshape(len(dlt), -1), pixel_sd_px=pixel_sd_px)
+                                    used[:, blk].reshape(len(dlt), -1))
         out[blk] = (S @ np.swapaxes(S, 1, 2)).reshape(n, M, 3, 3)
     return out
 
@@ -277,7 +277,7 @@ def _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimated):
     # The filtered samples of a filled stretch take the cameras of the nearest measured sample.
     used = used | ~used.any(axis=0, keepdims=True)
     S = calibration_sensitivity(model["dlt"], model["parameter_covariances"], X.reshape(-1, 3),
-                                used.reshape(len(model["dlt"]), -1), pixel_sd_px=model["pixel_sd_px"])
+                                used.reshape(len(model["dlt"]), -1))
     S = np.nan_to_num(S.reshape(T, K * 3, -1))             # (T, 3K, P)
     Sq = jac @ S                                           # (T, 6, P)
     dC = np.zeros((3, S.shape[-1]))
@@ -295,7 +295,7 @@ def calibration_errors(calibration_path, camera_names, dlt, tri, pixel_sd_px) ->
     if pcov is None:
         return {"variance_m2": calibration_variance(calibration_path), "covariance_m2": None, "model": None,
                 "source": "isotropic, reconstruction_rms_m² / 3"}
-    cov = calibration_covariance_samples(dlt, pcov, tri.points_m, tri.used, pixel_sd_px)
+    cov = calibration_covariance_samples(dlt, pcov, tri.points_m, tri.used)
     model = {"dlt": np.asarray(dlt, dtype=float), "parameter_covariances": pcov,
              "pixel_sd_px": np.asarray(pixel_sd_px, dtype=float)}
     return {"variance_m2": 0.0, "covariance_m2": cov, "model": model,

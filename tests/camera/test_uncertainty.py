@@ -1,0 +1,83 @@
+"""Triangulation covariance, pixel-noise estimates and calibration sensitivities against Monte Carlo."""
+
+import numpy as np
+import pytest
+
+from helpers import four_cameras
+from mocap.camera.dlt import project, solve_dlt
+from mocap.camera.triangulate import (
+    pixel_sd_from_residuals,
+    pixel_sd_from_tracks,
+    triangulate_dlt,
+    triangulation_covariance,
+)
+from mocap.camera.uncertainty import calibration_sensitivity, dlt_parameter_covariance
+
+
+def _project(dlt, X):
+    return project(dlt, X)
+
+
+def test_covariance_matches_monte_carlo_scatter():
+    dlt = four_cameras()[0]
+    X = np.array([[0.3, 0.6, 0.4], [0.9, 0.1, 1.2]])
+    sd = np.array([0.4, 0.8, 0.5, 1.0])
+    rng = np.random.default_rng(0)
+    n = 4000
+    uv = _project(dlt, X)[:, None] + rng.normal(size=(4, n, 2, 2)) * sd[:, None, None, None]
+    tri = triangulate_dlt(dlt, uv)
+    mc = np.array([np.cov(tri.points_m[:, p].T) for p in range(2)])
+    cov = triangulation_covariance(dlt, X, np.ones((4, 2), bool), pixel_sd_px=sd)
+    # the sample covariance of 4000 draws is good to ~2.2 % per entry on the diagonal
+    np.testing.assert_allclose(np.diagonal(cov, axis1=1, axis2=2), np.diagonal(mc, axis1=1, axis2=2), rtol=0.08)
+    np.testing.assert_allclose(cov, mc, atol=0.1 * np.abs(mc).max())
+
+
+def test_covariance_nan_with_fewer_than_two_cameras_and_grows_when_one_drops():
+    dlt = four_cameras()[0]
+    X = np.array([[0.5, 0.5, 0.5]] * 3)
+    used = np.array([[1, 1, 1], [1, 1, 0], [1, 0, 0], [1, 0, 0]], bool)
+    cov = triangulation_covariance(dlt, X, used, pixel_sd_px=0.5)
+    assert np.isnan(cov[2]).all()
+    assert np.trace(cov[1]) > np.trace(cov[0])
+
+
+def test_pixel_sd_estimates_recover_the_simulated_noise():
+    dlt = four_cameras()[0]
+    rng = np.random.default_rng(1)
+    t = np.arange(3000) / 100.0
+    X = np.stack([0.5 + 0.2 * np.sin(2 * np.pi * 0.5 * t), 0.5 + 0.1 * np.cos(2 * np.pi * 0.3 * t),
+                  0.6 + 0.05 * t / t[-1]], axis=1)[:, None]                    # (T, 1, 3)
+    sd = np.array([0.3, 0.5, 0.7, 0.4])
+    uv = _project(dlt, X.reshape(-1, 3)).reshape(4, -1, 1, 2) + rng.normal(size=(4, len(t), 1, 2)) * sd[:, None, None, None]
+    np.testing.assert_allclose(pixel_sd_from_tracks(uv), sd, rtol=0.06)
+    tri = triangulate_dlt(dlt, uv)
+    pooled = pixel_sd_from_residuals(tri.camera_residual_px, tri.used)
+    assert np.all(np.isfinite(pooled))
+    # residuals pool all cameras: the overall level is right within a few percent
+    assert np.sqrt(np.mean(pooled**2)) == pytest.approx(np.sqrt(np.mean(sd**2)), rel=0.1)
+
+
+def test_calibration_sensitivity_predicts_the_shift_from_a_parameter_error():
+    dlt = four_cameras()[0]
+    X = np.array([[0.2, 0.7, 0.4], [0.8, 0.3, 1.0]])
+    cube = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], float)
+    pcov = np.stack([dlt_parameter_covariance(L, cube, pixel_sd_px=0.5) for L in dlt])
+    S = calibration_sensitivity(dlt, pcov, X, np.ones((4, 2), bool))
+    xi = np.random.default_rng(2).normal(size=44) * 1e-2
+    chol = np.linalg.cholesky(pcov)
+    dL = np.stack([chol[c] @ xi[11 * c:11 * c + 11] for c in range(4)])
+    uv = _project(dlt, X)                                                       # pixels fixed by the true cameras
+    shifted = triangulate_dlt(dlt + dL, uv, depth_iterations=6).points_m
+    exact = triangulate_dlt(dlt, uv, depth_iterations=6).points_m
+    np.testing.assert_allclose(shifted - exact, S @ xi, atol=2e-3 * np.abs(S @ xi).max() + 1e-9, rtol=0.05)
+
+
+def test_dlt_parameter_covariance_matches_refits():
+    dlt = four_cameras()[0][0]
+    cube = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], float)
+    rng = np.random.default_rng(3)
+    uv = project(dlt[None], cube)[0]
+    fits = np.array([solve_dlt(cube, uv + rng.normal(size=uv.shape) * 0.5, refine=True).dlt for _ in range(600)])
+    cov = dlt_parameter_covariance(dlt, cube, pixel_sd_px=0.5)
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), fits.std(axis=0), rtol=0.15)
