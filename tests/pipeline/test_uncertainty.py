@@ -1,0 +1,73 @@
+"""Uncertainty through the pipeline: the off switch, the outputs, and Monte Carlo coverage."""
+
+import json
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mocap.core.vocabulary import MARKERS3D_COLUMNS
+from mocap.pipeline.runner import load_pipeline, run_trial
+from uncertainty_harness import make_calibrated_session, trial_coverage, write_coverage_pipeline
+
+
+def _run(trial, tmp_path, *, uncertainty):
+    pipe = write_coverage_pipeline(tmp_path / f"p_{uncertainty}.toml", uncertainty=uncertainty)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = run_trial(load_pipeline(pipe), trial, force=True)
+    assert r.status == "ok", r.reason
+    out = trial / "out"
+    return {name: pd.read_csv(out / name) for name in ("markers3d.csv", "kinematics.csv", "joints.csv")}, \
+        json.loads((out / "quality.json").read_text())
+
+
+def test_off_switch_gives_the_round_one_files_and_on_only_adds_columns(copy_trial, tmp_path):
+    trial = copy_trial()
+    off, q_off = _run(trial, tmp_path, uncertainty=False)
+    assert tuple(off["markers3d.csv"].columns) == MARKERS3D_COLUMNS
+    for df in off.values():
+        assert not [c for c in df.columns if "_sd_" in c]
+    assert "trocar_cov_m2" not in q_off["rcm"]
+    on, q_on = _run(trial, tmp_path, uncertainty=True)
+    for name, df in off.items():
+        added = [c for c in on[name].columns if c not in df.columns]
+        assert added and all("_sd_" in c for c in added)
+        pd.testing.assert_frame_equal(on[name][list(df.columns)], df)          # values untouched
+    j = on["joints.csv"]
+    for col in ("phi1_sd_rad", "phi2_sd_rad", "s3_sd_m", "phi1_sd_rad_s", "s3_sd_m_s2", "tip_x_sd_m"):
+        v = j[col].to_numpy()
+        assert np.nanmin(v) > 0 and np.isfinite(v).mean() > 0.9
+    cov = np.asarray(q_on["rcm"]["trocar_cov_m2"])
+    assert cov.shape == (3, 3)
+    np.testing.assert_allclose(cov, cov.T)
+    assert np.linalg.eigvalsh(cov).min() > 0
+
+
+@pytest.mark.slow
+def test_coverage_on_synthetic_sessions(tmp_path):
+    """±1.96σ holds the (tremor-free, same-filter) truth in about 95 % of interior samples.
+
+    Pooled over four 20 s sessions; the samples of one session are strongly correlated (a
+    calibration error is one draw per session), so the pooled share still varies by a few
+    percent with the seeds. s3 is the known weak spot (docs/uncertainty.md).
+    """
+    totals, d2 = {}, []
+    for seed in range(4):
+        root = tmp_path / f"s{seed}"
+        session = make_calibrated_session(root, seed=seed, duration_s=20.0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = run_trial(load_pipeline(write_coverage_pipeline(root / "p.toml")), root / "trial_01", force=True)
+        assert r.status == "ok", r.reason
+        res = trial_coverage(root / "trial_01", session.trials[0])
+        d2.append(res.pop("trocar_mahalanobis2"))
+        for key, (hit, n) in res.items():
+            h0, n0 = totals.get(key, (0, 0))
+            totals[key] = (h0 + hit, n0 + n)
+    share = {key: hit / n for key, (hit, n) in totals.items()}
+    for key in ("position", "velocity", "phi1", "phi2"):
+        assert 0.90 <= share[key] <= 0.99, (key, share)
+    assert 0.80 <= share["s3"] <= 0.99, share
+    assert np.mean(d2) < 3 * 3                                # E[χ²₃] = 3
