@@ -6,7 +6,7 @@ import io
 
 import numpy as np
 
-from mocap.core.vocabulary import FILLED, MISSING
+from mocap.core.vocabulary import FILLED, MISSING, sd_column
 
 from .data import (
     JOINTS,
@@ -66,11 +66,20 @@ def _shade(ax, t, mask, color, label=None):
                         color=color, alpha=0.15, lw=0, label=label)
 
 
-def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude):
+_BAND_NOTE = " Light bands about a line: ±2σ, where the files carry _sd columns (docs/uncertainty.md)."
+
+
+def _band(ax, t, y, sd, color):
+    """Shade ±2σ about a series (docs/uncertainty.md), where its SD is known."""
+    if sd is not None and np.isfinite(sd).any():
+        ax.fill_between(t, y - 2 * sd, y + 2 * sd, color=color, alpha=0.25, lw=0)
+
+
+def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude, sd=None):
     """Rows x, y, z (and |·|) against time, one line per marker.
 
     ``values`` (T, M, 3), ``status`` (T, M) codes; missing samples are blanked and shaded,
-    filled samples drawn as crosses.
+    filled samples drawn as crosses; ``sd`` (T, M, 3), optional: ±2σ bands on x, y, z.
     """
     missing = status == MISSING
     filled = status == FILLED
@@ -80,10 +89,12 @@ def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude
         comps.append(np.linalg.norm(v, axis=-1))
     fig = _figure(10, 1.9 * len(comps) + 0.8)
     axes = fig.subplots(len(comps), 1, sharex=True, squeeze=False)[:, 0]
-    for ax, comp, lab in zip(axes, comps, labels):
+    for i, (ax, comp, lab) in enumerate(zip(axes, comps, labels)):
         for m in range(len(markers)):
             c = _color(m)
             ax.plot(t, comp[:, m], color=c, lw=0.9)
+            if i < 3:
+                _band(ax, t, comp[:, m], None if sd is None else sd[:, m, i], c)
             f = filled[:, m] & np.isfinite(comp[:, m])
             if f.any():
                 ax.plot(t[f], comp[f, m], ls="none", marker="x", ms=3.5, mew=0.9, color=FILLED_COLOR)
@@ -122,10 +133,12 @@ def _fig_position(o: _Outputs):
     if src is None:
         return None, "no kinematics.csv or markers3d.csv"
     t, p, st, markers, what = src
-    fig = _series_figure(t, p, st, markers, labels=("x", "y", "z"), unit="m", magnitude=False,
+    sd = o.kinematics.position_sd_m if o.kinematics is not None else (
+        o.markers3d.sd_m if o.markers3d is not None else None)
+    fig = _series_figure(t, p, st, markers, labels=("x", "y", "z"), unit="m", magnitude=False, sd=sd,
                          title=f"Marker positions ({what}), calibration frame")
     cap = (f"Marker positions ({what}) against time, calibration frame. Crosses: gap-filled samples; "
-           "shaded: missing samples (gaps too long to fill), where the line is broken.")
+           "shaded: missing samples (gaps too long to fill), where the line is broken." + _BAND_NOTE)
     return fig, cap
 
 
@@ -134,6 +147,7 @@ _DERIVATIVES = {
     "acceleration": ("acceleration_m_s2", "a_status", ("ax", "ay", "az", "|a|"), "m/s²", "Acceleration"),
     "jerk": ("jerk_m_s3", "j_status", ("jx", "jy", "jz", "|j|"), "m/s³", "Jerk"),
 }
+_DERIVATIVE_SD = {"velocity": "velocity_sd_m_s", "acceleration": "acceleration_sd_m_s2", "jerk": "jerk_sd_m_s3"}
 
 
 def _fig_derivative(o: _Outputs, name):
@@ -142,10 +156,10 @@ def _fig_derivative(o: _Outputs, name):
     attr, st_attr, labels, unit, title = _DERIVATIVES[name]
     k = o.kinematics
     fig = _series_figure(_time(k.time_s, k.frames, o.rate_hz), getattr(k, attr), getattr(k, st_attr), k.markers,
-                         labels=labels, unit=unit, magnitude=True,
+                         labels=labels, unit=unit, magnitude=True, sd=getattr(k, _DERIVATIVE_SD[name], None),
                          title=f"{title} of the markers (filtered, central differences), calibration frame")
     cap = (f"{title} per axis and its magnitude against time, from the filtered positions. Crosses: samples "
-           "whose difference stencil touches a filled sample; shaded: missing (the stencil touches a gap).")
+           "whose difference stencil touches a filled sample; shaded: missing (the stencil touches a gap)." + _BAND_NOTE)
     return fig, cap
 
 
@@ -237,6 +251,8 @@ def _fig_joints(o: _Outputs):
             status = st if r == 0 else np.maximum(st, dst)
             y = np.where(status == MISSING, np.nan, j[col].to_numpy(float))
             ax.plot(t, y, color=_color(c), lw=0.9)
+            sd_col = sd_column(col)
+            _band(ax, t, y, j[sd_col].to_numpy(float) if sd_col in j.columns else None, _color(c))
             f = (status == FILLED) & np.isfinite(y)
             if f.any():
                 ax.plot(t[f], y[f], ls="none", marker="x", ms=3.5, mew=0.9, color=FILLED_COLOR,
@@ -261,7 +277,7 @@ def _fig_joints(o: _Outputs):
     fig.suptitle("RCM joint inputs (RCM frame) and their derivatives")
     cap = ("RCM joint inputs against time: φ1 and φ2 (rad), insertion s3 (m), first and second derivatives. "
            "Crosses: frames computed from filled marker samples; shaded grey: missing; shaded red: frames "
-           "flagged near-singular.")
+           "flagged near-singular." + _BAND_NOTE)
     return fig, cap
 
 
