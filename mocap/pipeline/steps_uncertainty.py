@@ -274,16 +274,23 @@ def _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimated):
         return cal_q, var * np.eye(3)
     model = m.calibration_model
     used = np.moveaxis(m.cameras_used[:, idx], -1, 0)      # (C, T, K)
-    # The filtered samples of a filled stretch take the cameras of the nearest measured sample.
+    # Filled samples were seen by no camera: give them every camera (the error field is smooth).
     used = used | ~used.any(axis=0, keepdims=True)
-    S = calibration_sensitivity(model["dlt"], model["parameter_covariances"], X.reshape(-1, 3),
-                                used.reshape(len(model["dlt"]), -1))
-    S = np.nan_to_num(S.reshape(T, K * 3, -1))             # (T, 3K, P)
-    Sq = jac @ S                                           # (T, 6, P)
-    dC = np.zeros((3, S.shape[-1]))
-    if estimated:
-        G = trocar_point_sensitivity(X_measured, state.joints["trocar_m"])     # (T, K, 3, 3)
-        dC = np.einsum("tkij,tkjp->ip", G, S.reshape(T, K, 3, -1))
+    C = len(model["dlt"])
+    G = trocar_point_sensitivity(X_measured, state.joints["trocar_m"]) if estimated else None   # (T, K, 3, 3)
+    blocks = []
+    dC = np.zeros((3, 11 * C))
+    for s in range(0, T, _SENSITIVITY_BLOCK):              # blocks bound the (n, 3K, 11C) sensitivities
+        blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
+        n = blk.stop - blk.start
+        S = calibration_sensitivity(model["dlt"], model["parameter_covariances"], X[blk].reshape(-1, 3),
+                                    used[:, blk].reshape(C, -1))
+        S = np.nan_to_num(S.reshape(n, K * 3, -1))         # (n, 3K, P)
+        blocks.append(jac[blk] @ S)                        # (n, 6, P)
+        if G is not None:
+            dC += np.einsum("tkij,tkjp->ip", G[blk], S.reshape(n, K, 3, -1))
+    Sq = np.concatenate(blocks, axis=0)
+    if G is not None:
         Sq[:, 2] -= np.einsum("ti,ip->tp", np.nan_to_num(u), dC)             # s3 = (tip - C)·u
     return Sq @ np.swapaxes(Sq, 1, 2), dC @ dC.T
 
