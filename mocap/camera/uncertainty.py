@@ -94,3 +94,32 @@ def calibration_sensitivity(dlt, parameter_covariances, points_m, used) -> np.nd
     S = -np.linalg.solve(A, np.concatenate(list(B), axis=2))                  # (N, 3, 11C)
     S[~ok] = np.nan
     return S
+
+
+def calibration_covariance(dlt, parameter_covariances, points_m, used) -> np.ndarray:
+    """Covariance (N, 3, 3) of the calibration's error at each point, without the sensitivities.
+
+    ``A⁻¹ (Σ_c J_X,cᵀ (J_L,c Σ_L,c J_L,cᵀ) J_X,c) A⁻¹``: the same as ``S Sᵀ`` from
+    :func:`calibration_sensitivity` (cameras' parameter errors independent), through 2 x 2
+    projected covariances per camera instead of 3 x 11C sensitivities (cheaper for every
+    sample of a trial; use the sensitivities where correlations between points matter).
+    """
+    L = np.asarray(dlt, dtype=float)
+    X = np.asarray(points_m, dtype=float)
+    pcov = np.asarray(parameter_covariances, dtype=float)
+    C, N = L.shape[0], X.shape[0]
+    w = (np.asarray(used, dtype=bool) & np.isfinite(X).all(axis=1)[None]).astype(float)
+    Xz = np.nan_to_num(X)
+    A = np.zeros((N, 3, 3))
+    meat = np.zeros((N, 3, 3))
+    for c in range(C):
+        jx, jl = _projection_jacobians(L[c], Xz)
+        proj = jl @ pcov[c] @ np.swapaxes(jl, 1, 2)                        # (N, 2, 2) pixels²
+        A += w[c][:, None, None] * np.einsum("nai,naj->nij", jx, jx)
+        meat += w[c][:, None, None] * np.einsum("nai,nab,nbj->nij", jx, proj, jx)
+    ok = (np.asarray(used, dtype=bool).sum(axis=0) >= 2) & np.isfinite(X).all(axis=1)
+    A[~ok] = np.eye(3)
+    Ainv = np.linalg.inv(A)
+    out = Ainv @ meat @ Ainv
+    out[~ok] = np.nan
+    return out

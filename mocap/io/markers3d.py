@@ -37,8 +37,10 @@ def write_markers3d(path, m: Markers3D) -> None:
     })
     sd = m.sd_m
     if sd is not None:           # optional columns (formats.md, Round 2): after the contract's
+        from .tables import format_sd
+
         for i, name in enumerate(MARKERS3D_SD_COLUMNS):
-            df[name] = sd[..., i].ravel()
+            df[name] = format_sd(sd[..., i].ravel())
     with atomic_write(path) as fh:
         # 1 µm and 1e-4 px resolution; shorter numbers keep 10-minute trials quick to write.
         df.to_csv(fh, index=False, float_format="%.6f", na_rep="")

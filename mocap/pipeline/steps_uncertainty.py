@@ -96,18 +96,12 @@ _SENSITIVITY_BLOCK = 4096
 
 
 def calibration_covariance_samples(dlt, parameter_covariances, points_m, used) -> np.ndarray:
-    """Per-sample covariance (T, M, 3, 3) of the calibration's error, ``S Sᵀ`` blockwise."""
-    from mocap.camera.uncertainty import calibration_sensitivity
+    """Per-sample covariance (T, M, 3, 3) of the calibration's error."""
+    from mocap.camera.uncertainty import calibration_covariance
 
     T, M = points_m.shape[:2]
-    out = np.empty((T, M, 3, 3))
-    for s in range(0, T, _SENSITIVITY_BLOCK):
-        blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
-        n = blk.stop - blk.start
-        S = calibration_sensitivity(dlt, parameter_covariances, points_m[blk].reshape(-1, 3),
-                                    used[:, blk].reshape(len(dlt), -1))
-        out[blk] = (S @ np.swapaxes(S, 1, 2)).reshape(n, M, 3, 3)
-    return out
+    cov = calibration_covariance(dlt, parameter_covariances, points_m.reshape(-1, 3), used.reshape(len(dlt), -1))
+    return cov.reshape(T, M, 3, 3)
 
 
 def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path, camera_names):

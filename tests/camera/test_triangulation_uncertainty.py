@@ -81,3 +81,15 @@ def test_dlt_parameter_covariance_matches_refits():
     fits = np.array([solve_dlt(cube, uv + rng.normal(size=uv.shape) * 0.5, refine=True).dlt for _ in range(600)])
     cov = dlt_parameter_covariance(dlt, cube, pixel_sd_px=0.5)
     np.testing.assert_allclose(np.sqrt(np.diag(cov)), fits.std(axis=0), rtol=0.15)
+
+
+def test_calibration_covariance_equals_the_sensitivities_outer_product():
+    from mocap.camera.uncertainty import calibration_covariance
+
+    dlt = four_cameras()[0]
+    cube = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], float)
+    pcov = np.stack([dlt_parameter_covariance(L, cube, pixel_sd_px=0.5) for L in dlt])
+    X = np.array([[0.2, 0.7, 0.4], [0.8, 0.3, 1.0], [0.5, 0.5, 0.5]])
+    used = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 0], [0, 1, 0]], bool)
+    S = calibration_sensitivity(dlt, pcov, X, used)
+    np.testing.assert_allclose(calibration_covariance(dlt, pcov, X, used), S @ np.swapaxes(S, 1, 2), rtol=1e-9)
