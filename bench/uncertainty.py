@@ -13,7 +13,7 @@ Run from the repository root::
    and the block-sandwich covariance; and the share of the pipeline sessions above.
 3. The cost: the pipeline (triangulate -> fill -> low-pass -> derivatives -> kinematics.csv
    -> RCM -> joints.csv) on a 10-minute trial with and without ``uncertainty``, in the same
-   run, best of two. The dynamics and report stages, which the uncertainty does not touch,
+   run, interleaved, best of two. The dynamics and report stages, which the uncertainty does not touch,
    are left out, so the ratio is an upper bound for the shipped joint-inputs pipeline.
 """
 
@@ -98,8 +98,11 @@ def cost(duration_s, work: Path):
     make_calibrated_session(root, seed=3, duration_s=duration_s)
     trial = root / "trial_01"
     on, off = write_coverage_pipeline(root / "on.toml"), write_coverage_pipeline(root / "off.toml", uncertainty=False)
-    t_off = min(_run(off, trial) for _ in range(2))
-    t_on = min(_run(on, trial) for _ in range(2))
+    runs = {"off": [], "on": []}
+    for _ in range(2):                       # interleaved, so a change of machine load hits both
+        runs["off"].append(_run(off, trial))
+        runs["on"].append(_run(on, trial))
+    t_off, t_on = min(runs["off"]), min(runs["on"])
     print(f"\nCost on a {duration_s:g} s trial ({int(duration_s * 100):,} frames x 2 markers x 4 cameras): "
           f"without {t_off:.2f} s, with {t_on:.2f} s, ratio {t_on / t_off:.3f} (+{100 * (t_on / t_off - 1):.1f} %)")
 

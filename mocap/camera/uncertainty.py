@@ -87,8 +87,9 @@ def calibration_sensitivity(dlt, parameter_covariances, points_m, used) -> np.nd
     B = np.empty((C, N, 3, 11))
     for c in range(C):                                   # one pass per camera, all points at once
         jx, jl = _projection_jacobians(L[c], Xz)
-        A += w[c][:, None, None] * np.einsum("nai,naj->nij", jx, jx)
-        B[c] = w[c][:, None, None] * np.einsum("nai,naj->nij", jx, jl @ chol[c])
+        jxt = np.swapaxes(jx, 1, 2)
+        A += w[c][:, None, None] * (jxt @ jx)
+        B[c] = w[c][:, None, None] * (jxt @ (jl @ chol[c]))
     ok = (np.asarray(used, dtype=bool).sum(axis=0) >= 2) & np.isfinite(X).all(axis=1)
     A[~ok] = np.eye(3)
     S = -np.linalg.solve(A, np.concatenate(list(B), axis=2))                  # (N, 3, 11C)
@@ -115,8 +116,8 @@ def calibration_covariance(dlt, parameter_covariances, points_m, used) -> np.nda
     for c in range(C):
         jx, jl = _projection_jacobians(L[c], Xz)
         proj = jl @ pcov[c] @ np.swapaxes(jl, 1, 2)                        # (N, 2, 2) pixels²
-        A += w[c][:, None, None] * np.einsum("nai,naj->nij", jx, jx)
-        meat += w[c][:, None, None] * np.einsum("nai,nab,nbj->nij", jx, proj, jx)
+        A += w[c][:, None, None] * (np.swapaxes(jx, 1, 2) @ jx)
+        meat += w[c][:, None, None] * (np.swapaxes(jx, 1, 2) @ (proj @ jx))
     ok = (np.asarray(used, dtype=bool).sum(axis=0) >= 2) & np.isfinite(X).all(axis=1)
     A[~ok] = np.eye(3)
     Ainv = np.linalg.inv(A)

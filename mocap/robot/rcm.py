@@ -543,5 +543,5 @@ def joint_covariance(jacobian, marker_covariance, *, trocar_covariance=None, s3_
     cov = J @ block @ np.swapaxes(J, 1, 2)
     if trocar_covariance is not None and s3_trocar_gradient is not None:
         g = np.asarray(s3_trocar_gradient, dtype=float)
-        cov[:, 2, 2] += np.einsum("ti,ij,tj->t", g, np.asarray(trocar_covariance, dtype=float), g)
+        cov[:, 2, 2] += np.einsum("ti,ij,tj->t", g, np.asarray(trocar_covariance, dtype=float), g, optimize=True)
     return cov

@@ -468,16 +468,16 @@ def trocar_covariance(markers, marker_covariance, point_m) -> TrocarCovariance:
     _, evecs = np.linalg.eigh(np.einsum("tki,tkj->tij", D, D))
     u, B = evecs[:, :, 2], evecs[:, :, :2]                              # (T, 3), (T, 3, 2)
     d = np.einsum("tki,ti->tk", D, u)                                   # (T, K)
-    S2 = np.einsum("tia,tkij,tjb->tkab", B, np.where(valid[..., None, None], S, 0.0), B)
+    S2 = np.einsum("tia,tkij,tjb->tkab", B, np.where(valid[..., None, None], S, 0.0), B, optimize=True)
     S2[~valid] = np.eye(2)
     W = np.linalg.inv(S2) * valid[..., None, None]                      # (T, K, 2, 2)
     z = np.einsum("tia,tki->tka", B, D)
     resid = z - d[..., None] * _tilts(W, d, z)[:, None, :]
-    chi2 = float(np.einsum("tka,tkab,tkb->", resid, W, resid))
+    chi2 = float(np.einsum("tka,tkab,tkb->", resid, W, resid, optimize=True))
     Wsum, Wd, Wdd = W.sum(axis=1), np.einsum("tk,tkab->tab", d, W), np.einsum("tk,tkab->tab", d * d, W)
-    Fcc = np.einsum("tia,tab,tjb->ij", B, Wsum, B)
+    Fcc = np.einsum("tia,tab,tjb->ij", B, Wsum, B, optimize=True)
     BWd = np.einsum("tia,tab->tib", B, Wd)
-    Fred = Fcc - np.einsum("tia,tab,tjb->ij", BWd, np.linalg.inv(Wdd), BWd)
+    Fred = Fcc - np.einsum("tia,tab,tjb->ij", BWd, np.linalg.inv(Wdd), BWd, optimize=True)
     dof = int(2 * valid.sum() - 2 * M.shape[0] - 3)
     chi2_dof = chi2 / dof if dof > 0 else math.nan
     scale = max(1.0, chi2_dof) if np.isfinite(chi2_dof) else 1.0
@@ -487,7 +487,7 @@ def trocar_covariance(markers, marker_covariance, point_m) -> TrocarCovariance:
 def _tilts(W, d, z):
     """Weighted LS tilt of each frame's line through c: (T, 2)."""
     lhs = np.einsum("tk,tkab->tab", d * d, W)
-    rhs = np.einsum("tk,tkab,tkb->ta", d, W, z)
+    rhs = np.einsum("tk,tkab,tkb->ta", d, W, z, optimize=True)
     return np.linalg.solve(lhs, rhs[..., None])[..., 0]
 
 
@@ -534,7 +534,7 @@ def trocar_covariance_sandwich(markers, point_m, *, block_frames: int = 1) -> np
     r = np.where(valid[..., None], z - d[..., None] * tilt[:, None, :], 0.0)
     score = -np.einsum("tia,ta->ti", B, r.sum(axis=1))                     # (T, 3)
     f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
-    F = np.einsum("t,tia,tja->ij", f, B, B)
+    F = np.einsum("t,tia,tja->ij", f, B, B, optimize=True)
     block = frames // max(int(block_frames), 1)
     _, inverse = np.unique(block, return_inverse=True)
     S = np.zeros((inverse.max() + 1, 3))
@@ -576,4 +576,4 @@ def trocar_point_sensitivity(markers, point_m) -> np.ndarray:
     f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
     BB = np.einsum("tia,tja->tij", B, B)
     Finv = np.linalg.inv(np.einsum("t,tij->ij", f, BB))
-    return np.einsum("tk,ij,tjl->tkil", a, Finv, BB)
+    return np.einsum("tk,ij,tjl->tkil", a, Finv, BB, optimize=True)
