@@ -256,7 +256,8 @@ def _warn_gross_errors(report, points_path, rule) -> None:
 
 
 def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
-                      write=True, out_dir=None, whole_trial=False, gross_error_px=None):
+                      write=True, out_dir=None, whole_trial=False, gross_error_px=None, uncertainty=False,
+                      pixel_sd_px="trial"):
     """Triangulate a trial's 2D observations and write ``out/markers3d.csv``.
 
     ``whole_trial`` (pipeline runs) refuses a single frame or a marker that cannot be
@@ -266,6 +267,10 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     point re-triangulated (:func:`gross_error_rule`; default from the calibration's RMS,
     ``float("inf")`` keeps every observation). Each drop is named in one warning line and
     listed in ``triangulation.json`` (``gross_errors``).
+
+    With ``uncertainty`` the markers carry their covariance (docs/uncertainty.md) and the
+    file its ``x_sd_m, y_sd_m, z_sd_m`` columns; ``pixel_sd_px`` is "trial" (the trial's
+    own reprojection residuals), "calibration" (calibration.json's) or a number.
 
     Returns
     -------
@@ -299,7 +304,23 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
         n_cameras=tri.n_cameras,
         cameras_used=np.moveaxis(tri.used & tri.reconstructed[None], 0, -1),
     )
+    unc = None
+    if uncertainty:
+        from dataclasses import replace
+
+        from .steps_uncertainty import calibration_errors, triangulation_covariance_for
+
+        uv_ideal = cams.undistort(obs.uv) if cams.has_distortion else obs.uv   # Brown: the pinhole's pixels
+        cov, sd_px, source = triangulation_covariance_for(
+            tri, cams.dlt, uv_ideal, pixel_sd_px=pixel_sd_px, calibration_path=cfg.calibration, camera_names=obs.cameras)
+        cal = calibration_errors(cfg.calibration, obs.cameras, cams.dlt, tri, sd_px)
+        markers = replace(markers, covariance_m2=cov, calibration_var_m2=cal["variance_m2"],
+                          calibration_cov_m2=cal["covariance_m2"], calibration_model=cal["model"])
+        unc = {"pixel_sd_px": dict(zip(obs.cameras, map(float, sd_px))), "pixel_sd_source": source,
+               "calibration_error": cal["source"]}
     summary = triangulation_summary(tri, cameras=obs.cameras, markers=obs.markers)
+    if unc is not None:
+        summary["uncertainty"] = unc
     summary["options"] = {"weighting": weighting, "reject_outliers": reject_outliers,
                           "outlier_threshold_px": tri.outlier_threshold_px}
     summary["gross_errors"] = gross
@@ -409,8 +430,12 @@ def load_markers3d_input(state: TrialState) -> None:
 
 
 def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
-                     gross_error_px=None):
-    """Triangulate the trial's 2D data; a trial that holds 3D data skips to reading it."""
+                     gross_error_px=None, uncertainty=True, pixel_sd_px="trial"):
+    """Triangulate the trial's 2D data; a trial that holds 3D data skips to reading it.
+
+    ``uncertainty = false`` writes the round-1 files exactly (no ``_sd`` columns anywhere
+    downstream); ``pixel_sd_px``: see :func:`triangulate_trial`.
+    """
     cfg = state.cfg
     has_2d = any((cfg.folder / n).is_file() for n in ("points2d.csv", "xypts.csv"))
     if not has_2d and find_markers3d_input(cfg.folder) is not None:
@@ -419,7 +444,8 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
         return
     markers, summary = triangulate_trial(cfg.folder, weighting=weighting, reject_outliers=reject_outliers,
                                          outlier_threshold_px=outlier_threshold_px, out_dir=cfg.out,
-                                         whole_trial=True, gross_error_px=gross_error_px)
+                                         whole_trial=True, gross_error_px=gross_error_px,
+                                         uncertainty=bool(uncertainty), pixel_sd_px=pixel_sd_px)
     state.markers3d = markers
     state.outputs += [cfg.out / "markers3d.csv", cfg.out / "triangulation.json"]
     never = [n for n, v in summary["markers"].items() if v["reconstructed_share"] == 0]

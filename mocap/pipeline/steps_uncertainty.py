@@ -1,0 +1,303 @@
+"""Uncertainty glue (docs/uncertainty.md): the steps call these to carry covariances along.
+
+Pixels -> triangulation covariance (+ the calibration's common error) -> gap-filling
+prediction covariance -> low-pass and central differences (composite kernels) -> RCM joints,
+rates and tip through the IK Jacobian, with the trocar's covariance from its fit. Each helper
+does nothing when the covariance of the previous stage is absent (``uncertainty = false`` on
+the triangulate or fill stage, or 3D input without ``_sd`` columns).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mocap.core.errors import MocapValueError
+
+from .state import TrialState
+
+PIXEL_SD_CHOICES = ("trial", "residuals", "calibration")
+
+#: Block length of the trocar's sandwich covariance (s): longer than the low-pass's memory.
+TROCAR_BLOCK_S = 1.0
+
+
+def calibration_pixel_sd(calibration_path, camera_names) -> np.ndarray:
+    """Per-axis pixel SD from calibration.json's residuals, pooled over the cameras.
+
+    ``rms_px² = mean(du² + dv²)`` over a camera's n control points leaves ``2n - 11``
+    degrees of freedom (the DLT has 11 parameters), so ``σ² = Σ_c n_c rms_c² / Σ_c (2n_c - 11)``
+    per axis, not ``rms_px² / 2`` (which underestimates σ by a factor 1.3 with the 8-point
+    cube). Pooled, because one camera's 5 degrees of freedom give a σ anywhere within
+    ±60 % of the truth (0.14-0.52 px for a true 0.5 px on synthetic sessions).
+    """
+    body = json.loads(Path(calibration_path).read_text(encoding="utf-8"))
+    cams = {c.get("name"): c for c in body.get("cameras", []) if isinstance(c, dict)}
+    ss, dof = 0.0, 0
+    for name in camera_names:
+        c = cams.get(name, {})
+        rms, n = c.get("rms_px"), c.get("n_points")
+        if rms is None or not n or 2 * n <= 11:
+            raise MocapValueError(f"{calibration_path}: camera {name!r} has no rms_px / n_points > 5 to take the "
+                                  "pixel noise from; use pixel_sd_px = \"trial\" or a number")
+        ss += n * float(rms) ** 2
+        dof += 2 * n - 11
+    return np.full(len(camera_names), np.sqrt(ss / dof))
+
+
+def calibration_variance(calibration_path) -> float:
+    """Per-axis variance of the calibration's own error, common to every sample (m²).
+
+    ``reconstruction_rms_m² / 3``: the control points rebuilt with the calibrated cameras
+    (on synthetic sessions this matched the calibration-only error of trial points within
+    a factor 1.1-1.5; the leave-one-out RMS overstated it 3-6 times, being an
+    extrapolation from 7 points that includes the left-out point's own pixel noise).
+    0 when the file has no such figure.
+    """
+    try:
+        body = json.loads(Path(calibration_path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return 0.0
+    rms = body.get("reconstruction_rms_m") if isinstance(body, dict) else None
+    return float(rms) ** 2 / 3.0 if isinstance(rms, (int, float)) and np.isfinite(rms) else 0.0
+
+
+def calibration_parameter_covariances(calibration_path, camera_names, dlt):
+    """(C, 11, 11) DLT parameter covariances from calibration.json and its object file, or None.
+
+    Each camera's covariance comes from the control points it saw (the keys of its
+    ``residuals_px``) with the pooled, dof-corrected σ of :func:`calibration_pixel_sd`.
+    None when the file does not say which points or the object file cannot be read (then
+    the isotropic :func:`calibration_variance` is used).
+    """
+    from mocap.camera.uncertainty import dlt_parameter_covariance
+    from mocap.io.calibration import read_object
+
+    path = Path(calibration_path)
+    try:
+        body = json.loads(path.read_text(encoding="utf-8"))
+        obj = Path(body["object"])
+        names, points = read_object(obj if obj.is_absolute() else path.parent / obj)
+        sd = calibration_pixel_sd(path, camera_names)
+        cams = {c["name"]: c for c in body["cameras"]}
+        covs = []
+        for c, name in enumerate(camera_names):
+            seen = [names.index(m) for m in cams[name]["residuals_px"] if m in names]
+            covs.append(dlt_parameter_covariance(dlt[c], points[seen], pixel_sd_px=sd[c]))
+        return np.asarray(covs)
+    except (OSError, ValueError, KeyError, TypeError, MocapValueError, np.linalg.LinAlgError):
+        return None
+
+
+#: Frames per block when computing calibration sensitivities (memory ~ block x M x 3 x 11C).
+_SENSITIVITY_BLOCK = 4096
+
+
+def calibration_covariance_samples(dlt, parameter_covariances, points_m, used) -> np.ndarray:
+    """Per-sample covariance (T, M, 3, 3) of the calibration's error."""
+    from mocap.camera.uncertainty import calibration_covariance
+
+    T, M = points_m.shape[:2]
+    cov = calibration_covariance(dlt, parameter_covariances, points_m.reshape(-1, 3), used.reshape(len(dlt), -1))
+    return cov.reshape(T, M, 3, 3)
+
+
+def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path, camera_names):
+    """(covariance (T, M, 3, 3), pixel SD per camera (C,), calibration variance, source).
+
+    ``pixel_sd_px``: "trial" (default: the jitter of the trial's own 2D tracks,
+    :func:`~mocap.camera.triangulate.pixel_sd_from_tracks`), "residuals" (the trial's
+    reprojection residuals: they include the calibration's misfit, so σ comes out 10-25 %
+    high on synthetic sessions), "calibration" (calibration.json, pooled) or a number.
+    """
+    from mocap.camera.triangulate import pixel_sd_from_residuals, pixel_sd_from_tracks, triangulation_covariance
+
+    if isinstance(pixel_sd_px, str):
+        if pixel_sd_px == "trial":
+            sd = pixel_sd_from_tracks(uv)
+        elif pixel_sd_px == "residuals":
+            sd = pixel_sd_from_residuals(tri.camera_residual_px, tri.used)
+        elif pixel_sd_px == "calibration":
+            sd = calibration_pixel_sd(calibration_path, camera_names)
+        else:
+            raise MocapValueError(f"triangulate: pixel_sd_px must be \"trial\", \"residuals\", \"calibration\" or "
+                                  f"a number of pixels, got {pixel_sd_px!r}")
+        source = pixel_sd_px
+    else:
+        try:
+            sd = np.broadcast_to(np.asarray(pixel_sd_px, dtype=float), (len(camera_names),)).copy()
+        except (TypeError, ValueError):
+            raise MocapValueError(f"triangulate: pixel_sd_px must be \"trial\", \"calibration\" or a number of "
+                                  f"pixels (or one per camera), got {pixel_sd_px!r}") from None
+        source = "given"
+    sd = np.where(np.isfinite(sd), sd, np.nanmax(sd) if np.isfinite(sd).any() else 1.0)
+    cov = triangulation_covariance(dlt, tri.points_m, tri.used, pixel_sd_px=sd)
+    return cov, sd, source
+
+
+def fill_with_covariance(state: TrialState, filled_kw: dict):
+    """Gap filling with the prediction covariance; returns (filled, status) and sets state.cov_m2."""
+    from mocap.conditioning import fill_gaps_with_covariance
+
+    m = state.markers3d
+    filled, status, cov = fill_gaps_with_covariance(m.points_m, m.covariance_m2, **filled_kw)
+    state.cov_m2 = cov
+    return filled, status
+
+
+def kinematics_covariances(state: TrialState, v_status, a_status, j_status):
+    """Propagate state.cov_m2 through the low-pass and the differences; None when off."""
+    from mocap.conditioning import MISSING, butterworth_sos, composite_kernels, propagate_covariance
+
+    if state.cov_m2 is None:
+        return None
+    lp = state.quality.get("lowpass")
+    sos = None
+    if state.filtered_m is not None and lp is not None:
+        sos = butterworth_sos(rate_hz=state.rate_hz, cutoff_hz=lp["cutoff_hz"], order=lp["order_per_pass"],
+                              dual_pass_correction=lp["dual_pass_correction"])
+    kernels = composite_kernels(rate_hz=state.rate_hz, sos=sos)
+    position = state.filtered_m if state.filtered_m is not None else state.filled_m
+    defined = {"position": np.isfinite(position).all(axis=-1), "velocity": v_status != MISSING,
+               "acceleration": a_status != MISSING, "jerk": j_status != MISSING}
+    covs = propagate_covariance(state.cov_m2, kernels, defined=defined)
+    state.kinematics_cov = covs
+    cal = state.markers3d.calibration_covariance()
+    state.quality["uncertainty"] = {
+        "calibration_sd_m": float(np.sqrt(np.nanmedian(np.trace(cal, axis1=-2, axis2=-1)) / 3)),
+        "kernel_length": int(len(kernels["position"])),
+        "filter": "Butterworth filtfilt" if sos is not None else "none",
+    }
+    return covs
+
+
+def kinematics_sd(state: TrialState, covs) -> dict:
+    """The Kinematics _sd fields: per-axis SDs, the calibration's common error on positions only."""
+    from mocap.conditioning import sd_from_covariance
+
+    if covs is None:
+        return {}
+    from mocap.conditioning import carry_nearest
+
+    cal = state.markers3d.calibration_covariance()
+    if np.ndim(cal) == 4:                  # a smooth field: filled samples take their neighbours'
+        cal = carry_nearest(cal)
+    pos = covs["position"] + cal
+    return {"position_sd_m": sd_from_covariance(pos), "velocity_sd_m_s": sd_from_covariance(covs["velocity"]),
+            "acceleration_sd_m_s2": sd_from_covariance(covs["acceleration"]),
+            "jerk_sd_m_s3": sd_from_covariance(covs["jerk"])}
+
+
+def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
+    """SDs of the joints, their rates and the tip into state.joints["sd"]; quality figures.
+
+    Noise: ``J Σ Jᵀ`` with the filtered markers' covariances (rates: the composite-kernel
+    covariances of their velocity / acceleration) plus the trocar's noise covariance on s3.
+    Calibration: one error δL for the whole trial, carried as sensitivities of the markers
+    and of the trocar so that what it does to the direction and to the distance along the
+    shaft comes out with its correlation (a common shift cancels in angles and s3). Without
+    a parameter model only an isotropic variance is known: then it is added to the absolute
+    positions (tip, trocar) only. Rates get no calibration term (δL is constant in time).
+    """
+    from mocap import robot as rcm
+    from mocap.conditioning import central_differences, sd_from_covariance
+
+    covs = state.kinematics_cov
+    if covs is None:
+        return {}
+    j, X = state.joints, state.kinematics.position_m[:, idx]
+    C, R, u = j["trocar_m"], j["R_lab_rcm"], j["direction"]
+    trocar_noise, out = (None, {}) if estimate is None else _trocar_noise(state, idx, X_measured, C)
+    jac = rcm.ik_jacobian(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=state.cfg.tip_offset_m)
+    cal_q, cal_trocar = _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimate is not None)
+    if trocar_noise is not None:
+        out.update({"trocar_cov_m2": trocar_noise + cal_trocar,
+                    "trocar_sd_m": np.sqrt(np.diag(trocar_noise + cal_trocar))})
+    du, ddu, _ = central_differences(u, rate_hz=state.rate_hz)
+    sd = {}
+    # rates: d/dt of the IK ≈ J(t) times the markers' rate, whose covariance the composite kernel gave
+    for suffix, key, grad, values in (("", "position", -u, j["q"]), ("_s", "velocity", -du, j["dq"]),
+                                      ("_s2", "acceleration", -ddu, j["ddq"])):
+        cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_noise, s3_trocar_gradient=grad)
+        if key == "position":
+            cov = cov + cal_q
+        s = sd_from_covariance(cov)                                        # (T, 6)
+        for i, name in enumerate(("phi1_rad", "phi2_rad", "s3_m")):
+            sd[name + suffix] = np.where(np.isfinite(values[:, i]), s[:, i], np.nan)
+        if key == "position":
+            for i, a in enumerate("xyz"):
+                sd[f"tip_{a}_m"] = np.where(np.isfinite(j["tip_m"][:, i]), s[:, 3 + i], np.nan)
+    j["sd"] = sd
+    out["joint_sd_median"] = {name: (float(np.nanmedian(v)) if np.isfinite(v).any() else None)
+                              for name, v in sd.items()}
+    return out
+
+
+def _trocar_noise(state, idx, X_measured, C):
+    """The trocar's noise covariance (3, 3) and its quality figures.
+
+    Model-based (pixel noise of the raw samples) and empirical (block sandwich on the
+    filtered samples the fit used, which also sees filter lag bending the lines off one
+    point); the larger, in trace, is used.
+    """
+    from mocap import robot as rcm
+
+    raw = np.where(np.isfinite(X_measured).all(axis=-1)[..., None, None], state.cov_m2[:, idx], np.nan)
+    model = rcm.trocar_covariance(X_measured, raw, C).covariance_m2
+    block = max(1, int(round(TROCAR_BLOCK_S * state.rate_hz)))
+    empirical = rcm.trocar_covariance_sandwich(X_measured, C, block_frames=block)
+    use_empirical = np.trace(empirical) > np.trace(model)
+    cov = empirical if use_empirical else model
+    return cov, {"trocar_noise_cov_source": "block sandwich" if use_empirical else "pixel noise",
+                 "trocar_model_sd_m": np.sqrt(np.diag(model)), "trocar_sandwich_sd_m": np.sqrt(np.diag(empirical))}
+
+
+def _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimated):
+    """The calibration's covariance of (q, tip) per frame (T, 6, 6) and of the trocar (3, 3)."""
+    from mocap.camera.uncertainty import calibration_sensitivity
+    from mocap.robot import trocar_point_sensitivity
+
+    m = state.markers3d
+    T, K = X.shape[:2]
+    if m.calibration_model is None or m.cameras_used is None:
+        var = m.calibration_var_m2
+        cal_q = np.zeros((T, 6, 6))
+        cal_q[:, 3:, 3:] = var * np.eye(3)                # tip: absolute position
+        return cal_q, var * np.eye(3)
+    model = m.calibration_model
+    used = np.moveaxis(m.cameras_used[:, idx], -1, 0)      # (C, T, K)
+    # Filled samples were seen by no camera: give them every camera (the error field is smooth).
+    used = used | ~used.any(axis=0, keepdims=True)
+    C = len(model["dlt"])
+    G = trocar_point_sensitivity(X_measured, state.joints["trocar_m"]) if estimated else None   # (T, K, 3, 3)
+    blocks = []
+    dC = np.zeros((3, 11 * C))
+    for s in range(0, T, _SENSITIVITY_BLOCK):              # blocks bound the (n, 3K, 11C) sensitivities
+        blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
+        n = blk.stop - blk.start
+        S = calibration_sensitivity(model["dlt"], model["parameter_covariances"], X[blk].reshape(-1, 3),
+                                    used[:, blk].reshape(C, -1))
+        S = np.nan_to_num(S.reshape(n, K * 3, -1))         # (n, 3K, P)
+        blocks.append(jac[blk] @ S)                        # (n, 6, P)
+        if G is not None:
+            dC += np.einsum("tkij,tkjp->ip", G[blk], S.reshape(n, K, 3, -1))
+    Sq = np.concatenate(blocks, axis=0)
+    if G is not None:
+        Sq[:, 2] -= np.einsum("ti,ip->tp", np.nan_to_num(u), dC)             # s3 = (tip - C)·u
+    return Sq @ np.swapaxes(Sq, 1, 2), dC @ dC.T
+
+
+def calibration_errors(calibration_path, camera_names, dlt, tri, pixel_sd_px) -> dict:
+    """The calibration's contribution: per-sample covariance from the DLT parameter
+    covariances when they can be had, else an isotropic variance (reconstruction RMS)."""
+    pcov = calibration_parameter_covariances(calibration_path, camera_names, dlt)
+    if pcov is None:
+        return {"variance_m2": calibration_variance(calibration_path), "covariance_m2": None, "model": None,
+                "source": "isotropic, reconstruction_rms_m² / 3"}
+    cov = calibration_covariance_samples(dlt, pcov, tri.points_m, tri.used)
+    model = {"dlt": np.asarray(dlt, dtype=float), "parameter_covariances": pcov,
+             "pixel_sd_px": np.asarray(pixel_sd_px, dtype=float)}
+    return {"variance_m2": 0.0, "covariance_m2": cov, "model": model,
+            "source": "DLT parameter covariance from the control points"}
