@@ -26,7 +26,7 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError
 
-from ._common import _check_rate
+from ._common import check_rate
 from .derivatives import central_differences
 
 #: Kernels are cut where every |h_j| is below this fraction of the peak (h_j² below 1e-12).
@@ -56,7 +56,7 @@ def composite_kernels(*, rate_hz, sos=None, max_half_width: int = 2000) -> dict:
     """
     from scipy import signal
 
-    rate = _check_rate(rate_hz)
+    rate = check_rate(rate_hz)
     H = int(max_half_width)
     if H < 3:
         raise MocapValueError(f"max_half_width must be >= 3 samples, got {max_half_width!r}")
