@@ -173,21 +173,25 @@ def run(
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     table: Optional[Path] = typer.Option(None, "--table", help="Also write the batch table (status, key figures, "
                                          "skill metrics per trial) as CSV."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run the trials on a running Dask cluster: "
+                                            "its scheduler's address (tcp://host:8786) or scheduler file. The workers "
+                                            "must see the trial folders at the same paths (docs/cluster.md)."),
+    cluster: Optional[str] = typer.Option(None, "--cluster", help="local:N starts a Dask cluster of N worker "
+                                          "processes on this machine (for Dask's dashboard)."),
 ):
     """Run the stages of a pipeline file over one or many trials."""
     from .errors import MocapValueError
     from .pipeline import load_pipeline
 
     try:
-        if jobs < 1:
-            raise MocapValueError(f"--jobs: expected a number of worker processes >= 1, got {jobs}")
+        target = _cluster_target(scheduler, cluster, jobs)
         if table is not None and not Path(table).resolve().parent.is_dir():
             raise MocapValueError(f"--table: folder {Path(table).parent} does not exist")
         spec = load_pipeline(pipeline)
+        results = _run_with_progress(spec, trials, jobs=jobs, force=force, quiet=quiet, cluster=target)
     except MocapValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise typer.Exit(2) from None
-    results = _run_with_progress(spec, trials, jobs=jobs, force=force, quiet=quiet)
     for r in results:
         for w in r.warnings:
             print(f"warning: {r.trial}: {w}", file=sys.stderr)
@@ -205,17 +209,40 @@ def run(
         raise typer.Exit(1)
 
 
-def _run_with_progress(spec, trials, *, jobs, force, quiet):
+def _cluster_target(scheduler, cluster, jobs):
+    """The Dask target of --scheduler / --cluster (None: this machine's processes), checked."""
+    from .errors import MocapValueError
+
+    if jobs < 1:
+        raise MocapValueError(f"--jobs: expected a number of worker processes >= 1, got {jobs}")
+    if scheduler is None and cluster is None:
+        return None
+    if scheduler is not None and cluster is not None:
+        raise MocapValueError("--scheduler and --cluster: give one of them (a running cluster, or local:N)")
+    if jobs != 1:
+        raise MocapValueError("--jobs: the Dask cluster's workers run the trials; drop --jobs with "
+                              + ("--scheduler" if scheduler is not None else "--cluster"))
+    from .cluster import check_target
+
+    return check_target(scheduler, "--scheduler") if scheduler is not None else check_target(cluster, "--cluster")
+
+
+def _run_with_progress(spec, trials, *, jobs, force, quiet, cluster=None):
     from .pipeline import run_pipeline
 
+    stderr = sys.stderr  # the real one: rich's live display redirects sys.stderr to stdout
+
+    def note(message):
+        print(f"note: {message}", file=stderr)
+
     if quiet or len(trials) == 1:
-        return run_pipeline(spec, trials, jobs=jobs, force=force)
+        return run_pipeline(spec, trials, jobs=jobs, force=force, cluster=cluster, on_note=note)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   transient=True) as bar:
         task = bar.add_task(spec.name, total=len(trials))
-        return run_pipeline(spec, trials, jobs=jobs, force=force,
+        return run_pipeline(spec, trials, jobs=jobs, force=force, cluster=cluster, on_note=note,
                             on_result=lambda r: bar.update(task, advance=1, description=f"{spec.name}: {r.trial}"))
 
 

@@ -11,8 +11,9 @@ Parameters come from the pipeline file; a trial's own ``trial.toml`` overrides t
 that describe the trial (``[gaps] max_gap_s``, ``[lowpass] cutoff_hz`` and ``order``).
 Every trial records the parameters it used, its warnings and a fingerprint of its
 inputs in ``out/quality.json``; a trial whose fingerprint is unchanged is skipped
-unless ``force``. Trials run in worker processes (``jobs``), and a failing trial is
-reported without stopping the others.
+unless ``force``. Trials run in worker processes (``jobs``) or on a Dask cluster
+(``cluster``, :mod:`mocap.cluster`), and a failing trial is reported without stopping
+the others.
 """
 
 from __future__ import annotations
@@ -282,8 +283,14 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
 
 
 def _publish(staging: Path, out: Path) -> None:
-    """Move every staged file into ``out/`` (each by an atomic rename), then drop the folder."""
-    for src in sorted(p for p in staging.rglob("*") if p.is_file()):
+    """Move every staged file into ``out/`` (each by an atomic rename), then drop the folder.
+
+    ``quality.json`` goes last: it holds the fingerprint, so a publication for changed
+    inputs that is cut short (a killed worker) keeps the previous fingerprint, and the next
+    run does the trial again instead of taking it as up to date.
+    """
+    staged = sorted(p for p in staging.rglob("*") if p.is_file())
+    for src in sorted(staged, key=lambda p: p == staging / "quality.json"):
         dst = out / src.relative_to(staging)
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.replace(src, dst)
@@ -303,13 +310,23 @@ def _dedupe(messages):
     return out
 
 
-def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on_result=None) -> list:
-    """Run ``pipeline`` over many trials, in ``jobs`` worker processes.
+def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on_result=None,
+                 cluster: str | None = None, on_note=None) -> list:
+    """Run ``pipeline`` over many trials: in this process, in ``jobs`` worker processes, or
+    on a Dask cluster.
 
     Parameters
     ----------
+    jobs : int
+        Worker processes of this machine (ignored with ``cluster``).
     on_result : callable, optional
         Called with each :class:`TrialResult` as it completes (progress display).
+    cluster : str, optional
+        A Dask scheduler's address (``tcp://host:8786``), a scheduler file, or ``local:N``
+        for a local Dask cluster of N worker processes (:mod:`mocap.cluster`). The workers
+        must see the trial folders at the same absolute paths (a shared filesystem).
+    on_note : callable, optional
+        Called with one-line notes about the cluster (its dashboard, worker settings).
 
     Returns
     -------
@@ -318,25 +335,32 @@ def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on
     if not isinstance(pipeline, Pipeline):
         pipeline = load_pipeline(pipeline)
     trial_dirs = [Path(t) for t in trial_dirs]
-    results: dict = {}
-    if jobs <= 1 or len(trial_dirs) <= 1:
-        for t in trial_dirs:
-            r = run_trial(pipeline, t, force=force)
-            results[t] = r
-            if on_result:
-                on_result(r)
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+    if cluster is not None:
+        from .cluster import run_on_dask
 
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run_trial, pipeline, t, force=force): t for t in trial_dirs}
-            for fut in as_completed(futures):
-                t = futures[fut]
-                try:
-                    r = fut.result()
-                except Exception as exc:  # a worker that died (memory, signal)
-                    r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
-                results[t] = r
-                if on_result:
-                    on_result(r)
+        completed = run_on_dask(pipeline, trial_dirs, cluster, force=force, on_note=on_note)
+    elif jobs <= 1 or len(trial_dirs) <= 1:
+        completed = ((t, run_trial(pipeline, t, force=force)) for t in trial_dirs)
+    else:
+        completed = _run_in_pool(pipeline, trial_dirs, jobs=jobs, force=force)
+    results: dict = {}
+    for t, r in completed:
+        results[t] = r
+        if on_result:
+            on_result(r)
     return [results[t] for t in trial_dirs]
+
+
+def _run_in_pool(pipeline, trial_dirs, *, jobs, force):
+    """(trial, TrialResult) pairs, as each trial finishes in a pool of ``jobs`` processes."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(run_trial, pipeline, t, force=force): t for t in trial_dirs}
+        for fut in as_completed(futures):
+            t = futures[fut]
+            try:
+                r = fut.result()
+            except Exception as exc:  # a worker that died (memory, signal)
+                r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
+            yield t, r
