@@ -1,7 +1,12 @@
-"""Batch processing: 20 synthetic trials through joint-inputs with --jobs 1 and --jobs 2.
+"""Batch processing: 20 synthetic trials through joint-inputs with --jobs 1, --jobs 2, and on
+a Dask cluster of two worker processes on this machine (``mocap run --scheduler``).
 
-Run from the repository root: ``.venv/bin/python bench/batch.py [--trials 20] [--duration 10]``.
-Prints the wall time of each run and their ratio (target >= 1.7 on two cores).
+Run from the repository root:
+``.venv/bin/python bench/batch.py [--trials 20] [--duration 10] [--runs 1,2,cluster]``.
+Prints the wall time of each run and the ratios: --jobs 2 against --jobs 1 (target >= 1.7
+on two cores), and the cluster's throughput against --jobs 2 (target >= 0.9; the cluster
+is started before its clock starts, as a running cluster would be, and its worker
+processes import mocap on their first trial, which the forked pool does not need to).
 """
 
 from __future__ import annotations
@@ -27,7 +32,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--runs", default="1,2,cluster", help="which of 1 (--jobs 1), 2 (--jobs 2), cluster to time")
     args = ap.parse_args()
+    runs = args.runs.split(",")
     spec = load_pipeline(ROOT / "pipelines" / "joint-inputs.toml")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "session"
@@ -38,17 +45,37 @@ def main():
               f"{time.perf_counter() - t0:.1f} s; pipeline: {spec.name} ({len(spec.stages)} stages)")
         trials = sorted(root.glob("trial_*"))
         times = {}
-        for jobs in (1, 2):
+        for run in runs:
             for t in trials:
                 shutil.rmtree(t / "out", ignore_errors=True)
-            t0 = time.perf_counter()
-            results = run_pipeline(spec, trials, jobs=jobs, force=True)
-            times[jobs] = time.perf_counter() - t0
+            if run == "cluster":
+                times[run], results = _time_on_cluster(spec, trials)
+                label = "cluster (2 workers)"
+            else:
+                t0 = time.perf_counter()
+                results = run_pipeline(spec, trials, jobs=int(run), force=True)
+                times[run] = time.perf_counter() - t0
+                label = f"--jobs {run}"
             ok = sum(r.status == "ok" for r in results)
-            print(f"  --jobs {jobs}: {times[jobs]:6.1f} s  ({ok}/{len(trials)} ok, "
-                  f"{times[jobs] / len(trials):.2f} s per trial)")
-        print(f"  speed-up --jobs 2 / --jobs 1: {times[1] / times[2]:.2f} x (target >= 1.7 on two cores)")
+            print(f"  {label:>19}: {times[run]:6.1f} s  ({ok}/{len(trials)} ok, "
+                  f"{times[run] / len(trials):.2f} s per trial)")
+        if "1" in times and "2" in times:
+            print(f"  speed-up --jobs 2 / --jobs 1: {times['1'] / times['2']:.2f} x (target >= 1.7 on two cores)")
+        if "2" in times and "cluster" in times:
+            print(f"  throughput cluster / --jobs 2: {times['2'] / times['cluster']:.2f} (target >= 0.9)")
 
+
+def _time_on_cluster(spec, trials):
+    """Wall time and results of the batch on a running 2-worker localhost Dask cluster."""
+    from distributed import LocalCluster
+
+    t0 = time.perf_counter()
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        print(f"  (a 2-worker Dask cluster started in {time.perf_counter() - t0:.1f} s, not counted)")
+        t0 = time.perf_counter()
+        results = run_pipeline(spec, trials, cluster=cluster.scheduler_address, force=True)
+        return time.perf_counter() - t0, results
 
 if __name__ == "__main__":
     main()

@@ -344,10 +344,13 @@ def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on
     else:
         completed = _run_in_pool(pipeline, trial_dirs, jobs=jobs, force=force)
     results: dict = {}
-    for t, r in completed:
-        results[t] = r
-        if on_result:
-            on_result(r)
+    try:
+        for t, r in completed:
+            results[t] = r
+            if on_result:
+                on_result(r)
+    finally:  # an interrupt: stop the executor now (cancels what has not started)
+        getattr(completed, "close", lambda: None)()
     return [results[t] for t in trial_dirs]
 
 
