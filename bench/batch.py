@@ -16,6 +16,7 @@ import shutil
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,6 +34,8 @@ def main():
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--runs", default="1,2,cluster", help="which of 1 (--jobs 1), 2 (--jobs 2), cluster to time")
+    ap.add_argument("--rounds", type=int, default=2, help="the trials in this many interleaved rounds, so that "
+                    "a change in the machine's load falls on every run alike")
     args = ap.parse_args()
     runs = args.runs.split(",")
     spec = load_pipeline(ROOT / "pipelines" / "joint-inputs.toml")
@@ -44,20 +47,20 @@ def main():
         print(f"{args.trials} synthetic trials of {args.duration:g} s written and calibrated in "
               f"{time.perf_counter() - t0:.1f} s; pipeline: {spec.name} ({len(spec.stages)} stages)")
         trials = sorted(root.glob("trial_*"))
-        times = {}
+        times, ok = dict.fromkeys(runs, 0.0), dict.fromkeys(runs, 0)
+        with _running_cluster("cluster" in runs) as address:
+            for chunk in (trials[i::args.rounds] for i in range(args.rounds)):
+                for run in runs:
+                    for t in chunk:
+                        shutil.rmtree(t / "out", ignore_errors=True)
+                    where = {"cluster": address} if run == "cluster" else {"jobs": int(run)}
+                    t0 = time.perf_counter()
+                    results = run_pipeline(spec, chunk, force=True, **where)
+                    times[run] += time.perf_counter() - t0
+                    ok[run] += sum(r.status == "ok" for r in results)
         for run in runs:
-            for t in trials:
-                shutil.rmtree(t / "out", ignore_errors=True)
-            if run == "cluster":
-                times[run], results = _time_on_cluster(spec, trials)
-                label = "cluster (2 workers)"
-            else:
-                t0 = time.perf_counter()
-                results = run_pipeline(spec, trials, jobs=int(run), force=True)
-                times[run] = time.perf_counter() - t0
-                label = f"--jobs {run}"
-            ok = sum(r.status == "ok" for r in results)
-            print(f"  {label:>19}: {times[run]:6.1f} s  ({ok}/{len(trials)} ok, "
+            label = "cluster (2 workers)" if run == "cluster" else f"--jobs {run}"
+            print(f"  {label:>19}: {times[run]:6.1f} s  ({ok[run]}/{len(trials)} ok, "
                   f"{times[run] / len(trials):.2f} s per trial)")
         if "1" in times and "2" in times:
             print(f"  speed-up --jobs 2 / --jobs 1: {times['1'] / times['2']:.2f} x (target >= 1.7 on two cores)")
@@ -65,17 +68,20 @@ def main():
             print(f"  throughput cluster / --jobs 2: {times['2'] / times['cluster']:.2f} (target >= 0.9)")
 
 
-def _time_on_cluster(spec, trials):
-    """Wall time and results of the batch on a running 2-worker localhost Dask cluster."""
+@contextmanager
+def _running_cluster(wanted: bool):
+    """The address of a 2-worker localhost Dask cluster (one thread per worker process), or None."""
+    if not wanted:
+        yield None
+        return
     from distributed import LocalCluster
 
     t0 = time.perf_counter()
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None) as cluster:
         print(f"  (a 2-worker Dask cluster started in {time.perf_counter() - t0:.1f} s, not counted)")
-        t0 = time.perf_counter()
-        results = run_pipeline(spec, trials, cluster=cluster.scheduler_address, force=True)
-        return time.perf_counter() - t0, results
+        yield cluster.scheduler_address
+
 
 if __name__ == "__main__":
     main()
