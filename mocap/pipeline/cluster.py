@@ -3,7 +3,7 @@
 Dask does the scheduling; this module submits one task per trial and turns each finished
 future into a :class:`~mocap.pipeline.runner.TrialResult`. A task runs
 :func:`~mocap.pipeline.runner.run_trial` on a worker, so the guarantees of a local run hold
-unchanged: the fingerprint skip, staging in ``out/.staging-<pid>`` and publication by
+unchanged: the fingerprint skip, staging in ``out/.staging-<host>-<pid>`` and publication by
 renames, and a bad trial reported without stopping the others. The workers read and write
 the trial folders themselves: they need the folders at the same absolute paths as the
 machine that submits (a shared filesystem) and the same version of mocap.

@@ -59,8 +59,15 @@ def _keyword_parameters(step) -> list:
 
 
 def _staging(trial_dir) -> Path:
-    """This process's staging folder for a trial's outputs."""
-    return Path(trial_dir) / "out" / f".staging-{os.getpid()}"
+    """This process's staging folder for a trial's outputs, ``out/.staging-<host>-<pid>``.
+
+    The host is in the name because the machines of a cluster share trial folders: process
+    ids of two machines may be equal, and only the machine named can tell whether its
+    process is still alive.
+    """
+    import socket
+
+    return Path(trial_dir) / "out" / f".staging-{socket.gethostname()}-{os.getpid()}"
 
 
 @dataclass(frozen=True)

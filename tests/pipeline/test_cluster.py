@@ -230,7 +230,7 @@ def test_scheduler_batch_matches_jobs_1(dask_scheduler, cluster_session, tmp_pat
 
 class _Killer(threading.Thread):
     """SIGKILLs the worker process running a trial, ``plan[trial]`` times, as soon as the
-    trial's staging folder ``out/.staging-<pid>`` shows that process ``pid`` is working on it;
+    trial's staging folder ``out/.staging-<host>-<pid>`` shows that process ``pid`` is working on it;
     only processes descended from ``workers`` (processes this test started) are killed."""
 
     def __init__(self, plan: dict, workers):
