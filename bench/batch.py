@@ -58,6 +58,7 @@ def main():
                     results = run_pipeline(spec, chunk, force=True, **where)
                     times[run] += time.perf_counter() - t0
                     ok[run] += sum(r.status == "ok" for r in results)
+                print("  round done: " + ", ".join(f"{run} {times[run]:.1f} s" for run in runs), flush=True)
         for run in runs:
             label = "cluster (2 workers)" if run == "cluster" else f"--jobs {run}"
             print(f"  {label:>19}: {times[run]:6.1f} s  ({ok[run]}/{len(trials)} ok, "
