@@ -11,8 +11,9 @@ Parameters come from the pipeline file; a trial's own ``trial.toml`` overrides t
 that describe the trial (``[gaps] max_gap_s``, ``[lowpass] cutoff_hz`` and ``order``).
 Every trial records the parameters it used, its warnings and a fingerprint of its
 inputs in ``out/quality.json``; a trial whose fingerprint is unchanged is skipped
-unless ``force``. Trials run in worker processes (``jobs``), and a failing trial is
-reported without stopping the others.
+unless ``force``. Trials run in worker processes (``jobs``) or on a Dask cluster
+(``cluster``, :mod:`mocap.pipeline.cluster`), and a failing trial is reported without
+stopping the others.
 """
 
 from __future__ import annotations
@@ -75,8 +76,15 @@ STAGING_PREFIX = ".staging-"
 
 
 def _staging(trial_dir) -> Path:
-    """This process's staging folder for a trial's outputs."""
-    return Path(trial_dir) / "out" / f"{STAGING_PREFIX}{os.getpid()}"
+    """This process's staging folder for a trial's outputs, ``out/.staging-<host>-<pid>``.
+
+    The host is in the name because the machines of a cluster share trial folders: process
+    ids of two machines may be equal, and only the machine named can tell whether its
+    process is still alive.
+    """
+    import socket
+
+    return Path(trial_dir) / "out" / f"{STAGING_PREFIX}{socket.gethostname()}-{os.getpid()}"
 
 
 def _pid_alive(pid: int) -> bool:
@@ -89,19 +97,31 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def sweep_stale_staging(trial_dirs) -> list:
-    """Remove staging folders left in ``out/`` by runs that died (their process is gone).
+def _staging_owner(folder: Path):
+    """(host, pid) of a staging folder's name; host None for the round-1 form ``.staging-<pid>``."""
+    rest = folder.name[len(STAGING_PREFIX):]
+    host, _, pid = rest.rpartition("-")
+    return (host or None), (int(pid) if pid.isdigit() else None)
 
-    A live process's folder (a concurrent run) is left alone. Returns the folders removed.
+
+def sweep_stale_staging(trial_dirs) -> list:
+    """Remove staging folders left in ``out/`` by runs of this machine that died (their process is gone).
+
+    A live process's folder (a concurrent run) and the folders of other machines (a cluster's
+    workers, whose processes this machine cannot see) are left alone. Returns the folders removed.
     """
+    import socket
+
+    here = socket.gethostname()
     removed = []
     for trial in trial_dirs:
         out = Path(trial) / "out"
         if not out.is_dir():
             continue
         for folder in sorted(out.glob(f"{STAGING_PREFIX}*")):
-            pid = folder.name[len(STAGING_PREFIX):]
-            if folder.is_dir() and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            host, pid = _staging_owner(folder)
+            if (folder.is_dir() and pid is not None and host in (None, here) and pid != os.getpid()
+                    and not _pid_alive(pid)):
                 shutil.rmtree(folder, ignore_errors=True)
                 if not folder.exists():
                     removed.append(folder)
@@ -351,8 +371,14 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
 
 
 def _publish(staging: Path, out: Path) -> None:
-    """Move every staged file into ``out/`` (each by an atomic rename), then drop the folder."""
-    for src in sorted(p for p in staging.rglob("*") if p.is_file()):
+    """Move every staged file into ``out/`` (each by an atomic rename), then drop the folder.
+
+    ``quality.json`` goes last: it holds the fingerprint, so a publication for changed
+    inputs that is cut short (a killed worker) keeps the previous fingerprint, and the next
+    run does the trial again instead of taking it as up to date.
+    """
+    staged = sorted(p for p in staging.rglob("*") if p.is_file())
+    for src in sorted(staged, key=lambda p: p == staging / "quality.json"):
         dst = out / src.relative_to(staging)
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.replace(src, dst)
@@ -372,13 +398,23 @@ def _dedupe(messages):
     return out
 
 
-def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on_result=None) -> list:
-    """Run ``pipeline`` over many trials, in ``jobs`` worker processes.
+def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on_result=None,
+                 cluster: str | None = None, on_note=None) -> list:
+    """Run ``pipeline`` over many trials: in this process, in ``jobs`` worker processes, or
+    on a Dask cluster.
 
     Parameters
     ----------
+    jobs : int
+        Worker processes of this machine (ignored with ``cluster``).
     on_result : callable, optional
         Called with each :class:`TrialResult` as it completes (progress display).
+    cluster : str, optional
+        A Dask scheduler's address (``tcp://host:8786``), a scheduler file, or ``local:N``
+        for a local Dask cluster of N worker processes (:mod:`mocap.pipeline.cluster`). The workers
+        must see the trial folders at the same absolute paths (a shared filesystem).
+    on_note : callable, optional
+        Called with one-line notes about the cluster (its dashboard, worker settings).
 
     Returns
     -------
@@ -387,32 +423,41 @@ def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on
     if not isinstance(pipeline, Pipeline):
         pipeline = load_pipeline(pipeline)
     trial_dirs = [Path(t) for t in trial_dirs]
+    if cluster is not None:
+        from mocap.pipeline.cluster import run_on_dask
+
+        completed = run_on_dask(pipeline, trial_dirs, cluster, force=force, on_note=on_note)
+    elif jobs <= 1 or len(trial_dirs) <= 1:
+        completed = ((t, run_trial(pipeline, t, force=force)) for t in trial_dirs)
+    else:
+        completed = _run_in_pool(pipeline, trial_dirs, jobs=jobs, force=force)
     results: dict = {}
-    if jobs <= 1 or len(trial_dirs) <= 1:
-        for t in trial_dirs:
-            r = run_trial(pipeline, t, force=force)
+    try:
+        for t, r in completed:
             results[t] = r
             if on_result:
                 on_result(r)
-    else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        from mocap.pipeline.interrupt import call_interruptibly, init_worker, stop_workers
-
-        with ProcessPoolExecutor(max_workers=jobs, initializer=init_worker) as pool:
-            try:
-                futures = {pool.submit(call_interruptibly, run_trial, pipeline, t, force=force): t
-                           for t in trial_dirs}
-                for fut in as_completed(futures):
-                    t = futures[fut]
-                    try:
-                        r = fut.result()
-                    except Exception as exc:  # a worker that died (memory, signal)
-                        r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
-                    results[t] = r
-                    if on_result:
-                        on_result(r)
-            except BaseException:     # an interrupt: queued trials never start, running ones clean up
-                stop_workers(pool)
-                raise
+    finally:  # an interrupt: stop the executor now (cancels what has not started)
+        getattr(completed, "close", lambda: None)()
     return [results[t] for t in trial_dirs]
+
+
+def _run_in_pool(pipeline, trial_dirs, *, jobs, force):
+    """(trial, TrialResult) pairs, as each trial finishes in a pool of ``jobs`` processes."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from mocap.pipeline.interrupt import call_interruptibly, init_worker, stop_workers
+
+    with ProcessPoolExecutor(max_workers=jobs, initializer=init_worker) as pool:
+        try:
+            futures = {pool.submit(call_interruptibly, run_trial, pipeline, t, force=force): t for t in trial_dirs}
+            for fut in as_completed(futures):
+                t = futures[fut]
+                try:
+                    r = fut.result()
+                except Exception as exc:  # a worker that died (memory, signal)
+                    r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
+                yield t, r
+        except BaseException:     # an interrupt (or the generator closed): queued trials never start,
+            stop_workers(pool)    # running ones clean up their staging folders
+            raise
