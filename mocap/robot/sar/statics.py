@@ -23,7 +23,7 @@ import numpy as np
 from mocap.core.errors import MocapValueError, MocapWarning
 from ._util import dot, finite_scalar, gravity_vector, norm, poses, positive_scalar, vectors
 
-#: Stated precision of the OnRobot HEX-6 sensor in its own axes (N), read as 1σ (§j.3).
+#: Stated precision of the OnRobot HEX-6 sensor in its own axes (N), read as 1σ (an assumption: the papers do not say; README, SAR figures).
 HEX6_SIGMA_N = (0.2, 0.2, 0.8)
 
 #: Sensor orientations ``R_0S`` (columns = sensor axes in frame 0) of §c:
