@@ -51,9 +51,9 @@ stage = "metrics"
 """
 
 #: What legitimately differs between two runs of one trial, and nothing else: quality.json's
-#: per-stage wall times ``parameters[].seconds``, and the creation time that scipy's savemat
+#: per-stage wall and CPU times ``parameters[].seconds`` and ``cpu_seconds``, and the creation time that scipy's savemat
 #: writes into the 116-byte text header of a MAT file (joints.mat).
-TIMING_KEYS = ("quality.json: parameters[].seconds", "*.mat: header bytes 0-115 (Created on: date)")
+TIMING_KEYS = ("quality.json: parameters[].seconds and .cpu_seconds", "*.mat: header bytes 0-115 (Created on: date)")
 MAT_HEADER_BYTES = 116
 
 #: Bound on every wait for a process of the cluster or a batch, s (a loaded 2-core machine).
@@ -80,6 +80,7 @@ def _comparable(name: str, data: bytes):
         body = json.loads(data)
         for step in body["parameters"]:
             step.pop("seconds")
+            step.pop("cpu_seconds")
         return body
     if name.endswith(".mat"):
         assert data[:19] == b"MATLAB 5.0 MAT-file"
