@@ -73,6 +73,7 @@ def test_calibration_sensitivity_predicts_the_shift_from_a_parameter_error():
     np.testing.assert_allclose(shifted - exact, S @ xi, atol=2e-3 * np.abs(S @ xi).max() + 1e-9, rtol=0.05)
 
 
+@pytest.mark.slow
 def test_dlt_parameter_covariance_matches_refits():
     dlt = four_cameras()[0][0]
     cube = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], float)

@@ -132,6 +132,7 @@ def tennis(real_data):
     return real_data("ktk-tennis-serve-gaps") / "kinematics_tennis_serve_nan.c3d"
 
 
+@pytest.mark.slow
 def test_named_tool_markers_run_the_shaft_check_and_named_markers_get_metrics(tmp_path, tennis):
     toml = ('[tool]\nmarkers = ["Derrick:RELB", "Derrick:RWRA"]\n'
             '[metrics]\nmarkers = ["Derrick:RFIN", "Derrick:RSHO"]\n')
@@ -162,6 +163,7 @@ def test_named_tool_markers_run_the_shaft_check_and_named_markers_get_metrics(tm
     assert "marker Derrick:RSHO" in page and "Stages skipped" not in page
 
 
+@pytest.mark.slow
 def test_a_tool_marker_named_in_trial_toml_but_absent_is_a_one_line_error(tmp_path, tennis):
     trial = trial_with(tmp_path, tennis, '[tool]\nmarkers = ["Derrick:RELB", "Derrick:RWRX"]\n')
     p = mocap("run", KINEMATICS, trial)
@@ -191,6 +193,7 @@ def test_the_tool_pipelines_run_on_a_file_without_a_tool(tmp_path, real_data):
         assert "The RCM stage skipped: needs the tool" in page
 
 
+@pytest.mark.slow
 def test_a_markers3d_csv_with_one_named_point_goes_through(tmp_path):
     rate, T = 120.0, 360
     t = np.arange(T) / rate

@@ -303,6 +303,7 @@ def test_local_cluster(cluster_session, tmp_path):
     assert [row["status"] for row in _table(tmp_path / "batch.csv").values()] == ["ok", "ok"]
 
 
+@pytest.mark.slow
 def test_cluster_option_errors(cluster_session):
     pytest.importorskip("distributed")
     pipeline, trial = cluster_session / "pipeline.toml", cluster_session / "trial_01"
@@ -319,6 +320,7 @@ def test_cluster_option_errors(cluster_session):
         assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], (args, r.stderr)
 
 
+@pytest.mark.slow
 def test_local_runs_do_not_import_dask(cluster_session):
     pipeline, trials = cluster_session / "pipeline.toml", _trials(cluster_session)[:2]
     code = ("import sys\nfrom typer.testing import CliRunner\nfrom mocap.cli import app\n"

@@ -18,6 +18,7 @@ def mocap(*args):
     return subprocess.run([str(exe), *map(str, args)], capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("duration", [1, 2, 3, 5])
 def test_synth_writes_a_session_for_short_durations(tmp_path, duration):
     p = mocap("synth", tmp_path / "s", "--duration", duration, "--seed", 4)
