@@ -459,5 +459,6 @@ def _run_in_pool(pipeline, trial_dirs, *, jobs, force):
                     r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
                 yield t, r
         except BaseException:     # an interrupt (or the generator closed): queued trials never start,
-            stop_workers(pool)    # running ones clean up their staging folders
+            stop_workers(pool)    # running ones clean up their staging folders, and what a worker
+            sweep_stale_staging(trial_dirs)   # stopped too early to clean up is swept here
             raise
