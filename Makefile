@@ -40,7 +40,7 @@ test-fast: install
 
 bench: install
 	$(PY) bench/triangulate.py
-	$(PY) bench/signal.py
+	$(PY) bench/conditioning.py
 	$(PY) bench/accuracy.py
 	$(PY) bench/dynamics.py
 	$(PY) bench/digitize.py

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT / "bench"]  # bench/signal.py shadows stdlib
+sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT / "bench"]  # keep bench/ scripts from shadowing modules
 sys.path.insert(0, str(ROOT))
 
 from mocap.conditioning import fill_gaps_lagrange, lowpass_butterworth  # noqa: E402

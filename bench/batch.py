@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT / "bench"]  # bench/signal.py shadows stdlib
+sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT / "bench"]  # keep bench/ scripts from shadowing modules
 sys.path.insert(0, str(ROOT))
 
 from mocap.synth.session import write_session  # noqa: E402

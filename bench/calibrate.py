@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-# bench/signal.py would shadow the standard library's signal module (scipy imports it).
+# bench/ scripts must not shadow modules when run as scripts: drop bench/ from sys.path.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-# bench/ holds scripts named like standard modules (bench/signal.py): keep it off the path.
+# bench/ holds scripts named like standard modules : keep it off the path.
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.insert(0, str(_HERE.parent))

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 # Run as a script, Python puts bench/ first on sys.path, where sibling scripts (e.g. a
-# bench/signal.py) would shadow standard-library modules: drop it, add the repository root.
+# a script named like a module) would shadow standard-library modules: drop it, add the repository root.
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.insert(0, str(_HERE.parent))

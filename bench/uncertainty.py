@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT / "bench"]  # bench/signal.py shadows stdlib
+sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT / "bench"]  # keep bench/ scripts from shadowing modules
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 

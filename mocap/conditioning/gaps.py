@@ -117,7 +117,7 @@ def fill_gaps_lagrange(x, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None
       (0.3 mm) still beats linear (1.2-1.8 mm), though the cubic through 2 + 2 is best
       (0.14 mm); on the fast, noise-free ktk tennis serve (50 Hz) the default gives 24 mm
       against 38 mm for linear and 11 mm for the 2 + 2 cubic. For noise-free data pass
-      ``order=3, neighbours=2``. bench/signal.py prints the comparison.
+      ``order=3, neighbours=2``. bench/conditioning.py prints the comparison.
     * **Neighbours.** The neighbours on one side are the nearest valid samples of the
       same segment; they may lie beyond another *short* gap, never beyond a gap longer
       than ``max_gap_s`` or beyond the first/last valid sample. When a side has fewer

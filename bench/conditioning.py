@@ -2,8 +2,8 @@
 
 Run from the repository root::
 
-    .venv/bin/python bench/signal.py            # 60,000 and 600,000 frames x 2 markers
-    .venv/bin/python bench/signal.py 100000     # other sizes
+    .venv/bin/python bench/conditioning.py            # 60,000 and 600,000 frames x 2 markers
+    .venv/bin/python bench/conditioning.py 100000     # other sizes
 
 Each stage is timed (best of a few runs, time.perf_counter) beside the scipy/numpy
 building block that does the nearest job on the same data, and the ratio is printed
@@ -17,8 +17,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-# This file is named like the standard-library module ``signal``: when run as a script its
-# folder is sys.path[0], and scipy's own ``import signal`` would load this file instead.
+# Run as a script, Python puts bench/ first on sys.path: use the repository's package instead.
 HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != HERE]
 sys.path.insert(0, str(HERE.parent))
