@@ -6,7 +6,7 @@ Checks out OLD_REV (and NEW_REV, default: the work tree) into temporary git work
 the `make demo` commands on each with this interpreter (so both use the same packages), and
 compares every file of the two sessions; the source trees' own folder names (cited where an
 output names a shipped robot file) count as equal. ``quality.json`` files are compared with their
-timing keys removed (``seconds`` of each stage, ``wall_time_s`` of the drive
+timing keys removed (``seconds`` and ``cpu_seconds`` of each stage, ``wall_time_s`` of the drive
 simulation), and with the package
 version and fingerprint removed, since those depend on when and from which source tree the run
 was made, ``report.html`` with those timings masked, and ``.mat`` files without their 116-byte text header (scipy writes the creation
@@ -24,7 +24,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 #: quality.json keys that hold times or identify the source tree, not results.
-VOLATILE_KEYS = {"seconds", "wall_time_s", "fingerprint", "version"}
+VOLATILE_KEYS = {"seconds", "cpu_seconds", "wall_time_s", "fingerprint", "version"}
 DEMO = [
     ["synth", "{s}", "--seed", "1", "--trials", "3"],
     ["calibrate", "{s}/calib"],

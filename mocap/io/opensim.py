@@ -65,6 +65,7 @@ import numpy as np
 from ..core.errors import InputFileError, MocapValueError, MocapWarning
 from .atomic import atomic_write
 from .markers3d import Markers3D
+from .numtext import format_cells, integer_cells, join_cells
 from .tables import check_input_file, format_floats, join_rows, rate_from_time
 
 TRC_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
@@ -145,10 +146,10 @@ def write_trc(path, markers3d: Markers3D, *, rate_hz: float | None = None, units
 
     vals = pts.reshape(T, 3 * M) * scale
     fmt = f"%.{int(decimals)}f"
-    # a column at a time (one C-level % each): the text numpy.char.mod gives, much faster
-    cols = [("%d\n" * T % tuple((frames + 1).tolist())).split("\n")[:-1], format_floats(time, "%.9f")]  # 1 ns
-    cols += [format_floats(np.nan_to_num(vals[:, c]), fmt, missing=~np.isfinite(vals[:, c])) for c in range(3 * M)]
-    body = join_rows(cols, sep="\t", end="\t").rstrip("\n")
+    # a column at a time, vectorised (mocap.io.numtext): the text of fmt % value
+    cols = [integer_cells(frames + 1), format_cells(time, "%.9f")]  # 1 ns
+    cols += [format_cells(np.nan_to_num(vals[:, c]), fmt, missing=~np.isfinite(vals[:, c])) for c in range(3 * M)]
+    body = join_cells(cols, sep="\t", row_end="\t") if T else b""
 
     first = int(frames[0]) + 1 if T else 1
     rate_s = f"{rate:.10g}"
@@ -160,10 +161,9 @@ def write_trc(path, markers3d: Markers3D, *, rate_hz: float | None = None, units
         "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, M + 1)),
         "",
     ]
-    with atomic_write(path, "w", newline="\n") as fh:
-        fh.write("\n".join(header) + "\n")
-        if body:
-            fh.write(body + "\n")
+    with atomic_write(path, "wb") as fh:
+        fh.write(("\n".join(header) + "\n").encode("utf-8"))
+        fh.write(body)
 
 
 def read_trc(path) -> TRCMarkers:

@@ -16,50 +16,99 @@ from ..core.hints import closest
 def write_table(path, df, *, float_format: str = "%.9g") -> None:
     """Write a DataFrame as CSV atomically (NaN as empty cells, 9 significant digits).
 
-    The bytes are those of ``df.to_csv(index=False, float_format=float_format, na_rep="")``;
-    numeric columns are formatted whole (:func:`format_csv`), which is tens of times faster
-    than pandas' per-value formatter on long tables. Standard-deviation columns (``_sd_`` in
-    the name) are written with 3 significant digits (:func:`format_sd`): an error bar has no
-    more, and it keeps them cheap to write.
+    The bytes are those of ``df.to_csv(index=False, float_format=float_format, na_rep="")``
+    (:func:`csv_bytes`, vectorised, tens of times faster than pandas on long tables), except
+    that standard-deviation columns (``_sd_`` in the name) are written with 3 significant
+    digits (``4.20e-04``, :func:`format_sd`): an error bar has no more.
     """
     from .atomic import atomic_write
 
-    sd = [c for c in df.columns if "_sd_" in str(c)]
-    if sd:
-        df = df.assign(**{c: format_sd(df[c].to_numpy(dtype=float)) for c in sd})
-    text = format_csv(df, float_format=float_format)
-    with atomic_write(path) as fh:
-        if text is None:  # a column kind the fast writer does not know: pandas writes it
+    data = csv_bytes(df, float_format=float_format)
+    if data is None:  # a column kind the fast writer does not know: pandas writes it
+        sd = [c for c in df.columns if "_sd_" in str(c)]
+        if sd:
+            df = df.assign(**{c: format_sd(df[c].to_numpy(dtype=float)) for c in sd})
+        with atomic_write(path) as fh:
             df.to_csv(fh, index=False, float_format=float_format, na_rep="")
-        else:
-            fh.write(text)
+        return
+    with atomic_write(path, "wb") as fh:
+        fh.write(data)
 
 
 def format_csv(df, *, float_format: str = "%.9g") -> str | None:
-    """CSV text of a DataFrame as pandas writes it (``index=False``, ``na_rep=""``, minimal quoting).
+    """CSV text of a DataFrame as pandas writes it (``index=False``, ``na_rep=""``, minimal
+    quoting), or None for a column kind :func:`csv_bytes` does not write."""
+    data = csv_bytes(df, float_format=float_format, sd_digits=False)
+    return None if data is None else data.decode("utf-8")
 
-    Float columns go through one ``%`` operation per column (``float_format``, NaN as an empty
-    cell), integer columns as integers, bool columns as ``True``/``False``, text columns as
-    they are (quoted when they hold a comma, a quote or a line break). Returns None for a
-    column of any other kind (dates, categories, mixed objects), for the caller to fall back
-    on pandas.
+
+def csv_bytes(df, *, float_format: str = "%.9g", sd_digits: bool = True) -> bytes | None:
+    """CSV bytes of a DataFrame as pandas writes it, a whole column at a time.
+
+    Float columns as ``float_format`` (NaN as an empty cell; :mod:`mocap.io.numtext`),
+    integer columns as integers, bool columns as ``True``/``False``, text columns as they
+    are (quoted when they hold a comma, a quote or a line break); with ``sd_digits``,
+    ``_sd_`` columns as :func:`format_sd`. Returns None for a column of any other kind
+    (dates, categories, mixed objects) or a ``float_format`` other than ``%.<p>{e,f,g}``,
+    for the caller to fall back on pandas.
     """
+    from .numtext import join_cells, parse_format
+
+    if parse_format(float_format) is None:
+        return None
     n = len(df)
-    cells = [_csv_field(str(c)) for c in df.columns]
+    header = (",".join(_csv_field(str(c)) for c in df.columns) or '""') + "\n"
     columns = []
     for name in df.columns:
-        col = _format_column(df[name], float_format, n)
-        if col is None:
+        sd = sd_digits and "_sd_" in str(name) and df[name].dtype.kind == "f"
+        cells = _sd_cells(df[name].to_numpy()) if sd else _column_cells(df[name], float_format)
+        if cells is None:
             return None
-        columns.append(col)
-    header = (",".join(cells) if cells != [""] else '""') + "\n"
+        columns.append(cells)
     if not columns:
-        return header + "\n" * n if n else header
+        return (header + "\n" * n).encode()
     if len(columns) == 1:  # the csv module quotes a lone empty field, so the row is not blank
-        body = "\n".join(c if c else '""' for c in columns[0])
-    else:
-        body = "\n".join(map(",".join, zip(*columns)))
-    return header + body + "\n" if n else header
+        columns[0] = _with_empty_as(columns[0], '""')
+    return header.encode("utf-8") + (join_cells(columns) if n else b"")
+
+
+def _column_cells(series, float_format):
+    """The column's cells (mocap.io.numtext), or None for an unsupported kind."""
+    from .numtext import format_cells, integer_cells, text_cells
+
+    kind = series.dtype.kind
+    if kind == "f":
+        x = series.to_numpy().astype(float, copy=False)
+        return format_cells(x, float_format, missing=np.isnan(x))
+    if kind in "iu":
+        return integer_cells(series.to_numpy())
+    if kind == "b":
+        return text_cells(np.where(series.to_numpy(), "True", "False").astype(object))
+    if kind == "O" or kind == "U" or kind == "T":
+        import pandas as pd
+
+        # text columns repeat a few values (status, marker names): quote each once
+        codes, uniques = pd.factorize(series, use_na_sentinel=True)
+        if not all(isinstance(u, str) and "\0" not in u for u in uniques):
+            return None
+        table = np.array([_csv_field(u) for u in uniques] + [""], dtype=object)
+        return text_cells(table[codes])  # code -1 (None, NaN) picks the trailing ""
+    return None
+
+
+def _sd_cells(values):
+    """Cells of a standard-deviation column as :func:`format_sd` writes it."""
+    from .numtext import format_cells, with_text
+
+    x = np.asarray(values, dtype=float)
+    ok = np.isfinite(x) & (x > 0)
+    return with_text(format_cells(np.where(ok, x, 1.0), "%.2e", missing=~ok), x == 0, "0")
+
+
+def _with_empty_as(cells, text):
+    from .numtext import with_text
+
+    return with_text(cells, ~cells.any(axis=0), text)
 
 
 def format_floats(x, fmt: str, *, na: str = "", missing=None) -> list[str]:
@@ -100,34 +149,6 @@ def join_rows(columns, *, sep: str = ",", end: str = "") -> str:
     return "".join(r + end + "\n" for r in rows)
 
 
-def _format_column(series, float_format, n):
-    """The column's cells as a list of n strings, or None for an unsupported kind."""
-    kind = series.dtype.kind
-    if kind == "f":
-        x = series.to_numpy().astype(float, copy=False)
-        # one C-level % over the whole column: the same text as pandas' per-value formatter
-        cells = ((float_format + "\n") * n % tuple(x.tolist())).split("\n")[:-1]
-        if len(cells) != n:  # a float_format that prints line breaks
-            return None
-        for k in np.flatnonzero(np.isnan(x)).tolist():
-            cells[k] = ""
-        return cells
-    if kind in "iu":
-        return ("%d\n" * n % tuple(series.to_numpy().tolist())).split("\n")[:-1]
-    if kind == "b":
-        return ["True" if v else "False" for v in series.to_numpy().tolist()]
-    if kind == "O" or kind == "U":
-        import pandas as pd
-
-        # text columns repeat a few values (status, marker names): quote each once
-        codes, uniques = pd.factorize(series, use_na_sentinel=True)
-        if not all(isinstance(u, str) for u in uniques):
-            return None
-        table = np.array([_csv_field(u) for u in uniques] + [""], dtype=object)
-        return table[codes].tolist()  # code -1 (None, NaN) picks the trailing ""
-    return None
-
-
 def _csv_field(v: str) -> str:
     """A text cell with the csv module's minimal quoting (pandas' default)."""
     if any(c in v for c in ',"\n\r'):
@@ -136,38 +157,15 @@ def _csv_field(v: str) -> str:
 
 
 def format_sd(values) -> np.ndarray:
-    """Non-negative floats as text with 3 significant digits (``4.20e-04``), vectorised.
+    """Non-negative floats as text with 3 significant digits (``"%.2e"``: ``4.20e-04``).
 
     NaN (and negative values, which no SD has) give empty cells, zero gives ``0``.
-    About 3x faster to write than pandas' per-value float formatting.
+    Returns an object array of str, shaped like ``values``.
     """
+    from .numtext import cell_texts
+
     x = np.asarray(values, dtype=float)
-    ok = np.isfinite(x) & (x > 0)
-    xs = np.where(ok, x, 1.0)
-    e = np.floor(np.log10(xs)).astype(np.int64)
-    m = np.rint(xs / 10.0 ** e * 100).astype(np.int64)          # 100 .. 1000
-    carry = m >= 1000
-    m = np.where(carry, m // 10, m)
-    e = e + carry
-    ae = np.abs(e)
-    wide = ae >= 100
-    chars = np.empty(x.shape + (9,), np.uint8)
-    chars[..., 0] = 48 + m // 100
-    chars[..., 1] = ord(".")
-    chars[..., 2] = 48 + (m // 10) % 10
-    chars[..., 3] = 48 + m % 10
-    chars[..., 4] = ord("e")
-    chars[..., 5] = np.where(e < 0, ord("-"), ord("+"))
-    chars[..., 6] = 48 + (ae // 10) % 10
-    chars[..., 7] = 48 + ae % 10
-    chars[..., 8] = 32
-    text = chars.view("S9")[..., 0].astype("U8")
-    if wide.any():                                   # |exponent| >= 100: rare, format those one by one
-        text = text.astype(object)
-        text[wide & ok] = [f"{v:.2e}" for v in x[wide & ok]]
-    out = np.where(ok, text, "").astype(object)
-    out[x == 0] = "0"
-    return out
+    return np.array(cell_texts(_sd_cells(x.reshape(-1))), dtype=object).reshape(x.shape)
 
 
 def check_input_file(path) -> Path:

@@ -1,0 +1,281 @@
+"""Numbers to text for long tables, vectorised, with the bytes of Python's ``%`` operator.
+
+Writing a 10-minute trial means tens of millions of numbers; CPython formats about a
+million a second, pandas fewer. Here a whole column becomes text at once. Each value is
+scaled to an integer of the format's significant digits and its digits are taken with
+integer arithmetic; every cell is then laid out in the same sequence of byte *slots*
+(sign, the "0.000" of small numbers, each digit with a possible decimal point after it,
+the exponent), a slot holding its character where the cell uses it and 0 where not.
+Slots are stored slot-major, ``(slots, n)``, so every step is a long vectorised loop;
+:func:`join_cells` stacks the columns and delimiters, transposes once to rows and drops
+the zero bytes.
+
+The rounding is C ``printf``'s (round half to even on the exact binary value): numpy rounds
+a scaled value only where it lies clearly away from a tie; the rare values near a tie
+(about one in a million), too large for an exact 53-bit integer, or not finite are
+formatted by Python itself. So every cell is the text of ``fmt % value``;
+``tests/io/test_numtext.py`` checks that on values of every magnitude.
+
+A column of cells is a uint8 array of shape (slots, n); text must not contain NUL bytes.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+_FORMAT = re.compile(r"%\.(\d+)([efg])")
+_POW10 = 10.0 ** np.arange(23)                     # exact in binary64 up to 10**22
+_POW10_SIGNED = np.array([float(f"1e{k}") for k in range(-22, 23)])  # nearest binary64 to 10**k
+_LIMIT = 2.0 ** 52                                 # scaled values must be exact integers below this
+_ZERO, _DOT, _MINUS, _PLUS, _E = (np.uint8(ord(c)) for c in "0.-+e")
+
+
+def parse_format(fmt: str) -> tuple[int, str] | None:
+    """``(precision, kind)`` of a ``"%.<p>{e,f,g}"`` format, or None for any other format."""
+    m = _FORMAT.fullmatch(fmt)
+    return (int(m.group(1)), m.group(2)) if m else None
+
+
+def format_cells(x, fmt: str, *, missing=None, missing_text: str = "") -> np.ndarray:
+    """Cells of ``fmt % v`` for every value of a float column.
+
+    Parameters
+    ----------
+    x : array_like, shape (n,)
+    fmt : str
+        ``"%.<p>e"``, ``"%.<p>f"`` or ``"%.<p>g"`` (others: ValueError).
+    missing : array_like of bool, shape (n,), optional
+        Cells written as ``missing_text`` instead (default: none).
+    missing_text : str
+
+    Returns
+    -------
+    ndarray of uint8, shape (slots, n)
+        Cell i is the non-zero bytes of column i.
+    """
+    spec = parse_format(fmt)
+    if spec is None:
+        raise ValueError(f"format {fmt!r}: expected '%.<digits>e', '%.<digits>f' or '%.<digits>g'")
+    p, kind = spec
+    x = np.asarray(x, dtype=float).reshape(-1)
+    missing = np.zeros(x.size, bool) if missing is None else np.asarray(missing, bool).reshape(-1)
+    a = np.abs(x)
+    finite = np.isfinite(a)
+    a = np.where(finite, a, 0.0)
+    slots, exact = _fixed_slots(a, p) if kind == "f" else _scientific_slots(a, p, kind)
+    slow = ~(exact & finite) & ~missing
+    regular = ~(slow | missing)
+    cells = _materialise([(_MINUS, np.signbit(x)), *slots], regular)
+    cells = _with_texts(cells, slow, [fmt % v for v in x[slow].tolist()])
+    return _with_texts(cells, missing, [missing_text] * int(missing.sum()))
+
+
+def integer_cells(values) -> np.ndarray:
+    """Cells of ``"%d" % v`` for an integer column, shape (n,) -> (slots, n)."""
+    v = np.asarray(values).reshape(-1).astype(np.int64)
+    if v.size and v.min() == np.iinfo(np.int64).min:
+        return text_cells([str(k) for k in v.tolist()])
+    a = np.abs(v).astype(np.uint64)
+    width = int(_digit_count(a).max()) if v.size else 1
+    digits = _digits(a, width)
+    shown = _significant(digits)
+    slots = [(_MINUS, v < 0)] + [(digits[j], shown[j]) for j in range(width)]
+    return _materialise(slots, np.ones(v.size, bool))
+
+
+def text_cells(values) -> np.ndarray:
+    """Cells of text values (UTF-8, no NUL), shape (n,) -> (slots, n); repeats cost little."""
+    import pandas as pd
+
+    codes, uniques = pd.factorize(np.asarray(values, dtype=object), use_na_sentinel=False)
+    encoded = [str(u).encode("utf-8") for u in uniques]
+    width = max((len(b) for b in encoded), default=0) or 1
+    table = np.zeros((width, len(encoded)), np.uint8)
+    for i, b in enumerate(encoded):
+        table[:len(b), i] = np.frombuffer(b, np.uint8)
+    return table[:, codes]
+
+
+def join_cells(columns, *, sep: str = ",", row_end: str = "") -> bytes:
+    """Rows of delimited text: ``sep`` between cells, ``row_end`` and a line break after each row.
+
+    Parameters
+    ----------
+    columns : list of ndarray, each (slots, n) uint8
+        From :func:`format_cells`, :func:`integer_cells` or :func:`text_cells`.
+
+    Returns
+    -------
+    bytes
+        n lines of text.
+    """
+    if not columns:
+        return b""
+    n = columns[0].shape[1]
+    tails = [sep.encode()] * (len(columns) - 1) + [row_end.encode() + b"\n"]
+    blocks = []
+    for cells, tail in zip(columns, tails):
+        blocks.append(cells)
+        blocks.append(np.broadcast_to(np.frombuffer(tail, np.uint8)[:, None], (len(tail), n)))
+    rows = np.ascontiguousarray(np.concatenate(blocks, axis=0).T)   # (n, slots): text order
+    flat = rows.reshape(-1)
+    return np.compress(flat != 0, flat).tobytes()
+
+
+def cell_texts(cells) -> list[str]:
+    """The cells of one column as Python strings (for checks and small tables)."""
+    return join_cells([cells], sep="").decode("utf-8").split("\n")[:-1]
+
+
+def _fixed_slots(a, p):
+    """Slots of ``%.<p>f`` for finite a >= 0 (no sign), and where they are exact."""
+    with np.errstate(over="ignore"):
+        y = a * _POW10[p] if p <= 22 else np.full_like(a, np.inf)
+    m, exact = _round_scaled(y)
+    width = max(int(_digit_count(m).max()) if m.size else 1, p + 1)
+    digits = _digits(m, width)
+    shown = _significant(digits[:width - p])
+    slots = [(digits[j], shown[j]) for j in range(width - p)]
+    if p:
+        slots.append((_DOT, True))
+    return slots + [(digits[j], True) for j in range(width - p, width)], exact
+
+
+def _scientific_slots(a, p, kind):
+    """Slots of ``%.<p>e`` or ``%.<p>g`` for finite a >= 0 (no sign), and where they are exact."""
+    sig = p + 1 if kind == "e" else max(p, 1)        # significant digits
+    m, X, exact = _significand(a, sig)
+    digits = _digits(m, sig)
+    if kind == "e":
+        as_exp, kept = np.ones(m.size, bool), np.full(m.size, sig)
+    else:                                             # %g: no trailing zeros; exponent outside [-4, sig)
+        as_exp = (X < -4) | (X >= sig)
+        kept = sig - _trailing_zeros(digits)
+    fixed = ~as_exp
+    small = fixed & (X < 0)                           # 0.000ddd
+    slots = [(_ZERO, small), (_DOT, small), (_ZERO, small & (X <= -2)), (_ZERO, small & (X <= -3)),
+             (_ZERO, small & (X <= -4))]
+    for j in range(sig):
+        slots.append((digits[j], (j < kept) | (fixed & (j <= X))))
+        if j < sig - 1:
+            point = (fixed & (X == j) & (kept > j + 1)) | (as_exp & (kept > 1) if j == 0 else False)
+            slots.append((_DOT, point))
+    if as_exp.any():
+        ax = np.abs(X)
+        slots += [(_E, as_exp), (np.where(X < 0, _MINUS, _PLUS), as_exp),
+                  (_ZERO + (ax // 100).astype(np.uint8), as_exp & (ax >= 100)),
+                  (_ZERO + (ax // 10 % 10).astype(np.uint8), as_exp),
+                  (_ZERO + (ax % 10).astype(np.uint8), as_exp)]
+    return slots, exact
+
+
+def _significand(a, sig):
+    """Integer significand m (``sig`` digits) and decimal exponent X of a >= 0 as printf
+    rounds them, and where that is exact; zero gives m = 0, X = 0."""
+    pos = a > 0
+    X = np.floor(np.log10(np.where(pos, a, 1.0))).astype(np.int64)
+    y = _scale(a, sig - 1 - X)
+    shift = (pos & (y >= _POW10[sig])).astype(np.int64) - (pos & (y < _POW10[sig - 1]))
+    if shift.any():              # log10 is one off next to powers of ten
+        X = X + shift
+        y = _scale(a, sig - 1 - X)
+    m, exact = _round_scaled(y)
+    carry = m >= np.uint64(10 ** sig)  # 9.999...95 rounds up to 10.00...
+    if carry.any():
+        m = np.where(carry, m // np.uint64(10), m)
+        X = X + carry
+    return m, X, exact & (np.abs(sig - 1 - X) <= 22)
+
+
+def _scale(a, k):
+    """a * 10**k within 1.5 ulp (the nearest binary64 to 10**k, |k| <= 22; beyond, the
+    caller flags the result inexact)."""
+    return a * _POW10_SIGNED[np.clip(k, -22, 22) + 22]
+
+
+def _round_scaled(y):
+    """Nearest integer to y (uint64), and where that is certainly printf's rounding: y far
+    enough from a tie for its own error (< 1.5 ulp) not to matter, and an exact integer."""
+    ok = np.isfinite(y) & (y < _LIMIT)
+    y = np.where(ok, y, 0.0)
+    base = np.floor(y)
+    frac = y - base
+    exact = ok & (np.abs(frac - 0.5) > y * 1e-15 + 1e-12)     # > 4 ulp of y
+    return (base + (frac > 0.5)).astype(np.uint64), exact
+
+
+def _digit_count(m):
+    """Decimal digits of integers m >= 0 (1 for 0)."""
+    count = np.ones(m.shape, np.int64)
+    top = int(m.max()) if m.size else 0
+    k = 1
+    while k < 20 and 10 ** k <= top:
+        count += m >= np.uint64(10 ** k)
+        k += 1
+    return count
+
+
+def _digits(m, width):
+    """ASCII digits of integers 0 <= m < 10**width, leading zeros included: (width, n) uint8."""
+    out = np.empty((width, m.size), np.uint8)
+    q = np.asarray(m, np.uint64)
+    if width <= 9:               # 32-bit division is several times faster
+        q = q.astype(np.uint32)
+    ten = q.dtype.type(10)
+    for j in range(width - 1, -1, -1):
+        q10 = q // ten
+        out[j] = q - q10 * ten
+        q = q10
+    return out + _ZERO
+
+
+def _significant(digits):
+    """Digit slots a number prints: all but its leading zeros (the last digit always)."""
+    shown = np.logical_or.accumulate(digits != _ZERO, axis=0)
+    shown[-1] = True
+    return shown
+
+
+def _trailing_zeros(digits):
+    """Trailing zero digits of each significand (all but one for zero, which prints "0")."""
+    count = np.zeros(digits.shape[1], np.int64)
+    run = np.ones(digits.shape[1], bool)
+    for j in range(digits.shape[0] - 1, 0, -1):
+        run &= digits[j] == _ZERO
+        count += run
+    return count
+
+
+def _materialise(slots, regular):
+    """(slots, n) cells from ``[(char, used), ...]`` (scalars or (n,) arrays), for the
+    ``regular`` rows only; slots that no row uses are left out."""
+    n = regular.size
+    rows = []
+    for char, used in slots:
+        used = np.broadcast_to(used, (n,)) & regular
+        if used.any():
+            rows.append(np.where(used, char, np.uint8(0)))
+    return np.stack(rows) if rows else np.zeros((0, n), np.uint8)
+
+
+def with_text(cells, where, text: str) -> np.ndarray:
+    """The cells ``where`` (bool, (n,)) replaced by ``text``."""
+    where = np.asarray(where, bool)
+    return _with_texts(cells, where, [text] * int(where.sum()))
+
+
+def _with_texts(cells, where, texts):
+    """The cells ``where`` (bool, (n,)) replaced by ``texts`` (a block of extra slots)."""
+    rows = np.flatnonzero(where)
+    encoded = [t.encode("utf-8") for t in texts]
+    lens = np.fromiter(map(len, encoded), np.int64, count=len(encoded))
+    if not lens.size or not lens.max():
+        return cells
+    extra = np.zeros((int(lens.max()), cells.shape[1]), np.uint8)
+    first = np.repeat(np.cumsum(lens) - lens, lens)        # each byte's text starts here
+    extra[np.arange(first.size) - first, np.repeat(rows, lens)] = np.frombuffer(b"".join(encoded), np.uint8)
+    cells = cells.copy()
+    cells[:, rows] = 0
+    return np.concatenate([cells, extra])
