@@ -84,7 +84,7 @@ _API = {
     "shaft_axis": "mocap.robot.tool",
     "tool_tip": "mocap.robot.tool",
     "estimate_trocar": "mocap.robot.trocar",
-    "estimate_trocar_windows": "mocap.robot.trocar",
+    "estimate_trocar_windows": "mocap.robot.trocar_windows",
     "rcm_frame_from_data": "mocap.robot.rcm",
     "inverse_kinematics": "mocap.robot.rcm",
     "ik_from_tip": "mocap.robot.rcm",

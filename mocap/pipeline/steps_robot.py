@@ -173,13 +173,19 @@ def _trocar_estimate_quality(estimate) -> dict:
     }
 
 
+#: Convergence tolerance of the drift windows' trocar fits (m).
+DRIFT_TOL_M = 1e-6
+
+
 def _trocar_drift(state, X_measured, drift_window_s, min_excursion_deg) -> dict:
     from mocap import robot as rcm
 
     if len(X_measured) < 2 * drift_window_s * state.rate_hz:
         return {"skipped": f"the trial is shorter than two {drift_window_s:g} s windows"}
+    # 1 um: a thousandth of the window estimates' own scatter, and half the iterations of 1 nm
     _, _, drift = rcm.estimate_trocar_windows(X_measured, rate_hz=state.rate_hz, window_s=drift_window_s,
-                                              step_s=drift_window_s / 2, min_excursion_deg=min_excursion_deg)
+                                              step_s=drift_window_s / 2, min_excursion_deg=min_excursion_deg,
+                                              tol_m=DRIFT_TOL_M)
     return {"window_s": drift_window_s, "reference_m": drift.reference_m, "max_deviation_m": drift.max_deviation_m,
             "rms_deviation_m": drift.rms_deviation_m, "drift_rate_m_s": drift.drift_rate_m_s,
             "n_windows": drift.n_windows, "n_failed": drift.n_failed}

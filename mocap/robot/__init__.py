@@ -1,7 +1,8 @@
 """The tool and the robots that would reproduce its motion.
 
 * :mod:`~mocap.robot.tool`: the shaft line through the tool's markers and its tip;
-* :mod:`~mocap.robot.trocar`: the trocar (pivot) point from the shaft lines (§g);
+* :mod:`~mocap.robot.trocar`: the trocar (pivot) point from the shaft lines (§g), and
+  :mod:`~mocap.robot.trocar_windows` its drift over sliding windows;
 * :mod:`~mocap.robot.rcm`: the RCM frame, inverse and forward kinematics, joint rates (§f);
 * :mod:`~mocap.robot.workspace`: workspace volume, joint ranges and limits (§f.5);
 * :mod:`~mocap.robot.sar`: the surgical assistance robot's kinematics and force models (§b-§e);
@@ -29,14 +30,13 @@ from .rcm import (
 from .tool import shaft_axis, tool_tip
 from .trocar import (
     TrocarCovariance,
-    TrocarDrift,
     TrocarEstimate,
     estimate_trocar,
-    estimate_trocar_windows,
     trocar_covariance,
     trocar_covariance_sandwich,
     trocar_point_sensitivity,
 )
+from .trocar_windows import TrocarDrift, estimate_trocar_windows
 from .workspace import JointLimitReport, check_joint_limits, joint_ranges, workspace_volume
 
 __all__ = [

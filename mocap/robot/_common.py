@@ -6,6 +6,9 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError
 
+#: Lines whose LS normal matrix has lambda_min / lambda_max below this are "all parallel".
+PARALLEL_TOL = 1e-10
+
 _EYE3 = np.eye(3)
 
 
@@ -127,3 +130,14 @@ def _angles_from_rcm_direction(uc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     phi2 = np.arctan2(uc[..., 0], np.hypot(uc[..., 1], uc[..., 2]))
     phi1 = np.arctan2(-uc[..., 1], uc[..., 2])
     return phi1, phi2
+
+
+def _weights(weights, T: int) -> np.ndarray:
+    if weights is None:
+        return np.ones(T)
+    w = np.asarray(weights, dtype=float)
+    if w.shape != (T,):
+        raise MocapValueError(f"weights must have shape (T,) = ({T},), got {w.shape}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise MocapValueError("weights must be finite and >= 0 (0 drops a frame)")
+    return w

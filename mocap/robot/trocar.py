@@ -2,7 +2,7 @@
 
 The closest-point least-squares estimate is biased toward the markers when the shaft's
 angular excursion is small; :func:`estimate_trocar` refines it by the constrained-line
-maximum likelihood. :func:`estimate_trocar_windows` follows a drifting trocar.
+maximum likelihood. :func:`~mocap.robot.trocar_windows.estimate_trocar_windows` follows a drifting trocar.
 """
 
 from __future__ import annotations
@@ -15,11 +15,10 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError, MocapWarning
 
-from ._common import _as_markers, _projectors, principal_axis
+from ._common import PARALLEL_TOL, _as_markers, _projectors, _weights, principal_axis
 from .tool import shaft_lines
+from .trocar_windows import TrocarDrift, estimate_trocar_windows  # noqa: F401  (re-exported)
 
-#: Lines whose LS normal matrix has lambda_min / lambda_max below this are "all parallel".
-PARALLEL_TOL = 1e-10
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,17 +71,6 @@ class TrocarEstimate:
     n_iter: int
     converged: bool
     rms_miss_m: float
-
-
-def _weights(weights, T: int) -> np.ndarray:
-    if weights is None:
-        return np.ones(T)
-    w = np.asarray(weights, dtype=float)
-    if w.shape != (T,):
-        raise MocapValueError(f"weights must have shape (T,) = ({T},), got {w.shape}")
-    if not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise MocapValueError("weights must be finite and >= 0 (0 drops a frame)")
-    return w
 
 
 def _ml_fit(Mu, vu, w, c_start, *, tol_m, max_iter):
@@ -282,135 +270,6 @@ def estimate_trocar(markers, *, weights=None, tol_m: float = 1e-9, max_iter: int
     for m in msgs:
         warnings.warn(m, MocapWarning, stacklevel=2)
     return est
-
-
-@dataclass(frozen=True, eq=False)
-class TrocarDrift:
-    """Summary of trocar estimates over sliding windows.
-
-    Attributes
-    ----------
-    reference_m : ndarray, shape (3,)
-        Component-wise median of the window estimates (m, lab frame).
-    max_deviation_m, rms_deviation_m : float
-        Largest and RMS distance of the window estimates from ``reference_m``.
-    drift_rate_m_s : ndarray, shape (3,)
-        Slope of a straight-line LS fit of the window estimates against time (m/s).
-    n_windows, n_failed : int
-        Windows, and windows where no estimate could be made (NaN rows in ``points``).
-    excursion_deg, along_axis_sd_factor, rms_miss_m : ndarray, shape (W,)
-        Per-window quality figures (see :class:`TrocarEstimate`); NaN for failed windows.
-    converged : ndarray of bool, shape (W,)
-    """
-
-    reference_m: np.ndarray
-    max_deviation_m: float
-    rms_deviation_m: float
-    drift_rate_m_s: np.ndarray
-    n_windows: int
-    n_failed: int
-    excursion_deg: np.ndarray
-    along_axis_sd_factor: np.ndarray
-    rms_miss_m: np.ndarray
-    converged: np.ndarray
-
-
-def estimate_trocar_windows(markers, *, rate_hz: float, window_s: float, step_s: float,
-                            weights=None, tol_m: float = 1e-9, max_iter: int = 200,
-                            min_excursion_deg: float = 10.0):
-    """Trocar estimates over sliding windows, to see whether the fulcrum drifts.
-
-    Parameters
-    ----------
-    markers : array_like, shape (T, K, 3)
-        Metres, lab frame; frame i is at time ``i / rate_hz``.
-    rate_hz : float
-        Sampling rate (Hz).
-    window_s, step_s : float
-        Window length and step (s); rounded to whole frames (window >= 2 frames).
-    weights, tol_m, max_iter, min_excursion_deg
-        As in :func:`estimate_trocar`, applied to every window.
-
-    Returns
-    -------
-    times_s : ndarray, shape (W,)
-        Centre time of each window (s).
-    points : ndarray, shape (W, 3)
-        ML trocar estimate per window (m, lab frame); NaN where a window failed (too few
-        usable frames or parallel lines).
-    drift : TrocarDrift
-
-    Warns
-    -----
-    MocapWarning
-        Once, summarising windows that failed, had a small excursion or did not converge.
-    """
-    M = _as_markers(markers)
-    T = M.shape[0]
-    if not (rate_hz > 0 and window_s > 0 and step_s > 0):
-        raise MocapValueError("rate_hz, window_s and step_s must be > 0")
-    w_all = _weights(weights, T)
-    n_win = max(2, int(round(window_s * rate_hz)))
-    n_step = max(1, int(round(step_s * rate_hz)))
-    if n_win > T:
-        raise MocapValueError(
-            f"window of {window_s:g} s ({n_win} frames at {rate_hz:g} Hz) is longer than the trial "
-            f"({T} frames); shorten window_s"
-        )
-    starts = np.arange(0, T - n_win + 1, n_step)
-    W = len(starts)
-    times = (starts + (n_win - 1) / 2.0) / rate_hz
-    points = np.full((W, 3), np.nan)
-    exc = np.full(W, np.nan)
-    sdf = np.full(W, np.nan)
-    miss = np.full(W, np.nan)
-    conv = np.zeros(W, dtype=bool)
-    n_small = n_nonconv = n_failed = 0
-    for i, s0 in enumerate(starts):
-        sl = slice(s0, s0 + n_win)
-        try:
-            est, _ = _estimate_trocar(M[sl], weights=w_all[sl], tol_m=tol_m, max_iter=max_iter,
-                                      min_excursion_deg=min_excursion_deg)
-        except MocapValueError:
-            n_failed += 1
-            continue
-        points[i] = est.point_m
-        exc[i] = est.excursion_deg
-        sdf[i] = est.along_axis_sd_factor
-        miss[i] = est.rms_miss_m
-        conv[i] = est.converged
-        n_small += est.excursion_deg < min_excursion_deg
-        n_nonconv += (not est.converged) and max_iter > 0
-    ok = np.all(np.isfinite(points), axis=1)
-    if ok.any():
-        ref = np.median(points[ok], axis=0)
-        dev = np.linalg.norm(points[ok] - ref, axis=1)
-        max_dev, rms_dev = float(dev.max()), float(np.sqrt(np.mean(dev**2)))
-    else:
-        ref = np.full(3, np.nan)
-        max_dev = rms_dev = math.nan
-    if ok.sum() >= 2:
-        tc = times[ok] - times[ok].mean()
-        rate = (tc @ (points[ok] - points[ok].mean(axis=0))) / (tc @ tc)
-    else:
-        rate = np.full(3, np.nan)
-    drift = TrocarDrift(reference_m=ref, max_deviation_m=max_dev, rms_deviation_m=rms_dev,
-                        drift_rate_m_s=rate, n_windows=W, n_failed=n_failed, excursion_deg=exc,
-                        along_axis_sd_factor=sdf, rms_miss_m=miss, converged=conv)
-    problems = []
-    if n_failed:
-        problems.append(f"{n_failed} failed (too few frames or parallel lines)")
-    if n_small:
-        problems.append(f"{n_small} with excursion below +/-{min_excursion_deg:g} deg")
-    if n_nonconv:
-        problems.append(f"{n_nonconv} not converged")
-    if problems:
-        warnings.warn(
-            f"trocar windows ({W} of {window_s:g} s): " + "; ".join(problems)
-            + "; their estimates are unreliable (lengthen window_s or pivot more)",
-            MocapWarning, stacklevel=2,
-        )
-    return times, points, drift
 
 
 @dataclass(frozen=True, eq=False)
