@@ -99,7 +99,8 @@ def _column_array(values) -> np.ndarray:
     return cells
 
 
-def write_mat(path, tables: dict, *, units: dict | None = None, time_column: str = "time_s") -> None:
+def write_mat(path, tables: dict, *, units: dict | None = None, time_column: str = "time_s",
+              compress: bool = False) -> None:
     """Write tables and arrays to a MATLAB .mat file, atomically.
 
     Parameters
@@ -115,6 +116,9 @@ def write_mat(path, tables: dict, *, units: dict | None = None, time_column: str
         their name suffix (:func:`unit_from_name`); ``t`` is ``'s'``.
     time_column : str
         Column that becomes ``t``.
+    compress : bool
+        zlib-compress the variables (MAT 5 allows it; about a third smaller for joint
+        trajectories, but 30x slower to write: off by default).
 
     Raises
     ------
@@ -159,12 +163,12 @@ def write_mat(path, tables: dict, *, units: dict | None = None, time_column: str
             unit_out[name] = str(given) if isinstance(given, str) else ""
     out["units"] = unit_out
     with atomic_write(path, "wb") as fh:
-        savemat(fh, out, oned_as="column", long_field_names=True, do_compression=True)
+        savemat(fh, out, oned_as="column", long_field_names=True, do_compression=compress)
 
 
 def write_simulink_mat(path, table, *, columns=("phi1_rad", "phi2_rad", "s3_m"), time_column: str = "time_s",
                        name: str = "joints", nan_policy: str = "error", extra_columns=(),
-                       extra_arrays=None) -> None:
+                       extra_arrays=None, compress: bool = False) -> None:
     """Write joint inputs for Simulink From Workspace blocks (see the module notes), atomically.
 
     Parameters
@@ -185,6 +189,8 @@ def write_simulink_mat(path, table, *, columns=("phi1_rad", "phi2_rad", "s3_m"),
         dropped from their own matrix only.
     extra_arrays : dict of str -> array_like, optional
         Variables stored as they are (e.g. ``trocar_m``).
+    compress : bool
+        As in :func:`write_mat`.
 
     Raises
     ------
@@ -260,4 +266,4 @@ def write_simulink_mat(path, table, *, columns=("phi1_rad", "phi2_rad", "s3_m"),
         names[0, :] = extra_columns
         out[f"{name}_extra_labels"], out[f"{name}_extra_units"] = names, u
     with atomic_write(path, "wb") as fh:
-        savemat(fh, out, oned_as="column", long_field_names=True, do_compression=True)
+        savemat(fh, out, oned_as="column", long_field_names=True, do_compression=compress)

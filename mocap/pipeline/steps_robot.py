@@ -258,13 +258,15 @@ def joints_table(state: TrialState):
     return pd.DataFrame(cols)
 
 
-def step_export(state: TrialState, *, formats=("csv", "mat"), nan_policy="drop"):
+def step_export(state: TrialState, *, formats=("csv", "mat"), nan_policy="drop", mat_compression=False):
     """Write the joint inputs: ``out/joints.csv`` and ``out/joints.mat`` (Simulink From
     Workspace; see :func:`mocap.io.matlab.write_simulink_mat`). Simulink refuses NaN, so
     ``nan_policy="drop"`` leaves missing frames out of the .mat (the block interpolates
     across them); ``"error"`` refuses a trial with missing frames. ``out/joints.mot``
     (OpenSim) follows the same policy for rows with any missing value, joint or derivative:
-    OpenSim's Storage stops reading at the first NaN (docs/interoperability.md)."""
+    OpenSim's Storage stops reading at the first NaN (docs/interoperability.md).
+    ``mat_compression`` zlib-compresses the .mat (a third smaller, a second more on a
+    10-minute trial)."""
     from mocap.io.tables import write_table
 
     if state.joints is None and state.skip_after("export", "rcm"):
@@ -283,7 +285,8 @@ def step_export(state: TrialState, *, formats=("csv", "mat"), nan_policy="drop")
         write_simulink_mat(out / "joints.mat", df, columns=JOINT_COLUMNS, nan_policy=nan_policy,
                            extra_columns=[c + sfx for sfx in ("_s", "_s2") for c in JOINT_COLUMNS],
                            extra_arrays={"trocar_m": state.joints["trocar_m"],
-                                         "frame_rotation": state.joints["R_lab_rcm"]})
+                                         "frame_rotation": state.joints["R_lab_rcm"]},
+                           compress=bool(mat_compression))
         state.outputs.append(out / "joints.mat")
     if "mot" in formats:
         from mocap.io.opensim import write_mot
