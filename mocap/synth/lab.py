@@ -8,7 +8,8 @@ endoscopic tool that pivots through a trocar:
   centre of a 2 x 2 x 1.5 m capture volume, 1.5-2.5 m high, roughly 90 deg apart, focal
   1400-1700 px, zero skew, optional radial distortion ``k1, k2`` (OpenCV model) that the
   11-parameter DLT cannot represent. True DLT from ``P = K [R | t]``.
-* **Calibration**: the 8 cube corners digitised in every camera (frame 0) with Gaussian pixel noise.
+* **Calibration**: the 8 cube corners digitised in every camera (frame 0, or ``calib_frames`` frames of
+  the static cube, each with its own noise) with Gaussian pixel noise.
 * **Trials**: shaft markers ``T1`` (proximal) and ``T2`` (distal), 0.15 m apart, the tip
   ``tip_offset_m`` beyond ``T2``; the shaft pivots about a fixed trocar ``C`` with the RCM joints of
   docs/equations.md §f.1 (``u = (sin φ2, -sin φ1 cos φ2, cos φ1 cos φ2)`` in the RCM frame,
@@ -946,8 +947,11 @@ class SyntheticSession:
     calib_uv_true_px : ndarray, shape (C, N, 2)
         Noise-free projections of the control points.
     calib_uv_px : ndarray, shape (C, N, 2)
-        Digitised control points (noisy), frame 0.
+        Digitised control points (noisy), averaged over the digitised frames (what
+        ``mocap calibrate`` does with them); frame 0 for a single-frame session.
     trials : tuple of SyntheticTrial
+    calib_uv_frames_px : ndarray, shape (C, K, N, 2)
+        Every digitised frame of the static cube (K = ``calib_frames``).
     """
 
     seed: int
@@ -958,6 +962,7 @@ class SyntheticSession:
     calib_uv_true_px: np.ndarray
     calib_uv_px: np.ndarray
     trials: tuple[SyntheticTrial, ...]
+    calib_uv_frames_px: np.ndarray | None = None
 
     def trial(self, name: str) -> SyntheticTrial:
         for t in self.trials:
@@ -985,6 +990,7 @@ def make_session(
     n_short_windows: int = 3,
     n_long_windows: int = 1,
     edge_windows: bool = False,
+    calib_frames: int = 1,
 ) -> SyntheticSession:
     """A deterministic synthetic session: cameras, calibration digitisation, trials with truth.
 
@@ -1014,6 +1020,10 @@ def make_session(
         Deliberate < 2-camera windows per trial: short (0.05-0.15 s) and long (0.3-0.6 s).
     edge_windows : bool
         Also put a short window at the first and at the last frames.
+    calib_frames : int
+        Frames of the static cube digitised, each with its own noise (as a user clicking the
+        corners in several frames of a calibration video); frame 0 is the same whatever
+        ``calib_frames``.
 
     Returns
     -------
@@ -1029,7 +1039,7 @@ def make_session(
         distortion_k1=distortion_k1, distortion_k2=distortion_k2, n_trials=n_trials, n_cameras=n_cameras,
         tip_offset_m=tip_offset_m, marker_spacing_m=marker_spacing_m, peak_tip_speed_m_s=peak_tip_speed_m_s,
         peak_marker_speed_m_s=peak_marker_speed_m_s, tremor_scale=tremor_scale, n_short_windows=n_short_windows,
-        n_long_windows=n_long_windows, edge_windows=edge_windows,
+        n_long_windows=n_long_windows, edge_windows=edge_windows, calib_frames=calib_frames,
     )
     if not rate_hz > 0 or not duration_s > 0:
         raise MocapValueError(f"duration_s and rate_hz must be positive, got {duration_s} and {rate_hz}")
@@ -1041,6 +1051,8 @@ def make_session(
         raise MocapValueError(f"n_trials must be an integer from 1 to 99, got {n_trials}")
     if not peak_tip_speed_m_s > 0:
         raise MocapValueError(f"peak_tip_speed_m_s must be positive, got {peak_tip_speed_m_s}")
+    if int(calib_frames) != calib_frames or calib_frames < 1:
+        raise MocapValueError(f"calib_frames must be a positive integer, got {calib_frames}")
     n_frames = int(round(duration_s * rate_hz))
 
     root = np.random.default_rng(seed)
@@ -1048,7 +1060,9 @@ def make_session(
     cameras = make_cameras(cam_rng, n_cameras=n_cameras, distortion_k1=distortion_k1, distortion_k2=distortion_k2)
     obj_names, obj = load_cube()
     calib_true = cameras.project(obj)
-    calib_uv = calib_true + calib_rng.normal(0.0, 1.0, calib_true.shape) * pixel_noise_px
+    # Frame-major draws: frame 0 takes the same numbers as a single-frame session.
+    noise = calib_rng.normal(0.0, 1.0, (int(calib_frames),) + calib_true.shape) * pixel_noise_px
+    calib_frames_uv = np.moveaxis(calib_true + noise, 0, 1)                 # (C, K, N, 2)
 
     trials = []
     for k, trng in enumerate(trials_rng.spawn(int(n_trials))):
@@ -1074,5 +1088,6 @@ def make_session(
         ))
     return SyntheticSession(
         seed=seed, params=params, cameras=cameras, object_names=obj_names, object_points_m=_readonly(obj),
-        calib_uv_true_px=_readonly(calib_true), calib_uv_px=_readonly(calib_uv), trials=tuple(trials),
+        calib_uv_true_px=_readonly(calib_true), calib_uv_px=_readonly(calib_frames_uv.mean(axis=1)),
+        calib_uv_frames_px=_readonly(calib_frames_uv), trials=tuple(trials),
     )

@@ -252,9 +252,10 @@ def write_session(session, session_dir, *, overwrite: bool = False, video: bool 
     for i, axis in enumerate("xyz"):
         obj[f"{axis}_m"] = session.object_points_m[:, i]
     _write_csv(root / "calib" / "object.csv", obj, "%.9g", written)
-    C, N = session.calib_uv_px.shape[:2]
-    calib = _long_points(np.ones((C, 1, N), dtype=bool), session.calib_uv_px[:, None], cams.names,
-                         session.object_names, [0], with_visible=False)
+    uv = session.calib_uv_frames_px if session.calib_uv_frames_px is not None else session.calib_uv_px[:, None]
+    C, K, N = uv.shape[:3]
+    calib = _long_points(np.ones((C, K, N), dtype=bool), uv, cams.names, session.object_names, np.arange(K),
+                         with_visible=False)
     _write_csv(root / "calib" / "points2d.csv", calib, PIXEL_FORMAT, written)
 
     videos = {}
