@@ -88,6 +88,8 @@ def synth(
     gap_rate: float = typer.Option(0.03, "--gap-rate", help="Share of samples occluded per camera and marker."),
     distortion: float = typer.Option(0.0, "--distortion", help="Radial lens distortion k1 (0: none)."),
     trials: int = typer.Option(1, "--trials", help="Number of trials."),
+    calib_frames: int = typer.Option(1, "--calib-frames", help="Frames of the static cube digitised (each with "
+                                     "its own noise), averaged by mocap calibrate."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing non-empty folder."),
     video: bool = typer.Option(False, "--video", help="Also render the cube and the trials as videos (mocap digitize)."),
     video_codec: str = typer.Option("FFV1", "--video-codec", help="FFV1 (lossless) or MJPG (small, ~0.02 px worse)."),
@@ -97,7 +99,7 @@ def synth(
     from mocap.synth.lab import make_session
 
     session = make_session(seed=seed, duration_s=duration, pixel_noise_px=pixel_noise, gap_rate=gap_rate,
-                           distortion_k1=distortion, n_trials=trials)
+                           distortion_k1=distortion, n_trials=trials, calib_frames=calib_frames)
     if video:
         from rich.progress import Progress
 
@@ -188,6 +190,8 @@ def _calibrate_with_wand(calib_dir, wand_dirs, **options):
         line += (f", leave-one-out {data['leave_one_out_rms_m'] * 1e3:.2f} mm RMS "
                  f"(cube only {cube.leave_one_out_rms_m * 1e3:.2f})")
     print(line)
+    if bundle.extra.get("rejected"):
+        print("wand refinement rejected: calibration.json holds the cube-only DLT (see the warning)")
     print(f"wrote {out}")
 
 

@@ -24,14 +24,14 @@ Camera parametrisations (``model``):
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from mocap.camera.distortion import DISTORTION_NAMES, BrownCamera, distort_normalized
 from mocap.camera.cameraset import CameraSet
 from mocap.camera.dlt import dlt_from_projection
-from mocap.core.errors import MocapValueError
+from mocap.core.errors import MocapValueError, MocapWarning
 
 #: Fewest frames (>= 2 cameras seeing both markers) a wand trial must offer.
 MIN_WAND_FRAMES = 50
@@ -39,6 +39,9 @@ MIN_WAND_FRAMES = 50
 LSMR_TOL = 1e-9
 #: Largest relative disagreement between a given wand distance and the cube-scaled data.
 DISTANCE_TOLERANCE = 0.03
+#: Below this upper-tail probability of the control points' chi-square, the refined DLT
+#: cannot explain the cube and the wand together (a distorted lens): keep the cube-only DLT.
+CUBE_CHECK_P = 1e-3
 #: Rayleigh median / sigma (median of |e| for a 2D isotropic Gaussian residual).
 _RAYLEIGH_MEDIAN = np.sqrt(2.0 * np.log(2.0))
 
@@ -268,7 +271,7 @@ def _robust_sd(x) -> float:
 class _Problem:
     """Residuals, sparsity and unpacking of one adjustment (all arrays prepared once)."""
 
-    def __init__(self, cams, model, parametrization, terms, object_points, object_uv, frames):
+    def __init__(self, cams, model, parametrization, terms, object_points, object_uv, frames, object_frames=None):
         self.names, self.model, self.param, self.terms = cams.names, model, parametrization, terms
         C = len(cams)
         self.nc = _n_camera_params(model, parametrization, terms)
@@ -278,7 +281,10 @@ class _Problem:
         self.cube_pt = cube_pt
         self.cube_X = object_points[cube_pt]
         self.cube_uv = object_uv[seen]
-        self.cube_weight = np.ones(len(self.cube_cam))
+        # A control point averaged over n digitised frames has sigma / sqrt(n): weight sqrt(n).
+        n = np.ones(seen.shape) if object_frames is None else np.broadcast_to(object_frames, seen.shape)
+        self.cube_base_weight = np.sqrt(n[seen].astype(float))
+        self.cube_weight = self.cube_base_weight.copy()
         # Wand frames: mid (F, 3), first direction d0 (F, 3), length parameter or fixed value per frame.
         self.mid0, self.d0, self.len_index, self.len_fixed = (frames[k] for k in ("mid", "d0", "len_index",
                                                                                 "len_fixed"))
@@ -481,7 +487,8 @@ def predicted_length_sd(cams: CameraSet, X, uv_px, sigma_px: float) -> float:
 def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model: str = "dlt",
                   parametrization: str = "free", distortion_terms=("k1",), loss: str = "soft_l1",
                   max_frames: int = 400, min_frames: int = MIN_WAND_FRAMES,
-                  distance_tolerance: float = DISTANCE_TOLERANCE, leave_one_out: bool = False) -> BundleResult:
+                  distance_tolerance: float = DISTANCE_TOLERANCE, leave_one_out: bool = False,
+                  object_frames=None, keep_cube_if_inconsistent: bool = True) -> BundleResult:
     """Refine every camera from the calibration object and the tool markers of wand trials.
 
     Parameters
@@ -512,6 +519,16 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
     leave_one_out : bool
         Also rebuild each control point with cameras adjusted without it (one warm-started
         refit per point).
+    object_frames : array_like of int, shape (C, M), optional
+        Digitised frames averaged into each ``object_uv`` entry (a static cube clicked in
+        several frames): its residual is weighted by ``sqrt(n)``, its noise being
+        ``sigma / sqrt(n)``. Default: one frame each.
+    keep_cube_if_inconsistent : bool
+        ``model="dlt"`` only: when the refined cameras' control-point residuals fail the
+        chi-square check of :func:`cube_consistency` (p < ``CUBE_CHECK_P``: the
+        11-parameter model cannot fit the cube at the image edges and the wand in the
+        middle at once), return the initial cameras, with a :class:`MocapWarning` that
+        says to use ``model="brown"``; ``extra["rejected"]`` holds the reason.
 
     Returns
     -------
@@ -540,7 +557,12 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
     preps = [_prepare_wand(cameras, w, min_frames=min_frames, tolerance=distance_tolerance) for w in wands]
     frames = _select(preps, wands, max_frames)
     parametrization = "physical" if model == "brown" else parametrization
-    prob = _Problem(cameras, model, parametrization, terms, Xo, uvo, frames)
+    if object_frames is not None:
+        object_frames = np.asarray(object_frames, dtype=float)
+        if object_frames.shape != uvo.shape[:2] or not np.all(object_frames[np.isfinite(uvo).all(axis=-1)] >= 1):
+            raise MocapValueError(f"object_frames: expected counts >= 1 of shape {uvo.shape[:2]}, got "
+                                  f"{object_frames.shape}")
+    prob = _Problem(cameras, model, parametrization, terms, Xo, uvo, frames, object_frames)
     p0 = prob.x0()
     r0 = prob.residuals(p0)
     sol = _solve(prob, p0, loss=loss, f_scale=max(3.0 * _sigma(r0), 0.5))
@@ -551,6 +573,9 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
     refined = prob.cameras(sol.x)
     result = _report(prob, p0, sol, sigma, cameras, refined, preps, frames, wands, model, parametrization, loss)
     result.extra["distortion_terms"] = list(terms)
+    check = result.extra["cube_check"] = cube_consistency(prob, sol, sigma)
+    if model == "dlt" and keep_cube_if_inconsistent and check["p_value"] < CUBE_CHECK_P:
+        return _keep_initial(result, Xo, uvo, check)
     rec = refined.triangulate(uvo[:, :, None]).points_m[:, 0] - Xo
     result.extra["reconstruction_error_m"] = rec
     if leave_one_out:
@@ -559,16 +584,66 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
     return result
 
 
+def _keep_initial(result: BundleResult, object_points, object_uv, check) -> BundleResult:
+    """The result with the initial cameras and their figures, warning why the refinement was dropped."""
+    why = (f"the 11-parameter DLT cannot fit the control points and the wand together (chi-square "
+           f"{check['chi2']:.0f} for {check['dof']:.0f} degrees of freedom at the wand's {result.sigma_px:.2f} px noise, "
+           f"p = {check['p_value']:.1g}): the lenses look distorted; kept the cube-only DLT calibration, "
+           "use --model brown to fit the distortion")
+    warnings.warn(why, MocapWarning, stacklevel=3)
+    init = result.initial
+    wands = tuple(replace(w, length_sd_after_m=w.length_sd_before_m) for w in result.wands)
+    extra = dict(result.extra, rejected=why)
+    extra["reconstruction_error_m"] = init.triangulate(object_uv[:, :, None]).points_m[:, 0] - object_points
+    return replace(result, cameras=init, cube_rms_after_px=result.cube_rms_before_px,
+                   wand_rms_after_px=result.wand_rms_before_px, wands=wands, extra=extra)
+
+
+def cube_consistency(prob, sol, sigma) -> dict:
+    """Do the refined cameras explain the control points at the pixel noise the wand shows?
+
+    Under a camera model that fits, the weighted control-point residuals ``r`` (``n`` pixel
+    components) follow ``sigma² χ²(n - h)``, ``h`` the trace of the hat matrix over those
+    rows (the share of the fit they absorb: the lab frame and what the wand leaves to the
+    cube). ``sigma`` comes from the thousands of wand observations. A lens the model cannot
+    represent makes the cube (at the image edges) and the wand (in the middle) disagree,
+    and the statistic far exceeds its degrees of freedom.
+
+    Returns
+    -------
+    dict
+        ``chi2``, ``dof``, ``p_value`` (upper tail) and ``n`` (residual components).
+    """
+    from scipy import sparse
+    from scipy.stats import chi2
+
+    from scipy.sparse.linalg import splu
+
+    n = prob.n_cube_residuals()
+    J = sparse.csr_matrix(sol.jac)
+    Jc = J[:n].toarray()
+    try:
+        # Sparse LU: the normal matrix is an arrowhead (cameras | 5 x 5 block per wand frame).
+        h = float(np.sum(Jc.T * splu((J.T @ J).tocsc()).solve(Jc.T)))
+    except RuntimeError:                                  # singular: the cube's share is undefined
+        h = float("nan")
+    r = sol.fun[:n]
+    stat = float(np.sum(r**2) / sigma**2) if sigma > 0 else float("inf")
+    dof = n - h
+    p = float(chi2.sf(stat, dof)) if np.isfinite(dof) and dof > 0 else float("nan")
+    return {"chi2": stat, "dof": float(dof), "p_value": p, "n": int(n)}
+
+
 def _leave_one_out(prob, x, object_points, object_uv, *, loss, f_scale, max_nfev=6):
     """Each control point rebuilt by cameras adjusted without it (warm start from ``x``), (M, 3) error."""
     M = len(object_points)
     err = np.full((M, 3), np.nan)
     for j in range(M):
-        prob.cube_weight = (prob.cube_pt != j).astype(float)
+        prob.cube_weight = prob.cube_base_weight * (prob.cube_pt != j)
         sol = _solve(prob, x, loss=loss, f_scale=f_scale, max_nfev=max_nfev)
         X = prob.cameras(sol.x).triangulate(object_uv[:, j:j + 1]).points_m[0]
         err[j] = X - object_points[j]
-    prob.cube_weight = np.ones(len(prob.cube_cam))
+    prob.cube_weight = prob.cube_base_weight.copy()
     return err
 
 
@@ -653,12 +728,13 @@ def wand_calibration_dict(result: BundleResult, cube, object_points, object_uv, 
     refined = CameraSet(cams.names, cams.dlt, tuple(infos), cams.lenses)
     rec = result.extra["reconstruction_error_m"]
     loo = result.extra.get("leave_one_out_error_m")
+    rejected = result.extra.get("rejected")
     extra = {
         "object": object_file,
         "model": result.model,
-        "method": "wand bundle adjustment",
+        "method": "cube-only DLT (wand refinement rejected)" if rejected else "wand bundle adjustment",
         "reconstruction_rms_m": _rms3(rec),
-        "leave_one_out_rms_m": None if loo is None else _rms3(loo),
+        "leave_one_out_rms_m": cube.leave_one_out_rms_m if rejected else (None if loo is None else _rms3(loo)),
         "reconstruction_error_m": {m: (None if not np.all(np.isfinite(e)) else [float(v) for v in e])
                                    for m, e in zip(cube.marker_names, rec)},
         "wand": {
@@ -669,6 +745,9 @@ def wand_calibration_dict(result: BundleResult, cube, object_points, object_uv, 
             "n_observations": result.extra["n_observations"],
             "sigma_px": result.sigma_px,
             "n_outliers": result.n_outliers,
+            "cube_check": {k: (_num(v) if isinstance(v, float) else v)
+                           for k, v in result.extra.get("cube_check", {}).items()} or None,
+            "rejected": rejected,
             "trials": [w.to_dict() for w in result.wands],
         },
         "cube_only": {

@@ -19,8 +19,11 @@ def find_calibration_points(calib_dir: Path) -> Path:
     raise InputFileError(calib_dir, "no digitised control points: expected points2d.csv or xypts.csv")
 
 
-def _calibration_inputs(calib_dir, object_path, points_path, image_height_px):
-    """Control points, their observations (C, M, 2) and the camera names of a calibration folder."""
+def _calibration_inputs(calib_dir, object_path, points_path, image_height_px, *, counts=False):
+    """Control points, their observations (C, M, 2) and the camera names of a calibration folder.
+
+    With ``counts``, also the number of digitised frames averaged into each observation (C, M).
+    """
     from mocap.io.calibration import default_object_path, read_object
     from mocap.io.points2d import read_points2d
 
@@ -44,16 +47,21 @@ def _calibration_inputs(calib_dir, object_path, points_path, image_height_px):
                                           f"(it has {', '.join(names)})", field="marker")
     # One view per camera: average repeated frames of a static calibration.
     uv = np.nanmean(obs.uv, axis=1) if obs.uv.shape[1] > 1 else obs.uv[:, 0]
+    n_frames = np.isfinite(obs.uv).all(axis=-1).sum(axis=1)                  # (C, markers)
     idx = [obs.markers.index(m) if m in obs.markers else -1 for m in names]
     full = np.full((len(obs.cameras), len(names), 2), np.nan)
+    n_full = np.zeros((len(obs.cameras), len(names)))
     for j, i in enumerate(idx):
         if i >= 0:
             full[:, j] = uv[:, i]
+            n_full[:, j] = n_frames[:, i]
     seen = np.isfinite(full).all(axis=-1)
     for c, cam in enumerate(obs.cameras):
         if seen[c].sum() < 6:
             raise InputFileError(points_path, f"camera {cam!r} sees {int(seen[c].sum())} control points, "
                                               "at least 6 non-coplanar points are needed", field="camera")
+    if counts:
+        return calib_dir, object_path, names, xyz, full, obs.cameras, n_full
     return calib_dir, object_path, names, xyz, full, obs.cameras
 
 
@@ -151,8 +159,8 @@ def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None
     from mocap.camera.calibration import calibrate_cameras
     from mocap.io.calibration import write_calibration_json, write_dltdv_coefficients
 
-    calib_dir, object_path, names, xyz, full, cameras = _calibration_inputs(calib_dir, object_path, points_path,
-                                                                           image_height_px)
+    calib_dir, object_path, names, xyz, full, cameras, n_frames = _calibration_inputs(
+        calib_dir, object_path, points_path, image_height_px, counts=True)
     wands = [read_wand_trial(Path(d), list(cameras)) for d in wand_dirs]
     try:
         cube = calibrate_cameras(xyz, full, camera_names=cameras, marker_names=names, method=method,
@@ -160,7 +168,8 @@ def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None
     except MocapValueError as exc:
         raise InputFileError(object_path, str(exc)) from None
     bundle = bundle_adjust(cube.cameras, xyz, full, wands, model=model, max_frames=max_frames,
-                           distortion_terms=distortion_terms, loss=loss, leave_one_out=leave_one_out)
+                           distortion_terms=distortion_terms, loss=loss, leave_one_out=leave_one_out,
+                           object_frames=n_frames)
     output = Path(output) if output else calib_dir / "calibration.json"
     data = wand_calibration_dict(bundle, cube, xyz, full, object_file=_object_file_entry(object_path, output))
     if dltdv_out:

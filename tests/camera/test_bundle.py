@@ -13,7 +13,7 @@ from mocap.camera.bundle import (
 from mocap.camera.calibration import calibrate_cameras
 from mocap.camera.cameraset import CameraSet
 from mocap.camera.distortion import BrownCamera
-from mocap.core.errors import MocapValueError
+from mocap.core.errors import MocapValueError, MocapWarning
 from mocap.synth import make_session
 
 pytest.importorskip("cv2")
@@ -158,6 +158,8 @@ def test_wand_refinement_approaches_the_true_cameras(sessions, k1, model):
     assert w.length_sd_after_m == pytest.approx(w.length_sd_predicted_m, rel=0.1)
     assert res.sigma_px == pytest.approx(0.5, rel=0.1)
     assert res.cameras.models == ((model,) * 4)
+    # The model fits: the control points agree with the wand's pixel noise, nothing is rejected.
+    assert "rejected" not in res.extra and res.extra["cube_check"]["p_value"] > 0.01
 
 
 @pytest.mark.slow
@@ -168,9 +170,44 @@ def test_strong_distortion_needs_the_brown_model(sessions):
     trial = s.trials[0]
     cube = _cube_calibration(s)
     true = _true_cameras(s)
-    dlt = bundle_adjust(cube, s.object_points_m, s.calib_uv_px, [Wand("trial_01", trial.uv_px)], model="dlt")
-    assert _shape_rms_mm(dlt.cameras, trial) <= 1.03 * _shape_rms_mm(true, trial)
-    assert _rms_mm(dlt.cameras, trial) > 1.5 * _rms_mm(true, trial)
+    wand = [Wand("trial_01", trial.uv_px)]
+    forced = bundle_adjust(cube, s.object_points_m, s.calib_uv_px, wand, model="dlt",
+                           keep_cube_if_inconsistent=False)
+    assert _shape_rms_mm(forced.cameras, trial) <= 1.03 * _shape_rms_mm(true, trial)
+    assert _rms_mm(forced.cameras, trial) > 1.5 * _rms_mm(true, trial)
+    # The data show it: the cube corners disagree with the wand far beyond the pixel noise, so by
+    # default the refinement is dropped, with a warning that names the Brown model.
+    assert forced.extra["cube_check"]["p_value"] < 1e-6
+    with pytest.warns(MocapWarning, match="--model brown"):
+        dlt = bundle_adjust(cube, s.object_points_m, s.calib_uv_px, wand, model="dlt")
+    assert "cube-only" in dlt.extra["rejected"]
+    np.testing.assert_array_equal(dlt.cameras.dlt, cube.dlt)
+    assert _rms_mm(dlt.cameras, trial) <= _rms_mm(cube, trial)
+    assert dlt.wands[0].length_sd_after_m == dlt.wands[0].length_sd_before_m
+    brown = bundle_adjust(cube, s.object_points_m, s.calib_uv_px, wand, model="brown")
+    assert "rejected" not in brown.extra and brown.extra["cube_check"]["p_value"] > 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [2, 3])
+def test_a_cube_digitised_in_several_frames_fixes_the_lab_frame(seed):
+    # Seeds 2 and 3: one digitised frame of the cube misplaces the lab frame by ~0.85 mm even for
+    # the true cameras (the Cramér-Rao spread is ~0.6 mm), beyond the 1.05 x target. Ten frames
+    # of the static cube, each weighted as the mean it is, bring it within.
+    s = make_session(seed=seed, duration_s=20.0, calib_frames=10)
+    one = make_session(seed=seed, duration_s=1.0)
+    np.testing.assert_array_equal(s.calib_uv_frames_px[:, 0], one.calib_uv_px)
+    np.testing.assert_allclose(s.calib_uv_px, s.calib_uv_frames_px.mean(axis=1))
+    trial = s.trials[0]
+    cube = _cube_calibration(s)
+    n = np.full(s.calib_uv_px.shape[:2], 10)
+    for model in ("dlt", "brown"):
+        res = bundle_adjust(cube, s.object_points_m, s.calib_uv_px, [Wand("trial_01", trial.uv_px)], model=model,
+                            object_frames=n)
+        assert _rms_mm(res.cameras, trial) <= 1.05 * _rms_mm(_true_cameras(s), trial)
+        assert "rejected" not in res.extra
+        if model == "dlt":      # without distortion the 10-frame cube alone is within 1-5 % of the truth too
+            assert _rms_mm(res.cameras, trial) <= 1.005 * _rms_mm(cube, trial)
 
 
 @pytest.mark.slow

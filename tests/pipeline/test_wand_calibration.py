@@ -117,3 +117,45 @@ def test_missing_tool_marker_names_the_trial(session_dir, tmp_path):
     trial = _copy_trial(session_dir, tmp_path, lambda df: df[df["marker"] != "T2"])
     _bad(["calibrate", session_dir / "calib", "--wand", trial, "-o", tmp_path / "c.json"],
          "trial_w", "two tool markers")
+
+
+@pytest.mark.slow
+def test_strong_distortion_keeps_the_cube_only_dlt_with_a_warning(tmp_path):
+    root = tmp_path / "strong"
+    write_session(make_session(seed=5, duration_s=8.0, n_short_windows=1, n_long_windows=1, distortion_k1=0.5),
+                  root)
+    calib, trial = root / "calib", root / "trial_01"
+    assert _run(["calibrate", calib, "--no-loo", "-o", tmp_path / "cube.json"]).exit_code == 0
+    r = _run(["calibrate", calib, "--wand", trial, "--wand-frames", "150", "--no-loo", "-o", tmp_path / "w.json"])
+    assert r.exit_code == 0, r.stdout + r.stderr
+    warned = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:") and "cube-only DLT" in ln]
+    assert len(warned) == 1 and "--model brown" in warned[0]
+    assert "rejected" in r.stdout
+    cube, wand = (json.loads((tmp_path / f).read_text()) for f in ("cube.json", "w.json"))
+    assert wand["method"].startswith("cube-only DLT") and wand["wand"]["rejected"]
+    assert wand["wand"]["cube_check"]["p_value"] < 1e-3
+    np.testing.assert_array_equal([c["dlt"] for c in wand["cameras"]], [c["dlt"] for c in cube["cameras"]])
+    # The Brown model fits the same data: no warning, the refinement is kept.
+    r = _run(["calibrate", calib, "--wand", trial, "--model", "brown", "--wand-frames", "150", "--no-loo",
+              "-o", tmp_path / "b.json"])
+    assert r.exit_code == 0 and "cube-only DLT" not in r.stderr, r.stderr
+    assert json.loads((tmp_path / "b.json").read_text())["wand"]["rejected"] is None
+
+
+def test_several_digitised_cube_frames_are_averaged_and_counted(tmp_path):
+    from mocap.pipeline.steps_camera import _calibration_inputs
+
+    root = tmp_path / "s"
+    r = _run(["synth", root, "--seed", "3", "--duration", "1", "--calib-frames", "4"])
+    assert r.exit_code == 0, r.stdout + r.stderr
+    pts = pd.read_csv(root / "calib" / "points2d.csv")
+    assert sorted(pts["frame"].unique()) == [0, 1, 2, 3]
+    drop = (pts["frame"] == 2) & (pts["camera"] == "cam2") & (pts["marker"] == "P5")
+    pts[~drop].to_csv(root / "calib" / "points2d.csv", index=False)
+    *_, names, xyz, uv, cams, n = _calibration_inputs(root / "calib", None, None, None, counts=True)
+    s = make_session(seed=3, duration_s=1.0, calib_frames=4)
+    j = names.index("P5")
+    expected = np.array(s.calib_uv_px)
+    expected[1, j] = np.delete(s.calib_uv_frames_px[1, :, j], 2, axis=0).mean(axis=0)
+    np.testing.assert_allclose(uv, expected, atol=1e-5)          # points2d.csv keeps 6 decimals
+    assert n[1, j] == 3 and np.sum(n == 4) == n.size - 1
