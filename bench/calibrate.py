@@ -1,6 +1,7 @@
 """Wand bundle adjustment: refinement time and the accuracy table.
 
-Run from the repository root: ``.venv/bin/python bench/calibrate.py [--seeds 1,2,3] [--no-timing]``.
+Run from the repository root:
+``.venv/bin/python bench/calibrate.py [--seeds 1,2,3] [--calib-frames 1,10] [--no-timing]``.
 
 * Timing: a 60 s, 100 Hz synthetic trial (4 cameras x 2 markers); the wand refinement with
   each model (wall and CPU seconds), against the cube-only calibration with its leave-one-out
@@ -9,7 +10,13 @@ Run from the repository root: ``.venv/bin/python bench/calibrate.py [--seeds 1,2
   markers' 3D RMS error (mm) of a 20 s trial triangulated with the cube-only DLT, the
   wand-refined DLT, the wand-refined Brown model and the true cameras; and the same after the
   best similarity onto the truth ("shape": the part the lab frame, fixed by the cube's 8
-  corners, does not explain).
+  corners, does not explain). ``*`` marks a wand DLT whose refinement the cube check rejected
+  (the cube-only DLT is then kept); the last column is that check's p-value.
+* Lab frame: per session, the RMS displacement over the tool's positions that the lab-frame
+  error of the Brown refinement causes (its raw error against its shape error), beside the
+  Cramér-Rao spread of that displacement: the 7-dof similarity fitted to the cube's pixels
+  with the true cameras held fixed, its covariance from the pixel noise and the number of
+  digitised cube frames (``--calib-frames``, averaged as ``mocap calibrate`` does).
 """
 
 from __future__ import annotations
@@ -56,6 +63,29 @@ def errors_mm(cams, trial):
     return 1e3 * raw, 1e3 * np.sqrt(np.mean(np.sum((Z - Y) ** 2, axis=1)))
 
 
+def _similarity(p, X):
+    from scipy.spatial.transform import Rotation
+
+    return np.exp(p[6]) * X @ Rotation.from_rotvec(p[:3]).as_matrix().T + p[3:6]
+
+
+def frame_bound_mm(s, sigma_px, n_frames):
+    """Cramér-Rao RMS displacement (mm) over the tool positions of the lab frame the cube can fix.
+
+    The true cameras are held fixed; the unknown is the similarity (rotation, translation,
+    log scale) that maps the cube into their frame, fitted to the cube's pixels.
+    """
+    from scipy.optimize import least_squares
+
+    cams, X = true_cameras(s), s.object_points_m
+    sol = least_squares(lambda p: (cams.project(_similarity(p, X)) - s.calib_uv_true_px).ravel(), np.zeros(7))
+    cov = sigma_px**2 / n_frames * np.linalg.inv(sol.jac.T @ sol.jac)
+    Y = s.trials[0].tool.positions_m[:, :2].reshape(-1, 3)
+    h = 1e-7
+    G = np.stack([(_similarity(h * e, Y) - _similarity(-h * e, Y)) / (2 * h) for e in np.eye(7)], axis=-1)
+    return 1e3 * np.sqrt(np.mean(np.einsum("nij,jk,nik->n", G, cov, G)))
+
+
 def cube(s, loo=False):
     return calibrate_cameras(s.object_points_m, s.calib_uv_px, camera_names=s.cameras.names,
                              marker_names=s.object_names, leave_one_out=loo)
@@ -84,27 +114,37 @@ def timing():
     print(f"  wand brown with leave-one-out: {w:6.2f} s wall, {c:6.2f} s CPU")
 
 
-def accuracy(seeds):
-    head = (f"{'seed':>4} {'distortion':>10} | {'cube DLT':>13} | {'wand DLT':>13} | {'wand brown':>13} | "
-            f"{'true':>13} | ratios to true: cube, wand DLT, wand brown")
-    print("\naccuracy: tool markers 3D RMS error, mm, raw / shape (after the best similarity)")
+def accuracy(seeds, calib_frames=1):
+    head = (f"{'seed':>4} {'distortion':>10} | {'cube DLT':>13} | {'wand DLT':>14} | {'wand brown':>13} | "
+            f"{'true':>13} | ratios to true: cube, wand DLT, wand brown | lab frame mm: brown, CRB | "
+            "length SD / predicted: DLT, brown | DLT cube check p")
+    print(f"\naccuracy ({calib_frames} digitised cube frame(s)): tool markers 3D RMS error, mm, raw / shape "
+          "(after the best similarity)")
     print(head)
     rows = []
     for seed in seeds:
         for level, k1 in LEVELS.items():
-            s = make_session(seed=seed, duration_s=20.0, distortion_k1=k1)
+            s = make_session(seed=seed, duration_s=20.0, distortion_k1=k1, calib_frames=calib_frames)
             trial = s.trials[0]
             c0 = cube(s).cameras
             wand = [Wand(trial.name, trial.uv_px)]
-            e = [errors_mm(c0, trial)]
+            n = np.full(s.calib_uv_px.shape[:2], calib_frames)
+            e, flags, sd, p_dlt = [errors_mm(c0, trial)], [], [], None
             for model in ("dlt", "brown"):
-                e.append(errors_mm(bundle_adjust(c0, s.object_points_m, s.calib_uv_px, wand, model=model).cameras,
-                                   trial))
+                res = bundle_adjust(c0, s.object_points_m, s.calib_uv_px, wand, model=model, object_frames=n)
+                e.append(errors_mm(res.cameras, trial))
+                flags.append("*" if res.extra.get("rejected") else " ")
+                w = res.wands[0]
+                sd.append(w.length_sd_after_m / w.length_sd_predicted_m)
+                p_dlt = res.extra["cube_check"]["p_value"] if model == "dlt" else p_dlt
             e.append(errors_mm(true_cameras(s), trial))
             t = e[-1][0]
-            cells = " | ".join(f"{r:6.3f}/{sh:6.3f}" for r, sh in e)
-            print(f"{seed:>4} {level + f' {k1:+.1f}':>10} | {cells} | "
-                  f"{e[0][0] / t:.3f}, {e[1][0] / t:.3f}, {e[2][0] / t:.3f}", flush=True)
+            cells = [f"{r:6.3f}/{sh:6.3f}" for r, sh in e]
+            cells[1] += flags[0]
+            frame = np.sqrt(max(e[2][0] ** 2 - e[2][1] ** 2, 0.0))
+            print(f"{seed:>4} {level + f' {k1:+.1f}':>10} | {' | '.join(cells)} | "
+                  f"{e[0][0] / t:.3f}, {e[1][0] / t:.3f}{flags[0]}, {e[2][0] / t:.3f} | "
+                  f"{frame:.3f}, {frame_bound_mm(s, 0.5, calib_frames):.3f} | {sd[0]:.3f}, {sd[1]:.3f} | {p_dlt:.2g}", flush=True)
             rows.append(e)
     return rows
 
@@ -112,12 +152,15 @@ def accuracy(seeds):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1", help="comma-separated session seeds (default 1)")
+    ap.add_argument("--calib-frames", default="1", help="comma-separated numbers of digitised cube frames "
+                    "(default 1)")
     ap.add_argument("--no-timing", action="store_true")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     if not args.no_timing:
         timing()
-    accuracy([int(x) for x in args.seeds.split(",")])
+    for k in args.calib_frames.split(","):
+        accuracy([int(x) for x in args.seeds.split(",")], int(k))
 
 
 if __name__ == "__main__":
