@@ -9,7 +9,10 @@ are ``m ∓ (L/2) d`` and the distance constraint holds exactly. ``L`` is a para
 trial unless it is known. The cost is the reprojection error (px) of the cube's control
 points and of the wand markers, under a robust loss (``soft_l1``) against mislabelled
 points, minimised by :func:`scipy.optimize.least_squares` (``trf``) with a sparse Jacobian
-(each residual depends on one camera and one frame).
+(each residual depends on one camera and one frame). Control points averaged over several
+digitised frames weigh √n each. After the fit, :func:`cube_consistency` tests the control
+points against the wand's pixel noise; a DLT that fails it (a distorted lens) is dropped for
+the cube-only cameras, with a warning.
 
 Camera parametrisations (``model``):
 
