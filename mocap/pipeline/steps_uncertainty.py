@@ -10,11 +10,12 @@ the triangulate or fill stage, or 3D input without ``_sd`` columns).
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from mocap.core.errors import MocapValueError
+from mocap.core.errors import MocapValueError, MocapWarning
 
 from .state import TrialState
 
@@ -247,7 +248,12 @@ def _trocar_noise(state, idx, X_measured, C):
     raw = np.where(np.isfinite(X_measured).all(axis=-1)[..., None, None], state.cov_m2[:, idx], np.nan)
     model = rcm.trocar_covariance(X_measured, raw, C).covariance_m2
     block = max(1, int(round(TROCAR_BLOCK_S * state.rate_hz)))
-    empirical = rcm.trocar_covariance_sandwich(X_measured, C, block_frames=block)
+    try:
+        empirical = rcm.trocar_covariance_sandwich(X_measured, C, block_frames=block)
+    except MocapValueError as exc:      # too short a trial for the blocks: the model alone
+        warnings.warn(f"rcm: the trocar's covariance from the pixel noise only ({exc})", MocapWarning, stacklevel=2)
+        return model, {"trocar_noise_cov_source": "pixel noise", "trocar_model_sd_m": np.sqrt(np.diag(model)),
+                       "trocar_sandwich_sd_m": None}
     use_empirical = np.trace(empirical) > np.trace(model)
     cov = empirical if use_empirical else model
     return cov, {"trocar_noise_cov_source": "block sandwich" if use_empirical else "pixel noise",

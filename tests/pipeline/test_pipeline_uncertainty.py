@@ -71,3 +71,24 @@ def test_coverage_on_synthetic_sessions(tmp_path):
         assert 0.90 <= share[key] <= 0.99, (key, share)
     assert 0.80 <= share["s3"] <= 0.99, share
     assert np.mean(d2) < 3 * 3                                # E[χ²₃] = 3
+
+
+@pytest.mark.slow
+def test_a_trial_too_short_for_the_trocar_blocks_still_runs(tmp_path):
+    """3 s: fewer blocks than the trocar's sandwich covariance needs; the pixel-noise model
+    alone gives the trocar's covariance, with a warning, and every output is written."""
+    from mocap.pipeline.steps_camera import calibrate_folder
+    from mocap.synth.lab import make_session
+    from mocap.synth.session import write_session
+
+    root = tmp_path / "s"
+    write_session(make_session(seed=3, duration_s=3.0, n_trials=1), root)
+    calibrate_folder(root / "calib")
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        r = run_trial(load_pipeline("joint-inputs"), root / "trial_01", force=True)
+    assert r.status == "ok", r.reason
+    q = json.loads((root / "trial_01" / "out" / "quality.json").read_text())
+    assert any("pixel noise only" in w for w in q["warnings"])
+    cov = np.asarray(q["rcm"]["trocar_cov_m2"])
+    assert cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(cov) > 0)
