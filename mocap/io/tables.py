@@ -52,24 +52,53 @@ def csv_bytes(df, *, float_format: str = "%.9g", sd_digits: bool = True) -> byte
     (dates, categories, mixed objects) or a ``float_format`` other than ``%.<p>{e,f,g}``,
     for the caller to fall back on pandas.
     """
-    from .numtext import join_cells, parse_format
+    from .numtext import parse_format
 
     if parse_format(float_format) is None:
         return None
     n = len(df)
     header = (",".join(_csv_field(str(c)) for c in df.columns) or '""') + "\n"
-    columns = []
-    for name in df.columns:
-        sd = sd_digits and "_sd_" in str(name) and df[name].dtype.kind == "f"
-        cells = _sd_cells(df[name].to_numpy()) if sd else _column_cells(df[name], float_format)
-        if cells is None:
-            return None
-        columns.append(cells)
+    def cells_of(i):
+        col = df.iloc[:, i]
+        if sd_digits and "_sd_" in str(df.columns[i]) and col.dtype.kind == "f":
+            return _sd_cells(col.to_numpy())
+        return _column_cells(col, float_format)
+
+    columns = _map_columns(cells_of, df.shape[1], n)
+    if any(c is None for c in columns):
+        return None
     if not columns:
         return (header + "\n" * n).encode()
     if len(columns) == 1:  # the csv module quotes a lone empty field, so the row is not blank
         columns[0] = _with_empty_as(columns[0], '""')
-    return header.encode("utf-8") + (join_cells(columns) if n else b"")
+    return header.encode("utf-8") + _join_rows_threaded(columns, n)
+
+
+def _map_columns(fn, n_columns, n_rows):
+    """[fn(0), ..., fn(n_columns - 1)]; long tables in two threads (numpy releases the GIL
+    in its loops, so the columns of a long table format on both cores of this machine)."""
+    if n_rows * n_columns < 200_000 or n_columns < 2:
+        return [fn(i) for i in range(n_columns)]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return list(pool.map(fn, range(n_columns)))
+
+
+def _join_rows_threaded(columns, n_rows) -> bytes:
+    """join_cells of the columns, the two halves of a long table's rows in two threads."""
+    from .numtext import join_cells
+
+    if not n_rows:
+        return b""
+    if n_rows * len(columns) < 200_000:
+        return join_cells(columns)
+    from concurrent.futures import ThreadPoolExecutor
+
+    half = n_rows // 2
+    parts = [[c[:, :half] for c in columns], [c[:, half:] for c in columns]]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        return b"".join(pool.map(join_cells, parts))
 
 
 def _column_cells(series, float_format):
