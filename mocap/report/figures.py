@@ -42,19 +42,43 @@ TROCAR_COLOR = "#ffbf00"
 
 
 def _figure(width_in, height_in):
-    """A standalone figure on an Agg canvas (no pyplot, no global backend change)."""
+    """A standalone figure on an Agg canvas (no pyplot, no global backend change).
+
+    No layout engine: constrained layout measured every tick label of every axes and cost a
+    second draw per figure (most of the report's time on long trials); each builder places
+    its axes with :func:`_place` instead, in margins sized for its labels.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
+    fig = Figure(figsize=(width_in, height_in), dpi=DPI)
     FigureCanvasAgg(fig)
     return fig
+
+
+def _place(fig, *, left=0.8, right=0.15, top=0.5, bottom=0.55, wgap=0.0, hgap=0.15):
+    """Place the figure's grid of axes in fixed margins and gaps, in inches.
+
+    ``left`` holds the y tick labels and the y label, ``bottom`` the x tick labels, the x
+    label and any legend below the axes, ``top`` the titles; ``wgap`` / ``hgap`` separate
+    columns / rows of axes (their tick labels and titles).
+    """
+    w, h = fig.get_size_inches()
+    gs = fig.axes[0].get_subplotspec().get_gridspec()
+    rows, cols = gs.get_geometry()
+    ax_w = max(w - left - right - (cols - 1) * wgap, 0.1) / cols
+    ax_h = max(h - top - bottom - (rows - 1) * hgap, 0.1) / rows
+    fig.subplots_adjust(left=left / w, right=1 - right / w, top=1 - top / h, bottom=bottom / h,
+                        wspace=wgap / ax_w, hspace=hgap / ax_h)
+
+
+#: Height of one row of a legend below the axes (inches, "small" font).
+LEGEND_ROW_IN = 0.28
 
 
 def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
-    fig.clear()
     return buf.getvalue()
 
 
@@ -175,8 +199,9 @@ def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude
         ax.set_ylabel(f"{lab} ({unit})")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
-    _legend(fig, markers, filled=filled.any(), missing=missing.any())
+    rows = _legend(fig, markers, filled=filled.any(), missing=missing.any())
     fig.suptitle(title)
+    _place(fig, top=0.4, bottom=0.5 + rows * LEGEND_ROW_IN)
     return fig
 
 
@@ -187,7 +212,8 @@ def _axes_legend(ax, **kwargs):
 
 
 def _legend(fig, markers, *, filled, missing, extra=()):
-    """One legend above the axes: a line per marker, then the filled / missing keys."""
+    """One legend below the axes: a line per marker, then the filled / missing keys.
+    Returns its number of rows (the figure's bottom margin holds them)."""
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
@@ -197,8 +223,9 @@ def _legend(fig, markers, *, filled, missing, extra=()):
     if missing:
         handles.append(Patch(color="0.5", alpha=0.3, lw=0, label="missing (shaded, marker colour)"))
     handles.extend(extra)
-    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 8), fontsize="small",
-               frameon=False)
+    ncols = min(len(handles), 8)
+    fig.legend(handles=handles, loc="lower center", ncols=ncols, fontsize="small", frameon=False)
+    return -(-len(handles) // ncols)
 
 
 def _fig_position(o: _Outputs):
@@ -306,6 +333,7 @@ def _fig_path3d(o: _Outputs):
     ax.view_init(elev=22, azim=-60)
     _axes_legend(ax, loc="upper left", fontsize="small")
     ax.set_title("3D path, calibration frame (equal axes)")
+    _place(fig, left=0.0, right=0.3, top=0.35, bottom=0.0)
     cap = "3D path of the tool markers" + (" (filtered)" if src is not None and src[4] == "filtered" else "")
     if tip is not None:
         cap += ", of the tip (black) with the shaft drawn at 10 instants (dashed)"
@@ -360,8 +388,9 @@ def _fig_joints(o: _Outputs):
                 if lab not in labels:
                     handles.append(h)
                     labels.append(lab)
-        fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), fontsize="small")
+        fig.legend(handles, labels, loc="lower center", ncols=len(labels), fontsize="small")
     fig.suptitle("RCM joint inputs (RCM frame) and their derivatives")
+    _place(fig, top=0.6, bottom=0.5 + (LEGEND_ROW_IN + 0.05 if labelled else 0), wgap=0.9, hgap=0.15)
     cap = ("RCM joint inputs against time: φ1 and φ2 (rad), insertion s3 (m), first and second derivatives. "
            "Crosses: frames computed from filled marker samples; shaded grey: missing; shaded red: frames "
            "flagged near-singular." + _BAND_NOTE)
@@ -406,6 +435,7 @@ def _fig_residuals(o: _Outputs):
         for ax in (ax_h, ax_t):
             ax.grid(alpha=0.3)
         fig.suptitle("Reprojection residuals of the triangulated markers")
+        _place(fig, top=0.65, wgap=0.9)
         cap = ("Per-camera reprojection residuals: distance in pixels between each 2D observation and the "
                "projection of its triangulated 3D point (observations the triangulation rejected included). "
                f"Left: distribution; right: RMS over a {window / rate:g} s moving window.")
@@ -447,6 +477,7 @@ def _fig_residuals(o: _Outputs):
         ax.grid(alpha=0.3)
         cap.append(f"per-marker residual of markers3d.csv (RMS over the cameras) over a {window / rate:g} s window")
     fig.suptitle("Reprojection residuals")
+    _place(fig, top=0.65, wgap=0.9)
     return fig, "Reprojection residuals (the trial's 2D data could not be reprojected): " + "; ".join(cap) + "."
 
 
@@ -498,6 +529,7 @@ def _fig_dynamics(o: _Outputs):
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     fig.suptitle("Dynamics: joint loads (Pinocchio inverse dynamics) and the DC-motor drives")
+    _place(fig, top=0.6, wgap=0.9)
     sat = _saturation(o)
     counts = "; ".join(f"{j}: {n} of {total}" for j, (n, total) in sat.items())
     br = _bridged(o)
@@ -530,6 +562,7 @@ def _fig_sar(o: _Outputs):
         ax.grid(alpha=0.3)
         _axes_legend(ax, fontsize="small")
     fig.suptitle("SAR driven by the trial (support at the trocar): static forces")
+    _place(fig, top=0.65, wgap=0.9)
     return fig, ("The static model of the surgical assistance robot along the trial: the force the robot applies "
                  "at the U-joint (what its sensor reads, with the sign of docs/equations.md §0) and the support "
                  "reaction. Red shading marks frames whose centre-of-mass acceleration exceeds the quasi-static "
