@@ -76,9 +76,19 @@ def _place(fig, *, left=0.8, right=0.15, top=0.5, bottom=0.55, wgap=0.0, hgap=0.
 LEGEND_ROW_IN = 0.28
 
 
+#: zlib level of the PNG files: 2 with RGB pixels gives the size that level 6 (Pillow's
+#: default) gives with the RGBA of ``savefig``, in half the encoding time.
+PNG_COMPRESS_LEVEL = 2
+
+
 def _png(fig) -> bytes:
+    """The figure drawn once and encoded as an RGB PNG (the figure is opaque: no alpha)."""
+    from PIL import Image
+
+    fig.canvas.draw()
+    rgba = Image.frombuffer("RGBA", fig.canvas.get_width_height(), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
+    rgba.convert("RGB").save(buf, format="png", compress_level=PNG_COMPRESS_LEVEL)
     return buf.getvalue()
 
 
