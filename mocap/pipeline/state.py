@@ -37,6 +37,8 @@ class TrialState:
     outputs: list = field(default_factory=list)
     skipped: dict = field(default_factory=dict)
     caught: list = field(default_factory=list)
+    tables: dict = field(default_factory=dict)  # DataFrames written this run, by file name ("joints.csv"):
+    #                                             the report stage draws them without reading them back
 
     @property
     def rate_hz(self) -> float:

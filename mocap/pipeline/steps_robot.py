@@ -271,6 +271,7 @@ def step_export(state: TrialState, *, formats=("csv", "mat"), nan_policy="drop")
     if "csv" in formats:
         write_table(out / "joints.csv", df)
         state.outputs.append(out / "joints.csv")
+        state.tables["joints.csv"] = df
     if "mat" in formats:
         from mocap.io.matlab import write_simulink_mat
 
@@ -376,6 +377,7 @@ def step_sar(state: TrialState, *, length_m=None, mass_kg=None, com_m=None, tip_
     write_table(out / "sar_joints.csv", joints)
     write_table(out / "sar_forces.csv", forces)
     state.outputs += [out / "sar_joints.csv", out / "sar_forces.csv"]
+    state.tables["sar_forces.csv"] = forces
     fa = np.linalg.norm(f.sensor_force_n, axis=1)
     state.quality["sar"] = {
         "frame": "SAR frame 0 (Y up), docs/equations.md §0",
@@ -452,7 +454,7 @@ def prepare_joint_inputs(table, columns, *, gaps="bridge"):
 
 def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, simulate=True, gaps="bridge",
                        frame_rotation=None, gravity_lab_m_s2=(0.0, 0.0, -9.81), out_dir=None, servo_rate_hz=None,
-                       reference="samples"):
+                       reference="samples", tables=None):
     """Inverse dynamics and drive simulation of a joints table; writes torques.csv and
     motors.csv in ``folder/out``. Returns the summary dict."""
     from mocap.io.robot import load_robot_config
@@ -482,6 +484,8 @@ def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, si
     if simulate:
         write_table(out / "motors.csv", motors)
         paths.append(out / "motors.csv")
+    if tables is not None:        # the tables written, by file name (TrialState.tables)
+        tables.update({p.name: df for p, df in zip(paths, (torques, motors))})
     from dataclasses import asdict
 
     ratings = {j.name: asdict(j.drive.ratings) for j in cfg.joints if j.actuated and j.drive is not None}
@@ -512,6 +516,6 @@ def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, sim
     summary, paths = dynamics_of_joints(table, state.cfg.folder, robot=robot, mode=mode, method=method,
                                         simulate=simulate, gaps=gaps, frame_rotation=R,
                                         gravity_lab_m_s2=gravity_lab_m_s2, out_dir=state.cfg.out,
-                                        servo_rate_hz=servo_rate_hz, reference=reference)
+                                        servo_rate_hz=servo_rate_hz, reference=reference, tables=state.tables)
     state.outputs += paths
     state.quality["dynamics"] = summary

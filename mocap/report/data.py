@@ -83,7 +83,11 @@ class _Folders:
         return iter(seen.values())
 
 
-def _load(trial_dir, staged=None) -> _Outputs:
+def _load(trial_dir, staged=None, preloaded=None) -> _Outputs:
+    """Read a trial's outputs; ``preloaded`` maps a file name (``"kinematics.csv"``,
+    ``"markers3d.csv"``, ``"joints.csv"`` ...) to the object just written there, used
+    instead of reading it."""
+    preloaded = preloaded or {}
     trial_dir = Path(trial_dir)
     if not trial_dir.is_dir():
         raise InputFileError(trial_dir, "trial folder not found")
@@ -99,21 +103,25 @@ def _load(trial_dir, staged=None) -> _Outputs:
     o.quality = _read_json(out / "quality.json")
     o.triangulation = _read_json(out / "triangulation.json")
     o.metrics = _read_json(out / "metrics.json")
-    if (out / "kinematics.csv").is_file():
+    if "kinematics.csv" in preloaded:
+        o.kinematics = preloaded["kinematics.csv"]
+    elif (out / "kinematics.csv").is_file():
         from mocap.io.kinematics import read_kinematics
 
         o.kinematics = read_kinematics(out / "kinematics.csv")
-    if (out / "markers3d.csv").is_file():
+    if "markers3d.csv" in preloaded:
+        o.markers3d = preloaded["markers3d.csv"]
+    elif (out / "markers3d.csv").is_file():
         from mocap.io.markers3d import read_markers3d
 
         o.markers3d = read_markers3d(out / "markers3d.csv", rate_hz=o.rate_hz)
     from mocap.io.results import read_joints, read_motors, read_sar_forces, read_torques
 
-    if (out / "joints.csv").is_file():
-        o.joints = read_joints(out / "joints.csv")
-    for attr, name, read in (("torques", "torques.csv", read_torques), ("motors", "motors.csv", read_motors),
-                             ("sar_forces", "sar_forces.csv", read_sar_forces)):
-        if (out / name).is_file():
+    for attr, name, read in (("joints", "joints.csv", read_joints), ("torques", "torques.csv", read_torques),
+                             ("motors", "motors.csv", read_motors), ("sar_forces", "sar_forces.csv", read_sar_forces)):
+        if name in preloaded:
+            setattr(o, attr, preloaded[name])
+        elif (out / name).is_file():
             setattr(o, attr, read(out / name))
     return o
 
@@ -129,8 +137,12 @@ def _status_codes(series, n) -> np.ndarray:
     """Status text column (measured / filled / missing) to codes; measured when absent."""
     if series is None:
         return np.zeros(n, dtype=np.int8)
-    s = series.astype(str).str.strip().str.lower().map(STATUS_CODES)
-    return s.fillna(MISSING).to_numpy(np.int8)
+    import pandas as pd
+
+    # Per distinct value, not per row (a handful of names over 60,000 rows).
+    idx, names = pd.factorize(series.astype(str), use_na_sentinel=False)
+    codes = np.array([STATUS_CODES.get(str(v).strip().lower(), MISSING) for v in names], dtype=np.int8)
+    return codes[idx] if idx.size else np.zeros(0, dtype=np.int8)
 
 
 def _positions(o: _Outputs):

@@ -39,7 +39,8 @@ REPORT_FORMATS = ("png", "html")
 FIGURES = ("path3d", "position", "velocity", "acceleration", "jerk", "joints", "dynamics", "sar", "residuals")
 
 
-def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=None, staged=None) -> dict:
+def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=None, staged=None,
+                 preloaded=None) -> dict:
     """Write a trial's figures and its HTML report.
 
     Parameters
@@ -59,6 +60,14 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
     staged : path-like, optional
         A folder of outputs not yet moved into ``out/`` (a pipeline run in progress), read
         before ``out/``.
+    preloaded : dict, optional
+        Objects already in memory that were just written to some of the output files,
+        by file name: ``"kinematics.csv"`` (:class:`~mocap.core.types.Kinematics`),
+        ``"markers3d.csv"`` (:class:`~mocap.io.markers3d.Markers3D`), and
+        ``"joints.csv"``, ``"torques.csv"``, ``"motors.csv"``, ``"sar_forces.csv"``
+        (pandas DataFrames with the files' columns); used instead of reading those files
+        (the pipeline's report stage passes what it wrote: reading 90 MB of CSV back
+        took a 10-minute trial's report 2 s).
 
     Returns
     -------
@@ -82,7 +91,7 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
     if unknown or not formats:
         raise MocapValueError(f"report: unknown format {unknown[0]!r}; expected 'png' and/or 'html'" if unknown
                               else "report: no format given; expected 'png' and/or 'html'")
-    o = _load(trial_dir, staged)
+    o = _load(trial_dir, staged, preloaded)
     if quality is not None:
         from mocap.io.atomic import to_jsonable
 

@@ -59,6 +59,8 @@ def session(tmp_path_factory):
     full = root / "trial_01"
     res = run_trial(load_pipeline(PIPELINES / "sar-forces.toml"), full)    # joint-inputs + the SAR
     assert res.status == "ok", res.reason
+    # The report stage drew from the arrays it held; write_report below reads the files.
+    shutil.copytree(full / "out" / "report", root / "pipeline_report")
     if not (full / "out" / "metrics.json").is_file():      # the pipeline may or may not write it yet
         k = read_kinematics(full / "out" / "kinematics.csv")
         i = k.marker("T2")
@@ -115,6 +117,40 @@ def test_figures_are_valid_images_of_sensible_size(full_report):
         rgb = img[..., :3].reshape(-1, 3)
         assert n_colours(img) > 50, f"{name}.png looks blank"
         assert (rgb.min(axis=1) < 0.5).mean() > 0.01, f"{name}.png has almost nothing drawn"
+
+
+def unmatched_share(a, b, tol=0.1) -> float:
+    """Share of the pixels of image ``a`` that no pixel of ``b`` within one pixel matches
+    (all channels within ``tol``): what differs beyond a sub-pixel shift of lines and text."""
+    a, b = np.asarray(a)[..., :3], np.asarray(b)[..., :3]
+    H, W = a.shape[:2]
+    pb = np.pad(b, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    best = np.full((H, W), np.inf)
+    for dy in range(3):
+        for dx in range(3):
+            best = np.minimum(best, np.abs(a - pb[dy:dy + H, dx:dx + W]).max(axis=-1))
+    return float((best > tol).mean())
+
+
+@pytest.mark.slow
+def test_pipeline_report_from_memory_draws_what_the_files_hold(full_report, session):
+    """The report stage draws the tables it has just written without reading them back.
+    The files round them (9 significant digits, _sd columns and markers3d.csv fewer), which
+    may move a line or a tick label by a fraction of a pixel, nothing more: the figures
+    drawn from the files are the same pictures. Two different figures differ by ~10 %."""
+    import matplotlib.image as mpimg
+
+    trial, paths = full_report
+    from_memory = session / "pipeline_report"
+    assert sorted(p.name for p in from_memory.glob("*.png")) == sorted(f"{n}.png" for n in FIGURES)
+    for name in FIGURES:
+        a, b = mpimg.imread(from_memory / f"{name}.png"), mpimg.imread(paths[name])
+        assert a.shape == b.shape, name
+        # The residual histogram's counts may change by one where a residual sits on a bin edge.
+        most = 1e-2 if name == "residuals" else 1e-3
+        assert unmatched_share(a, b) < most and unmatched_share(b, a) < most, name
+    different = unmatched_share(mpimg.imread(paths["velocity"]), mpimg.imread(paths["acceleration"]))
+    assert different > 0.05
 
 
 @pytest.mark.slow
