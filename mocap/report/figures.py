@@ -150,17 +150,29 @@ def _stride(n, most=MAX_PATH_POINTS):
 
 
 def _shade(ax, t, mask, color, label=None):
-    """Shade the time intervals where ``mask`` is true (one artist, the full axis height)."""
+    """Shade the time intervals where ``mask`` is true (one artist, the full axis height).
+
+    Each run of true bins is one rectangle from its first to its last time (what
+    ``fill_between(where=mask, step="mid")`` draws), with the time limits set from the
+    first and last rectangle (measuring a collection of many rectangles is slow).
+    """
     mask = np.asarray(mask, dtype=bool)
-    if mask.any():
-        t = np.asarray(t, dtype=float)
-        w = _bin_width(mask.size, MAX_LINE_POINTS)
-        if w > 1:  # a bin is shaded when any of its samples is
-            B = -(-mask.size // w)
-            mask = np.concatenate([mask, np.zeros(B * w - mask.size, bool)]).reshape(B, w).any(axis=1)
-            t = t[::w]
-        ax.fill_between(t, 0, 1, where=mask, step="mid", transform=ax.get_xaxis_transform(),
-                        color=color, alpha=0.15, lw=0, label=label)
+    if not mask.any():
+        return
+    from matplotlib.collections import PolyCollection
+
+    t = np.asarray(t, dtype=float)
+    w = _bin_width(mask.size, MAX_LINE_POINTS)
+    if w > 1:  # a bin is shaded when any of its samples is
+        B = -(-mask.size // w)
+        mask = np.concatenate([mask, np.zeros(B * w - mask.size, bool)]).reshape(B, w).any(axis=1)
+        t = t[::w]
+    edges = np.diff(np.concatenate([[False], mask, [False]]).astype(np.int8))
+    t0, t1 = t[np.flatnonzero(edges == 1)], t[np.flatnonzero(edges == -1) - 1]
+    verts = np.stack([np.stack([t0, t0, t1, t1], axis=1), np.tile([0.0, 1.0, 1.0, 0.0], (t0.size, 1))], axis=-1)
+    ax.add_collection(PolyCollection(verts, transform=ax.get_xaxis_transform(), facecolors=color, alpha=0.15,
+                                     linewidths=0, label=label), autolim=False)
+    ax.update_datalim([(t0[0], 0.0), (t1[-1], 0.0)], updatey=False)   # the time axis covers the shading
 
 
 _BAND_NOTE = " Light bands about a line: ±2σ, where the files carry _sd columns (docs/uncertainty.md)."
@@ -179,7 +191,23 @@ def _band(ax, t, y, sd, color, *, max_bins=2000):
         starts = np.arange(0, t.size, -(-t.size // max_bins))
         with np.errstate(invalid="ignore"):
             t, lo, hi = t[starts], np.fmin.reduceat(lo, starts), np.fmax.reduceat(hi, starts)
-    ax.fill_between(t, lo, hi, color=color, alpha=0.25, lw=0)
+    _fill(ax, t, lo, hi, color)
+
+
+def _fill(ax, t, lo, hi, color):
+    """The area between ``lo`` and ``hi`` (what ``fill_between`` draws: one polygon per run
+    of finite samples), with the data limits taken from its points in one call."""
+    from matplotlib.collections import PolyCollection
+
+    ok = np.isfinite(t) & np.isfinite(lo) & np.isfinite(hi)
+    if not ok.any():
+        return
+    edges = np.diff(np.concatenate([[False], ok, [False]]).astype(np.int8))
+    polys = [np.concatenate([[(t[a], hi[a])], np.column_stack([t[a:b], lo[a:b]]), [(t[b - 1], hi[b - 1])],
+                             np.column_stack([t[a:b], hi[a:b]])[::-1]])
+             for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1))]
+    ax.add_collection(PolyCollection(polys, color=color, alpha=0.25, linewidths=0), autolim=False)
+    ax.update_datalim(np.concatenate([np.column_stack([t[ok], lo[ok]]), np.column_stack([t[ok], hi[ok]])]))
 
 
 def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude, sd=None):
