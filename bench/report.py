@@ -11,8 +11,8 @@ process and in turn, ``--repeat`` times each, it times in CPU seconds (``time.pr
 the machine is shared):
 
 - **report stage**: :func:`mocap.report.write_report` as the pipeline's report stage calls it,
-  with the tables it holds in memory (kinematics, triangulated markers, joints, torques,
-  motors: read here beforehand, untimed) and formats png + html;
+  with the tables it holds in memory (the 2D data, kinematics, triangulated markers,
+  joints, torques, motors: read here beforehand, untimed) and formats png + html;
 - **previous**: the same with the round-2 drawing: constrained layout (its measuring pass
   and a second draw per figure) and every CSV file read back;
 - **plain figures**: as many plain matplotlib figures as the report draws, of the same
@@ -154,7 +154,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from mocap.io.kinematics import read_kinematics
     from mocap.io.markers3d import read_markers3d
+    from mocap.io.points2d import read_points2d
     from mocap.io.results import read_joints, read_motors, read_torques
+    from mocap.io.trial import read_trial
 
     with tempfile.TemporaryDirectory(prefix="bench-report-") as tmp:
         session = args.session or make_session(Path(tmp) / "session", args.minutes)
@@ -170,6 +172,11 @@ def main(argv=None) -> int:
         for name, read in (("joints.csv", read_joints), ("torques.csv", read_torques), ("motors.csv", read_motors)):
             if (outd / name).is_file():
                 preloaded[name] = read(outd / name)
+        cfg = read_trial(trial)
+        points = cfg.points2d_path()
+        preloaded[points.name] = read_points2d(points, image_height_px=cfg.image_height_px,
+                                               marker_names=cfg.dltdv_markers,
+                                               require_frame=points.name == "points2d.csv")
         frames = len(preloaded["kinematics.csv"].frames)
         layouts = layouts_of(trial, quality, preloaded)
         out = Path(tmp) / "report"

@@ -37,8 +37,9 @@ class TrialState:
     outputs: list = field(default_factory=list)
     skipped: dict = field(default_factory=dict)
     caught: list = field(default_factory=list)
-    tables: dict = field(default_factory=dict)  # DataFrames written this run, by file name ("joints.csv"):
-    #                                             the report stage draws them without reading them back
+    # What this run read or wrote, by file name ("points2d.csv", "joints.csv" DataFrame ...):
+    # the report stage draws them without reading the files again.
+    tables: dict = field(default_factory=dict)
 
     @property
     def rate_hz(self) -> float:

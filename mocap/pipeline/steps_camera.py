@@ -257,7 +257,7 @@ def _warn_gross_errors(report, points_path, rule) -> None:
 
 def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
                       write=True, out_dir=None, whole_trial=False, gross_error_px=None, uncertainty=False,
-                      pixel_sd_px="trial"):
+                      pixel_sd_px="trial", held=None):
     """Triangulate a trial's 2D observations and write ``out/markers3d.csv``.
 
     ``whole_trial`` (pipeline runs) refuses a single frame or a marker that cannot be
@@ -271,6 +271,8 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     With ``uncertainty`` the markers carry their covariance (docs/uncertainty.md) and the
     file its ``x_sd_m, y_sd_m, z_sd_m`` columns; ``pixel_sd_px`` is "trial" (the trial's
     own reprojection residuals), "calibration" (calibration.json's) or a number.
+
+    ``held``, a dict, receives the 2D observations read, by file name (``TrialState.tables``).
 
     Returns
     -------
@@ -287,6 +289,8 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     obs = read_points2d(points_path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
                         require_frame=points_path.name == "points2d.csv")
     check_observations(obs, points_path, whole_trial=whole_trial)
+    if held is not None:
+        held[points_path.name] = obs
     cams = load_trial_cameras(cfg, obs.cameras, points_path=points_path)
     cal_figures = _calibration_figures(cfg.calibration)
     gross_px, rule = gross_error_rule(cal_figures, obs.cameras, gross_error_px)
@@ -445,7 +449,8 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
     markers, summary = triangulate_trial(cfg.folder, weighting=weighting, reject_outliers=reject_outliers,
                                          outlier_threshold_px=outlier_threshold_px, out_dir=cfg.out,
                                          whole_trial=True, gross_error_px=gross_error_px,
-                                         uncertainty=bool(uncertainty), pixel_sd_px=pixel_sd_px)
+                                         uncertainty=bool(uncertainty), pixel_sd_px=pixel_sd_px,
+                                         held=state.tables)
     state.markers3d = markers
     state.outputs += [cfg.out / "markers3d.csv", cfg.out / "triangulation.json"]
     never = [n for n, v in summary["markers"].items() if v["reconstructed_share"] == 0]

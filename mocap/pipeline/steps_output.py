@@ -165,9 +165,10 @@ def step_report(state: TrialState, *, formats=("png", "html")):
     quality = {**state.quality, "warnings": state.warning_messages(), "skipped": dict(state.skipped)}
     # What this run wrote and still holds need not be read back (40 MB of kinematics.csv
     # for a 10-minute trial); a file of an earlier run is read as usual.
-    held = {"kinematics.csv": state.kinematics, "markers3d.csv": state.markers3d, **state.tables}
     written = set(state.outputs)
-    preloaded = {name: obj for name, obj in held.items() if obj is not None and state.cfg.out / name in written}
+    preloaded = {name: obj for name, obj in (("kinematics.csv", state.kinematics), ("markers3d.csv", state.markers3d))
+                 if obj is not None and state.cfg.out / name in written}
+    preloaded.update(state.tables)          # read or written by this run
     paths = write_report(state.cfg.folder, formats=tuple(formats), quality=quality, staged=state.cfg.out,
                          out_dir=state.cfg.out / "report", preloaded=preloaded)
     state.outputs += list(paths.values())

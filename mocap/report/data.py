@@ -38,6 +38,7 @@ class _Outputs:
     torques: object = None               # pandas.DataFrame (torques.csv)
     motors: object = None                # pandas.DataFrame (motors.csv)
     sar_forces: object = None            # pandas.DataFrame (sar_forces.csv)
+    held: dict = field(default_factory=dict)  # objects in memory for files not read (write_report preloaded=)
     notes: list = field(default_factory=list)
 
     @property
@@ -99,7 +100,7 @@ def _load(trial_dir, staged=None, preloaded=None) -> _Outputs:
     names = ("kinematics.csv", "markers3d.csv", "joints.csv", "quality.json")
     if not any((out / n).is_file() for n in names):
         raise InputFileError(out.out, f"nothing to report: expected {expected} in this folder; {hint}")
-    o = _Outputs(trial_dir=trial_dir, out=out)
+    o = _Outputs(trial_dir=trial_dir, out=out, held=dict(preloaded))
     o.quality = _read_json(out / "quality.json")
     o.triangulation = _read_json(out / "triangulation.json")
     o.metrics = _read_json(out / "metrics.json")
@@ -212,8 +213,10 @@ def _camera_residuals(o: _Outputs):
     try:
         cfg = read_trial(o.trial_dir)
         path = cfg.points2d_path()
-        obs = read_points2d(path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
-                            require_frame=path.name == "points2d.csv")
+        obs = o.held.get(path.name)
+        if obs is None:
+            obs = read_points2d(path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
+                                require_frame=path.name == "points2d.csv")
         cams = CameraSet.load(cfg.calibration, camera_names=cfg.dltdv_cameras).subset(obs.cameras)
     except (OSError, ValueError, KeyError):
         return None

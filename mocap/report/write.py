@@ -65,9 +65,11 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
         by file name: ``"kinematics.csv"`` (:class:`~mocap.core.types.Kinematics`),
         ``"markers3d.csv"`` (:class:`~mocap.io.markers3d.Markers3D`), and
         ``"joints.csv"``, ``"torques.csv"``, ``"motors.csv"``, ``"sar_forces.csv"``
-        (pandas DataFrames with the files' columns); used instead of reading those files
-        (the pipeline's report stage passes what it wrote: reading 90 MB of CSV back
-        took a 10-minute trial's report 2 s).
+        (pandas DataFrames with the files' columns), and the trial's 2D data by its file
+        name (``"points2d.csv"``, :class:`~mocap.core.types.Observations2D` as
+        ``read_points2d`` returns them, for the residual figure); used instead of reading
+        those files (the pipeline's report stage passes what it read and wrote: reading
+        120 MB of CSV again took a 10-minute trial's report 2.5 s).
 
     Returns
     -------
