@@ -62,32 +62,48 @@ def _place(fig, *, left=0.8, right=0.15, top=0.5, bottom=0.55, wgap=0.0, hgap=0.
     ``left`` holds the y tick labels and the y label, ``bottom`` the x tick labels, the x
     label and any legend below the axes, ``top`` the titles; ``wgap`` / ``hgap`` separate
     columns / rows of axes (their tick labels and titles). ``left`` and ``wgap`` grow when
-    the y tick labels are wider than they allow.
+    the y tick labels are wider than they allow. The axis labels are set where matplotlib
+    would put them beside the tick labels, without measuring every tick label of the
+    axes sharing an axis at each draw.
     """
     w, h = fig.get_size_inches()
     gs = fig.axes[0].get_subplotspec().get_gridspec()
     rows, cols = gs.get_geometry()
     flat = [ax for ax in fig.axes if ax.name != "3d" and ax.get_subplotspec() is not None]
-    if flat:
-        left = max(left, _y_label_room([ax for ax in flat if ax.get_subplotspec().is_first_col()]))
-        if cols > 1:
-            wgap = max(wgap, _y_label_room([ax for ax in flat if not ax.get_subplotspec().is_first_col()]) + 0.1)
+    first = [ax for ax in flat if ax.get_subplotspec().is_first_col()]
+    others = [ax for ax in flat if not ax.get_subplotspec().is_first_col()]
+    ticks = {id(ax): _y_tick_width([ax]) for ax in flat}
+    if first:
+        left = max(left, max(ticks[id(ax)] for ax in first) + Y_LABEL_IN)
+    if others:
+        wgap = max(wgap, max(ticks[id(ax)] for ax in others) + Y_LABEL_IN + 0.1)
     ax_w = max(w - left - right - (cols - 1) * wgap, 0.1) / cols
     ax_h = max(h - top - bottom - (rows - 1) * hgap, 0.1) / rows
     fig.subplots_adjust(left=left / w, right=1 - right / w, top=1 - top / h, bottom=bottom / h,
                         wspace=wgap / ax_w, hspace=hgap / ax_h)
+    from matplotlib.transforms import offset_copy
+
+    for ax in flat:
+        ax.yaxis.set_label_coords(0, 0.5, transform=offset_copy(
+            ax.transAxes, fig=fig, x=-(ticks[id(ax)] + TICK_IN + LABEL_PAD_IN), units="inches"))
+        ax.xaxis.set_label_coords(0.5, 0, transform=offset_copy(ax.transAxes, fig=fig, y=-X_LABEL_DROP_IN,
+                                                                units="inches"))
 
 
 #: Width of the characters of tick labels, inches at the default 10 pt (DejaVu Sans).
 _CHAR_IN = {".": 0.045, "−": 0.117, "-": 0.05, "e": 0.085}
+#: A tick and its label's pad (3.5 pt each); an axis label's pad (4 pt); inches.
+TICK_IN, LABEL_PAD_IN = 7 / 72, 4 / 72
+#: Room for a y label beside its tick labels (pads and the label's height), and how far
+#: below an axes the top of its x label sits (tick, pad, tick label height, pad); inches.
+Y_LABEL_IN, X_LABEL_DROP_IN = 0.4, 0.292
 
 
-def _y_label_room(axes) -> float:
-    """Inches left of an axes for its y tick labels (width estimated from their characters,
-    no text measured: the ticks made here are the ones drawn) and its y label."""
-    width = max((sum(_CHAR_IN.get(c, 0.089) for c in t.get_text()) for ax in axes for t in ax.get_yticklabels()),
-                default=0.0)
-    return width + 0.4
+def _y_tick_width(axes) -> float:
+    """Inches the widest y tick label of these axes takes, estimated from its characters
+    (nothing measured; the ticks made here are those drawn)."""
+    return max((sum(_CHAR_IN.get(c, 0.089) for c in t.get_text()) for ax in axes for t in ax.get_yticklabels()),
+               default=0.0)
 
 
 #: Height of one row of a legend below the axes (inches, "small" font).
