@@ -19,7 +19,8 @@ the machine is shared):
   sizes and grids of axes, one 4000-point line per axes, saved as PNG: about the least a
   report of these figures can cost with matplotlib.
 
-It prints the best time of each and the ratios to the report stage.
+It prints the best time of each and the ratios to the report stage, and the time of the
+first call, which imports matplotlib and fills its font caches (as in a pipeline run).
 """
 
 from __future__ import annotations
@@ -178,7 +179,6 @@ def main(argv=None) -> int:
                                                marker_names=cfg.dltdv_markers,
                                                require_frame=points.name == "points2d.csv")
         frames = len(preloaded["kinematics.csv"].frames)
-        layouts = layouts_of(trial, quality, preloaded)
         out = Path(tmp) / "report"
 
         def stage():
@@ -190,15 +190,17 @@ def main(argv=None) -> int:
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            stage()                               # imports and font caches, for every variant alike
+            cold = best_cpu(stage, 1)             # imports and font caches, then warm for every variant alike
+            layouts = layouts_of(trial, quality, preloaded)
             rows = [("report stage", best_cpu(stage, args.repeat)),
+                    ("report stage, first call (matplotlib imported)", cold),
                     ("previous (constrained layout, CSVs read)", best_cpu(previous, args.repeat)),
                     ("plain figures", best_cpu(lambda: plain_figures(layouts), args.repeat))]
     new = rows[0][1]
     print(f"trial: {frames} frames, {len(layouts)} figures; best of {args.repeat}, CPU seconds")
-    print(f"{'':44s} {'CPU (s)':>8s} {'/ report stage':>15s}")
+    print(f"{'':48s} {'CPU (s)':>8s} {'/ report stage':>15s}")
     for name, sec in rows:
-        print(f"{name:44s} {sec:8.2f} {sec / new:15.2f}")
+        print(f"{name:48s} {sec:8.2f} {sec / new:15.2f}")
     return 0
 
 
