@@ -38,6 +38,7 @@ class _Outputs:
     torques: object = None               # pandas.DataFrame (torques.csv)
     motors: object = None                # pandas.DataFrame (motors.csv)
     sar_forces: object = None            # pandas.DataFrame (sar_forces.csv)
+    held: dict = field(default_factory=dict)  # objects in memory for files not read (write_report preloaded=)
     notes: list = field(default_factory=list)
 
     @property
@@ -83,7 +84,11 @@ class _Folders:
         return iter(seen.values())
 
 
-def _load(trial_dir, staged=None) -> _Outputs:
+def _load(trial_dir, staged=None, preloaded=None) -> _Outputs:
+    """Read a trial's outputs; ``preloaded`` maps a file name (``"kinematics.csv"``,
+    ``"markers3d.csv"``, ``"joints.csv"`` ...) to the object just written there, used
+    instead of reading it."""
+    preloaded = preloaded or {}
     trial_dir = Path(trial_dir)
     if not trial_dir.is_dir():
         raise InputFileError(trial_dir, "trial folder not found")
@@ -95,25 +100,29 @@ def _load(trial_dir, staged=None) -> _Outputs:
     names = ("kinematics.csv", "markers3d.csv", "joints.csv", "quality.json")
     if not any((out / n).is_file() for n in names):
         raise InputFileError(out.out, f"nothing to report: expected {expected} in this folder; {hint}")
-    o = _Outputs(trial_dir=trial_dir, out=out)
+    o = _Outputs(trial_dir=trial_dir, out=out, held=dict(preloaded))
     o.quality = _read_json(out / "quality.json")
     o.triangulation = _read_json(out / "triangulation.json")
     o.metrics = _read_json(out / "metrics.json")
-    if (out / "kinematics.csv").is_file():
+    if "kinematics.csv" in preloaded:
+        o.kinematics = preloaded["kinematics.csv"]
+    elif (out / "kinematics.csv").is_file():
         from mocap.io.kinematics import read_kinematics
 
         o.kinematics = read_kinematics(out / "kinematics.csv")
-    if (out / "markers3d.csv").is_file():
+    if "markers3d.csv" in preloaded:
+        o.markers3d = preloaded["markers3d.csv"]
+    elif (out / "markers3d.csv").is_file():
         from mocap.io.markers3d import read_markers3d
 
         o.markers3d = read_markers3d(out / "markers3d.csv", rate_hz=o.rate_hz)
     from mocap.io.results import read_joints, read_motors, read_sar_forces, read_torques
 
-    if (out / "joints.csv").is_file():
-        o.joints = read_joints(out / "joints.csv")
-    for attr, name, read in (("torques", "torques.csv", read_torques), ("motors", "motors.csv", read_motors),
-                             ("sar_forces", "sar_forces.csv", read_sar_forces)):
-        if (out / name).is_file():
+    for attr, name, read in (("joints", "joints.csv", read_joints), ("torques", "torques.csv", read_torques),
+                             ("motors", "motors.csv", read_motors), ("sar_forces", "sar_forces.csv", read_sar_forces)):
+        if name in preloaded:
+            setattr(o, attr, preloaded[name])
+        elif (out / name).is_file():
             setattr(o, attr, read(out / name))
     return o
 
@@ -129,8 +138,12 @@ def _status_codes(series, n) -> np.ndarray:
     """Status text column (measured / filled / missing) to codes; measured when absent."""
     if series is None:
         return np.zeros(n, dtype=np.int8)
-    s = series.astype(str).str.strip().str.lower().map(STATUS_CODES)
-    return s.fillna(MISSING).to_numpy(np.int8)
+    import pandas as pd
+
+    # Per distinct value, not per row (a handful of names over 60,000 rows).
+    idx, names = pd.factorize(series.astype(str), use_na_sentinel=False)
+    codes = np.array([STATUS_CODES.get(str(v).strip().lower(), MISSING) for v in names], dtype=np.int8)
+    return codes[idx] if idx.size else np.zeros(0, dtype=np.int8)
 
 
 def _positions(o: _Outputs):
@@ -200,8 +213,10 @@ def _camera_residuals(o: _Outputs):
     try:
         cfg = read_trial(o.trial_dir)
         path = cfg.points2d_path()
-        obs = read_points2d(path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
-                            require_frame=path.name == "points2d.csv")
+        obs = o.held.get(path.name)
+        if obs is None:
+            obs = read_points2d(path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
+                                require_frame=path.name == "points2d.csv")
         cams = CameraSet.load(cfg.calibration, camera_names=cfg.dltdv_cameras).subset(obs.cameras)
     except (OSError, ValueError, KeyError):
         return None

@@ -42,19 +42,87 @@ TROCAR_COLOR = "#ffbf00"
 
 
 def _figure(width_in, height_in):
-    """A standalone figure on an Agg canvas (no pyplot, no global backend change)."""
+    """A standalone figure on an Agg canvas (no pyplot, no global backend change).
+
+    No layout engine: constrained layout measured every tick label of every axes and cost a
+    second draw per figure (most of the report's time on long trials); each builder places
+    its axes with :func:`_place` instead, in margins sized for its labels.
+    """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
+    fig = Figure(figsize=(width_in, height_in), dpi=DPI)
     FigureCanvasAgg(fig)
     return fig
 
 
+def _place(fig, *, left=0.8, right=0.15, top=0.5, bottom=0.55, wgap=0.0, hgap=0.15):
+    """Place the figure's grid of axes in fixed margins and gaps, in inches.
+
+    ``left`` holds the y tick labels and the y label, ``bottom`` the x tick labels, the x
+    label and any legend below the axes, ``top`` the titles; ``wgap`` / ``hgap`` separate
+    columns / rows of axes (their tick labels and titles). ``left`` and ``wgap`` grow when
+    the y tick labels are wider than they allow. The axis labels are set where matplotlib
+    would put them beside the tick labels, without measuring every tick label of the
+    axes sharing an axis at each draw.
+    """
+    w, h = fig.get_size_inches()
+    gs = fig.axes[0].get_subplotspec().get_gridspec()
+    rows, cols = gs.get_geometry()
+    flat = [ax for ax in fig.axes if ax.name != "3d" and ax.get_subplotspec() is not None]
+    first = [ax for ax in flat if ax.get_subplotspec().is_first_col()]
+    others = [ax for ax in flat if not ax.get_subplotspec().is_first_col()]
+    ticks = {id(ax): _y_tick_width([ax]) for ax in flat}
+    if first:
+        left = max(left, max(ticks[id(ax)] for ax in first) + Y_LABEL_IN)
+    if others:
+        wgap = max(wgap, max(ticks[id(ax)] for ax in others) + Y_LABEL_IN + 0.1)
+    ax_w = max(w - left - right - (cols - 1) * wgap, 0.1) / cols
+    ax_h = max(h - top - bottom - (rows - 1) * hgap, 0.1) / rows
+    fig.subplots_adjust(left=left / w, right=1 - right / w, top=1 - top / h, bottom=bottom / h,
+                        wspace=wgap / ax_w, hspace=hgap / ax_h)
+    from matplotlib.transforms import offset_copy
+
+    for ax in flat:
+        ax.yaxis.set_label_coords(0, 0.5, transform=offset_copy(
+            ax.transAxes, fig=fig, x=-(ticks[id(ax)] + TICK_IN + LABEL_PAD_IN), units="inches"))
+        ax.xaxis.set_label_coords(0.5, 0, transform=offset_copy(ax.transAxes, fig=fig, y=-X_LABEL_DROP_IN,
+                                                                units="inches"))
+
+
+#: Width of the characters of tick labels, inches at the default 10 pt (DejaVu Sans).
+_CHAR_IN = {".": 0.045, "−": 0.117, "-": 0.05, "e": 0.085}
+#: A tick and its label's pad (3.5 pt each); an axis label's pad (4 pt); inches.
+TICK_IN, LABEL_PAD_IN = 7 / 72, 4 / 72
+#: Room for a y label beside its tick labels (pads and the label's height), and how far
+#: below an axes the top of its x label sits (tick, pad, tick label height, pad); inches.
+Y_LABEL_IN, X_LABEL_DROP_IN = 0.4, 0.292
+
+
+def _y_tick_width(axes) -> float:
+    """Inches the widest y tick label of these axes takes, estimated from its characters
+    (nothing measured; the ticks made here are those drawn)."""
+    return max((sum(_CHAR_IN.get(c, 0.089) for c in t.get_text()) for ax in axes for t in ax.get_yticklabels()),
+               default=0.0)
+
+
+#: Height of one row of a legend below the axes (inches, "small" font).
+LEGEND_ROW_IN = 0.28
+
+
+#: zlib level of the PNG files: 2 with RGB pixels gives the size that level 6 (Pillow's
+#: default) gives with the RGBA of ``savefig``, in half the encoding time.
+PNG_COMPRESS_LEVEL = 2
+
+
 def _png(fig) -> bytes:
+    """The figure drawn once and encoded as an RGB PNG (the figure is opaque: no alpha)."""
+    from PIL import Image
+
+    fig.canvas.draw()
+    rgba = Image.frombuffer("RGBA", fig.canvas.get_width_height(), fig.canvas.buffer_rgba(), "raw", "RGBA", 0, 1)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
-    fig.clear()
+    rgba.convert("RGB").save(buf, format="png", compress_level=PNG_COMPRESS_LEVEL)
     return buf.getvalue()
 
 
@@ -116,17 +184,29 @@ def _stride(n, most=MAX_PATH_POINTS):
 
 
 def _shade(ax, t, mask, color, label=None):
-    """Shade the time intervals where ``mask`` is true (one artist, the full axis height)."""
+    """Shade the time intervals where ``mask`` is true (one artist, the full axis height).
+
+    Each run of true bins is one rectangle from its first to its last time (what
+    ``fill_between(where=mask, step="mid")`` draws), with the time limits set from the
+    first and last rectangle (measuring a collection of many rectangles is slow).
+    """
     mask = np.asarray(mask, dtype=bool)
-    if mask.any():
-        t = np.asarray(t, dtype=float)
-        w = _bin_width(mask.size, MAX_LINE_POINTS)
-        if w > 1:  # a bin is shaded when any of its samples is
-            B = -(-mask.size // w)
-            mask = np.concatenate([mask, np.zeros(B * w - mask.size, bool)]).reshape(B, w).any(axis=1)
-            t = t[::w]
-        ax.fill_between(t, 0, 1, where=mask, step="mid", transform=ax.get_xaxis_transform(),
-                        color=color, alpha=0.15, lw=0, label=label)
+    if not mask.any():
+        return
+    from matplotlib.collections import PolyCollection
+
+    t = np.asarray(t, dtype=float)
+    w = _bin_width(mask.size, MAX_LINE_POINTS)
+    if w > 1:  # a bin is shaded when any of its samples is
+        B = -(-mask.size // w)
+        mask = np.concatenate([mask, np.zeros(B * w - mask.size, bool)]).reshape(B, w).any(axis=1)
+        t = t[::w]
+    edges = np.diff(np.concatenate([[False], mask, [False]]).astype(np.int8))
+    t0, t1 = t[np.flatnonzero(edges == 1)], t[np.flatnonzero(edges == -1) - 1]
+    verts = np.stack([np.stack([t0, t0, t1, t1], axis=1), np.tile([0.0, 1.0, 1.0, 0.0], (t0.size, 1))], axis=-1)
+    ax.add_collection(PolyCollection(verts, transform=ax.get_xaxis_transform(), facecolors=color, alpha=0.15,
+                                     linewidths=0, label=label), autolim=False)
+    ax.update_datalim([(t0[0], 0.0), (t1[-1], 0.0)], updatey=False)   # the time axis covers the shading
 
 
 _BAND_NOTE = " Light bands about a line: ±2σ, where the files carry _sd columns (docs/uncertainty.md)."
@@ -145,7 +225,23 @@ def _band(ax, t, y, sd, color, *, max_bins=2000):
         starts = np.arange(0, t.size, -(-t.size // max_bins))
         with np.errstate(invalid="ignore"):
             t, lo, hi = t[starts], np.fmin.reduceat(lo, starts), np.fmax.reduceat(hi, starts)
-    ax.fill_between(t, lo, hi, color=color, alpha=0.25, lw=0)
+    _fill(ax, t, lo, hi, color)
+
+
+def _fill(ax, t, lo, hi, color):
+    """The area between ``lo`` and ``hi`` (what ``fill_between`` draws: one polygon per run
+    of finite samples), with the data limits taken from its points in one call."""
+    from matplotlib.collections import PolyCollection
+
+    ok = np.isfinite(t) & np.isfinite(lo) & np.isfinite(hi)
+    if not ok.any():
+        return
+    edges = np.diff(np.concatenate([[False], ok, [False]]).astype(np.int8))
+    polys = [np.concatenate([[(t[a], hi[a])], np.column_stack([t[a:b], lo[a:b]]), [(t[b - 1], hi[b - 1])],
+                             np.column_stack([t[a:b], hi[a:b]])[::-1]])
+             for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1))]
+    ax.add_collection(PolyCollection(polys, color=color, alpha=0.25, linewidths=0), autolim=False)
+    ax.update_datalim(np.concatenate([np.column_stack([t[ok], lo[ok]]), np.column_stack([t[ok], hi[ok]])]))
 
 
 def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude, sd=None):
@@ -175,8 +271,9 @@ def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude
         ax.set_ylabel(f"{lab} ({unit})")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
-    _legend(fig, markers, filled=filled.any(), missing=missing.any())
+    rows = _legend(fig, markers, filled=filled.any(), missing=missing.any())
     fig.suptitle(title)
+    _place(fig, top=0.4, bottom=0.5 + rows * LEGEND_ROW_IN)
     return fig
 
 
@@ -187,7 +284,8 @@ def _axes_legend(ax, **kwargs):
 
 
 def _legend(fig, markers, *, filled, missing, extra=()):
-    """One legend above the axes: a line per marker, then the filled / missing keys."""
+    """One legend below the axes: a line per marker, then the filled / missing keys.
+    Returns its number of rows (the figure's bottom margin holds them)."""
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
@@ -197,8 +295,9 @@ def _legend(fig, markers, *, filled, missing, extra=()):
     if missing:
         handles.append(Patch(color="0.5", alpha=0.3, lw=0, label="missing (shaded, marker colour)"))
     handles.extend(extra)
-    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 8), fontsize="small",
-               frameon=False)
+    ncols = min(len(handles), 8)
+    fig.legend(handles=handles, loc="lower center", ncols=ncols, fontsize="small", frameon=False)
+    return -(-len(handles) // ncols)
 
 
 def _fig_position(o: _Outputs):
@@ -306,6 +405,7 @@ def _fig_path3d(o: _Outputs):
     ax.view_init(elev=22, azim=-60)
     _axes_legend(ax, loc="upper left", fontsize="small")
     ax.set_title("3D path, calibration frame (equal axes)")
+    _place(fig, left=0.0, right=0.3, top=0.35, bottom=0.0)
     cap = "3D path of the tool markers" + (" (filtered)" if src is not None and src[4] == "filtered" else "")
     if tip is not None:
         cap += ", of the tip (black) with the shaft drawn at 10 instants (dashed)"
@@ -360,8 +460,9 @@ def _fig_joints(o: _Outputs):
                 if lab not in labels:
                     handles.append(h)
                     labels.append(lab)
-        fig.legend(handles, labels, loc="outside lower center", ncols=len(labels), fontsize="small")
+        fig.legend(handles, labels, loc="lower center", ncols=len(labels), fontsize="small")
     fig.suptitle("RCM joint inputs (RCM frame) and their derivatives")
+    _place(fig, top=0.6, bottom=0.5 + (LEGEND_ROW_IN + 0.05 if labelled else 0), wgap=0.9, hgap=0.15)
     cap = ("RCM joint inputs against time: φ1 and φ2 (rad), insertion s3 (m), first and second derivatives. "
            "Crosses: frames computed from filled marker samples; shaded grey: missing; shaded red: frames "
            "flagged near-singular." + _BAND_NOTE)
@@ -406,6 +507,7 @@ def _fig_residuals(o: _Outputs):
         for ax in (ax_h, ax_t):
             ax.grid(alpha=0.3)
         fig.suptitle("Reprojection residuals of the triangulated markers")
+        _place(fig, top=0.65, wgap=0.9)
         cap = ("Per-camera reprojection residuals: distance in pixels between each 2D observation and the "
                "projection of its triangulated 3D point (observations the triangulation rejected included). "
                f"Left: distribution; right: RMS over a {window / rate:g} s moving window.")
@@ -447,6 +549,7 @@ def _fig_residuals(o: _Outputs):
         ax.grid(alpha=0.3)
         cap.append(f"per-marker residual of markers3d.csv (RMS over the cameras) over a {window / rate:g} s window")
     fig.suptitle("Reprojection residuals")
+    _place(fig, top=0.65, wgap=0.9)
     return fig, "Reprojection residuals (the trial's 2D data could not be reprojected): " + "; ".join(cap) + "."
 
 
@@ -498,6 +601,7 @@ def _fig_dynamics(o: _Outputs):
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     fig.suptitle("Dynamics: joint loads (Pinocchio inverse dynamics) and the DC-motor drives")
+    _place(fig, top=0.6, wgap=0.9)
     sat = _saturation(o)
     counts = "; ".join(f"{j}: {n} of {total}" for j, (n, total) in sat.items())
     br = _bridged(o)
@@ -530,6 +634,7 @@ def _fig_sar(o: _Outputs):
         ax.grid(alpha=0.3)
         _axes_legend(ax, fontsize="small")
     fig.suptitle("SAR driven by the trial (support at the trocar): static forces")
+    _place(fig, top=0.65, wgap=0.9)
     return fig, ("The static model of the surgical assistance robot along the trial: the force the robot applies "
                  "at the U-joint (what its sensor reads, with the sign of docs/equations.md §0) and the support "
                  "reaction. Red shading marks frames whose centre-of-mass acceleration exceeds the quasi-static "
