@@ -113,23 +113,51 @@ def propagate_covariance(covariance, kernels, *, defined=None) -> dict:
     dict of str -> ndarray, shape (T, M, 3, 3)
         ``Cov(y_t) = Σ_j h_j² Cov(x_{t-j})``, per kernel (units of the kernel squared × m²).
     """
-    from scipy import ndimage
-
     cov = np.asarray(covariance, dtype=float)
     if cov.ndim != 4 or cov.shape[2:] != (3, 3):
         raise MocapValueError(f"covariance must have shape (T, M, 3, 3), got {cov.shape}")
     T, M = cov.shape[:2]
     valid = np.isfinite(cov).all(axis=(-1, -2))
-    out = {}
     if not valid.any():
         return {k: np.full(cov.shape, np.nan) for k in kernels}
-    flat = _carry_nearest(cov, valid).reshape(T, M * 9)
-    for name, h in kernels.items():
-        res = ndimage.convolve1d(flat, np.asarray(h, dtype=float) ** 2, axis=0, mode="nearest")
-        res = res.reshape(T, M, 3, 3)
+    iu, ju = np.triu_indices(3)
+    upper = _carry_nearest(cov, valid)[:, :, iu, ju].reshape(T, M * 6)     # symmetric: 6 of 9 entries
+    squared = {name: np.asarray(h, dtype=float) ** 2 for name, h in kernels.items()}
+    out = {}
+    for name, res in _convolve_columns(upper, squared).items():
+        res = res.reshape(T, M, 6)
+        full = np.empty((T, M, 3, 3))
+        full[:, :, iu, ju] = res
+        full[:, :, ju, iu] = res
         ok = np.asarray(defined[name], dtype=bool) if defined and name in defined else valid
-        res[~ok] = np.nan
-        out[name] = res
+        full[~ok] = np.nan
+        out[name] = full
+    return out
+
+
+def _convolve_columns(x, kernels) -> dict:
+    """``y_t = Σ_j g_j x_{t-j}`` along axis 0 for each centred odd-length kernel g, by FFT.
+
+    The ends are extended with their first / last row (as ``mode="nearest"``), then one
+    forward transform of x serves every kernel. Exact up to rounding: the error is about
+    1e-16 of the largest |x| · Σ|g| (a direct sum of 250-sample kernels over 60,000 frames
+    costs 30 times more).
+    """
+    from scipy import fft
+
+    x = np.asarray(x, dtype=float)
+    T = x.shape[0]
+    H = max((len(g) - 1) // 2 for g in kernels.values())
+    padded = np.concatenate([np.repeat(x[:1], H, axis=0), x, np.repeat(x[-1:], H, axis=0)])
+    n = fft.next_fast_len(T + 4 * H, real=True)
+    spectrum = fft.rfft(padded, n, axis=0)
+    out = {}
+    for name, g in kernels.items():
+        h = (len(g) - 1) // 2
+        if 2 * h + 1 != len(g):
+            raise MocapValueError(f"kernel {name!r} must have an odd length (centred), got {len(g)}")
+        full = fft.irfft(spectrum * fft.rfft(g, n)[:, None], n, axis=0)
+        out[name] = full[H + h:H + h + T]        # y_t sits at t + H (padding) + h (kernel centre)
     return out
 
 

@@ -104,3 +104,22 @@ def test_carry_nearest_fills_gaps_from_neighbours():
     cov[4] = 4.0
     filled = carry_nearest(cov)
     np.testing.assert_array_equal(filled[:, 0, 0, 0], [1, 1, 1, 4, 4])
+
+
+def test_fft_propagation_equals_the_direct_sum_everywhere_including_the_ends():
+    """The FFT route (symmetric entries only) against scipy's direct convolution, 'nearest' ends."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(7)
+    T, M = 700, 2
+    A = rng.normal(size=(T, M, 3, 3)) * 1e-3
+    cov = A @ np.swapaxes(A, -1, -2)                                 # random SPD, time-varying
+    cov[100:110, 1] = np.nan                                         # carried from the neighbours
+    kernels = composite_kernels(rate_hz=RATE, sos=butterworth_sos(rate_hz=RATE, cutoff_hz=5.0, order=4))
+    out = propagate_covariance(cov, kernels)
+    carried = carry_nearest(cov).reshape(T, -1)
+    for name, h in kernels.items():
+        direct = ndimage.convolve1d(carried, h**2, axis=0, mode="nearest").reshape(T, M, 3, 3)
+        ok = np.isfinite(out[name])
+        assert ok.sum() == ok.size - 10 * 9                          # the missing samples stay NaN
+        np.testing.assert_allclose(out[name][ok], direct[ok], rtol=1e-9, atol=1e-12 * np.abs(direct).max())
