@@ -124,3 +124,79 @@ def calibration_covariance(dlt, parameter_covariances, points_m, used) -> np.nda
     out = Ainv @ meat @ Ainv
     out[~ok] = np.nan
     return out
+
+
+#: Frames between exact evaluations of the calibration's error field (0.1 s at 100 Hz); see
+#: :func:`decimated_field`.
+CALIBRATION_STEP_FRAMES = 10
+
+
+def decimated_field(fn, points_m, used, *, step: int | None = None):
+    """Evaluate a smooth per-point field on every ``step``-th frame and interpolate in time.
+
+    The calibration's error at a point depends only on where the point is and which
+    cameras saw it; it varies over metres, while a marker moves millimetres per frame. So
+    ``fn`` is evaluated exactly at the knot frames 0, step, 2·step, ... (and the last frame)
+    and linearly interpolated between them, for each marker, wherever the two knots and
+    the sample were seen by the same cameras. Every other sample (a camera lost or regained
+    between the knots, a knot missing) is evaluated exactly. The interpolation error is
+    second order in the motion between knots: below 1e-3 relative on synthetic trials at
+    step 10 (tests/camera/test_triangulation_uncertainty.py).
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(points (N, 3), used (C, N)) -> (N, ...)``, NaN where undefined.
+    points_m : array_like, shape (T, M, 3)
+    used : array_like of bool, shape (C, T, M)
+    step : int, optional
+        Frames between knots (1 = every sample exactly); default :data:`CALIBRATION_STEP_FRAMES`.
+
+    Returns
+    -------
+    values : ndarray, shape (E + 1, ...)
+        ``fn`` at the evaluated samples, then a row of NaN.
+    i0, i1 : ndarray of int, shape (T·M,)
+        Rows of ``values`` each sample (flat in (t, m) order) interpolates between.
+    w1 : ndarray, shape (T·M,)
+        Weight of row ``i1`` (``1 - w1`` of ``i0``).
+    """
+    X = np.asarray(points_m, dtype=float)
+    U = np.asarray(used, dtype=bool)
+    T, M = X.shape[:2]
+    step = max(int(CALIBRATION_STEP_FRAMES if step is None else step), 1)
+    finite = np.isfinite(X).all(axis=-1)
+    code = np.tensordot(1 << np.arange(U.shape[0]), U, axes=1)                # (T, M) camera set
+    t = np.arange(T)
+    tl = (t // step) * step
+    tr = np.where(t == tl, t, np.minimum(tl + step, T - 1))          # a knot interpolates from itself
+    knots = np.unique(np.concatenate([t[::step], [T - 1]]))
+    flat = lambda tt: (tt[:, None] * M + np.arange(M)[None]).ravel()          # noqa: E731
+    Xf, Uf = X.reshape(T * M, 3), U.reshape(U.shape[0], T * M)
+    knot_rows = flat(knots)
+    knot_vals = fn(Xf[knot_rows], Uf[:, knot_rows])
+    row_of = np.full(T * M, -1)
+    good = np.isfinite(knot_vals.reshape(len(knot_rows), -1)).all(axis=1)
+    row_of[knot_rows[good]] = np.flatnonzero(good)
+    l_row, r_row = row_of[flat(tl)].reshape(T, M), row_of[flat(tr)].reshape(T, M)
+    same = (code == code[tl]) & (code == code[tr])
+    interp = finite & same & (l_row >= 0) & (r_row >= 0)
+    exact = np.flatnonzero((finite & ~interp).ravel())
+    exact_vals = fn(Xf[exact], Uf[:, exact])
+    values = np.concatenate([knot_vals, exact_vals, np.full((1,) + knot_vals.shape[1:], np.nan)])
+    nan_row = len(values) - 1
+    w1 = np.where(tr > tl, (t - tl) / np.maximum(tr - tl, 1), 0.0)[:, None] * np.ones((1, M))
+    i0 = np.where(interp, l_row, nan_row).ravel()
+    i1 = np.where(interp, r_row, nan_row).ravel()
+    i0[exact] = i1[exact] = len(knot_vals) + np.arange(len(exact))
+    w1 = np.where(interp, w1, 0.0).ravel()
+    return values, i0, i1, w1
+
+
+def expand_field(values, i0, i1, w1, rows=slice(None)) -> np.ndarray:
+    """The samples ``rows`` of a :func:`decimated_field`: ``(1 - w1) values[i0] + w1 values[i1]``."""
+    a, b, w = i0[rows], i1[rows], w1[rows]
+    w = w.reshape(w.shape + (1,) * (values.ndim - 1))
+    out = values[a] * (1.0 - w)
+    out += values[b] * w
+    return out

@@ -96,12 +96,17 @@ _SENSITIVITY_BLOCK = 4096
 
 
 def calibration_covariance_samples(dlt, parameter_covariances, points_m, used) -> np.ndarray:
-    """Per-sample covariance (T, M, 3, 3) of the calibration's error."""
-    from mocap.camera.uncertainty import calibration_covariance
+    """Per-sample covariance (T, M, 3, 3) of the calibration's error.
+
+    Exact on every 10th frame and wherever the cameras change, linearly interpolated in
+    time between (:func:`~mocap.camera.uncertainty.decimated_field`: the field is smooth).
+    """
+    from mocap.camera.uncertainty import calibration_covariance, decimated_field, expand_field
 
     T, M = points_m.shape[:2]
-    cov = calibration_covariance(dlt, parameter_covariances, points_m.reshape(-1, 3), used.reshape(len(dlt), -1))
-    return cov.reshape(T, M, 3, 3)
+    field = decimated_field(lambda X, U: calibration_covariance(dlt, parameter_covariances, X, U),
+                            points_m, np.asarray(used).reshape(len(dlt), T, M))
+    return expand_field(*field).reshape(T, M, 3, 3)
 
 
 def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path, camera_names):
@@ -202,7 +207,7 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
     positions (tip, trocar) only. Rates get no calibration term (δL is constant in time).
     """
     from mocap import robot as rcm
-    from mocap.conditioning import central_differences, sd_from_covariance
+    from mocap.conditioning import central_differences
 
     covs = state.kinematics_cov
     if covs is None:
@@ -211,7 +216,7 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
     C, R, u = j["trocar_m"], j["R_lab_rcm"], j["direction"]
     trocar_noise, out = (None, {}) if estimate is None else _trocar_noise(state, idx, X_measured, C)
     jac = rcm.ik_jacobian(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=state.cfg.tip_offset_m)
-    cal_q, cal_trocar = _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimate is not None)
+    cal_var, cal_trocar = _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimate is not None)
     if trocar_noise is not None:
         out.update({"trocar_cov_m2": trocar_noise + cal_trocar,
                     "trocar_sd_m": np.sqrt(np.diag(trocar_noise + cal_trocar))})
@@ -221,9 +226,9 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
     for suffix, key, grad, values in (("", "position", -u, j["q"]), ("_s", "velocity", -du, j["dq"]),
                                       ("_s2", "acceleration", -ddu, j["ddq"])):
         cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_noise, s3_trocar_gradient=grad)
-        if key == "position":
-            cov = cov + cal_q
-        s = sd_from_covariance(cov)                                        # (T, 6)
+        d = np.diagonal(cov, axis1=-2, axis2=-1) + (cal_var if key == "position" else 0.0)
+        with np.errstate(invalid="ignore"):
+            s = np.sqrt(np.where(d >= 0, d, np.nan))                       # (T, 6)
         for i, name in enumerate(("phi1_rad", "phi2_rad", "s3_m")):
             sd[name + suffix] = np.where(np.isfinite(values[:, i]), s[:, i], np.nan)
         if key == "position":
@@ -255,38 +260,53 @@ def _trocar_noise(state, idx, X_measured, C):
 
 
 def _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimated):
-    """The calibration's covariance of (q, tip) per frame (T, 6, 6) and of the trocar (3, 3)."""
-    from mocap.camera.uncertainty import calibration_sensitivity
-    from mocap.robot import trocar_point_sensitivity
+    """The calibration's variance of (q, tip) per frame (T, 6) and covariance of the trocar (3, 3).
+
+    The markers' sensitivities ``∂M/∂ξ`` are exact on every 10th frame (and where the
+    cameras change) and interpolated between (:func:`~mocap.camera.uncertainty.decimated_field`);
+    ``S_q = J ∂M/∂ξ`` at every frame, with ``-uᵀ ∂c/∂ξ`` on s3 for an estimated trocar.
+    """
+    from mocap.camera.uncertainty import calibration_sensitivity, decimated_field, expand_field
 
     m = state.markers3d
     T, K = X.shape[:2]
     if m.calibration_model is None or m.cameras_used is None:
         var = m.calibration_var_m2
-        cal_q = np.zeros((T, 6, 6))
-        cal_q[:, 3:, 3:] = var * np.eye(3)                # tip: absolute position
-        return cal_q, var * np.eye(3)
+        cal = np.zeros((T, 6))
+        cal[:, 3:] = var                                  # tip: absolute position
+        return cal, var * np.eye(3)
     model = m.calibration_model
     used = np.moveaxis(m.cameras_used[:, idx], -1, 0)      # (C, T, K)
     # Filled samples were seen by no camera: give them every camera (the error field is smooth).
     used = used | ~used.any(axis=0, keepdims=True)
-    C = len(model["dlt"])
-    G = trocar_point_sensitivity(X_measured, state.joints["trocar_m"]) if estimated else None   # (T, K, 3, 3)
-    blocks = []
-    dC = np.zeros((3, 11 * C))
-    for s in range(0, T, _SENSITIVITY_BLOCK):              # blocks bound the (n, 3K, 11C) sensitivities
+    field = decimated_field(lambda P, U: calibration_sensitivity(model["dlt"], model["parameter_covariances"], P, U),
+                            X, used)
+    n_par = field[0].shape[-1]
+    a, BB, Finv = _trocar_weights(X_measured, state.joints["trocar_m"]) if estimated else (None, None, None)
+    var, s3_row, dC = np.empty((T, 6)), np.empty((T, n_par)), np.zeros((3, n_par))
+    for s in range(0, T, _SENSITIVITY_BLOCK):              # blocks bound the (n, 3K, P) sensitivities
         blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
         n = blk.stop - blk.start
-        S = calibration_sensitivity(model["dlt"], model["parameter_covariances"], X[blk].reshape(-1, 3),
-                                    used[:, blk].reshape(C, -1))
-        S = np.nan_to_num(S.reshape(n, K * 3, -1))         # (n, 3K, P)
-        blocks.append(jac[blk] @ S)                        # (n, 6, P)
-        if G is not None:
-            dC += np.einsum("tkij,tkjp->ip", G[blk], S.reshape(n, K, 3, -1))
-    Sq = np.concatenate(blocks, axis=0)
-    if G is not None:
-        Sq[:, 2] -= np.einsum("ti,ip->tp", np.nan_to_num(u), dC)             # s3 = (tip - C)·u
-    return Sq @ np.swapaxes(Sq, 1, 2), dC @ dC.T
+        S = np.nan_to_num(expand_field(*field, rows=slice(blk.start * K, blk.stop * K))).reshape(n, K, 3, n_par)
+        Sq = jac[blk] @ S.reshape(n, 3 * K, n_par)         # (n, 6, P)
+        var[blk] = np.einsum("tip,tip->ti", Sq, Sq)
+        s3_row[blk] = Sq[:, 2]
+        if a is not None:                                  # ∂c/∂ξ = F⁻¹ Σ_t B_tB_tᵀ Σ_k a_tk ∂M_tk/∂ξ
+            aS = np.einsum("tk,tkjp->tjp", a[blk], S)
+            dC += BB[blk].transpose(1, 0, 2).reshape(3, -1) @ aS.reshape(-1, n_par)
+    if a is None:
+        return var, np.zeros((3, 3))
+    dC = Finv @ dC
+    s3 = s3_row - np.nan_to_num(u) @ dC                    # s3 = (tip - C)·u
+    var[:, 2] = np.where(np.isfinite(var[:, 2]), np.einsum("tp,tp->t", s3, s3), np.nan)
+    return var, dC @ dC.T
+
+
+def _trocar_weights(X_measured, trocar_m):
+    """``a`` (T, K), ``B Bᵀ`` (T, 3, 3) and ``F⁻¹`` (3, 3) of :func:`mocap.robot.trocar_point_sensitivity`."""
+    from mocap.robot.trocar import trocar_point_weights
+
+    return trocar_point_weights(X_measured, trocar_m)
 
 
 def calibration_errors(calibration_path, camera_names, dlt, tri, pixel_sd_px) -> dict:

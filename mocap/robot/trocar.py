@@ -571,6 +571,21 @@ def trocar_point_sensitivity(markers, point_m) -> np.ndarray:
     ndarray, shape (T, K, 3, 3)
         Zero for samples not used by the fit.
     """
+    a, BB, Finv = trocar_point_weights(markers, point_m)
+    return np.einsum("tk,ij,tjl->tkil", a, Finv, BB, optimize=True)
+
+
+def trocar_point_weights(markers, point_m):
+    """The factors of :func:`trocar_point_sensitivity`, ``∂c/∂M_jk = a_jk F⁻¹ B_k B_kᵀ``.
+
+    Returns
+    -------
+    a : ndarray, shape (T, K)
+        Zero for samples not used by the fit.
+    BB : ndarray, shape (T, 3, 3)
+        ``B_k B_kᵀ = I - u_k u_kᵀ``, the projection across frame k's line.
+    Finv : ndarray, shape (3, 3)
+    """
     M = _as_markers(markers)
     c = np.asarray(point_m, dtype=float)
     valid = np.isfinite(M).all(axis=-1)
@@ -579,12 +594,12 @@ def trocar_point_sensitivity(markers, point_m) -> np.ndarray:
     S = np.einsum("tki,tkj->tij", D, D)
     S[~valid.any(axis=1)] = np.eye(3)
     _, evecs = np.linalg.eigh(S)
-    u, B = evecs[:, :, 2], evecs[:, :, :2]
+    u = evecs[:, :, 2]
     d = np.where(valid, np.einsum("tki,ti->tk", D, u), 0.0)
     sdd = np.sum(d * d, axis=1)
     sdd[sdd == 0] = 1.0
     a = np.where(valid, 1.0 - d * np.sum(d, axis=1, keepdims=True) / sdd[:, None], 0.0)
     f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
-    BB = np.einsum("tia,tja->tij", B, B)
+    BB = np.eye(3) - u[:, :, None] * u[:, None, :]
     Finv = np.linalg.inv(np.einsum("t,tij->ij", f, BB))
-    return np.einsum("tk,ij,tjl->tkil", a, Finv, BB, optimize=True)
+    return a, BB, Finv

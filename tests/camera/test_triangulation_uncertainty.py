@@ -94,3 +94,36 @@ def test_calibration_covariance_equals_the_sensitivities_outer_product():
     used = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 0], [0, 1, 0]], bool)
     S = calibration_sensitivity(dlt, pcov, X, used)
     np.testing.assert_allclose(calibration_covariance(dlt, pcov, X, used), S @ np.swapaxes(S, 1, 2), rtol=1e-9)
+
+
+def test_decimated_calibration_field_matches_the_full_computation():
+    """Every 10th frame exact, interpolated between, exact where the cameras change or a marker is lost."""
+    from mocap.camera.uncertainty import calibration_covariance, decimated_field, expand_field
+
+    dlt = four_cameras()[0]
+    cube = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], float)
+    pcov = np.stack([dlt_parameter_covariance(L, cube, pixel_sd_px=0.5) for L in dlt])
+    T = 3000                                                       # 30 s at 100 Hz, two markers
+    t = np.arange(T) / 100.0
+    path = np.stack([0.5 + 0.3 * np.sin(0.9 * t), 0.5 + 0.2 * np.cos(1.3 * t), 0.5 + 0.1 * np.sin(2.1 * t)], -1)
+    X = np.stack([path, path + [0.05, 0.0, 0.1]], axis=1)                            # (T, 2, 3)
+    X += np.random.default_rng(3).normal(size=X.shape) * 5e-4                          # raw points' noise
+    used = np.ones((4, T, 2), bool)
+    used[1, 1003:1017, 0] = False                                  # a camera lost between knots
+    used[2, 2500:2600, 1] = False
+    X[1500:1504, 1] = np.nan                                       # a marker lost
+    used[:, 1500:1504, 1] = False
+
+    def field(P, U):
+        return calibration_covariance(dlt, pcov, P, U)
+
+    full = field(X.reshape(-1, 3), used.reshape(4, -1)).reshape(T, 2, 3, 3)
+    approx = expand_field(*decimated_field(field, X, used, step=10)).reshape(T, 2, 3, 3)
+    np.testing.assert_array_equal(np.isnan(approx), np.isnan(full))
+    sd_full, sd = (np.sqrt(np.diagonal(c, axis1=-2, axis2=-1)) for c in (full, approx))
+    ok = np.isfinite(sd_full)
+    assert np.max(np.abs(sd[ok] / sd_full[ok] - 1)) < 0.01          # the documented bound
+    np.testing.assert_array_equal(approx[::10], full[::10])        # knots are exact
+    np.testing.assert_array_equal(approx[1003:1017, 0], full[1003:1017, 0])   # camera changes: exact
+    np.testing.assert_array_equal(decimated_field(field, X, used, step=1)[0][:-1].reshape(T, 2, 3, 3)[ok[..., 0]],
+                                  full[ok[..., 0]])
