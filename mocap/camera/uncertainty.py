@@ -135,13 +135,13 @@ def decimated_field(fn, points_m, used, *, step: int | None = None):
     """Evaluate a smooth per-point field on every ``step``-th frame and interpolate in time.
 
     The calibration's error at a point depends only on where the point is and which
-    cameras saw it; it varies over metres, while a marker moves millimetres per frame. So
-    ``fn`` is evaluated exactly at the knot frames 0, step, 2·step, ... (and the last frame)
-    and linearly interpolated between them, for each marker, wherever the two knots and
-    the sample were seen by the same cameras. Every other sample (a camera lost or regained
-    between the knots, a knot missing) is evaluated exactly. The interpolation error is
-    second order in the motion between knots: below 1e-3 relative on synthetic trials at
-    step 10 (tests/camera/test_triangulation_uncertainty.py).
+    cameras saw it; it varies over the measurement volume (metres), while a marker moves
+    millimetres per frame. So, per marker, ``fn`` is evaluated exactly at knots (every
+    ``step``-th frame, and the first and last frame of each run of frames seen by the same
+    cameras) and linearly interpolated in time between the two knots around each sample,
+    which are always in the same run. On the 10-minute synthetic trial (raw triangulated
+    points, 0.5 px noise) the interpolated SDs are within 0.7 % of the full computation at
+    step 10; the test bounds it by 1 %.
 
     Parameters
     ----------
@@ -155,7 +155,7 @@ def decimated_field(fn, points_m, used, *, step: int | None = None):
     Returns
     -------
     values : ndarray, shape (E + 1, ...)
-        ``fn`` at the evaluated samples, then a row of NaN.
+        ``fn`` at the E knots, then a row of NaN.
     i0, i1 : ndarray of int, shape (T·M,)
         Rows of ``values`` each sample (flat in (t, m) order) interpolates between.
     w1 : ndarray, shape (T·M,)
@@ -166,30 +166,23 @@ def decimated_field(fn, points_m, used, *, step: int | None = None):
     T, M = X.shape[:2]
     step = max(int(CALIBRATION_STEP_FRAMES if step is None else step), 1)
     finite = np.isfinite(X).all(axis=-1)
-    code = np.tensordot(1 << np.arange(U.shape[0]), U, axes=1)                # (T, M) camera set
-    t = np.arange(T)
-    tl = (t // step) * step
-    tr = np.where(t == tl, t, np.minimum(tl + step, T - 1))          # a knot interpolates from itself
-    knots = np.unique(np.concatenate([t[::step], [T - 1]]))
-    flat = lambda tt: (tt[:, None] * M + np.arange(M)[None]).ravel()          # noqa: E731
-    Xf, Uf = X.reshape(T * M, 3), U.reshape(U.shape[0], T * M)
-    knot_rows = flat(knots)
-    knot_vals = fn(Xf[knot_rows], Uf[:, knot_rows])
-    row_of = np.full(T * M, -1)
-    good = np.isfinite(knot_vals.reshape(len(knot_rows), -1)).all(axis=1)
-    row_of[knot_rows[good]] = np.flatnonzero(good)
-    l_row, r_row = row_of[flat(tl)].reshape(T, M), row_of[flat(tr)].reshape(T, M)
-    same = (code == code[tl]) & (code == code[tr])
-    interp = finite & same & (l_row >= 0) & (r_row >= 0)
-    exact = np.flatnonzero((finite & ~interp).ravel())
-    exact_vals = fn(Xf[exact], Uf[:, exact])
-    values = np.concatenate([knot_vals, exact_vals, np.full((1,) + knot_vals.shape[1:], np.nan)])
-    nan_row = len(values) - 1
-    w1 = np.where(tr > tl, (t - tl) / np.maximum(tr - tl, 1), 0.0)[:, None] * np.ones((1, M))
-    i0 = np.where(interp, l_row, nan_row).ravel()
-    i1 = np.where(interp, r_row, nan_row).ravel()
-    i0[exact] = i1[exact] = len(knot_vals) + np.arange(len(exact))
-    w1 = np.where(interp, w1, 0.0).ravel()
+    code = np.where(finite, np.tensordot(1 << np.arange(U.shape[0]), U, axes=1), -1)   # (T, M) camera set
+    t = np.arange(T)[:, None]
+    start, end = np.ones((T, M), bool), np.ones((T, M), bool)
+    start[1:] = code[1:] != code[:-1]
+    end[:-1] = start[1:]
+    knot = finite & ((t % step == 0) | start | end)
+    rows = np.flatnonzero(knot.ravel())
+    values = fn(X.reshape(T * M, 3)[rows], U.reshape(U.shape[0], T * M)[:, rows])
+    values = np.concatenate([values, np.full((1,) + values.shape[1:], np.nan)])
+    row_of = np.full((T, M), len(values) - 1)
+    row_of.ravel()[rows] = np.arange(len(rows))
+    left = np.maximum.accumulate(np.where(knot, t, 0), axis=0)                # runs start and end on knots
+    right = np.minimum.accumulate(np.where(knot, t, T - 1)[::-1], axis=0)[::-1]
+    m = np.arange(M)[None, :]
+    i0 = np.where(finite, row_of[left, m], len(values) - 1).ravel()
+    i1 = np.where(finite, row_of[right, m], len(values) - 1).ravel()
+    w1 = np.where(finite & (right > left), (t - left) / np.maximum(right - left, 1), 0.0).ravel()
     return values, i0, i1, w1
 
 

@@ -214,9 +214,9 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
         return {}
     j, X = state.joints, state.kinematics.position_m[:, idx]
     C, R, u = j["trocar_m"], j["R_lab_rcm"], j["direction"]
-    trocar_noise, out = (None, {}) if estimate is None else _trocar_noise(state, idx, X_measured, C)
+    trocar_noise, out, weights = (None, {}, None) if estimate is None else _trocar_noise(state, idx, X_measured, C)
     jac = rcm.ik_jacobian(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=state.cfg.tip_offset_m)
-    cal_var, cal_trocar = _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimate is not None)
+    cal_var, cal_trocar = _calibration_joint_covariance(state, idx, X, jac, u, weights)
     if trocar_noise is not None:
         out.update({"trocar_cov_m2": trocar_noise + cal_trocar,
                     "trocar_sd_m": np.sqrt(np.diag(trocar_noise + cal_trocar))})
@@ -241,25 +241,27 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
 
 
 def _trocar_noise(state, idx, X_measured, C):
-    """The trocar's noise covariance (3, 3) and its quality figures.
+    """The trocar's noise covariance (3, 3), its quality figures and its calibration weights.
 
     Model-based (pixel noise of the raw samples) and empirical (block sandwich on the
     filtered samples the fit used, which also sees filter lag bending the lines off one
-    point); the larger, in trace, is used.
+    point); the larger, in trace, is used. The weights ``(a, BBᵀ, F⁻¹)`` of
+    :func:`mocap.robot.trocar.trocar_point_weights` carry the calibration's error into it.
     """
-    from mocap import robot as rcm
+    from mocap.robot.trocar import trocar_uncertainty
 
     raw = np.where(np.isfinite(X_measured).all(axis=-1)[..., None, None], state.cov_m2[:, idx], np.nan)
-    model = rcm.trocar_covariance(X_measured, raw, C).covariance_m2
     block = max(1, int(round(TROCAR_BLOCK_S * state.rate_hz)))
-    empirical = rcm.trocar_covariance_sandwich(X_measured, C, block_frames=block)
+    model, empirical, weights = trocar_uncertainty(X_measured, raw, C, block_frames=block)
+    model = model.covariance_m2
     use_empirical = np.trace(empirical) > np.trace(model)
     cov = empirical if use_empirical else model
     return cov, {"trocar_noise_cov_source": "block sandwich" if use_empirical else "pixel noise",
-                 "trocar_model_sd_m": np.sqrt(np.diag(model)), "trocar_sandwich_sd_m": np.sqrt(np.diag(empirical))}
+                 "trocar_model_sd_m": np.sqrt(np.diag(model)), "trocar_sandwich_sd_m": np.sqrt(np.diag(empirical))}, \
+        weights
 
 
-def _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimated):
+def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
     """The calibration's variance of (q, tip) per frame (T, 6) and covariance of the trocar (3, 3).
 
     The markers' sensitivities ``∂M/∂ξ`` are exact on every 10th frame (and where the
@@ -282,7 +284,7 @@ def _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimated):
     field = decimated_field(lambda P, U: calibration_sensitivity(model["dlt"], model["parameter_covariances"], P, U),
                             X, used)
     n_par = field[0].shape[-1]
-    a, BB, Finv = _trocar_weights(X_measured, state.joints["trocar_m"]) if estimated else (None, None, None)
+    a, BB, Finv = (None, None, None) if trocar_weights is None else trocar_weights
     var, s3_row, dC = np.empty((T, 6)), np.empty((T, n_par)), np.zeros((3, n_par))
     for s in range(0, T, _SENSITIVITY_BLOCK):              # blocks bound the (n, 3K, P) sensitivities
         blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
@@ -300,13 +302,6 @@ def _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimated):
     s3 = s3_row - np.nan_to_num(u) @ dC                    # s3 = (tip - C)·u
     var[:, 2] = np.where(np.isfinite(var[:, 2]), np.einsum("tp,tp->t", s3, s3), np.nan)
     return var, dC @ dC.T
-
-
-def _trocar_weights(X_measured, trocar_m):
-    """``a`` (T, K), ``B Bᵀ`` (T, 3, 3) and ``F⁻¹`` (3, 3) of :func:`mocap.robot.trocar_point_sensitivity`."""
-    from mocap.robot.trocar import trocar_point_weights
-
-    return trocar_point_weights(X_measured, trocar_m)
 
 
 def calibration_errors(calibration_path, camera_names, dlt, tri, pixel_sd_px) -> dict:

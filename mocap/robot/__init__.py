@@ -36,6 +36,8 @@ from .trocar import (
     trocar_covariance,
     trocar_covariance_sandwich,
     trocar_point_sensitivity,
+    trocar_point_weights,
+    trocar_uncertainty,
 )
 from .workspace import JointLimitReport, check_joint_limits, joint_ranges, workspace_volume
 
@@ -46,6 +48,6 @@ __all__ = [
     "inverse_kinematics", "ik_from_tip", "forward_kinematics", "tool_velocities",
     "joint_rates_from_velocity", "joint_accelerations_from_acceleration",
     "ik_jacobian", "joint_covariance", "TrocarCovariance", "trocar_covariance", "trocar_covariance_sandwich",
-    "trocar_point_sensitivity",
+    "trocar_point_sensitivity", "trocar_point_weights", "trocar_uncertainty",
     "workspace_volume", "joint_ranges", "JointLimitReport", "check_joint_limits",
 ]

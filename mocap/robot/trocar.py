@@ -469,30 +469,62 @@ def trocar_covariance(markers, marker_covariance, point_m) -> TrocarCovariance:
     S = np.asarray(marker_covariance, dtype=float)
     if S.shape != M.shape + (3,):
         raise MocapValueError(f"marker_covariance must have shape {M.shape + (3,)}, got {S.shape}")
+    geom = _line_geometry(M, point_m, np.isfinite(M).all(axis=-1) & np.isfinite(S).all(axis=(-1, -2)))
+    return _model_covariance(geom, S)
+
+
+@dataclass(frozen=True)
+class _Lines:
+    """Each used frame's best line through the trocar c: what the covariances share."""
+
+    frames: np.ndarray     # (n,) frames with >= 2 valid markers
+    valid: np.ndarray      # (n, K)
+    D: np.ndarray          # (n, K, 3) M - c, zero where invalid
+    u: np.ndarray          # (n, 3) direction
+    B: np.ndarray          # (n, 3, 2) basis across it
+    d: np.ndarray          # (n, K) distance along it
+    z: np.ndarray          # (n, K, 2) offset across it
+    n_total: int           # T
+
+
+def _line_geometry(M, point_m, valid) -> _Lines:
     c = np.asarray(point_m, dtype=float)
-    valid = np.isfinite(M).all(axis=-1) & np.isfinite(S).all(axis=(-1, -2))
-    frames = valid.sum(axis=1) >= 2
-    M, S, valid = M[frames], S[frames], valid[frames]
-    if M.shape[0] < 2:
-        raise MocapValueError("the trocar covariance needs at least 2 frames with 2 valid markers")
-    D = np.where(valid[..., None], M - c, 0.0)
+    frames = np.flatnonzero(valid.sum(axis=1) >= 2)
+    v = valid[frames]
+    D = np.where(v[..., None], M[frames] - c, 0.0)
     _, evecs = np.linalg.eigh(np.einsum("tki,tkj->tij", D, D))
-    u, B = evecs[:, :, 2], evecs[:, :, :2]                              # (T, 3), (T, 3, 2)
-    d = np.einsum("tki,ti->tk", D, u)                                   # (T, K)
-    S2 = np.einsum("tia,tkij,tjb->tkab", B, np.where(valid[..., None, None], S, 0.0), B, optimize=True)
+    u, B = evecs[:, :, 2], evecs[:, :, :2]
+    return _Lines(frames=frames, valid=v, D=D, u=u, B=B, d=np.einsum("tki,ti->tk", D, u),
+                  z=np.einsum("tia,tki->tka", B, D), n_total=M.shape[0])
+
+
+def _model_covariance(g: _Lines, S) -> TrocarCovariance:
+    """:func:`trocar_covariance` from the shared line geometry."""
+    if len(g.frames) < 2:
+        raise MocapValueError("the trocar covariance needs at least 2 frames with 2 valid markers")
+    B, d, z, valid = g.B, g.d, g.z, g.valid
+    S2 = np.einsum("tia,tkij,tjb->tkab", B, np.where(valid[..., None, None], S[g.frames], 0.0), B, optimize=True)
     S2[~valid] = np.eye(2)
-    W = np.linalg.inv(S2) * valid[..., None, None]                      # (T, K, 2, 2)
-    z = np.einsum("tia,tki->tka", B, D)
+    W = _inv2(S2) * valid[..., None, None]                              # (T, K, 2, 2)
     resid = z - d[..., None] * _tilts(W, d, z)[:, None, :]
     chi2 = float(np.einsum("tka,tkab,tkb->", resid, W, resid, optimize=True))
     Wsum, Wd, Wdd = W.sum(axis=1), np.einsum("tk,tkab->tab", d, W), np.einsum("tk,tkab->tab", d * d, W)
     Fcc = np.einsum("tia,tab,tjb->ij", B, Wsum, B, optimize=True)
     BWd = np.einsum("tia,tab->tib", B, Wd)
-    Fred = Fcc - np.einsum("tia,tab,tjb->ij", BWd, np.linalg.inv(Wdd), BWd, optimize=True)
-    dof = int(2 * valid.sum() - 2 * M.shape[0] - 3)
+    Fred = Fcc - np.einsum("tia,tab,tjb->ij", BWd, _inv2(Wdd), BWd, optimize=True)
+    dof = int(2 * valid.sum() - 2 * len(g.frames) - 3)
     chi2_dof = chi2 / dof if dof > 0 else math.nan
     scale = max(1.0, chi2_dof) if np.isfinite(chi2_dof) else 1.0
     return TrocarCovariance(covariance_m2=np.linalg.inv(Fred) * scale, chi2_per_dof=chi2_dof, dof=dof, scale=scale)
+
+
+def _inv2(A):
+    """Inverse of a stack of 2 x 2 matrices (..., 2, 2), in closed form."""
+    a, b, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]
+    out = np.empty_like(A)
+    det = a * d - b * c
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = d / det, -b / det, -c / det, a / det
+    return out
 
 
 def _tilts(W, d, z):
@@ -531,25 +563,23 @@ def trocar_covariance_sandwich(markers, point_m, *, block_frames: int = 1) -> np
         Covariance (m²).
     """
     M = _as_markers(markers)
-    c = np.asarray(point_m, dtype=float)
-    valid = np.isfinite(M).all(axis=-1)
-    frames = np.flatnonzero(valid.sum(axis=1) >= 2)
-    M, valid = M[frames], valid[frames]
-    D = np.where(valid[..., None], M - c, 0.0)
-    _, evecs = np.linalg.eigh(np.einsum("tki,tkj->tij", D, D))
-    u, B = evecs[:, :, 2], evecs[:, :, :2]
-    d = np.einsum("tki,ti->tk", D, u)
-    z = np.einsum("tia,tki->tka", B, D)
+    return _sandwich(_line_geometry(M, point_m, np.isfinite(M).all(axis=-1)), block_frames)
+
+
+def _sandwich(g: _Lines, block_frames) -> np.ndarray:
+    """:func:`trocar_covariance_sandwich` from the shared line geometry."""
+    B, d, z, valid = g.B, g.d, g.z, g.valid
     sdd = np.sum(d * d, axis=1)
     tilt = np.einsum("tk,tka->ta", d, z) / sdd[:, None]
     r = np.where(valid[..., None], z - d[..., None] * tilt[:, None, :], 0.0)
     score = -np.einsum("tia,ta->ti", B, r.sum(axis=1))                     # (T, 3)
     f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
-    F = np.einsum("t,tia,tja->ij", f, B, B, optimize=True)
-    block = frames // max(int(block_frames), 1)
+    F = np.einsum("t,tia,tja->ij", f, B, B)
+    block = g.frames // max(int(block_frames), 1)
     _, inverse = np.unique(block, return_inverse=True)
     S = np.zeros((inverse.max() + 1, 3))
-    np.add.at(S, inverse, score)
+    for i in range(3):                                                     # per-block sums of the scores
+        S[:, i] = np.bincount(inverse, weights=score[:, i], minlength=S.shape[0])
     n_b = S.shape[0]
     if n_b < 4:
         raise MocapValueError(f"the sandwich covariance needs at least 4 blocks of frames, got {n_b}")
@@ -587,19 +617,40 @@ def trocar_point_weights(markers, point_m):
     Finv : ndarray, shape (3, 3)
     """
     M = _as_markers(markers)
-    c = np.asarray(point_m, dtype=float)
     valid = np.isfinite(M).all(axis=-1)
-    valid &= (valid.sum(axis=1) >= 2)[:, None]
-    D = np.where(valid[..., None], M - c, 0.0)
-    S = np.einsum("tki,tkj->tij", D, D)
-    S[~valid.any(axis=1)] = np.eye(3)
-    _, evecs = np.linalg.eigh(S)
-    u = evecs[:, :, 2]
-    d = np.where(valid, np.einsum("tki,ti->tk", D, u), 0.0)
+    return _point_weights(_line_geometry(M, point_m, valid))
+
+
+def _point_weights(g: _Lines):
+    """:func:`trocar_point_weights` from the shared line geometry."""
+    d, valid = g.d, g.valid
     sdd = np.sum(d * d, axis=1)
     sdd[sdd == 0] = 1.0
-    a = np.where(valid, 1.0 - d * np.sum(d, axis=1, keepdims=True) / sdd[:, None], 0.0)
+    a = np.zeros((g.n_total, valid.shape[1]))
+    a[g.frames] = np.where(valid, 1.0 - d * np.sum(d, axis=1, keepdims=True) / sdd[:, None], 0.0)
     f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
-    BB = np.eye(3) - u[:, :, None] * u[:, None, :]
-    Finv = np.linalg.inv(np.einsum("t,tij->ij", f, BB))
+    BB = np.broadcast_to(np.eye(3), (g.n_total, 3, 3)).copy()
+    BB[g.frames] -= g.u[:, :, None] * g.u[:, None, :]
+    Finv = np.linalg.inv(np.einsum("t,tij->ij", f, BB[g.frames]))
     return a, BB, Finv
+
+
+def trocar_uncertainty(markers, marker_covariance, point_m, *, block_frames: int = 1):
+    """:func:`trocar_covariance`, :func:`trocar_covariance_sandwich` and :func:`trocar_point_weights` at once.
+
+    The three share each frame's line through the trocar (one eigen-decomposition per
+    frame instead of three). Samples count where the marker and its covariance are finite.
+
+    Returns
+    -------
+    model : TrocarCovariance
+    sandwich : ndarray, shape (3, 3)
+    weights : tuple
+        ``(a, BB, Finv)`` as :func:`trocar_point_weights`.
+    """
+    M = _as_markers(markers)
+    S = np.asarray(marker_covariance, dtype=float)
+    if S.shape != M.shape + (3,):
+        raise MocapValueError(f"marker_covariance must have shape {M.shape + (3,)}, got {S.shape}")
+    g = _line_geometry(M, point_m, np.isfinite(M).all(axis=-1) & np.isfinite(S).all(axis=(-1, -2)))
+    return _model_covariance(g, S), _sandwich(g, block_frames), _point_weights(g)

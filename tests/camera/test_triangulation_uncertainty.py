@@ -124,6 +124,7 @@ def test_decimated_calibration_field_matches_the_full_computation():
     ok = np.isfinite(sd_full)
     assert np.max(np.abs(sd[ok] / sd_full[ok] - 1)) < 0.01          # the documented bound
     np.testing.assert_array_equal(approx[::10], full[::10])        # knots are exact
-    np.testing.assert_array_equal(approx[1003:1017, 0], full[1003:1017, 0])   # camera changes: exact
-    np.testing.assert_array_equal(decimated_field(field, X, used, step=1)[0][:-1].reshape(T, 2, 3, 3)[ok[..., 0]],
-                                  full[ok[..., 0]])
+    for t, m in ((1002, 0), (1003, 0), (1016, 0), (1017, 0), (1499, 1), (1504, 1), (2499, 1), (2600, 1)):
+        np.testing.assert_array_equal(approx[t, m], full[t, m])    # so are both sides of a camera change
+    every = expand_field(*decimated_field(field, X, used, step=1)).reshape(T, 2, 3, 3)
+    np.testing.assert_array_equal(every, full)                     # step 1 is the full computation
