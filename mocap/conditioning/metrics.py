@@ -458,3 +458,103 @@ def _weighted_mean(values, weights) -> float:
     if not keep.any():
         return float("nan")
     return float(np.sum(v[keep] * w[keep]) / np.sum(w[keep]))
+
+
+def _gradient_transpose(w, valid, rate) -> np.ndarray:
+    """``Dᵀ w`` for D the operator of :func:`_segment_gradient` (per valid segment): (T, 3)."""
+    g = np.zeros_like(w)
+    for s, e in valid_segments(valid):
+        n = e - s
+        if n < 2:
+            continue
+        ws = w[s:e] * rate
+        if n == 2:                                   # both rows (p1 - p0) rate
+            tot = ws.sum(axis=0)
+            g[s], g[s + 1] = -tot, tot
+            continue
+        gs = g[s:e]
+        gs[0] -= ws[0]
+        gs[1] += ws[0]
+        gs[-1] += ws[-1]
+        gs[-2] -= ws[-1]
+        gs[2:] += 0.5 * ws[1:-1]                     # v_t = (p_{t+1} - p_{t-1}) rate / 2
+        gs[:-2] -= 0.5 * ws[1:-1]
+    return g
+
+
+def metric_gradients(tip_m, *, rate_hz, status=None) -> dict:
+    """Gradients (T, 3) of :func:`path_length` and of the mean speed w.r.t. each tip sample.
+
+    ``∂PL/∂p_k = e_{k-1} - e_k`` (e the unit step directions, steps within valid segments);
+    mean speed ``(1/N) Σ_t ‖v_t‖`` with ``v = D p`` (central differences, one-sided at
+    segment ends): ``∂/∂p = Dᵀ v̂ / N``. Zero on missing frames.
+    """
+    rate = check_rate(rate_hz)
+    p = _as_2d(tip_m, "tip_m").copy()
+    if status is not None:
+        p[np.asarray(status).ravel() == MISSING] = np.nan
+    valid = _valid_rows(p)
+    p[~valid] = np.nan
+    step = np.diff(p, axis=0)
+    norm = np.linalg.norm(step, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = np.where((norm > 0)[:, None], step / norm[:, None], 0.0)
+    e = np.nan_to_num(e)
+    g_pl = np.zeros_like(p)
+    g_pl[1:] += e
+    g_pl[:-1] -= e
+    vel = _segment_gradient(p, rate)
+    spd = np.linalg.norm(vel, axis=1)
+    ok = np.isfinite(spd)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vhat = np.where((ok & (spd > 0))[:, None], vel / spd[:, None], 0.0)
+    g_speed = _gradient_transpose(np.nan_to_num(vhat), valid, rate) / max(int(ok.sum()), 1)
+    return {"path_length_m": np.where(valid[:, None], g_pl, 0.0), "mean_speed_m_s": g_speed}
+
+
+def metric_standard_deviations(tip_m, *, rate_hz, noise_cov_m2, noise_kernel, status=None,
+                               calibration_sensitivity=None) -> dict:
+    """First-order SDs of the path length and the mean speed of the tip.
+
+    ``Var = gᵀ Cov(p) g`` with g from :func:`metric_gradients`, under two assumptions
+    about how the tip's errors are correlated in time (docs/uncertainty.md):
+
+    * noise: the low-pass's correlation, ``Cov(p_t, p_s) = ρ(t - s) Σ_t`` with
+      ``ρ(τ) = Σ_j h_j h_{j+τ} / Σ_j h_j²`` (h the filter's impulse response);
+    * calibration: one error for the whole trial, ``δp_t = S_t ξ``, ξ ~ N(0, I), so
+      ``Var = |Σ_t S_tᵀ g_t|²``. A common shift leaves both metrics unchanged; a scale
+      error of the calibration changes the path length in proportion.
+
+    Parameters
+    ----------
+    tip_m : array_like, shape (T, 3)
+    rate_hz : float
+    noise_cov_m2 : array_like, shape (T, 3, 3)
+        Per-sample noise covariance of the (filtered) tip, m².
+    noise_kernel : array_like, shape (L,)
+        Impulse response of the low-pass (odd length, centred).
+    status : array_like of int, shape (T,), optional
+    calibration_sensitivity : array_like, shape (T, 3, P), optional
+        ``∂tip/∂ξ`` (m per unit whitened calibration error).
+
+    Returns
+    -------
+    dict
+        ``path_length_sd_m``, ``mean_speed_sd_m_s``.
+    """
+    from scipy import signal
+
+    h = np.asarray(noise_kernel, dtype=float)
+    rho = np.convolve(h, h[::-1])
+    rho = rho[len(h) // 2:len(h) // 2 + len(h)] / np.sum(h * h)     # centred, odd length, ρ(0) = 1
+    cov = np.nan_to_num(np.asarray(noise_cov_m2, dtype=float))
+    S = None if calibration_sensitivity is None else np.nan_to_num(np.asarray(calibration_sensitivity))
+    out = {}
+    for key, g in metric_gradients(tip_m, rate_hz=rate_hz, status=status).items():
+        smooth = signal.fftconvolve(g, rho[:, None], mode="same", axes=0)  # Σ_τ ρ(τ) g_{t+τ}, zero outside
+        var = float(np.einsum("ti,tij,tj->", g, cov, smooth))
+        if S is not None:
+            var += float(np.sum(np.einsum("ti,tip->p", g, S, dtype=float) ** 2))
+        name = {"path_length_m": "path_length_sd_m", "mean_speed_m_s": "mean_speed_sd_m_s"}[key]
+        out[name] = float(np.sqrt(max(var, 0.0)))
+    return out

@@ -115,9 +115,25 @@ def step_metrics(state: TrialState, *, idle_threshold_m_s=0.005, peak_prominence
                               "default T1, T2) and no marker is named (metrics stage `markers = [...]` or "
                               "trial.toml [metrics] markers)")
         return
+    if body["signal"] == "tip (RCM stage)":
+        body = _with_sds(body, state, j.get("status"))
     write_json_atomic(state.cfg.out / "metrics.json", body)
     state.outputs.append(state.cfg.out / "metrics.json")
     state.quality["metrics"] = {k2: v for k2, v in body.items() if k2 not in ("format", "trial", "definitions")}
+
+
+def _with_sds(body, state, tip_status) -> dict:
+    """``path_length_sd_m`` and ``mean_speed_sd_m_s`` after their metrics, when the uncertainty is on."""
+    from .steps_uncertainty import metric_sds
+
+    sds = metric_sds(state, tip_status)
+    out = {}
+    for key, value in body.items():
+        out[key] = value
+        sd = {"path_length_m": "path_length_sd_m", "mean_speed_m_s": "mean_speed_sd_m_s"}.get(key)
+        if sd in sds:
+            out[sd] = sds[sd]
+    return out
 
 
 def metrics_from_outputs(trial_dir):

@@ -169,6 +169,7 @@ def kinematics_covariances(state: TrialState, v_status, a_status, j_status):
                "acceleration": a_status != MISSING, "jerk": j_status != MISSING}
     covs = propagate_covariance(state.cov_m2, kernels, defined=defined)
     state.kinematics_cov = covs
+    state.position_kernel = kernels["position"]
     cal = state.markers3d.calibration_covariance()
     state.quality["uncertainty"] = {
         "calibration_sd_m": float(np.sqrt(np.nanmedian(np.trace(cal, axis1=-2, axis2=-1)) / 3)),
@@ -227,6 +228,8 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
                                       ("_s2", "acceleration", -ddu, j["ddq"])):
         cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_noise, s3_trocar_gradient=grad)
         d = np.diagonal(cov, axis1=-2, axis2=-1) + (cal_var if key == "position" else 0.0)
+        if key == "position":
+            j["tip_noise_cov_m2"] = cov[:, 3:, 3:]                         # the metrics' SDs
         with np.errstate(invalid="ignore"):
             s = np.sqrt(np.where(d >= 0, d, np.nan))                       # (T, 6)
         for i, name in enumerate(("phi1_rad", "phi2_rad", "s3_m")):
@@ -286,6 +289,7 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
     n_par = field[0].shape[-1]
     a, BB, Finv = (None, None, None) if trocar_weights is None else trocar_weights
     var, s3_row, dC = np.empty((T, 6)), np.empty((T, n_par)), np.zeros((3, n_par))
+    tip = np.empty((T, 3, n_par), dtype=np.float32)        # ∂tip/∂ξ, for the metrics' SDs
     for s in range(0, T, _SENSITIVITY_BLOCK):              # blocks bound the (n, 3K, P) sensitivities
         blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
         n = blk.stop - blk.start
@@ -293,9 +297,11 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
         Sq = jac[blk] @ S.reshape(n, 3 * K, n_par)         # (n, 6, P)
         var[blk] = np.einsum("tip,tip->ti", Sq, Sq)
         s3_row[blk] = Sq[:, 2]
+        tip[blk] = Sq[:, 3:]
         if a is not None:                                  # ∂c/∂ξ = F⁻¹ Σ_t B_tB_tᵀ Σ_k a_tk ∂M_tk/∂ξ
             aS = np.einsum("tk,tkjp->tjp", a[blk], S)
             dC += BB[blk].transpose(1, 0, 2).reshape(3, -1) @ aS.reshape(-1, n_par)
+    state.joints["tip_calibration_sensitivity"] = tip
     if a is None:
         return var, np.zeros((3, 3))
     dC = Finv @ dC
@@ -316,3 +322,21 @@ def calibration_errors(calibration_path, camera_names, dlt, tri, pixel_sd_px) ->
              "pixel_sd_px": np.asarray(pixel_sd_px, dtype=float)}
     return {"variance_m2": 0.0, "covariance_m2": cov, "model": model,
             "source": "DLT parameter covariance from the control points"}
+
+
+def metric_sds(state: TrialState, tip_status) -> dict:
+    """SDs of the tip's path length and mean speed (metrics.json), or {} without uncertainty.
+
+    First order through the metrics' gradients w.r.t. the tip positions
+    (:func:`mocap.conditioning.metrics.metric_standard_deviations`): the tip's noise,
+    correlated in time as the low-pass correlates it, and the calibration's error, one
+    draw for the whole trial, through the tip's sensitivities.
+    """
+    from mocap.conditioning.metrics import metric_standard_deviations
+
+    j = state.joints or {}
+    if "tip_noise_cov_m2" not in j or state.position_kernel is None:
+        return {}
+    return metric_standard_deviations(j["tip_m"], rate_hz=state.rate_hz, noise_cov_m2=j["tip_noise_cov_m2"],
+                                      noise_kernel=state.position_kernel, status=tip_status,
+                                      calibration_sensitivity=j.get("tip_calibration_sensitivity"))

@@ -1,0 +1,62 @@
+"""SDs of the path length and mean speed against finite differences and Monte Carlo."""
+
+import numpy as np
+import pytest
+
+from mocap.conditioning import butterworth_sos, composite_kernels, lowpass_butterworth
+from mocap.conditioning.metrics import metric_gradients, metric_standard_deviations, path_length, skill_metrics
+
+RATE = 100.0
+
+
+def _path(T=1500):
+    t = np.arange(T) / RATE
+    return np.stack([0.05 * np.sin(1.1 * t), 0.04 * np.cos(0.7 * t), 0.02 * np.sin(2.3 * t) + 0.01 * t], axis=1)
+
+
+def _mean_speed(p):
+    return skill_metrics(np.arange(len(p)) / RATE, p, rate_hz=RATE)["mean_speed_m_s"]
+
+
+def test_gradients_match_finite_differences_with_a_gap():
+    p = _path(400)
+    p[150:160] = np.nan                                            # two segments
+    grads = metric_gradients(p, rate_hz=RATE)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        dp = np.where(np.isfinite(p), rng.normal(size=p.shape), 0.0) * 1e-7
+        for key, f in (("path_length_m", path_length), ("mean_speed_m_s", _mean_speed)):
+            fd = (f(p + dp) - f(p - dp)) / 2
+            assert np.sum(grads[key] * dp) == pytest.approx(fd, rel=1e-5, abs=1e-13)
+    assert not grads["path_length_m"][150:160].any()
+
+
+def test_sds_match_monte_carlo_of_filtered_noise_plus_a_calibration_draw():
+    """Noise: white, then the same low-pass (so ρ is the filter's); calibration: δp_t = S_t ξ."""
+    rng = np.random.default_rng(5)
+    T, P = 1500, 4
+    p = _path(T)
+    sos = butterworth_sos(rate_hz=RATE, cutoff_hz=5.0, order=4)
+    h = composite_kernels(rate_hz=RATE, sos=sos)["position"]
+    raw_sd = 1e-3 * np.array([1.0, 0.6, 1.5])
+    noise_cov = np.broadcast_to(np.diag(raw_sd**2) * np.sum(h * h), (T, 3, 3))   # the filtered samples' covariance
+    c = p - p.mean(axis=0)
+    S = np.zeros((T, 3, P))
+    S[:, :, 0] = 2e-3 * c                                          # a scale error: changes the path length
+    S[:, :, 1] = 2e-3 * np.stack([c[:, 1], -c[:, 0], 0 * c[:, 0]], axis=1)   # a rotation: does not
+    S[:, :, 2:] = 1e-4 * rng.normal(size=(1, 3, P - 2))            # common shifts: do not
+    pred = metric_standard_deviations(p, rate_hz=RATE, noise_cov_m2=noise_cov, noise_kernel=h,
+                                      calibration_sensitivity=S)
+    n = 400
+    white_noise = rng.normal(size=(T + 400, n, 3)) * raw_sd
+    q = p[:, None] + lowpass_butterworth(white_noise, rate_hz=RATE, cutoff_hz=5.0, order=4)[200:-200] \
+        + np.einsum("tip,np->tni", S, rng.normal(size=(n, P)))                    # (T, n, 3)
+    pl = np.linalg.norm(np.diff(q, axis=0), axis=-1).sum(axis=0)
+    ms = np.linalg.norm(np.gradient(q, 1 / RATE, axis=0), axis=-1).mean(axis=0)  # one segment: as skill_metrics
+    mc = np.std(pl, ddof=1), np.std(ms, ddof=1)
+    assert pred["path_length_sd_m"] == pytest.approx(mc[0], rel=0.15)              # 400 draws: SE of an SD 3.5 %
+    assert pred["mean_speed_sd_m_s"] == pytest.approx(mc[1], rel=0.15)
+    white = metric_standard_deviations(p, rate_hz=RATE, noise_cov_m2=noise_cov, noise_kernel=[1.0])
+    no_cal = metric_standard_deviations(p, rate_hz=RATE, noise_cov_m2=noise_cov, noise_kernel=h)
+    # independent samples would be 25 % off: the filter's correlation matters
+    assert abs(white["mean_speed_sd_m_s"] / no_cal["mean_speed_sd_m_s"] - 1) > 0.2
