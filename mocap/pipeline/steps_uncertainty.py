@@ -300,12 +300,12 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
         tip[blk] = Sq[:, 3:]
         if a is not None:                                  # ∂c/∂ξ = F⁻¹ Σ_t B_tB_tᵀ Σ_k a_tk ∂M_tk/∂ξ
             aS = np.einsum("tk,tkjp->tjp", a[blk], S)
-            dC += BB[blk].transpose(1, 0, 2).reshape(3, -1) @ aS.reshape(-1, n_par)
+            dC += np.einsum("tij,tjp->ip", BB[blk], aS)    # einsum, not BLAS: no thread spin-up
     state.joints["tip_calibration_sensitivity"] = tip
     if a is None:
         return var, np.zeros((3, 3))
     dC = Finv @ dC
-    s3 = s3_row - np.nan_to_num(u) @ dC                    # s3 = (tip - C)·u
+    s3 = s3_row - np.einsum("ti,ip->tp", np.nan_to_num(u), dC)   # s3 = (tip - C)·u
     var[:, 2] = np.where(np.isfinite(var[:, 2]), np.einsum("tp,tp->t", s3, s3), np.nan)
     return var, dC @ dC.T
 

@@ -492,10 +492,9 @@ def _line_geometry(M, point_m, valid) -> _Lines:
     frames = np.flatnonzero(valid.sum(axis=1) >= 2)
     v = valid[frames]
     D = np.where(v[..., None], M[frames] - c, 0.0)
-    _, evecs = np.linalg.eigh(np.einsum("tki,tkj->tij", D, D))
+    _, evecs = np.linalg.eigh(np.swapaxes(D, 1, 2) @ D)
     u, B = evecs[:, :, 2], evecs[:, :, :2]
-    return _Lines(frames=frames, valid=v, D=D, u=u, B=B, d=np.einsum("tki,ti->tk", D, u),
-                  z=np.einsum("tia,tki->tka", B, D), n_total=M.shape[0])
+    return _Lines(frames=frames, valid=v, D=D, u=u, B=B, d=(D @ u[..., None])[..., 0], z=D @ B, n_total=M.shape[0])
 
 
 def _model_covariance(g: _Lines, S) -> TrocarCovariance:
@@ -503,15 +502,17 @@ def _model_covariance(g: _Lines, S) -> TrocarCovariance:
     if len(g.frames) < 2:
         raise MocapValueError("the trocar covariance needs at least 2 frames with 2 valid markers")
     B, d, z, valid = g.B, g.d, g.z, g.valid
-    S2 = np.einsum("tia,tkij,tjb->tkab", B, np.where(valid[..., None, None], S[g.frames], 0.0), B, optimize=True)
+    # stacked small matmuls: einsum loops slowly over 2-3-element axes, and optimize=True calls
+    # a threaded BLAS that spins on a busy machine
+    Bt = np.swapaxes(B, 1, 2)
+    S2 = Bt[:, None] @ np.where(valid[..., None, None], S[g.frames], 0.0) @ B[:, None]
     S2[~valid] = np.eye(2)
     W = _inv2(S2) * valid[..., None, None]                              # (T, K, 2, 2)
     resid = z - d[..., None] * _tilts(W, d, z)[:, None, :]
-    chi2 = float(np.einsum("tka,tkab,tkb->", resid, W, resid, optimize=True))
-    Wsum, Wd, Wdd = W.sum(axis=1), np.einsum("tk,tkab->tab", d, W), np.einsum("tk,tkab->tab", d * d, W)
-    Fcc = np.einsum("tia,tab,tjb->ij", B, Wsum, B, optimize=True)
-    BWd = np.einsum("tia,tab->tib", B, Wd)
-    Fred = Fcc - np.einsum("tia,tab,tjb->ij", BWd, _inv2(Wdd), BWd, optimize=True)
+    chi2 = float(np.sum(resid * (W @ resid[..., None])[..., 0]))
+    Wsum, Wd, Wdd = W.sum(axis=1), (d[..., None, None] * W).sum(axis=1), ((d * d)[..., None, None] * W).sum(axis=1)
+    BWd = B @ Wd
+    Fred = (B @ Wsum @ Bt).sum(axis=0) - (BWd @ _inv2(Wdd) @ np.swapaxes(BWd, 1, 2)).sum(axis=0)
     dof = int(2 * valid.sum() - 2 * len(g.frames) - 3)
     chi2_dof = chi2 / dof if dof > 0 else math.nan
     scale = max(1.0, chi2_dof) if np.isfinite(chi2_dof) else 1.0
@@ -529,8 +530,8 @@ def _inv2(A):
 
 def _tilts(W, d, z):
     """Weighted LS tilt of each frame's line through c: (T, 2)."""
-    lhs = np.einsum("tk,tkab->tab", d * d, W)
-    rhs = np.einsum("tk,tkab,tkb->ta", d, W, z, optimize=True)
+    lhs = ((d * d)[..., None, None] * W).sum(axis=1)
+    rhs = (d[..., None] * (W @ z[..., None])[..., 0]).sum(axis=1)
     return np.linalg.solve(lhs, rhs[..., None])[..., 0]
 
 
