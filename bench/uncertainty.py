@@ -13,7 +13,7 @@ Run from the repository root::
    and the block-sandwich covariance; and the share of the pipeline sessions above.
 3. The cost: the pipeline (triangulate -> fill -> low-pass -> derivatives -> kinematics.csv
    -> RCM -> joints.csv) on a 10-minute trial with and without ``uncertainty``, in the same
-   run, interleaved, best of two. The dynamics and report stages, which the uncertainty does not touch,
+   run, interleaved, best of two, in CPU seconds (``time.process_time``). The dynamics and report stages, which the uncertainty does not touch,
    are left out, so the ratio is an upper bound for the shipped joint-inputs pipeline.
 """
 
@@ -49,9 +49,9 @@ QUANTITIES = ("position", "velocity", "phi1", "phi2", "s3")
 def _run(pipe, trial):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         r = run_trial(load_pipeline(pipe), trial, force=True)
-        dt = time.perf_counter() - t0
+        dt = time.process_time() - t0          # CPU seconds: the machine may be shared
     if r.status != "ok":
         raise SystemExit(f"pipeline failed on {trial}: {r.reason}")
     return dt
@@ -103,7 +103,7 @@ def cost(duration_s, work: Path):
         runs["off"].append(_run(off, trial))
         runs["on"].append(_run(on, trial))
     t_off, t_on = min(runs["off"]), min(runs["on"])
-    print(f"\nCost on a {duration_s:g} s trial ({int(duration_s * 100):,} frames x 2 markers x 4 cameras): "
+    print(f"\nCost on a {duration_s:g} s trial ({int(duration_s * 100):,} frames x 2 markers x 4 cameras), CPU seconds: "
           f"without {t_off:.2f} s, with {t_on:.2f} s, ratio {t_on / t_off:.3f} (+{100 * (t_on / t_off - 1):.1f} %)")
 
 

@@ -558,3 +558,58 @@ def metric_standard_deviations(tip_m, *, rate_hz, noise_cov_m2, noise_kernel, st
         name = {"path_length_m": "path_length_sd_m", "mean_speed_m_s": "mean_speed_sd_m_s"}[key]
         out[name] = float(np.sqrt(max(var, 0.0)))
     return out
+
+
+def _norm_bias(norm_measured, var_per_axis) -> np.ndarray:
+    """``E‖μ + n‖ - ‖μ‖`` for n ~ N(0, σ² I₃), with ‖μ‖² estimated as ``max(‖x‖² - 3σ², 0)``.
+
+    ``E‖μ + σZ‖ = σ [√(2/π) e^(-λ²/2) + (λ + 1/λ) erf(λ/√2)]``, λ = ‖μ‖/σ (the mean of a
+    noncentral chi distribution with 3 degrees of freedom; ``2σ√(2/π)`` at λ = 0).
+    """
+    from scipy.special import erf
+
+    sigma = np.sqrt(np.maximum(var_per_axis, 0.0))
+    mu = np.sqrt(np.maximum(norm_measured**2 - 3 * sigma**2, 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = np.where(sigma > 0, mu / sigma, np.inf)
+        big = lam > 30                                       # far from zero: (tr Σ - ...)/(2‖μ‖) ≈ σ²/‖μ‖
+        mean = sigma * (np.sqrt(2 / np.pi) * np.exp(-0.5 * lam**2) + (lam + 1 / lam) * erf(lam / np.sqrt(2)))
+        mean = np.where(lam == 0, 2 * sigma * np.sqrt(2 / np.pi), mean)
+        bias = np.where(big, np.where(mu > 0, sigma**2 / mu, 0.0), mean - mu)
+    return np.where(np.isfinite(norm_measured), bias, np.nan)
+
+
+def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2, noise_kernel, status=None) -> dict:
+    """Expected excess of the path length and the mean speed caused by the tip's noise.
+
+    Noise adds length: ``E‖s + η‖ > ‖s‖`` for every step s, and the more so the slower the
+    tip, so the measured path length and mean speed exceed the true ones on average. This is
+    second order and is not in the first-order SDs (:func:`metric_standard_deviations`).
+    Per sample, as isotropic noise of the same trace (:func:`_norm_bias`): the speed's noise
+    is the tip velocity's covariance; a step's noise ``η_k = n_{k+1} - n_k`` has the filtered
+    position covariance times ``Σ_j (h_{j+1} - h_j)² / Σ_j h_j²``. On synthetic sessions
+    (0.5 px, 5 Hz, tip 0.25 m beyond the distal marker) this accounts for 75-85 % of the
+    measured excess (docs/uncertainty.md).
+
+    Returns
+    -------
+    dict
+        ``path_length_noise_bias_m``, ``mean_speed_noise_bias_m_s`` (subtract them for a
+        noise-corrected value).
+    """
+    rate = check_rate(rate_hz)
+    p = _as_2d(tip_m, "tip_m").copy()
+    if status is not None:
+        p[np.asarray(status).ravel() == MISSING] = np.nan
+    p[~_valid_rows(p)] = np.nan
+    h = np.asarray(noise_kernel, dtype=float)
+    step_gain = np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2) / np.sum(h * h)
+    tr_p = np.trace(np.asarray(noise_cov_m2, dtype=float), axis1=-2, axis2=-1)
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    pl_bias = float(np.nansum(_norm_bias(step, 0.5 * (tr_p[1:] + tr_p[:-1]) * step_gain / 3.0)))
+    spd = np.linalg.norm(_segment_gradient(p, rate), axis=1)
+    tr_v = np.trace(np.asarray(velocity_noise_cov_m2_s2, dtype=float), axis1=-2, axis2=-1)
+    sp_bias = _norm_bias(spd, tr_v / 3.0)
+    ok = np.isfinite(sp_bias)
+    return {"path_length_noise_bias_m": pl_bias,
+            "mean_speed_noise_bias_m_s": float(np.mean(sp_bias[ok])) if ok.any() else float("nan")}

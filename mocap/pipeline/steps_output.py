@@ -130,9 +130,10 @@ def _with_sds(body, state, tip_status) -> dict:
     out = {}
     for key, value in body.items():
         out[key] = value
-        sd = {"path_length_m": "path_length_sd_m", "mean_speed_m_s": "mean_speed_sd_m_s"}.get(key)
-        if sd in sds:
-            out[sd] = sds[sd]
+        for extra in {"path_length_m": ("path_length_sd_m", "path_length_noise_bias_m"),
+                      "mean_speed_m_s": ("mean_speed_sd_m_s", "mean_speed_noise_bias_m_s")}.get(key, ()):
+            if extra in sds:
+                out[extra] = sds[extra]
     return out
 
 

@@ -228,8 +228,8 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
                                       ("_s2", "acceleration", -ddu, j["ddq"])):
         cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_noise, s3_trocar_gradient=grad)
         d = np.diagonal(cov, axis1=-2, axis2=-1) + (cal_var if key == "position" else 0.0)
-        if key == "position":
-            j["tip_noise_cov_m2"] = cov[:, 3:, 3:]                         # the metrics' SDs
+        if key in ("position", "velocity"):                                # the metrics' SDs and noise bias
+            j["tip_noise_cov_m2" if key == "position" else "tip_velocity_noise_cov_m2_s2"] = cov[:, 3:, 3:]
         with np.errstate(invalid="ignore"):
             s = np.sqrt(np.where(d >= 0, d, np.nan))                       # (T, 6)
         for i, name in enumerate(("phi1_rad", "phi2_rad", "s3_m")):
@@ -337,6 +337,12 @@ def metric_sds(state: TrialState, tip_status) -> dict:
     j = state.joints or {}
     if "tip_noise_cov_m2" not in j or state.position_kernel is None:
         return {}
-    return metric_standard_deviations(j["tip_m"], rate_hz=state.rate_hz, noise_cov_m2=j["tip_noise_cov_m2"],
-                                      noise_kernel=state.position_kernel, status=tip_status,
-                                      calibration_sensitivity=j.get("tip_calibration_sensitivity"))
+    from mocap.conditioning.metrics import metric_noise_bias
+
+    out = metric_standard_deviations(j["tip_m"], rate_hz=state.rate_hz, noise_cov_m2=j["tip_noise_cov_m2"],
+                                     noise_kernel=state.position_kernel, status=tip_status,
+                                     calibration_sensitivity=j.get("tip_calibration_sensitivity"))
+    out.update(metric_noise_bias(j["tip_m"], rate_hz=state.rate_hz, noise_cov_m2=j["tip_noise_cov_m2"],
+                                 velocity_noise_cov_m2_s2=j["tip_velocity_noise_cov_m2_s2"],
+                                 noise_kernel=state.position_kernel, status=tip_status))
+    return out

@@ -60,3 +60,41 @@ def test_sds_match_monte_carlo_of_filtered_noise_plus_a_calibration_draw():
     no_cal = metric_standard_deviations(p, rate_hz=RATE, noise_cov_m2=noise_cov, noise_kernel=h)
     # independent samples would be 25 % off: the filter's correlation matters
     assert abs(white["mean_speed_sd_m_s"] / no_cal["mean_speed_sd_m_s"] - 1) > 0.2
+
+
+def test_noise_bias_of_a_norm_is_the_noncentral_chi_mean():
+    from mocap.conditioning.metrics import _norm_bias
+
+    rng = np.random.default_rng(2)
+    sigma = 0.3
+    for mu in (0.0, 0.2, 1.0, 5.0):
+        x = np.array([mu, 0, 0]) + sigma * rng.normal(size=(200_000, 3))
+        excess = np.linalg.norm(x, axis=1).mean() - mu
+        # at the true ‖μ‖ (‖x‖² - 3σ² = μ² on average): the exact mean of the noncentral chi
+        pred = _norm_bias(np.array([np.sqrt(mu**2 + 3 * sigma**2)]), np.array([sigma**2]))[0]
+        assert pred == pytest.approx(excess, rel=0.02, abs=2e-3)
+
+
+def test_noise_bias_estimate_matches_monte_carlo_excess_on_a_slow_path():
+    """Filtered noise on a path that slows down: the excess path length and mean speed, estimated from one draw."""
+    from mocap.conditioning.metrics import metric_noise_bias
+
+    rng = np.random.default_rng(9)
+    T, n = 1500, 200
+    p = 0.3 * _path(T)                                             # 3-15 mm/s: comparable to the noise
+    sos = butterworth_sos(rate_hz=RATE, cutoff_hz=5.0, order=4)
+    k = composite_kernels(rate_hz=RATE, sos=sos)
+    raw_sd = 3e-4
+    noise = lowpass_butterworth(rng.normal(size=(T + 400, n, 3)) * raw_sd, rate_hz=RATE, cutoff_hz=5.0,
+                                order=4)[200:-200]
+    q = p[:, None] + noise
+    pl = np.linalg.norm(np.diff(q, axis=0), axis=-1).sum(axis=0) - path_length(p)
+    ms = np.linalg.norm(np.gradient(q, 1 / RATE, axis=0), axis=-1).mean(axis=0) \
+        - np.linalg.norm(np.gradient(p, 1 / RATE, axis=0), axis=-1).mean()
+    pos_cov = np.broadcast_to(np.eye(3) * raw_sd**2 * np.sum(k["position"] ** 2), (T, 3, 3))
+    vel_cov = np.broadcast_to(np.eye(3) * raw_sd**2 * np.sum(k["velocity"] ** 2), (T, 3, 3))
+    est = np.array([list(metric_noise_bias(q[:, i], rate_hz=RATE, noise_cov_m2=pos_cov, velocity_noise_cov_m2_s2=vel_cov,
+                                           noise_kernel=k["position"]).values()) for i in range(20)])
+    assert est[:, 0].mean() == pytest.approx(pl.mean(), rel=0.15)
+    assert est[:, 1].mean() == pytest.approx(ms.mean(), rel=0.15)
+    assert pl.mean() > 3 * pl.std()                                # a bias, well above the scatter
