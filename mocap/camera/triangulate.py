@@ -436,7 +436,9 @@ def triangulation_covariance(dlt, points_m, used, *, pixel_sd_px) -> np.ndarray:
         ok = mask[:, blk].sum(axis=0) >= 2
         out = np.full_like(normal, np.nan)
         if ok.any():
-            inv = np.linalg.inv(normal[ok])
+            from .uncertainty import inv3
+
+            inv = inv3(normal[ok])
             out[ok] = inv @ meat[ok] @ inv
         cov[blk] = out
     return cov.reshape(layout + (3, 3))

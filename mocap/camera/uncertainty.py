@@ -17,6 +17,28 @@ import numpy as np
 from mocap.core.errors import MocapValueError
 
 
+def inv3(A) -> np.ndarray:
+    """Inverse of a stack of 3 x 3 matrices (..., 3, 3) by the adjugate: several times
+    faster than ``np.linalg.inv`` on many small matrices. For the well-conditioned normal
+    matrices here (condition below ~1e6) the rounding error stays far below 1e-9 relative.
+    """
+    a = np.asarray(A, dtype=float)
+    c00 = a[..., 1, 1] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 1]
+    c01 = a[..., 1, 2] * a[..., 2, 0] - a[..., 1, 0] * a[..., 2, 2]
+    c02 = a[..., 1, 0] * a[..., 2, 1] - a[..., 1, 1] * a[..., 2, 0]
+    out = np.empty_like(a)
+    out[..., 0, 0], out[..., 1, 0], out[..., 2, 0] = c00, c01, c02
+    out[..., 0, 1] = a[..., 0, 2] * a[..., 2, 1] - a[..., 0, 1] * a[..., 2, 2]
+    out[..., 1, 1] = a[..., 0, 0] * a[..., 2, 2] - a[..., 0, 2] * a[..., 2, 0]
+    out[..., 2, 1] = a[..., 0, 1] * a[..., 2, 0] - a[..., 0, 0] * a[..., 2, 1]
+    out[..., 0, 2] = a[..., 0, 1] * a[..., 1, 2] - a[..., 0, 2] * a[..., 1, 1]
+    out[..., 1, 2] = a[..., 0, 2] * a[..., 1, 0] - a[..., 0, 0] * a[..., 1, 2]
+    out[..., 2, 2] = a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
+    det = a[..., 0, 0] * c00 + a[..., 0, 1] * c01 + a[..., 0, 2] * c02
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return out / det[..., None, None]
+
+
 def _projection_jacobians(L, X):
     """(u, v) of X (N, 3) in one DLT camera L (11,), with ∂(u,v)/∂X (N, 2, 3) and ∂(u,v)/∂L (N, 2, 11)."""
     D = X @ L[8:11] + 1.0
@@ -92,7 +114,7 @@ def calibration_sensitivity(dlt, parameter_covariances, points_m, used) -> np.nd
         B[c] = w[c][:, None, None] * (jxt @ (jl @ chol[c]))
     ok = (np.asarray(used, dtype=bool).sum(axis=0) >= 2) & np.isfinite(X).all(axis=1)
     A[~ok] = np.eye(3)
-    S = -np.linalg.solve(A, np.concatenate(list(B), axis=2))                  # (N, 3, 11C)
+    S = -(inv3(A) @ np.concatenate(list(B), axis=2))                          # (N, 3, 11C)
     S[~ok] = np.nan
     return S
 
@@ -120,7 +142,7 @@ def calibration_covariance(dlt, parameter_covariances, points_m, used) -> np.nda
         meat += w[c][:, None, None] * (np.swapaxes(jx, 1, 2) @ (proj @ jx))
     ok = (np.asarray(used, dtype=bool).sum(axis=0) >= 2) & np.isfinite(X).all(axis=1)
     A[~ok] = np.eye(3)
-    Ainv = np.linalg.inv(A)
+    Ainv = inv3(A)
     out = Ainv @ meat @ Ainv
     out[~ok] = np.nan
     return out

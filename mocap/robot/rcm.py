@@ -514,6 +514,13 @@ def ik_jacobian(markers, *, trocar_m, R_lab_rcm, tip_offset_m, step_m: float = 1
     M = _as_markers(markers)
     C = _as_point(trocar_m, "trocar_m")
     R = validate_rotation(R_lab_rcm)
+    if M.shape[1] == 2 and np.ndim(tip_offset_m) == 0:
+        return _ik_jacobian_two_markers(M, C, R, float(tip_offset_m))
+    return _ik_jacobian_fd(M, C, R, tip_offset_m, step_m)
+
+
+def _ik_jacobian_fd(M, C, R, tip_offset_m, step_m):
+    """:func:`ik_jacobian` by central differences (any K, any tip offsets)."""
     T, K, _ = M.shape
     jac = np.empty((T, 6, 3 * K))
     for col in range(3 * K):            # 3K columns, each vectorised over all frames
@@ -524,6 +531,39 @@ def ik_jacobian(markers, *, trocar_m, R_lab_rcm, tip_offset_m, step_m: float = 1
         diff = _ik_outputs(plus, C, R, tip_offset_m) - _ik_outputs(minus, C, R, tip_offset_m)
         diff[:, 0] = np.angle(np.exp(1j * diff[:, 0]))     # phi1 may wrap at ±pi
         jac[:, :, col] = diff / (2.0 * step_m)
+    return jac
+
+
+def _ik_jacobian_two_markers(M, C, R, L):
+    """:func:`ik_jacobian` in closed form for two markers and a scalar tip offset L.
+
+    ``u = d/r`` (d = M2 - M1, r = |d|), ``∂u/∂M2 = -∂u/∂M1 = P/r`` with ``P = I - uuᵀ``;
+    ``tip = M2 + L u``; ``s3 = (tip - C)·u``; the angles through ``u_c = Rᵀu``:
+    ``∂φ1/∂u_c = (0, -u_c,z, u_c,y)/b²``, ``∂φ2/∂u_c = (b, -u_c,x u_c,y/b, -u_c,x u_c,z/b)``
+    (``b² = u_c,y² + u_c,z²``, ``|u_c| = 1``).
+    """
+    T = M.shape[0]
+    d = M[:, 1] - M[:, 0]
+    r = np.linalg.norm(d, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = d / r[:, None]
+        P_r = (np.eye(3) - u[:, :, None] * u[:, None, :]) / r[:, None, None]     # ∂u/∂M2
+        uc = u @ R
+        b2 = uc[:, 1] ** 2 + uc[:, 2] ** 2
+        b = np.sqrt(b2)
+        g1 = np.stack([np.zeros(T), -uc[:, 2], uc[:, 1]], axis=1) / b2[:, None]
+        g2 = np.stack([b, -uc[:, 0] * uc[:, 1] / b, -uc[:, 0] * uc[:, 2] / b], axis=1)
+    tip = M[:, 1] + L * u
+    du = P_r                                                            # w.r.t. M2; -du w.r.t. M1
+    rows = np.empty((T, 6, 3))                                          # ∂(φ1, φ2, s3, tip)/∂M2 through u
+    gR = np.einsum("ti,ji->tj", np.stack([g1, g2], axis=1).reshape(-1, 3), R).reshape(T, 2, 3)   # ∂u_c = Rᵀ ∂u
+    rows[:, :3] = np.concatenate([gR, (tip - C)[:, None]], axis=1) @ du
+    rows[:, 3:] = L * du
+    jac = np.empty((T, 6, 6))
+    jac[:, :, :3] = -rows
+    jac[:, :, 3:] = rows
+    jac[:, 2, 3:] += u                                                  # s3: uᵀ ∂tip/∂M2 = uᵀ
+    jac[:, 3:, 3:] += np.eye(3)                                         # tip = M2 + ...
     return jac
 
 

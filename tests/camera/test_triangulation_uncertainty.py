@@ -128,3 +128,11 @@ def test_decimated_calibration_field_matches_the_full_computation():
         np.testing.assert_array_equal(approx[t, m], full[t, m])    # so are both sides of a camera change
     every = expand_field(*decimated_field(field, X, used, step=1)).reshape(T, 2, 3, 3)
     np.testing.assert_array_equal(every, full)                     # step 1 is the full computation
+
+
+def test_inv3_agrees_with_numpy():
+    from mocap.camera.uncertainty import inv3
+
+    A = np.random.default_rng(0).normal(size=(500, 3, 3))
+    A = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(3)
+    np.testing.assert_allclose(inv3(A), np.linalg.inv(A), rtol=1e-9, atol=1e-9 * np.abs(np.linalg.inv(A)).max())

@@ -91,3 +91,22 @@ def test_trocar_within_its_95_percent_ellipsoid_in_95_percent_of_sessions():
     # binomial SE of a share near 0.95 over 300 sessions: 1.3 %
     assert 0.91 <= inside_model / n <= 0.99
     assert 0.89 <= inside_sandwich / n <= 0.99
+
+
+def test_closed_form_two_marker_jacobian_equals_central_differences():
+    from mocap.robot.rcm import _ik_jacobian_fd
+
+    rng = np.random.default_rng(11)
+    C = np.array([0.1, -0.2, 0.9])
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.linalg.det(R)                                        # a rotation
+    u = rng.normal(size=(50, 3)) * 0.2 + [0, 0, -1]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    s3 = rng.uniform(0.05, 0.2, 50)
+    M = C + (s3[:, None, None] - np.array([0.40, 0.25])[None, :, None]) * u[:, None, :]
+    M[7] = np.nan                                                 # a frame without markers stays NaN
+    closed = ik_jacobian(M, trocar_m=C, R_lab_rcm=R, tip_offset_m=0.25)
+    fd = _ik_jacobian_fd(M, C, R, 0.25, 1e-6)
+    ok = np.isfinite(fd).all(axis=(1, 2))
+    assert not ok[7] and not np.isfinite(closed[7]).any()
+    np.testing.assert_allclose(closed[ok], fd[ok], rtol=1e-6, atol=1e-6)
