@@ -2,12 +2,14 @@
 
 Run from the repository root::
 
-    .venv/bin/python bench/uncertainty.py [--seeds 6] [--duration 20] [--trocar-sessions 300] [--cost-duration 600]
+    .venv/bin/python bench/uncertainty.py [--seeds 40] [--duration 20] [--trocar-sessions 300] [--cost-duration 600]
 
 1. Coverage on synthetic sessions (truth known): the share of measured interior samples
    whose ±1.96σ interval holds the truth, for position, velocity, φ1, φ2 and s3, per seed
-   and pooled. The truth is the tremor-free motion through the same filter, differences
-   and IK (tests/uncertainty_harness.py says why).
+   and pooled (40 seeds by default: the calibration's error is one draw per session, so
+   the per-session share of s3 scatters by ±6 % and 6 sessions leave the pooled share
+   uncertain by ±2.4 %). The truth is the tremor-free motion through the same filter,
+   differences and IK (tests/uncertainty_harness.py says why).
 2. The trocar: the share of cheap simulated sessions (shaft markers with known noise, the
    trocar fit alone) whose true trocar lies inside the 95 % ellipsoid, for the model-based
    and the block-sandwich covariance; and the share of the pipeline sessions above.
@@ -109,7 +111,7 @@ def cost(duration_s, work: Path):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--seeds", type=int, default=40)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--trocar-sessions", type=int, default=300)
     ap.add_argument("--cost-duration", type=float, default=600.0)
