@@ -284,16 +284,17 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
     used = np.moveaxis(m.cameras_used[:, idx], -1, 0)      # (C, T, K)
     # Filled samples were seen by no camera: give them every camera (the error field is smooth).
     used = used | ~used.any(axis=0, keepdims=True)
-    field = decimated_field(lambda P, U: calibration_sensitivity(model["dlt"], model["parameter_covariances"], P, U),
-                            X, used)
-    n_par = field[0].shape[-1]
+    values, i0, i1, w1 = decimated_field(
+        lambda P, U: calibration_sensitivity(model["dlt"], model["parameter_covariances"], P, U), X, used)
+    field = (np.nan_to_num(values).astype(np.float32), i0, i1, w1.astype(np.float32))   # half the memory traffic
+    n_par = values.shape[-1]
     a, BB, Finv = (None, None, None) if trocar_weights is None else trocar_weights
     var, s3_row, dC = np.empty((T, 6)), np.empty((T, n_par)), np.zeros((3, n_par))
     tip = np.empty((T, 3, n_par), dtype=np.float32)        # ∂tip/∂ξ, for the metrics' SDs
     for s in range(0, T, _SENSITIVITY_BLOCK):              # blocks bound the (n, 3K, P) sensitivities
         blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
         n = blk.stop - blk.start
-        S = np.nan_to_num(expand_field(*field, rows=slice(blk.start * K, blk.stop * K))).reshape(n, K, 3, n_par)
+        S = expand_field(*field, rows=slice(blk.start * K, blk.stop * K)).reshape(n, K, 3, n_par)
         Sq = jac[blk] @ S.reshape(n, 3 * K, n_par)         # (n, 6, P)
         var[blk] = np.einsum("tip,tip->ti", Sq, Sq)
         s3_row[blk] = Sq[:, 2]
