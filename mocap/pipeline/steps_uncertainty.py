@@ -10,11 +10,12 @@ the triangulate or fill stage, or 3D input without ``_sd`` columns).
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from mocap.core.errors import MocapValueError
+from mocap.core.errors import MocapValueError, MocapWarning
 
 from .state import TrialState
 
@@ -257,6 +258,11 @@ def _trocar_noise(state, idx, X_measured, C):
     block = max(1, int(round(TROCAR_BLOCK_S * state.rate_hz)))
     model, empirical, weights = trocar_uncertainty(X_measured, raw, C, block_frames=block)
     model = model.covariance_m2
+    if empirical is None:               # too short a trial for the blocks: the model alone
+        warnings.warn(f"rcm: the trocar's covariance from the pixel noise only (the sandwich covariance needs at "
+                      f"least 4 blocks of {TROCAR_BLOCK_S:g} s)", MocapWarning, stacklevel=2)
+        return model, {"trocar_noise_cov_source": "pixel noise", "trocar_model_sd_m": np.sqrt(np.diag(model)),
+                       "trocar_sandwich_sd_m": None}, weights
     use_empirical = np.trace(empirical) > np.trace(model)
     cov = empirical if use_empirical else model
     return cov, {"trocar_noise_cov_source": "block sandwich" if use_empirical else "pixel noise",
