@@ -2,18 +2,20 @@
 
 Run from the repository root::
 
-    .venv/bin/python bench/uncertainty.py [--seeds 6] [--duration 20] [--trocar-sessions 300] [--cost-duration 600]
+    .venv/bin/python bench/uncertainty.py [--seeds 40] [--duration 20] [--trocar-sessions 300] [--cost-duration 600]
 
 1. Coverage on synthetic sessions (truth known): the share of measured interior samples
    whose ±1.96σ interval holds the truth, for position, velocity, φ1, φ2 and s3, per seed
-   and pooled. The truth is the tremor-free motion through the same filter, differences
-   and IK (tests/uncertainty_harness.py says why).
+   and pooled (40 seeds by default: the calibration's error is one draw per session, so
+   the per-session share of s3 scatters by ±6 % and 6 sessions leave the pooled share
+   uncertain by ±2.4 %). The truth is the tremor-free motion through the same filter,
+   differences and IK (tests/uncertainty_harness.py says why).
 2. The trocar: the share of cheap simulated sessions (shaft markers with known noise, the
    trocar fit alone) whose true trocar lies inside the 95 % ellipsoid, for the model-based
    and the block-sandwich covariance; and the share of the pipeline sessions above.
 3. The cost: the pipeline (triangulate -> fill -> low-pass -> derivatives -> kinematics.csv
    -> RCM -> joints.csv) on a 10-minute trial with and without ``uncertainty``, in the same
-   run, interleaved, best of two. The dynamics and report stages, which the uncertainty does not touch,
+   run, interleaved, best of two, in CPU seconds (``time.process_time``). The dynamics and report stages, which the uncertainty does not touch,
    are left out, so the ratio is an upper bound for the shipped joint-inputs pipeline.
 """
 
@@ -49,9 +51,9 @@ QUANTITIES = ("position", "velocity", "phi1", "phi2", "s3")
 def _run(pipe, trial):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         r = run_trial(load_pipeline(pipe), trial, force=True)
-        dt = time.perf_counter() - t0
+        dt = time.process_time() - t0          # CPU seconds: the machine may be shared
     if r.status != "ok":
         raise SystemExit(f"pipeline failed on {trial}: {r.reason}")
     return dt
@@ -103,13 +105,13 @@ def cost(duration_s, work: Path):
         runs["off"].append(_run(off, trial))
         runs["on"].append(_run(on, trial))
     t_off, t_on = min(runs["off"]), min(runs["on"])
-    print(f"\nCost on a {duration_s:g} s trial ({int(duration_s * 100):,} frames x 2 markers x 4 cameras): "
+    print(f"\nCost on a {duration_s:g} s trial ({int(duration_s * 100):,} frames x 2 markers x 4 cameras), CPU seconds: "
           f"without {t_off:.2f} s, with {t_on:.2f} s, ratio {t_on / t_off:.3f} (+{100 * (t_on / t_off - 1):.1f} %)")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--seeds", type=int, default=40)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--trocar-sessions", type=int, default=300)
     ap.add_argument("--cost-duration", type=float, default=600.0)

@@ -458,3 +458,158 @@ def _weighted_mean(values, weights) -> float:
     if not keep.any():
         return float("nan")
     return float(np.sum(v[keep] * w[keep]) / np.sum(w[keep]))
+
+
+def _gradient_transpose(w, valid, rate) -> np.ndarray:
+    """``Dᵀ w`` for D the operator of :func:`_segment_gradient` (per valid segment): (T, 3)."""
+    g = np.zeros_like(w)
+    for s, e in valid_segments(valid):
+        n = e - s
+        if n < 2:
+            continue
+        ws = w[s:e] * rate
+        if n == 2:                                   # both rows (p1 - p0) rate
+            tot = ws.sum(axis=0)
+            g[s], g[s + 1] = -tot, tot
+            continue
+        gs = g[s:e]
+        gs[0] -= ws[0]
+        gs[1] += ws[0]
+        gs[-1] += ws[-1]
+        gs[-2] -= ws[-1]
+        gs[2:] += 0.5 * ws[1:-1]                     # v_t = (p_{t+1} - p_{t-1}) rate / 2
+        gs[:-2] -= 0.5 * ws[1:-1]
+    return g
+
+
+def metric_gradients(tip_m, *, rate_hz, status=None) -> dict:
+    """Gradients (T, 3) of :func:`path_length` and of the mean speed w.r.t. each tip sample.
+
+    ``∂PL/∂p_k = e_{k-1} - e_k`` (e the unit step directions, steps within valid segments);
+    mean speed ``(1/N) Σ_t ‖v_t‖`` with ``v = D p`` (central differences, one-sided at
+    segment ends): ``∂/∂p = Dᵀ v̂ / N``. Zero on missing frames.
+    """
+    rate = check_rate(rate_hz)
+    p = _as_2d(tip_m, "tip_m").copy()
+    if status is not None:
+        p[np.asarray(status).ravel() == MISSING] = np.nan
+    valid = _valid_rows(p)
+    p[~valid] = np.nan
+    step = np.diff(p, axis=0)
+    norm = np.linalg.norm(step, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = np.where((norm > 0)[:, None], step / norm[:, None], 0.0)
+    e = np.nan_to_num(e)
+    g_pl = np.zeros_like(p)
+    g_pl[1:] += e
+    g_pl[:-1] -= e
+    vel = _segment_gradient(p, rate)
+    spd = np.linalg.norm(vel, axis=1)
+    ok = np.isfinite(spd)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vhat = np.where((ok & (spd > 0))[:, None], vel / spd[:, None], 0.0)
+    g_speed = _gradient_transpose(np.nan_to_num(vhat), valid, rate) / max(int(ok.sum()), 1)
+    return {"path_length_m": np.where(valid[:, None], g_pl, 0.0), "mean_speed_m_s": g_speed}
+
+
+def metric_standard_deviations(tip_m, *, rate_hz, noise_cov_m2, noise_kernel, status=None,
+                               calibration_sensitivity=None) -> dict:
+    """First-order SDs of the path length and the mean speed of the tip.
+
+    ``Var = gᵀ Cov(p) g`` with g from :func:`metric_gradients`, under two assumptions
+    about how the tip's errors are correlated in time (docs/uncertainty.md):
+
+    * noise: the low-pass's correlation, ``Cov(p_t, p_s) = ρ(t - s) Σ_t`` with
+      ``ρ(τ) = Σ_j h_j h_{j+τ} / Σ_j h_j²`` (h the filter's impulse response);
+    * calibration: one error for the whole trial, ``δp_t = S_t ξ``, ξ ~ N(0, I), so
+      ``Var = |Σ_t S_tᵀ g_t|²``. A common shift leaves both metrics unchanged; a scale
+      error of the calibration changes the path length in proportion.
+
+    Parameters
+    ----------
+    tip_m : array_like, shape (T, 3)
+    rate_hz : float
+    noise_cov_m2 : array_like, shape (T, 3, 3)
+        Per-sample noise covariance of the (filtered) tip, m².
+    noise_kernel : array_like, shape (L,)
+        Impulse response of the low-pass (odd length, centred).
+    status : array_like of int, shape (T,), optional
+    calibration_sensitivity : array_like, shape (T, 3, P), optional
+        ``∂tip/∂ξ`` (m per unit whitened calibration error).
+
+    Returns
+    -------
+    dict
+        ``path_length_sd_m``, ``mean_speed_sd_m_s``.
+    """
+    from scipy import signal
+
+    h = np.asarray(noise_kernel, dtype=float)
+    rho = np.convolve(h, h[::-1])
+    rho = rho[len(h) // 2:len(h) // 2 + len(h)] / np.sum(h * h)     # centred, odd length, ρ(0) = 1
+    cov = np.nan_to_num(np.asarray(noise_cov_m2, dtype=float))
+    S = None if calibration_sensitivity is None else np.nan_to_num(np.asarray(calibration_sensitivity))
+    out = {}
+    for key, g in metric_gradients(tip_m, rate_hz=rate_hz, status=status).items():
+        smooth = signal.fftconvolve(g, rho[:, None], mode="same", axes=0)  # Σ_τ ρ(τ) g_{t+τ}, zero outside
+        var = float(np.einsum("ti,tij,tj->", g, cov, smooth))
+        if S is not None:
+            var += float(np.sum(np.einsum("ti,tip->p", g, S, dtype=float) ** 2))
+        name = {"path_length_m": "path_length_sd_m", "mean_speed_m_s": "mean_speed_sd_m_s"}[key]
+        out[name] = float(np.sqrt(max(var, 0.0)))
+    return out
+
+
+def _norm_bias(norm_measured, var_per_axis) -> np.ndarray:
+    """``E‖μ + n‖ - ‖μ‖`` for n ~ N(0, σ² I₃), with ‖μ‖² estimated as ``max(‖x‖² - 3σ², 0)``.
+
+    ``E‖μ + σZ‖ = σ [√(2/π) e^(-λ²/2) + (λ + 1/λ) erf(λ/√2)]``, λ = ‖μ‖/σ (the mean of a
+    noncentral chi distribution with 3 degrees of freedom; ``2σ√(2/π)`` at λ = 0).
+    """
+    from scipy.special import erf
+
+    sigma = np.sqrt(np.maximum(var_per_axis, 0.0))
+    mu = np.sqrt(np.maximum(norm_measured**2 - 3 * sigma**2, 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = np.where(sigma > 0, mu / sigma, np.inf)
+        big = lam > 30                                       # far from zero: (tr Σ - ...)/(2‖μ‖) ≈ σ²/‖μ‖
+        mean = sigma * (np.sqrt(2 / np.pi) * np.exp(-0.5 * lam**2) + (lam + 1 / lam) * erf(lam / np.sqrt(2)))
+        mean = np.where(lam == 0, 2 * sigma * np.sqrt(2 / np.pi), mean)
+        bias = np.where(big, np.where(mu > 0, sigma**2 / mu, 0.0), mean - mu)
+    return np.where(np.isfinite(norm_measured), bias, np.nan)
+
+
+def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2, noise_kernel, status=None) -> dict:
+    """Expected excess of the path length and the mean speed caused by the tip's noise.
+
+    Noise adds length: ``E‖s + η‖ > ‖s‖`` for every step s, and the more so the slower the
+    tip, so the measured path length and mean speed exceed the true ones on average. This is
+    second order and is not in the first-order SDs (:func:`metric_standard_deviations`).
+    Per sample, as isotropic noise of the same trace (:func:`_norm_bias`): the speed's noise
+    is the tip velocity's covariance; a step's noise ``η_k = n_{k+1} - n_k`` has the filtered
+    position covariance times ``Σ_j (h_{j+1} - h_j)² / Σ_j h_j²``. On synthetic sessions
+    (0.5 px, 5 Hz, tip 0.25 m beyond the distal marker) this accounts for 75-85 % of the
+    measured excess (docs/uncertainty.md).
+
+    Returns
+    -------
+    dict
+        ``path_length_noise_bias_m``, ``mean_speed_noise_bias_m_s`` (subtract them for a
+        noise-corrected value).
+    """
+    rate = check_rate(rate_hz)
+    p = _as_2d(tip_m, "tip_m").copy()
+    if status is not None:
+        p[np.asarray(status).ravel() == MISSING] = np.nan
+    p[~_valid_rows(p)] = np.nan
+    h = np.asarray(noise_kernel, dtype=float)
+    step_gain = np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2) / np.sum(h * h)
+    tr_p = np.trace(np.asarray(noise_cov_m2, dtype=float), axis1=-2, axis2=-1)
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    pl_bias = float(np.nansum(_norm_bias(step, 0.5 * (tr_p[1:] + tr_p[:-1]) * step_gain / 3.0)))
+    spd = np.linalg.norm(_segment_gradient(p, rate), axis=1)
+    tr_v = np.trace(np.asarray(velocity_noise_cov_m2_s2, dtype=float), axis1=-2, axis2=-1)
+    sp_bias = _norm_bias(spd, tr_v / 3.0)
+    ok = np.isfinite(sp_bias)
+    return {"path_length_noise_bias_m": pl_bias,
+            "mean_speed_noise_bias_m_s": float(np.mean(sp_bias[ok])) if ok.any() else float("nan")}

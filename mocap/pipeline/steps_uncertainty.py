@@ -97,12 +97,17 @@ _SENSITIVITY_BLOCK = 4096
 
 
 def calibration_covariance_samples(dlt, parameter_covariances, points_m, used) -> np.ndarray:
-    """Per-sample covariance (T, M, 3, 3) of the calibration's error."""
-    from mocap.camera.uncertainty import calibration_covariance
+    """Per-sample covariance (T, M, 3, 3) of the calibration's error.
+
+    Exact on every 10th frame and wherever the cameras change, linearly interpolated in
+    time between (:func:`~mocap.camera.uncertainty.decimated_field`: the field is smooth).
+    """
+    from mocap.camera.uncertainty import calibration_covariance, decimated_field, expand_field
 
     T, M = points_m.shape[:2]
-    cov = calibration_covariance(dlt, parameter_covariances, points_m.reshape(-1, 3), used.reshape(len(dlt), -1))
-    return cov.reshape(T, M, 3, 3)
+    field = decimated_field(lambda X, U: calibration_covariance(dlt, parameter_covariances, X, U),
+                            points_m, np.asarray(used).reshape(len(dlt), T, M))
+    return expand_field(*field).reshape(T, M, 3, 3)
 
 
 def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path, camera_names):
@@ -165,6 +170,7 @@ def kinematics_covariances(state: TrialState, v_status, a_status, j_status):
                "acceleration": a_status != MISSING, "jerk": j_status != MISSING}
     covs = propagate_covariance(state.cov_m2, kernels, defined=defined)
     state.kinematics_cov = covs
+    state.position_kernel = kernels["position"]
     cal = state.markers3d.calibration_covariance()
     state.quality["uncertainty"] = {
         "calibration_sd_m": float(np.sqrt(np.nanmedian(np.trace(cal, axis1=-2, axis2=-1)) / 3)),
@@ -203,16 +209,16 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
     positions (tip, trocar) only. Rates get no calibration term (δL is constant in time).
     """
     from mocap import robot as rcm
-    from mocap.conditioning import central_differences, sd_from_covariance
+    from mocap.conditioning import central_differences
 
     covs = state.kinematics_cov
     if covs is None:
         return {}
     j, X = state.joints, state.kinematics.position_m[:, idx]
     C, R, u = j["trocar_m"], j["R_lab_rcm"], j["direction"]
-    trocar_noise, out = (None, {}) if estimate is None else _trocar_noise(state, idx, X_measured, C)
+    trocar_noise, out, weights = (None, {}, None) if estimate is None else _trocar_noise(state, idx, X_measured, C)
     jac = rcm.ik_jacobian(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=state.cfg.tip_offset_m)
-    cal_q, cal_trocar = _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimate is not None)
+    cal_var, cal_trocar = _calibration_joint_covariance(state, idx, X, jac, u, weights)
     if trocar_noise is not None:
         out.update({"trocar_cov_m2": trocar_noise + cal_trocar,
                     "trocar_sd_m": np.sqrt(np.diag(trocar_noise + cal_trocar))})
@@ -222,9 +228,11 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
     for suffix, key, grad, values in (("", "position", -u, j["q"]), ("_s", "velocity", -du, j["dq"]),
                                       ("_s2", "acceleration", -ddu, j["ddq"])):
         cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_noise, s3_trocar_gradient=grad)
-        if key == "position":
-            cov = cov + cal_q
-        s = sd_from_covariance(cov)                                        # (T, 6)
+        d = np.diagonal(cov, axis1=-2, axis2=-1) + (cal_var if key == "position" else 0.0)
+        if key in ("position", "velocity"):                                # the metrics' SDs and noise bias
+            j["tip_noise_cov_m2" if key == "position" else "tip_velocity_noise_cov_m2_s2"] = cov[:, 3:, 3:]
+        with np.errstate(invalid="ignore"):
+            s = np.sqrt(np.where(d >= 0, d, np.nan))                       # (T, 6)
         for i, name in enumerate(("phi1_rad", "phi2_rad", "s3_m")):
             sd[name + suffix] = np.where(np.isfinite(values[:, i]), s[:, i], np.nan)
         if key == "position":
@@ -237,62 +245,76 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
 
 
 def _trocar_noise(state, idx, X_measured, C):
-    """The trocar's noise covariance (3, 3) and its quality figures.
+    """The trocar's noise covariance (3, 3), its quality figures and its calibration weights.
 
     Model-based (pixel noise of the raw samples) and empirical (block sandwich on the
     filtered samples the fit used, which also sees filter lag bending the lines off one
-    point); the larger, in trace, is used.
+    point); the larger, in trace, is used. The weights ``(a, BBᵀ, F⁻¹)`` of
+    :func:`mocap.robot.trocar.trocar_point_weights` carry the calibration's error into it.
     """
-    from mocap import robot as rcm
+    from mocap.robot.trocar import trocar_uncertainty
 
     raw = np.where(np.isfinite(X_measured).all(axis=-1)[..., None, None], state.cov_m2[:, idx], np.nan)
-    model = rcm.trocar_covariance(X_measured, raw, C).covariance_m2
     block = max(1, int(round(TROCAR_BLOCK_S * state.rate_hz)))
-    try:
-        empirical = rcm.trocar_covariance_sandwich(X_measured, C, block_frames=block)
-    except MocapValueError as exc:      # too short a trial for the blocks: the model alone
-        warnings.warn(f"rcm: the trocar's covariance from the pixel noise only ({exc})", MocapWarning, stacklevel=2)
+    model, empirical, weights = trocar_uncertainty(X_measured, raw, C, block_frames=block)
+    model = model.covariance_m2
+    if empirical is None:               # too short a trial for the blocks: the model alone
+        warnings.warn(f"rcm: the trocar's covariance from the pixel noise only (the sandwich covariance needs at "
+                      f"least 4 blocks of {TROCAR_BLOCK_S:g} s)", MocapWarning, stacklevel=2)
         return model, {"trocar_noise_cov_source": "pixel noise", "trocar_model_sd_m": np.sqrt(np.diag(model)),
-                       "trocar_sandwich_sd_m": None}
+                       "trocar_sandwich_sd_m": None}, weights
     use_empirical = np.trace(empirical) > np.trace(model)
     cov = empirical if use_empirical else model
     return cov, {"trocar_noise_cov_source": "block sandwich" if use_empirical else "pixel noise",
-                 "trocar_model_sd_m": np.sqrt(np.diag(model)), "trocar_sandwich_sd_m": np.sqrt(np.diag(empirical))}
+                 "trocar_model_sd_m": np.sqrt(np.diag(model)), "trocar_sandwich_sd_m": np.sqrt(np.diag(empirical))}, \
+        weights
 
 
-def _calibration_joint_covariance(state, idx, X, X_measured, jac, u, estimated):
-    """The calibration's covariance of (q, tip) per frame (T, 6, 6) and of the trocar (3, 3)."""
-    from mocap.camera.uncertainty import calibration_sensitivity
-    from mocap.robot import trocar_point_sensitivity
+def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
+    """The calibration's variance of (q, tip) per frame (T, 6) and covariance of the trocar (3, 3).
+
+    The markers' sensitivities ``∂M/∂ξ`` are exact on every 10th frame (and where the
+    cameras change) and interpolated between (:func:`~mocap.camera.uncertainty.decimated_field`);
+    ``S_q = J ∂M/∂ξ`` at every frame, with ``-uᵀ ∂c/∂ξ`` on s3 for an estimated trocar.
+    """
+    from mocap.camera.uncertainty import calibration_sensitivity, decimated_field, expand_field
 
     m = state.markers3d
     T, K = X.shape[:2]
     if m.calibration_model is None or m.cameras_used is None:
         var = m.calibration_var_m2
-        cal_q = np.zeros((T, 6, 6))
-        cal_q[:, 3:, 3:] = var * np.eye(3)                # tip: absolute position
-        return cal_q, var * np.eye(3)
+        cal = np.zeros((T, 6))
+        cal[:, 3:] = var                                  # tip: absolute position
+        return cal, var * np.eye(3)
     model = m.calibration_model
     used = np.moveaxis(m.cameras_used[:, idx], -1, 0)      # (C, T, K)
     # Filled samples were seen by no camera: give them every camera (the error field is smooth).
     used = used | ~used.any(axis=0, keepdims=True)
-    C = len(model["dlt"])
-    G = trocar_point_sensitivity(X_measured, state.joints["trocar_m"]) if estimated else None   # (T, K, 3, 3)
-    blocks = []
-    dC = np.zeros((3, 11 * C))
-    for s in range(0, T, _SENSITIVITY_BLOCK):              # blocks bound the (n, 3K, 11C) sensitivities
+    values, i0, i1, w1 = decimated_field(
+        lambda P, U: calibration_sensitivity(model["dlt"], model["parameter_covariances"], P, U), X, used)
+    field = (np.nan_to_num(values).astype(np.float32), i0, i1, w1.astype(np.float32))   # half the memory traffic
+    n_par = values.shape[-1]
+    a, BB, Finv = (None, None, None) if trocar_weights is None else trocar_weights
+    var, s3_row, dC = np.empty((T, 6)), np.empty((T, n_par)), np.zeros((3, n_par))
+    tip = np.empty((T, 3, n_par), dtype=np.float32)        # ∂tip/∂ξ, for the metrics' SDs
+    for s in range(0, T, _SENSITIVITY_BLOCK):              # blocks bound the (n, 3K, P) sensitivities
         blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
         n = blk.stop - blk.start
-        S = calibration_sensitivity(model["dlt"], model["parameter_covariances"], X[blk].reshape(-1, 3),
-                                    used[:, blk].reshape(C, -1))
-        S = np.nan_to_num(S.reshape(n, K * 3, -1))         # (n, 3K, P)
-        blocks.append(jac[blk] @ S)                        # (n, 6, P)
-        if G is not None:
-            dC += np.einsum("tkij,tkjp->ip", G[blk], S.reshape(n, K, 3, -1))
-    Sq = np.concatenate(blocks, axis=0)
-    if G is not None:
-        Sq[:, 2] -= np.einsum("ti,ip->tp", np.nan_to_num(u), dC)             # s3 = (tip - C)·u
-    return Sq @ np.swapaxes(Sq, 1, 2), dC @ dC.T
+        S = expand_field(*field, rows=slice(blk.start * K, blk.stop * K)).reshape(n, K, 3, n_par)
+        Sq = jac[blk] @ S.reshape(n, 3 * K, n_par)         # (n, 6, P)
+        var[blk] = np.einsum("tip,tip->ti", Sq, Sq)
+        s3_row[blk] = Sq[:, 2]
+        tip[blk] = Sq[:, 3:]
+        if a is not None:                                  # ∂c/∂ξ = F⁻¹ Σ_t B_tB_tᵀ Σ_k a_tk ∂M_tk/∂ξ
+            aS = np.einsum("tk,tkjp->tjp", a[blk], S)
+            dC += np.einsum("tij,tjp->ip", BB[blk], aS)    # einsum, not BLAS: no thread spin-up
+    state.joints["tip_calibration_sensitivity"] = tip
+    if a is None:
+        return var, np.zeros((3, 3))
+    dC = Finv @ dC
+    s3 = s3_row - np.einsum("ti,ip->tp", np.nan_to_num(u), dC)   # s3 = (tip - C)·u
+    var[:, 2] = np.where(np.isfinite(var[:, 2]), np.einsum("tp,tp->t", s3, s3), np.nan)
+    return var, dC @ dC.T
 
 
 def calibration_errors(calibration_path, camera_names, dlt, tri, pixel_sd_px) -> dict:
@@ -307,3 +329,27 @@ def calibration_errors(calibration_path, camera_names, dlt, tri, pixel_sd_px) ->
              "pixel_sd_px": np.asarray(pixel_sd_px, dtype=float)}
     return {"variance_m2": 0.0, "covariance_m2": cov, "model": model,
             "source": "DLT parameter covariance from the control points"}
+
+
+def metric_sds(state: TrialState, tip_status) -> dict:
+    """SDs of the tip's path length and mean speed (metrics.json), or {} without uncertainty.
+
+    First order through the metrics' gradients w.r.t. the tip positions
+    (:func:`mocap.conditioning.metrics.metric_standard_deviations`): the tip's noise,
+    correlated in time as the low-pass correlates it, and the calibration's error, one
+    draw for the whole trial, through the tip's sensitivities.
+    """
+    from mocap.conditioning.metrics import metric_standard_deviations
+
+    j = state.joints or {}
+    if "tip_noise_cov_m2" not in j or state.position_kernel is None:
+        return {}
+    from mocap.conditioning.metrics import metric_noise_bias
+
+    out = metric_standard_deviations(j["tip_m"], rate_hz=state.rate_hz, noise_cov_m2=j["tip_noise_cov_m2"],
+                                     noise_kernel=state.position_kernel, status=tip_status,
+                                     calibration_sensitivity=j.get("tip_calibration_sensitivity"))
+    out.update(metric_noise_bias(j["tip_m"], rate_hz=state.rate_hz, noise_cov_m2=j["tip_noise_cov_m2"],
+                                 velocity_noise_cov_m2_s2=j["tip_velocity_noise_cov_m2_s2"],
+                                 noise_kernel=state.position_kernel, status=tip_status))
+    return out
