@@ -247,6 +247,8 @@ def run(
                                           "processes on this machine (for Dask's dashboard)."),
 ):
     """Run the stages of a pipeline file over one or many trials."""
+    if jobs > 1:
+        _one_blas_thread_per_process()
     from mocap.core.errors import MocapValueError
     from mocap.pipeline.runner import load_pipeline
 
@@ -274,6 +276,16 @@ def run(
         for r in failed:
             print(f"error: {r.reason if r.trial in r.reason else r.trial + ': ' + r.reason}", file=sys.stderr)
         raise typer.Exit(1)
+
+
+def _one_blas_thread_per_process():
+    """With --jobs N the trials already keep the cores busy: numpy's OpenBLAS (and OpenMP)
+    threads on top of them would only spin (Dask's workers do the same). Set before numpy
+    is imported, so the forked workers inherit it; a user's own setting is kept."""
+    import os
+
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
 
 
 def _run_interruptibly(spec, trials, *, jobs, force, quiet, cluster=None):
