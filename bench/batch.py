@@ -11,7 +11,13 @@ processes import mocap on their first trial, which the forked pool does not need
 
 from __future__ import annotations
 
-import argparse
+import os
+
+# As `mocap run --jobs N` (N > 1) does before numpy is imported: one BLAS thread per worker.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
 import shutil
 import sys
 import tempfile
