@@ -4,6 +4,8 @@ Run from the repository root:
 
     .venv/bin/python bench/pipeline.py [--minutes 10] [--session DIR] [--methods servo,RK45]
 
+``--methods servo,servo-nounc`` compares the default with the uncertainty switched off.
+
 Makes a synthetic session with one trial of the given length at 100 Hz (``mocap synth DIR
 --duration 600 --trials 1``, then ``mocap calibrate``), unless ``--session`` names one
 already made, and runs ``pipelines/joint-inputs.toml`` on a copy of the trial once per
@@ -49,13 +51,19 @@ def make_session(folder: Path, minutes: float) -> Path:
 
 
 def pipeline_with_method(method: str, folder: Path) -> Path:
-    """joint-inputs.toml with the dynamics stage's method replaced (nothing else changes)."""
+    """joint-inputs.toml with the dynamics stage's method replaced (nothing else changes);
+    a method named ``<method>-nounc`` also switches the uncertainty off (triangulate's
+    ``uncertainty = false``), to measure what the uncertainty costs."""
     text = PIPELINE.read_text()
     key = 'method = "servo"'
     if key not in text:
         raise SystemExit(f"{PIPELINE}: no line {key!r} in the dynamics stage")
+    drive = method.removesuffix("-nounc")
+    text = text.replace(key, f'method = "{drive}"', 1)
+    if method.endswith("-nounc"):
+        text = text.replace('stage = "triangulate"\n', 'stage = "triangulate"\nuncertainty = false\n', 1)
     path = folder / f"joint-inputs-{method}.toml"
-    path.write_text(text.replace(key, f'method = "{method}"', 1))
+    path.write_text(text)
     return path
 
 
@@ -98,11 +106,15 @@ def main():
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--session", type=Path, help="an existing synthetic session (skips synth + calibrate)")
     ap.add_argument("--methods", default="servo,RK45", help="drive methods, the first is the baseline of the ratios")
+    ap.add_argument("--warm", action="store_true", help="run the first method once, untimed, so that no timed run "
+                    "pays the process's first imports (a fresh `mocap run` does pay them)")
     args = ap.parse_args()
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     with tempfile.TemporaryDirectory(prefix="mocap-bench-") as tmp:
         work = Path(tmp)
         session = args.session or make_session(work / "session", args.minutes)
+        if args.warm:
+            run(session, methods[0], work)
         results = {m: run(session, m, work) for m in methods}
         first = methods[0]
         print(f"\npipeline {PIPELINE.name}, {results[first][3]['dynamics']['n_frames']} frames at "
