@@ -17,8 +17,8 @@ import sys
 import time
 from pathlib import Path
 
-# Run as a script, Python puts bench/ first on sys.path, where sibling scripts (e.g. a
-# a script named like a module) would shadow standard-library modules: drop it, add the repository root.
+# Run as a script, Python puts bench/ first on sys.path, where a sibling script named like a
+# module would shadow it: drop bench/, add the repository root.
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.insert(0, str(_HERE.parent))
