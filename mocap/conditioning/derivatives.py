@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 from mocap.core.errors import MocapValueError
 from mocap.core.vocabulary import FILLED, MEASURED, MISSING
@@ -120,4 +119,10 @@ def derivative_status(status, *, half_width):
         raise MocapValueError(f"half_width must be a non-negative integer, got {half_width!r}")
     if h == 0:
         return s.copy()
-    return ndimage.maximum_filter1d(s, size=2 * h + 1, axis=0, mode="constant", cval=MISSING)
+    # the worst status within +-h samples, outside the trial counting as missing
+    padded = np.concatenate([np.full((h,) + s.shape[1:], MISSING, np.int8), s,
+                             np.full((h,) + s.shape[1:], MISSING, np.int8)])
+    out = padded[: s.shape[0]].copy()
+    for k in range(1, 2 * h + 1):       # 2h shifted maxima: h is a few samples
+        np.maximum(out, padded[k : k + s.shape[0]], out=out)
+    return out

@@ -6,7 +6,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 from mocap.core.errors import MocapValueError
 
@@ -106,6 +105,8 @@ def butterworth_sos(*, rate_hz, cutoff_hz=5.0, order=4, dual_pass_correction=Fal
         if dual_pass_correction
         else _check_cutoff(cutoff_hz, rate)
     )
+    from scipy import signal  # about a second to import: on first use, not with mocap.conditioning
+
     return signal.butter(n, fd, btype="low", fs=rate, output="sos")
 
 
@@ -204,6 +205,8 @@ def lowpass_butterworth(
             min_len = max(min_len, int(math.ceil(float(min_segment_s) * rate - 1e-9)))
         except (TypeError, ValueError):
             raise MocapValueError(f"min_segment_s must be a number of seconds, got {min_segment_s!r}") from None
+
+    from scipy import signal
 
     T = arr.shape[0]
     x2 = arr.reshape(T, -1)  # (T, K) columns filtered independently
