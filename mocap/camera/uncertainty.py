@@ -21,6 +21,8 @@ def inv3(A) -> np.ndarray:
     """Inverse of a stack of 3 x 3 matrices (..., 3, 3) by the adjugate: several times
     faster than ``np.linalg.inv`` on many small matrices. For the well-conditioned normal
     matrices here (condition below ~1e6) the rounding error stays far below 1e-9 relative.
+    As ``np.linalg.inv``: a singular matrix raises ``numpy.linalg.LinAlgError``, a matrix
+    holding NaN gives NaN.
     """
     a = np.asarray(A, dtype=float)
     c00 = a[..., 1, 1] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 1]
@@ -35,6 +37,8 @@ def inv3(A) -> np.ndarray:
     out[..., 1, 2] = a[..., 0, 2] * a[..., 1, 0] - a[..., 0, 0] * a[..., 1, 2]
     out[..., 2, 2] = a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
     det = a[..., 0, 0] * c00 + a[..., 0, 1] * c01 + a[..., 0, 2] * c02
+    if np.any(det == 0):                 # as numpy.linalg.inv: a singular matrix is an error, not NaN
+        raise np.linalg.LinAlgError("Singular matrix")
     with np.errstate(invalid="ignore", divide="ignore"):
         return out / det[..., None, None]
 

@@ -550,6 +550,8 @@ def metric_standard_deviations(tip_m, *, rate_hz, noise_cov_m2, noise_kernel, st
     cov = np.nan_to_num(np.asarray(noise_cov_m2, dtype=float))
     S = None if calibration_sensitivity is None else np.nan_to_num(np.asarray(calibration_sensitivity))
     out = {}
+    if not _has_a_step(tip_m, status):   # no two consecutive valid samples: both metrics undefined
+        return {"path_length_sd_m": math.nan, "mean_speed_sd_m_s": math.nan}
     for key, g in metric_gradients(tip_m, rate_hz=rate_hz, status=status).items():
         smooth = signal.fftconvolve(g, rho[:, None], mode="same", axes=0)  # Σ_τ ρ(τ) g_{t+τ}, zero outside
         var = float(np.einsum("ti,tij,tj->", g, cov, smooth))
@@ -558,6 +560,15 @@ def metric_standard_deviations(tip_m, *, rate_hz, noise_cov_m2, noise_kernel, st
         name = {"path_length_m": "path_length_sd_m", "mean_speed_m_s": "mean_speed_sd_m_s"}[key]
         out[name] = float(np.sqrt(max(var, 0.0)))
     return out
+
+
+def _has_a_step(tip_m, status) -> bool:
+    """Whether two consecutive samples of the tip are valid (measured or filled)."""
+    p = _as_2d(tip_m, "tip_m").copy()
+    if status is not None:
+        p[np.asarray(status).ravel() == MISSING] = np.nan
+    valid = _valid_rows(p)
+    return bool(np.any(valid[1:] & valid[:-1]))
 
 
 def _norm_bias(norm_measured, var_per_axis) -> np.ndarray:

@@ -124,8 +124,12 @@ def propagate_covariance(covariance, kernels, *, defined=None) -> dict:
     upper = _carry_nearest(cov, valid)[:, :, iu, ju].reshape(T, M * 6)     # symmetric: 6 of 9 entries
     squared = {name: np.asarray(h, dtype=float) ** 2 for name, h in kernels.items()}
     out = {}
+    diagonal = iu == ju
     for name, res in _convolve_columns(upper, squared).items():
         res = res.reshape(T, M, 6)
+        # the exact sums of non-negative terms are >= 0; the FFT's rounding (~1e-16 of the
+        # largest) can dip below 0 where the variance is zero or tiny next to it
+        res[..., diagonal] = np.maximum(res[..., diagonal], 0.0)
         full = np.empty((T, M, 3, 3))
         full[:, :, iu, ju] = res
         full[:, :, ju, iu] = res
@@ -146,6 +150,8 @@ def _convolve_columns(x, kernels) -> dict:
     from scipy import fft
 
     x = np.asarray(x, dtype=float)
+    if not kernels:
+        return {}
     T = x.shape[0]
     H = max((len(g) - 1) // 2 for g in kernels.values())
     padded = np.concatenate([np.repeat(x[:1], H, axis=0), x, np.repeat(x[-1:], H, axis=0)])

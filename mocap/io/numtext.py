@@ -30,6 +30,9 @@ _POW10 = 10.0 ** np.arange(23)                     # exact in binary64 up to 10*
 _POW10_SIGNED = np.array([float(f"1e{k}") for k in range(-22, 23)])  # nearest binary64 to 10**k
 _LIMIT = 2.0 ** 52                                 # scaled values must be exact integers below this
 _ZERO, _DOT, _MINUS, _PLUS, _E = (np.uint8(ord(c)) for c in "0.-+e")
+#: Largest precision per kind that the vectorised path can round exactly (15 significant
+#: digits, 22 decimals); beyond, every value would be formatted by Python anyway.
+_FAST_PRECISION = {"e": 14, "g": 15, "f": 22}
 
 
 def parse_format(fmt: str) -> tuple[int, str] | None:
@@ -61,6 +64,9 @@ def format_cells(x, fmt: str, *, missing=None, missing_text: str = "") -> np.nda
     p, kind = spec
     x = np.asarray(x, dtype=float).reshape(-1)
     missing = np.zeros(x.size, bool) if missing is None else np.asarray(missing, bool).reshape(-1)
+    if p > _FAST_PRECISION[kind]:       # beyond exact 53-bit integers: Python formats every cell
+        texts = [missing_text if m else fmt % v for v, m in zip(x.tolist(), missing.tolist())]
+        return _with_texts(np.zeros((0, x.size), np.uint8), np.ones(x.size, bool), texts)
     a = np.abs(x)
     finite = np.isfinite(a)
     a = np.where(finite, a, 0.0)

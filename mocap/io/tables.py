@@ -57,7 +57,8 @@ def csv_bytes(df, *, float_format: str = "%.9g", sd_digits: bool = True) -> byte
     if parse_format(float_format) is None:
         return None
     n = len(df)
-    header = (",".join(_csv_field(str(c)) for c in df.columns) or '""') + "\n"
+    cells = [_csv_field(str(c)) for c in df.columns]
+    header = (",".join(cells) if cells != [""] else '""') + "\n"   # a lone empty name is quoted
     def cells_of(i):
         col = df.iloc[:, i]
         if sd_digits and "_sd_" in str(df.columns[i]) and col.dtype.kind == "f":
@@ -110,7 +111,12 @@ def _column_cells(series, float_format):
         x = series.to_numpy().astype(float, copy=False)
         return format_cells(x, float_format, missing=np.isnan(x))
     if kind in "iu":
-        return integer_cells(series.to_numpy())
+        if not isinstance(series.dtype, np.dtype):        # nullable Int64 & co.: pandas writes <NA>
+            return None
+        values = series.to_numpy()
+        if values.dtype == np.uint64 and values.size and values.max() > np.iinfo(np.int64).max:
+            return text_cells([str(v) for v in values.tolist()])
+        return integer_cells(values)
     if kind == "b":
         return text_cells(np.where(series.to_numpy(), "True", "False").astype(object))
     if kind == "O" or kind == "U" or kind == "T":

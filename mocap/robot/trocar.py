@@ -383,6 +383,8 @@ def _inv2(A):
     a, b, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]
     out = np.empty_like(A)
     det = a * d - b * c
+    if np.any(det == 0):                 # as numpy.linalg.inv: a singular matrix is an error, not NaN
+        raise np.linalg.LinAlgError("Singular matrix")
     out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = d / det, -b / det, -c / det, a / det
     return out
 

@@ -136,3 +136,16 @@ def test_inv3_agrees_with_numpy():
     A = np.random.default_rng(0).normal(size=(500, 3, 3))
     A = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(3)
     np.testing.assert_allclose(inv3(A), np.linalg.inv(A), rtol=1e-9, atol=1e-9 * np.abs(np.linalg.inv(A)).max())
+
+
+def test_inv3_refuses_a_singular_matrix_as_numpy_does():
+    from mocap.camera.uncertainty import inv3
+
+    A = np.tile(np.eye(3), (4, 1, 1))
+    A[2] = 0.0
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.inv(A)
+    with pytest.raises(np.linalg.LinAlgError):
+        inv3(A)
+    A[2] = np.nan                                   # missing data stays missing, as in numpy
+    assert np.isnan(inv3(A)[2]).all() and np.allclose(inv3(A)[[0, 1, 3]], np.eye(3))

@@ -98,3 +98,12 @@ def test_noise_bias_estimate_matches_monte_carlo_excess_on_a_slow_path():
     assert est[:, 0].mean() == pytest.approx(pl.mean(), rel=0.15)
     assert est[:, 1].mean() == pytest.approx(ms.mean(), rel=0.15)
     assert pl.mean() > 3 * pl.std()                                # a bias, well above the scatter
+
+
+@pytest.mark.parametrize("case", ["one frame", "all missing"])
+def test_sds_of_undefined_metrics_are_nan_not_zero(case):
+    tip = np.array([[0.0, 0.0, 0.1]]) if case == "one frame" else np.full((5, 3), np.nan)
+    h = np.hanning(11) / np.hanning(11).sum()
+    sd = metric_standard_deviations(tip, rate_hz=100.0, noise_cov_m2=np.tile(np.eye(3) * 1e-8, (len(tip), 1, 1)),
+                                    noise_kernel=h)
+    assert np.isnan(sd["path_length_sd_m"]) and np.isnan(sd["mean_speed_sd_m_s"])

@@ -123,3 +123,16 @@ def test_fft_propagation_equals_the_direct_sum_everywhere_including_the_ends():
         ok = np.isfinite(out[name])
         assert ok.sum() == ok.size - 10 * 9                          # the missing samples stay NaN
         np.testing.assert_allclose(out[name][ok], direct[ok], rtol=1e-9, atol=1e-12 * np.abs(direct).max())
+
+
+def test_propagated_variances_stay_non_negative_over_a_wide_dynamic_range():
+    """The FFT's rounding must not turn a zero variance next to a large one negative (NaN SD)."""
+    from mocap.conditioning import propagate_covariance, sd_from_covariance
+
+    cov = np.zeros((200, 1, 3, 3))
+    cov[100, 0] = np.eye(3) * 1e-2
+    out = propagate_covariance(cov, {"position": np.hanning(41)})["position"]
+    sd = sd_from_covariance(out)
+    assert np.isfinite(sd).all() and (sd >= 0).all()
+    np.testing.assert_allclose(sd[100, 0], 0.1 * np.hanning(41)[20])        # the centre weight, exactly
+    assert propagate_covariance(cov, {}) == {}

@@ -7,7 +7,8 @@ import pytest
 
 from mocap.io.numtext import cell_texts, format_cells, integer_cells, join_cells, parse_format, text_cells
 
-FORMATS = ["%.9g", "%.6g", "%.1g", "%.0g", "%.15g", "%.17g", "%.2e", "%.0e", "%.6f", "%.9f", "%.4f", "%.0f"]
+FORMATS = ["%.9g", "%.6g", "%.1g", "%.0g", "%.15g", "%.17g", "%.20g", "%.2e", "%.0e", "%.14e", "%.22e", "%.6f",
+           "%.9f", "%.4f", "%.0f", "%.25f"]
 
 
 def values(seed=0, n=40_000):

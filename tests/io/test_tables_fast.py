@@ -61,3 +61,15 @@ def test_format_floats_is_numpy_char_mod(fmt):
     body = join_rows([got, expect], sep="\t", end="\t")
     assert body == "".join(f"{a}\t{b}\t\n" for a, b in zip(got, expect))
     assert join_rows([[], []]) == ""
+
+
+def test_kinds_and_formats_beyond_the_fast_path_keep_pandas_bytes():
+    """uint64 above int64's range, nullable integers, no columns, 20-digit formats."""
+    big = pd.DataFrame({"a": np.array([2**63 + 5, 1], np.uint64)})
+    assert format_csv(big) == big.to_csv(index=False, na_rep="")
+    nullable = pd.DataFrame({"a": pd.array([1, None], dtype="Int64")})
+    assert format_csv(nullable) is None                      # pandas writes <NA> as ""
+    empty = pd.DataFrame(index=range(3))
+    assert format_csv(empty) == empty.to_csv(index=False)
+    x = pd.DataFrame({"x": [0.1, np.nan, -1e300]})
+    assert format_csv(x, float_format="%.20g") == x.to_csv(index=False, float_format="%.20g", na_rep="")

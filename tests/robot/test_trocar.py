@@ -185,3 +185,13 @@ def test_trocar_on_real_ndi_pivot_data():
     # are not concurrent at the pivot and the estimate must be far off
     est_y = rcm.estimate_trocar(lines(np.array([0.0, 1.0, 0.0])))
     assert np.linalg.norm(est_y.point_m * 1e3 - pivot_mm) > 10.0
+
+
+def test_closed_form_2x2_inverse_agrees_with_numpy_and_refuses_singular():
+    from mocap.robot.trocar import _inv2
+
+    A = np.random.default_rng(4).normal(size=(6, 2, 2)) + 3 * np.eye(2)
+    np.testing.assert_allclose(_inv2(A), np.linalg.inv(A), rtol=1e-12)
+    A[3] = [[1.0, 2.0], [2.0, 4.0]]
+    with pytest.raises(np.linalg.LinAlgError):
+        _inv2(A)
