@@ -72,12 +72,19 @@ def signals_deferred():
 # ---------------------------------------------------------------- worker processes
 
 _busy = False
+_cleaning_up = False
 
 
 def _worker_signal(signum, frame):
     # A busy worker cleans up its trial through the exception; an idle one just leaves
-    # (raising while it waits for work would print a traceback from the pool's loop).
+    # (raising while it waits for work would print a traceback from the pool's loop). A
+    # second signal (Ctrl-C reaches the whole group, then the parent's SIGTERM) must not
+    # cut the first one's clean-up short, or the staging folder stays behind.
+    global _cleaning_up
+    if _cleaning_up:
+        return
     if _busy:
+        _cleaning_up = True
         raise Interrupted(signum)
     os._exit(EXIT_INTERRUPTED)
 
@@ -108,3 +115,9 @@ def stop_workers(pool) -> None:
             os.kill(proc.pid, signal.SIGTERM)
     with contextlib.suppress(Exception):
         pool.shutdown(wait=True)
+    for proc in procs:              # gone and reaped before the caller sweeps their folders
+        with contextlib.suppress(Exception):
+            proc.join(timeout=30)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=5)
