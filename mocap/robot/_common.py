@@ -113,8 +113,8 @@ def principal_axis(S: np.ndarray):
 
 
 def _projectors(u: np.ndarray) -> np.ndarray:
-    """``I - u u^T`` for unit rows u, shape (T, 3, 3)."""
-    return _EYE3 - u[:, :, None] * u[:, None, :]
+    """``I - u u^T`` for unit rows u: (..., 3) -> (..., 3, 3)."""
+    return _EYE3 - u[..., :, None] * u[..., None, :]
 
 
 def _unwrap_finite(phi: np.ndarray) -> np.ndarray:

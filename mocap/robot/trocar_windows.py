@@ -19,10 +19,15 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError, MocapWarning
 
-from ._common import PARALLEL_TOL, _as_markers, _weights, principal_axis
+from ._common import (
+    _EYE3,
+    PARALLEL_TOL,
+    _as_markers,
+    _projectors,
+    _weights,
+    principal_axis,
+)
 from .tool import shaft_lines
-
-_EYE3 = np.eye(3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,7 +126,7 @@ def _fit_windows(M, w_all, frames, *, tol_m, max_iter):
     w = np.nan_to_num(w)
     uf = np.nan_to_num(u_free)[frames]
     a = np.nan_to_num(point)[frames]
-    P = _EYE3 - uf[..., :, None] * uf[..., None, :]
+    P = _projectors(uf)
     A = np.einsum("wt,wtij->wij", w, P)
     b = np.einsum("wt,wtij,wtj->wi", w, P, a)
     ev = np.linalg.eigvalsh(A)
@@ -237,7 +242,7 @@ def _extrapolate(sel, c0, c1, c2, F1, safe, has_safe, F_check):
 def _quality(c, u, w, uf, a):
     """Per-window excursion, along-axis SD factor and RMS miss distance (as TrocarEstimate)."""
     used = w > 0
-    A = np.einsum("wt,wtij->wij", w, _EYE3 - u[..., :, None] * u[..., None, :])
+    A = np.einsum("wt,wtij->wij", w, _projectors(u))
     lam_min = np.linalg.eigvalsh(A)[:, 0]
     mean_dir = np.einsum("wt,wti->wi", w, u)
     mean_dir /= np.linalg.norm(mean_dir, axis=1, keepdims=True)
