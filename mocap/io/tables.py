@@ -52,7 +52,7 @@ def csv_bytes(df, *, float_format: str = "%.9g", sd_digits: bool = True) -> byte
     (dates, categories, mixed objects) or a ``float_format`` other than ``%.<p>{e,f,g}``,
     for the caller to fall back on pandas.
     """
-    from .numtext import parse_format
+    from .numtext import join_cells, parse_format
 
     if parse_format(float_format) is None:
         return None
@@ -72,7 +72,7 @@ def csv_bytes(df, *, float_format: str = "%.9g", sd_digits: bool = True) -> byte
         return (header + "\n" * n).encode()
     if len(columns) == 1:  # the csv module quotes a lone empty field, so the row is not blank
         columns[0] = _with_empty_as(columns[0], '""')
-    return header.encode("utf-8") + _join_rows_threaded(columns, n)
+    return header.encode("utf-8") + (join_cells(columns) if n else b"")
 
 
 def _map_columns(fn, n_columns, n_rows):
@@ -84,22 +84,6 @@ def _map_columns(fn, n_columns, n_rows):
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         return list(pool.map(fn, range(n_columns)))
-
-
-def _join_rows_threaded(columns, n_rows) -> bytes:
-    """join_cells of the columns, the two halves of a long table's rows in two threads."""
-    from .numtext import join_cells
-
-    if not n_rows:
-        return b""
-    if n_rows * len(columns) < 200_000:
-        return join_cells(columns)
-    from concurrent.futures import ThreadPoolExecutor
-
-    half = n_rows // 2
-    parts = [[c[:, :half] for c in columns], [c[:, half:] for c in columns]]
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        return b"".join(pool.map(join_cells, parts))
 
 
 def _column_cells(series, float_format):
