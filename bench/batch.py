@@ -11,13 +11,7 @@ processes import mocap on their first trial, which the forked pool does not need
 
 from __future__ import annotations
 
-import os
-
-# As `mocap run --jobs N` (N > 1) does before numpy is imported: one BLAS thread per worker.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-import argparse  # noqa: E402
+import argparse
 import shutil
 import sys
 import tempfile
@@ -28,6 +22,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT / "bench"]  # keep bench/ scripts from shadowing modules
 sys.path.insert(0, str(ROOT))
+
+from mocap.cli import one_blas_thread_per_process  # noqa: E402  (imports no numpy)
+
+one_blas_thread_per_process()   # as `mocap run --jobs N` (N > 1) does, before numpy is imported
 
 from mocap.synth.session import write_session  # noqa: E402
 from mocap.pipeline.runner import load_pipeline, run_pipeline  # noqa: E402

@@ -248,7 +248,7 @@ def run(
 ):
     """Run the stages of a pipeline file over one or many trials."""
     if jobs > 1:
-        _one_blas_thread_per_process()
+        one_blas_thread_per_process()
     from mocap.core.errors import MocapValueError
     from mocap.pipeline.runner import load_pipeline
 
@@ -278,7 +278,7 @@ def run(
         raise typer.Exit(1)
 
 
-def _one_blas_thread_per_process():
+def one_blas_thread_per_process():
     """With --jobs N the trials already keep the cores busy: numpy's OpenBLAS (and OpenMP)
     threads on top of them would only spin (Dask's workers do the same). Set before numpy
     is imported, so the forked workers inherit it; a user's own setting is kept."""
