@@ -273,6 +273,22 @@ def key_figures(quality: dict) -> dict:
     return fig
 
 
+def _figures_ahead(steps):
+    """A :class:`~mocap.pipeline.figures_ahead.FiguresAhead` when the pipeline's report stage
+    draws PNG figures in a second process, else None."""
+    params = next((p for name, p, _ in steps if name == "report"), None)
+    if params is None:
+        return None
+    formats = params.get("formats", ("png", "html"))
+    if not {"png", "html"} & set((formats,) if isinstance(formats, str) else formats):
+        return None
+    from .figures_ahead import FiguresAhead, wanted
+
+    if not wanted(params.get("figure_process", "auto")):
+        return None
+    return FiguresAhead([name for name, _, _ in steps])
+
+
 def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
     """Run every step of ``pipeline`` on one trial; never raises for a bad trial.
 
@@ -318,6 +334,7 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
             shutil.rmtree(staging, ignore_errors=True)
             cfg = replace(cfg, out_dir=staging)
             state = TrialState(cfg=cfg, caught=caught)   # the report stage shows the warnings so far
+            state.figures_ahead = _figures_ahead(steps)
             used = []
             for name, params, sources in steps:
                 t_step, cpu_step = time.perf_counter(), time.process_time()
@@ -332,6 +349,8 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
                              # CPU time of this process: the stage's cost on a shared, busy machine
                              "cpu_seconds": round(time.process_time() - cpu_step, 4)})
                 cfg = state.cfg
+                if state.figures_ahead is not None:
+                    state.figures_ahead.stage_done(name, state)
         messages = _dedupe(str(w.message) for w in caught)
         quality = {
             "format": QUALITY_FORMAT,

@@ -41,6 +41,7 @@ class TrialState:
     # What this run read or wrote, by file name ("points2d.csv", "joints.csv" DataFrame ...):
     # the report stage draws them without reading the files again.
     tables: dict = field(default_factory=dict)
+    figures_ahead: object = None     # mocap.pipeline.figures_ahead.FiguresAhead, when the report draws ahead
 
     @property
     def rate_hz(self) -> float:

@@ -172,22 +172,22 @@ def metrics_from_outputs(trial_dir):
     return cfg.out / "metrics.json"
 
 
-def step_report(state: TrialState, *, formats=("png", "html")):
+def step_report(state: TrialState, *, formats=("png", "html"), figure_process="auto"):
     """Figures and a self-contained HTML page of the trial (``out/report/``); runs after the
-    stages whose outputs it shows, and writes quality.json first so the page can show it."""
+    stages whose outputs it shows, and writes quality.json first so the page can show it.
+
+    ``figure_process`` ("auto", true or false): draw the figures in a second process while
+    the stages before this one run (:mod:`mocap.pipeline.figures_ahead`; "auto": where a
+    core is free). The page and figures are the same either way."""
     from mocap.report import write_report
+
+    from .figures_ahead import report_inputs
 
     # The page shows every warning and skipped stage of the run so far (quality.json gets
     # the same lists once the last stage has run).
-    quality = {**state.quality, "warnings": state.warning_messages(), "skipped": dict(state.skipped)}
-    # What this run wrote and still holds need not be read back (40 MB of kinematics.csv
-    # for a 10-minute trial); a file of an earlier run is read as usual.
-    written = set(state.outputs)
-    preloaded = {name: obj for name, obj in (("kinematics.csv", state.kinematics), ("markers3d.csv", state.markers3d))
-                 if obj is not None and state.cfg.out / name in written}
-    preloaded.update(state.tables)          # read or written by this run
+    quality, preloaded = report_inputs(state)
     paths = write_report(state.cfg.folder, formats=tuple(formats), quality=quality, staged=state.cfg.out,
-                         out_dir=state.cfg.out / "report", preloaded=preloaded)
+                         out_dir=state.cfg.out / "report", preloaded=preloaded, ahead=state.figures_ahead)
     state.outputs += list(paths.values())
 
 

@@ -5,6 +5,6 @@
 :mod:`~mocap.report.data`.
 """
 
-from .write import FIGURES, REPORT_FORMATS, write_report
+from .write import FIGURE_INPUTS, FIGURES, REPORT_FORMATS, draw_figures, write_report
 
-__all__ = ["write_report", "FIGURES", "REPORT_FORMATS"]
+__all__ = ["write_report", "draw_figures", "FIGURES", "FIGURE_INPUTS", "REPORT_FORMATS"]

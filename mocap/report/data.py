@@ -84,10 +84,17 @@ class _Folders:
         return iter(seen.values())
 
 
-def _load(trial_dir, staged=None, preloaded=None) -> _Outputs:
+#: The tables of :class:`_Outputs`, by the file each comes from.
+TABLE_FILES = {"kinematics": "kinematics.csv", "markers3d": "markers3d.csv", "joints": "joints.csv",
+               "torques": "torques.csv", "motors": "motors.csv", "sar_forces": "sar_forces.csv"}
+
+
+def _load(trial_dir, staged=None, preloaded=None, fields=None) -> _Outputs:
     """Read a trial's outputs; ``preloaded`` maps a file name (``"kinematics.csv"``,
     ``"markers3d.csv"``, ``"joints.csv"`` ...) to the object just written there, used
-    instead of reading it."""
+    instead of reading it. ``fields`` names the tables to load (keys of
+    :data:`TABLE_FILES`; default all), the JSON files being read in any case."""
+    wanted = set(TABLE_FILES) if fields is None else set(fields)
     preloaded = preloaded or {}
     trial_dir = Path(trial_dir)
     if not trial_dir.is_dir():
@@ -104,13 +111,17 @@ def _load(trial_dir, staged=None, preloaded=None) -> _Outputs:
     o.quality = _read_json(out / "quality.json")
     o.triangulation = _read_json(out / "triangulation.json")
     o.metrics = _read_json(out / "metrics.json")
-    if "kinematics.csv" in preloaded:
+    if "kinematics" not in wanted:
+        pass
+    elif "kinematics.csv" in preloaded:
         o.kinematics = preloaded["kinematics.csv"]
     elif (out / "kinematics.csv").is_file():
         from mocap.io.kinematics import read_kinematics
 
         o.kinematics = read_kinematics(out / "kinematics.csv")
-    if "markers3d.csv" in preloaded:
+    if "markers3d" not in wanted:
+        pass
+    elif "markers3d.csv" in preloaded:
         o.markers3d = preloaded["markers3d.csv"]
     elif (out / "markers3d.csv").is_file():
         from mocap.io.markers3d import read_markers3d
@@ -120,6 +131,8 @@ def _load(trial_dir, staged=None, preloaded=None) -> _Outputs:
 
     for attr, name, read in (("joints", "joints.csv", read_joints), ("torques", "torques.csv", read_torques),
                              ("motors", "motors.csv", read_motors), ("sar_forces", "sar_forces.csv", read_sar_forces)):
+        if attr not in wanted:
+            continue
         if name in preloaded:
             setattr(o, attr, preloaded[name])
         elif (out / name).is_file():

@@ -29,7 +29,7 @@ from .data import _load
 from .figures import _FIGURE_BUILDERS, _png
 from .page import _page
 
-__all__ = ["write_report", "FIGURES", "REPORT_FORMATS"]
+__all__ = ["write_report", "draw_figures", "FIGURES", "FIGURE_INPUTS", "REPORT_FORMATS"]
 
 
 REPORT_FORMATS = ("png", "html")
@@ -38,9 +38,50 @@ REPORT_FORMATS = ("png", "html")
 #: Figure names, in page order (``<name>.png`` in the report folder).
 FIGURES = ("path3d", "position", "velocity", "acceleration", "jerk", "joints", "dynamics", "sar", "residuals")
 
+#: What each figure reads: the :class:`~mocap.report.data._Outputs` tables and the
+#: ``quality`` sections (the JSON files and the trial's 2D data and calibration are read as
+#: well). A pipeline can draw a figure before its report stage once all of these are final
+#: (:mod:`mocap.pipeline.figures_ahead`); a figure reading anything more must say so here.
+FIGURE_INPUTS = {
+    "path3d": (("kinematics", "markers3d", "joints"), ("shaft", "rcm")),
+    "position": (("kinematics", "markers3d"), ()),
+    "velocity": (("kinematics", "markers3d"), ()),
+    "acceleration": (("kinematics", "markers3d"), ()),
+    "jerk": (("kinematics", "markers3d"), ()),
+    "joints": (("joints",), ()),
+    "dynamics": (("torques", "motors"), ("dynamics",)),
+    "sar": (("sar_forces",), ()),
+    "residuals": (("markers3d",), ("triangulation",)),
+}
+
+
+def draw_figures(names, outputs) -> dict:
+    """Draw figures and encode them, recording the warnings each raises.
+
+    Parameters
+    ----------
+    names : sequence of str
+        From :data:`FIGURES`.
+    outputs : mocap.report.data._Outputs
+
+    Returns
+    -------
+    dict
+        name -> ``(png bytes or None, text, [(warning category, message), ...])``: None and
+        the reason when the outputs cannot support the figure, else the PNG and its caption.
+    """
+    drawn = {}
+    for name in names:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            fig, text = _FIGURE_BUILDERS[name](outputs)
+            png = None if fig is None else _png(fig)
+        drawn[name] = (png, text, [(w.category, w.message) for w in caught])
+    return drawn
+
 
 def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=None, staged=None,
-                 preloaded=None) -> dict:
+                 preloaded=None, ahead=None) -> dict:
     """Write a trial's figures and its HTML report.
 
     Parameters
@@ -70,6 +111,13 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
         ``read_points2d`` returns them, for the residual figure); used instead of reading
         those files (the pipeline's report stage passes what it read and wrote: reading
         120 MB of CSV again took a 10-minute trial's report 2.5 s).
+    ahead : object, optional
+        Figures drawn elsewhere from these same outputs (the pipeline draws them in a
+        second process while its later stages run:
+        :class:`mocap.pipeline.figures_ahead.FiguresAhead`): ``ahead.names()`` gives the
+        figures it will provide, and ``ahead.collect()``, called once the others are drawn
+        here, returns them as :func:`draw_figures` does (one it fails to give is drawn
+        here). Warnings are raised here in page order either way.
 
     Returns
     -------
@@ -102,12 +150,15 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
     figures, skipped = {}, {}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
+        drawn = _draw_with(ahead, o)
         for name in FIGURES:
-            fig, text = _FIGURE_BUILDERS[name](o)
-            if fig is None:
+            png, text, raised = drawn[name]
+            for category, message in raised:
+                warnings.warn(message, category)
+            if png is None:
                 skipped[name] = text
             else:
-                figures[name] = (_png(fig), text)
+                figures[name] = (png, text)
     # Warnings raised while drawing belong on the page too, and are passed on to the caller.
     if caught and o.quality is not None:
         listed = [str(w) for w in o.quality.get("warnings") or []]
@@ -144,3 +195,14 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
         write_text_atomic(path, _page(o, figures, skipped, notes))
         written["html"] = path
     return written
+
+
+def _draw_with(ahead, o) -> dict:
+    """Every figure, as :func:`draw_figures` returns them: those ``ahead`` does not provide
+    drawn here first, then its own collected (and any it failed to give drawn here)."""
+    elsewhere = set(ahead.names()) if ahead is not None else set()
+    drawn = draw_figures([n for n in FIGURES if n not in elsewhere], o)
+    if elsewhere:
+        drawn.update({n: v for n, v in ahead.collect().items() if n in elsewhere})
+        drawn.update(draw_figures([n for n in FIGURES if n not in drawn], o))
+    return drawn

@@ -1,0 +1,256 @@
+"""The report's figures drawn in a second process while the pipeline's later stages run.
+
+Drawing the figures of a 10-minute trial takes matplotlib several seconds of one core, and
+the report is the last stage. Most figures only need the outputs of early stages: the
+kinematics figures need nothing after ``write_kinematics``, the residuals nothing after
+``triangulate``. So, when a pipeline has a report stage, a figure is handed to a worker
+process as soon as every stage that produces what it reads (:data:`PRODUCERS`, from
+:data:`mocap.report.FIGURE_INPUTS`) has run, and the report stage collects the PNGs. The
+figures are the ones the report stage would draw itself, byte for byte (tested): each is
+drawn from the objects the report stage would be given, and none of those changes after
+its producing stages.
+
+The worker (:mod:`mocap.pipeline.figure_worker`) is a subprocess started with the first
+stage; it imports matplotlib while the first stages run, ignores Ctrl-C (the parent decides
+when a run stops) and is reused by later trials of the same process. It is used only where
+a core is otherwise idle: not in a ``--jobs`` worker or a Dask worker (a process or thread
+other than the main one of the main process), and not on a one-core machine. Whatever goes
+wrong in it, the report stage draws the figure itself.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from pathlib import Path
+
+#: The stages whose results each report input depends on (kinematics: every conditioning
+#: step; joints: rcm computes them, export writes joints.csv and hands the table over).
+PRODUCERS = {
+    "kinematics": ("triangulate", "fill", "lowpass", "derivatives", "write_kinematics"),
+    "markers3d": ("triangulate",),
+    "joints": ("triangulate", "fill", "lowpass", "derivatives", "rcm", "export"),
+    "torques": ("dynamics",),
+    "motors": ("dynamics",),
+    "sar_forces": ("sar",),
+    # quality.json sections
+    "shaft": ("shaft_check",),
+    "rcm": ("rcm",),
+    "dynamics": ("dynamics",),
+    "triangulation": ("triangulate",),
+}
+
+def claim(request: Path, name: str) -> bool:
+    """Take figure ``name`` of ``request`` for drawing; True for the one process (the worker
+    or the report stage) that gets it (an exclusive file creation is atomic)."""
+    try:
+        os.close(os.open(f"{request}.{name}.claim", os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        return False
+    return True
+
+
+class _Worker:
+    """A ``python -m mocap.pipeline.figure_worker`` process; requests and results travel as
+    pickle files in a private folder, announced by one line on its stdin / stdout each.
+
+    A plain subprocess rather than :mod:`multiprocessing`: its ``spawn`` and ``forkserver``
+    start methods import the caller's main script again in the child (re-running a user's
+    script that has no ``if __name__ == "__main__"`` guard), and ``fork`` copies a process
+    that may hold threads and locks.
+    """
+
+    def __init__(self):
+        import subprocess
+        import sys
+        import tempfile
+
+        self.folder = Path(tempfile.mkdtemp(prefix="mocap-figures-"))
+        # The worker imports this very mocap, wherever it was imported from.
+        here = str(Path(__file__).resolve().parents[2])
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)}
+        self.proc = subprocess.Popen([sys.executable, "-m", "mocap.pipeline.figure_worker"], env=env,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        self.sent = 0
+        self.pending: list = []
+        self.ready = False
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def wait_ready(self) -> bool:
+        """Wait until the worker has imported what it draws with (its first line); False
+        if it ended instead."""
+        if not self.ready:
+            self.ready = self.proc.stdout.readline().strip() == b"ready"
+        return self.ready
+
+    def submit(self, payload) -> Path:
+        """Send one request ``(figure names, outputs)``; returns its path."""
+        import pickle
+
+        self.sent += 1
+        request = self.folder / f"request-{self.sent}.pkl"
+        with open(request, "wb") as fh:
+            pickle.dump(payload, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        self.proc.stdin.write(f"{request}\n".encode())
+        self.proc.stdin.flush()
+        self.pending.append(request)
+        return request
+
+    def result(self, request: Path) -> dict:
+        """What the worker drew of ``request`` (answers come in order); {} if it failed."""
+        import pickle
+
+        body = {}
+        if not self.wait_ready():
+            return body
+        while request in self.pending:
+            done = self.pending.pop(0)
+            line = self.proc.stdout.readline().decode().strip()
+            answer = done.with_suffix(".out")
+            body = {}
+            if line == f"ok {done}":
+                with open(answer, "rb") as fh:
+                    body = pickle.load(fh)
+            for f in (done, answer, *done.parent.glob(f"{done.name}.*.claim")):
+                f.unlink(missing_ok=True)
+        return body
+
+    def close(self) -> None:
+        import shutil
+
+        try:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=10)
+        except Exception:  # noqa: BLE001 - a worker that will not end is killed
+            self.proc.kill()
+        self.proc.stdout.close()
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+_WORKER = None
+
+
+def _worker() -> _Worker:
+    """This process's figure worker, started on first use (and again if it died)."""
+    global _WORKER
+    if _WORKER is None or not _WORKER.alive():
+        import atexit
+
+        if _WORKER is not None:
+            _WORKER.close()
+        _WORKER = _Worker()
+        atexit.register(_WORKER.close)
+    return _WORKER
+
+
+def wanted(setting) -> bool:
+    """Whether to draw ahead: ``setting`` True / False, or ``"auto"`` (a spare core, in
+    the main thread of a process that is not itself a worker)."""
+    if setting is True or setting is False:
+        return setting
+    if setting != "auto":
+        from mocap.core.errors import MocapValueError
+
+        raise MocapValueError(f"report figure_process: expected \"auto\", true or false, got {setting!r}")
+    import multiprocessing
+
+    return ((os.cpu_count() or 1) >= 2 and multiprocessing.parent_process() is None
+            and threading.current_thread() is threading.main_thread())
+
+
+def figure_waits(stage_names) -> dict:
+    """For each report figure, the stages of this pipeline (before its report stage) that
+    must have run before it can be drawn."""
+    from mocap.report import FIGURE_INPUTS
+
+    stages = list(stage_names)
+    before = set(stages[:stages.index("report")]) if "report" in stages else set(stages)
+    return {name: {s for key in (*tables, *sections) for s in PRODUCERS[key]} & before
+            for name, (tables, sections) in FIGURE_INPUTS.items()}
+
+
+class FiguresAhead:
+    """Hands figures to the worker as their inputs become final; see the module docstring.
+
+    Parameters
+    ----------
+    stage_names : sequence of str
+        The pipeline's stages in order; only those before its report stage count.
+    """
+
+    def __init__(self, stage_names):
+        self._waits = figure_waits(stage_names)
+        self._done: set = set()
+        self._requests: dict = {}
+        self._worker = _worker()       # starts importing matplotlib while the first stages run
+
+    def stage_done(self, stage: str, state) -> None:
+        """Record that ``stage`` ran; send the figures whose inputs are now final."""
+        self._done.add(stage)
+        ready = [n for n, waits in self._waits.items() if n not in self._requests and waits <= self._done]
+        if not ready:
+            return
+        request = None
+        if self._worker.alive():       # else the report stage draws them (no restart mid-trial)
+            try:
+                request = self._worker.submit((ready, _outputs_for(ready, state)))
+            except Exception:  # noqa: BLE001 - the report stage draws these itself
+                request = None
+        self._requests.update(dict.fromkeys(ready, request))
+
+    def names(self) -> list:
+        """The figures the worker will provide. Those it has not started are taken back
+        first, last first (it works from the first), for the report stage to draw
+        meanwhile."""
+        for name in reversed(list(self._requests)):
+            request = self._requests[name]
+            try:
+                if request is not None and (not self._worker.alive() or claim(request, name)):
+                    self._requests[name] = None
+            except OSError:              # its folder is gone with its worker
+                self._requests[name] = None
+        return [n for n, r in self._requests.items() if r is not None]
+
+    def collect(self) -> dict:
+        """The figures the worker drew (waiting for it), as :func:`mocap.report.draw_figures`
+        returns them; any it failed to draw are left out."""
+        drawn = {}
+        for request in dict.fromkeys(r for r in self._requests.values() if r is not None):
+            try:
+                body = self._worker.result(request)
+            except Exception:  # noqa: BLE001 - a broken worker: the report stage draws
+                body = {}
+            drawn.update({n: v for n, v in body.items() if self._requests.get(n) == request})
+        return drawn
+
+
+def report_inputs(state) -> tuple[dict, dict]:
+    """``(quality, preloaded)`` as the report stage passes them to
+    :func:`mocap.report.write_report` at this point of the run."""
+    quality = {**state.quality, "warnings": state.warning_messages(), "skipped": dict(state.skipped)}
+    # What this run wrote and still holds need not be read back (40 MB of kinematics.csv
+    # for a 10-minute trial); a file of an earlier run is read as usual.
+    written = set(state.outputs)
+    preloaded = {name: obj for name, obj in (("kinematics.csv", state.kinematics), ("markers3d.csv", state.markers3d))
+                 if obj is not None and state.cfg.out / name in written}
+    preloaded.update(state.tables)          # read or written by this run
+    return quality, preloaded
+
+
+def _outputs_for(names, state):
+    """The report's view of the outputs, with only what these figures read."""
+    from mocap.io.atomic import to_jsonable
+    from mocap.report import FIGURE_INPUTS
+    from mocap.report.data import TABLE_FILES, _load
+
+    quality, preloaded = report_inputs(state)
+    fields = {t for n in names for t in FIGURE_INPUTS[n][0]}
+    # Only the tables these figures read travel to the worker (the 2D data too: residuals).
+    files = set(TABLE_FILES.values())
+    keep = {TABLE_FILES[f] for f in fields}
+    preloaded = {k: v for k, v in preloaded.items() if k in keep or (k not in files and "residuals" in names)}
+    outputs = _load(state.cfg.folder, state.cfg.out, preloaded, fields=fields)
+    outputs.quality = to_jsonable(quality)
+    return outputs

@@ -1,0 +1,136 @@
+"""The report's figures drawn ahead in a second process (mocap.pipeline.figures_ahead)."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from mocap.core.errors import MocapValueError
+from mocap.pipeline import figures_ahead
+from mocap.pipeline.registry import STEPS
+from mocap.pipeline.runner import load_pipeline, run_trial
+from mocap.report import FIGURE_INPUTS, FIGURES
+
+REPO = Path(__file__).resolve().parents[2]
+JOINT_INPUTS = REPO / "pipelines" / "joint-inputs.toml"
+
+
+def _pipeline(tmp_path, setting: str) -> Path:
+    text = JOINT_INPUTS.read_text()
+    text, n = re.subn(r'(stage = "report"[^\n]*\n)', lambda m: m.group(1) + f"figure_process = {setting}\n", text,
+                      count=1)
+    assert n == 1
+    path = tmp_path / f"joint-inputs-{setting.strip(chr(34))}.toml"
+    path.write_text(text)
+    return path
+
+
+def _run(calibrated_session, tmp_path, setting: str, where: str):
+    """trial_01 run through joint-inputs with ``figure_process = setting``, in its own copy
+    of the session (same folder names, so that the pages can be compared)."""
+    root = tmp_path / where / "s"
+    shutil.copytree(calibrated_session / "calib", root / "calib")
+    shutil.copytree(calibrated_session / "trial_01", root / "trial_01", ignore=shutil.ignore_patterns("out"))
+    res = run_trial(load_pipeline(_pipeline(tmp_path, setting)), root / "trial_01", force=True)
+    assert res.status == "ok", res.reason
+    return root / "trial_01" / "out" / "report"
+
+
+def _page(report: Path) -> str:
+    """report.html without what differs between two runs in two folders: the folder (in
+    the paths shown) and the drive simulation's own run time."""
+    text = (report / "report.html").read_text().replace(str(report.parents[2]), "ROOT")
+    return re.sub(r"wall_time_s&quot;: [0-9.e+-]+", "wall_time_s&quot;: T", text)
+
+
+@pytest.mark.slow
+def test_figures_drawn_ahead_equal_those_drawn_by_the_report_stage(calibrated_session, tmp_path, monkeypatch):
+    from_worker = []
+    collect = figures_ahead.FiguresAhead.collect
+
+    def spy(self):
+        drawn = collect(self)
+        from_worker.extend(drawn)
+        return drawn
+
+    monkeypatch.setattr(figures_ahead.FiguresAhead, "collect", spy)
+    alone = _run(calibrated_session, tmp_path, "false", "alone")
+    assert from_worker == []
+    # A worker still importing matplotlib would lose every figure to the report stage on
+    # this short trial: start it first.
+    assert figures_ahead._worker().wait_ready()
+    ahead = _run(calibrated_session, tmp_path, "true", "ahead")
+    assert from_worker, "the worker drew no figure"
+    names = sorted(p.name for p in alone.iterdir())
+    assert names == sorted(p.name for p in ahead.iterdir())
+    assert {f"{n}.png" for n in ("position", "velocity", "joints", "dynamics", "residuals")} <= set(names)
+    for name in names:
+        if name.endswith(".png"):
+            assert (alone / name).read_bytes() == (ahead / name).read_bytes(), name
+    assert _page(alone) == _page(ahead)
+
+
+@pytest.mark.slow
+def test_a_worker_that_fails_leaves_the_figures_to_the_report_stage(calibrated_session, tmp_path, monkeypatch):
+    """A worker that cannot start (here: it exits at once) changes nothing in the report."""
+    alone = _run(calibrated_session, tmp_path, "false", "alone")
+
+    class Broken(figures_ahead._Worker):
+        def __init__(self):
+            import subprocess
+            import tempfile
+
+            self.folder = Path(tempfile.mkdtemp(prefix="mocap-figures-test-"))
+            self.proc = subprocess.Popen([sys.executable, "-c", "pass"], stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE)
+            self.sent, self.pending, self.ready = 0, [], False
+
+    monkeypatch.setattr(figures_ahead, "_WORKER", None)
+    monkeypatch.setattr(figures_ahead, "_Worker", Broken)
+    broken = _run(calibrated_session, tmp_path, "true", "broken")
+    for name in sorted(p.name for p in alone.iterdir()):
+        if name.endswith(".png"):
+            assert (alone / name).read_bytes() == (broken / name).read_bytes(), name
+    assert _page(alone) == _page(broken)
+    monkeypatch.setattr(figures_ahead, "_WORKER", None)   # the next test starts a real worker again
+
+
+def test_claim_goes_to_one_taker(tmp_path):
+    request = tmp_path / "request-1.pkl"
+    assert figures_ahead.claim(request, "joints")
+    assert not figures_ahead.claim(request, "joints")
+    assert figures_ahead.claim(request, "path3d")
+
+
+def test_every_figure_input_has_its_producing_stages():
+    for name in FIGURES:
+        tables, sections = FIGURE_INPUTS[name]
+        for key in (*tables, *sections):
+            assert key in figures_ahead.PRODUCERS, (name, key)
+    assert {s for stages in figures_ahead.PRODUCERS.values() for s in stages} <= set(STEPS)
+
+
+def test_figures_wait_for_their_stages():
+    waits = figures_ahead.figure_waits(["triangulate", "fill", "lowpass", "derivatives", "write_kinematics",
+                                        "shaft_check", "rcm", "export", "dynamics", "report", "metrics"])
+    assert waits["residuals"] == {"triangulate"}
+    assert waits["position"] == {"triangulate", "fill", "lowpass", "derivatives", "write_kinematics"}
+    assert waits["path3d"] == waits["position"] | {"shaft_check", "rcm", "export"}
+    assert waits["dynamics"] == {"dynamics"}
+    assert waits["sar"] == set()          # no sar stage: sar_forces.csv cannot change during the run
+
+
+def test_auto_only_in_the_main_thread_and_setting_checked():
+    assert figures_ahead.wanted(True) is True and figures_ahead.wanted(False) is False
+    seen = []
+    thread = threading.Thread(target=lambda: seen.append(figures_ahead.wanted("auto")))
+    thread.start()
+    thread.join()
+    assert seen == [False]
+    with pytest.raises(MocapValueError, match="figure_process"):
+        figures_ahead.wanted("sometimes")
