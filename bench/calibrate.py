@@ -16,7 +16,10 @@ Run from the repository root:
   error of the Brown refinement causes (its raw error against its shape error), beside the
   Cramér-Rao spread of that displacement: the 7-dof similarity fitted to the cube's pixels
   with the true cameras held fixed, its covariance from the pixel noise and the number of
-  digitised cube frames (``--calib-frames``, averaged as ``mocap calibrate`` does).
+  digitised cube frames (``--calib-frames``, averaged as ``mocap calibrate`` does); and the
+  error of the true cameras registered on this session's own noisy cube pixels (the ML
+  similarity), with the Brown refinement's error as a ratio to it: how close the wand comes
+  to a perfect relative geometry placed in the lab by the same corners.
 """
 
 from __future__ import annotations
@@ -86,6 +89,24 @@ def frame_bound_mm(s, sigma_px, n_frames):
     return 1e3 * np.sqrt(np.mean(np.einsum("nij,jk,nik->n", G, cov, G)))
 
 
+def registered_true_cameras_error_mm(s, trial):
+    """Raw 3D RMS error (mm) of the true cameras registered on this session's noisy cube
+    pixels: the ML similarity of the cube into the true cameras' frame, fitted to the
+    digitised corners, defines the lab frame. No calibration from these corners can place
+    the lab frame better on average; this is the error a perfect relative geometry leaves."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    cams, X = true_cameras(s), s.object_points_m
+    p = least_squares(lambda p: (cams.project(_similarity(p, X)) - s.calib_uv_px).ravel(), np.zeros(7)).x
+    Y = cams.triangulate(trial.uv_px).points_m.reshape(-1, 3)
+    R = Rotation.from_rotvec(p[:3]).as_matrix()
+    lab = np.exp(-p[6]) * (Y - p[3:6]) @ R           # the inverse similarity, row vectors
+    truth = trial.tool.positions_m[:, :2].reshape(-1, 3)
+    ok = np.isfinite(lab).all(axis=1)
+    return 1e3 * np.sqrt(np.mean(np.sum((lab[ok] - truth[ok]) ** 2, axis=1)))
+
+
 def cube(s, loo=False):
     return calibrate_cameras(s.object_points_m, s.calib_uv_px, camera_names=s.cameras.names,
                              marker_names=s.object_names, leave_one_out=loo)
@@ -117,7 +138,7 @@ def timing():
 def accuracy(seeds, calib_frames=1):
     head = (f"{'seed':>4} {'distortion':>10} | {'cube DLT':>13} | {'wand DLT':>14} | {'wand brown':>13} | "
             f"{'true':>13} | ratios to true: cube, wand DLT, wand brown | lab frame mm: brown, CRB | "
-            "length SD / predicted: DLT, brown | DLT cube check p")
+            "length SD / predicted: DLT, brown | DLT cube check p | registered true mm, brown / it")
     print(f"\naccuracy ({calib_frames} digitised cube frame(s)): tool markers 3D RMS error, mm, raw / shape "
           "(after the best similarity)")
     print(head)
@@ -139,12 +160,14 @@ def accuracy(seeds, calib_frames=1):
                 p_dlt = res.extra["cube_check"]["p_value"] if model == "dlt" else p_dlt
             e.append(errors_mm(true_cameras(s), trial))
             t = e[-1][0]
+            reg = registered_true_cameras_error_mm(s, trial)
             cells = [f"{r:6.3f}/{sh:6.3f}" for r, sh in e]
             cells[1] += flags[0]
             frame = np.sqrt(max(e[2][0] ** 2 - e[2][1] ** 2, 0.0))
             print(f"{seed:>4} {level + f' {k1:+.1f}':>10} | {' | '.join(cells)} | "
                   f"{e[0][0] / t:.3f}, {e[1][0] / t:.3f}{flags[0]}, {e[2][0] / t:.3f} | "
-                  f"{frame:.3f}, {frame_bound_mm(s, 0.5, calib_frames):.3f} | {sd[0]:.3f}, {sd[1]:.3f} | {p_dlt:.2g}", flush=True)
+                  f"{frame:.3f}, {frame_bound_mm(s, 0.5, calib_frames):.3f} | {sd[0]:.3f}, {sd[1]:.3f} | {p_dlt:.2g} | "
+                  f"{reg:.3f}, {e[2][0] / reg:.3f}", flush=True)
             rows.append(e)
     return rows
 

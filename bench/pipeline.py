@@ -67,6 +67,22 @@ def pipeline_with_method(method: str, folder: Path) -> Path:
     return path
 
 
+def worker_cpu_seconds() -> float:
+    """CPU seconds used so far by the report's figure worker (Linux /proc; 0 without one)."""
+    import os
+
+    from mocap.pipeline import figures_ahead
+
+    w = figures_ahead._WORKER
+    if w is None or not w.alive():
+        return 0.0
+    try:
+        fields = Path(f"/proc/{w.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")   # utime + stime
+
+
 def run(session: Path, method: str, work: Path):
     trial = session / f"bench_{method}"
     shutil.rmtree(trial, ignore_errors=True)
@@ -75,12 +91,18 @@ def run(session: Path, method: str, work: Path):
     t0 = time.perf_counter()
     res = run_trial(pipe, trial, force=True)
     wall = time.perf_counter() - t0
+    WORKER_CPU[method] = worker_cpu_seconds() - WORKER_CPU.get("_total", 0.0)
+    WORKER_CPU["_total"] = WORKER_CPU[method] + WORKER_CPU.get("_total", 0.0)
     if res.status != "ok":
         raise SystemExit(f"{method}: {res.status}: {res.reason}")
     q = json.loads((trial / "out" / "quality.json").read_text())
     stages = {s["stage"]: float(s["seconds"]) for s in q["parameters"]}
     cpu = {s["stage"]: float(s.get("cpu_seconds", float("nan"))) for s in q["parameters"]}
     return trial, stages, wall, q, cpu
+
+
+#: The figure worker's CPU seconds during each method's run (it is not in the process's own).
+WORKER_CPU: dict = {}
 
 
 def agreement(a: Path, b: Path) -> list[str]:
@@ -133,6 +155,8 @@ def main():
             tot = {m: sum(results[m][idx].values()) for m in methods}
             print(f"{'whole pipeline':18s}" + "".join(f"{tot[m]:14.2f}" for m in methods)
                   + "".join(f"{tot[m] / tot[first]:14.1f}" for m in methods[1:]))
+        print("figure worker (a second process drawing the report's figures during the run), CPU s: "
+              + ", ".join(f"{m} {WORKER_CPU.get(m, 0.0):.2f}" for m in methods))
         for m in methods:
             d = results[m][3]["dynamics"]
             print(f"{m}: drive simulation {d['solver']['wall_time_s']:.2f} s, servo rate {d['solver'].get('servo_rate_hz')}, "

@@ -69,7 +69,7 @@ class _Worker:
         # The worker imports this very mocap, wherever it was imported from.
         here = str(Path(__file__).resolve().parents[2])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)}
-        self.proc = subprocess.Popen([sys.executable, "-m", "mocap.pipeline.figure_worker"], env=env,
+        self.proc = subprocess.Popen([sys.executable, "-m", "mocap.pipeline.figure_worker", str(self.folder)], env=env,
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
         self.sent = 0
         self.pending: list = []

@@ -100,6 +100,24 @@ def test_a_worker_that_fails_leaves_the_figures_to_the_report_stage(calibrated_s
     monkeypatch.setattr(figures_ahead, "_WORKER", None)   # the next test starts a real worker again
 
 
+def test_worker_answers_and_cleans_up_when_its_input_ends():
+    """A request for a figure whose data are absent is answered (the figure skipped, with
+    its reason); at the end of its input (a parent that died) the worker removes its folder."""
+    from mocap.report.data import _Outputs
+
+    worker = figures_ahead._Worker()
+    try:
+        assert worker.wait_ready()
+        request = worker.submit((["sar"], _Outputs(trial_dir=Path("."), out=Path("."))))
+        png, text, raised = worker.result(request)["sar"]
+        assert png is None and "sar" in text.lower()
+    finally:
+        worker.proc.stdin.close()
+        assert worker.proc.wait(timeout=30) == 0
+        worker.proc.stdout.close()
+    assert not worker.folder.exists()
+
+
 def test_claim_goes_to_one_taker(tmp_path):
     request = tmp_path / "request-1.pkl"
     assert figures_ahead.claim(request, "joints")
