@@ -21,6 +21,7 @@ A column of cells is a uint8 array of shape (slots, n); text must not contain NU
 
 from __future__ import annotations
 
+import functools
 import re
 
 import numpy as np
@@ -30,9 +31,14 @@ _POW10 = 10.0 ** np.arange(23)                     # exact in binary64 up to 10*
 _POW10_SIGNED = np.array([float(f"1e{k}") for k in range(-22, 23)])  # nearest binary64 to 10**k
 _LIMIT = 2.0 ** 52                                 # scaled values must be exact integers below this
 _ZERO, _DOT, _MINUS, _PLUS, _E = (np.uint8(ord(c)) for c in "0.-+e")
-#: Largest precision per kind that the vectorised path can round exactly (15 significant
+#: Largest precision per kind that the vectorised path can round exactly (17 significant
 #: digits, 22 decimals); beyond, every value would be formatted by Python anyway.
-_FAST_PRECISION = {"e": 14, "g": 15, "f": 22}
+_FAST_PRECISION = {"e": 16, "g": 17, "f": 22}
+#: Significant digits up to which one binary64 product a * 10**k is precise enough; 16 and
+#: 17 digits (``%.17g`` round-trips every double) scale in double-double arithmetic.
+_SINGLE_SIG = 12
+_DD_MAX_K = 280                                    # |k| of 10**k in the double-double table
+_SPLIT = 134217729.0                               # 2**27 + 1, Dekker's splitter
 
 
 def parse_format(fmt: str) -> tuple[int, str] | None:
@@ -155,19 +161,24 @@ def _scientific_slots(a, p, kind):
     m, X, exact = _significand(a, sig)
     digits = _digits(m, sig)
     if kind == "e":
-        as_exp, kept = np.ones(m.size, bool), np.full(m.size, sig)
+        as_exp, kept = np.ones(m.size, bool), np.full(m.size, sig, np.int8)
     else:                                             # %g: no trailing zeros; exponent outside [-4, sig)
         as_exp = (X < -4) | (X >= sig)
         kept = sig - _trailing_zeros(digits)
     fixed = ~as_exp
-    small = fixed & (X < 0)                           # 0.000ddd
-    slots = [(_ZERO, small), (_DOT, small), (_ZERO, small & (X <= -2)), (_ZERO, small & (X <= -3)),
-             (_ZERO, small & (X <= -4))]
+    # small integer codes (int8: sig <= 17) keep the per-slot comparisons below cheap
+    x8 = np.clip(X, -5, sig).astype(np.int8)
+    small = fixed & (x8 < 0)                          # 0.000ddd
+    slots = [(_ZERO, small), (_DOT, small), (_ZERO, small & (x8 <= -2)), (_ZERO, small & (x8 <= -3)),
+             (_ZERO, small & (x8 <= -4))]
+    # digit j prints when significant or before the point of a fixed number; the point
+    # follows digit X of a fixed number with digits after it, digit 0 of an exponent one
+    shown = np.maximum(kept, np.where(fixed, np.maximum(x8 + 1, 0), 0).astype(np.int8))
+    point_at = np.where(fixed & (kept > x8 + 1), x8, np.where(as_exp & (kept > 1), 0, -1)).astype(np.int8)
     for j in range(sig):
-        slots.append((digits[j], (j < kept) | (fixed & (j <= X))))
+        slots.append((digits[j], shown > j))
         if j < sig - 1:
-            point = (fixed & (X == j) & (kept > j + 1)) | (as_exp & (kept > 1) if j == 0 else False)
-            slots.append((_DOT, point))
+            slots.append((_DOT, point_at == j))
     if as_exp.any():
         ax = np.abs(X)
         slots += [(_E, as_exp), (np.where(X < 0, _MINUS, _PLUS), as_exp),
@@ -180,6 +191,8 @@ def _scientific_slots(a, p, kind):
 def _significand(a, sig):
     """Integer significand m (``sig`` digits) and decimal exponent X of a >= 0 as printf
     rounds them, and where that is exact; zero gives m = 0, X = 0."""
+    if sig > _SINGLE_SIG:
+        return _significand_wide(a, sig)
     pos = a > 0
     X = np.floor(np.log10(np.where(pos, a, 1.0))).astype(np.int64)
     y = _scale(a, sig - 1 - X)
@@ -193,6 +206,77 @@ def _significand(a, sig):
         m = np.where(carry, m // np.uint64(10), m)
         X = X + carry
     return m, X, exact & (np.abs(sig - 1 - X) <= 22)
+
+
+def _significand_wide(a, sig):
+    """:func:`_significand` for 16 or 17 digits, where a * 10**k exceeds 2**53: the product is
+    taken in double-double arithmetic (error below 1e-13 of a unit of the last digit), so
+    only values within 1e-9 of a rounding tie, or beyond the 10**k table, are left to
+    Python."""
+    with np.errstate(over="ignore", invalid="ignore"):   # beyond the table: flagged inexact below
+        return _significand_wide_unchecked(a, sig)
+
+
+def _significand_wide_unchecked(a, sig):
+    pos = a > 0
+    X = np.floor(np.log10(np.where(pos, a, 1.0))).astype(np.int64)
+    hi, lo = _scale_wide(a, sig - 1 - X)
+    top, bottom = _POW10[sig], _POW10[sig - 1]       # exact binary64 for sig <= 22
+    above = pos & ((hi > top) | ((hi == top) & (lo >= 0)))
+    below = pos & ((hi < bottom) | ((hi == bottom) & (lo < 0)))
+    shift = above.astype(np.int64) - below
+    if shift.any():              # log10 is one off next to powers of ten
+        X = X + shift
+        hi, lo = _scale_wide(a, sig - 1 - X)
+    whole = np.floor(hi)
+    rest = (hi - whole) + lo                         # hi - whole is exact; |lo| <= ulp(hi) / 2
+    more = np.floor(rest)
+    frac = rest - more
+    m = (whole.astype(np.int64) + more.astype(np.int64) + (frac > 0.5)).astype(np.uint64)
+    exact = (np.abs(frac - 0.5) > 1e-9) & (np.abs(sig - 1 - X) <= _DD_MAX_K)
+    carry = m >= np.uint64(10 ** sig)  # 9.999...95 rounds up to 10.00...
+    if carry.any():
+        m = np.where(carry, m // np.uint64(10), m)
+        X = X + carry
+    return m, X, exact
+
+
+def _scale_wide(a, k):
+    """a * 10**k as an unevaluated sum hi + lo (|lo| <= ulp(hi) / 2), relative error below
+    2**-100 for |k| <= _DD_MAX_K (Dekker's exact product of a and the high part of 10**k,
+    plus a times its low part); beyond, the caller flags the result inexact."""
+    ph, pl = _pow10_double_double()
+    i = np.clip(k, -_DD_MAX_K, _DD_MAX_K) + _DD_MAX_K
+    b, b_lo = ph[i], pl[i]
+    p = a * b
+    ah, al = _split(a)
+    bh, bl = _split(b)
+    err = ((ah * bh - p) + ah * bl + al * bh) + al * bl   # a * b - p, exactly
+    t = err + a * b_lo
+    hi = p + t
+    return hi, t - (hi - p)                          # Fast2Sum: |p| >= |t|
+
+
+def _split(x):
+    """x = hi + lo with hi holding the top 26 bits (Dekker), so hi * hi' is exact."""
+    t = x * _SPLIT
+    hi = t - (t - x)
+    return hi, x - hi
+
+
+@functools.lru_cache(maxsize=1)
+def _pow10_double_double():
+    """10**k for |k| <= _DD_MAX_K as (hi, lo) arrays: hi the nearest binary64, lo the
+    nearest binary64 to the remainder (exact rational arithmetic, once per process)."""
+    from fractions import Fraction
+
+    hi, lo = [], []
+    for k in range(-_DD_MAX_K, _DD_MAX_K + 1):
+        exact = Fraction(10) ** k
+        h = float(exact)
+        hi.append(h)
+        lo.append(float(exact - Fraction(h)))
+    return np.array(hi), np.array(lo)
 
 
 def _scale(a, k):
@@ -227,8 +311,12 @@ def _digits(m, width):
     """ASCII digits of integers 0 <= m < 10**width, leading zeros included: (width, n) uint8."""
     out = np.empty((width, m.size), np.uint8)
     q = np.asarray(m, np.uint64)
-    if width <= 9:               # 32-bit division is several times faster
-        q = q.astype(np.uint32)
+    if width > 9:                # one 64-bit division leaves two parts for 32-bit digit loops
+        high = q // np.uint64(10 ** 9)
+        out[:width - 9] = _digits(high, width - 9)
+        out[width - 9:] = _digits(q - high * np.uint64(10 ** 9), 9)
+        return out
+    q = q.astype(np.uint32)      # 32-bit division is several times faster
     ten = q.dtype.type(10)
     for j in range(width - 1, -1, -1):
         q10 = q // ten
@@ -246,7 +334,7 @@ def _significant(digits):
 
 def _trailing_zeros(digits):
     """Trailing zero digits of each significand (all but one for zero, which prints "0")."""
-    count = np.zeros(digits.shape[1], np.int64)
+    count = np.zeros(digits.shape[1], np.int8)
     run = np.ones(digits.shape[1], bool)
     for j in range(digits.shape[0] - 1, 0, -1):
         run &= digits[j] == _ZERO
@@ -258,12 +346,15 @@ def _materialise(slots, regular):
     """(slots, n) cells from ``[(char, used), ...]`` (scalars or (n,) arrays), for the
     ``regular`` rows only; slots that no row uses are left out."""
     n = regular.size
-    rows = []
+    every = bool(regular.all())
+    out = np.empty((len(slots), n), np.uint8)
+    k = 0
     for char, used in slots:
-        used = np.broadcast_to(used, (n,)) & regular
+        used = np.broadcast_to(used, (n,)) if every else np.broadcast_to(used, (n,)) & regular
         if used.any():
-            rows.append(np.where(used, char, np.uint8(0)))
-    return np.stack(rows) if rows else np.zeros((0, n), np.uint8)
+            np.multiply(used.view(np.uint8), char, out=out[k])   # char where used, else 0
+            k += 1
+    return out[:k]
 
 
 def with_text(cells, where, text: str) -> np.ndarray:

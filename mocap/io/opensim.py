@@ -66,7 +66,7 @@ from ..core.errors import InputFileError, MocapValueError, MocapWarning
 from .atomic import atomic_write
 from .markers3d import Markers3D
 from .numtext import format_cells, integer_cells, join_cells
-from .tables import check_input_file, format_floats, join_rows, rate_from_time
+from .tables import check_input_file, rate_from_time
 
 TRC_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 """Metres per unit for the TRC ``Units`` values understood by :func:`read_trc`."""
@@ -418,12 +418,12 @@ def write_mot(path, table, *, in_degrees: bool = True, name: str | None = None, 
         "endheader",
         "\t".join(("time",) + tuple(out_names)),
     ]
-    cols = [format_floats(np.nan_to_num(mat[:, c], nan=0.0), "%.17g", na="NaN", missing=np.isnan(mat[:, c]))
-            for c in range(C)]
-    with atomic_write(path, "w", newline="\n") as fh:
-        fh.write("\n".join(header) + "\n")
+    # a column at a time, vectorised (mocap.io.numtext): the text of "%.17g" % value
+    cols = [format_cells(mat[:, c], "%.17g", missing=np.isnan(mat[:, c]), missing_text="NaN") for c in range(C)]
+    with atomic_write(path, "wb") as fh:
+        fh.write(("\n".join(header) + "\n").encode("utf-8"))
         if N:
-            fh.write(join_rows(cols, sep="\t"))
+            fh.write(join_cells(cols, sep="\t"))
 
 
 write_sto = write_mot

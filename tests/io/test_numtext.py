@@ -7,8 +7,8 @@ import pytest
 
 from mocap.io.numtext import cell_texts, format_cells, integer_cells, join_cells, parse_format, text_cells
 
-FORMATS = ["%.9g", "%.6g", "%.1g", "%.0g", "%.15g", "%.17g", "%.20g", "%.2e", "%.0e", "%.14e", "%.22e", "%.6f",
-           "%.9f", "%.4f", "%.0f", "%.25f"]
+FORMATS = ["%.9g", "%.6g", "%.1g", "%.0g", "%.12g", "%.13g", "%.15g", "%.16g", "%.17g", "%.20g", "%.2e", "%.0e",
+           "%.14e", "%.15e", "%.16e", "%.22e", "%.6f", "%.9f", "%.4f", "%.0f", "%.25f"]
 
 
 def values(seed=0, n=40_000):
@@ -58,3 +58,21 @@ def test_unsupported_formats_are_refused():
     assert parse_format("%.9g") == (9, "g") and parse_format("%10.3f") is None
     with pytest.raises(ValueError, match="expected"):
         format_cells([1.0], "%d")
+
+
+@pytest.mark.parametrize("fmt", ["%.17g", "%.16e", "%.13g"])
+def test_round_trip_digits_near_ties_and_powers_of_ten(fmt):
+    """16-17 significant digits (double-double scaling): values a few ulps from a decimal
+    tie of the last digit, every decade of the double range, and the shortest-repr
+    neighbours of powers of ten, against Python."""
+    rng = np.random.default_rng(7)
+    sig = int(fmt[2:-1]) + (fmt[-1] == "e")
+    X = rng.integers(-300, 300, 20_000)
+    digits = rng.integers(10 ** (sig - 1), 10 ** sig, 20_000)
+    ties = (digits + 0.5) * 10.0 ** (X - sig + 1)                 # nearest double to a tie
+    near = np.concatenate([ties, np.nextafter(ties, 0), np.nextafter(ties, np.inf)])
+    decades = 10.0 ** np.arange(-307, 308, dtype=float)
+    x = np.concatenate([near, decades, np.nextafter(decades, 0), np.nextafter(decades, np.inf),
+                        rng.standard_normal(5000) * 10.0 ** rng.integers(-320, 308, 5000)])
+    assert cell_texts(format_cells(x, fmt)) == [fmt % v for v in x.tolist()]
+    assert np.array_equal(np.array(cell_texts(format_cells(x, "%.17g")), dtype=float), x)   # lossless
