@@ -66,9 +66,26 @@ def observations_from_long(frame, camera, marker, u, v) -> Observations2D:
     """
     import pandas as pd
 
-    frame = np.asarray(frame, dtype=np.int64)
     cam_codes, cams = pd.factorize(np.asarray(camera, dtype=object), sort=False)
     mk_codes, mks = pd.factorize(np.asarray(marker, dtype=object), sort=False)
+    return observations_from_codes(frame, cam_codes, cams, mk_codes, mks, u, v)
+
+
+def observations_from_codes(frame, camera_codes, cameras, marker_codes, markers, u, v) -> Observations2D:
+    """:func:`observations_from_long` with the names given as integer codes into name lists.
+
+    Parameters
+    ----------
+    frame : array_like of int, shape (R,)
+    camera_codes, marker_codes : array_like of int, shape (R,)
+        Indices into ``cameras`` and ``markers``.
+    cameras, markers : sequence of str
+        The names, in the order the dense array takes them.
+    u, v : array_like of float, shape (R,)
+    """
+    frame = np.asarray(frame, dtype=np.int64)
+    cam_codes, cams = np.asarray(camera_codes), list(cameras)
+    mk_codes, mks = np.asarray(marker_codes), list(markers)
     if frame.size == 0:
         raise MocapValueError("no observations")
     if frame.min() < 0:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputFileError, MocapValueError
-from ..core.types import Observations2D, observations_from_long
+from ..core.types import Observations2D, observations_from_codes
 from .atomic import atomic_write
 from .tables import check_frame_jumps, check_input_file, first_duplicate, read_csv_checked
 
@@ -59,7 +59,7 @@ def read_points2d_long(path, *, require_frame: bool = False) -> Observations2D:
     path = Path(path)
     required = ["camera", "marker", "u_px", "v_px"] + (["frame"] if require_frame else [])
     df = read_csv_checked(path, required=required, numeric=["u_px", "v_px"], integer=["frame"],
-                          text=["camera", "marker"], header=LONG_HEADER)
+                          text=["camera", "marker"], header=LONG_HEADER, categorical=True)
     if "frame" not in df.columns:
         df["frame"] = 0
     neg = df["frame"].to_numpy() < 0
@@ -75,11 +75,24 @@ def read_points2d_long(path, *, require_frame: bool = False) -> Observations2D:
     if dup is not None:
         raise InputFileError(path, f"duplicate observation of the same frame, camera and marker as row {dup[1]}",
                              row=dup[0], field="marker")
+    cam_codes, cams = _in_order_of_appearance(df["camera"])
+    mk_codes, mks = _in_order_of_appearance(df["marker"])
     try:
-        return observations_from_long(df["frame"].to_numpy(), df["camera"].to_numpy(), df["marker"].to_numpy(),
-                                      df["u_px"].to_numpy(), df["v_px"].to_numpy())
+        return observations_from_codes(df["frame"].to_numpy(), cam_codes, cams, mk_codes, mks,
+                                       df["u_px"].to_numpy(), df["v_px"].to_numpy())
     except MocapValueError as exc:
         raise InputFileError(path, str(exc)) from None
+
+
+def _in_order_of_appearance(column):
+    """Codes and names of a categorical column, the names numbered as they first appear in
+    the file (cameras and markers keep the file's order, as pandas.factorize gives it)."""
+    codes = column.cat.codes.to_numpy()
+    used, first = np.unique(codes, return_index=True)
+    order = used[np.argsort(first)]                     # category codes by first row
+    renumber = np.empty(len(column.cat.categories), np.int64)
+    renumber[order] = np.arange(order.size)
+    return renumber[codes], [str(column.cat.categories[c]) for c in order]
 
 
 def read_xypts(path, *, image_height_px: float | None = None, marker_names=None) -> Observations2D:

@@ -200,7 +200,7 @@ def check_input_file(path) -> Path:
 
 
 def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optional=(), allow_empty_numeric=True,
-                     header=None):
+                     header=None, categorical=False):
     """Read a CSV with a header and check its columns and values.
 
     Parameters
@@ -217,6 +217,9 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
         Columns read as non-empty strings.
     optional : sequence of str
         Columns that may be absent; checked like the others when present.
+    categorical : bool
+        Text columns as pandas categoricals (the same values; parsed straight to integer
+        codes, for long tables that repeat a few names).
 
     Returns
     -------
@@ -225,7 +228,7 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     import pandas as pd
 
     path = check_input_file(path)
-    dtypes = {c: str for c in text}
+    dtypes = {c: "category" if categorical else str for c in text}
     try:
         df = pd.read_csv(path, dtype=dtypes, skipinitialspace=True, keep_default_na=True,
                          na_values=["", "NaN", "nan", "NA"])
@@ -257,15 +260,22 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
 
 def _stripped_names(s, path, col):
     """A text column with its values stripped; names repeat (cameras, markers), so each
-    distinct value is stripped once and the column rebuilt from the codes."""
+    distinct value is stripped once and the column rebuilt from the codes (a categorical
+    column stays categorical, its codes as parsed)."""
     import pandas as pd
 
-    codes, uniques = pd.factorize(s, use_na_sentinel=True)
+    if isinstance(s.dtype, pd.CategoricalDtype):
+        codes, uniques = s.cat.codes.to_numpy(), s.cat.categories
+    else:
+        codes, uniques = pd.factorize(s, use_na_sentinel=True)
     stripped = pd.Index(uniques).astype(str).str.strip()
     bad = (codes < 0) | (np.asarray(stripped == "")[np.maximum(codes, 0)] if len(stripped) else True)
     if np.any(bad):
         row = int(np.flatnonzero(bad)[0]) + 2
         raise InputFileError(path, "empty value, expected a name", row=row, field=col)
+    if isinstance(s.dtype, pd.CategoricalDtype):
+        merged, names = pd.factorize(stripped)              # " T1" and "T1" are one name
+        return pd.Series(pd.Categorical.from_codes(merged[codes], names), index=s.index, name=s.name)
     return pd.Series(pd.array(np.asarray(stripped, dtype=object), dtype=s.dtype).take(codes), index=s.index,
                      name=s.name)
 
@@ -307,19 +317,73 @@ MAX_FRAME_JUMP = 100_000
 
 def check_frame_jumps(path, frames) -> None:
     """Refuse frame numbers with an implausible jump (e.g. ``99999999`` typed for ``999``)."""
-    u = np.unique(np.asarray(frames))
+    frames = np.asarray(frames)
+    steps = np.diff(frames)
+    if steps.size and np.all(steps >= 0):     # frames in order (the usual file): no sort needed
+        k = int(np.argmax(steps))
+        if steps[k] > MAX_FRAME_JUMP:
+            raise _frame_jump(path, frames[k], frames[k + 1], k + 3)
+        return
+    u = np.unique(frames)
     if u.size < 2:
         return
     jumps = np.diff(u)
     k = int(np.argmax(jumps))
     if jumps[k] > MAX_FRAME_JUMP:
-        row = int(np.flatnonzero(np.asarray(frames) == u[k + 1])[0]) + 2
-        raise InputFileError(path, f"frame {u[k + 1]} follows frame {u[k]}: a jump of {jumps[k]} frames "
-                                   "(frames are consecutive sample indices; a typo?)", row=row, field="frame")
+        raise _frame_jump(path, u[k], u[k + 1], int(np.flatnonzero(frames == u[k + 1])[0]) + 2)
+
+
+def _frame_jump(path, before, after, row):
+    return InputFileError(path, f"frame {after} follows frame {before}: a jump of {after - before} frames "
+                                "(frames are consecutive sample indices; a typo?)", row=row, field="frame")
 
 
 def first_duplicate(df, keys):
-    """(row, first_row) of the first duplicated key combination, file row numbers; or None."""
+    """(row, first_row) of the first duplicated key combination, file row numbers; or None.
+
+    The key columns become integer codes combined into one int64 per row, so the check is a
+    comparison of neighbours when the rows are in key order (the usual file) and one sort
+    otherwise."""
+    key = _combined_codes(df, keys)
+    if key is None:
+        return _first_duplicate_pandas(df, keys)
+    if key.size < 2 or np.all(key[1:] > key[:-1]):
+        return None
+    order = np.argsort(key, kind="stable")       # equal keys keep file order: the first is the earliest
+    ordered = key[order]
+    again = ordered[1:] == ordered[:-1]
+    if not again.any():
+        return None
+    i = int(order[1:][again].min())              # the earliest row that repeats an earlier one
+    first = int(np.flatnonzero(key == key[i])[0])
+    return int(df.index[i]) + 2, int(df.index[first]) + 2
+
+
+def _combined_codes(df, keys):
+    """One int64 per row, equal exactly where every key column is equal (NaN equal to NaN,
+    as in pandas' duplicated); None when the codes' ranges would overflow int64."""
+    import pandas as pd
+
+    key = np.zeros(len(df), np.int64)
+    size = 1
+    for col in keys:
+        s = df[col]
+        if isinstance(s.dtype, pd.CategoricalDtype):
+            codes, n = s.cat.codes.to_numpy().astype(np.int64) + 1, len(s.cat.categories) + 1
+        elif s.dtype.kind in "iu" and len(s) and int(s.max()) - int(s.min()) < 4 * len(s) + 1024:
+            codes = s.to_numpy().astype(np.int64) - int(s.min())
+            n = int(codes.max()) + 1
+        else:
+            codes, uniques = pd.factorize(s, use_na_sentinel=False)
+            codes, n = codes.astype(np.int64), len(uniques)
+        if size * max(n, 1) >= 2 ** 62:
+            return None
+        key = key * n + codes
+        size *= max(n, 1)
+    return key
+
+
+def _first_duplicate_pandas(df, keys):
     dup = df.duplicated(subset=list(keys), keep=False).to_numpy()
     if not dup.any():
         return None
