@@ -22,7 +22,13 @@ from .tables import read_csv_checked, write_table
 
 
 def _status_text(codes):
-    return np.asarray(STATUS_NAMES, dtype=object)[np.asarray(codes).ravel()]
+    """Status names of the codes, as a categorical (the CSV writer takes its codes as they are)."""
+    import pandas as pd
+
+    codes = np.asarray(codes).ravel()
+    if codes.size and (codes.min() < 0 or codes.max() >= len(STATUS_NAMES)):
+        return np.asarray(STATUS_NAMES, dtype=object)[codes]
+    return pd.Categorical.from_codes(codes, STATUS_NAMES)
 
 
 def write_kinematics(path, k: Kinematics) -> None:

@@ -102,12 +102,17 @@ def text_cells(values) -> np.ndarray:
     import pandas as pd
 
     codes, uniques = pd.factorize(np.asarray(values, dtype=object), use_na_sentinel=False)
-    encoded = [str(u).encode("utf-8") for u in uniques]
+    return coded_text_cells(codes, [str(u) for u in uniques])
+
+
+def coded_text_cells(codes, texts) -> np.ndarray:
+    """Cells of ``texts[code]`` for every code (ints, negative from the end), shape (n,) -> (slots, n)."""
+    encoded = [t.encode("utf-8") for t in texts]
     width = max((len(b) for b in encoded), default=0) or 1
     table = np.zeros((width, len(encoded)), np.uint8)
     for i, b in enumerate(encoded):
         table[:len(b), i] = np.frombuffer(b, np.uint8)
-    return table[:, codes]
+    return table[:, np.asarray(codes, np.intp)]
 
 
 def join_cells(columns, *, sep: str = ",", row_end: str = "") -> bytes:

@@ -88,7 +88,7 @@ def _map_columns(fn, n_columns, n_rows):
 
 def _column_cells(series, float_format):
     """The column's cells (mocap.io.numtext), or None for an unsupported kind."""
-    from .numtext import format_cells, integer_cells, text_cells
+    from .numtext import coded_text_cells, format_cells, integer_cells, text_cells
 
     kind = series.dtype.kind
     if kind == "f":
@@ -106,12 +106,15 @@ def _column_cells(series, float_format):
     if kind == "O" or kind == "U" or kind == "T":
         import pandas as pd
 
-        # text columns repeat a few values (status, marker names): quote each once
-        codes, uniques = pd.factorize(series, use_na_sentinel=True)
+        # text columns repeat a few values (status, marker names): quote each once; a
+        # categorical column (text categories) gives its codes without hashing
+        if isinstance(series.dtype, pd.CategoricalDtype):
+            codes, uniques = series.cat.codes.to_numpy(), series.cat.categories
+        else:
+            codes, uniques = pd.factorize(series, use_na_sentinel=True)
         if not all(isinstance(u, str) and "\0" not in u for u in uniques):
             return None
-        table = np.array([_csv_field(u) for u in uniques] + [""], dtype=object)
-        return text_cells(table[codes])  # code -1 (None, NaN) picks the trailing ""
+        return coded_text_cells(codes, [_csv_field(u) for u in uniques] + [""])  # code -1 (None, NaN): ""
     return None
 
 

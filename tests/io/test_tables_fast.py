@@ -73,3 +73,13 @@ def test_kinds_and_formats_beyond_the_fast_path_keep_pandas_bytes():
     assert format_csv(empty) == empty.to_csv(index=False)
     x = pd.DataFrame({"x": [0.1, np.nan, -1e300]})
     assert format_csv(x, float_format="%.20g") == x.to_csv(index=False, float_format="%.20g", na_rep="")
+
+
+def test_categorical_text_columns_match_pandas_bytes():
+    df = mixed_table()
+    cat = df.assign(status=df["status"].astype("category"),
+                    code=pd.Categorical.from_codes(np.arange(len(df)) % 3 - (np.arange(len(df)) % 11 == 0),
+                                                   ["measured", "filled, then", 'q"x']))
+    assert format_csv(cat) == cat.to_csv(index=False, float_format="%.9g", na_rep="")
+    numbers = df[["frame"]].assign(c=pd.Categorical([1, 2] * (len(df) // 2)))   # non-text categories: pandas
+    assert format_csv(numbers) is None
