@@ -18,7 +18,7 @@ from ..core.vocabulary import MISSING, POSITION_COLUMNS, SD_POSITION_COLUMNS, ST
 #: Kinematics attribute holding each quantity's standard deviations.
 _SD_FIELDS = {"position": "position_sd_m", "velocity": "velocity_sd_m_s",
               "acceleration": "acceleration_sd_m_s2", "jerk": "jerk_sd_m_s3"}
-from .tables import read_csv_checked, write_table
+from .tables import read_csv_checked, tiled_names, write_table
 
 
 def _status_text(codes):
@@ -46,7 +46,7 @@ def write_kinematics(path, k: Kinematics) -> None:
     cols = {
         "frame": np.repeat(k.frames, M),
         "time_s": np.repeat(k.time_s, M),
-        "marker": np.tile(np.asarray(k.markers, dtype=object), T),
+        "marker": tiled_names(k.markers, T),
         "status": _status_text(k.status),
     }
     for key, arr in (("filled", k.filled_m), ("position", k.position_m), ("velocity", k.velocity_m_s),

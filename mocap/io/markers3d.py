@@ -14,7 +14,7 @@ import numpy as np
 from ..core.errors import InputFileError
 from ..core.types import Markers3D  # noqa: F401  (re-exported: the type this module reads and writes)
 from ..core.vocabulary import MARKERS3D_COLUMNS, MARKERS3D_SD_COLUMNS
-from .tables import check_frame_jumps, first_duplicate, read_csv_checked, write_table
+from .tables import check_frame_jumps, first_duplicate, read_csv_checked, tiled_names, write_table
 
 HEADER = ",".join(MARKERS3D_COLUMNS)
 
@@ -34,7 +34,7 @@ def write_markers3d(path, m: Markers3D) -> None:
     df = pd.DataFrame({
         "frame": np.repeat(m.frames, M),
         "time_s": np.repeat(m.time_s, M),
-        "marker": np.tile(np.asarray(m.markers, dtype=object), T),
+        "marker": tiled_names(m.markers, T),
         "x_m": m.points_m[..., 0].ravel(),
         "y_m": m.points_m[..., 1].ravel(),
         "z_m": m.points_m[..., 2].ravel(),

@@ -35,6 +35,18 @@ def write_table(path, df, *, float_format: str = "%.9g") -> None:
         fh.write(data)
 
 
+def tiled_names(names, times: int):
+    """``names`` repeated ``times`` times (frame-major tables: one row per frame and name), as
+    a categorical when the names are distinct text, so :func:`write_table` takes its codes
+    without hashing every row; else an object array."""
+    import pandas as pd
+
+    names = list(names)
+    if len(set(names)) == len(names) and all(isinstance(n, str) for n in names):
+        return pd.Categorical.from_codes(np.tile(np.arange(len(names)), times), names)
+    return np.tile(np.asarray(names, dtype=object), times)
+
+
 def format_csv(df, *, float_format: str = "%.9g") -> str | None:
     """CSV text of a DataFrame as pandas writes it (``index=False``, ``na_rep=""``, minimal
     quoting), or None for a column kind :func:`csv_bytes` does not write."""
