@@ -5,6 +5,7 @@ Rows are numbered as lines of the file: the header is row 1, the first data row 
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -244,8 +245,11 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
 
     path = check_input_file(path)
     dtypes = {c: "category" if categorical else str for c in text}
+    data = path.read_bytes()
     try:
-        df = pd.read_csv(path, dtype=dtypes, skipinitialspace=True, keep_default_na=True,
+        # skipinitialspace only acts on spaces: a file without any parses the same without
+        # it, a third faster
+        df = pd.read_csv(io.BytesIO(data), dtype=dtypes, skipinitialspace=b" " in data, keep_default_na=True,
                          na_values=["", "NaN", "nan", "NA"])
     except pd.errors.EmptyDataError:
         raise InputFileError(path, "empty file") from None

@@ -91,3 +91,18 @@ def test_read_points2d_refuses_empty_names_and_stripped_duplicates(tmp_path):
     path.write_text("frame,camera,marker,u_px,v_px\n0,cam1,T1,1,2\n1,cam1,T1,1,2\n0, cam1 ,T1 ,3,4\n")
     with pytest.raises(InputFileError, match="row 4.*marker.*duplicate observation .* as row 2"):
         read_points2d(path)
+
+
+def test_files_with_and_without_spaces_parse_as_with_skipinitialspace(tmp_path):
+    from mocap.io.tables import read_csv_checked
+
+    kw = dict(dtype={"name": str}, skipinitialspace=True, keep_default_na=True, na_values=["", "NaN", "nan", "NA"])
+    for i, text in enumerate(["name,x\nT1,1.5\n\"a,b\",-2\nNA,3\n",            # no space: read without the option
+                              "name, x\nT1, 1.5\n \"a,b\",  -2\n NA,3\n"]):  # spaces before values and quotes
+        path = tmp_path / f"t{i}.csv"
+        path.write_text(text)
+        got = read_csv_checked(path, required=["x"], numeric=["x"])
+        ref = pd.read_csv(path, **kw)
+        ref.columns = [c.strip() for c in ref.columns]
+        assert got["x"].tolist() == ref["x"].tolist() == [1.5, -2.0, 3.0]
+        assert got["name"].tolist()[:2] == ref["name"].tolist()[:2] == ["T1", "a,b"] and got["name"].isna().iloc[2]
