@@ -75,7 +75,8 @@ def format_cells(x, fmt: str, *, missing=None, missing_text: str = "") -> np.nda
         return _with_texts(np.zeros((0, x.size), np.uint8), np.ones(x.size, bool), texts)
     a = np.abs(x)
     finite = np.isfinite(a)
-    a = np.where(finite, a, 0.0)
+    if not finite.all():
+        a[~finite] = 0.0
     slots, exact = _fixed_slots(a, p) if kind == "f" else _scientific_slots(a, p, kind)
     slow = ~(exact & finite) & ~missing
     regular = ~(slow | missing)
@@ -165,14 +166,14 @@ def _scientific_slots(a, p, kind):
     sig = p + 1 if kind == "e" else max(p, 1)        # significant digits
     m, X, exact = _significand(a, sig)
     digits = _digits(m, sig)
+    # small integer codes (int8: sig <= 17) keep the per-slot comparisons below cheap
+    x8 = np.clip(X, -5, sig).astype(np.int8)
     if kind == "e":
         as_exp, kept = np.ones(m.size, bool), np.full(m.size, sig, np.int8)
     else:                                             # %g: no trailing zeros; exponent outside [-4, sig)
-        as_exp = (X < -4) | (X >= sig)
+        as_exp = (x8 < -4) | (x8 >= sig)
         kept = sig - _trailing_zeros(digits)
     fixed = ~as_exp
-    # small integer codes (int8: sig <= 17) keep the per-slot comparisons below cheap
-    x8 = np.clip(X, -5, sig).astype(np.int8)
     small = fixed & (x8 < 0)                          # 0.000ddd
     slots = [(_ZERO, small), (_DOT, small), (_ZERO, small & (x8 <= -2)), (_ZERO, small & (x8 <= -3)),
              (_ZERO, small & (x8 <= -4))]
@@ -185,11 +186,15 @@ def _scientific_slots(a, p, kind):
         if j < sig - 1:
             slots.append((_DOT, point_at == j))
     if as_exp.any():
-        ax = np.abs(X)
-        slots += [(_E, as_exp), (np.where(X < 0, _MINUS, _PLUS), as_exp),
-                  (_ZERO + (ax // 100).astype(np.uint8), as_exp & (ax >= 100)),
-                  (_ZERO + (ax // 10 % 10).astype(np.uint8), as_exp),
-                  (_ZERO + (ax % 10).astype(np.uint8), as_exp)]
+        ax = np.abs(X).astype(np.uint16)            # <= 324; 16-bit arithmetic is several times faster
+        hundreds = ax // np.uint16(100)
+        rest = ax - hundreds * np.uint16(100)
+        tens = rest // np.uint16(10)
+        sign = _PLUS + (x8 < 0).view(np.uint8) * (_MINUS - _PLUS)
+        slots += [(_E, as_exp), (sign, as_exp),
+                  (_ZERO + hundreds.astype(np.uint8), as_exp & (hundreds > 0)),
+                  (_ZERO + tens.astype(np.uint8), as_exp),
+                  (_ZERO + (rest - tens * np.uint16(10)).astype(np.uint8), as_exp)]
     return slots, exact
 
 
@@ -201,16 +206,20 @@ def _significand(a, sig):
     pos = a > 0
     X = np.floor(np.log10(np.where(pos, a, 1.0))).astype(np.int64)
     y = _scale(a, sig - 1 - X)
-    shift = (pos & (y >= _POW10[sig])).astype(np.int64) - (pos & (y < _POW10[sig - 1]))
-    if shift.any():              # log10 is one off next to powers of ten
-        X = X + shift
+    above = y >= _POW10[sig]     # zero (y = 0) is below without being off
+    below = y < _POW10[sig - 1]
+    below &= pos
+    if above.any() or below.any():   # log10 is one off next to powers of ten
+        X = X + above - below.astype(np.int64)
         y = _scale(a, sig - 1 - X)
     m, exact = _round_scaled(y)
     carry = m >= np.uint64(10 ** sig)  # 9.999...95 rounds up to 10.00...
     if carry.any():
         m = np.where(carry, m // np.uint64(10), m)
         X = X + carry
-    return m, X, exact & (np.abs(sig - 1 - X) <= 22)
+    if X.size and (X.min() < sig - 23 or X.max() > sig + 21):   # 10**k beyond the exact table
+        exact &= np.abs(sig - 1 - X) <= 22
+    return m, X, exact
 
 
 def _significand_wide(a, sig):
@@ -293,12 +302,20 @@ def _scale(a, k):
 def _round_scaled(y):
     """Nearest integer to y (uint64), and where that is certainly printf's rounding: y far
     enough from a tie for its own error (< 1.5 ulp) not to matter, and an exact integer."""
-    ok = np.isfinite(y) & (y < _LIMIT)
-    y = np.where(ok, y, 0.0)
+    ok = y < _LIMIT                                  # y >= 0: False for inf and NaN
+    if not ok.all():
+        y = np.where(ok, y, 0.0)
     base = np.floor(y)
     frac = y - base
-    exact = ok & (np.abs(frac - 0.5) > y * 1e-15 + 1e-12)     # > 4 ulp of y
-    return (base + (frac > 0.5)).astype(np.uint64), exact
+    up = frac > 0.5
+    frac -= 0.5
+    np.abs(frac, out=frac)
+    tol = y * 1e-15
+    tol += 1e-12
+    exact = frac > tol                               # > 4 ulp of y from a tie
+    exact &= ok
+    base += up
+    return base.astype(np.uint64), exact
 
 
 def _digit_count(m):
