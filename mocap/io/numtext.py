@@ -34,8 +34,9 @@ _ZERO, _DOT, _MINUS, _PLUS, _E = (np.uint8(ord(c)) for c in "0.-+e")
 #: Largest precision per kind that the vectorised path can round exactly (17 significant
 #: digits, 22 decimals); beyond, every value would be formatted by Python anyway.
 _FAST_PRECISION = {"e": 16, "g": 17, "f": 22}
-#: Significant digits up to which one binary64 product a * 10**k is precise enough; 16 and
-#: 17 digits (``%.17g`` round-trips every double) scale in double-double arithmetic.
+#: Significant digits up to which one binary64 product a * 10**k is precise enough (its
+#: error leaves few values near a tie to Python); 13 to 17 digits (``%.17g`` round-trips
+#: every double) scale in double-double arithmetic.
 _SINGLE_SIG = 12
 _DD_MAX_K = 280                                    # |k| of 10**k in the double-double table
 _SPLIT = 134217729.0                               # 2**27 + 1, Dekker's splitter
@@ -223,8 +224,8 @@ def _significand(a, sig):
 
 
 def _significand_wide(a, sig):
-    """:func:`_significand` for 16 or 17 digits, where a * 10**k exceeds 2**53: the product is
-    taken in double-double arithmetic (error below 1e-13 of a unit of the last digit), so
+    """:func:`_significand` for 13 to 17 digits, where a * 10**k nears or exceeds 2**53: the
+    product is taken in double-double arithmetic (error below 1e-13 of a unit of the last digit), so
     only values within 1e-9 of a rounding tie, or beyond the 10**k table, are left to
     Python."""
     with np.errstate(over="ignore", invalid="ignore"):   # beyond the table: flagged inexact below
