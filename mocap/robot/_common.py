@@ -78,8 +78,67 @@ def principal_axis(S: np.ndarray):
         Sign arbitrary.
     """
     S = np.asarray(S, dtype=float)
-    a, b, c = S[:, 0, 0], S[:, 1, 1], S[:, 2, 2]
-    d, e, f = S[:, 0, 1], S[:, 0, 2], S[:, 1, 2]
+    lam, u, slow = _principal_axis_closed_form(S[:, 0, 0], S[:, 1, 1], S[:, 2, 2], S[:, 0, 1], S[:, 0, 2],
+                                               S[:, 1, 2])
+    if slow.any():
+        ev, vec = np.linalg.eigh(S[slow])
+        lam[slow], u[slow] = ev[:, 2], vec[:, :, 2]
+    return lam, u
+
+
+def principal_axis_components(sxx, syy, szz, sxy, sxz, syz):
+    """:func:`principal_axis` of the symmetric matrices given by their six entries, each (T,).
+
+    The same numbers as ``principal_axis`` of the assembled (T, 3, 3) stack, without
+    assembling it: callers that build the scatter matrices entry by entry (contiguous
+    arrays, a few times faster than a (T, 3, 3) einsum) pass them here.
+
+    Returns
+    -------
+    lam : ndarray, shape (T,)
+    u : ndarray, shape (T, 3)
+        Sign arbitrary.
+    """
+    lam, u, slow = _principal_axis_closed_form(sxx, syy, szz, sxy, sxz, syz)
+    if slow.any():
+        rows = [[sxx, sxy, sxz], [sxy, syy, syz], [sxz, syz, szz]]
+        S = np.stack([np.stack([x[slow] for x in row], axis=-1) for row in rows], axis=-2)
+        ev, vec = np.linalg.eigh(S)
+        lam[slow], u[slow] = ev[:, 2], vec[:, :, 2]
+    return lam, u
+
+
+def scatter_principal_axis(D):
+    """Principal axis of each frame's scatter matrix ``S = sum_j D_j D_jᵀ``, from the offsets.
+
+    Parameters
+    ----------
+    D : ndarray, shape (3, K, T)
+        Offsets of K markers from a point (m), coordinate-major (contiguous planes).
+
+    Returns
+    -------
+    lam : ndarray, shape (T,)
+        Largest eigenvalue of S (m²).
+    u : ndarray, shape (T, 3)
+        Its unit eigenvector, sign arbitrary.
+    trace : ndarray, shape (T,)
+        ``trace(S)`` (m²).
+
+    For two markers these are the same numbers as :func:`principal_axis` and ``trace`` of
+    ``einsum("tki,tkj->tij", D, D)`` (for more, the sums over the markers may round differently).
+    """
+    def entry(i, j):
+        return (D[i] * D[j]).sum(axis=0)
+
+    sxx, syy, szz = entry(0, 0), entry(1, 1), entry(2, 2)
+    lam, u = principal_axis_components(sxx, syy, szz, entry(0, 1), entry(0, 2), entry(1, 2))
+    return lam, u, sxx + syy + szz
+
+
+def _principal_axis_closed_form(a, b, c, d, e, f):
+    """Largest root and eigenvector of ``[[a, d, e], [d, b, f], [e, f, c]]`` (each (T,)) in
+    closed form, and a mask of the matrices that need eigh instead."""
     q = (a + b + c) / 3.0
     A, B, C = a - q, b - q, c - q
     p = np.sqrt((A * A + B * B + C * C + 2.0 * (d * d + e * e + f * f)) / 6.0)
@@ -95,21 +154,19 @@ def principal_axis(S: np.ndarray):
         (d * cl - e * f, e * e - al * cl, al * f - d * e),
         (bl * cl - f * f, f * e - d * cl, d * f - bl * e),
     )
-    n2 = [x * x + y * y + z * z for x, y, z in cands]
-    u = np.stack(cands[0], axis=1)
-    best = n2[0]
-    for cand, m in zip(cands[1:], n2[1:]):
+    ux, uy, uz = cands[0]
+    best = ux * ux + uy * uy + uz * uz
+    for cx, cy, cz in cands[1:]:          # the longest of the three (ties keep the earlier)
+        m = cx * cx + cy * cy + cz * cz
         take = m > best
-        u[take] = np.stack(cand, axis=1)[take]
+        ux, uy, uz = np.where(take, cx, ux), np.where(take, cy, uy), np.where(take, cz, uz)
         best = np.where(take, m, best)
     norm = np.sqrt(best)
-    u /= np.where(norm > 0, norm, 1.0)[:, None]
+    div = np.where(norm > 0, norm, 1.0)
+    u = np.stack([ux / div, uy / div, uz / div], axis=1)
     # well separated: the gap to the middle eigenvalue is a fair share of the largest
     slow = ~ok | ~(lam - lam_mid > 1e-6 * np.maximum(lam, 1e-300)) | ~(norm > 0)
-    if slow.any():
-        ev, vec = np.linalg.eigh(S[slow])
-        lam[slow], u[slow] = ev[:, 2], vec[:, :, 2]
-    return lam, u
+    return lam, u, slow
 
 
 def _projectors(u: np.ndarray) -> np.ndarray:

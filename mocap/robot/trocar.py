@@ -15,7 +15,7 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError, MocapWarning
 
-from ._common import PARALLEL_TOL, _as_markers, _projectors, _weights, principal_axis
+from ._common import PARALLEL_TOL, _as_markers, _projectors, _weights, scatter_principal_axis
 from .tool import shaft_lines
 from .trocar_windows import TrocarDrift, estimate_trocar_windows  # noqa: F401  (re-exported)
 
@@ -88,12 +88,13 @@ def _ml_fit(Mu, vu, w, c_start, *, tol_m, max_iter):
     n = vu.sum(axis=1).astype(float)
     Msum = np.where(vu[..., None], Mu, 0.0).sum(axis=1)
     wn = w * n
+    # coordinates as contiguous (3, K, T) planes: the scatter matrices entry by entry
+    Mt, vt = np.ascontiguousarray(np.transpose(Mu, (2, 1, 0))), np.ascontiguousarray(vu.T)
 
     def G(c):
-        D = np.where(vu[..., None], Mu - c, 0.0)
-        S = np.einsum("tki,tkj->tij", D, D)
-        lam, u = principal_axis(S)
-        F = float(w @ (np.trace(S, axis1=1, axis2=2) - lam))   # = sum_j |P (M_j - c)|^2 at the best u
+        D = np.where(vt, Mt - c[:, None, None], 0.0)
+        lam, u, trace = scatter_principal_axis(D)
+        F = float(w @ (trace - lam))   # = sum_j |P (M_j - c)|^2 at the best u
         # sum_t wn_t (I - u u^T) c = sum_t w_t (I - u u^T) Msum_t, without forming the projectors
         A = wn.sum() * np.eye(3) - np.einsum("t,ti,tj->ij", wn, u, u)
         rhs = w @ Msum - np.einsum("t,ti->i", w * np.einsum("ti,ti->t", u, Msum), u)

@@ -25,7 +25,7 @@ from ._common import (
     _as_markers,
     _projectors,
     _weights,
-    principal_axis,
+    scatter_principal_axis,
 )
 from .tool import shaft_lines
 
@@ -171,6 +171,8 @@ def _ml_fit_windows(Mw, vw, w, c_start, *, tol_m, max_iter):
     B = len(c_start)
     Msum = np.where(vw[..., None], Mw, 0.0).sum(axis=2)
     wn = w * vw.sum(axis=2)
+    # coordinates as contiguous (3, K, B, n) planes: the scatter matrices entry by entry
+    Mt, vt = np.ascontiguousarray(np.transpose(Mw, (3, 2, 0, 1))), np.ascontiguousarray(np.moveaxis(vw, 2, 0))
     c0 = c_start.copy()
     result = c_start.copy()
     u_last = np.zeros(Mw.shape[:2] + (3,))
@@ -181,12 +183,12 @@ def _ml_fit_windows(Mw, vw, w, c_start, *, tol_m, max_iter):
 
     def G(sel, c):
         # explicit products: einsum is slow on these many small (3 x 3, K markers) blocks
-        D = np.where(vw[sel][..., None], Mw[sel] - c[:, None, None, :], 0.0)
-        S = (D[..., :, None] * D[..., None, :]).sum(axis=2)
-        lam, u = principal_axis(S.reshape(-1, 3, 3))
-        lam, u = lam.reshape(S.shape[:2]), u.reshape(S.shape[:2] + (3,))
+        D = np.where(vt[:, sel], Mt[:, :, sel] - c.T[:, None, :, None], 0.0)      # (3, K, b, n)
+        shape = D.shape[2:]
+        lam, u, trace = scatter_principal_axis(D.reshape(3, D.shape[1], -1))
+        lam, u, trace = lam.reshape(shape), u.reshape(shape + (3,)), trace.reshape(shape)
         ws, Ms = w[sel], Msum[sel]
-        F = (ws * (S[..., 0, 0] + S[..., 1, 1] + S[..., 2, 2] - lam)).sum(axis=1)
+        F = (ws * (trace - lam)).sum(axis=1)
         A = wn[sel].sum(axis=1)[:, None, None] * _EYE3 - np.matmul((u * wn[sel][..., None]).transpose(0, 2, 1), u)
         along = (u * Ms).sum(axis=2)
         rhs = np.matmul(ws[:, None, :], Ms)[:, 0] - np.matmul((ws * along)[:, None, :], u)[:, 0]
