@@ -169,6 +169,33 @@ def _principal_axis_closed_form(a, b, c, d, e, f):
     return lam, u, slow
 
 
+def orthonormal_complement(u: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the plane across each unit vector, in closed form.
+
+    Duff et al. (2017), "Building an orthonormal basis, revisited" (JCGT 6(1)): branch-free
+    and exact for every direction, the sign of ``u_z`` choosing the stable formula.
+
+    Parameters
+    ----------
+    u : ndarray, shape (T, 3)
+        Unit vectors.
+
+    Returns
+    -------
+    ndarray, shape (T, 3, 2)
+        Columns ``b1, b2`` with ``b1 · b2 = b_i · u = 0`` and ``|b_i| = 1``; ``(b1, b2, u)``
+        is right-handed.
+    """
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    sign = np.where(z >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    B = np.empty(u.shape + (2,))
+    B[:, 0, 0], B[:, 1, 0], B[:, 2, 0] = 1.0 + sign * x * x * a, sign * b, -sign * x
+    B[:, 0, 1], B[:, 1, 1], B[:, 2, 1] = b, sign + y * y * a, -y
+    return B
+
+
 def _projectors(u: np.ndarray) -> np.ndarray:
     """``I - u u^T`` for unit rows u: (..., 3) -> (..., 3, 3)."""
     return _EYE3 - u[..., :, None] * u[..., None, :]

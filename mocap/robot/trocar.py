@@ -15,7 +15,14 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError, MocapWarning
 
-from ._common import PARALLEL_TOL, _as_markers, _projectors, _weights, scatter_principal_axis
+from ._common import (
+    PARALLEL_TOL,
+    _as_markers,
+    _projectors,
+    _weights,
+    orthonormal_complement,
+    scatter_principal_axis,
+)
 from .tool import shaft_lines
 from .trocar_windows import TrocarDrift, estimate_trocar_windows  # noqa: F401  (re-exported)
 
@@ -352,8 +359,10 @@ def _line_geometry(M, point_m, valid) -> _Lines:
     frames = np.flatnonzero(valid.sum(axis=1) >= 2)
     v = valid[frames]
     D = np.where(v[..., None], M[frames] - c, 0.0)
-    _, evecs = np.linalg.eigh(np.swapaxes(D, 1, 2) @ D)
-    u, B = evecs[:, :, 2], evecs[:, :, :2]
+    # the best line's direction in closed form, and any orthonormal basis across it: every
+    # use of B (B W Bᵀ, B Bᵀ, residuals' norms) is invariant under a rotation within the plane
+    _, u, _ = scatter_principal_axis(np.ascontiguousarray(np.transpose(D, (2, 1, 0))))
+    B = orthonormal_complement(u)
     return _Lines(frames=frames, valid=v, D=D, u=u, B=B, d=(D @ u[..., None])[..., 0], z=D @ B, n_total=M.shape[0])
 
 
@@ -372,7 +381,8 @@ def _model_covariance(g: _Lines, S) -> TrocarCovariance:
     chi2 = float(np.sum(resid * (W @ resid[..., None])[..., 0]))
     Wsum, Wd, Wdd = W.sum(axis=1), (d[..., None, None] * W).sum(axis=1), ((d * d)[..., None, None] * W).sum(axis=1)
     BWd = B @ Wd
-    Fred = (B @ Wsum @ Bt).sum(axis=0) - (BWd @ _inv2(Wdd) @ np.swapaxes(BWd, 1, 2)).sum(axis=0)
+    # Σ_k X_k Y_kᵀ over the frames as one product of (3, 2n) by (2n, 3)
+    Fred = np.tensordot(B @ Wsum, B, axes=([0, 2], [0, 2])) - np.tensordot(BWd @ _inv2(Wdd), BWd, axes=([0, 2], [0, 2]))
     dof = int(2 * valid.sum() - 2 * len(g.frames) - 3)
     chi2_dof = chi2 / dof if dof > 0 else math.nan
     scale = max(1.0, chi2_dof) if np.isfinite(chi2_dof) else 1.0
@@ -394,7 +404,7 @@ def _tilts(W, d, z):
     """Weighted LS tilt of each frame's line through c: (T, 2)."""
     lhs = ((d * d)[..., None, None] * W).sum(axis=1)
     rhs = (d[..., None] * (W @ z[..., None])[..., 0]).sum(axis=1)
-    return np.linalg.solve(lhs, rhs[..., None])[..., 0]
+    return (_inv2(lhs) @ rhs[..., None])[..., 0]        # closed form: LAPACK per 2 x 2 costs a microsecond
 
 
 def trocar_covariance_sandwich(markers, point_m, *, block_frames: int = 1) -> np.ndarray:
@@ -433,11 +443,11 @@ def _sandwich(g: _Lines, block_frames) -> np.ndarray:
     """:func:`trocar_covariance_sandwich` from the shared line geometry."""
     B, d, z, valid = g.B, g.d, g.z, g.valid
     sdd = np.sum(d * d, axis=1)
-    tilt = np.einsum("tk,tka->ta", d, z) / sdd[:, None]
+    tilt = (d[..., None] * z).sum(axis=1) / sdd[:, None]
     r = np.where(valid[..., None], z - d[..., None] * tilt[:, None, :], 0.0)
-    score = -np.einsum("tia,ta->ti", B, r.sum(axis=1))                     # (T, 3)
+    score = -(B @ r.sum(axis=1)[..., None])[..., 0]                       # (T, 3)
     f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
-    F = np.einsum("t,tia,tja->ij", f, B, B)
+    F = np.tensordot(f[:, None, None] * B, B, axes=([0, 2], [0, 2]))
     block = g.frames // max(int(block_frames), 1)
     _, inverse = np.unique(block, return_inverse=True)
     S = np.zeros((inverse.max() + 1, 3))

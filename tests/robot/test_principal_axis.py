@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from mocap.robot._common import principal_axis, principal_axis_components, scatter_principal_axis
+from mocap.robot._common import (
+    orthonormal_complement,
+    principal_axis,
+    principal_axis_components,
+    scatter_principal_axis,
+)
 
 
 def test_principal_axis_matches_eigh():
@@ -56,3 +61,15 @@ def test_principal_axis_components_takes_eigh_where_not_separated():
     np.testing.assert_allclose(lam, ev[:, 2], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(np.linalg.norm(v, axis=1)[100:110], 1.0)   # eigh still gives a unit vector
     np.testing.assert_allclose(np.abs(np.einsum("ti,ti->t", v, vec[:, :, 2]))[110:], 1.0, atol=1e-12)
+
+
+def test_orthonormal_complement():
+    rng = np.random.default_rng(7)
+    u = rng.normal(size=(2000, 3))
+    u[:4] = [[0, 0, 1], [0, 0, -1], [1, 0, 0], [0, -1e-9, -1]]           # poles and the z-sign switch
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    B = orthonormal_complement(u)
+    frame = np.concatenate([B, u[:, :, None]], axis=2)                    # (T, 3, 3): b1, b2, u as columns
+    np.testing.assert_allclose(np.swapaxes(frame, 1, 2) @ frame, np.broadcast_to(np.eye(3), frame.shape), atol=1e-14)
+    np.testing.assert_allclose(np.linalg.det(frame), 1.0, atol=1e-14)
+    np.testing.assert_allclose(B @ np.swapaxes(B, 1, 2), np.eye(3) - u[:, :, None] * u[:, None, :], atol=1e-14)
