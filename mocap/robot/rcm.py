@@ -373,23 +373,28 @@ def tool_velocities(phi1, phi2, s3, dphi1, dphi2, ds3, ddphi1, ddphi2, dds3, *, 
     (phi1, phi2, s3, d1, d2, ds, dd1, dd2, dds) = _broadcast_1d({
         "phi1": phi1, "phi2": phi2, "s3": s3, "dphi1": dphi1, "dphi2": dphi2, "ds3": ds3,
         "ddphi1": ddphi1, "ddphi2": ddphi2, "dds3": dds3})
-    x, y1, xy1, u = _rcm_basis(phi1, phi2)
-    d1, d2, ds, dd1, dd2, dds, s3 = (v[..., None] for v in (d1, d2, ds, dd1, dd2, dds, s3))
-    omega = d1 * x + d2 * y1
-    eps = dd1 * x + dd2 * y1 + d1 * d2 * xy1
-    r = s3 * u
-    w_r = np.cross(omega, r)
-    V = w_r + ds * u
-    a = np.cross(eps, r) + np.cross(omega, w_r) + 2.0 * ds * np.cross(omega, u) + dds * u
-    RT = R.T
-    return {
-        "omega_rad_s": omega @ RT,
-        "epsilon_rad_s2": eps @ RT,
-        "tip_velocity_m_s": V @ RT,
-        "tip_acceleration_m_s2": a @ RT,
-        "tip_rel_m": r @ RT,
-        "direction": u @ RT,
-    }
+    # Component by component on (T,) arrays: the very operations of the vector form
+    # (x_C = e_x, y1 = (0, c1, s1), x_C x y1 = (0, -s1, c1), numpy's cross), several
+    # times faster than (T, 3) temporaries; one product rotates all six results.
+    c1, s1, c2, s2 = np.cos(phi1), np.sin(phi1), np.cos(phi2), np.sin(phi2)
+    zero, one, ms1 = np.zeros_like(phi1), np.ones_like(phi1), -s1
+    omega = (d1 * one + d2 * zero, d1 * zero + d2 * c1, d1 * zero + d2 * s1)
+    d12 = d1 * d2
+    eps = (dd1 * one + dd2 * zero + d12 * zero, dd1 * zero + dd2 * c1 + d12 * ms1, dd1 * zero + dd2 * s1 + d12 * c1)
+    u = (s2, ms1 * c2, c1 * c2)
+    r = tuple(s3 * ui for ui in u)
+    w_r = _cross(omega, r)
+    V = tuple(a + ds * b for a, b in zip(w_r, u))
+    ds2 = 2.0 * ds
+    a = tuple(p + q + ds2 * w + dds * ui for p, q, w, ui in zip(_cross(eps, r), _cross(omega, w_r), _cross(omega, u), u))
+    names = ("omega_rad_s", "epsilon_rad_s2", "tip_velocity_m_s", "tip_acceleration_m_s2", "tip_rel_m", "direction")
+    rows = np.stack([np.stack(v, axis=-1) for v in (omega, eps, V, a, r, u)])    # (6, T, 3)
+    return dict(zip(names, (rows.reshape(-1, 3) @ R.T).reshape(rows.shape)))    # one BLAS call, not six
+
+
+def _cross(a, b):
+    """``numpy.cross`` of vectors given as (x, y, z) tuples of arrays, the same operations."""
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
 
 
 def _rates_core(rc, Vc):
