@@ -310,7 +310,7 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
             aS = ab[:, 0, None, None] * S[:, 0]
             for kk in range(1, K):                         # K is 2 or 3: no einsum over a tiny axis
                 aS += ab[:, kk, None, None] * S[:, kk]
-            dC += np.tensordot(BB[blk], aS, axes=([0, 2], [0, 1]))   # Σ over (t, j) as one (3, 3n) x (3n, P)
+            dC += np.einsum("tij,tjp->ip", BB[blk], aS)    # einsum, not BLAS: no thread spin-up
     state.joints["tip_calibration_sensitivity"] = tip
     if a is None:
         return var, np.zeros((3, 3))

@@ -381,12 +381,23 @@ def _model_covariance(g: _Lines, S) -> TrocarCovariance:
     chi2 = float(np.sum(resid * (W @ resid[..., None])[..., 0]))
     Wsum, Wd, Wdd = W.sum(axis=1), (d[..., None, None] * W).sum(axis=1), ((d * d)[..., None, None] * W).sum(axis=1)
     BWd = B @ Wd
-    # Σ_k X_k Y_kᵀ over the frames as one product of (3, 2n) by (2n, 3)
-    Fred = np.tensordot(B @ Wsum, B, axes=([0, 2], [0, 2])) - np.tensordot(BWd @ _inv2(Wdd), BWd, axes=([0, 2], [0, 2]))
+    Fred = _sum_outer(B @ Wsum, B) - _sum_outer(BWd @ _inv2(Wdd), BWd)
     dof = int(2 * valid.sum() - 2 * len(g.frames) - 3)
     chi2_dof = chi2 / dof if dof > 0 else math.nan
     scale = max(1.0, chi2_dof) if np.isfinite(chi2_dof) else 1.0
     return TrocarCovariance(covariance_m2=np.linalg.inv(Fred) * scale, chi2_per_dof=chi2_dof, dof=dof, scale=scale)
+
+
+def _sum_outer(X, Y):
+    """``Σ_t X_t Y_tᵀ`` for stacks X, Y of shape (T, 3, m): (3, 3).
+
+    As one contraction of contiguous (3, mT) planes by einsum: not a BLAS product, whose
+    threads spin on a busy machine, nor stacked matmuls, which cost a call per frame.
+    """
+    def planes(A):
+        return np.ascontiguousarray(np.moveaxis(A, 1, 0)).reshape(3, -1)
+
+    return np.einsum("ik,jk->ij", planes(X), planes(Y))
 
 
 def _inv2(A):
@@ -447,7 +458,7 @@ def _sandwich(g: _Lines, block_frames) -> np.ndarray:
     r = np.where(valid[..., None], z - d[..., None] * tilt[:, None, :], 0.0)
     score = -(B @ r.sum(axis=1)[..., None])[..., 0]                       # (T, 3)
     f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
-    F = np.tensordot(f[:, None, None] * B, B, axes=([0, 2], [0, 2]))
+    F = _sum_outer(f[:, None, None] * B, B)
     block = g.frames // max(int(block_frames), 1)
     _, inverse = np.unique(block, return_inverse=True)
     S = np.zeros((inverse.max() + 1, 3))
