@@ -522,7 +522,7 @@ def _point_weights(g: _Lines):
 def trocar_uncertainty(markers, marker_covariance, point_m, *, block_frames: int = 1):
     """:func:`trocar_covariance`, :func:`trocar_covariance_sandwich` and :func:`trocar_point_weights` at once.
 
-    The three share each frame's line through the trocar (one eigen-decomposition per
+    The three share each frame's line through the trocar (one closed-form principal axis per
     frame instead of three). Samples count where the marker and its covariance are finite.
 
     Returns
