@@ -306,10 +306,7 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
         s3_row[blk] = Sq[:, 2]
         tip[blk] = Sq[:, 3:]
         if a is not None:                                  # ∂c/∂ξ = F⁻¹ Σ_t B_tB_tᵀ Σ_k a_tk ∂M_tk/∂ξ
-            ab = a[blk]
-            aS = ab[:, 0, None, None] * S[:, 0]
-            for kk in range(1, K):                         # K is 2 or 3: no einsum over a tiny axis
-                aS += ab[:, kk, None, None] * S[:, kk]
+            aS = np.einsum("tk,tkjp->tjp", a[blk], S)
             dC += np.einsum("tij,tjp->ip", BB[blk], aS)    # einsum, not BLAS: no thread spin-up
     state.joints["tip_calibration_sensitivity"] = tip
     if a is None:
