@@ -56,6 +56,7 @@ from ._common import (
     _as_point,
     _as_vectors,
     _broadcast_1d,
+    _chunks,
     _unit_rows,
     _unwrap_finite,
 )
@@ -373,9 +374,21 @@ def tool_velocities(phi1, phi2, s3, dphi1, dphi2, ds3, ddphi1, ddphi2, dds3, *, 
     (phi1, phi2, s3, d1, d2, ds, dd1, dd2, dds) = _broadcast_1d({
         "phi1": phi1, "phi2": phi2, "s3": s3, "dphi1": dphi1, "dphi2": dphi2, "ds3": ds3,
         "ddphi1": ddphi1, "ddphi2": ddphi2, "dds3": dds3})
-    # Component by component on (T,) arrays: the very operations of the vector form
-    # (x_C = e_x, y1 = (0, c1, s1), x_C x y1 = (0, -s1, c1), numpy's cross), several
-    # times faster than (T, 3) temporaries; one product rotates all six results.
+    names = ("omega_rad_s", "epsilon_rad_s2", "tip_velocity_m_s", "tip_acceleration_m_s2", "tip_rel_m", "direction")
+    rows = np.empty((6,) + phi1.shape + (3,))
+    joints = (phi1, phi2, s3, d1, d2, ds, dd1, dd2, dds)
+    for sl in _chunks(len(phi1)) if phi1.ndim == 1 else [...]:
+        rows[:, sl] = _tool_velocity_rows(*(v[sl] for v in joints))
+    return dict(zip(names, (rows.reshape(-1, 3) @ R.T).reshape(rows.shape)))    # one BLAS call, not six
+
+
+def _tool_velocity_rows(phi1, phi2, s3, d1, d2, ds, dd1, dd2, dds):
+    """omega, eps, V, a, r, u of :func:`tool_velocities` in the RCM frame, (6, ..., 3).
+
+    Component by component: the very operations of the vector form (x_C = e_x,
+    y1 = (0, c1, s1), x_C x y1 = (0, -s1, c1), numpy's cross), several times faster than
+    (T, 3) temporaries, and in chunks whose temporaries stay in the cache.
+    """
     c1, s1, c2, s2 = np.cos(phi1), np.sin(phi1), np.cos(phi2), np.sin(phi2)
     zero, one, ms1 = np.zeros_like(phi1), np.ones_like(phi1), -s1
     omega = (d1 * one + d2 * zero, d1 * zero + d2 * c1, d1 * zero + d2 * s1)
@@ -387,9 +400,7 @@ def tool_velocities(phi1, phi2, s3, dphi1, dphi2, ds3, ddphi1, ddphi2, dds3, *, 
     V = tuple(a + ds * b for a, b in zip(w_r, u))
     ds2 = 2.0 * ds
     a = tuple(p + q + ds2 * w + dds * ui for p, q, w, ui in zip(_cross(eps, r), _cross(omega, w_r), _cross(omega, u), u))
-    names = ("omega_rad_s", "epsilon_rad_s2", "tip_velocity_m_s", "tip_acceleration_m_s2", "tip_rel_m", "direction")
-    rows = np.stack([np.stack(v, axis=-1) for v in (omega, eps, V, a, r, u)])    # (6, T, 3)
-    return dict(zip(names, (rows.reshape(-1, 3) @ R.T).reshape(rows.shape)))    # one BLAS call, not six
+    return np.stack([np.stack(v, axis=-1) for v in (omega, eps, V, a, r, u)])
 
 
 def _cross(a, b):
