@@ -157,6 +157,27 @@ def _chunks(n: int):
     return [slice(s, min(s + CHUNK, n)) for s in range(0, n, CHUNK)]
 
 
+#: Rows per BLAS call of :func:`rows_times`: 16,384 x 3 x 3 stays below OpenBLAS's threading
+#: threshold (m·n·k < 65,536 x 4), so every call runs on the calling thread.
+BLAS_ROWS = 16384
+
+
+def rows_times(X: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """``X @ A`` for many rows X (N, 3) and a small A (3, m), in row blocks.
+
+    One call on 60,000 rows wakes OpenBLAS's threads, which on a busy machine cost ten times
+    the product itself (90 vs 9 ms for tool_velocities' six rotations, measured). Every
+    row's result comes from the same kernel either way: the same numbers as ``X @ A``.
+    """
+    X = np.asarray(X)
+    if len(X) <= BLAS_ROWS:
+        return X @ A
+    out = np.empty((len(X),) + np.shape(A)[1:])
+    for s in range(0, len(X), BLAS_ROWS):
+        out[s:s + BLAS_ROWS] = X[s:s + BLAS_ROWS] @ A
+    return out
+
+
 def _principal_axis_closed_form(a, b, c, d, e, f):
     """Largest root and eigenvector of ``[[a, d, e], [d, b, f], [e, f, c]]`` (each (T,)) in
     closed form, and a mask of the matrices that need eigh instead."""

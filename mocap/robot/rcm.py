@@ -59,6 +59,7 @@ from ._common import (
     _chunks,
     _unit_rows,
     _unwrap_finite,
+    rows_times,
 )
 from .tool import shaft_lines, tips_on_shaft
 
@@ -253,7 +254,7 @@ def inverse_kinematics(markers, *, trocar_m, R_lab_rcm, tip_offset_m,
     valid = np.all(np.isfinite(M), axis=-1)
     point, u = shaft_lines(M, valid)
     tip = tips_on_shaft(M, valid, point, u, tip_offset_m)
-    phi1, phi2 = _angles_from_rcm_direction(u @ R)
+    phi1, phi2 = _angles_from_rcm_direction(rows_times(u, R))
     if unwrap:
         phi1 = _unwrap_finite(phi1)
     s3 = np.einsum("ti,ti->t", tip - C, u)
@@ -288,7 +289,7 @@ def ik_from_tip(tip_m, *, trocar_m, R_lab_rcm, max_phi2_rad: float = DEFAULT_MAX
     r = P - C
     s3 = np.linalg.norm(r, axis=1)
     u = _unit_rows(r)
-    phi1, phi2 = _angles_from_rcm_direction(u @ R)
+    phi1, phi2 = _angles_from_rcm_direction(rows_times(u, R))
     if unwrap:
         phi1 = _unwrap_finite(phi1)
     flag = _flag_singular(phi2, s3, max_phi2_rad, min_s3_m)
@@ -379,7 +380,7 @@ def tool_velocities(phi1, phi2, s3, dphi1, dphi2, ds3, ddphi1, ddphi2, dds3, *, 
     joints = (phi1, phi2, s3, d1, d2, ds, dd1, dd2, dds)
     for sl in _chunks(len(phi1)) if phi1.ndim == 1 else [...]:
         rows[:, sl] = _tool_velocity_rows(*(v[sl] for v in joints))
-    return dict(zip(names, (rows.reshape(-1, 3) @ R.T).reshape(rows.shape)))    # one BLAS call, not six
+    return dict(zip(names, rows_times(rows.reshape(-1, 3), R.T).reshape(rows.shape)))
 
 
 def _tool_velocity_rows(phi1, phi2, s3, d1, d2, ds, dd1, dd2, dds):
@@ -564,7 +565,7 @@ def _ik_jacobian_two_markers(M, C, R, L):
     with np.errstate(invalid="ignore", divide="ignore"):
         u = d / r[:, None]
         P_r = (np.eye(3) - u[:, :, None] * u[:, None, :]) / r[:, None, None]     # ∂u/∂M2
-        uc = u @ R
+        uc = rows_times(u, R)
         b2 = uc[:, 1] ** 2 + uc[:, 2] ** 2
         b = np.sqrt(b2)
         g1 = np.stack([np.zeros(T), -uc[:, 2], uc[:, 1]], axis=1) / b2[:, None]

@@ -8,6 +8,7 @@ from mocap.robot._common import (
     orthonormal_complement,
     principal_axis,
     principal_axis_components,
+    rows_times,
     scatter_principal_axis,
 )
 
@@ -73,3 +74,11 @@ def test_orthonormal_complement():
     np.testing.assert_allclose(np.swapaxes(frame, 1, 2) @ frame, np.broadcast_to(np.eye(3), frame.shape), atol=1e-14)
     np.testing.assert_allclose(np.linalg.det(frame), 1.0, atol=1e-14)
     np.testing.assert_allclose(B @ np.swapaxes(B, 1, 2), np.eye(3) - u[:, :, None] * u[:, None, :], atol=1e-14)
+
+
+def test_rows_times_is_the_product():
+    rng = np.random.default_rng(8)
+    X = rng.normal(size=(40000, 3))
+    for A in (rng.normal(size=(3, 3)), rng.normal(size=3), rng.normal(size=(3, 5))):
+        assert np.array_equal(rows_times(X, A), X @ A)          # row blocks: the very same numbers
+        assert np.array_equal(rows_times(X[:10], A), X[:10] @ A)
