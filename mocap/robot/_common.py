@@ -158,23 +158,25 @@ def _chunks(n: int):
 
 
 #: Rows per BLAS call of :func:`rows_times`: 16,384 x 3 x 3 stays below OpenBLAS's threading
-#: threshold (m·n·k < 65,536 x 4), so every call runs on the calling thread.
-BLAS_ROWS = 16384
+#: threshold for a matrix product (m·n·k < 65,536 x 4), 3,000 x 3 below the one for a
+#: matrix-vector product (m·n < 2,304 x 4), so every call runs on the calling thread.
+BLAS_ROWS, BLAS_ROWS_VECTOR = 16384, 3000
 
 
 def rows_times(X: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """``X @ A`` for many rows X (N, 3) and a small A (3, m), in row blocks.
+    """``X @ A`` for many rows X (N, 3) and a small A (3, m) or (3,), in row blocks.
 
     One call on 60,000 rows wakes OpenBLAS's threads, which on a busy machine cost ten times
     the product itself (90 vs 9 ms for tool_velocities' six rotations, measured). Every
     row's result comes from the same kernel either way: the same numbers as ``X @ A``.
     """
     X = np.asarray(X)
-    if len(X) <= BLAS_ROWS:
+    n = BLAS_ROWS if np.ndim(A) == 2 else BLAS_ROWS_VECTOR
+    if len(X) <= n:
         return X @ A
     out = np.empty((len(X),) + np.shape(A)[1:])
-    for s in range(0, len(X), BLAS_ROWS):
-        out[s:s + BLAS_ROWS] = X[s:s + BLAS_ROWS] @ A
+    for s in range(0, len(X), n):
+        out[s:s + n] = X[s:s + n] @ A
     return out
 
 

@@ -172,7 +172,7 @@ def rcm_frame_from_data(directions, *, up=(0.0, 0.0, 1.0), horizontal_tolerance:
         h = lab - (lab @ z) * z
     h = h / np.linalg.norm(h)
     e2 = np.cross(z, h)
-    Q = np.stack([U @ h, U @ e2], axis=1)
+    Q = np.stack([rows_times(U, h), rows_times(U, e2)], axis=1)
     C2 = Q.T @ Q / len(Q)
     evals, evecs = np.linalg.eigh(C2)
     x_minor = evecs[0, 0] * h + evecs[1, 0] * e2

@@ -21,6 +21,7 @@ from ._common import (
     _projectors,
     _weights,
     orthonormal_complement,
+    rows_times,
     scatter_principal_axis,
 )
 from .tool import shaft_lines
@@ -190,7 +191,7 @@ def _estimate_trocar(M, *, weights, tol_m, max_iter, min_excursion_deg):
     lam_min = float(ev[0])
     mean_dir = np.einsum("t,ti->i", w, u)
     mean_dir = mean_dir / np.linalg.norm(mean_dir)
-    theta = np.arctan2(np.linalg.norm(np.cross(u, mean_dir), axis=1), u @ mean_dir)
+    theta = np.arctan2(np.linalg.norm(np.cross(u, mean_dir), axis=1), rows_times(u, mean_dir))
     excursion = math.degrees(math.sqrt(1.5 * float(np.sum(w * theta**2) / np.sum(w))))
     miss = np.linalg.norm(np.cross(c - a, uf), axis=1)
     est = TrocarEstimate(
