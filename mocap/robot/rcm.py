@@ -615,5 +615,6 @@ def joint_covariance(jacobian, marker_covariance, *, trocar_covariance=None, s3_
     cov = J @ block @ np.swapaxes(J, 1, 2)
     if trocar_covariance is not None and s3_trocar_gradient is not None:
         g = np.asarray(s3_trocar_gradient, dtype=float)
-        cov[:, 2, 2] += np.einsum("ti,ij,tj->t", g, np.asarray(trocar_covariance, dtype=float), g, optimize=True)
+        # g Σ_C gᵀ per frame; the product in row blocks (no BLAS threads, see rows_times)
+        cov[:, 2, 2] += np.einsum("ti,ti->t", rows_times(g, np.asarray(trocar_covariance, dtype=float)), g)
     return cov
