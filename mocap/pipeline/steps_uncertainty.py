@@ -307,7 +307,7 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
         tip[blk] = Sq[:, 3:]
         if a is not None:                                  # ∂c/∂ξ = F⁻¹ Σ_t B_tB_tᵀ Σ_k a_tk ∂M_tk/∂ξ
             aS = np.einsum("tk,tkjp->tjp", a[blk], S)
-            dC += np.einsum("tij,tjp->ip", BB[blk], aS)    # einsum, not BLAS: no thread spin-up
+            dC += _frame_sum_product(BB[blk], aS)
     state.joints["tip_calibration_sensitivity"] = tip
     if a is None:
         return var, np.zeros((3, 3))
@@ -315,6 +315,22 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
     s3 = s3_row - np.einsum("ti,ip->tp", np.nan_to_num(u), dC)   # s3 = (tip - C)·u
     var[:, 2] = np.where(np.isfinite(var[:, 2]), np.einsum("tp,tp->t", s3, s3), np.nan)
     return var, dC @ dC.T
+
+
+#: Frames per BLAS call of :func:`_frame_sum_product`: (3 x 3·512) times (3·512 x P) for
+#: P <= 55 parameters stays below OpenBLAS's threading threshold (m·n·k < 65,536 x 4), so
+#: no call wakes the BLAS threads (which spin on a busy machine).
+_FRAME_SUM_BLOCK = 512
+
+
+def _frame_sum_product(A, B) -> np.ndarray:
+    """``Σ_t A_t B_t`` for A (n, 3, 3) and B (n, 3, P): (3, P), as single-threaded BLAS products
+    of (3, 3m) by (3m, P) over blocks of m frames (an einsum over these small axes is 8 x slower)."""
+    out = np.zeros((A.shape[1], B.shape[-1]))
+    for s in range(0, len(A), _FRAME_SUM_BLOCK):
+        a, b = A[s:s + _FRAME_SUM_BLOCK], B[s:s + _FRAME_SUM_BLOCK]
+        out += np.swapaxes(a, 0, 1).reshape(a.shape[1], -1) @ b.reshape(-1, b.shape[-1])
+    return out
 
 
 def calibration_errors(calibration_path, camera_names, dlt, tri, pixel_sd_px) -> dict:
