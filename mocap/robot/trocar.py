@@ -16,6 +16,7 @@ import numpy as np
 from mocap.core.errors import MocapValueError, MocapWarning
 
 from ._common import (
+    _EYE3,
     PARALLEL_TOL,
     _as_markers,
     _projectors,
@@ -186,7 +187,7 @@ def _estimate_trocar(M, *, weights, tol_m, max_iter, min_excursion_deg):
     u = u * np.where(np.einsum("ti,ti->t", u, uf) < 0, -1.0, 1.0)[:, None]
 
     # Quality figures at the solution.
-    A = np.einsum("t,tij->ij", w, _projectors(u))
+    A = w.sum() * _EYE3 - np.einsum("t,ti,tj->ij", w, u, u)     # Σ w (I - u uᵀ), without the (T, 3, 3) projectors
     ev = np.linalg.eigvalsh(A)
     lam_min = float(ev[0])
     mean_dir = np.einsum("t,ti->i", w, u)

@@ -244,7 +244,7 @@ def _extrapolate(sel, c0, c1, c2, F1, safe, has_safe, F_check):
 def _quality(c, u, w, uf, a):
     """Per-window excursion, along-axis SD factor and RMS miss distance (as TrocarEstimate)."""
     used = w > 0
-    A = np.einsum("wt,wtij->wij", w, _projectors(u))
+    A = w.sum(axis=1)[:, None, None] * _EYE3 - np.matmul((u * w[..., None]).transpose(0, 2, 1), u)   # Σ w (I - u uᵀ)
     lam_min = np.linalg.eigvalsh(A)[:, 0]
     mean_dir = np.einsum("wt,wti->wi", w, u)
     mean_dir /= np.linalg.norm(mean_dir, axis=1, keepdims=True)
