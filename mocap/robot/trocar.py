@@ -369,37 +369,76 @@ def _line_geometry(M, point_m, valid) -> _Lines:
 
 
 def _model_covariance(g: _Lines, S) -> TrocarCovariance:
-    """:func:`trocar_covariance` from the shared line geometry."""
+    """:func:`trocar_covariance` from the shared line geometry.
+
+    Every 2 x 2 (across the line, basis ``b1, b2``) is carried by its entries on (n, K)
+    arrays: numpy's stacked matmuls cost a call per tiny matrix (900,000 of them on a
+    10-minute trial, 5 x slower).
+    """
     if len(g.frames) < 2:
         raise MocapValueError("the trocar covariance needs at least 2 frames with 2 valid markers")
-    B, d, z, valid = g.B, g.d, g.z, g.valid
-    # stacked small matmuls: einsum loops slowly over 2-3-element axes, and optimize=True calls
-    # a threaded BLAS that spins on a busy machine
-    Bt = np.swapaxes(B, 1, 2)
-    S2 = Bt[:, None] @ np.where(valid[..., None, None], S[g.frames], 0.0) @ B[:, None]
-    S2[~valid] = np.eye(2)
-    W = _inv2(S2) * valid[..., None, None]                              # (T, K, 2, 2)
-    resid = z - d[..., None] * _tilts(W, d, z)[:, None, :]
-    chi2 = float(np.sum(resid * (W @ resid[..., None])[..., 0]))
-    Wsum, Wd, Wdd = W.sum(axis=1), (d[..., None, None] * W).sum(axis=1), ((d * d)[..., None, None] * W).sum(axis=1)
-    BWd = B @ Wd
-    Fred = _sum_outer(B @ Wsum, B) - _sum_outer(BWd @ _inv2(Wdd), BWd)
+    d, valid = g.d, g.valid
+    b1, b2 = g.B[:, :, 0], g.B[:, :, 1]                                 # (n, 3)
+    z1, z2 = g.z[..., 0], g.z[..., 1]                                   # (n, K)
+    S = S if len(g.frames) == len(S) else S[g.frames]                 # every frame used: no copy
+    s11, s12, s22 = _marker_noise_across(S, b1, b2, valid)
+    w11, w12, w22 = _inv2_entries(s11, s12, s22)
+    w11, w12, w22 = w11 * valid, w12 * valid, w22 * valid              # W = (Bᵀ Σ B)⁻¹, 0 where unused
+    dd = d * d
+    l11, l12, l22 = (dd * w11).sum(axis=1), (dd * w12).sum(axis=1), (dd * w22).sum(axis=1)   # Σ d² W
+    i11, i12, i22 = _inv2_entries(l11, l12, l22)
+    r1, r2 = (d * (w11 * z1 + w12 * z2)).sum(axis=1), (d * (w12 * z1 + w22 * z2)).sum(axis=1)
+    t1, t2 = i11 * r1 + i12 * r2, i12 * r1 + i22 * r2                   # each frame's LS tilt
+    e1, e2 = z1 - d * t1[:, None], z2 - d * t2[:, None]
+    chi2 = float(np.sum(w11 * e1 * e1 + 2.0 * w12 * e1 * e2 + w22 * e2 * e2))
+    ws11, ws12, ws22 = w11.sum(axis=1), w12.sum(axis=1), w22.sum(axis=1)
+    wd11, wd12, wd22 = (d * w11).sum(axis=1), (d * w12).sum(axis=1), (d * w22).sum(axis=1)
+    h1 = b1 * wd11[:, None] + b2 * wd12[:, None]                        # B W_d, column by column
+    h2 = b1 * wd12[:, None] + b2 * wd22[:, None]
+    # Σ_t B W Bᵀ - (B W_d) W_dd⁻¹ (B W_d)ᵀ, each 2 x 2 expanded into outer products of 3-vectors
+    left = [ws11[:, None] * b1, ws12[:, None] * b1, ws12[:, None] * b2, ws22[:, None] * b2,
+            -i11[:, None] * h1, -i12[:, None] * h1, -i12[:, None] * h2, -i22[:, None] * h2]
+    right = [b1, b2, b1, b2, h1, h2, h1, h2]
+    Fred = sum(_xt_y(x, y) for x, y in zip(left, right))
     dof = int(2 * valid.sum() - 2 * len(g.frames) - 3)
     chi2_dof = chi2 / dof if dof > 0 else math.nan
     scale = max(1.0, chi2_dof) if np.isfinite(chi2_dof) else 1.0
     return TrocarCovariance(covariance_m2=np.linalg.inv(Fred) * scale, chi2_per_dof=chi2_dof, dof=dof, scale=scale)
 
 
-def _sum_outer(X, Y):
-    """``Σ_t X_t Y_tᵀ`` for stacks X, Y of shape (T, 3, m): (3, 3).
+#: Rows per BLAS call of :func:`_xt_y`: 3 x 3 x 20,000 stays below OpenBLAS's threading
+#: threshold (m·n·k < 65,536 x 4), so no call wakes the BLAS threads.
+_XTY_ROWS = 20000
 
-    As one contraction of contiguous (3, mT) planes by einsum: not a BLAS product, whose
-    threads spin on a busy machine, nor stacked matmuls, which cost a call per frame.
-    """
-    def planes(A):
-        return np.ascontiguousarray(np.moveaxis(A, 1, 0)).reshape(3, -1)
 
-    return np.einsum("ik,jk->ij", planes(X), planes(Y))
+def _xt_y(x, y):
+    """``xᵀ y`` for x, y of shape (n, 3), ``Σ_t x_t y_tᵀ``: single-threaded BLAS over row blocks."""
+    return sum(x[s:s + _XTY_ROWS].T @ y[s:s + _XTY_ROWS] for s in range(0, len(x), _XTY_ROWS))
+
+
+def _marker_noise_across(S, b1, b2, valid):
+    """Entries ``(b1ᵀΣb1, b1ᵀΣb2, b2ᵀΣb2)`` (n, K) of each marker's noise across its line;
+    the identity where the marker is not used."""
+    S = np.ascontiguousarray(np.moveaxis(S, (-2, -1), (0, 1)))         # (3, 3, n, K): contiguous entries
+
+    def times(y):                        # Σ y, as its 3 components (n, K)
+        return [S[i, 0] * y[:, None, 0] + S[i, 1] * y[:, None, 1] + S[i, 2] * y[:, None, 2] for i in range(3)]
+
+    def dot(x, v):
+        return x[:, None, 0] * v[0] + x[:, None, 1] * v[1] + x[:, None, 2] * v[2]
+
+    Sb1, Sb2 = times(b1), times(b2)
+    return (np.where(valid, dot(b1, Sb1), 1.0), np.where(valid, dot(b1, Sb2), 0.0),
+            np.where(valid, dot(b2, Sb2), 1.0))
+
+
+def _inv2_entries(a, b, d):
+    """Entries of the inverse of symmetric 2 x 2 matrices ``[[a, b], [b, d]]``; as
+    numpy.linalg.inv, a singular one is an error."""
+    det = a * d - b * b
+    if np.any(det == 0):
+        raise np.linalg.LinAlgError("Singular matrix")
+    return d / det, -b / det, a / det
 
 
 def _inv2(A):
@@ -411,13 +450,6 @@ def _inv2(A):
         raise np.linalg.LinAlgError("Singular matrix")
     out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = d / det, -b / det, -c / det, a / det
     return out
-
-
-def _tilts(W, d, z):
-    """Weighted LS tilt of each frame's line through c: (T, 2)."""
-    lhs = ((d * d)[..., None, None] * W).sum(axis=1)
-    rhs = (d[..., None] * (W @ z[..., None])[..., 0]).sum(axis=1)
-    return (_inv2(lhs) @ rhs[..., None])[..., 0]        # closed form: LAPACK per 2 x 2 costs a microsecond
 
 
 def trocar_covariance_sandwich(markers, point_m, *, block_frames: int = 1) -> np.ndarray:
@@ -460,7 +492,7 @@ def _sandwich(g: _Lines, block_frames) -> np.ndarray:
     r = np.where(valid[..., None], z - d[..., None] * tilt[:, None, :], 0.0)
     score = -(B @ r.sum(axis=1)[..., None])[..., 0]                       # (T, 3)
     f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
-    F = _sum_outer(f[:, None, None] * B, B)
+    F = _xt_y(f[:, None] * B[:, :, 0], B[:, :, 0]) + _xt_y(f[:, None] * B[:, :, 1], B[:, :, 1])   # Σ f B Bᵀ
     block = g.frames // max(int(block_frames), 1)
     _, inverse = np.unique(block, return_inverse=True)
     S = np.zeros((inverse.max() + 1, 3))

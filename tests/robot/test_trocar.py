@@ -195,3 +195,40 @@ def test_closed_form_2x2_inverse_agrees_with_numpy_and_refuses_singular():
     A[3] = [[1.0, 2.0], [2.0, 4.0]]
     with pytest.raises(np.linalg.LinAlgError):
         _inv2(A)
+
+
+def test_model_covariance_matches_the_stacked_matrix_formulas():
+    """The entry-wise 2 x 2 algebra of trocar_covariance against the textbook stacked form
+    (numpy.linalg.inv / solve per frame), with a missing marker and anisotropic noise."""
+    from mocap.robot.trocar import trocar_covariance
+
+    rng = np.random.default_rng(11)
+    T, K = 3000, 3
+    c = np.array([0.1, -0.2, 0.3])
+    u = rng.normal(size=(T, 3)) * [0.2, 0.2, 1.0]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    M = c + np.array([0.1, 0.2, 0.3])[None, :, None] * u[:, None] + rng.normal(0, 1e-4, (T, K, 3))
+    M[::7, 1] = np.nan                                                    # frames with a marker missing
+    A = rng.normal(size=(T, K, 3, 3)) * 1e-4
+    S = A @ np.swapaxes(A, -1, -2) + 1e-9 * np.eye(3)
+    got = trocar_covariance(M, S, c)
+
+    valid = np.isfinite(M).all(axis=-1)
+    D = np.where(valid[..., None], M - c, 0.0)
+    _, vec = np.linalg.eigh(np.swapaxes(D, 1, 2) @ D)
+    uu, B = vec[:, :, 2], vec[:, :, :2]
+    d, z = (D @ uu[..., None])[..., 0], D @ B
+    S2 = np.swapaxes(B, 1, 2)[:, None] @ np.where(valid[..., None, None], S, 0.0) @ B[:, None]
+    S2[~valid] = np.eye(2)
+    W = np.linalg.inv(S2) * valid[..., None, None]
+    Wd, Wdd = (d[..., None, None] * W).sum(axis=1), ((d * d)[..., None, None] * W).sum(axis=1)
+    tilt = np.linalg.solve(Wdd, (d[..., None] * (W @ z[..., None])[..., 0]).sum(axis=1)[..., None])[..., 0]
+    resid = z - d[..., None] * tilt[:, None, :]
+    chi2 = np.sum(resid * (W @ resid[..., None])[..., 0])
+    BWd = B @ Wd
+    F = (B @ W.sum(axis=1) @ np.swapaxes(B, 1, 2)).sum(axis=0) \
+        - (BWd @ np.linalg.inv(Wdd) @ np.swapaxes(BWd, 1, 2)).sum(axis=0)
+    dof = 2 * valid.sum() - 2 * T - 3
+    assert got.dof == dof
+    np.testing.assert_allclose(got.chi2_per_dof, chi2 / dof, rtol=1e-10)
+    np.testing.assert_allclose(got.covariance_m2, np.linalg.inv(F) * max(1.0, chi2 / dof), rtol=1e-9)
