@@ -608,11 +608,11 @@ def joint_covariance(jacobian, marker_covariance, *, trocar_covariance=None, s3_
     """
     J = np.asarray(jacobian, dtype=float)
     S = np.asarray(marker_covariance, dtype=float)
-    T, K = S.shape[:2]
-    block = np.zeros((T, 3 * K, 3 * K))
+    K = S.shape[1]
+    JB = np.empty_like(J)                 # J blockdiag(Σ_k), without the zero blocks' products
     for k in range(K):
-        block[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3] = S[:, k]
-    cov = J @ block @ np.swapaxes(J, 1, 2)
+        np.matmul(J[:, :, 3 * k:3 * k + 3], S[:, k], out=JB[:, :, 3 * k:3 * k + 3])
+    cov = JB @ np.swapaxes(J, 1, 2)
     if trocar_covariance is not None and s3_trocar_gradient is not None:
         g = np.asarray(s3_trocar_gradient, dtype=float)
         # g Σ_C gᵀ per frame; the product in row blocks (no BLAS threads, see rows_times)
