@@ -306,13 +306,16 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
         s3_row[blk] = Sq[:, 2]
         tip[blk] = Sq[:, 3:]
         if a is not None:                                  # ∂c/∂ξ = F⁻¹ Σ_t B_tB_tᵀ Σ_k a_tk ∂M_tk/∂ξ
-            aS = np.einsum("tk,tkjp->tjp", a[blk], S)
-            dC += _frame_sum_product(BB[blk], aS)
+            aBB = a[blk][:, :, None, None] * BB[blk][:, None]    # a_tk B_tB_tᵀ, (n, K, 3, 3)
+            dC += _frame_sum_product(aBB.reshape(-1, 3, 3), S.reshape(-1, 3, n_par))
     state.joints["tip_calibration_sensitivity"] = tip
     if a is None:
         return var, np.zeros((3, 3))
     dC = Finv @ dC
-    s3 = s3_row - np.einsum("ti,ip->tp", np.nan_to_num(u), dC)   # s3 = (tip - C)·u
+    u0 = np.nan_to_num(u)
+    s3 = s3_row.copy()                                     # s3 = (tip - C)·u: minus u ∂C/∂ξ, in row blocks
+    for s in range(0, T, _FRAME_SUM_BLOCK):                # below the BLAS threading threshold
+        s3[s:s + _FRAME_SUM_BLOCK] -= u0[s:s + _FRAME_SUM_BLOCK] @ dC
     var[:, 2] = np.where(np.isfinite(var[:, 2]), np.einsum("tp,tp->t", s3, s3), np.nan)
     return var, dC @ dC.T
 
