@@ -78,8 +78,111 @@ def principal_axis(S: np.ndarray):
         Sign arbitrary.
     """
     S = np.asarray(S, dtype=float)
-    a, b, c = S[:, 0, 0], S[:, 1, 1], S[:, 2, 2]
-    d, e, f = S[:, 0, 1], S[:, 0, 2], S[:, 1, 2]
+    lam, u, slow = _principal_axis_closed_form(S[:, 0, 0], S[:, 1, 1], S[:, 2, 2], S[:, 0, 1], S[:, 0, 2],
+                                               S[:, 1, 2])
+    if slow.any():
+        ev, vec = np.linalg.eigh(S[slow])
+        lam[slow], u[slow] = ev[:, 2], vec[:, :, 2]
+    return lam, u
+
+
+def principal_axis_components(sxx, syy, szz, sxy, sxz, syz):
+    """:func:`principal_axis` of the symmetric matrices given by their six entries, each (T,).
+
+    The same numbers as ``principal_axis`` of the assembled (T, 3, 3) stack, without
+    assembling it: callers that build the scatter matrices entry by entry (contiguous
+    arrays, a few times faster than a (T, 3, 3) einsum) pass them here.
+
+    Returns
+    -------
+    lam : ndarray, shape (T,)
+    u : ndarray, shape (T, 3)
+        Sign arbitrary.
+    """
+    T = len(sxx)
+    lam, u, slow = np.empty(T), np.empty((T, 3)), np.empty(T, bool)
+    for sl in _chunks(T):
+        lam[sl], u[sl], slow[sl] = _principal_axis_closed_form(sxx[sl], syy[sl], szz[sl], sxy[sl], sxz[sl], syz[sl])
+    if slow.any():
+        rows = [[sxx, sxy, sxz], [sxy, syy, syz], [sxz, syz, szz]]
+        S = np.stack([np.stack([x[slow] for x in row], axis=-1) for row in rows], axis=-2)
+        ev, vec = np.linalg.eigh(S)
+        lam[slow], u[slow] = ev[:, 2], vec[:, :, 2]
+    return lam, u
+
+
+def scatter_principal_axis(D):
+    """Principal axis of each frame's scatter matrix ``S = sum_j D_j D_jᵀ``, from the offsets.
+
+    Parameters
+    ----------
+    D : ndarray, shape (3, K, T)
+        Offsets of K markers from a point (m), coordinate-major (contiguous planes).
+
+    Returns
+    -------
+    lam : ndarray, shape (T,)
+        Largest eigenvalue of S (m²).
+    u : ndarray, shape (T, 3)
+        Its unit eigenvector, sign arbitrary.
+    trace : ndarray, shape (T,)
+        ``trace(S)`` (m²).
+
+    For two markers these are the same numbers as :func:`principal_axis` and ``trace`` of
+    ``einsum("tki,tkj->tij", D, D)`` (for more, the sums over the markers may round differently).
+    """
+    T = D.shape[-1]
+    lam, u, trace, slow = np.empty(T), np.empty((T, 3)), np.empty(T), np.empty(T, bool)
+    for sl in _chunks(T):
+        Dc = D[..., sl]
+        sxx, syy, szz, sxy, sxz, syz = ((Dc[i] * Dc[j]).sum(axis=0) for i, j in _ENTRIES)
+        lam[sl], u[sl], slow[sl] = _principal_axis_closed_form(sxx, syy, szz, sxy, sxz, syz)
+        trace[sl] = sxx + syy + szz
+    if slow.any():
+        S = np.einsum("ikt,jkt->tij", D[..., slow], D[..., slow])
+        ev, vec = np.linalg.eigh(S)
+        lam[slow], u[slow] = ev[:, 2], vec[:, :, 2]
+    return lam, u, trace
+
+
+#: Elements per chunk of the closed forms' elementwise work: its dozens of temporaries
+#: stay in the L2 cache (2.5 x faster than whole 60,000-frame arrays, measured).
+CHUNK = 16384
+
+
+_ENTRIES = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def _chunks(n: int):
+    return [slice(s, min(s + CHUNK, n)) for s in range(0, n, CHUNK)]
+
+
+#: Rows per BLAS call of :func:`rows_times`: 16,384 x 3 x 3 stays below OpenBLAS's threading
+#: threshold for a matrix product (m·n·k < 65,536 x 4), 3,000 x 3 below the one for a
+#: matrix-vector product (m·n < 2,304 x 4), so every call runs on the calling thread.
+BLAS_ROWS, BLAS_ROWS_VECTOR = 16384, 3000
+
+
+def rows_times(X: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """``X @ A`` for many rows X (N, 3) and a small A (3, m) or (3,), in row blocks.
+
+    One call on 60,000 rows wakes OpenBLAS's threads, which on a busy machine cost ten times
+    the product itself (90 vs 9 ms for tool_velocities' six rotations, measured). Every
+    row's result comes from the same kernel either way: the same numbers as ``X @ A``.
+    """
+    X = np.asarray(X)
+    n = BLAS_ROWS if np.ndim(A) == 2 else BLAS_ROWS_VECTOR
+    if len(X) <= n:
+        return X @ A
+    out = np.empty((len(X),) + np.shape(A)[1:])
+    for s in range(0, len(X), n):
+        out[s:s + n] = X[s:s + n] @ A
+    return out
+
+
+def _principal_axis_closed_form(a, b, c, d, e, f):
+    """Largest root and eigenvector of ``[[a, d, e], [d, b, f], [e, f, c]]`` (each (T,)) in
+    closed form, and a mask of the matrices that need eigh instead."""
     q = (a + b + c) / 3.0
     A, B, C = a - q, b - q, c - q
     p = np.sqrt((A * A + B * B + C * C + 2.0 * (d * d + e * e + f * f)) / 6.0)
@@ -95,21 +198,46 @@ def principal_axis(S: np.ndarray):
         (d * cl - e * f, e * e - al * cl, al * f - d * e),
         (bl * cl - f * f, f * e - d * cl, d * f - bl * e),
     )
-    n2 = [x * x + y * y + z * z for x, y, z in cands]
-    u = np.stack(cands[0], axis=1)
-    best = n2[0]
-    for cand, m in zip(cands[1:], n2[1:]):
+    ux, uy, uz = cands[0]
+    best = ux * ux + uy * uy + uz * uz
+    for cx, cy, cz in cands[1:]:          # the longest of the three (ties keep the earlier)
+        m = cx * cx + cy * cy + cz * cz
         take = m > best
-        u[take] = np.stack(cand, axis=1)[take]
+        ux, uy, uz = np.where(take, cx, ux), np.where(take, cy, uy), np.where(take, cz, uz)
         best = np.where(take, m, best)
     norm = np.sqrt(best)
-    u /= np.where(norm > 0, norm, 1.0)[:, None]
+    div = np.where(norm > 0, norm, 1.0)
+    u = np.stack([ux / div, uy / div, uz / div], axis=1)
     # well separated: the gap to the middle eigenvalue is a fair share of the largest
     slow = ~ok | ~(lam - lam_mid > 1e-6 * np.maximum(lam, 1e-300)) | ~(norm > 0)
-    if slow.any():
-        ev, vec = np.linalg.eigh(S[slow])
-        lam[slow], u[slow] = ev[:, 2], vec[:, :, 2]
-    return lam, u
+    return lam, u, slow
+
+
+def orthonormal_complement(u: np.ndarray) -> np.ndarray:
+    """An orthonormal basis of the plane across each unit vector, in closed form.
+
+    Duff et al. (2017), "Building an orthonormal basis, revisited" (JCGT 6(1)): branch-free
+    and exact for every direction, the sign of ``u_z`` choosing the stable formula.
+
+    Parameters
+    ----------
+    u : ndarray, shape (T, 3)
+        Unit vectors.
+
+    Returns
+    -------
+    ndarray, shape (T, 3, 2)
+        Columns ``b1, b2`` with ``b1 · b2 = b_i · u = 0`` and ``|b_i| = 1``; ``(b1, b2, u)``
+        is right-handed.
+    """
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    sign = np.where(z >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    B = np.empty(u.shape + (2,))
+    B[:, 0, 0], B[:, 1, 0], B[:, 2, 0] = 1.0 + sign * x * x * a, sign * b, -sign * x
+    B[:, 0, 1], B[:, 1, 1], B[:, 2, 1] = b, sign + y * y * a, -y
+    return B
 
 
 def _projectors(u: np.ndarray) -> np.ndarray:

@@ -56,8 +56,10 @@ from ._common import (
     _as_point,
     _as_vectors,
     _broadcast_1d,
+    _chunks,
     _unit_rows,
     _unwrap_finite,
+    rows_times,
 )
 from .tool import shaft_lines, tips_on_shaft
 
@@ -170,7 +172,7 @@ def rcm_frame_from_data(directions, *, up=(0.0, 0.0, 1.0), horizontal_tolerance:
         h = lab - (lab @ z) * z
     h = h / np.linalg.norm(h)
     e2 = np.cross(z, h)
-    Q = np.stack([U @ h, U @ e2], axis=1)
+    Q = np.stack([rows_times(U, h), rows_times(U, e2)], axis=1)
     C2 = Q.T @ Q / len(Q)
     evals, evecs = np.linalg.eigh(C2)
     x_minor = evecs[0, 0] * h + evecs[1, 0] * e2
@@ -252,7 +254,7 @@ def inverse_kinematics(markers, *, trocar_m, R_lab_rcm, tip_offset_m,
     valid = np.all(np.isfinite(M), axis=-1)
     point, u = shaft_lines(M, valid)
     tip = tips_on_shaft(M, valid, point, u, tip_offset_m)
-    phi1, phi2 = _angles_from_rcm_direction(u @ R)
+    phi1, phi2 = _angles_from_rcm_direction(rows_times(u, R))
     if unwrap:
         phi1 = _unwrap_finite(phi1)
     s3 = np.einsum("ti,ti->t", tip - C, u)
@@ -287,7 +289,7 @@ def ik_from_tip(tip_m, *, trocar_m, R_lab_rcm, max_phi2_rad: float = DEFAULT_MAX
     r = P - C
     s3 = np.linalg.norm(r, axis=1)
     u = _unit_rows(r)
-    phi1, phi2 = _angles_from_rcm_direction(u @ R)
+    phi1, phi2 = _angles_from_rcm_direction(rows_times(u, R))
     if unwrap:
         phi1 = _unwrap_finite(phi1)
     flag = _flag_singular(phi2, s3, max_phi2_rad, min_s3_m)
@@ -373,23 +375,38 @@ def tool_velocities(phi1, phi2, s3, dphi1, dphi2, ds3, ddphi1, ddphi2, dds3, *, 
     (phi1, phi2, s3, d1, d2, ds, dd1, dd2, dds) = _broadcast_1d({
         "phi1": phi1, "phi2": phi2, "s3": s3, "dphi1": dphi1, "dphi2": dphi2, "ds3": ds3,
         "ddphi1": ddphi1, "ddphi2": ddphi2, "dds3": dds3})
-    x, y1, xy1, u = _rcm_basis(phi1, phi2)
-    d1, d2, ds, dd1, dd2, dds, s3 = (v[..., None] for v in (d1, d2, ds, dd1, dd2, dds, s3))
-    omega = d1 * x + d2 * y1
-    eps = dd1 * x + dd2 * y1 + d1 * d2 * xy1
-    r = s3 * u
-    w_r = np.cross(omega, r)
-    V = w_r + ds * u
-    a = np.cross(eps, r) + np.cross(omega, w_r) + 2.0 * ds * np.cross(omega, u) + dds * u
-    RT = R.T
-    return {
-        "omega_rad_s": omega @ RT,
-        "epsilon_rad_s2": eps @ RT,
-        "tip_velocity_m_s": V @ RT,
-        "tip_acceleration_m_s2": a @ RT,
-        "tip_rel_m": r @ RT,
-        "direction": u @ RT,
-    }
+    names = ("omega_rad_s", "epsilon_rad_s2", "tip_velocity_m_s", "tip_acceleration_m_s2", "tip_rel_m", "direction")
+    rows = np.empty((6,) + phi1.shape + (3,))
+    joints = (phi1, phi2, s3, d1, d2, ds, dd1, dd2, dds)
+    for sl in _chunks(len(phi1)) if phi1.ndim == 1 else [...]:
+        rows[:, sl] = _tool_velocity_rows(*(v[sl] for v in joints))
+    return dict(zip(names, rows_times(rows.reshape(-1, 3), R.T).reshape(rows.shape)))
+
+
+def _tool_velocity_rows(phi1, phi2, s3, d1, d2, ds, dd1, dd2, dds):
+    """omega, eps, V, a, r, u of :func:`tool_velocities` in the RCM frame, (6, ..., 3).
+
+    Component by component: the very operations of the vector form (x_C = e_x,
+    y1 = (0, c1, s1), x_C x y1 = (0, -s1, c1), numpy's cross), several times faster than
+    (T, 3) temporaries, and in chunks whose temporaries stay in the cache.
+    """
+    c1, s1, c2, s2 = np.cos(phi1), np.sin(phi1), np.cos(phi2), np.sin(phi2)
+    zero, one, ms1 = np.zeros_like(phi1), np.ones_like(phi1), -s1
+    omega = (d1 * one + d2 * zero, d1 * zero + d2 * c1, d1 * zero + d2 * s1)
+    d12 = d1 * d2
+    eps = (dd1 * one + dd2 * zero + d12 * zero, dd1 * zero + dd2 * c1 + d12 * ms1, dd1 * zero + dd2 * s1 + d12 * c1)
+    u = (s2, ms1 * c2, c1 * c2)
+    r = tuple(s3 * ui for ui in u)
+    w_r = _cross(omega, r)
+    V = tuple(a + ds * b for a, b in zip(w_r, u))
+    ds2 = 2.0 * ds
+    a = tuple(p + q + ds2 * w + dds * ui for p, q, w, ui in zip(_cross(eps, r), _cross(omega, w_r), _cross(omega, u), u))
+    return np.stack([np.stack(v, axis=-1) for v in (omega, eps, V, a, r, u)])
+
+
+def _cross(a, b):
+    """``numpy.cross`` of vectors given as (x, y, z) tuples of arrays, the same operations."""
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
 
 
 def _rates_core(rc, Vc):
@@ -548,7 +565,7 @@ def _ik_jacobian_two_markers(M, C, R, L):
     with np.errstate(invalid="ignore", divide="ignore"):
         u = d / r[:, None]
         P_r = (np.eye(3) - u[:, :, None] * u[:, None, :]) / r[:, None, None]     # ∂u/∂M2
-        uc = u @ R
+        uc = rows_times(u, R)
         b2 = uc[:, 1] ** 2 + uc[:, 2] ** 2
         b = np.sqrt(b2)
         g1 = np.stack([np.zeros(T), -uc[:, 2], uc[:, 1]], axis=1) / b2[:, None]
@@ -591,12 +608,13 @@ def joint_covariance(jacobian, marker_covariance, *, trocar_covariance=None, s3_
     """
     J = np.asarray(jacobian, dtype=float)
     S = np.asarray(marker_covariance, dtype=float)
-    T, K = S.shape[:2]
-    block = np.zeros((T, 3 * K, 3 * K))
+    K = S.shape[1]
+    JB = np.empty_like(J)                 # J blockdiag(Σ_k), without the zero blocks' products
     for k in range(K):
-        block[:, 3 * k:3 * k + 3, 3 * k:3 * k + 3] = S[:, k]
-    cov = J @ block @ np.swapaxes(J, 1, 2)
+        np.matmul(J[:, :, 3 * k:3 * k + 3], S[:, k], out=JB[:, :, 3 * k:3 * k + 3])
+    cov = JB @ np.swapaxes(J, 1, 2)
     if trocar_covariance is not None and s3_trocar_gradient is not None:
         g = np.asarray(s3_trocar_gradient, dtype=float)
-        cov[:, 2, 2] += np.einsum("ti,ij,tj->t", g, np.asarray(trocar_covariance, dtype=float), g, optimize=True)
+        # g Σ_C gᵀ per frame; the product in row blocks (no BLAS threads, see rows_times)
+        cov[:, 2, 2] += np.einsum("ti,ti->t", rows_times(g, np.asarray(trocar_covariance, dtype=float)), g)
     return cov

@@ -15,7 +15,16 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError, MocapWarning
 
-from ._common import PARALLEL_TOL, _as_markers, _projectors, _weights, principal_axis
+from ._common import (
+    _EYE3,
+    PARALLEL_TOL,
+    _as_markers,
+    _projectors,
+    _weights,
+    orthonormal_complement,
+    rows_times,
+    scatter_principal_axis,
+)
 from .tool import shaft_lines
 from .trocar_windows import TrocarDrift, estimate_trocar_windows  # noqa: F401  (re-exported)
 
@@ -88,12 +97,13 @@ def _ml_fit(Mu, vu, w, c_start, *, tol_m, max_iter):
     n = vu.sum(axis=1).astype(float)
     Msum = np.where(vu[..., None], Mu, 0.0).sum(axis=1)
     wn = w * n
+    # coordinates as contiguous (3, K, T) planes: the scatter matrices entry by entry
+    Mt, vt = np.ascontiguousarray(np.transpose(Mu, (2, 1, 0))), np.ascontiguousarray(vu.T)
 
     def G(c):
-        D = np.where(vu[..., None], Mu - c, 0.0)
-        S = np.einsum("tki,tkj->tij", D, D)
-        lam, u = principal_axis(S)
-        F = float(w @ (np.trace(S, axis1=1, axis2=2) - lam))   # = sum_j |P (M_j - c)|^2 at the best u
+        D = np.where(vt, Mt - c[:, None, None], 0.0)
+        lam, u, trace = scatter_principal_axis(D)
+        F = float(w @ (trace - lam))   # = sum_j |P (M_j - c)|^2 at the best u
         # sum_t wn_t (I - u u^T) c = sum_t w_t (I - u u^T) Msum_t, without forming the projectors
         A = wn.sum() * np.eye(3) - np.einsum("t,ti,tj->ij", wn, u, u)
         rhs = w @ Msum - np.einsum("t,ti->i", w * np.einsum("ti,ti->t", u, Msum), u)
@@ -177,12 +187,12 @@ def _estimate_trocar(M, *, weights, tol_m, max_iter, min_excursion_deg):
     u = u * np.where(np.einsum("ti,ti->t", u, uf) < 0, -1.0, 1.0)[:, None]
 
     # Quality figures at the solution.
-    A = np.einsum("t,tij->ij", w, _projectors(u))
+    A = w.sum() * _EYE3 - np.einsum("t,ti,tj->ij", w, u, u)     # Σ w (I - u uᵀ), without the (T, 3, 3) projectors
     ev = np.linalg.eigvalsh(A)
     lam_min = float(ev[0])
     mean_dir = np.einsum("t,ti->i", w, u)
     mean_dir = mean_dir / np.linalg.norm(mean_dir)
-    theta = np.arctan2(np.linalg.norm(np.cross(u, mean_dir), axis=1), u @ mean_dir)
+    theta = np.arctan2(np.linalg.norm(np.cross(u, mean_dir), axis=1), rows_times(u, mean_dir))
     excursion = math.degrees(math.sqrt(1.5 * float(np.sum(w * theta**2) / np.sum(w))))
     miss = np.linalg.norm(np.cross(c - a, uf), axis=1)
     est = TrocarEstimate(
@@ -351,31 +361,84 @@ def _line_geometry(M, point_m, valid) -> _Lines:
     frames = np.flatnonzero(valid.sum(axis=1) >= 2)
     v = valid[frames]
     D = np.where(v[..., None], M[frames] - c, 0.0)
-    _, evecs = np.linalg.eigh(np.swapaxes(D, 1, 2) @ D)
-    u, B = evecs[:, :, 2], evecs[:, :, :2]
+    # the best line's direction in closed form, and any orthonormal basis across it: every
+    # use of B (B W Bᵀ, B Bᵀ, residuals' norms) is invariant under a rotation within the plane
+    _, u, _ = scatter_principal_axis(np.ascontiguousarray(np.transpose(D, (2, 1, 0))))
+    B = orthonormal_complement(u)
     return _Lines(frames=frames, valid=v, D=D, u=u, B=B, d=(D @ u[..., None])[..., 0], z=D @ B, n_total=M.shape[0])
 
 
 def _model_covariance(g: _Lines, S) -> TrocarCovariance:
-    """:func:`trocar_covariance` from the shared line geometry."""
+    """:func:`trocar_covariance` from the shared line geometry.
+
+    Every 2 x 2 (across the line, basis ``b1, b2``) is carried by its entries on (n, K)
+    arrays: numpy's stacked matmuls cost a call per tiny matrix (900,000 of them on a
+    10-minute trial, 5 x slower).
+    """
     if len(g.frames) < 2:
         raise MocapValueError("the trocar covariance needs at least 2 frames with 2 valid markers")
-    B, d, z, valid = g.B, g.d, g.z, g.valid
-    # stacked small matmuls: einsum loops slowly over 2-3-element axes, and optimize=True calls
-    # a threaded BLAS that spins on a busy machine
-    Bt = np.swapaxes(B, 1, 2)
-    S2 = Bt[:, None] @ np.where(valid[..., None, None], S[g.frames], 0.0) @ B[:, None]
-    S2[~valid] = np.eye(2)
-    W = _inv2(S2) * valid[..., None, None]                              # (T, K, 2, 2)
-    resid = z - d[..., None] * _tilts(W, d, z)[:, None, :]
-    chi2 = float(np.sum(resid * (W @ resid[..., None])[..., 0]))
-    Wsum, Wd, Wdd = W.sum(axis=1), (d[..., None, None] * W).sum(axis=1), ((d * d)[..., None, None] * W).sum(axis=1)
-    BWd = B @ Wd
-    Fred = (B @ Wsum @ Bt).sum(axis=0) - (BWd @ _inv2(Wdd) @ np.swapaxes(BWd, 1, 2)).sum(axis=0)
+    d, valid = g.d, g.valid
+    b1, b2 = g.B[:, :, 0], g.B[:, :, 1]                                 # (n, 3)
+    z1, z2 = g.z[..., 0], g.z[..., 1]                                   # (n, K)
+    S = S if len(g.frames) == len(S) else S[g.frames]                 # every frame used: no copy
+    s11, s12, s22 = _marker_noise_across(S, b1, b2, valid)
+    w11, w12, w22 = _inv2_entries(s11, s12, s22)
+    w11, w12, w22 = w11 * valid, w12 * valid, w22 * valid              # W = (Bᵀ Σ B)⁻¹, 0 where unused
+    dd = d * d
+    l11, l12, l22 = (dd * w11).sum(axis=1), (dd * w12).sum(axis=1), (dd * w22).sum(axis=1)   # Σ d² W
+    i11, i12, i22 = _inv2_entries(l11, l12, l22)
+    r1, r2 = (d * (w11 * z1 + w12 * z2)).sum(axis=1), (d * (w12 * z1 + w22 * z2)).sum(axis=1)
+    t1, t2 = i11 * r1 + i12 * r2, i12 * r1 + i22 * r2                   # each frame's LS tilt
+    e1, e2 = z1 - d * t1[:, None], z2 - d * t2[:, None]
+    chi2 = float(np.sum(w11 * e1 * e1 + 2.0 * w12 * e1 * e2 + w22 * e2 * e2))
+    ws11, ws12, ws22 = w11.sum(axis=1), w12.sum(axis=1), w22.sum(axis=1)
+    wd11, wd12, wd22 = (d * w11).sum(axis=1), (d * w12).sum(axis=1), (d * w22).sum(axis=1)
+    h1 = b1 * wd11[:, None] + b2 * wd12[:, None]                        # B W_d, column by column
+    h2 = b1 * wd12[:, None] + b2 * wd22[:, None]
+    # Σ_t B W Bᵀ - (B W_d) W_dd⁻¹ (B W_d)ᵀ, each 2 x 2 expanded into outer products of 3-vectors
+    left = [ws11[:, None] * b1, ws12[:, None] * b1, ws12[:, None] * b2, ws22[:, None] * b2,
+            -i11[:, None] * h1, -i12[:, None] * h1, -i12[:, None] * h2, -i22[:, None] * h2]
+    right = [b1, b2, b1, b2, h1, h2, h1, h2]
+    Fred = sum(_xt_y(x, y) for x, y in zip(left, right))
     dof = int(2 * valid.sum() - 2 * len(g.frames) - 3)
     chi2_dof = chi2 / dof if dof > 0 else math.nan
     scale = max(1.0, chi2_dof) if np.isfinite(chi2_dof) else 1.0
     return TrocarCovariance(covariance_m2=np.linalg.inv(Fred) * scale, chi2_per_dof=chi2_dof, dof=dof, scale=scale)
+
+
+#: Rows per BLAS call of :func:`_xt_y`: 3 x 3 x 20,000 stays below OpenBLAS's threading
+#: threshold (m·n·k < 65,536 x 4), so no call wakes the BLAS threads.
+_XTY_ROWS = 20000
+
+
+def _xt_y(x, y):
+    """``xᵀ y`` for x, y of shape (n, 3), ``Σ_t x_t y_tᵀ``: single-threaded BLAS over row blocks."""
+    return sum(x[s:s + _XTY_ROWS].T @ y[s:s + _XTY_ROWS] for s in range(0, len(x), _XTY_ROWS))
+
+
+def _marker_noise_across(S, b1, b2, valid):
+    """Entries ``(b1ᵀΣb1, b1ᵀΣb2, b2ᵀΣb2)`` (n, K) of each marker's noise across its line;
+    the identity where the marker is not used."""
+    S = np.ascontiguousarray(np.moveaxis(S, (-2, -1), (0, 1)))         # (3, 3, n, K): contiguous entries
+
+    def times(y):                        # Σ y, as its 3 components (n, K)
+        return [S[i, 0] * y[:, None, 0] + S[i, 1] * y[:, None, 1] + S[i, 2] * y[:, None, 2] for i in range(3)]
+
+    def dot(x, v):
+        return x[:, None, 0] * v[0] + x[:, None, 1] * v[1] + x[:, None, 2] * v[2]
+
+    Sb1, Sb2 = times(b1), times(b2)
+    return (np.where(valid, dot(b1, Sb1), 1.0), np.where(valid, dot(b1, Sb2), 0.0),
+            np.where(valid, dot(b2, Sb2), 1.0))
+
+
+def _inv2_entries(a, b, d):
+    """Entries of the inverse of symmetric 2 x 2 matrices ``[[a, b], [b, d]]``; as
+    numpy.linalg.inv, a singular one is an error."""
+    det = a * d - b * b
+    if np.any(det == 0):
+        raise np.linalg.LinAlgError("Singular matrix")
+    return d / det, -b / det, a / det
 
 
 def _inv2(A):
@@ -387,13 +450,6 @@ def _inv2(A):
         raise np.linalg.LinAlgError("Singular matrix")
     out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = d / det, -b / det, -c / det, a / det
     return out
-
-
-def _tilts(W, d, z):
-    """Weighted LS tilt of each frame's line through c: (T, 2)."""
-    lhs = ((d * d)[..., None, None] * W).sum(axis=1)
-    rhs = (d[..., None] * (W @ z[..., None])[..., 0]).sum(axis=1)
-    return np.linalg.solve(lhs, rhs[..., None])[..., 0]
 
 
 def trocar_covariance_sandwich(markers, point_m, *, block_frames: int = 1) -> np.ndarray:
@@ -432,11 +488,11 @@ def _sandwich(g: _Lines, block_frames) -> np.ndarray:
     """:func:`trocar_covariance_sandwich` from the shared line geometry."""
     B, d, z, valid = g.B, g.d, g.z, g.valid
     sdd = np.sum(d * d, axis=1)
-    tilt = np.einsum("tk,tka->ta", d, z) / sdd[:, None]
+    tilt = (d[..., None] * z).sum(axis=1) / sdd[:, None]
     r = np.where(valid[..., None], z - d[..., None] * tilt[:, None, :], 0.0)
-    score = -np.einsum("tia,ta->ti", B, r.sum(axis=1))                     # (T, 3)
+    score = -(B @ r.sum(axis=1)[..., None])[..., 0]                       # (T, 3)
     f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
-    F = np.einsum("t,tia,tja->ij", f, B, B)
+    F = _xt_y(f[:, None] * B[:, :, 0], B[:, :, 0]) + _xt_y(f[:, None] * B[:, :, 1], B[:, :, 1])   # Σ f B Bᵀ
     block = g.frames // max(int(block_frames), 1)
     _, inverse = np.unique(block, return_inverse=True)
     S = np.zeros((inverse.max() + 1, 3))
@@ -500,7 +556,7 @@ def _point_weights(g: _Lines):
 def trocar_uncertainty(markers, marker_covariance, point_m, *, block_frames: int = 1):
     """:func:`trocar_covariance`, :func:`trocar_covariance_sandwich` and :func:`trocar_point_weights` at once.
 
-    The three share each frame's line through the trocar (one eigen-decomposition per
+    The three share each frame's line through the trocar (one closed-form principal axis per
     frame instead of three). Samples count where the marker and its covariance are finite.
 
     Returns
