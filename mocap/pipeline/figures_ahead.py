@@ -203,11 +203,19 @@ class FiguresAhead:
     def names(self) -> list:
         """The figures the worker will provide. Those it has not started are taken back
         first, last first (it works from the first), for the report stage to draw
-        meanwhile."""
-        for name in reversed(list(self._requests)):
+        meanwhile. In a process that has not imported matplotlib yet, the next one is left
+        to the worker: importing matplotlib here costs about as much as drawing it."""
+        import sys
+
+        alive = self._worker.alive()
+        unstarted = [n for n, r in self._requests.items()
+                     if r is not None and not Path(f"{r}.{n}.claim").exists()]
+        if alive and "matplotlib.figure" not in sys.modules:
+            unstarted = unstarted[1:]
+        for name in reversed(unstarted if alive else list(self._requests)):
             request = self._requests[name]
             try:
-                if request is not None and (not self._worker.alive() or claim(request, name)):
+                if request is not None and (not alive or claim(request, name)):
                     self._requests[name] = None
             except OSError:              # its folder is gone with its worker
                 self._requests[name] = None

@@ -152,3 +152,32 @@ def test_auto_only_in_the_main_thread_and_setting_checked():
     assert seen == [False]
     with pytest.raises(MocapValueError, match="figure_process"):
         figures_ahead.wanted("sometimes")
+
+
+def test_take_back_leaves_the_worker_its_next_figure_until_matplotlib_is_imported(tmp_path, monkeypatch):
+    class Alive:
+        def alive(self):
+            return True
+
+    ahead = figures_ahead.FiguresAhead.__new__(figures_ahead.FiguresAhead)
+    ahead._worker = Alive()
+    request = tmp_path / "request-1.pkl"
+    ahead._requests = {"position": request, "velocity": request, "jerk": request}
+    assert figures_ahead.claim(request, "position")           # the worker is drawing it
+    monkeypatch.delitem(sys.modules, "matplotlib.figure", raising=False)
+    assert ahead.names() == ["position", "velocity"]          # jerk taken back, velocity left
+    monkeypatch.setitem(sys.modules, "matplotlib.figure", object())
+    assert ahead.names() == ["position"]                      # now velocity too
+
+
+def test_everything_is_taken_back_from_a_dead_worker(tmp_path):
+    class Dead:
+        def alive(self):
+            return False
+
+    ahead = figures_ahead.FiguresAhead.__new__(figures_ahead.FiguresAhead)
+    ahead._worker = Dead()
+    request = tmp_path / "request-1.pkl"
+    ahead._requests = {"position": request, "velocity": request}
+    assert figures_ahead.claim(request, "position")
+    assert ahead.names() == []
