@@ -48,6 +48,7 @@ def _serve(request: Path, claim, draw_figures) -> str:
     try:
         with open(request, "rb") as fh:
             names, outputs = pickle.load(fh)
+        request.unlink()               # read: its tens of MB need not wait for the answer
         body = {}
         for name in names:
             if claim(request, name):

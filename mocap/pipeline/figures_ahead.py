@@ -50,6 +50,12 @@ def claim(request: Path, name: str) -> bool:
     return True
 
 
+#: Longest wait (s) for one answer of the worker before it is killed and the report stage
+#: draws the figures itself (a figure of a 10-minute trial takes it about 1 s).
+ANSWER_TIMEOUT_S = 120.0
+_FOLDER_PREFIX = "mocap-figures-"
+
+
 class _Worker:
     """A ``python -m mocap.pipeline.figure_worker`` process; requests and results travel as
     pickle files in a private folder, announced by one line on its stdin / stdout each.
@@ -57,20 +63,27 @@ class _Worker:
     A plain subprocess rather than :mod:`multiprocessing`: its ``spawn`` and ``forkserver``
     start methods import the caller's main script again in the child (re-running a user's
     script that has no ``if __name__ == "__main__"`` guard), and ``fork`` copies a process
-    that may hold threads and locks.
+    that may hold threads and locks. Raises OSError when it cannot be started.
     """
 
     def __init__(self):
+        import shutil
         import subprocess
         import sys
         import tempfile
 
-        self.folder = Path(tempfile.mkdtemp(prefix="mocap-figures-"))
+        _sweep_folders(Path(tempfile.gettempdir()))
+        self.folder = Path(tempfile.mkdtemp(prefix=f"{_FOLDER_PREFIX}{os.getpid()}-"))
         # The worker imports this very mocap, wherever it was imported from.
         here = str(Path(__file__).resolve().parents[2])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)}
-        self.proc = subprocess.Popen([sys.executable, "-m", "mocap.pipeline.figure_worker", str(self.folder)], env=env,
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        try:
+            self.proc = subprocess.Popen([sys.executable, "-m", "mocap.pipeline.figure_worker", str(self.folder)],
+                                         env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                         stderr=subprocess.DEVNULL)
+        except (OSError, ValueError):
+            shutil.rmtree(self.folder, ignore_errors=True)
+            raise
         self.sent = 0
         self.pending: list = []
         self.ready = False
@@ -78,11 +91,22 @@ class _Worker:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
+    def _line(self) -> bytes:
+        """The worker's next line; b"" (and the worker killed) after ANSWER_TIMEOUT_S."""
+        if os.name == "posix":
+            import select
+
+            ready, _, _ = select.select([self.proc.stdout], [], [], ANSWER_TIMEOUT_S)
+            if not ready:
+                self.stop()
+                return b""
+        return self.proc.stdout.readline()
+
     def wait_ready(self) -> bool:
         """Wait until the worker has imported what it draws with (its first line); False
         if it ended instead."""
         if not self.ready:
-            self.ready = self.proc.stdout.readline().strip() == b"ready"
+            self.ready = self._line().strip() == b"ready"
         return self.ready
 
     def submit(self, payload) -> Path:
@@ -99,7 +123,8 @@ class _Worker:
         return request
 
     def result(self, request: Path) -> dict:
-        """What the worker drew of ``request`` (answers come in order); {} if it failed."""
+        """What the worker drew of ``request`` (answers come in order; older requests'
+        answers are read and discarded first); {} if it failed or took too long."""
         import pickle
 
         body = {}
@@ -107,7 +132,7 @@ class _Worker:
             return body
         while request in self.pending:
             done = self.pending.pop(0)
-            line = self.proc.stdout.readline().decode().strip()
+            line = self._line().decode().strip()
             answer = done.with_suffix(".out")
             body = {}
             if line == f"ok {done}":
@@ -117,16 +142,35 @@ class _Worker:
                 f.unlink(missing_ok=True)
         return body
 
+    def stop(self) -> None:
+        """End the worker now (whatever it is drawing)."""
+        if self.alive():
+            self.proc.kill()
+        self.proc.wait()
+
     def close(self) -> None:
+        """End the worker (it finishes the figure it is drawing) and remove its folder."""
         import shutil
 
         try:
             self.proc.stdin.close()
-            self.proc.wait(timeout=10)
-        except Exception:  # noqa: BLE001 - a worker that will not end is killed
-            self.proc.kill()
+            self.proc.wait(timeout=2)
+        except Exception:  # noqa: BLE001 - a worker that does not end is killed
+            self.stop()
         self.proc.stdout.close()
         shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def _sweep_folders(tmp: Path) -> None:
+    """Remove the request folders of processes that are gone (a run killed with its worker)."""
+    import shutil
+
+    from .runner import _pid_alive
+
+    for folder in tmp.glob(f"{_FOLDER_PREFIX}*-*"):
+        pid = folder.name[len(_FOLDER_PREFIX):].split("-", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 _WORKER = None
@@ -156,7 +200,8 @@ def wanted(setting) -> bool:
         raise MocapValueError(f"report figure_process: expected \"auto\", true or false, got {setting!r}")
     import multiprocessing
 
-    return ((os.cpu_count() or 1) >= 2 and multiprocessing.parent_process() is None
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return (cpus >= 2 and multiprocessing.parent_process() is None
             and threading.current_thread() is threading.main_thread())
 
 
@@ -181,15 +226,20 @@ class FiguresAhead:
     """
 
     def __init__(self, stage_names):
+        from collections import Counter
+
         self._waits = figure_waits(stage_names)
-        self._done: set = set()
+        stages = list(stage_names)
+        # A stage listed twice counts as run once its last run before the report is done.
+        self._runs_left = Counter(stages[:stages.index("report")] if "report" in stages else stages)
         self._requests: dict = {}
         self._worker = _worker()       # starts importing matplotlib while the first stages run
 
     def stage_done(self, stage: str, state) -> None:
         """Record that ``stage`` ran; send the figures whose inputs are now final."""
-        self._done.add(stage)
-        ready = [n for n, waits in self._waits.items() if n not in self._requests and waits <= self._done]
+        self._runs_left[stage] -= 1
+        ready = [n for n, waits in self._waits.items()
+                 if n not in self._requests and all(self._runs_left[s] <= 0 for s in waits)]
         if not ready:
             return
         request = None
@@ -199,6 +249,16 @@ class FiguresAhead:
             except Exception:  # noqa: BLE001 - the report stage draws these itself
                 request = None
         self._requests.update(dict.fromkeys(ready, request))
+
+    def finish(self) -> None:
+        """End of the trial (done, failed or interrupted): claim every figure the worker has
+        not started, so that it skips them."""
+        for name, request in self._requests.items():
+            if request is not None:
+                try:
+                    claim(request, name)
+                except OSError:
+                    pass
 
     def names(self) -> list:
         """The figures the worker will provide. Those it has not started are taken back
@@ -237,7 +297,8 @@ class FiguresAhead:
 def report_inputs(state) -> tuple[dict, dict]:
     """``(quality, preloaded)`` as the report stage passes them to
     :func:`mocap.report.write_report` at this point of the run."""
-    quality = {**state.quality, "warnings": state.warning_messages(), "skipped": dict(state.skipped)}
+    quality = {"rate_hz": state.rate_hz, **state.quality, "warnings": state.warning_messages(),
+               "skipped": dict(state.skipped)}
     # What this run wrote and still holds need not be read back (40 MB of kinematics.csv
     # for a 10-minute trial); a file of an earlier run is read as usual.
     written = set(state.outputs)

@@ -58,11 +58,22 @@ def _parameter_defaults(step) -> dict:
             if p.kind is inspect.Parameter.KEYWORD_ONLY}
 
 
+#: Parameters that take one of a few values, by (step function name, parameter).
+PARAMETER_CHOICES = {("step_report", "figure_process"): ("auto", True, False)}
+
+
 def check_parameter_value(step, key, value, path, field) -> None:
     """A value of the wrong kind for a parameter whose default is a number or a flag is an
     error (TOML ``true`` would otherwise count as 1, ``inf`` pass as a number)."""
     import math
 
+    choices = PARAMETER_CHOICES.get((step.__name__, key))
+    if choices is not None:
+        # identity for true/false: TOML 1 must not pass as true
+        if not any(value is c if isinstance(c, bool) else value == c for c in choices):
+            shown = ", ".join(f'"{c}"' if isinstance(c, str) else str(c).lower() for c in choices)
+            raise InputFileError(path, f"expected one of {shown}, got {value!r}", field=field)
+        return
     default = _parameter_defaults(step).get(key)
     if isinstance(default, bool):
         if not isinstance(value, bool):
@@ -286,7 +297,31 @@ def _figures_ahead(steps):
 
     if not wanted(params.get("figure_process", "auto")):
         return None
-    return FiguresAhead([name for name, _, _ in steps])
+    try:
+        return FiguresAhead([name for name, _, _ in steps])
+    except OSError:  # no worker process: the report stage draws every figure
+        return None
+
+
+def _run_steps(steps, state, used: list) -> None:
+    """Run the steps in order on ``state``, recording each one's parameters and times in
+    ``used``, and telling the figure process (if any) what has run."""
+    from mocap.pipeline.registry import STEPS
+
+    for name, params, sources in steps:
+        t_step, cpu_step = time.perf_counter(), time.process_time()
+        try:
+            STEPS[name](state, **params)
+        except InputFileError:
+            raise
+        except MocapValueError as exc:   # a stage's own message: say which trial and stage
+            raise MocapValueError(f"{state.cfg.folder}: stage {name!r}: {exc}") from None
+        used.append({"stage": name, "parameters": params, "sources": sources,
+                     "seconds": round(time.perf_counter() - t_step, 4),
+                     # CPU time of this process: the stage's cost on a shared, busy machine
+                     "cpu_seconds": round(time.process_time() - cpu_step, 4)})
+        if state.figures_ahead is not None:
+            state.figures_ahead.stage_done(name, state)
 
 
 def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
@@ -308,7 +343,6 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
     """
     from mocap.io.atomic import write_json_atomic
     from mocap.io.trial import read_trial
-    from mocap.pipeline.registry import STEPS
     from mocap.pipeline.state import TrialState
 
     if not isinstance(pipeline, Pipeline):
@@ -336,21 +370,12 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
             state = TrialState(cfg=cfg, caught=caught)   # the report stage shows the warnings so far
             state.figures_ahead = _figures_ahead(steps)
             used = []
-            for name, params, sources in steps:
-                t_step, cpu_step = time.perf_counter(), time.process_time()
-                try:
-                    STEPS[name](state, **params)
-                except InputFileError:
-                    raise
-                except MocapValueError as exc:   # a stage's own message: say which trial and stage
-                    raise MocapValueError(f"{cfg.folder}: stage {name!r}: {exc}") from None
-                used.append({"stage": name, "parameters": params, "sources": sources,
-                             "seconds": round(time.perf_counter() - t_step, 4),
-                             # CPU time of this process: the stage's cost on a shared, busy machine
-                             "cpu_seconds": round(time.process_time() - cpu_step, 4)})
-                cfg = state.cfg
+            try:
+                _run_steps(steps, state, used)
+            finally:
                 if state.figures_ahead is not None:
-                    state.figures_ahead.stage_done(name, state)
+                    state.figures_ahead.finish()
+            cfg = state.cfg
         messages = _dedupe(str(w.message) for w in caught)
         quality = {
             "format": QUALITY_FORMAT,

@@ -70,9 +70,13 @@ def draw_figures(names, outputs) -> dict:
         name -> ``(png bytes or None, text, [(warning category, message), ...])``: None and
         the reason when the outputs cannot support the figure, else the PNG and its caption.
     """
+    from matplotlib import style
+
     drawn = {}
     for name in names:
-        with warnings.catch_warnings(record=True) as caught:
+        # matplotlib's own defaults, whatever style the calling process set (a notebook's):
+        # the same figure in every process, and from one run to the next
+        with warnings.catch_warnings(record=True) as caught, style.context("default"):
             warnings.simplefilter("always")
             fig, text = _FIGURE_BUILDERS[name](outputs)
             png = None if fig is None else _png(fig)

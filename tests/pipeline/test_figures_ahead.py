@@ -62,9 +62,13 @@ def test_figures_drawn_ahead_equal_those_drawn_by_the_report_stage(calibrated_se
     alone = _run(calibrated_session, tmp_path, "false", "alone")
     assert from_worker == []
     # A worker still importing matplotlib would lose every figure to the report stage on
-    # this short trial: start it first.
+    # this short trial: start it first. The caller's own matplotlib style (a notebook's)
+    # must change neither the figures the report stage draws nor those of the worker.
     assert figures_ahead._worker().wait_ready()
-    ahead = _run(calibrated_session, tmp_path, "true", "ahead")
+    import matplotlib
+
+    with matplotlib.rc_context({"lines.linewidth": 3.0, "axes.facecolor": "#eeeeee"}):
+        ahead = _run(calibrated_session, tmp_path, "true", "ahead")
     assert from_worker, "the worker drew no figure"
     names = sorted(p.name for p in alone.iterdir())
     assert names == sorted(p.name for p in ahead.iterdir())
@@ -181,3 +185,108 @@ def test_everything_is_taken_back_from_a_dead_worker(tmp_path):
     ahead._requests = {"position": request, "velocity": request}
     assert figures_ahead.claim(request, "position")
     assert ahead.names() == []
+
+
+class _Recorder:
+    """A stand-in worker that records what it is sent."""
+
+    def __init__(self, folder):
+        self.folder, self.sent = folder, []
+
+    def alive(self):
+        return True
+
+    def submit(self, payload):
+        self.sent.append(payload[0])
+        return self.folder / f"request-{len(self.sent)}.pkl"
+
+
+def test_a_stage_listed_twice_counts_once_its_last_run_is_done(tmp_path, monkeypatch):
+    worker = _Recorder(tmp_path)
+    monkeypatch.setattr(figures_ahead, "_worker", lambda: worker)
+    monkeypatch.setattr(figures_ahead, "_outputs_for", lambda names, state: None)
+    stages = ["triangulate", "fill", "lowpass", "derivatives", "write_kinematics", "lowpass", "derivatives",
+              "write_kinematics", "report"]
+    ahead = figures_ahead.FiguresAhead(stages)
+    for stage in stages[:5]:
+        ahead.stage_done(stage, None)
+    assert not any("position" in sent for sent in worker.sent)     # lowpass runs again
+    for stage in stages[5:8]:
+        ahead.stage_done(stage, None)
+    assert any("position" in sent for sent in worker.sent)
+    ahead.finish()                 # the worker is told to skip every figure it has not started
+    assert all(figures_ahead.claim(r, n) is False for n, r in ahead._requests.items())
+
+
+def test_a_worker_that_cannot_start_means_no_figure_process(monkeypatch, tmp_path):
+    import subprocess
+    import tempfile
+
+    from mocap.pipeline.runner import _figures_ahead
+
+    def no_python(*args, **kwargs):
+        raise FileNotFoundError("no such python")
+
+    monkeypatch.setattr(figures_ahead, "_WORKER", None)
+    monkeypatch.setattr(subprocess, "Popen", no_python)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    assert _figures_ahead([("report", {"figure_process": True}, {})]) is None
+    assert list(tmp_path.iterdir()) == []          # its request folder was removed
+
+
+def test_a_worker_that_does_not_answer_is_stopped(monkeypatch, tmp_path):
+    if sys.platform == "win32":
+        pytest.skip("no timeout on pipes under Windows")
+
+    class Mute(figures_ahead._Worker):
+        def __init__(self):
+            import subprocess
+
+            self.folder = tmp_path
+            self.proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"],
+                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+            self.sent, self.pending, self.ready = 0, [], False
+
+    monkeypatch.setattr(figures_ahead, "ANSWER_TIMEOUT_S", 0.5)
+    worker = Mute()
+    assert worker.result(worker.submit((["sar"], None))) == {}
+    assert not worker.alive()
+    worker.proc.stdin.close()
+    worker.proc.stdout.close()
+
+
+def test_request_folders_of_dead_processes_are_swept(tmp_path):
+    import subprocess
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    stale = tmp_path / f"mocap-figures-{gone}-abc"
+    mine = tmp_path / f"mocap-figures-{__import__('os').getpid()}-def"
+    for folder in (stale, mine):
+        folder.mkdir()
+        (folder / "request-1.pkl").write_bytes(b"x")
+    figures_ahead._sweep_folders(tmp_path)
+    assert not stale.exists() and mine.exists()
+
+
+def test_figure_process_setting_is_checked_where_it_is_written(tmp_path):
+    from mocap.core.errors import InputFileError
+
+    for bad in ('"sometimes"', "1"):
+        path = tmp_path / "p.toml"
+        path.write_text(f'[[stages]]\nstage = "report"\nfigure_process = {bad}\n')
+        with pytest.raises(InputFileError, match="figure_process") as err:
+            load_pipeline(path)
+        assert "stages[0].figure_process" in str(err.value) and "p.toml" in str(err.value)
+
+
+def test_report_inputs_carry_the_trial_rate(tmp_path):
+    """The residual figure's moving window is in seconds of the trial's own rate (it assumed
+    100 Hz when the pipeline's quality had no rate_hz)."""
+    from types import SimpleNamespace
+
+    from mocap.pipeline.state import TrialState
+
+    state = TrialState(cfg=SimpleNamespace(rate_hz=250.0, out=tmp_path))
+    quality, preloaded = figures_ahead.report_inputs(state)
+    assert quality["rate_hz"] == 250.0 and preloaded == {}
