@@ -158,16 +158,27 @@ def test_auto_only_in_the_main_thread_and_setting_checked():
         figures_ahead.wanted("sometimes")
 
 
-def test_take_back_leaves_the_worker_its_next_figure_until_matplotlib_is_imported(tmp_path, monkeypatch):
-    class Alive:
-        def alive(self):
-            return True
+class _Status:
+    """A stand-in worker that is alive or not."""
 
+    def __init__(self, alive: bool):
+        self._alive = alive
+
+    def alive(self):
+        return self._alive
+
+
+def _ahead(alive: bool, request: Path, names) -> figures_ahead.FiguresAhead:
+    """A FiguresAhead whose figures ``names`` all went to ``request``; the first is being drawn."""
     ahead = figures_ahead.FiguresAhead.__new__(figures_ahead.FiguresAhead)
-    ahead._worker = Alive()
-    request = tmp_path / "request-1.pkl"
-    ahead._requests = {"position": request, "velocity": request, "jerk": request}
-    assert figures_ahead.claim(request, "position")           # the worker is drawing it
+    ahead._worker = _Status(alive)
+    ahead._requests = dict.fromkeys(names, request)
+    assert figures_ahead.claim(request, names[0])
+    return ahead
+
+
+def test_take_back_leaves_the_worker_its_next_figure_until_matplotlib_is_imported(tmp_path, monkeypatch):
+    ahead = _ahead(True, tmp_path / "request-1.pkl", ["position", "velocity", "jerk"])
     monkeypatch.delitem(sys.modules, "matplotlib.figure", raising=False)
     assert ahead.names() == ["position", "velocity"]          # jerk taken back, velocity left
     monkeypatch.setitem(sys.modules, "matplotlib.figure", object())
@@ -175,16 +186,7 @@ def test_take_back_leaves_the_worker_its_next_figure_until_matplotlib_is_importe
 
 
 def test_everything_is_taken_back_from_a_dead_worker(tmp_path):
-    class Dead:
-        def alive(self):
-            return False
-
-    ahead = figures_ahead.FiguresAhead.__new__(figures_ahead.FiguresAhead)
-    ahead._worker = Dead()
-    request = tmp_path / "request-1.pkl"
-    ahead._requests = {"position": request, "velocity": request}
-    assert figures_ahead.claim(request, "position")
-    assert ahead.names() == []
+    assert _ahead(False, tmp_path / "request-1.pkl", ["position", "velocity"]).names() == []
 
 
 class _Recorder:
