@@ -78,9 +78,10 @@ class _Worker:
         here = str(Path(__file__).resolve().parents[2])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)}
         try:
+            # Unbuffered: a line read ahead into a Python buffer would be invisible to select().
             self.proc = subprocess.Popen([sys.executable, "-m", "mocap.pipeline.figure_worker", str(self.folder)],
                                          env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                         stderr=subprocess.DEVNULL)
+                                         stderr=subprocess.DEVNULL, bufsize=0)
         except (OSError, ValueError):
             shutil.rmtree(self.folder, ignore_errors=True)
             raise

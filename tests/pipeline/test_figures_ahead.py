@@ -122,6 +122,25 @@ def test_worker_answers_and_cleans_up_when_its_input_ends():
     assert not worker.folder.exists()
 
 
+def test_answers_already_waiting_in_the_pipe_are_read_at_once(monkeypatch):
+    """"ready" and an answer written before the parent reads either: both are read without
+    waiting for the timeout (a buffered reader had read both, and select() then waited)."""
+    import time
+
+    from mocap.report.data import _Outputs
+
+    monkeypatch.setattr(figures_ahead, "ANSWER_TIMEOUT_S", 20.0)
+    worker = figures_ahead._Worker()
+    try:
+        request = worker.submit((["sar"], _Outputs(trial_dir=Path("."), out=Path("."))))
+        time.sleep(4.0)            # the worker starts, says ready and answers meanwhile
+        t0 = time.perf_counter()
+        assert "sar" in worker.result(request)
+        assert time.perf_counter() - t0 < 5.0
+    finally:
+        worker.close()
+
+
 def test_claim_goes_to_one_taker(tmp_path):
     request = tmp_path / "request-1.pkl"
     assert figures_ahead.claim(request, "joints")
