@@ -40,6 +40,7 @@ PRODUCERS = {
     "triangulation": ("triangulate",),
 }
 
+
 def claim(request: Path, name: str) -> bool:
     """Take figure ``name`` of ``request`` for drawing; True for the one process (the worker
     or the report stage) that gets it (an exclusive file creation is atomic)."""
