@@ -133,7 +133,10 @@ def test_answers_already_waiting_in_the_pipe_are_read_at_once(monkeypatch):
     worker = figures_ahead._Worker()
     try:
         request = worker.submit((["sar"], _Outputs(trial_dir=Path("."), out=Path("."))))
-        time.sleep(4.0)            # the worker starts, says ready and answers meanwhile
+        deadline = time.perf_counter() + 120.0
+        while not request.with_suffix(".out").exists() and time.perf_counter() < deadline:
+            time.sleep(0.05)       # the worker starts, says ready and answers meanwhile
+        time.sleep(0.5)            # its answer line follows the .out file
         t0 = time.perf_counter()
         assert "sar" in worker.result(request)
         assert time.perf_counter() - t0 < 5.0
