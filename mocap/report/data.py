@@ -111,32 +111,20 @@ def _load(trial_dir, staged=None, preloaded=None, fields=None) -> _Outputs:
     o.quality = _read_json(out / "quality.json")
     o.triangulation = _read_json(out / "triangulation.json")
     o.metrics = _read_json(out / "metrics.json")
-    if "kinematics" not in wanted:
-        pass
-    elif "kinematics.csv" in preloaded:
-        o.kinematics = preloaded["kinematics.csv"]
-    elif (out / "kinematics.csv").is_file():
-        from mocap.io.kinematics import read_kinematics
-
-        o.kinematics = read_kinematics(out / "kinematics.csv")
-    if "markers3d" not in wanted:
-        pass
-    elif "markers3d.csv" in preloaded:
-        o.markers3d = preloaded["markers3d.csv"]
-    elif (out / "markers3d.csv").is_file():
-        from mocap.io.markers3d import read_markers3d
-
-        o.markers3d = read_markers3d(out / "markers3d.csv", rate_hz=o.rate_hz)
+    from mocap.io.kinematics import read_kinematics
+    from mocap.io.markers3d import read_markers3d
     from mocap.io.results import read_joints, read_motors, read_sar_forces, read_torques
 
-    for attr, name, read in (("joints", "joints.csv", read_joints), ("torques", "torques.csv", read_torques),
-                             ("motors", "motors.csv", read_motors), ("sar_forces", "sar_forces.csv", read_sar_forces)):
+    readers = {"kinematics": read_kinematics, "markers3d": lambda p: read_markers3d(p, rate_hz=o.rate_hz),
+               "joints": read_joints, "torques": read_torques, "motors": read_motors,
+               "sar_forces": read_sar_forces}
+    for attr, name in TABLE_FILES.items():
         if attr not in wanted:
             continue
         if name in preloaded:
             setattr(o, attr, preloaded[name])
         elif (out / name).is_file():
-            setattr(o, attr, read(out / name))
+            setattr(o, attr, readers[attr](out / name))
     return o
 
 
