@@ -42,18 +42,17 @@ sys.path.insert(0, str(_HERE.parent))
 
 import numpy as np  # noqa: E402
 
+from bench.pipeline import make_session as calibrated_session  # noqa: E402
 from mocap.report import figures, write_report  # noqa: E402
 
 PIPELINE = _HERE.parent / "pipelines" / "joint-inputs.toml"
 
 
 def make_session(folder: Path, minutes: float) -> Path:
-    mocap = [sys.executable, "-m", "mocap.cli"]
-    subprocess.run([*mocap, "synth", str(folder), "--duration", str(60 * minutes), "--trials", "1"], check=True,
-                   stdout=subprocess.DEVNULL)
-    subprocess.run([*mocap, "calibrate", str(folder / "calib")], check=True, stdout=subprocess.DEVNULL)
-    subprocess.run([*mocap, "run", str(PIPELINE), str(folder / "trial_01")], check=True, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
+    """bench/pipeline.py's calibrated session, with its trial run through joint-inputs."""
+    calibrated_session(folder, minutes)
+    subprocess.run([sys.executable, "-m", "mocap.cli", "run", str(PIPELINE), str(folder / "trial_01")], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return folder
 
 
