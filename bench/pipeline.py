@@ -12,7 +12,9 @@ already made, and runs ``pipelines/joint-inputs.toml`` on a copy of the trial on
 drive method (the same pipeline otherwise). Stage times come from each run's
 ``out/quality.json``. It prints one row per stage with the time of every method and the
 ratio to the first (the new default), the totals, and how closely the drives of the two
-runs agree (tracking error, current, voltage; ``motors.csv``).
+runs agree (tracking error, current, voltage; ``motors.csv``). Last, it times a few fresh
+``mocap run`` processes of the first method from start to exit (``--cli-runs``), which is
+what a user waits for: interpreter start and every import included.
 """
 
 from __future__ import annotations
@@ -101,6 +103,24 @@ def run(session: Path, method: str, work: Path):
     return trial, stages, wall, q, cpu
 
 
+def fresh_cli_runs(session: Path, method: str, work: Path, runs: int) -> list[float]:
+    """Wall seconds of ``mocap run`` in a new process, from its start to its exit: the
+    interpreter's start, every import and the runner's own work included (the stage table
+    above is the stages only, in this already started process)."""
+    trial = session / f"bench_cli_{method}"
+    pipeline = pipeline_with_method(method, work)
+    walls = []
+    for _ in range(runs):
+        shutil.rmtree(trial, ignore_errors=True)
+        shutil.copytree(session / "trial_01", trial, ignore=shutil.ignore_patterns("out", ".staging*"))
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "mocap.cli", "run", str(pipeline), str(trial)], check=True,
+                       stdout=subprocess.DEVNULL)
+        walls.append(time.perf_counter() - t0)
+    shutil.rmtree(trial, ignore_errors=True)
+    return walls
+
+
 #: The figure worker's CPU seconds during each method's run (it is not in the process's own).
 WORKER_CPU: dict = {}
 
@@ -130,6 +150,8 @@ def main():
     ap.add_argument("--methods", default="servo,RK45", help="drive methods, the first is the baseline of the ratios")
     ap.add_argument("--warm", action="store_true", help="run the first method once, untimed, so that no timed run "
                     "pays the process's first imports (a fresh `mocap run` does pay them)")
+    ap.add_argument("--cli-runs", type=int, default=3, help="then time this many fresh `mocap run` processes "
+                    "of the first method, start to exit (0: none)")
     args = ap.parse_args()
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     with tempfile.TemporaryDirectory(prefix="mocap-bench-") as tmp:
@@ -164,6 +186,10 @@ def main():
         for m in methods[1:]:
             print(f"agreement {first} vs {m} (differences; peaks of {m} in brackets):")
             print("\n".join(agreement(results[first][0], results[m][0])))
+        if args.cli_runs > 0:
+            walls = fresh_cli_runs(session, first, work, args.cli_runs)
+            print(f"fresh `mocap run` processes ({first}), interpreter start to exit, wall s: "
+                  + ", ".join(f"{w:.2f}" for w in walls) + f" (median {np.median(walls):.2f})")
 
 
 if __name__ == "__main__":
