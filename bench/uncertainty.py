@@ -37,8 +37,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from mocap.pipeline.runner import load_pipeline, run_trial  # noqa: E402
 from mocap.robot import estimate_trocar, trocar_covariance, trocar_covariance_sandwich  # noqa: E402
+from helpers import make_calibrated_session  # noqa: E402
 from uncertainty_harness import (  # noqa: E402
-    make_calibrated_session,
     simulated_trocar_session,
     trial_coverage,
     write_coverage_pipeline,

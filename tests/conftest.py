@@ -63,27 +63,20 @@ def calibrated_session(tmp_path_factory):
 
     Tests must not modify it: copy a trial first (``copy_trial``) to change inputs.
     """
-    from mocap.synth.session import write_session
-    from mocap.pipeline.steps_camera import calibrate_folder
-    from mocap.synth.lab import make_session
+    from helpers import make_calibrated_session
 
     root = tmp_path_factory.mktemp("session") / "s"
-    write_session(make_session(seed=7, duration_s=12.0, n_trials=2), root)
-    calibrate_folder(root / "calib")
+    make_calibrated_session(root, seed=7, duration_s=12.0, n_trials=2)
     return root
 
 
 @pytest.fixture
 def copy_trial(calibrated_session, tmp_path):
     """Copy a trial of the calibrated session (with calib/ beside it) to a scratch folder."""
-    import shutil
+    from helpers import copy_trial_to
 
     def copy(name="trial_01"):
-        dst = tmp_path / "session"
-        if not (dst / "calib").exists():
-            shutil.copytree(calibrated_session / "calib", dst / "calib")
-        shutil.copytree(calibrated_session / name, dst / name)
-        return dst / name
+        return copy_trial_to(calibrated_session, tmp_path / "session", name)
 
     return copy
 

@@ -162,3 +162,78 @@ def two_marker_shafts(C, u, *, d_c, delta):
 
 
 C_LAB = np.array([0.41, -0.27, 1.13])
+
+
+# ----------------------------------------------------------------- pipelines, sessions, the CLI
+#: The stages that triangulate and condition a trial, in pipeline order (no RCM, no export).
+CONDITIONING_STAGES = ("triangulate", "fill", "lowpass", "derivatives", "write_kinematics")
+
+
+def pipeline_toml(name, *stages):
+    """Text of a pipeline file ``name`` running ``stages`` in order.
+
+    Each stage is a stage name or ``(name, {parameter: value})``; values (numbers, booleans,
+    strings, lists of strings) are written as JSON, which TOML reads the same. A stage's
+    first line is ``stage = "<name>"``.
+    """
+    import json
+
+    lines = [f"name = {json.dumps(name)}"]
+    for stage in stages:
+        stage, params = (stage, {}) if isinstance(stage, str) else stage
+        lines += ["[[stages]]", f"stage = {json.dumps(stage)}"]
+        lines += [f"{key} = {json.dumps(value)}" for key, value in params.items()]
+    return "\n".join(lines) + "\n"
+
+
+def make_calibrated_session(root, *, seed, duration_s=20.0, **kw):
+    """Synthetic session (``mocap.synth.make_session(seed=, duration_s=, **kw)``) written to
+    ``root`` and calibrated; returns the SyntheticSession."""
+    from pathlib import Path
+
+    from mocap.pipeline.steps_camera import calibrate_folder
+    from mocap.synth.lab import make_session
+    from mocap.synth.session import write_session
+
+    session = make_session(seed=seed, duration_s=duration_s, **kw)
+    write_session(session, root, overwrite=True)
+    calibrate_folder(Path(root) / "calib")
+    return session
+
+
+def copy_trial_to(session, root, name="trial_01"):
+    """Copy trial ``name`` of the session folder ``session`` (without its out/) into ``root``,
+    with calib/ beside it (copied once); returns the copied trial folder."""
+    import shutil
+    from pathlib import Path
+
+    session, root = Path(session), Path(root)
+    if not (root / "calib").exists():
+        shutil.copytree(session / "calib", root / "calib")
+    shutil.copytree(session / name, root / name, ignore=shutil.ignore_patterns("out"))
+    return root / name
+
+
+def run_ok(pipeline, trial, **kw):
+    """``run_trial(load_pipeline(pipeline), trial, **kw)``, asserting that the trial ran (status ok)."""
+    from mocap.pipeline.runner import load_pipeline, run_trial
+
+    res = run_trial(load_pipeline(pipeline), trial, **kw)
+    assert res.status == "ok", res.reason
+    return res
+
+
+def invoke(args):
+    """``mocap ARGS`` in this process (typer's CliRunner); the result has exit_code, stdout, stderr."""
+    from typer.testing import CliRunner
+
+    from mocap.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def mocap_argv(*args):
+    """Command line of ``mocap ARGS`` in a fresh interpreter (for subprocess), as a user runs it."""
+    import sys
+
+    return [sys.executable, "-m", "mocap.cli", *map(str, args)]

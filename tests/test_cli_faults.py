@@ -16,30 +16,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
+from helpers import CONDITIONING_STAGES, invoke, mocap_argv, pipeline_toml
 
-from mocap.cli import app
-
-runner = CliRunner()
 REPO = Path(__file__).resolve().parents[1]
 
 #: A short pipeline (no report, no dynamics): the stages that triangulate and condition a trial.
-MINI = """name = "mini"
-[[stages]]
-stage = "triangulate"
-[[stages]]
-stage = "fill"
-[[stages]]
-stage = "lowpass"
-[[stages]]
-stage = "derivatives"
-[[stages]]
-stage = "write_kinematics"
-"""
-
-
-def _invoke(args):
-    return runner.invoke(app, [str(a) for a in args])
+MINI = pipeline_toml("mini", *CONDITIONING_STAGES)
 
 
 def _error_line(result, code=2):
@@ -85,7 +67,7 @@ def _snapshot(folder):
 def test_unknown_trial_key_is_an_error_with_a_hint(copy_trial, old, new, field, hint):
     trial = copy_trial()
     _set_toml(trial, old, new)
-    line = _error_line(_invoke(["triangulate", trial]))
+    line = _error_line(invoke(["triangulate", trial]))
     assert "trial.toml" in line and f"field '{field}'" in line and hint in line
     assert not (trial / "out").exists()
 
@@ -107,14 +89,14 @@ def test_unknown_trial_key_is_an_error_with_a_hint(copy_trial, old, new, field, 
 def test_wrong_trial_value_is_an_error(copy_trial, old, new, field, expected):
     trial = copy_trial()
     _set_toml(trial, old, new)
-    line = _error_line(_invoke(["triangulate", trial]))
+    line = _error_line(invoke(["triangulate", trial]))
     assert "trial.toml" in line and f"field '{field}'" in line and expected in line
 
 
 def test_misspelt_sar_override_gets_a_hint(copy_trial, tmp_path):
     trial = copy_trial()
     _set_toml(trial, "order = 4", "order = 4\n[dynamics]\nmodee = \"coupled\"")
-    line = _error_line(_invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
+    line = _error_line(invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
     assert "trial.toml" in line and "dynamics.modee" in line and "did you mean 'mode'" in line
 
 
@@ -126,7 +108,7 @@ def test_wrongly_typed_pipeline_parameter_is_an_error(copy_trial, tmp_path, para
     trial = copy_trial()
     pipe = tmp_path / "bad.toml"
     pipe.write_text(MINI.replace('stage = "fill"', f'stage = "fill"\n{param} = {value}'))
-    line = _error_line(_invoke(["run", pipe, trial]))
+    line = _error_line(invoke(["run", pipe, trial]))
     assert "bad.toml" in line and f"stages[1].{param}" in line and expected in line
 
 
@@ -134,22 +116,22 @@ def test_wrongly_typed_pipeline_parameter_is_an_error(copy_trial, tmp_path, para
 
 def test_single_frame_trial_is_refused_and_outputs_kept(copy_trial, mini):
     trial = copy_trial()
-    assert _invoke(["run", mini, trial]).exit_code == 0
+    assert invoke(["run", mini, trial]).exit_code == 0
     before = _snapshot(trial / "out")
     p = pd.read_csv(trial / "points2d.csv")
     p[p.frame == p.frame.min()].to_csv(trial / "points2d.csv", index=False)
-    line = _error_line(_invoke(["run", mini, trial]))
+    line = _error_line(invoke(["run", mini, trial]))
     assert "points2d.csv" in line and "1 frame" in line
     assert _snapshot(trial / "out") == before
 
 
 def test_too_short_to_filter_is_refused_and_outputs_kept(copy_trial, mini):
     trial = copy_trial()
-    assert _invoke(["run", mini, trial]).exit_code == 0
+    assert invoke(["run", mini, trial]).exit_code == 0
     before = _snapshot(trial / "out")
     p = pd.read_csv(trial / "points2d.csv")
     p[p.frame < p.frame.min() + 4].to_csv(trial / "points2d.csv", index=False)
-    line = _error_line(_invoke(["run", mini, trial]))
+    line = _error_line(invoke(["run", mini, trial]))
     assert "'lowpass'" in line and "4 frames" in line
     assert _snapshot(trial / "out") == before
 
@@ -163,7 +145,7 @@ def test_marker_missing_in_every_frame_is_one_line(copy_trial, how):
     else:
         p.loc[p.marker == "T2", ["u_px", "v_px"]] = np.nan
     p.to_csv(trial / "points2d.csv", index=False)
-    line = _error_line(_invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
+    line = _error_line(invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
     assert "'T2'" in line and "trocar" not in line
 
 
@@ -171,7 +153,7 @@ def test_marker_seen_by_one_camera_only_is_one_line(copy_trial):
     trial = copy_trial()
     p = pd.read_csv(trial / "points2d.csv")
     p[(p.marker != "T2") | (p.camera == "cam3")].to_csv(trial / "points2d.csv", index=False)
-    line = _error_line(_invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
+    line = _error_line(invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
     assert "'T2'" in line and "cam3" in line and "trocar" not in line
 
 
@@ -179,9 +161,9 @@ def test_trial_seen_by_one_camera_is_one_line(copy_trial):
     trial = copy_trial()
     p = pd.read_csv(trial / "points2d.csv")
     p[p.camera == "cam2"].to_csv(trial / "points2d.csv", index=False)
-    line = _error_line(_invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
+    line = _error_line(invoke(["run", REPO / "pipelines" / "joint-inputs.toml", trial]))
     assert "points2d.csv" in line and "cam2" in line and "two" in line and "trocar" not in line
-    line = _error_line(_invoke(["triangulate", trial]))
+    line = _error_line(invoke(["triangulate", trial]))
     assert "points2d.csv" in line and "cam2" in line
 
 
@@ -223,7 +205,7 @@ def test_read_only_out_says_what_to_fix(copy_trial, mini, monkeypatch, command):
         out.chmod(0o555)
     try:
         args = ["run", mini, trial] if command == "run" else ["triangulate", trial]
-        line = _error_line(_invoke(args))
+        line = _error_line(invoke(args))
     finally:
         out.chmod(0o755)
     assert str(out) in line and "not writable" in line and "internal error" not in line
@@ -245,7 +227,7 @@ def test_object_in_millimetres_is_refused(calibrated_session, tmp_path):
     shutil.copytree(calibrated_session / "calib", calib)
     (calib / "calibration.json").unlink()
     _object_in(calib, "mm", 1000.0)
-    line = _error_line(_invoke(["calibrate", calib]))
+    line = _error_line(invoke(["calibrate", calib]))
     assert str(calib / "object.csv") in line and "millimetres" in line and "x_mm" in line
     assert not (calib / "calibration.json").exists()
 
@@ -255,7 +237,7 @@ def test_object_with_declared_millimetres_is_converted(calibrated_session, tmp_p
     shutil.copytree(calibrated_session / "calib", calib)
     metres = json.loads((calib / "calibration.json").read_text())
     _object_in(calib, "mm", 1000.0, header=["x_mm", "y_mm", "z_mm"])
-    r = _invoke(["calibrate", calib])
+    r = invoke(["calibrate", calib])
     assert r.exit_code == 0, r.stderr
     mm = json.loads((calib / "calibration.json").read_text())
     for a, b in zip(metres["cameras"], mm["cameras"]):
@@ -278,7 +260,7 @@ def test_tiny_object_in_millimetres_is_caught_by_the_camera_distance(tmp_path):
                                                                                      index=False)
     pd.DataFrame({"marker": names, "x_m": CUBE[:, 0] * 10, "y_m": CUBE[:, 1] * 10,
                   "z_m": CUBE[:, 2] * 10}).to_csv(calib / "object.csv", index=False)   # 10 mm written as metres
-    line = _error_line(_invoke(["calibrate", calib, "--no-loo"]))
+    line = _error_line(invoke(["calibrate", calib, "--no-loo"]))
     assert "object.csv" in line and "km" in line and "millimetres" in line
     assert not (calib / "calibration.json").exists()
 
@@ -329,10 +311,10 @@ def _typo(trial, n_cameras):
 
 def test_pixel_typo_is_dropped_and_the_point_retriangulated(copy_trial):
     trial = copy_trial()
-    assert _invoke(["triangulate", trial]).exit_code == 0
+    assert invoke(["triangulate", trial]).exit_code == 0
     good = _markers3d(trial)
     frame, cam = _typo(trial, 4)
-    r = _invoke(["triangulate", trial])
+    r = invoke(["triangulate", trial])
     assert r.exit_code == 0, r.stderr
     warn = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
     assert len(warn) == 1 and f"{cam} T1 frame {frame}" in warn[0] and "re-triangulated" in warn[0]
@@ -353,7 +335,7 @@ def test_pixel_typo_is_dropped_and_the_point_retriangulated(copy_trial):
 def test_pixel_typo_seen_by_two_cameras_leaves_the_point_missing(copy_trial):
     trial = copy_trial()
     frame, cam = _typo(trial, 2)
-    r = _invoke(["triangulate", trial])
+    r = invoke(["triangulate", trial])
     assert r.exit_code == 0, r.stderr
     warn = [ln for ln in r.stderr.splitlines() if ln.startswith("warning:")]
     assert len(warn) == 1 and f"frame {frame}" in warn[0] and "not reconstructed" in warn[0]
@@ -367,7 +349,7 @@ def test_normal_data_is_unchanged_by_the_gross_error_rule(copy_trial):
     from mocap.pipeline.steps_camera import triangulate_trial
 
     trial = copy_trial()
-    r = _invoke(["triangulate", trial])
+    r = invoke(["triangulate", trial])
     assert r.exit_code == 0 and "warning" not in r.stderr
     default = (trial / "out" / "markers3d.csv").read_bytes()
     tri = json.loads((trial / "out" / "triangulation.json").read_text())
@@ -379,8 +361,8 @@ def test_normal_data_is_unchanged_by_the_gross_error_rule(copy_trial):
 # ------------------------------------------------------------------ interrupts and stale staging
 
 def _start(args, **kwargs):
-    return subprocess.Popen([sys.executable, "-m", "mocap.cli", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=REPO, **kwargs)
+    return subprocess.Popen(mocap_argv(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                            **kwargs)
 
 
 def _wait_for_staging(trials, proc, timeout=120.0):
@@ -409,7 +391,7 @@ def test_interrupt_leaves_nothing_behind_and_keeps_outputs(copy_trial, mini, tmp
     slow.write_text(MINI + '[[stages]]\nstage = "report"\n')     # the report takes seconds: time to interrupt
     before = {}
     for t in trials:
-        assert _invoke(["run", mini, t]).exit_code == 0
+        assert invoke(["run", mini, t]).exit_code == 0
         before[t] = _snapshot(t / "out")
     proc = _start(["run", slow, *trials, "--force", "--quiet", "--jobs", jobs], start_new_session=True)
     _wait_for_staging(trials, proc)
@@ -436,7 +418,7 @@ def test_stale_staging_is_swept_with_one_line(copy_trial, mini):
     (stale / "markers3d.csv").write_text("half a file")
     live = trial / "out" / f".staging-{os.getppid()}"     # a live process: a concurrent run
     live.mkdir()
-    r = _invoke(["run", mini, trial])
+    r = invoke(["run", mini, trial])
     assert r.exit_code == 0, r.stderr
     notes = [ln for ln in r.stderr.splitlines() if "staging" in ln]
     assert len(notes) == 1 and str(stale) in notes[0] and notes[0].startswith("note: removed 1 ")
@@ -451,17 +433,17 @@ def _csvs(trial):
 
 def test_same_run_twice_gives_byte_identical_csvs(copy_trial, mini):
     trial = copy_trial()
-    assert _invoke(["run", mini, trial]).exit_code == 0
+    assert invoke(["run", mini, trial]).exit_code == 0
     first = _csvs(trial)
     assert set(first) >= {"markers3d.csv", "kinematics.csv"}
-    assert _invoke(["run", mini, trial, "--force"]).exit_code == 0
+    assert invoke(["run", mini, trial, "--force"]).exit_code == 0
     assert _csvs(trial) == first
 
 
 @pytest.mark.slow
 def test_two_concurrent_runs_keep_out_consistent(copy_trial, mini):
     trial = copy_trial()
-    assert _invoke(["run", mini, trial]).exit_code == 0
+    assert invoke(["run", mini, trial]).exit_code == 0
     reference = _csvs(trial)
     procs = [_start(["run", mini, trial, "--force", "--quiet"]) for _ in range(2)]
     for p in procs:

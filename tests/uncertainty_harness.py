@@ -14,49 +14,21 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-
-COVERAGE_PIPELINE = """
-name = "uncertainty-coverage"
-[[stages]]
-stage = "triangulate"
-{triangulate}
-[[stages]]
-stage = "fill"
-[[stages]]
-stage = "lowpass"
-[[stages]]
-stage = "derivatives"
-[[stages]]
-stage = "write_kinematics"
-[[stages]]
-stage = "rcm"
-robot = ""
-[[stages]]
-stage = "export"
-formats = ["csv"]
-"""
+from helpers import CONDITIONING_STAGES, pipeline_toml
 
 #: Samples on each side that must be measured for a sample to count as interior.
 INTERIOR_HALF_WIDTH = 25
 
 
 def write_coverage_pipeline(path, *, uncertainty=True) -> Path:
+    """Write the coverage pipeline (conditioning, RCM without a robot, CSV export) to ``path``;
+    ``uncertainty=False`` turns off the triangulation's σ."""
     path = Path(path)
-    path.write_text(COVERAGE_PIPELINE.format(triangulate="" if uncertainty else "uncertainty = false"),
-                    encoding="utf-8")
+    triangulate = ("triangulate", {} if uncertainty else {"uncertainty": False})
+    text = pipeline_toml("uncertainty-coverage", triangulate, *CONDITIONING_STAGES[1:], ("rcm", {"robot": ""}),
+                         ("export", {"formats": ["csv"]}))
+    path.write_text(text, encoding="utf-8")
     return path
-
-
-def make_calibrated_session(root, *, seed, duration_s=20.0, **kw):
-    """Synthetic session written to ``root`` and calibrated; returns the SyntheticSession."""
-    from mocap.pipeline.steps_camera import calibrate_folder
-    from mocap.synth.lab import make_session
-    from mocap.synth.session import write_session
-
-    session = make_session(seed=seed, duration_s=duration_s, **kw)
-    write_session(session, root, overwrite=True)
-    calibrate_folder(Path(root) / "calib")
-    return session
 
 
 def _interior(measured):

@@ -27,49 +27,26 @@ import numpy as np
 import pandas as pd
 import pytest
 from conftest import client_module, client_program
+from helpers import CONDITIONING_STAGES, copy_trial_to, pipeline_toml, run_ok
 
 pytestmark = pytest.mark.slow  # the module's pipeline run takes ~10 s
 
 JOINTS = ("phi1_rad", "phi2_rad", "s3_m")
 DERIVATIVES = tuple(c + sfx for sfx in ("_s", "_s2") for c in JOINTS)
 
-PIPELINE = """
-name = "clients"
-[[stages]]
-stage = "triangulate"
-[[stages]]
-stage = "fill"
-[[stages]]
-stage = "lowpass"
-[[stages]]
-stage = "derivatives"
-[[stages]]
-stage = "write_kinematics"
-[[stages]]
-stage = "rcm"
-[[stages]]
-stage = "export"
-formats = ["csv", "mat", "mot"]
-[[stages]]
-stage = "export_markers"
-formats = ["c3d", "trc"]
-units = "mm"
-"""
+PIPELINE = pipeline_toml("clients", *CONDITIONING_STAGES, "rcm", ("export", {"formats": ["csv", "mat", "mot"]}),
+                         ("export_markers", {"formats": ["c3d", "trc"], "units": "mm"}))
 
 
 @pytest.fixture(scope="module")
 def out(calibrated_session, tmp_path_factory):
     """``out/`` of trial_01 of the shared session (a copy) after triangulation, conditioning,
     RCM and every export."""
-    from mocap.pipeline.runner import load_pipeline, run_trial
-
     root = tmp_path_factory.mktemp("clients")
-    shutil.copytree(calibrated_session / "calib", root / "calib")
-    shutil.copytree(calibrated_session / "trial_01", root / "trial_01")
+    trial = copy_trial_to(calibrated_session, root)
     (root / "clients.toml").write_text(PIPELINE)
-    res = run_trial(load_pipeline(root / "clients.toml"), root / "trial_01")
-    assert res.status == "ok", res.reason
-    return root / "trial_01" / "out"
+    run_ok(root / "clients.toml", trial)
+    return trial / "out"
 
 
 def wide(long: pd.DataFrame, columns, markers) -> np.ndarray:
@@ -275,18 +252,14 @@ def test_c3d_input_keeps_its_camera_masks_in_kinematics_c3d(tmp_path):
     """A C3D from another system (c3d.org Sample01, AMASS): the measured samples of
     out/kinematics.c3d carry the cameras the source file gives them, read by the c3d package."""
     from conftest import real_data_path
-    from mocap.pipeline.runner import load_pipeline, run_trial
 
     src = real_data_path("c3d-org-samples") / "Sample01_Eb015pr.c3d"
     trial = tmp_path / "sample01"
     trial.mkdir()
     shutil.copy(src, trial / "markers3d.c3d")
     (trial / "trial.toml").write_text("rate_hz = 50\n")
-    (tmp_path / "p.toml").write_text("name = 'p'\n" + "".join(
-        f"[[stages]]\nstage = '{s}'\n" for s in ("fill", "lowpass", "derivatives", "write_kinematics",
-                                                   "export_markers")))
-    res = run_trial(load_pipeline(tmp_path / "p.toml"), trial)
-    assert res.status == "ok", res.reason
+    (tmp_path / "p.toml").write_text(pipeline_toml("p", *CONDITIONING_STAGES[1:], "export_markers"))
+    run_ok(tmp_path / "p.toml", trial)
     labels_in, q_in, _ = c3d_package(src)
     labels_out, q_out, reader = c3d_package(trial / "out" / "kinematics.c3d")
     assert labels_out == labels_in[: q_in.shape[1]] and reader.point_rate == 50.0

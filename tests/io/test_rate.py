@@ -6,6 +6,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from helpers import CONDITIONING_STAGES, pipeline_toml, run_ok
+
 from mocap.io.tables import rate_from_time
 
 FRAMES = np.arange(1200)
@@ -61,7 +63,6 @@ def test_rate_of_a_3d_trial_written_to_6_decimals_goes_into_the_trc_and_c3d(cali
     """markers3d.csv from another system at 120 Hz, time to 6 decimals, no rate in trial.toml."""
     from mocap.io.c3d import read_c3d
     from mocap.io.opensim import read_trc
-    from mocap.pipeline.runner import load_pipeline, run_trial
 
     t = pd.read_csv(calibrated_session / "truth" / "markers3d.csv")
     t = t[t.marker.isin(["T1", "T2"]) & (t.frame < 600)].copy()
@@ -72,11 +73,8 @@ def test_rate_of_a_3d_trial_written_to_6_decimals_goes_into_the_trc_and_c3d(cali
                                                                  float_format="%.6f")
     assert "0.008333" in (trial / "markers3d.csv").read_text()
     (trial / "trial.toml").write_text("[tool]\nmarkers = ['T1', 'T2']\ntip_offset_m = 0.25\n")
-    (tmp_path / "p.toml").write_text("name = 'p'\n" + "".join(
-        f"[[stages]]\nstage = '{s}'\n" for s in ("fill", "lowpass", "derivatives", "write_kinematics",
-                                                   "export_markers")))
-    res = run_trial(load_pipeline(tmp_path / "p.toml"), trial)
-    assert res.status == "ok", res.reason
+    (tmp_path / "p.toml").write_text(pipeline_toml("p", *CONDITIONING_STAGES[1:], "export_markers"))
+    run_ok(tmp_path / "p.toml", trial)
     trc_lines = (trial / "out" / "kinematics.trc").read_text().splitlines()
     assert trc_lines[2].split("\t")[:2] == ["120", "120"]
     assert read_trc(trial / "out" / "kinematics.trc").rate_hz == 120.0

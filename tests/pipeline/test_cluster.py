@@ -15,40 +15,13 @@ import time
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
-
-from mocap.cli import app
-
-runner = CliRunner()
+from helpers import invoke, mocap_argv, pipeline_toml
 
 #: joint-inputs without its two slowest stages (dynamics, report): the same file handling
 #: (staging, publication, fingerprints), a fraction of the time.
-PIPELINE = """
-name = "cluster-test"
-[[stages]]
-stage = "triangulate"
-[[stages]]
-stage = "fill"
-max_gap_s = 0.2
-[[stages]]
-stage = "lowpass"
-cutoff_hz = 5.0
-[[stages]]
-stage = "derivatives"
-[[stages]]
-stage = "write_kinematics"
-[[stages]]
-stage = "shaft_check"
-[[stages]]
-stage = "rcm"
-[[stages]]
-stage = "export"
-formats = ["csv", "mat", "mot"]
-[[stages]]
-stage = "export_markers"
-[[stages]]
-stage = "metrics"
-"""
+PIPELINE = pipeline_toml("cluster-test", "triangulate", ("fill", {"max_gap_s": 0.2}), ("lowpass", {"cutoff_hz": 5.0}),
+                         "derivatives", "write_kinematics", "shaft_check", "rcm",
+                         ("export", {"formats": ["csv", "mat", "mot"]}), "export_markers", "metrics")
 
 #: What legitimately differs between two runs of one trial, and nothing else: quality.json's
 #: per-stage wall and CPU times ``parameters[].seconds`` and ``cpu_seconds``, and the creation time that scipy's savemat
@@ -62,8 +35,7 @@ WAIT_S = 300
 
 def _mocap(*args, env=None, timeout=WAIT_S):
     """``mocap ARGS`` in a fresh process (as a user runs it), bounded by ``timeout``."""
-    return subprocess.run([sys.executable, "-m", "mocap.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return subprocess.run(mocap_argv(*args), capture_output=True, text=True, timeout=timeout, env=env)
 
 
 def _published(trial: Path) -> dict:
@@ -175,14 +147,20 @@ def dask_scheduler(tmp_path_factory):
             _stop(proc)
 
 
+def _synth_calibrated(root, *, duration, trials, seed):
+    """``mocap synth ROOT --duration --trials --seed``, then ``mocap calibrate ROOT/calib``."""
+    synth = ["synth", root, "--duration", duration, "--trials", trials, "--seed", seed]
+    for args in (synth, ["calibrate", root / "calib"]):
+        r = invoke(args)
+        assert r.exit_code == 0, r.stdout + r.stderr
+
+
 @pytest.fixture(scope="module")
 def cluster_session(tmp_path_factory):
     """Three 6 s synthetic trials and a broken one (a non-number in points2d.csv), calibrated,
     and the test pipeline file."""
     root = tmp_path_factory.mktemp("cluster") / "session"
-    for args in (["synth", root, "--duration", "6", "--trials", "3", "--seed", "11"], ["calibrate", root / "calib"]):
-        r = runner.invoke(app, [str(a) for a in args])
-        assert r.exit_code == 0, r.stdout + r.stderr
+    _synth_calibrated(root, duration=6, trials=3, seed=11)
     bad = root / "trial_bad"
     shutil.copytree(root / "trial_01", bad)
     (bad / "points2d.csv").write_text("frame,camera,marker,u_px,v_px\n0,cam1,T1,abc,3\n")
@@ -261,9 +239,7 @@ def test_killed_worker_keeps_previous_outputs_and_the_trial_is_retried_or_report
                                                                                    tmp_path):
     address, workers = dask_scheduler
     slow = tmp_path / "slow"   # 45 s trials: seconds of work after the staging folder appears
-    for args in (["synth", slow, "--duration", "45", "--trials", "2", "--seed", "12"], ["calibrate", slow / "calib"]):
-        r = runner.invoke(app, [str(a) for a in args])
-        assert r.exit_code == 0, r.stdout + r.stderr
+    _synth_calibrated(slow, duration=45, trials=2, seed=12)
     retried, lost = slow / "trial_01", slow / "trial_02"
     quick = _trials(cluster_session)[:2]
     trials = [retried, lost, *quick]

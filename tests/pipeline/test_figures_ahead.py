@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 import re
-import shutil
 import sys
 import threading
 from pathlib import Path
 
 import pytest
+from helpers import copy_trial_to, run_ok
 
 from mocap.core.errors import MocapValueError
 from mocap.pipeline import figures_ahead
 from mocap.pipeline.registry import STEPS
-from mocap.pipeline.runner import load_pipeline, run_trial
+from mocap.pipeline.runner import load_pipeline
 from mocap.report import FIGURE_INPUTS, FIGURES
 
 REPO = Path(__file__).resolve().parents[2]
@@ -33,12 +33,9 @@ def _pipeline(tmp_path, setting: str) -> Path:
 def _run(calibrated_session, tmp_path, setting: str, where: str):
     """trial_01 run through joint-inputs with ``figure_process = setting``, in its own copy
     of the session (same folder names, so that the pages can be compared)."""
-    root = tmp_path / where / "s"
-    shutil.copytree(calibrated_session / "calib", root / "calib")
-    shutil.copytree(calibrated_session / "trial_01", root / "trial_01", ignore=shutil.ignore_patterns("out"))
-    res = run_trial(load_pipeline(_pipeline(tmp_path, setting)), root / "trial_01", force=True)
-    assert res.status == "ok", res.reason
-    return root / "trial_01" / "out" / "report"
+    trial = copy_trial_to(calibrated_session, tmp_path / where / "s")
+    run_ok(_pipeline(tmp_path, setting), trial, force=True)
+    return trial / "out" / "report"
 
 
 def _page(report: Path) -> str:

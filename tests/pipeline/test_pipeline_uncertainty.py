@@ -9,7 +9,8 @@ import pytest
 
 from mocap.core.vocabulary import MARKERS3D_COLUMNS
 from mocap.pipeline.runner import load_pipeline, run_trial
-from uncertainty_harness import make_calibrated_session, trial_coverage, write_coverage_pipeline
+from helpers import make_calibrated_session
+from uncertainty_harness import trial_coverage, write_coverage_pipeline
 
 
 def _run(trial, tmp_path, *, uncertainty):
@@ -77,13 +78,8 @@ def test_coverage_on_synthetic_sessions(tmp_path):
 def test_a_trial_too_short_for_the_trocar_blocks_still_runs(tmp_path):
     """3 s: fewer blocks than the trocar's sandwich covariance needs; the pixel-noise model
     alone gives the trocar's covariance, with a warning, and every output is written."""
-    from mocap.pipeline.steps_camera import calibrate_folder
-    from mocap.synth.lab import make_session
-    from mocap.synth.session import write_session
-
     root = tmp_path / "s"
-    write_session(make_session(seed=3, duration_s=3.0, n_trials=1), root)
-    calibrate_folder(root / "calib")
+    make_calibrated_session(root, seed=3, duration_s=3.0, n_trials=1)
     with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
         r = run_trial(load_pipeline("joint-inputs"), root / "trial_01", force=True)

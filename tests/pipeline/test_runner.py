@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import copy_trial_to, run_ok
 from scipy.io import loadmat
 from typer.testing import CliRunner
 
@@ -24,11 +25,9 @@ runner = CliRunner()
 def processed(calibrated_session, tmp_path_factory):
     """trial_01 of the session run through joint-inputs (in a copy)."""
     root = tmp_path_factory.mktemp("processed")
-    shutil.copytree(calibrated_session / "calib", root / "calib")
-    shutil.copytree(calibrated_session / "trial_01", root / "trial_01")
+    trial = copy_trial_to(calibrated_session, root)
     shutil.copytree(calibrated_session / "truth", root / "truth")
-    res = run_trial(load_pipeline(JOINT_INPUTS), root / "trial_01")
-    assert res.status == "ok", res.reason
+    run_ok(JOINT_INPUTS, trial)
     return root
 
 

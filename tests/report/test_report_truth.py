@@ -79,13 +79,10 @@ def rows(table):
 @pytest.fixture(scope="module")
 def trial(tmp_path_factory):
     """A 6 s synthetic trial through joint-inputs by `mocap run` (report stage included)."""
-    from mocap.pipeline.steps_camera import calibrate_folder
-    from mocap.synth.lab import make_session
-    from mocap.synth.session import write_session
+    from helpers import make_calibrated_session
 
     root = tmp_path_factory.mktemp("truth") / "session"
-    write_session(make_session(seed=5, duration_s=6.0), root)
-    calibrate_folder(root / "calib")
+    make_calibrated_session(root, seed=5, duration_s=6.0)
     exe = Path(sys.executable).with_name("mocap")
     p = subprocess.run([str(exe), "run", str(REPO / "pipelines" / "joint-inputs.toml"), str(root / "trial_01")],
                        capture_output=True, text=True, timeout=600)
