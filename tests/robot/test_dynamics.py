@@ -190,17 +190,23 @@ def test_rcm_shaft_frame_is_the_tool_tip(rcm_cfg):
         np.testing.assert_allclose(M.rotation[:, 2], u[k], atol=1e-14)
 
 
-def test_sar_urdf_matches_the_programmatic_sar_model(tmp_path):
-    """With massless carriages, the SAR URDF reproduces mocap.sar.build_pinocchio_model."""
-    from mocap.robot import sar
+def _write_sar_stick_only(folder):
+    """``folder/sar_stick_only.toml``: the shipped SAR with massless, inertia-free carriages and
+    yoke (only the stick keeps its mass); returns the path."""
     text = shipped_robot_path("sar").read_text()
     for m in ("4.0", "2.5", "1.5", "0.2"):
         text = text.replace(f"mass_kg = {m}", "mass_kg = 0.0")
     for inertia in ("[0.02, 0.02, 0.02]", "[0.01, 0.01, 0.01]", "[0.005, 0.005, 0.005]", "[0.0001, 0.0001, 0.0001]"):
         text = text.replace(f"inertia_kgm2 = {inertia}", "inertia_kgm2 = [0.0, 0.0, 0.0]")
-    p = tmp_path / "sar_stick_only.toml"
+    p = folder / "sar_stick_only.toml"
     p.write_text(text)
-    cfg = load_robot_config(p)
+    return p
+
+
+def test_sar_urdf_matches_the_programmatic_sar_model(tmp_path):
+    """With massless carriages, the SAR URDF reproduces mocap.sar.build_pinocchio_model."""
+    from mocap.robot import sar
+    cfg = load_robot_config(_write_sar_stick_only(tmp_path))
     assert [ln.mass_kg for ln in cfg.links] == [0.0, 0.0, 0.0, 0.0, 1.611]
     robot = dyn.build_robot(cfg)
     stick = cfg.links[-1]
@@ -405,14 +411,7 @@ SAR_CARRIAGES = {"carriage_z": 4.0, "carriage_y": 2.5, "carriage_x": 1.5, "ujoin
 @pytest.fixture(scope="module")
 def sar_stick_only(tmp_path_factory):
     """The shipped SAR with massless carriages and yoke: the joints then carry F_A alone."""
-    text = shipped_robot_path("sar").read_text()
-    for m in ("4.0", "2.5", "1.5", "0.2"):
-        text = text.replace(f"mass_kg = {m}", "mass_kg = 0.0")
-    for inertia in ("[0.02, 0.02, 0.02]", "[0.01, 0.01, 0.01]", "[0.005, 0.005, 0.005]", "[0.0001, 0.0001, 0.0001]"):
-        text = text.replace(f"inertia_kgm2 = {inertia}", "inertia_kgm2 = [0.0, 0.0, 0.0]")
-    p = tmp_path_factory.mktemp("sar") / "sar_stick_only.toml"
-    p.write_text(text)
-    return load_robot_config(p)
+    return load_robot_config(_write_sar_stick_only(tmp_path_factory.mktemp("sar")))
 
 
 def sar_poses(n, seed, *, support=(0.0, 0.0, 0.25)):
