@@ -32,6 +32,14 @@ def _poly_signal(T, coeffs_per_coord, rate=RATE):
     return np.stack([np.polyval(c, t) for c in coeffs_per_coord], axis=-1)
 
 
+def _with_gaps(x, *spans):
+    """Copy of ``x`` (T, ...) with the frames ``a`` to ``b - 1`` of each ``(a, b)`` in ``spans`` set to NaN."""
+    xg = x.copy()
+    for a, b in spans:
+        xg[a:b] = np.nan
+    return xg
+
+
 CUBIC = [[2.0, -1.0, 0.3, 0.1], [-3.0, 0.5, 0.0, -0.2], [1.0, 2.0, -0.7, 0.05]]  # m, t in s
 QUADRATIC = [[1.5, -0.4, 0.2], [-0.8, 0.1, 0.0], [0.3, 0.9, -0.1]]
 
@@ -54,15 +62,12 @@ def test_cubic_filled_exactly_by_interpolating_cubic():
 def test_quadratic_filled_exactly_by_least_squares_quadratic_not_cubic_data():
     T = 300
     x = _poly_signal(T, QUADRATIC)[:, None, :]
-    xg = x.copy()
-    xg[50:65] = np.nan
-    xg[120:122] = np.nan
+    xg = _with_gaps(x, (50, 65), (120, 122))
     filled, status = cond.fill_gaps_lagrange(xg, rate_hz=RATE, order=2, neighbours=5)
     np.testing.assert_allclose(filled, x, rtol=0, atol=1e-9)
     # the same quadratic least squares is *not* exact on a cubic (it is not interpolation)
     xc = _poly_signal(T, CUBIC)[:, None, :]
-    xcg = xc.copy()
-    xcg[50:65] = np.nan
+    xcg = _with_gaps(xc, (50, 65))
     fc, _ = cond.fill_gaps_lagrange(xcg, rate_hz=RATE, order=2, neighbours=5)
     assert np.abs(fc - xc)[50:65].max() > 1e-6
 
@@ -72,9 +77,7 @@ def test_neighbours_may_lie_beyond_another_short_gap():
     # neighbours of the first gap are frames 105 and 110, so the cubic is still exact.
     T = 200
     x = _poly_signal(T, CUBIC)[:, None, :]
-    xg = x.copy()
-    xg[100:105] = np.nan
-    xg[106:110] = np.nan
+    xg = _with_gaps(x, (100, 105), (106, 110))
     filled, status = cond.fill_gaps_lagrange(xg, rate_hz=RATE, order=3, neighbours=2)
     assert (status[100:110] == FILLED).sum() == 9 and status[105] == MEASURED
     np.testing.assert_allclose(filled, x, atol=1e-9)
@@ -87,9 +90,7 @@ def test_fit_never_uses_samples_across_a_long_gap():
     T = 200
     x = _poly_signal(T, QUADRATIC)[:, None, :]
     x[130:] += 1.0
-    xg = x.copy()
-    xg[95:98] = np.nan
-    xg[100:130] = np.nan  # 0.3 s > max_gap_s
+    xg = _with_gaps(x, (95, 98), (100, 130))  # the second: 0.3 s > max_gap_s
     filled, status = cond.fill_gaps_lagrange(xg, rate_hz=RATE, max_gap_s=0.2, order=2, neighbours=3)
     assert (status[95:98] == FILLED).all() and (status[100:130] == MISSING).all()
     assert np.isnan(filled[100:130]).all()
