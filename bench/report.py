@@ -43,6 +43,7 @@ sys.path.insert(0, str(_HERE.parent))
 import numpy as np  # noqa: E402
 
 from bench.pipeline import make_session as calibrated_session  # noqa: E402
+from bench.timing import best_of  # noqa: E402
 from mocap.report import figures, write_report  # noqa: E402
 
 PIPELINE = _HERE.parent / "pipelines" / "joint-inputs.toml"
@@ -138,12 +139,8 @@ def layouts_of(trial, quality, preloaded):
 
 
 def best_cpu(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t0 = time.process_time()
-        fn()
-        times.append(time.process_time() - t0)
-    return min(times)
+    """Least CPU time (``time.process_time``) of ``repeat`` calls of ``fn()``, s."""
+    return best_of(fn, repeat, clock=time.process_time)
 
 
 def main(argv=None) -> int:

@@ -18,6 +18,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from bench.timing import best_of  # noqa: E402
 from helpers import four_cameras  # noqa: E402
 from mocap.camera.dlt import project  # noqa: E402
 from mocap.camera.triangulate import triangulate_dlt  # noqa: E402
@@ -38,15 +39,6 @@ def lstsq_loop(dlt, uv):
         if len(rows) >= 4:
             out[n] = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)[0]
     return out
-
-
-def best_of(fn, repeat=3):
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def main():
