@@ -461,16 +461,43 @@ def prepare_joint_inputs(table, columns, *, gaps="bridge"):
     return df, {"trimmed_frames": int(len(table) - len(df)), "bridged_frames": int((~ok).sum())}
 
 
+def with_stick(cfg, mass_kg, com_m):
+    """The robot configuration with its supported link (the SAR's stick) given the mass and
+    the centre-of-mass distance |AC| along the shaft that the sar stage used, so that
+    torques.csv and sar_forces.csv describe the same stick. The link's inertia is scaled by
+    the mass ratio (same shape of mass distribution). Returns (config, summary or None)."""
+    from dataclasses import replace
+
+    if cfg.support is None:
+        return cfg, None
+    links = list(cfg.links)
+    for i, link in enumerate(links):
+        if link.name != cfg.support.link:
+            continue
+        scale = float(mass_kg) / link.mass_kg if link.mass_kg > 0 else 1.0
+        links[i] = replace(link, mass_kg=float(mass_kg), com_m=float(com_m) * cfg.support.axis_link,
+                           inertia_kgm2=link.inertia_kgm2 * scale)
+        return replace(cfg, links=tuple(links)), {
+            "link": link.name, "from": "sar stage (mass_kg, com_m)", "mass_kg": float(mass_kg),
+            "com_m": links[i].com_m, "inertia_kgm2": np.diag(links[i].inertia_kgm2),
+            "robot_file_mass_kg": link.mass_kg, "robot_file_com_m": link.com_m}
+    return cfg, None
+
+
 def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, simulate=True, gaps="bridge",
                        frame_rotation=None, gravity_lab_m_s2=(0.0, 0.0, -9.81), out_dir=None, servo_rate_hz=None,
-                       reference="samples", tables=None):
+                       reference="samples", tables=None, stick=None):
     """Inverse dynamics and drive simulation of a joints table; writes torques.csv and
-    motors.csv in ``folder/out``. Returns the summary dict."""
+    motors.csv in ``folder/out``. Returns the summary dict. ``stick = (mass_kg, com_m)``
+    replaces the supported link's inertial parameters (:func:`with_stick`)."""
     from mocap.io.robot import load_robot_config
     from mocap.io.tables import write_table
     from mocap.robot.dynamics import run_dynamics
 
     cfg = load_robot_config(_resolve_robot(robot, folder))
+    stick_info = None
+    if stick is not None:
+        cfg, stick_info = with_stick(cfg, *stick)
     columns = [j.position_column for j in cfg.joints]
     df, info = prepare_joint_inputs(table, columns, gaps=gaps)
     if info["bridged_frames"]:
@@ -499,6 +526,8 @@ def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, si
 
     ratings = {j.name: asdict(j.drive.ratings) for j in cfg.joints if j.actuated and j.drive is not None}
     summary = {**summary, **info, "robot_config": str(cfg.source) if cfg.source else str(robot), "ratings": ratings}
+    if stick_info is not None:
+        summary["supported_link"] = stick_info
     return summary, paths
 
 
@@ -519,12 +548,16 @@ def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, sim
         from mocap.io.results import read_sar_joints
 
         table, R = read_sar_joints(path), None
+        sar = state.quality.get("sar") or {}
+        stick = (sar["mass_kg"], sar["com_m"]) if "mass_kg" in sar and "com_m" in sar else None
     else:
+        stick = None
         table = joints_table(state)
         R = state.joints["R_lab_rcm"]
     summary, paths = dynamics_of_joints(table, state.cfg.folder, robot=robot, mode=mode, method=method,
                                         simulate=simulate, gaps=gaps, frame_rotation=R,
                                         gravity_lab_m_s2=gravity_lab_m_s2, out_dir=state.cfg.out,
-                                        servo_rate_hz=servo_rate_hz, reference=reference, tables=state.tables)
+                                        servo_rate_hz=servo_rate_hz, reference=reference, tables=state.tables,
+                                        stick=stick)
     state.outputs += paths
     state.quality["dynamics"] = summary
