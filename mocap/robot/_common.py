@@ -269,3 +269,25 @@ def _weights(weights, T: int) -> np.ndarray:
     if not np.all(np.isfinite(w)) or np.any(w < 0):
         raise MocapValueError("weights must be finite and >= 0 (0 drops a frame)")
     return w
+
+
+#: Sample times are one uniform grid when every stamp is within this fraction of a step of
+#: ``t0 + k h``: wide enough for times written to 9 significant digits (up to hours at
+#: 120 Hz), far below what would change a simulation (a thousandth of a sample interval).
+UNIFORM_STEP_TOL = 1e-3
+
+
+def uniform_step(time_s) -> float | None:
+    """The step h (s) of sample times that lie on one grid ``t0 + k h``, else None.
+
+    Parameters
+    ----------
+    time_s : array_like, shape (T,)
+        Increasing sample times (s), T >= 2.
+    """
+    t = np.asarray(time_s, dtype=float)
+    h = float(t[-1] - t[0]) / (t.size - 1)
+    if not (np.isfinite(h) and h > 0):
+        return None
+    grid = t[0] + h * np.arange(t.size)
+    return h if float(np.max(np.abs(t - grid))) <= UNIFORM_STEP_TOL * h else None

@@ -47,7 +47,7 @@ from mocap.core.robots import (  # noqa: F401  (re-exported)
     inertia_matrix,
 )
 from mocap.core.vocabulary import STATUS_NAMES, SUPPORT_COLUMNS, SUPPORT_GRAVITY_COLUMNS
-
+from mocap.robot._common import uniform_step
 from mocap.robot.drives import (
     METHODS,
     DriveResult,
@@ -631,8 +631,8 @@ def smoothed_reference(time_s, q, *, window_s: float = REFERENCE_WINDOW_S):
 
     t = np.asarray(time_s, dtype=float)
     q = np.asarray(q, dtype=float)
-    h = float(t[-1] - t[0]) / (t.size - 1)
-    if not np.allclose(np.diff(t), h, rtol=1e-6, atol=0.0):
+    h = uniform_step(t)
+    if h is None:
         raise MocapValueError("reference = \"smoothed\" needs uniformly sampled joints (time_s steps differ)")
     w = max(5, int(round(float(window_s) / h)) | 1)
     if w > t.size:

@@ -32,6 +32,8 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError
 
+from ._common import uniform_step
+
 #: Default servo rate (Hz): 1 kHz, raised to ``SERVO_TICKS_PER_TAU / (L_a/R)`` for a motor
 #: whose electrical time constant is short (docs/dynamics.md: why).
 DEFAULT_SERVO_RATE_HZ = 1000.0
@@ -71,10 +73,9 @@ def servo_grid(time_s, rate_hz: float):
     rate = float(rate_hz)
     if not (math.isfinite(rate) and rate > 0):
         raise MocapValueError(f"servo_rate_hz must be a finite number > 0, got {rate_hz!r}")
-    h = np.diff(t)
     span = float(t[-1] - t[0])
-    hu = span / (t.size - 1)
-    if np.all(np.abs(h - hu) <= 1e-9 * max(span, 1.0)):
+    hu = uniform_step(t)
+    if hu is not None:          # times as written to a CSV (rounded) still lie on the grid
         m = max(1, int(math.ceil(rate * hu - 1e-9)))
         K = (t.size - 1) * m + 1
         return hu / m, m, t[0] + (hu / m) * np.arange(K)

@@ -485,6 +485,33 @@ def test_default_servo_rate_and_grid():
         servo.servo_grid(t, 0.0)
 
 
+def test_times_read_back_from_a_csv_keep_the_uniform_grid(rcm_cfg):
+    """At 120 Hz the 9-digit time_s of joints.csv is off the grid by ~1e-8 s: `mocap dynamics`
+    on the file must simulate what the pipeline simulates on the exact times (same servo
+    grid, the lifted path) and accept the smoothed reference."""
+    import io
+
+    import pandas as pd
+
+    from mocap.io.tables import csv_bytes
+
+    t = np.arange(7201) / 120.0                                 # one minute
+    A, w = np.radians(20) / 2, 2 * np.pi * 0.25
+    z = np.zeros_like(t)
+    exact = pd.DataFrame({"frame": np.arange(t.size), "time_s": t, "phi1_rad": A * (1 - np.cos(w * t)),
+                          "phi1_rad_s": A * w * np.sin(w * t), "phi1_rad_s2": A * w * w * np.cos(w * t),
+                          "phi2_rad": z, "phi2_rad_s": z, "phi2_rad_s2": z, "s3_m": z + 0.1, "s3_m_s": z, "s3_m_s2": z})
+    written = pd.read_csv(io.BytesIO(csv_bytes(exact)))
+    assert 0 < np.abs(written.time_s - t).max() < 1e-7          # the rounding this is about
+    runs = [dyn.run_dynamics(table, rcm_cfg) for table in (exact, written)]
+    assert [r[2]["solver"]["servo_rate_hz"] for r in runs] == [1080.0, 1080.0]   # 9 ticks per frame in both
+    np.testing.assert_allclose(runs[1][1]["phi1_current_a"], runs[0][1]["phi1_current_a"], atol=1e-6)
+    for table in (exact, written):
+        dyn.run_dynamics(table, rcm_cfg, reference="smoothed", simulate=False)
+    jitter = t + np.r_[0, np.random.default_rng(3).uniform(-0.05, 0.05, t.size - 2), 0] / 120   # 5 % of a step
+    assert servo.servo_grid(jitter, 1000.0)[1] is None        # real jitter still takes the per-tick path
+
+
 def test_servo_on_non_uniform_samples_agrees_with_rk45(rcm_cfg):
     """Jittered sample times: every tick is stepped and outputs interpolated between ticks."""
     robot = dyn.build_robot(rcm_cfg)
