@@ -53,11 +53,12 @@ current ``i0 = (τ_L(0) + b ω0 + J_m N a_ref(0))/k`` and preloaded integrator
 from __future__ import annotations
 
 import time as _time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from mocap.core.errors import MocapValueError
+from mocap.core.errors import MocapValueError, MocapWarning
 from mocap.core.robots import (  # noqa: F401  (re-exported)
     CONTINUOUS_METHODS,
     METHODS,
@@ -650,6 +651,9 @@ def _simulate_servo(setup: _Setup, servo_rate_hz) -> DriveResult:
     n = bank.n
     rate = servo.default_servo_rate(bank.drives) if servo_rate_hz is None else float(servo_rate_hz)
     Ts, m, ticks = servo.servo_grid(t, rate)
+    if servo_rate_hz is not None and abs(1.0 / Ts - rate) > 1e-6 * rate:
+        warnings.warn(f"dynamics: servo_rate_hz = {rate:g} simulated at {1.0 / Ts:g} Hz, a whole number of servo "
+                      f"periods ({m}) per frame", MocapWarning, stacklevel=2)
     t_start = _time.perf_counter()
     out = {name: np.empty((t.size, n)) for name in ("q", "v", "i", "U", "demand", "frozen")}
     x0 = setup.x0.reshape(5, n)

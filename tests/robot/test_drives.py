@@ -9,6 +9,7 @@ comparison of two independent couplings (decoupled load vs forward dynamics).
 from __future__ import annotations
 
 import dataclasses as dc
+import warnings
 
 import numpy as np
 import pytest
@@ -510,6 +511,20 @@ def test_times_read_back_from_a_csv_keep_the_uniform_grid(rcm_cfg):
         dyn.run_dynamics(table, rcm_cfg, reference="smoothed", simulate=False)
     jitter = t + np.r_[0, np.random.default_rng(3).uniform(-0.05, 0.05, t.size - 2), 0] / 120   # 5 % of a step
     assert servo.servo_grid(jitter, 1000.0)[1] is None        # real jitter still takes the per-tick path
+
+
+def test_a_servo_rate_that_is_rounded_to_whole_periods_per_frame_is_said(rcm_cfg):
+    t = np.arange(201) / 100.0
+    z = np.zeros_like(t)
+    joints = {"time_s": t, "phi1_rad": 0.1 * t, "phi1_rad_s": z + 0.1, "phi1_rad_s2": z, "phi2_rad": z,
+              "phi2_rad_s": z, "phi2_rad_s2": z, "s3_m": z + 0.1, "s3_m_s": z, "s3_m_s2": z}
+    with pytest.warns(MocapWarning, match="servo_rate_hz = 1234 simulated at 1300 Hz"):
+        _, _, summary = dyn.run_dynamics(joints, rcm_cfg, servo_rate_hz=1234.0)
+    assert summary["solver"]["servo_rate_hz"] == pytest.approx(1300.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")              # a rate that fits, and the default: no warning
+        dyn.run_dynamics(joints, rcm_cfg, servo_rate_hz=2000.0)
+        dyn.run_dynamics(joints, rcm_cfg)
 
 
 def test_servo_on_non_uniform_samples_agrees_with_rk45(rcm_cfg):
