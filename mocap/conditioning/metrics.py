@@ -380,6 +380,17 @@ def motion_frequency_95(signal, *, rate_hz, detrend: str = "linear") -> float:
 # --------------------------------------------------------------------------------------
 # all together
 # --------------------------------------------------------------------------------------
+def _check_time_matches_rate(t, rate):
+    """Durations come from time_s and rates from rate_hz: refuse a pair that disagree (by more
+    than 1 % of a step on average), which would make mean speed differ from path / duration."""
+    if t.size < 2 or not np.isfinite(t[[0, -1]]).all():
+        return
+    step = (t[-1] - t[0]) / (t.size - 1)
+    if abs(step * rate - 1.0) > 0.01:
+        raise MocapValueError(f"time_s advances {step:.6g} s per sample on average, but rate_hz = {rate:g} means "
+                              f"{1.0 / rate:.6g} s: pass the rate of these samples")
+
+
 def skill_metrics(time_s, tip_m, *, rate_hz, status=None, idle_threshold_m_s: float = 0.005,
                   peak_prominence_m_s: float = 0.01, min_segment_s: float = 1.0) -> dict:
     """All skill metrics of one instrument-tip trajectory.
@@ -416,6 +427,7 @@ def skill_metrics(time_s, tip_m, *, rate_hz, status=None, idle_threshold_m_s: fl
     p = _as_2d(tip_m, "tip_m").copy()
     if p.shape[1] != 3 or p.shape[0] != t.size:
         raise MocapValueError(f"tip_m must have shape ({t.size}, 3) to match time_s, got {np.shape(tip_m)}")
+    _check_time_matches_rate(t, rate)
     if status is not None:
         st = np.asarray(status).ravel()
         if st.shape != t.shape:

@@ -190,3 +190,14 @@ def test_skill_metrics_all_missing_and_bad_input():
         speed(np.zeros((5, 3)), rate_hz=0)
     with pytest.raises(MocapValueError, match="infinite"):
         path_length(np.array([[0, 0, 0], [np.inf, 0, 0]]))
+
+
+def test_skill_metrics_refuse_a_rate_that_disagrees_with_the_times():
+    """duration comes from time_s and speeds from rate_hz: with the two consistent the mean
+    speed (of the central-difference speeds) is path / duration to within a percent; a
+    time_s of another rate is refused instead of giving figures that disagree by 2 x."""
+    t, x = min_jerk_reach(0.1, 1.0, 100.0, rest_s=0.5)
+    m = skill_metrics(t, x, rate_hz=100.0)
+    assert m["mean_speed_m_s"] == pytest.approx(m["path_length_m"] / m["duration_s"], rel=0.01)
+    with pytest.raises(MocapValueError, match="rate_hz = 100"):
+        skill_metrics(2 * t, x, rate_hz=100.0)
