@@ -543,7 +543,7 @@ def sar_identify(
         raise InputFileError(samples, str(exc)) from None
     out = {k: getattr(est, k) for k in ("mass_kg", "com_m", "mass_se_kg", "com_se_m", "correlation",
                                          "residual_rms_n", "lateral_rms_n", "condition_number", "b0_n", "b1_nm",
-                                         "sign_ok", "method", "n_poses")}
+                                         "sign_ok", "method", "n_poses", "se_source", "se_dof")}
     out["samples"] = str(samples)
     print(json.dumps(to_jsonable(out), indent=2))
 

@@ -101,6 +101,26 @@ def test_identification_monte_carlo_inclined_lstsq_propagated_se():
     np.testing.assert_allclose(mc[0, 2:] / sd, 1.0, atol=0.10)
 
 
+def test_identification_residual_se_is_the_propagated_se_on_average():
+    """Without force_cov_n2 the SEs come from an isotropic F_A noise estimated from the
+    residuals. For isotropic noise its variance is unbiased, so over many noise draws the
+    mean squared residual-based SE equals the one propagated from the true covariance (a
+    ratio of exactly sigma_hat^2 / sigma^2 per draw, so 3 % is about 6 sampling SDs over
+    2000 draws with 38 dof; a denominator without the hat-matrix trace would be 5 % off)."""
+    rng = np.random.default_rng(11)
+    A, _, _ = random_poses(rng, 20, cone_deg=15, axis=[1.0, 0.2, 1.0])
+    F0 = sar.static_forces(A, B0, mass_kg=M1, com_m=C1, L=L).sensor_force_n
+    sigma = 0.2
+    ratios = []
+    for _ in range(2000):
+        F = F0 + rng.normal(0.0, sigma, F0.shape)
+        est = sar.identify_inertial(A, B0, F, method="lstsq")
+        true = sar.identify_inertial(A, B0, F, method="lstsq", force_cov_n2=sigma**2 * np.eye(3))
+        ratios.append([(est.mass_se_kg / true.mass_se_kg) ** 2, (est.com_se_m / true.com_se_m) ** 2])
+    np.testing.assert_allclose(np.mean(ratios, axis=0), 1.0, atol=0.03)
+    assert est.se_dof == 2 * 20 - 2 and true.se_dof == np.inf
+
+
 def test_identification_fewer_poses_than_unknowns():
     A, _ = horizontal_poses(n=1)
     F = sar.static_forces(A, B0, mass_kg=M1, com_m=C1, L=L).sensor_force_n
