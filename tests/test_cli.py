@@ -106,8 +106,9 @@ def test_calibrate_and_triangulate(lab):
 
 
 def test_dltdv_inputs(lab):
-    """xypts.csv with a lower-left origin + an 11 x C coefficient file."""
-    _ok(["calibrate", lab["calib"], "--dltdv-out", lab["calib"] / "coefs.csv"])
+    """xypts.csv and the 11 x C coefficient file, both with a lower-left origin (DLTdv7/Argus):
+    ``[dltdv] image_height_px`` converts both, so mocap reads back its own lower-left export."""
+    _ok(["calibrate", lab["calib"], "--image-height", 1024, "--dltdv-out", lab["calib"] / "coefs.csv"])
     ref = pd.read_csv(_ok(["triangulate", lab["trial"]]) and lab["trial"] / "out" / "markers3d.csv")
     H = 1024.0
     d2 = lab["root"] / "dltdv_trial"
@@ -122,10 +123,75 @@ def test_dltdv_inputs(lab):
     pd.DataFrame(wide).to_csv(d2 / "xypts.csv", index=False, na_rep="NaN")
     (d2 / "trial.toml").write_text(
         'calibration = "../calib/coefs.csv"\n[dltdv]\nmarkers = ["T1", "T2"]\nimage_height_px = 1024\n')
-    _ok(["triangulate", d2])
+    r = _ok(["triangulate", d2])
+    assert "warning" not in r.stderr, r.stderr
     out = pd.read_csv(d2 / "out" / "markers3d.csv")
     np.testing.assert_allclose(out[["x_m", "y_m", "z_m"]], ref[["x_m", "y_m", "z_m"]], atol=2e-6)
     assert list(out["marker"][:2]) == ["T1", "T2"]
+
+
+def _vaila_lower_left(base, root, n_frames):
+    """The vaila 8-camera frame as DLTdv7/Argus would hold it: calib/ (object.csv, one frame of
+    xypts.csv) and trial/ (n_frames copies of xypts.csv), pixels with a lower-left origin."""
+    X = np.loadtxt(base / "ref3d" / "ref3d_realworld.csv", delimiter=",")
+    rows = [pd.read_csv(base / "pixelcoords" / f"c0{c}_markers_1_line.csv").iloc[0].to_numpy(float)[1:].reshape(-1, 2)
+            for c in range(1, 9)]
+    wide = {}
+    for p in range(len(X)):
+        for c in range(8):
+            wide[f"pt{p + 1}_cam{c + 1}_X"] = [rows[c][p, 0]]
+            wide[f"pt{p + 1}_cam{c + 1}_Y"] = [1080.0 - rows[c][p, 1]]
+    calib, trial = root / "calib", root / "trial"
+    calib.mkdir()
+    trial.mkdir()
+    pd.DataFrame({"marker": [f"p{i + 1}" for i in range(len(X))], "x_m": X[:, 0], "y_m": X[:, 1],
+                  "z_m": X[:, 2]}).to_csv(calib / "object.csv", index=False)
+    pd.DataFrame(wide).to_csv(calib / "xypts.csv", index=False)
+    pd.DataFrame(wide).iloc[[0] * n_frames].to_csv(trial / "xypts.csv", index=False)
+    return X, calib, trial
+
+
+def test_dltdv_lower_left_round_trip_real_vaila(real_data, tmp_path):
+    """Audit s5 #1: `calibrate --image-height H --dltdv-out coefs.csv`, then a trial naming
+    coefs.csv with [dltdv] image_height_px = H, gave 220-370 px RMS and 3D points 1.8 m off,
+    exit 0. The points must be the surveyed ones (within the calibration's own error)."""
+    X, calib, trial = _vaila_lower_left(real_data("vaila-dlt3d-8cam"), tmp_path, 2)
+    _ok(["calibrate", calib, "--method", "lstsq", "--image-height", 1080, "--dltdv-out", trial / "coefs.csv",
+         "--no-loo"])
+    (trial / "trial.toml").write_text('rate_hz = 100\ncalibration = "coefs.csv"\n[dltdv]\nimage_height_px = 1080\n')
+    r = _ok(["triangulate", trial])
+    assert "median reprojection residual" not in r.stderr, r.stderr
+    out = pd.read_csv(trial / "out" / "markers3d.csv")
+    got = out[out.frame == 0][["x_m", "y_m", "z_m"]].to_numpy()
+    d = np.linalg.norm(got - X, axis=1)
+    # PROVENANCE.md: vailá's own DLT rebuilds these points to 41 mm RMS, 86 mm at worst.
+    assert np.sqrt(np.mean(d**2)) < 0.06 and d.max() < 0.12
+    tri = json.loads((trial / "out" / "triangulation.json").read_text())
+    assert all(c["rms_px"] < 15 for c in tri["cameras"].values())
+
+
+def test_wrong_pixel_origin_warns_real_vaila(real_data, tmp_path):
+    """The safety net: coefficients whose pixel origin disagrees with the 2D data give median
+    residuals of ~200-350 px, which the median-scaled gross-error rule cannot catch: one
+    warning line names the cameras and the median residual."""
+    from mocap.camera.cameraset import CameraSet
+    from mocap.io.calibration import write_dltdv_coefficients
+
+    X, calib, trial = _vaila_lower_left(real_data("vaila-dlt3d-8cam"), tmp_path, 2)
+    _ok(["calibrate", calib, "--method", "lstsq", "--image-height", 1080, "--no-loo"])
+    # calibration.json is upper-left: written as a coefficient file it does not match
+    # [dltdv] image_height_px (which says the coefficients are lower-left).
+    write_dltdv_coefficients(trial / "coefs.csv", CameraSet.load(calib / "calibration.json").dlt)
+    (trial / "trial.toml").write_text('rate_hz = 100\ncalibration = "coefs.csv"\n[dltdv]\nimage_height_px = 1080\n')
+    r = _ok(["triangulate", trial])
+    lines = [ln for ln in r.stderr.splitlines() if "median reprojection residual" in ln]
+    assert len(lines) == 1, r.stderr
+    assert "xypts.csv" in lines[0] and "coefs.csv" in lines[0] and "image_height_px" in lines[0]
+    assert all(f"cam{c}" in lines[0] for c in range(1, 9))
+    # and the fixed round trip (calibration.json, upper-left, read as is) is silent
+    (trial / "trial.toml").write_text('rate_hz = 100\ncalibration = "../calib/calibration.json"\n'
+                                      '[dltdv]\nimage_height_px = 1080\n')
+    assert "median reprojection residual" not in _ok(["triangulate", trial]).stderr
 
 
 def test_calibrate_uses_shipped_cube_when_no_object_file(lab):

@@ -26,6 +26,48 @@ GROSS_ERROR_FACTOR = 20.0
 GROSS_ERROR_FLOOR_PX = 10.0
 
 
+#: A camera whose median reprojection residual exceeds this is not noisy but wrong: its
+#: calibration does not describe these pixels (a flipped pixel origin, another camera's
+#: coefficients, another session's calibration). Chosen from real data: honest digitised
+#: markers give per-camera medians of 0.2-0.4 px (VGG Model House, Harris corners) and
+#: up to 5 px (vaila 8-camera set, hand-clicked 1080p, a 42 mm RMS calibration); the same
+#: vaila data through coefficients with the wrong (lower-left vs upper-left) origin give
+#: 181-349 px. 20 px is 4 x the worst honest camera and 9 x below the smallest wrong one.
+#: The gross-error rule cannot catch this: its "auto" threshold scales with the median.
+IMPLAUSIBLE_MEDIAN_RESIDUAL_PX = 20.0
+
+
+def implausible_cameras(camera_residual_px, *, limit_px: float = IMPLAUSIBLE_MEDIAN_RESIDUAL_PX):
+    """Cameras whose median reprojection residual is implausibly large (a wrong calibration).
+
+    Parameters
+    ----------
+    camera_residual_px : array_like, shape (C, ...)
+        Reprojection error per camera (:attr:`Triangulation.camera_residual_px`), NaN where
+        the camera has no observation or the point was not reconstructed. Observations the
+        gross-error rule dropped count too: a wrong camera is what they would hide.
+    limit_px : float
+
+    Returns
+    -------
+    overall_px : float
+        Median over every camera's finite residuals (NaN when there are none).
+    flagged : list of (int, float)
+        ``(camera index, its median px)`` for each camera whose median exceeds ``limit_px``.
+    """
+    e = np.asarray(camera_residual_px, dtype=float)
+    e = e.reshape(e.shape[0], -1)
+    finite = np.isfinite(e)
+    overall = float(np.median(e[finite])) if finite.any() else float("nan")
+    flagged = []
+    for c in range(e.shape[0]):
+        if finite[c].any():
+            med = float(np.median(e[c][finite[c]]))
+            if med > limit_px:
+                flagged.append((c, med))
+    return overall, flagged
+
+
 def gross_error_threshold(rms_px: float) -> float:
     """The gross-error threshold (px) for cameras whose reprojection RMS is ``rms_px``."""
     return max(GROSS_ERROR_FLOOR_PX, GROSS_ERROR_FACTOR * float(rms_px))

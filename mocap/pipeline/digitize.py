@@ -391,9 +391,7 @@ def digitize_trial(
 
 def _video_cameras(cfg, vcfg, toml_path):
     """Names (calibration order) and :class:`CameraSet` of the cameras that have a video."""
-    from mocap.camera.cameraset import CameraSet
-
-    cams_all = CameraSet.load(cfg.calibration)
+    cams_all = cfg.load_cameras()          # video pixels are upper-left: a lower-left DLTdv file is converted
     missing = [c for c in vcfg["files"] if c not in cams_all.names]
     if missing:
         raise InputFileError(toml_path, f"camera {missing[0]!r} is not in the calibration {cfg.calibration} "

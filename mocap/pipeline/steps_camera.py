@@ -182,9 +182,7 @@ def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None
 
 def load_trial_cameras(cfg, obs_cameras, *, points_path):
     """Calibration of a trial, restricted to the trial's cameras (error naming any absent)."""
-    from mocap.camera.cameraset import CameraSet
-
-    cams = CameraSet.load(cfg.calibration, camera_names=cfg.dltdv_cameras)
+    cams = cfg.load_cameras()
     missing = [c for c in obs_cameras if c not in cams.names]
     if missing:
         raise InputFileError(points_path, f"camera {missing[0]!r} is not in the calibration {cfg.calibration} "
@@ -264,6 +262,20 @@ def _warn_gross_errors(report, points_path, rule) -> None:
                   f"{report['threshold_px']:.3g} px ({rule}) dropped: {shown}{more}", MocapWarning, stacklevel=3)
 
 
+def _warn_implausible_residuals(tri, cameras, points_path, calibration) -> None:
+    """One warning line when cameras' median reprojection residuals say the calibration is wrong."""
+    from mocap.camera.triangulate import IMPLAUSIBLE_MEDIAN_RESIDUAL_PX, implausible_cameras
+
+    overall, flagged = implausible_cameras(tri.camera_residual_px)
+    if not flagged:
+        return
+    who = ", ".join(f"{cameras[c]} {med:.4g} px" for c, med in flagged)
+    warnings.warn(f"{points_path}: median reprojection residual {overall:.4g} px ({who}), over "
+                  f"{IMPLAUSIBLE_MEDIAN_RESIDUAL_PX:g} px: the calibration {calibration} does not fit these "
+                  "pixels (pixel origin: [dltdv] image_height_px; camera order; another session's calibration?)",
+                  MocapWarning, stacklevel=3)
+
+
 def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
                       write=True, out_dir=None, whole_trial=False, gross_error_px=None, uncertainty=False,
                       pixel_sd_px="trial", held=None):
@@ -308,6 +320,7 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     gross = gross_error_report(tri, cameras=obs.cameras, markers=obs.markers, frames=obs.frames)
     gross["rule"] = rule
     _warn_gross_errors(gross, points_path, rule)
+    _warn_implausible_residuals(tri, obs.cameras, points_path, cfg.calibration)
     markers = Markers3D(
         frames=obs.frames,
         time_s=obs.frames / cfg.rate_hz,
