@@ -239,6 +239,17 @@ class CameraSet:
             cams = CameraSet(cams.names, flip_image_origin(cams.dlt, image_height_px), cams.info)
         return cams
 
+    @classmethod
+    def for_trial(cls, cfg) -> "CameraSet":
+        """A trial's calibration (``cfg``: :class:`mocap.io.trial.TrialConfig`).
+
+        A DLTdv/Argus coefficient CSV takes its column names from ``[dltdv] cameras`` and,
+        when ``[dltdv] image_height_px`` is given, is converted from the lower-left pixel
+        origin like the trial's ``xypts.csv`` (coefficients computed from lower-left pixels
+        are lower-left too). ``calibration.json`` is mocap's own, upper-left, and is read as is.
+        """
+        return cls.load(cfg.calibration, camera_names=cfg.dltdv_cameras, image_height_px=cfg.image_height_px)
+
     def save(self, path, **extra) -> None:
         """Write ``calibration.json`` atomically (``extra``: top-level quality figures)."""
         from mocap.io.calibration import write_calibration_json

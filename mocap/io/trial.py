@@ -67,19 +67,6 @@ class TrialConfig:
         """Where outputs are written: ``folder/out``, or a staging folder during a pipeline run."""
         return self.out_dir if self.out_dir is not None else self.folder / "out"
 
-    def load_cameras(self):
-        """The trial's calibration as a :class:`~mocap.camera.cameraset.CameraSet`.
-
-        A DLTdv/Argus coefficient CSV takes its column names from ``[dltdv] cameras`` and,
-        when ``[dltdv] image_height_px`` is given, is converted from the lower-left pixel
-        origin like the trial's ``xypts.csv`` (coefficients computed from lower-left pixels
-        are lower-left too). ``calibration.json`` is mocap's own, upper-left, and is read as is.
-        """
-        from mocap.camera.cameraset import CameraSet
-
-        return CameraSet.load(self.calibration, camera_names=self.dltdv_cameras,
-                              image_height_px=self.image_height_px)
-
     def points2d_path(self) -> Path:
         """The trial's 2D data file (``points2d.csv``, else ``xypts.csv``)."""
         for name in POINTS2D_FILES:

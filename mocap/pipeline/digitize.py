@@ -391,7 +391,9 @@ def digitize_trial(
 
 def _video_cameras(cfg, vcfg, toml_path):
     """Names (calibration order) and :class:`CameraSet` of the cameras that have a video."""
-    cams_all = cfg.load_cameras()          # video pixels are upper-left: a lower-left DLTdv file is converted
+    from mocap.camera.cameraset import CameraSet
+
+    cams_all = CameraSet.for_trial(cfg)    # video pixels are upper-left: a lower-left DLTdv file is converted
     missing = [c for c in vcfg["files"] if c not in cams_all.names]
     if missing:
         raise InputFileError(toml_path, f"camera {missing[0]!r} is not in the calibration {cfg.calibration} "

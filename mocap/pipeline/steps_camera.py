@@ -182,7 +182,9 @@ def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None
 
 def load_trial_cameras(cfg, obs_cameras, *, points_path):
     """Calibration of a trial, restricted to the trial's cameras (error naming any absent)."""
-    cams = cfg.load_cameras()
+    from mocap.camera.cameraset import CameraSet
+
+    cams = CameraSet.for_trial(cfg)
     missing = [c for c in obs_cameras if c not in cams.names]
     if missing:
         raise InputFileError(points_path, f"camera {missing[0]!r} is not in the calibration {cfg.calibration} "

@@ -207,6 +207,7 @@ def _camera_residuals(o: _Outputs):
     """
     if o.markers3d is None or o.triangulation is None:
         return None
+    from mocap.camera.cameraset import CameraSet
     from mocap.io.points2d import read_points2d
     from mocap.io.trial import read_trial
 
@@ -217,7 +218,7 @@ def _camera_residuals(o: _Outputs):
         if obs is None:
             obs = read_points2d(path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
                                 require_frame=path.name == "points2d.csv")
-        cams = cfg.load_cameras().subset(obs.cameras)
+        cams = CameraSet.for_trial(cfg).subset(obs.cameras)
     except (OSError, ValueError, KeyError):
         return None
     m = o.markers3d
