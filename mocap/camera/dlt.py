@@ -32,6 +32,11 @@ NEAR_COPLANAR_WARN = 0.02
 #: Warn when the world origin is closer to a camera than this share of the control
 #: points' median depth (the L12 = 1 gauge degrades near the principal plane).
 ORIGIN_DEPTH_WARN = 0.1
+#: ... and, for ``method="lstsq"``, when its fit is worse than the normalised solution's by
+#: more than this factor. The two minimise different algebraic errors, so they differ by a
+#: per cent or so on sound geometry (vailá 8 cameras: lstsq at most 1.1 % worse); near the
+#: principal plane lstsq is 16 % to 54 x worse (VGG Model House views 3, 2, 0, 1).
+LSTSQ_EXCESS_WARN = 1.1
 #: Warn when the normalised design matrix is worse conditioned than this
 #: (largest over second-smallest singular value: the gap that pins the solution down).
 CONDITION_WARN = 1e4
@@ -429,8 +434,10 @@ def solve_dlt(points, uv, *, method: str = "hartley", refine: bool = False, who:
     xn = x @ Ti[:2, :2].T + Ti[:2, 2]
     _, s, Vt = np.linalg.svd(dlt_design_matrix(Xn, xn))
     cond = float(s[0] / s[-2]) if s[-2] > 0 else np.inf
+    # The normalised homogeneous solution does not depend on the L12 = 1 gauge: it measures
+    # the geometry (how near the world origin is to the principal plane) whatever the method.
+    P = np.linalg.solve(Ti, Vt[-1].reshape(3, 4)) @ Tw
     if method == "hartley":
-        P = np.linalg.solve(Ti, Vt[-1].reshape(3, 4)) @ Tw
         L = dlt_from_projection(P)
     elif method == "lstsq":
         A = dlt_design_matrix(X, x)
@@ -448,6 +455,8 @@ def solve_dlt(points, uv, *, method: str = "hartley", refine: bool = False, who:
         res = x - project(L, X)
         rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
     _warn_geometry(L, X, cond, who=who)
+    if method == "lstsq":
+        _warn_gauge(P, X, x, rms, who=who)
     return DLTSolution(dlt=L, residuals_px=res, rms_px=rms, condition_number=cond, method=method,
                        refined_from_rms_px=before)
 
@@ -483,6 +492,48 @@ def refine_dlt(dlt, points, uv) -> np.ndarray:
     return sol.x * scale
 
 
+def origin_depth_ratio(P, points) -> float:
+    """Depth of the world origin over the control points' median depth, for a 3 x 4 ``P``.
+
+    Gauge-free (any scale of ``P``): ``|P[2, 3]| / median |P[2] · (X, 1)|``. Near 0 the
+    world origin is near the camera's principal plane, where fixing ``L12 = P[2, 3] = 1``
+    is ill-posed (docs/equations.md §a.1).
+
+    Parameters
+    ----------
+    P : array_like, shape (3, 4)
+    points : array_like, shape (N, 3)
+    """
+    P = np.asarray(P, dtype=float)
+    X = np.asarray(points, dtype=float)
+    w = X @ P[2, :3] + P[2, 3]
+    return float(abs(P[2, 3]) / np.median(np.abs(w)))
+
+
+def _warn_gauge(P, X, x, rms_px, *, who):
+    """The plain L12 = 1 least squares near the principal plane: warn, with what it cost.
+
+    The normalised solution ``P`` (gauge-free) measures the geometry; its own fit is the
+    reference: no warning when the least squares (refined or not) fits about as well.
+    """
+    ratio = origin_depth_ratio(P, X)
+    if ratio >= ORIGIN_DEPTH_WARN:
+        return
+    Xh = np.concatenate([X, np.ones((len(X), 1))], axis=1)
+    proj = Xh @ P.T
+    rms_h = float(np.sqrt(np.mean(np.sum((x - proj[:, :2] / proj[:, 2:]) ** 2, axis=1))))
+    if rms_px <= LSTSQ_EXCESS_WARN * rms_h + 1e-3:
+        return                                      # it fits anyway (exact data, or --refine)
+    warnings.warn(
+        f"{who}: the world origin is near the camera's principal plane (its depth is {ratio:.2g} of "
+        f"the control points' median depth): the L12 = 1 least squares (method 'lstsq') is poorly "
+        f"conditioned there and fits {rms_px:.3g} px RMS where the normalised DLT (method 'hartley') "
+        f"fits {rms_h:.3g} px: use --method hartley, or put the origin inside the observed volume",
+        MocapWarning,
+        stacklevel=3,
+    )
+
+
 def _warn_geometry(L, X, cond, *, who):
     D = projective_denominator(L, X)
     if np.any(D <= 0) and np.any(D > 0):
@@ -493,17 +544,9 @@ def _warn_geometry(L, X, cond, *, who):
             MocapWarning,
             stacklevel=3,
         )
-    else:
-        # depth(origin) / depth(X) = 1 / D(X) in the L12 = 1 gauge.
-        ratio = 1.0 / np.median(np.abs(D))
-        if ratio < ORIGIN_DEPTH_WARN:
-            warnings.warn(
-                f"{who}: the world origin is near the camera's principal plane (its depth is "
-                f"{ratio:.2g} of the control points' median depth); the L12 = 1 DLT is poorly "
-                "conditioned there: put the origin inside the observed volume",
-                MocapWarning,
-                stacklevel=3,
-            )
+    # An origin near the principal plane (D(X) large) is not warned here: the normalised
+    # solution is gauge-free and fits as well there (VGG Model House views 0-3: 0.39-0.66 px
+    # at depth ratios 0.0005-0.08); only the plain L12 = 1 least squares fails (_warn_gauge).
     if cond > CONDITION_WARN:
         warnings.warn(
             f"{who}: ill-conditioned DLT system (condition number {cond:.3g}); the control points "

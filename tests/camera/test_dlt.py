@@ -113,18 +113,46 @@ def test_nearly_coplanar_warns():
         check_control_points(pts)
 
 
-def test_origin_near_principal_plane_warns():
-    # Put the world origin 0.2 m from the camera centre while the points are ~4 m away.
+def _origin_near_camera(distance_m, noise_px, seed=1):
+    """Camera 0 of four_cameras in a frame whose origin is ``distance_m`` from its centre
+    (towards the cube, ~4 m away): object points and their (noisy) pixels."""
     dlt, *_ = four_cameras()
     C = camera_center(dlt[0])
-    shift = C + 0.2 * (np.array([0.5, 0.5, 0.5]) - C) / np.linalg.norm(np.array([0.5, 0.5, 0.5]) - C)
-    P = projection_from_dlt(dlt[0])
+    toward = (np.array([0.5, 0.5, 0.5]) - C) / np.linalg.norm(np.array([0.5, 0.5, 0.5]) - C)
+    shift = C + distance_m * toward
     T = np.eye(4)
     T[:3, 3] = shift
-    P_new = P @ T  # the same camera in a frame whose origin is at `shift`
+    P_new = projection_from_dlt(dlt[0]) @ T  # the same camera in a frame whose origin is at `shift`
     X_new = CUBE - shift
-    with pytest.warns(MocapWarning, match="principal plane"):
-        solve_dlt(X_new, project(dlt_from_projection(P_new), X_new))
+    uv = project(dlt_from_projection(P_new), X_new) + np.random.default_rng(seed).normal(0, noise_px, (8, 2))
+    return X_new, uv
+
+
+def _principal_plane_warnings(fn):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = fn()
+    return out, [str(w.message) for w in caught if "principal plane" in str(w.message)]
+
+
+def test_origin_near_principal_plane_warns_for_lstsq_only():
+    """Audit s5 #4: the warning belongs to the method that fails there. The plain L12 = 1
+    least squares degrades as the origin nears the principal plane; the normalised solution
+    is gauge-free and fits as well as anywhere."""
+    X, uv = _origin_near_camera(0.05, 0.5)                      # origin depth ~1 % of the points'
+    far_X, far_uv = _origin_near_camera(4.0, 0.5)               # origin inside the volume
+    reference = solve_dlt(far_X, far_uv).rms_px
+    lstsq, warned = _principal_plane_warnings(lambda: solve_dlt(X, uv, method="lstsq"))
+    assert lstsq.rms_px > 1.1 * reference                        # it does fail ...
+    assert len(warned) == 1 and "'lstsq'" in warned[0] and "--method hartley" in warned[0]
+    hartley, warned = _principal_plane_warnings(lambda: solve_dlt(X, uv))
+    assert hartley.rms_px == pytest.approx(reference, rel=1e-6)  # ... and hartley does not
+    assert warned == []
+    # lstsq on exact pixels, or refined, fits: nothing to warn about
+    X0, uv0 = _origin_near_camera(0.05, 0.0)
+    assert _principal_plane_warnings(lambda: solve_dlt(X0, uv0, method="lstsq"))[1] == []
+    refined, warned = _principal_plane_warnings(lambda: solve_dlt(X, uv, method="lstsq", refine=True))
+    assert refined.rms_px <= reference * 1.01 and warned == []
 
 
 def test_flip_image_origin_round_trip():
@@ -216,3 +244,30 @@ def test_dltx_six_point_reference(real_data):
     # point is (0, 0, 2550). Units are the file's (probably mm).
     np.testing.assert_allclose(p, [q.X, q.Y, q.Z], atol=0.05)
     assert np.linalg.norm(p - [0, 0, 2550]) < 1.0
+
+
+def _vgg_house(real_data):
+    """VGG Model House: the 672 points (world origin ~ camera 0) and each view's corners."""
+    base = real_data("vgg-model-house")
+    X = np.loadtxt(base / "3D" / "house.p3d")
+    idx = [ln.split() for ln in (base / "2D" / "house.nview-corners").read_text().splitlines() if ln.strip()]
+    views = []
+    for v in range(10):
+        corners = np.loadtxt(base / "2D" / f"house.00{v}.corners")
+        seen = [i for i, row in enumerate(idx) if row[v] != "*"]
+        views.append((X[seen], corners[[int(idx[i][v]) for i in seen]]))
+    return views
+
+
+def test_vgg_house_lstsq_warned_where_it_fails(real_data):
+    """Audit s5 #4 on real data: PROVENANCE.md, the L12 = 1 least squares fails for views 0-2
+    (origin almost in their principal planes); the normalised DLT fits every view < 1 px.
+    The warning must name exactly the views where lstsq fits worse, and never hartley's."""
+    for v, (X, uv) in enumerate(_vgg_house(real_data)):
+        hartley, warned_h = _principal_plane_warnings(lambda: solve_dlt(X, uv, who=f"view{v}"))
+        lstsq, warned_l = _principal_plane_warnings(lambda: solve_dlt(X, uv, method="lstsq", who=f"view{v}"))
+        assert hartley.rms_px < 1.0 and warned_h == []
+        fails = lstsq.rms_px > 1.1 * hartley.rms_px
+        assert bool(warned_l) == fails, (v, lstsq.rms_px, hartley.rms_px, warned_l)
+        if v <= 2:                                   # PROVENANCE.md: 7.3, 20.9, 1.6 px
+            assert fails and f"view{v}" in warned_l[0] and f"{lstsq.rms_px:.3g} px" in warned_l[0]
