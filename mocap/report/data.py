@@ -218,7 +218,7 @@ def _camera_residuals(o: _Outputs):
         if obs is None:
             obs = read_points2d(path, image_height_px=cfg.image_height_px, marker_names=cfg.dltdv_markers,
                                 require_frame=path.name == "points2d.csv")
-        cams = CameraSet.load(cfg.calibration, camera_names=cfg.dltdv_cameras).subset(obs.cameras)
+        cams = CameraSet.for_trial(cfg).subset(obs.cameras)
     except (OSError, ValueError, KeyError):
         return None
     m = o.markers3d
