@@ -58,7 +58,15 @@ _WRITE_FAULTS = {
 def output_folder_error(exc: OSError) -> InputFileError | None:
     """The one-line error for an output that cannot be written, naming the folder to fix;
     None when ``exc`` is some other OS error."""
-    if exc.errno not in _WRITE_FAULTS or not getattr(exc, "filename", None):
+    if not getattr(exc, "filename", None):
+        return None
+    if exc.errno in (17, 20):     # EEXIST, ENOTDIR: a file where an output folder must be
+        blocker = _file_in_the_way(Path(exc.filename))
+        if blocker is None:
+            return None
+        return InputFileError(blocker, "output folder not usable: this is a file, not a folder; "
+                                       "remove or rename it (outputs go into a folder of this name)")
+    if exc.errno not in _WRITE_FAULTS:
         return None
     folder = Path(exc.filename)
     if exc.errno in (1, 13) and folder.is_file():        # an existing file: its own permissions
@@ -67,3 +75,12 @@ def output_folder_error(exc: OSError) -> InputFileError | None:
         folder = folder.parent
     what, fix = _WRITE_FAULTS[exc.errno]
     return InputFileError(folder, f"folder {what}: {fix}")
+
+
+def _file_in_the_way(path: Path) -> Path | None:
+    """The existing non-folder on the way to ``path`` (``path`` itself for EEXIST from
+    ``mkdir``, a parent for ENOTDIR), or None."""
+    for p in (path, *path.parents):
+        if p.exists() or p.is_symlink():
+            return None if p.is_dir() else p
+    return None
