@@ -214,6 +214,13 @@ def triangulate(
         raise MocapValueError(f"--weighting: expected 'depth' or 'none', got {weighting!r}")
     markers, summary = triangulate_trial(trial_dir, weighting=weighting, reject_outliers=reject_outliers,
                                          outlier_threshold_px=outlier_px, gross_error_px=gross_px)
+    # before any printing: a closed stdout (`| head`) must not leave quality.json unmarked
+    recorded = _record_standalone(trial_dir, "triangulate", {"weighting": (weighting, "depth"),
+                                                             "reject_outliers": (reject_outliers, False),
+                                                             "outlier_px": (outlier_px, None),
+                                                             "gross_error_px": (gross_px, None)},
+                                  ["out/markers3d.csv", "out/triangulation.json"], section="triangulation",
+                                  summary=summary)
     T, M = markers.points_m.shape[:2]
     print(f"{T} frames x {M} markers, {summary['reconstructed_share'] * 100:.1f} % of samples reconstructed")
     cal = summary.get("calibration_quality", {})
@@ -229,6 +236,18 @@ def triangulate(
         med = "-" if m["median_residual_px"] is None else f"{m['median_residual_px']:.3f} px median residual"
         print(f"  {name}: {m['reconstructed_share'] * 100:.1f} % reconstructed, {med}")
     print(f"wrote {Path(trial_dir) / 'out' / 'markers3d.csv'}")
+    if recorded:
+        print(f"updated {recorded} (outputs changed after the pipeline run: the next `mocap run` runs this trial again)")
+
+
+def _record_standalone(trial_dir, command, options, files, **kw):
+    """Mark out/quality.json of an earlier pipeline run as no longer describing out/
+    (mocap.pipeline.record); ``options``: name -> (value, default), the non-default ones recorded.
+    Returns the quality.json path updated, or None."""
+    from mocap.pipeline.record import record_standalone
+
+    given = {k: v for k, (v, default) in options.items() if v != default}
+    return record_standalone(trial_dir, command, given, files, **kw)
 
 
 @app.command()
@@ -433,6 +452,18 @@ def dynamics(
     except MocapValueError as exc:
         raise InputFileError(src, str(exc)) from None
     write_json_atomic(trial_dir / "out" / "dynamics.json", summary)
+    stale = trial_dir / "out" / "motors.csv"
+    removed = []
+    if not simulate and stale.is_file():     # drives of an earlier run: they would not match torques.csv
+        stale.unlink()
+        removed = [f"{Path('out') / stale.name} (removed: no drive simulation)"]
+    # before any printing: a closed stdout (`| head`) must not leave quality.json unmarked
+    recorded = _record_standalone(trial_dir, "dynamics", {"robot": (robot, "rcm"), "mode": (mode, None),
+                                                          "method": (method, None), "simulate": (simulate, True),
+                                                          "gaps": (gaps, "bridge"), "servo_rate": (servo_rate, None),
+                                                          "reference": (reference, "samples")},
+                                  [*paths, trial_dir / "out" / "dynamics.json", *removed], section="dynamics",
+                                  summary=summary)
     print(f"robot {summary['robot']}, {summary['n_frames']} frames ({summary['duration_s']:.2f} s)"
           + (f", {summary['mode']} drives, {summary['method']}" if simulate else ", inverse dynamics only"))
     for j, t in summary["torques"].items():
@@ -444,6 +475,10 @@ def dynamics(
         print("  drives within their ratings")
     for p in paths + [trial_dir / "out" / "dynamics.json"]:
         print(f"wrote {p}")
+    if removed:
+        print(f"removed {stale} (from an earlier run with a drive simulation)")
+    if recorded:
+        print(f"updated {recorded} (outputs changed after the pipeline run: the next `mocap run` runs this trial again)")
 
 
 @app.command()

@@ -233,7 +233,8 @@ def step_parameters(pipeline: Pipeline, cfg) -> list:
 
 def _fingerprint(pipeline: Pipeline, cfg, steps=()) -> str:
     """Hash of everything a trial's outputs depend on (contents, or size and mtime):
-    the pipeline, trial.toml, the calibration, the marker data, robot files and videos."""
+    the pipeline, trial.toml, the calibration, the marker data (``out/markers3d.csv`` too
+    when a pipeline without a triangulate stage reads it), robot files and videos."""
     h = hashlib.sha256(pipeline.digest.encode())
     files = [cfg.folder / "trial.toml", cfg.calibration]
     files += [cfg.folder / n for n in ("points2d.csv", "xypts.csv", "markers3d.csv", "markers3d.c3d")]
@@ -248,6 +249,15 @@ def _fingerprint(pipeline: Pipeline, cfg, steps=()) -> str:
         if f.is_file():
             st = f.stat()
             h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns};".encode())
+    if not any(name == "triangulate" for name, _ in pipeline.stages):
+        from mocap.pipeline.steps_camera import markers3d_source
+
+        # Without a triangulate stage the 3D data may come from out/markers3d.csv (an earlier
+        # `mocap triangulate`): an input, though in out/, so rewriting it makes the trial stale.
+        f = markers3d_source(cfg.folder)
+        if f is not None and f.parent == cfg.folder / "out":
+            st = f.stat()
+            h.update(f"out/{f.name}:{st.st_size}:{st.st_mtime_ns};".encode())
     from mocap import __version__
 
     h.update(__version__.encode())

@@ -392,20 +392,29 @@ def find_markers3d_input(folder: Path) -> Path | None:
     return None
 
 
+def markers3d_source(folder: Path) -> Path | None:
+    """The 3D file a pipeline without a triangulate stage reads: the trial's own
+    (:func:`find_markers3d_input`), else ``out/markers3d.csv`` from an earlier ``mocap
+    triangulate`` or pipeline run (an input then, though it lives in ``out/``: the run's
+    fingerprint hashes it); None when neither exists."""
+    folder = Path(folder)
+    own = find_markers3d_input(folder)
+    if own is not None:
+        return own
+    previous = folder / "out" / "markers3d.csv"
+    return previous if previous.is_file() else None
+
+
 def load_markers3d_input(state: TrialState) -> None:
     """Read 3D marker data that did not come from our triangulation."""
     cfg = state.cfg
-    path = find_markers3d_input(cfg.folder)
+    path = markers3d_source(cfg.folder)
     if path is None:
-        previous = cfg.folder / "out" / "markers3d.csv"      # from an earlier `mocap triangulate`
-        if previous.is_file():
-            path = previous
-        else:
-            has_2d = any((cfg.folder / n).is_file() for n in ("points2d.csv", "xypts.csv"))
-            hint = (" (the trial has 2D data: run `mocap triangulate` first, or a pipeline with a "
-                    "triangulate stage)" if has_2d else "")
-            raise InputFileError(cfg.folder, "no 3D marker data: expected markers3d.csv or markers3d.c3d in the "
-                                             f"trial folder, or out/markers3d.csv{hint}")
+        has_2d = any((cfg.folder / n).is_file() for n in ("points2d.csv", "xypts.csv"))
+        hint = (" (the trial has 2D data: run `mocap triangulate` first, or a pipeline with a "
+                "triangulate stage)" if has_2d else "")
+        raise InputFileError(cfg.folder, "no 3D marker data: expected markers3d.csv or markers3d.c3d in the "
+                                         f"trial folder, or out/markers3d.csv{hint}")
     rate, field = None, "time_s"
     if path.suffix.lower() == ".c3d":
         from mocap.io.c3d import read_c3d

@@ -169,7 +169,9 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
         o.quality["warnings"] = listed + [m for m in dict.fromkeys(str(w.message) for w in caught) if m not in listed]
     for w in caught:
         warnings.warn(w.message if isinstance(w.message, Warning) else str(w.message), w.category, stacklevel=2)
-    notes = []
+    from mocap.pipeline.record import changed_after_run_notes
+
+    notes = changed_after_run_notes(o.quality)
     rcm_skipped = "rcm" in ((o.quality or {}).get("skipped") or {})
     if o.joints is None and rcm_skipped:
         notes.append("No joints.csv: the RCM stage skipped (see the stages skipped above), so the joint figures "
