@@ -545,9 +545,14 @@ def report(
             m = metrics_from_outputs(trial)
             if m is not None:
                 print(f"wrote {m}")
+        from mocap.report import FIGURES
+
+        earlier = [n for n in FIGURES if (Path(trial) / "out" / "report" / f"{n}.png").is_file()] if html_only else []
         paths = write_report(trial, formats=("html",) if html_only else ("png", "html"))
         n_png = len(paths) - 1
-        print(f"{trial}: wrote {paths['html']}" + (f" and {n_png} figures (PNG)" if n_png else ""))
+        print(f"{trial}: wrote {paths['html']}" + (f" and {n_png} figures (PNG)" if n_png else "")
+              + (f"; removed the {len(earlier)} figure PNGs of an earlier report (the page embeds its own)"
+                 if earlier else ""))
 
 
 sar_app = typer.Typer(no_args_is_help=True, help="Surgical assistance robot: inertial identification and tip force.")

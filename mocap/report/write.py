@@ -99,6 +99,8 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
     formats : sequence of {"png", "html"}
         ``"png"`` writes one ``<figure>.png`` per figure (names in :data:`FIGURES`);
         ``"html"`` writes ``report.html`` with the figures embedded (it needs no PNG files).
+        Without ``"png"``, figure PNGs of an earlier report in ``out_dir`` are removed: they
+        were drawn from the outputs of that time, not necessarily those of the new page.
     quality : dict, optional
         The quality figures to show instead of ``out/quality.json`` (the pipeline's report
         stage runs before that file is written).
@@ -200,6 +202,11 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
         path = out_dir / "report.html"
         write_text_atomic(path, _page(o, figures, skipped, notes))
         written["html"] = path
+    if "png" not in formats:  # the page embeds its figures: PNGs beside it are an earlier report's,
+        for name in FIGURES:  # drawn from the outputs of that time
+            stale = out_dir / f"{name}.png"
+            if stale.is_file():
+                stale.unlink()
     return written
 
 
