@@ -12,7 +12,8 @@ did not produce, so it:
   (``triangulation``, ``dynamics``), so that ``mocap report`` shows tables that match the
   files beside them;
 - appends ``{"command", "options", "files"}`` to ``changed_after_run``, which ``mocap report``
-  shows as a note (outputs computed from the rewritten files were not redone).
+  shows as a note (outputs computed from the rewritten files were not redone;
+  :func:`mocap.report.write.changed_after_run_notes`).
 
 A trial with no ``quality.json`` (no pipeline run) or an unreadable one is left alone: there
 is no recorded run to contradict, and the runner never takes such a trial as up to date.
@@ -72,17 +73,3 @@ def record_standalone(trial_dir, command: str, options: dict, files, *, section:
     write_json_atomic(q, body)
     return q
 
-
-def changed_after_run_notes(quality) -> list:
-    """One sentence per entry of ``changed_after_run`` (for the report page)."""
-    notes = []
-    for entry in (quality or {}).get("changed_after_run") or []:
-        if not isinstance(entry, dict):
-            continue
-        opts = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in (entry.get("options") or {}).items()
-                        if v is not None)
-        files = ", ".join(entry.get("files") or [])
-        notes.append(f"Changed after the pipeline run: `{entry.get('command', '?')}{' ' + opts if opts else ''}` "
-                     f"rewrote {files or 'some outputs'}; outputs the pipeline computed from them were not redone "
-                     "(the next `mocap run` runs this trial again).")
-    return notes

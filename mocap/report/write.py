@@ -171,8 +171,6 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
         o.quality["warnings"] = listed + [m for m in dict.fromkeys(str(w.message) for w in caught) if m not in listed]
     for w in caught:
         warnings.warn(w.message if isinstance(w.message, Warning) else str(w.message), w.category, stacklevel=2)
-    from mocap.pipeline.record import changed_after_run_notes
-
     notes = changed_after_run_notes(o.quality)
     rcm_skipped = "rcm" in ((o.quality or {}).get("skipped") or {})
     if o.joints is None and rcm_skipped:
@@ -208,6 +206,22 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
             if stale.is_file():
                 stale.unlink()
     return written
+
+
+def changed_after_run_notes(quality) -> list:
+    """One sentence per entry of ``changed_after_run`` of quality.json: a standalone command that
+    rewrote outputs after the pipeline run (:mod:`mocap.pipeline.record`)."""
+    notes = []
+    for entry in (quality or {}).get("changed_after_run") or []:
+        if not isinstance(entry, dict):
+            continue
+        opts = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in (entry.get("options") or {}).items()
+                        if v is not None)
+        files = ", ".join(entry.get("files") or [])
+        notes.append(f"Changed after the pipeline run: `{entry.get('command', '?')}{' ' + opts if opts else ''}` "
+                     f"rewrote {files or 'some outputs'}; outputs the pipeline computed from them were not redone "
+                     "(the next `mocap run` runs this trial again).")
+    return notes
 
 
 def _draw_with(ahead, o) -> dict:
