@@ -212,13 +212,13 @@ def test_read_only_out_says_what_to_fix(copy_trial, mini, monkeypatch, command):
     assert list(out.iterdir()) == []
 
 
-@pytest.mark.parametrize("command", ["run", "triangulate"])
+@pytest.mark.parametrize("command", ["run", "triangulate", "report"])
 def test_out_that_is_a_file_is_one_line(copy_trial, mini, command):
     """A file named ``out`` where the outputs go: named, exit 2, not an internal error (audit #8)."""
     trial = copy_trial()
     out = trial / "out"
     out.write_text("not a folder\n")
-    args = ["run", mini, trial] if command == "run" else ["triangulate", trial]
+    args = {"run": ["run", mini, trial], "triangulate": ["triangulate", trial], "report": ["report", trial]}[command]
     line = _error_line(invoke(args))
     assert line.startswith(f"error: {out}:") and "not usable" in line and "not a folder" in line
     assert "internal error" not in line and "Errno" not in line

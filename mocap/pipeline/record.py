@@ -72,4 +72,3 @@ def record_standalone(trial_dir, command: str, options: dict, files, *, section:
     body["fingerprint"] = None      # out/ no longer is what the recorded run produced
     write_json_atomic(q, body)
     return q
-

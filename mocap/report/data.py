@@ -102,6 +102,8 @@ def _load(trial_dir, staged=None, preloaded=None, fields=None) -> _Outputs:
     out = _Folders(trial_dir / "out", Path(staged) if staged is not None else None)
     expected = "kinematics.csv, markers3d.csv, joints.csv or quality.json"
     hint = "run `mocap run PIPELINE TRIAL_DIR` (e.g. pipelines/joint-inputs.toml) first"
+    if out.out.is_file() and staged is None:
+        raise InputFileError(out.out, "output folder not usable: this is a file, not a folder; remove or rename it")
     if not out.is_dir():
         raise InputFileError(out.out, f"nothing to report: the folder does not exist (expected {expected}); {hint}")
     names = ("kinematics.csv", "markers3d.csv", "joints.csv", "quality.json")

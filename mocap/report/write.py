@@ -215,8 +215,9 @@ def changed_after_run_notes(quality) -> list:
     for entry in (quality or {}).get("changed_after_run") or []:
         if not isinstance(entry, dict):
             continue
-        opts = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in (entry.get("options") or {}).items()
-                        if v is not None)
+        opts = " ".join((f"--{k.replace('_', '-')}" if v else f"--no-{k.replace('_', '-')}")
+                        if isinstance(v, bool) else f"--{k.replace('_', '-')} {v}"
+                        for k, v in (entry.get("options") or {}).items() if v is not None)
         files = ", ".join(entry.get("files") or [])
         notes.append(f"Changed after the pipeline run: `{entry.get('command', '?')}{' ' + opts if opts else ''}` "
                      f"rewrote {files or 'some outputs'}; outputs the pipeline computed from them were not redone "

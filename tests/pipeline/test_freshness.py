@@ -97,7 +97,7 @@ def test_standalone_dynamics_makes_the_trial_stale_and_the_report_honest(copy_tr
     assert not q["dynamics"].get("drives")
     r = _ok(invoke(["report", trial, "--html-only"]))
     page = (out / "report" / "report.html").read_text(encoding="utf-8")
-    assert "Changed after the pipeline run" in page and "mocap dynamics" in page
+    assert "Changed after the pipeline run: `mocap dynamics --no-simulate --reference smoothed`" in page
     # the next run is not "up-to-date": it redoes the trial and out/ is the pipeline's again
     res = run_trial(spec, trial)
     assert res.status == "ok", res.reason
