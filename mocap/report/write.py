@@ -99,6 +99,8 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
     formats : sequence of {"png", "html"}
         ``"png"`` writes one ``<figure>.png`` per figure (names in :data:`FIGURES`);
         ``"html"`` writes ``report.html`` with the figures embedded (it needs no PNG files).
+        Without ``"png"``, figure PNGs of an earlier report in ``out_dir`` are removed: they
+        were drawn from the outputs of that time, not necessarily those of the new page.
     quality : dict, optional
         The quality figures to show instead of ``out/quality.json`` (the pipeline's report
         stage runs before that file is written).
@@ -169,7 +171,7 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
         o.quality["warnings"] = listed + [m for m in dict.fromkeys(str(w.message) for w in caught) if m not in listed]
     for w in caught:
         warnings.warn(w.message if isinstance(w.message, Warning) else str(w.message), w.category, stacklevel=2)
-    notes = []
+    notes = changed_after_run_notes(o.quality)
     rcm_skipped = "rcm" in ((o.quality or {}).get("skipped") or {})
     if o.joints is None and rcm_skipped:
         notes.append("No joints.csv: the RCM stage skipped (see the stages skipped above), so the joint figures "
@@ -198,7 +200,29 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
         path = out_dir / "report.html"
         write_text_atomic(path, _page(o, figures, skipped, notes))
         written["html"] = path
+    if "png" not in formats:  # the page embeds its figures: PNGs beside it are an earlier report's,
+        for name in FIGURES:  # drawn from the outputs of that time
+            stale = out_dir / f"{name}.png"
+            if stale.is_file():
+                stale.unlink()
     return written
+
+
+def changed_after_run_notes(quality) -> list:
+    """One sentence per entry of ``changed_after_run`` of quality.json: a standalone command that
+    rewrote outputs after the pipeline run (:mod:`mocap.pipeline.record`)."""
+    notes = []
+    for entry in (quality or {}).get("changed_after_run") or []:
+        if not isinstance(entry, dict):
+            continue
+        opts = " ".join((f"--{k.replace('_', '-')}" if v else f"--no-{k.replace('_', '-')}")
+                        if isinstance(v, bool) else f"--{k.replace('_', '-')} {v}"
+                        for k, v in (entry.get("options") or {}).items() if v is not None)
+        files = ", ".join(entry.get("files") or [])
+        notes.append(f"Changed after the pipeline run: `{entry.get('command', '?')}{' ' + opts if opts else ''}` "
+                     f"rewrote {files or 'some outputs'}; outputs the pipeline computed from them were not redone "
+                     "(the next `mocap run` runs this trial again).")
+    return notes
 
 
 def _draw_with(ahead, o) -> dict:
