@@ -594,7 +594,12 @@ def _check_time(time_s, rate: float, T: int) -> None:
         raise MocapValueError(f"time_s must have shape ({T},), got {t.shape}")
     if T > 1:
         dt = np.diff(t)
-        if not np.isfinite(dt).all() or np.max(np.abs(dt * rate - 1.0)) > 1e-3:
+        from .tables import on_time_grid
+
+        # steps within 0.1 %, or time stamps that are the grid rounded as written (a 120 Hz
+        # column written to 1 ms has steps of 8 and 9 ms)
+        if not np.isfinite(dt).all() or (np.max(np.abs(dt * rate - 1.0)) > 1e-3
+                                         and not on_time_grid(t, np.arange(T), rate)):
             raise MocapValueError(f"time_s is not evenly spaced at {rate:g} Hz; C3D stores only a rate "
                                   "(resample, or pass the rate of the data)")
 

@@ -466,3 +466,56 @@ def rate_from_time(time_s, frames=None) -> float | None:
         if r > 0 and np.ptp(t - (f - f[0]) / r) <= allowed:
             return float(r)
     return float(raw)
+
+
+def on_time_grid(time_s, frames, rate_hz) -> bool:
+    """Whether every time stamp is ``t0 + (frame - f0) / rate_hz`` rounded as the column was
+    written (to its last decimal; :func:`rate_from_time`'s test), shape (T,) s and (T,)."""
+    t = np.asarray(time_s, float)
+    f = np.asarray(frames, float)
+    if t.size < 2 or not np.all(np.isfinite(t)):
+        return False
+    off = t - (f - f[0]) / float(rate_hz)        # constant on an even grid, up to the rounding
+    allowed = 2.0 * _time_resolution_s(t) + 64 * np.finfo(float).eps * max(1.0, float(np.max(np.abs(t))))
+    return bool(np.ptp(off) <= allowed)
+
+
+def even_time_rate(path, time_s, frames) -> float | None:
+    """Rate of an increasing ``time_s`` column, Hz, refusing one that is not evenly spaced.
+
+    The rate is :func:`~mocap.io.tables.rate_from_time`'s (the nominal rate when the
+    differences are the rounding of the written times). The column is evenly spaced when
+    every time stamp is within the column's rounding of ``t0 + (frame - f0) / rate`` (a
+    120 Hz column written to 1 ms has steps of 8 and 9 ms), or every step is within 1 %
+    of ``1 / rate`` (a clock with a little jitter).
+
+    Parameters
+    ----------
+    path : path-like
+        The file, for the error message.
+    time_s : ndarray, shape (T,)
+        Seconds, increasing.
+    frames : ndarray of int, shape (T,)
+        Frame numbers, increasing (gaps allowed).
+
+    Returns
+    -------
+    float or None
+        Hz; None for fewer than two frames.
+    """
+    t = np.asarray(time_s, float)
+    f = np.asarray(frames, float)
+    dt = np.diff(t) / np.diff(f)                 # per frame (frames may be absent from the file)
+    if not (dt.size and np.all(np.isfinite(dt)) and np.median(dt) > 0):
+        return None
+    rate = rate_from_time(t, f) or 1.0 / float(np.median(dt))
+    if on_time_grid(t, f, rate) or np.max(np.abs(dt * rate - 1.0)) <= 0.01:
+        return rate
+    q = _time_resolution_s(t)
+    off = t - (f - f[0]) / rate
+    dev = off - np.median(off)
+    k = int(np.argmax(np.abs(dev)))
+    rounding = f"the column's rounding, {q:.3g} s" if q else "rounding (the times are written in full)"
+    raise InputFileError(path, f"time_s is not evenly spaced: frame {int(f[k])} is at {t[k]:.9g} s, {dev[k]:+.6g} s "
+                               f"from the {rate:.6g} Hz grid t0 + (frame - f0) / rate, more than {rounding}: "
+                               "resample first", field="time_s")
