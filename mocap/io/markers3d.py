@@ -14,7 +14,8 @@ import numpy as np
 from ..core.errors import InputFileError
 from ..core.types import Markers3D  # noqa: F401  (re-exported: the type this module reads and writes)
 from ..core.vocabulary import MARKERS3D_COLUMNS, MARKERS3D_SD_COLUMNS
-from .tables import check_frame_jumps, first_duplicate, read_csv_checked, tiled_names, write_table
+from .tables import (check_frame_jumps, even_time_rate, first_duplicate, rate_from_time, read_csv_checked, tiled_names,
+                     write_table)
 
 HEADER = ",".join(MARKERS3D_COLUMNS)
 
@@ -62,17 +63,59 @@ def read_markers3d(path, *, rate_hz: float | None = None) -> Markers3D:
     Returns
     -------
     Markers3D
-        points (T, M, 3) m, residual (T, M) px, cameras (T, M).
+        points (T, M, 3) m, residual (T, M) px, cameras (T, M); frames ``f0 .. f_last``,
+        a frame absent from the file (or with an empty ``time_s``) timed at
+        ``t0 + (frame - f0) / rate`` from the times present.
+
+    Raises
+    ------
+    InputFileError
+        No ``time_s`` and no ``rate_hz``; a time that does not increase with the frame or
+        differs between rows of one frame; a negative frame number or standard deviation;
+        one SD column empty in every row while the others are given.
     """
+    return _read(path, rate_hz, check_even=False)[0]
+
+
+def read_markers3d_input(path, *, rate_hz: float | None = None) -> tuple[Markers3D, float | None]:
+    """Read a trial's own ``markers3d.csv`` and the rate of its time column.
+
+    As :func:`read_markers3d`, and ``time_s`` must be evenly spaced
+    (:func:`~mocap.io.tables.even_time_rate`, on the frames the file has); absent frames
+    get their times at that rate.
+
+    Parameters
+    ----------
+    path : path-like
+    rate_hz : float, optional
+        Sampling rate, Hz, for files without ``time_s`` (the rate stated in trial.toml).
+
+    Returns
+    -------
+    Markers3D
+    float or None
+        Hz, of the time column (of ``frames / rate_hz`` without one); None for a single frame.
+    """
+    return _read(path, rate_hz, check_even=True)
+
+
+def _read(path, rate_hz, *, check_even):
     path = Path(path)
-    required = ["frame", "marker", "x_m", "y_m", "z_m"] + ([] if rate_hz else ["time_s"])
-    df = read_csv_checked(path, required=required,
+    df = read_csv_checked(path, required=["frame", "marker", "x_m", "y_m", "z_m"],
                           numeric=["time_s", "x_m", "y_m", "z_m", "residual_px", *MARKERS3D_SD_COLUMNS],
                           integer=["frame", "n_cameras"], text=["marker"], header=HEADER)
+    if "time_s" not in df.columns and not rate_hz:
+        raise InputFileError(path, "missing column: without time_s the rate must be given (rate_hz in "
+                                   f"trial.toml); expected header '{HEADER}'", field="time_s")
+    neg = df["frame"].to_numpy() < 0
+    if neg.any():
+        raise InputFileError(path, "negative frame number (frames are sample indices from 0)",
+                             row=int(np.flatnonzero(neg)[0]) + 2, field="frame")
     check_frame_jumps(path, df["frame"].to_numpy())
     dup = first_duplicate(df, ["frame", "marker"])
     if dup is not None:
         raise InputFileError(path, f"same frame and marker as row {dup[1]}", row=dup[0], field="marker")
+    _check_sd_columns(path, df)
     import pandas as pd
 
     mk_codes, markers = pd.factorize(df["marker"].to_numpy(), sort=False)
@@ -95,13 +138,69 @@ def read_markers3d(path, *, rate_hz: float | None = None) -> Markers3D:
         cov[..., idx3, idx3] = sd**2
         cov[~np.isfinite(sd).all(axis=-1)] = np.nan
     frames = np.arange(f0, f0 + T)
+    time = None
     if "time_s" in df.columns:
-        time = np.full(T, np.nan)
-        time[frame - f0] = df["time_s"].to_numpy(float)
-        if np.isnan(time).any():
-            if not rate_hz:
-                raise InputFileError(path, "frames missing from the file; cannot infer their time", field="frame")
-            time = np.where(np.isnan(time), frames / rate_hz, time)
-    else:
+        time = _frame_times(path, df["time_s"].to_numpy(float), frame - f0, frames, rate_hz)
+    if time is None:                 # no time_s, or an empty one: the rate given
         time = frames / float(rate_hz)
-    return Markers3D(frames, time, tuple(map(str, markers)), pts, res, ncam, covariance_m2=cov)
+    present = np.isfinite(time)
+    rate = None
+    if check_even:
+        rate = even_time_rate(path, time[present], frames[present])
+    if not present.all():            # absent frames: their frame number's time, from the first present one's
+        rate_fill = rate or rate_from_time(time[present], frames[present])
+        if rate_fill is None:
+            raise InputFileError(path, f"only frame {frames[present][0]} has a time: the times of the other frames "
+                                       "cannot be inferred", field="time_s")
+        time[~present] = time[present][0] + (frames[~present] - frames[present][0]) / rate_fill
+    return Markers3D(frames, time, tuple(map(str, markers)), pts, res, ncam, covariance_m2=cov), rate
+
+
+def _check_sd_columns(path, df) -> None:
+    """Standard deviations are >= 0, and the three SD columns come together: one that is
+    empty in every row while the others are given would make every sample's SD unknown."""
+    present = [c for c in MARKERS3D_SD_COLUMNS if c in df.columns]
+    for col in present:
+        neg = df[col].to_numpy() < 0
+        if neg.any():
+            raise InputFileError(path, f"negative standard deviation {df[col].iloc[int(np.flatnonzero(neg)[0])]:g}, "
+                                       "expected >= 0 m", row=int(np.flatnonzero(neg)[0]) + 2, field=col)
+    if len(present) == len(MARKERS3D_SD_COLUMNS):
+        empty = [c for c in present if df[c].isna().all()]
+        if 0 < len(empty) < len(present):
+            given = ", ".join(c for c in present if c not in empty)
+            raise InputFileError(path, f"empty in every row while {given} are given: give all three "
+                                       f"{', '.join(MARKERS3D_SD_COLUMNS)} or leave them out", field=empty[0])
+
+
+def _frame_times(path, t_rows, index, frames, rate_hz):
+    """Time of every frame from the rows' ``time_s``, shape (T,) s: NaN for a frame absent
+    from the file or whose rows leave ``time_s`` empty; None when no row has a time and
+    ``rate_hz`` is given.
+
+    Rows of the same frame must give the same time, and time must increase with the frame
+    number.
+    """
+    time = np.full(frames.size, np.nan)
+    given = np.isfinite(t_rows)
+    _, first = np.unique(index[given], return_index=True)     # the first row of a frame sets its time
+    time[index[given][first]] = t_rows[given][first]
+    differ = given & (t_rows != time[index])
+    if differ.any():
+        i = int(np.flatnonzero(differ)[0])
+        raise InputFileError(path, f"time {t_rows[i]:.9g} s differs from {time[index[i]]:.9g} s in an earlier row "
+                                   f"of frame {frames[index[i]]}", row=i + 2, field="time_s")
+    present = np.isfinite(time)
+    tp, fp = time[present], frames[present]
+    if tp.size == 0:
+        if rate_hz:
+            return None
+        raise InputFileError(path, "empty in every row: expected times in seconds, or no time_s column and "
+                                   "the rate given (rate_hz in trial.toml)", field="time_s")
+    back = np.flatnonzero(np.diff(tp) <= 0)
+    if back.size:
+        k = int(back[0])
+        row = int(np.flatnonzero(index == fp[k + 1] - frames[0])[0]) + 2
+        raise InputFileError(path, f"time {tp[k + 1]:.9g} s at frame {fp[k + 1]} is not after {tp[k]:.9g} s at frame "
+                                   f"{fp[k]}: time must increase with the frame number", row=row, field="time_s")
+    return time

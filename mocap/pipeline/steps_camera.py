@@ -413,19 +413,10 @@ def load_markers3d_input(state: TrialState) -> None:
         c3d = read_c3d(path)
         m, rate, field = c3d.markers3d, c3d.rate_hz, "POINT:RATE"
     else:
-        from mocap.io.markers3d import read_markers3d
-        from mocap.io.tables import rate_from_time
+        from mocap.io.markers3d import read_markers3d_input
 
-        m = read_markers3d(path, rate_hz=cfg.rate_hz)
-        dt = np.diff(m.time_s)
-        if dt.size and np.all(np.isfinite(dt)) and np.median(dt) > 0:
-            # snapped to the nominal rate when the difference is the rounding of the time column
-            rate = rate_from_time(m.time_s, m.frames) or 1.0 / float(np.median(dt))
-            if np.max(np.abs(dt * rate - 1.0)) > 0.01:
-                k = int(np.argmax(np.abs(dt * rate - 1.0)))
-                raise InputFileError(path, f"time_s is not evenly spaced (step {dt[k]:.6g} s at frame "
-                                           f"{m.frames[k + 1]}, expected {1 / rate:.6g} s): resample first",
-                                     field="time_s")
+        # a file without time_s needs the rate stated in trial.toml, not the 100 Hz default
+        m, rate = read_markers3d_input(path, rate_hz=cfg.rate_hz if "rate_hz" in cfg.raw else None)
     # One rule for every 3D file: a rate stated in trial.toml must agree with the file's;
     # without one, the file's own rate is used.
     if rate and abs(rate / cfg.rate_hz - 1.0) > 0.01:
