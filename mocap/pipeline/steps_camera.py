@@ -418,11 +418,11 @@ def load_markers3d_input(state: TrialState) -> None:
         # a file without time_s needs the rate stated in trial.toml, not the 100 Hz default
         m, rate = read_markers3d_input(path, rate_hz=cfg.rate_hz if "rate_hz" in cfg.raw else None)
     # One rule for every 3D file: a rate stated in trial.toml must agree with the file's;
-    # without one, the file's own rate is used.
-    if rate and abs(rate / cfg.rate_hz - 1.0) > 0.01:
-        if "rate_hz" in cfg.raw:
-            raise InputFileError(path, f"the file's rate is {rate:.6g} Hz but trial.toml says rate_hz = "
-                                       f"{cfg.rate_hz:g}", field=field)
+    # without one, the file's own rate is used (also within 1 % of the 100 Hz default).
+    if rate and "rate_hz" in cfg.raw and abs(rate / cfg.rate_hz - 1.0) > 0.01:
+        raise InputFileError(path, f"the file's rate is {rate:.6g} Hz but trial.toml says rate_hz = "
+                                   f"{cfg.rate_hz:g}", field=field)
+    if rate and "rate_hz" not in cfg.raw and rate != cfg.rate_hz:
         from dataclasses import replace
 
         state.cfg = replace(cfg, rate_hz=float(rate))

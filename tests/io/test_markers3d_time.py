@@ -215,3 +215,17 @@ def test_an_sd_column_empty_in_every_row_is_refused(tmp_path):
     p = tmp_path / "none.csv"
     p.write_text("frame,time_s,marker,x_m,y_m,z_m,x_sd_m,y_sd_m,z_sd_m\n0,0.0,A,0,0,0,,,\n1,0.01,A,0,0,0,,,\n")
     assert np.isnan(read_markers3d(p).covariance_m2).all()
+
+
+def test_a_rate_within_1_percent_of_the_default_is_the_files_own(tmp_path):
+    """100.5 Hz without rate_hz in trial.toml runs at 100.5 Hz, not at the 100 Hz default."""
+    T = 400
+    t = np.arange(T) / 100.5
+    x = np.stack([0.1 * np.sin(t), np.zeros(T), np.ones(T)], axis=-1)[:, None]
+    trial = _trial(tmp_path, _table(x, t), float_format="%.6f")
+    res = _run(tmp_path, trial)
+    assert res.exit_code == 0, res.stderr
+    assert _quality(trial)["rate_hz"] == 100.5
+    from mocap.io.c3d import read_c3d
+
+    assert read_c3d(trial / "out" / "kinematics.c3d").rate_hz == pytest.approx(100.5, rel=1e-6)
