@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputFileError
-from ..core.hints import closest
+from ..core.hints import misspelt_hint
 
 
 def write_table(path, df, *, float_format: str = "%.9g") -> None:
@@ -260,9 +260,7 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     df.columns = [str(c).strip() for c in df.columns]
     for col in required:
         if col not in df.columns:
-            same_case = [c for c in df.columns if c.lower() == col.lower()]
-            near = same_case[0] if same_case else closest(col, df.columns)
-            hint = f" (found '{near}': misspelt?)" if near else ""
+            hint = misspelt_hint(col, df.columns, [*required, *numeric, *integer, *text, *optional])
             expected = header or ",".join(required)
             raise InputFileError(path, f"missing column; expected header '{expected}'{hint}", field=col)
     if df.empty:

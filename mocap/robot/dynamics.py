@@ -35,7 +35,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mocap.core.errors import MocapValueError, MocapWarning
-from mocap.core.hints import closest
+from mocap.core.hints import misspelt_hint
 from mocap.core.robots import (  # noqa: F401  (re-exported)
     KINDS,
     MODES,
@@ -405,8 +405,9 @@ def joint_samples(joints, config: RobotConfig) -> JointSamples:
 
     def get(name):
         if name not in cols:
-            near = closest(name, cols)
-            hint = f" (found '{near}': misspelt?)" if near else ""
+            needed = ["time_s"] + [c for j in config.joints
+                                   for c in (j.position_column, j.velocity_column, j.acceleration_column)]
+            hint = misspelt_hint(name, cols, needed)
             raise MocapValueError(
                 f"the joints table has no column '{name}'{hint}; robot {config.name} needs time_s and, per joint, "
                 + ", ".join(f"{j.position_column}, {j.velocity_column}, {j.acceleration_column}" for j in config.joints)
