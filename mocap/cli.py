@@ -402,7 +402,7 @@ def dynamics(
     """Inverse dynamics and DC-motor + PID drives along a trial's joints: out/torques.csv, out/motors.csv."""
     import json
 
-    from mocap.core.errors import InputFileError, MocapValueError
+    from mocap.core.errors import InputFileError, MocapValueError, OptionError
     from mocap.io.atomic import write_json_atomic
     from mocap.io.results import read_result_table
     from mocap.pipeline.steps_robot import dynamics_of_joints
@@ -428,7 +428,7 @@ def dynamics(
         summary, paths = dynamics_of_joints(table, trial_dir, robot=robot, mode=mode, method=method,
                                             servo_rate_hz=servo_rate, reference=reference,
                                             simulate=simulate, gaps=gaps, frame_rotation=R)
-    except InputFileError:
+    except (InputFileError, OptionError):   # an option error is no fault of joints.csv
         raise
     except MocapValueError as exc:
         raise InputFileError(src, str(exc)) from None

@@ -42,6 +42,11 @@ class InputFileError(MocapValueError):
         super().__init__(": ".join([", ".join(where), message]) if where else message)
 
 
+class OptionError(MocapValueError):
+    """A parameter or command-line option that cannot be used, whatever the input files hold
+    (``mode = "coupled"`` with ``method = "servo"``): not to be blamed on a data file."""
+
+
 class MocapWarning(UserWarning):
     """Poor but usable input: the result is computed and the user is told why to doubt it."""
 

@@ -605,7 +605,7 @@ def digitize_calibration(
         vdir = calib_dir / "video"
         if not vdir.is_dir():
             raise InputFileError(vdir, "no calibration videos: put one video or image per camera here "
-                                       "(file name = camera name), or pass files=")
+                                       "(file name = camera name; from Python, digitize_calibration(files=...) may name them instead)")
         entries = sorted(p for p in vdir.iterdir() if not p.name.startswith(".")
                          and (p.is_dir() or p.suffix.lower() in IMAGE_SUFFIXES
                               or p.suffix.lower() in (".avi", ".mkv", ".mp4", ".mov")))

@@ -57,7 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap.core.errors import MocapValueError
+from mocap.core.errors import MocapValueError, OptionError
 from mocap.core.robots import (  # noqa: F401  (re-exported)
     CONTINUOUS_METHODS,
     METHODS,
@@ -510,7 +510,7 @@ def simulate_drives(
                    anti_windup=anti_windup)
     if method == "servo":
         if setup.coupled:
-            raise MocapValueError("method 'servo' simulates the decoupled drives; for mode 'coupled' use a "
+            raise OptionError("method 'servo' simulates the decoupled drives; for mode 'coupled' use a "
                                   "continuous method (RK45, Radau, LSODA)")
         return _simulate_servo(setup, servo_rate_hz)
     return _simulate_continuous(setup, plant, method=method, rtol=rtol, atol_scale=atol_scale,

@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mocap.core.errors import MocapValueError, MocapWarning
+from mocap.core.errors import MocapValueError, MocapWarning, OptionError
 from mocap.core.hints import misspelt_hint
 from mocap.core.robots import (  # noqa: F401  (re-exported)
     KINDS,
@@ -767,13 +767,16 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
     max_step_s = sim.max_step_s if max_step_s is None else max_step_s
     servo_rate_hz = sim.servo_rate_hz if servo_rate_hz is None else servo_rate_hz
     if mode not in MODES:
-        raise MocapValueError(f"mode must be one of {MODES}, got {mode!r}")
+        raise OptionError(f"mode must be one of {MODES}, got {mode!r}")
     if method not in METHODS:
-        raise MocapValueError(f"method must be one of {METHODS}, got {method!r}")
+        raise OptionError(f"method must be one of {METHODS}, got {method!r}")
+    if mode == "coupled" and method == "servo":
+        raise OptionError("method 'servo' simulates the decoupled drives; for mode 'coupled' use a continuous "
+                          "method (RK45, Radau, LSODA)")
     if gravity_m_s2 is not None:
         config = config.with_gravity(gravity_m_s2)
     if reference not in REFERENCES:
-        raise MocapValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
+        raise OptionError(f"reference must be one of {REFERENCES}, got {reference!r}")
     s = joint_samples(joints, config)
     if reference == "smoothed":
         s = replace(s, **dict(zip(("q", "v", "a"), smoothed_reference(s.time_s, s.q, window_s=reference_window_s))))

@@ -241,7 +241,7 @@ def write_session(session, session_dir, *, overwrite: bool = False, video: bool 
         raise MocapValueError(f"{root}: exists and is not a folder; choose a new session folder")
     if root.is_dir() and any(root.iterdir()) and not overwrite:
         raise MocapValueError(
-            f"{root}: folder exists and is not empty; choose a new folder or allow overwriting (overwrite=True)"
+            f"{root}: folder exists and is not empty; choose a new folder or allow overwriting (mocap synth --overwrite; overwrite=True from Python)"
         )
     root.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
