@@ -6,30 +6,31 @@ Every key of ``trial.toml`` has a default (docs/formats.md), so a folder holding
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..core.errors import InputFileError
 from ..core.hints import did_you_mean
+from ..core.params import STEP_PARAMETERS, check_value
 from .toml import read_toml
 
 TRIAL_FILE = "trial.toml"
 POINTS2D_FILES = ("points2d.csv", "xypts.csv")
 
 #: Every key trial.toml may hold, per table ("" is the top level), with the kind of value
-#: checked here ("any": checked by the stage that reads it, e.g. ``[video]`` by digitize).
-#: ``[sar]`` and ``[dynamics]`` hold step parameters: the runner checks them against the
-#: step's own parameters (mocap.pipeline.runner.step_parameters).
+#: (mocap.core.params; "any": checked by the stage that reads it, e.g. ``[video]`` by digitize).
+#: ``[sar]``, ``[dynamics]`` and ``[metrics]`` hold step parameters: the runner checks them by
+#: the kinds declared for those steps (mocap.core.params.STEP_PARAMETERS) with the same check.
 TRIAL_SCHEMA = {
     "": {"rate_hz": "positive", "calibration": "str", "tool": "table", "rcm": "table", "gaps": "table",
          "lowpass": "table", "video": "table", "dltdv": "table", "sar": "table", "dynamics": "table",
          "metrics": "table"},
     "tool": {"markers": "names", "tip_offset_m": "number", "marker_spacing_m": "positive"},
     "rcm": {"trocar_m": "any", "frame_rotation": "any"},
-    "gaps": {"max_gap_s": "non-negative"},
-    "lowpass": {"cutoff_hz": "positive", "order": "int"},
+    # the keys that override step parameters have the kinds of those parameters
+    "gaps": {"max_gap_s": STEP_PARAMETERS["fill"]["max_gap_s"]},
+    "lowpass": {"cutoff_hz": STEP_PARAMETERS["lowpass"]["cutoff_hz"], "order": STEP_PARAMETERS["lowpass"]["order"]},
     "dltdv": {"markers": "names", "cameras": "names", "image_height_px": "positive"},
     "video": {"files": "table", "threshold": "any", "min_area_px": "any", "max_area_px": "any",
               "min_roundness": "any", "max_jump_px": "any", "max_residual_px": "any",
@@ -54,7 +55,7 @@ class TrialConfig:
     marker_spacing_m: float | None = None
     trocar: object = "estimate"
     max_gap_s: float = 0.2
-    cutoff_hz: float = 5.0
+    cutoff_hz: float | str = 5.0       # or "auto" (Winter's residual analysis)
     filter_order: int = 4
     dltdv_markers: tuple | None = None
     dltdv_cameras: tuple | None = None
@@ -76,49 +77,10 @@ class TrialConfig:
 
 
 def _get(table, key, kind, path, default, section=""):
-    name = f"{section}.{key}" if section else key
+    """``table[key]`` checked against ``kind`` (:func:`mocap.core.params.check_value`), or ``default``."""
     if key not in table:
         return default
-    value = table[key]
-    if kind == "any":
-        return value
-    if kind == "number":
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise InputFileError(path, f"expected a finite number, got {value!r}", field=name)
-        return float(value)
-    if kind == "positive":
-        value = _get(table, key, "number", path, default, section)
-        if not value > 0:
-            raise InputFileError(path, f"expected a positive number, got {value!r}", field=name)
-        return value
-    if kind == "non-negative":
-        value = _get(table, key, "number", path, default, section)
-        if value < 0:
-            raise InputFileError(path, f"expected a number >= 0, got {value!r}", field=name)
-        return value
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise InputFileError(path, f"expected true or false, got {value!r}", field=name)
-        return value
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise InputFileError(path, f"expected a positive whole number, got {value!r}", field=name)
-        return int(value)
-    if kind == "str":
-        if not isinstance(value, str):
-            raise InputFileError(path, f"expected a string, got {value!r}", field=name)
-        return value
-    if kind == "names":
-        if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
-            raise InputFileError(path, f"expected a list of names, got {value!r}", field=name)
-        if len(set(value)) != len(value):
-            raise InputFileError(path, f"names listed twice in {value!r}", field=name)
-        return tuple(value)
-    if kind == "table":
-        if not isinstance(value, dict):
-            raise InputFileError(path, f"expected a table [{name}]", field=name)
-        return value
-    raise AssertionError(kind)
+    return check_value(table[key], kind, path, f"{section}.{key}" if section else key)
 
 
 def read_trial(folder) -> TrialConfig:
@@ -161,9 +123,9 @@ def read_trial(folder) -> TrialConfig:
         tip_offset_m=_get(tool, "tip_offset_m", "number", path, 0.25, "tool"),
         marker_spacing_m=_get(tool, "marker_spacing_m", "positive", path, None, "tool"),
         trocar=trocar if trocar == "estimate" else tuple(float(v) for v in trocar),
-        max_gap_s=_get(gaps, "max_gap_s", "non-negative", path, 0.2, "gaps"),
-        cutoff_hz=_get(lowpass, "cutoff_hz", "positive", path, 5.0, "lowpass"),
-        filter_order=_get(lowpass, "order", "int", path, 4, "lowpass"),
+        max_gap_s=_get(gaps, "max_gap_s", TRIAL_SCHEMA["gaps"]["max_gap_s"], path, 0.2, "gaps"),
+        cutoff_hz=_get(lowpass, "cutoff_hz", TRIAL_SCHEMA["lowpass"]["cutoff_hz"], path, 5.0, "lowpass"),
+        filter_order=_get(lowpass, "order", TRIAL_SCHEMA["lowpass"]["order"], path, 4, "lowpass"),
         dltdv_markers=_get(dltdv, "markers", "names", path, None, "dltdv"),
         dltdv_cameras=_get(dltdv, "cameras", "names", path, None, "dltdv"),
         image_height_px=_get(dltdv, "image_height_px", "positive", path, None, "dltdv"),

@@ -52,35 +52,13 @@ def _keyword_parameters(step) -> list:
     return [p.name for p in inspect.signature(step).parameters.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
 
 
-def _parameter_defaults(step) -> dict:
-    """Default value of each keyword-only parameter of a step."""
-    return {p.name: p.default for p in inspect.signature(step).parameters.values()
-            if p.kind is inspect.Parameter.KEYWORD_ONLY}
+def check_parameter_value(stage: str, key, value, path, field) -> None:
+    """A value not of the kind declared for a stage's parameter (:data:`mocap.core.params.STEP_PARAMETERS`)
+    is an error naming the file and the field: the one check of pipeline files and of
+    trial.toml's step tables alike (TOML ``true`` must not count as 1, nor ``"0.2"`` as a number)."""
+    from mocap.core.params import STEP_PARAMETERS, check_value
 
-
-#: Parameters that take one of a few values, by (step function name, parameter).
-PARAMETER_CHOICES = {("step_report", "figure_process"): ("auto", True, False)}
-
-
-def check_parameter_value(step, key, value, path, field) -> None:
-    """A value of the wrong kind for a parameter whose default is a number or a flag is an
-    error (TOML ``true`` would otherwise count as 1, ``inf`` pass as a number)."""
-    import math
-
-    choices = PARAMETER_CHOICES.get((step.__name__, key))
-    if choices is not None:
-        # identity for true/false: TOML 1 must not pass as true
-        if not any(value is c if isinstance(c, bool) else value == c for c in choices):
-            shown = ", ".join(f'"{c}"' if isinstance(c, str) else str(c).lower() for c in choices)
-            raise InputFileError(path, f"expected one of {shown}, got {value!r}", field=field)
-        return
-    default = _parameter_defaults(step).get(key)
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise InputFileError(path, f"expected true or false, got {value!r}", field=field)
-    elif isinstance(default, (int, float)):
-        if isinstance(value, bool) or (isinstance(value, (int, float)) and not math.isfinite(value)):
-            raise InputFileError(path, f"expected a finite number, got {value!r}", field=field)
+    check_value(value, STEP_PARAMETERS[stage][key], path, field)
 
 
 STAGING_PREFIX = ".staging-"
@@ -199,7 +177,7 @@ def load_pipeline(name_or_path) -> Pipeline:
             if key not in allowed:
                 raise InputFileError(path, f"stage {name!r} has no parameter {key!r}{did_you_mean(key, allowed)}; it takes: "
                                            f"{', '.join(allowed) or 'none'}", field=f"{where}.{key}")
-            check_parameter_value(STEPS[name], key, params[key], path, f"{where}.{key}")
+            check_parameter_value(name, key, params[key], path, f"{where}.{key}")
         parsed.append((name, params))
     digest = hashlib.sha256(json.dumps(parsed, sort_keys=True, default=str).encode()).hexdigest()[:16]
     return Pipeline(path, str(data.get("name", path.stem)), str(data.get("description", "")), tuple(parsed), digest)
@@ -224,7 +202,7 @@ def step_parameters(pipeline: Pipeline, cfg) -> list:
                     raise InputFileError(cfg.folder / "trial.toml", f"stage {name!r} has no parameter {key!r}"
                                          f"{did_you_mean(key, allowed)}; it takes: {', '.join(sorted(allowed))}",
                                          field=f"{name}.{key}")
-                check_parameter_value(STEPS[name], key, value, cfg.folder / "trial.toml", f"{name}.{key}")
+                check_parameter_value(name, key, value, cfg.folder / "trial.toml", f"{name}.{key}")
                 params[key] = value
                 sources[key] = "trial.toml"
         out.append((name, params, sources))

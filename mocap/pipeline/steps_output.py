@@ -164,6 +164,11 @@ def metrics_from_outputs(trial_dir):
 
         rate = json.loads(q.read_text()).get("rate_hz", rate)
     named = (cfg.raw.get("metrics") or {}).get("markers") if isinstance(cfg.raw.get("metrics"), dict) else None
+    if named is not None:     # the pipeline's check of [metrics] markers, for `mocap report` too
+        from mocap.core.params import STEP_PARAMETERS, check_value
+
+        named = list(check_value(named, STEP_PARAMETERS["metrics"]["markers"], cfg.folder / "trial.toml",
+                                 "metrics.markers"))
     body = tip_metrics(k, tip=tip, tip_status=st, tool_markers=cfg.tool_markers, markers=named, rate_hz=rate,
                        folder=cfg.folder)
     if body is None:
