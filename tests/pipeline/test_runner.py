@@ -528,11 +528,21 @@ def test_markers3d_rate_is_taken_from_the_file_or_checked(calibrated_session, tm
 
 @pytest.mark.slow
 def test_stage_errors_name_the_trial_and_stage(copy_trial, tmp_path):
+    from helpers import CONDITIONING_STAGES, pipeline_toml
+
     trial = copy_trial()
+    # the sar stage's own refusal (no stick given): only the run can tell
+    (tmp_path / "p.toml").write_text(pipeline_toml("p", *CONDITIONING_STAGES, "rcm", "sar"))
+    res = run_trial(load_pipeline(tmp_path / "p.toml"), trial)
+    assert res.status == "failed" and str(trial) in res.reason and "'sar'" in res.reason
+    assert "length_m" in res.reason
+
+
+def test_a_value_no_stage_takes_is_refused_on_loading(tmp_path):
     text = JOINT_INPUTS.read_text().replace('weighting = "depth"', 'weighting = "sideways"')
     (tmp_path / "p.toml").write_text(text)
-    res = run_trial(load_pipeline(tmp_path / "p.toml"), trial)
-    assert res.status == "failed" and str(trial) in res.reason and "'triangulate'" in res.reason
+    with pytest.raises(InputFileError, match=r"p\.toml, field 'stages\[0\]\.weighting': expected \"depth\" or \"none\""):
+        load_pipeline(tmp_path / "p.toml")
 
 
 @pytest.mark.slow
