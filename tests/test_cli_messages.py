@@ -51,6 +51,7 @@ def _joints_trial(tmp_path, duration=1.0, rate=100.0):
 @pytest.mark.parametrize("options, words", [
     (["--mode", "coupled", "--method", "servo"], ("servo", "coupled")),
     (["--reference", "smooth"], ("reference", "smooth")),
+    (["--servo-rate", "-5"], ("servo_rate_hz", "-5")),
 ])
 def test_dynamics_option_error_does_not_blame_joints_csv(tmp_path, options, words):
     trial = _joints_trial(tmp_path)

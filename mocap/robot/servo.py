@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from mocap.core.errors import MocapValueError
+from mocap.core.errors import MocapValueError, OptionError
 
 from ._common import uniform_step
 
@@ -72,7 +72,7 @@ def servo_grid(time_s, rate_hz: float):
     t = np.asarray(time_s, dtype=float)
     rate = float(rate_hz)
     if not (math.isfinite(rate) and rate > 0):
-        raise MocapValueError(f"servo_rate_hz must be a finite number > 0, got {rate_hz!r}")
+        raise OptionError(f"servo_rate_hz must be a finite number > 0, got {rate_hz!r}")
     span = float(t[-1] - t[0])
     hu = uniform_step(t)
     if hu is not None:          # times as written to a CSV (rounded) still lie on the grid
