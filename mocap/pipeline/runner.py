@@ -215,7 +215,7 @@ def _fingerprint(pipeline: Pipeline, cfg, steps=()) -> str:
     when a pipeline without a triangulate stage reads it), robot files and videos."""
     h = hashlib.sha256(pipeline.digest.encode())
     files = [cfg.folder / "trial.toml", cfg.calibration]
-    files += [cfg.folder / n for n in ("points2d.csv", "xypts.csv", "markers3d.csv", "markers3d.c3d")]
+    files += [cfg.folder / n for n in ("points2d.csv", "xypts.csv", "markers3d.csv", "markers3d.c3d", "markers3d.trc")]
     for _, params, _ in steps:
         robot = params.get("robot")
         if isinstance(robot, str) and robot.endswith(".toml"):

@@ -401,7 +401,7 @@ def triangulation_summary(tri, *, cameras, markers) -> dict:
 
 def find_markers3d_input(folder: Path) -> Path | None:
     """A trial's own 3D input (docs/formats.md: a trial that starts from 3D data)."""
-    for name in ("markers3d.csv", "markers3d.c3d"):
+    for name in ("markers3d.csv", "markers3d.c3d", "markers3d.trc"):
         if (folder / name).is_file():
             return folder / name
     return None
@@ -428,7 +428,7 @@ def load_markers3d_input(state: TrialState) -> None:
         has_2d = any((cfg.folder / n).is_file() for n in ("points2d.csv", "xypts.csv"))
         hint = (" (the trial has 2D data: run `mocap triangulate` first, or a pipeline with a "
                 "triangulate stage)" if has_2d else "")
-        raise InputFileError(cfg.folder, "no 3D marker data: expected markers3d.csv or markers3d.c3d in the "
+        raise InputFileError(cfg.folder, "no 3D marker data: expected markers3d.csv, .c3d or .trc in the "
                                          f"trial folder, or out/markers3d.csv{hint}")
     rate, field = None, "time_s"
     if path.suffix.lower() == ".c3d":
@@ -436,6 +436,11 @@ def load_markers3d_input(state: TrialState) -> None:
 
         c3d = read_c3d(path)
         m, rate, field = c3d.markers3d, c3d.rate_hz, "POINT:RATE"
+    elif path.suffix.lower() == ".trc":
+        from mocap.io.opensim import read_trc
+
+        trc = read_trc(path)
+        m, rate, field = trc.markers3d, trc.rate_hz, "DataRate"
     else:
         from mocap.io.markers3d import read_markers3d_input
 

@@ -221,3 +221,28 @@ def test_a_markers3d_csv_with_one_named_point_goes_through(tmp_path):
     np.testing.assert_allclose(speed[inner], v[inner], rtol=0.02)
     assert m["peak_speed_m_s"] == pytest.approx(np.nanmax(speed), rel=1e-6)
     assert re.search(r"<span id='n-filled'>(\d+)</span>", html_text(trial / "out" / "report" / "report.html"))
+
+
+@pytest.mark.slow
+def test_a_real_trc_runs_through_the_kinematics_pipeline(tmp_path):
+    """A trial holding markers3d.trc (the pyomeca TRC, a comma-separated Motion Analysis
+    variant in mm): its measured samples reach kinematics.csv as the file holds them, read
+    here with pandas, at the file's 100 Hz."""
+    src = REAL_DATA / "pyomeca-markers-analogs" / "markers.trc"
+    if not src.is_file():
+        pytest.skip(f"real data file {src} not found")
+    trial = tmp_path / "trc"
+    trial.mkdir()
+    (trial / "markers3d.trc").symlink_to(src)
+    run = mocap("run", KINEMATICS, trial)
+    assert run.returncode == 0, run.stderr
+    names = [c for c in pd.read_csv(src, skiprows=3, nrows=0).columns[2:] if not c.startswith("Unnamed")]
+    raw = pd.read_csv(src, skiprows=6, header=None).to_numpy(float)[:, 2:2 + 3 * len(names)] * 1e-3
+    k = pd.read_csv(trial / "out" / "kinematics.csv")
+    measured = k[k.status == "measured"]
+    col = {name: i for i, name in enumerate(names)}
+    idx = measured.frame.to_numpy() * 3 * len(names)        # rows in file order, frame 0 first
+    want = raw.reshape(-1)[(idx[:, None] + 3 * measured.marker.map(col).to_numpy()[:, None] + np.arange(3))]
+    np.testing.assert_allclose(measured[["x_filled_m", "y_filled_m", "z_filled_m"]].to_numpy(), want, atol=1e-9)
+    q = json.loads((trial / "out" / "quality.json").read_text())
+    assert q["rate_hz"] == 100.0 and len(measured) > 0.9 * len(k)
