@@ -15,10 +15,11 @@ number          a finite number (``true`` is not 1; ``inf`` and ``nan`` refused)
 positive        a finite number > 0
 non-negative    a finite number >= 0
 threshold       a number > 0, ``inf`` allowed (no threshold)
-int             a whole number >= 1
+int             a whole number >= 1 (``4.0`` too: TOML writes some whole numbers so)
 bool            true or false
 str             a string
 names           a non-empty list of distinct non-empty strings
+empty           an empty list (where a stage takes "none" so)
 table           a TOML table
 vector3         [x, y, z]: three finite numbers
 matrix3         a 3 x 3 list of lists of finite numbers
@@ -42,6 +43,7 @@ _DESCRIPTIONS = {
     "bool": "true or false",
     "str": "a string",
     "names": "a list of names",
+    "empty": "an empty list",
     "table": "a table",
     "vector3": "[x, y, z] (three finite numbers)",
     "matrix3": "a 3 x 3 list of numbers",
@@ -58,7 +60,7 @@ def _choices(*values) -> str:
 STEP_PARAMETERS = {
     "triangulate": {"weighting": _choices("depth", "none"), "reject_outliers": "bool",
                     "outlier_threshold_px": "positive", "gross_error_px": "threshold", "uncertainty": "bool",
-                    "pixel_sd_px": "positive|" + _choices("trial", "residuals", "calibration")},
+                    "pixel_sd_px": "positive|list(positive)|" + _choices("trial", "residuals", "calibration")},
     "fill": {"max_gap_s": "non-negative", "order": "int", "neighbours": "int", "uncertainty": "bool"},
     "lowpass": {"cutoff_hz": 'positive|"auto"', "order": "int", "dual_pass_correction": "bool",
                 "short_segments": _choices("drop", "keep", "error")},
@@ -68,17 +70,17 @@ STEP_PARAMETERS = {
     "rcm": {"trocar": _choices("trial", "estimate") + "|vector3", "frame": '"auto"|matrix3', "up": "vector3",
             "max_phi2_deg": "positive", "min_s3_m": "non-negative", "min_excursion_deg": "non-negative",
             "drift_window_s": "non-negative", "limits": "table", "robot": "str", "max_trocar_miss_m": "positive"},
-    "export": {"formats": f"list({_choices('csv', 'mat', 'mot')})", "nan_policy": _choices("drop", "keep", "error"),
+    "export": {"formats": f"list({_choices('csv', 'mat', 'mot')})|empty", "nan_policy": _choices("drop", "keep", "error"),
                "mat_compression": "bool"},
     "sar": {"length_m": "positive", "mass_kg": "positive", "com_m": "number", "tip_force_n": "vector3",
             "quasi_static_ratio": "positive", "rotation_sar_lab": "matrix3", "p_home_m": '"mean"|vector3'},
-    "export_markers": {"formats": f"list({_choices('c3d', 'trc')})", "units": _choices("mm", "cm", "m")},
+    "export_markers": {"formats": f"list({_choices('c3d', 'trc')})|empty", "units": _choices("mm", "cm", "m")},
     "metrics": {"idle_threshold_m_s": "positive", "peak_prominence_m_s": "positive", "marker": "str",
-                "markers": "names"},
+                "markers": "names|empty"},
     "dynamics": {"robot": "str", "mode": _choices(*MODES), "method": _choices(*METHODS), "simulate": "bool",
                  "gaps": _choices("bridge", "error"), "gravity_lab_m_s2": "vector3", "servo_rate_hz": "positive",
                  "reference": _choices("samples", "smoothed")},
-    "report": {"formats": f"list({_choices('png', 'html')})", "figure_process": '"auto"|true|false'},
+    "report": {"formats": f"list({_choices('png', 'html')})|empty", "figure_process": '"auto"|true|false'},
 }
 
 
@@ -133,7 +135,8 @@ def _matches(value, alt: str) -> bool:
     if alt == "threshold":
         return _is_number(value) and not math.isnan(value) and value > 0
     if alt == "int":
-        return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+        whole = isinstance(value, int) or (isinstance(value, float) and value.is_integer())
+        return whole and not isinstance(value, bool) and value >= 1
     if alt == "bool":
         return isinstance(value, bool)
     if alt == "str":
@@ -143,6 +146,8 @@ def _matches(value, alt: str) -> bool:
                 and len(set(value)) == len(value))
     if alt == "table":
         return isinstance(value, dict)
+    if alt == "empty":
+        return value == [] and isinstance(value, list)
     if alt == "vector3":
         return isinstance(value, list) and len(value) == 3 and all(_finite(v) for v in value)
     if alt == "matrix3":
@@ -187,4 +192,6 @@ def check_value(value, kind: str, path, field: str):
         return float(value)
     if hit == "names":
         return tuple(value)
+    if hit == "int":
+        return int(value)
     return value

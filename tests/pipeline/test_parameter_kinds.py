@@ -111,6 +111,21 @@ def test_good_values_still_load(tmp_path, text):
     load_pipeline(pipe)
 
 
+@pytest.mark.parametrize("stage, text", [
+    ("triangulate", "pixel_sd_px = [0.5, 0.6, 0.4, 0.5]"),    # one per camera (docs/uncertainty.md)
+    ("lowpass", "order = 4.0"), ("fill", "order = 3.0"), ("fill", "neighbours = 8.0"),
+    ("export", "formats = []"), ("export_markers", "formats = []"), ("metrics", "markers = []"),
+])
+def test_forms_the_stages_took_before_the_check_still_load(tmp_path, stage, text):
+    """Values the stages accepted before the kinds were declared must keep loading (found in
+    review: these were refused for a while)."""
+    from mocap.pipeline.runner import load_pipeline
+
+    pipe = tmp_path / "ok.toml"
+    pipe.write_text(pipeline_toml("ok", stage) + text + "\n")
+    load_pipeline(pipe)
+
+
 def test_shipped_pipelines_pass_the_check():
     from pathlib import Path
 
