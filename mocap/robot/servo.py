@@ -32,7 +32,7 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError, OptionError
 
-from ._common import uniform_step
+from ._common import UNIFORM_STEP_TOL, uniform_step
 
 #: Default servo rate (Hz): 1 kHz, raised to ``SERVO_TICKS_PER_TAU / (L_a/R)`` for a motor
 #: whose electrical time constant is short (docs/dynamics.md: why).
@@ -76,7 +76,10 @@ def servo_grid(time_s, rate_hz: float):
     span = float(t[-1] - t[0])
     hu = uniform_step(t)
     if hu is not None:          # times as written to a CSV (rounded) still lie on the grid
-        m = max(1, int(math.ceil(rate * hu - 1e-9)))
+        # Periods per frame, rounded up; a step taken from rounded times can sit a hair above
+        # a whole number (10.0000001), which is that number, not the next.
+        x = rate * hu
+        m = max(1, round(x) if abs(x - round(x)) <= UNIFORM_STEP_TOL * x else math.ceil(x))
         K = (t.size - 1) * m + 1
         return hu / m, m, t[0] + (hu / m) * np.arange(K)
     Ts = 1.0 / rate

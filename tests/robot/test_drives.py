@@ -513,6 +513,15 @@ def test_times_read_back_from_a_csv_keep_the_uniform_grid(rcm_cfg):
     assert servo.servo_grid(jitter, 1000.0)[1] is None        # real jitter still takes the per-tick path
 
 
+@pytest.mark.parametrize("t0", [0.0, 0.123456789, 37.1234567])
+def test_rounded_times_keep_a_whole_number_of_periods_per_frame(t0):
+    """100 Hz times written to 9 digits from an offset clock: 1000 Hz is 10 periods per frame,
+    not 11 (the mean step read back can be a hair above 0.01 s)."""
+    t = np.array([float("%.9g" % (t0 + k / 100)) for k in range(1000)])
+    Ts, m, _ = servo.servo_grid(t, 1000.0)
+    assert m == 10 and 1.0 / Ts == pytest.approx(1000.0, rel=1e-6)
+
+
 def test_a_servo_rate_that_is_rounded_to_whole_periods_per_frame_is_said(rcm_cfg):
     t = np.arange(201) / 100.0
     z = np.zeros_like(t)
