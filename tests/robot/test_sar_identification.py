@@ -101,24 +101,26 @@ def test_identification_monte_carlo_inclined_lstsq_propagated_se():
     np.testing.assert_allclose(mc[0, 2:] / sd, 1.0, atol=0.10)
 
 
-def test_identification_residual_se_is_the_propagated_se_on_average():
-    """Without force_cov_n2 the SEs come from an isotropic F_A noise estimated from the
-    residuals. For isotropic noise its variance is unbiased, so over many noise draws the
-    mean squared residual-based SE equals the one propagated from the true covariance (a
-    ratio of exactly sigma_hat^2 / sigma^2 per draw, so 3 % is about 6 sampling SDs over
-    2000 draws with 38 dof; a denominator without the hat-matrix trace would be 5 % off)."""
+@pytest.mark.parametrize("mount", ["Zvert", "Zhoriz"])
+def test_identification_residual_se_follows_the_sensors_anisotropic_noise(mount):
+    """Without force_cov_n2 the SEs come from the scatter of the per-pose residuals. Under
+    the HEX-6 noise (0.2/0.2/0.8 N, anisotropic) on inclined poses their mean square stays
+    within 7 % of the SE propagated from the true covariance (measured 0.95-1.00; the
+    sampling error of the mean over 1000 draws is about 1 %). An isotropic noise model of
+    all residual rows, tried in review, was 13-15 % high in SE (about 30 % here)."""
     rng = np.random.default_rng(11)
     A, _, _ = random_poses(rng, 20, cone_deg=15, axis=[1.0, 0.2, 1.0])
     F0 = sar.static_forces(A, B0, mass_kg=M1, com_m=C1, L=L).sensor_force_n
-    sigma = 0.2
+    cov = sar.sensor_noise_cov(R_0S=mount)
+    chol = np.linalg.cholesky(cov)
     ratios = []
-    for _ in range(2000):
-        F = F0 + rng.normal(0.0, sigma, F0.shape)
+    for _ in range(1000):
+        F = F0 + rng.standard_normal(F0.shape) @ chol.T
         est = sar.identify_inertial(A, B0, F, method="lstsq")
-        true = sar.identify_inertial(A, B0, F, method="lstsq", force_cov_n2=sigma**2 * np.eye(3))
+        true = sar.identify_inertial(A, B0, F, method="lstsq", force_cov_n2=cov)
         ratios.append([(est.mass_se_kg / true.mass_se_kg) ** 2, (est.com_se_m / true.com_se_m) ** 2])
-    np.testing.assert_allclose(np.mean(ratios, axis=0), 1.0, atol=0.03)
-    assert est.se_dof == 2 * 20 - 2 and true.se_dof == np.inf
+    np.testing.assert_allclose(np.mean(ratios, axis=0), 1.0, atol=0.07)
+    assert est.se_dof == 20 - 2 and true.se_dof == np.inf
 
 
 def test_identification_fewer_poses_than_unknowns():

@@ -77,9 +77,8 @@ class InertialEstimate:
         ``"residuals"`` (standard errors from the residual scatter) or ``"force_cov"``
         (propagated from the given sensor-noise covariance).
     se_dof : float
-        Degrees of freedom of residual-based standard errors (residual rows − 2: 2n − 2
-        for ``lstsq``, n − 2 for ``regression``); a 95 % interval is ± t(0.975, se_dof) SE.
-        ``inf`` for propagated ones.
+        Degrees of freedom of residual-based standard errors (n − 2 for n poses); a 95 %
+        interval is ± t(0.975, se_dof) SE. ``inf`` for propagated ones.
     """
 
     mass_kg: float
@@ -184,9 +183,9 @@ def identify_inertial(
     n = F.shape[0]
     X = 1.0 / rn
     if method == "regression":
-        theta, b0, b1, rows, Jf, resid, resid_rows = _fit_regression(X, F, u, g, horizontal_tol_rad)
+        theta, b0, b1, rows, Jf, resid = _fit_regression(X, F, u, g, horizontal_tol_rad)
     else:
-        theta, b0, b1, rows, Jf, resid, resid_rows = _fit_stacked(X, F, u, h, g)
+        theta, b0, b1, rows, Jf, resid = _fit_stacked(X, F, u, h, g)
     m, M = float(theta[0]), float(theta[1])
     sign_ok = b0 > 0
     if not sign_ok:
@@ -198,7 +197,7 @@ def identify_inertial(
         if sign_check == "raise":
             raise MocapValueError(msg)
         warnings.warn(msg, MocapWarning, stacklevel=2)
-    cov_theta, se_source, se_dof = _theta_covariance(rows, Jf, resid_rows, force_cov_n2)
+    cov_theta, se_source, se_dof = _theta_covariance(rows, Jf, resid, force_cov_n2)
     com = M / m if m != 0 else np.nan
     G = np.array([[1.0, 0.0], [-M / m**2, 1.0 / m]]) if m != 0 else np.full((2, 2), np.nan)
     cov = G @ cov_theta @ G.T
@@ -277,8 +276,7 @@ def _fit_regression(X, F, u, g, horizontal_tol_rad):
     """Eqs 25-28: F_A,y = b0 + b1 / |AB| on horizontal poses.
 
     Returns theta (m, m|AC|), b0 (N), b1 (N m), the rows (n, 1, 2) of the design, their
-    derivative (n, 1, 3) with respect to F_A, the residuals (n,) in N and the rows'
-    residuals (n, 1).
+    derivative (n, 1, 3) with respect to F_A, and the residuals (n,) in N.
     """
     n = len(X)
     elev = np.abs(u[:, 1])
@@ -298,7 +296,7 @@ def _fit_regression(X, F, u, g, horizontal_tol_rad):
     rows = g * np.column_stack([np.ones(n), -X])[:, None, :]  # (n, 1, 2)
     Jf = np.broadcast_to(np.array([0.0, 1.0, 0.0]), (n, 1, 3))
     resid = Y - (b0 + b1 * X)
-    return theta, b0, b1, rows, Jf, resid, resid[:, None]
+    return theta, b0, b1, rows, Jf, resid
 
 
 def _fit_stacked(X, F, u, h, g):
@@ -319,14 +317,14 @@ def _fit_stacked(X, F, u, h, g):
     c = np.column_stack([u[:, 2], u[:, 0]])
     res2 = rhs - np.einsum("nkj,j->nk", rows, theta)
     resid = np.einsum("nk,nk->n", c, res2) / h
-    return theta, b0, b1, rows, Jf, resid, res2
+    return theta, b0, b1, rows, Jf, resid
 
 
-def _theta_covariance(rows, Jf, resid_rows, force_cov_n2):
-    """(2, 2) covariance of (m, m|AC|): propagated from the F_A covariance (N²) when given
-    (sandwich, exact: the fit is linear in F_A), else the same sandwich with an isotropic
-    F_A noise whose variance comes from the rows' residuals ``(n, k)``."""
-    n = len(resid_rows)
+def _theta_covariance(rows, Jf, resid, force_cov_n2):
+    """(2, 2) covariance of (m, m|AC|), its source and degrees of freedom: propagated from
+    the F_A covariance (N²) when given (sandwich, exact: the fit is linear in F_A), else
+    from the scatter of the per-pose residuals ``(n,)`` (n − 2 degrees of freedom)."""
+    n = len(resid)
     XtX = np.einsum("nki,nkj->ij", rows, rows)
     XtX_inv = np.linalg.inv(XtX)
     if force_cov_n2 is not None:
@@ -336,24 +334,21 @@ def _theta_covariance(rows, Jf, resid_rows, force_cov_n2):
         Om = np.einsum("nki,ij,nlj->nkl", Jf, S, Jf)
         meat = np.einsum("nki,nkl,nlj->ij", rows, Om, rows)
         return XtX_inv @ meat @ XtX_inv, "force_cov", float("inf")
-    if n <= 2:
+    dof = n - 2
+    if dof > 0:
+        s2 = float(np.sum(resid**2) / dof)
+    else:
+        s2 = np.nan
         warnings.warn(
             "only 2 poses: the fit is exact and no standard errors can be estimated; "
             "record more poses or pass force_cov_n2",
             MocapWarning,
             stacklevel=3,
         )
-        return np.full((2, 2), np.nan), "residuals", 0.0
-    # Isotropic F_A noise sigma^2 I, estimated without bias from all the fit's residual rows r:
-    # E|r|^2 = sigma^2 tr((I - H) D), D = blockdiag(Jf Jf^T), H the hat matrix, then the same
-    # sandwich as for a given covariance. Both rows of a pose count (2n - 2 dof against the
-    # n - 2 of one projected residual per pose), so the SE itself scatters less.
-    D = np.einsum("nki,nli->nkl", Jf, Jf)                        # (n, 2, 2) blocks of J Jᵀ
-    trace_hd = np.trace(XtX_inv @ np.einsum("nki,nkl,nlj->ij", rows, D, rows))
-    r = resid_rows.reshape(-1)
-    sigma2 = float(r @ r) / (np.trace(D, axis1=1, axis2=2).sum() - trace_hd)
-    meat = sigma2 * np.einsum("nki,nkl,nlj->ij", rows, D, rows)
-    return XtX_inv @ meat @ XtX_inv, "residuals", float(r.size - 2)
+    # One scalar residual per pose, along the direction its moment equation measures: this
+    # follows an anisotropic sensor noise (the HEX-6's 0.2/0.2/0.8 N) where an isotropic
+    # model of all residual rows does not (tried: SEs 13-15 % too large on inclined poses).
+    return s2 * XtX_inv, "residuals", float(max(dof, 0))
 
 
 def _condition_number(rows, rn, max_condition) -> float:
