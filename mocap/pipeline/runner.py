@@ -410,11 +410,23 @@ def _publish(staging: Path, out: Path) -> None:
     run does the trial again instead of taking it as up to date.
     """
     staged = sorted(p for p in staging.rglob("*") if p.is_file())
+    report = {p.name for p in staged if p.parent == staging / "report"}
     for src in sorted(staged, key=lambda p: p == staging / "quality.json"):
+        if src == staging / "quality.json" and report:
+            _drop_stale_figures(report, out / "report")
         dst = out / src.relative_to(staging)
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.replace(src, dst)
     shutil.rmtree(staging, ignore_errors=True)
+
+
+def _drop_stale_figures(report_names: set, published_report: Path) -> None:
+    """A report is published whole: figure PNGs of an earlier run that this run's report
+    (``report_names``, the files it staged) did not draw (``formats = ["html"]``, or a
+    figure it skipped) would sit beside a page that no longer matches them: removed."""
+    for old in published_report.glob("*.png"):
+        if old.name not in report_names:
+            old.unlink(missing_ok=True)
 
 
 def _discard(trial_dir) -> None:

@@ -122,3 +122,24 @@ def test_report_html_only_removes_figure_pngs_of_an_earlier_report(copy_trial, f
     page = (report / "report.html").read_text(encoding="utf-8")
     assert not any(f'src="{n}.png"' in page for n in FIGURES)    # the page needs no PNG file
     assert page.count('src="data:image/png;base64,') == len(drawn) - 1
+
+
+def test_a_pipeline_report_without_png_removes_the_figures_of_an_earlier_run(copy_trial, tmp_path):
+    """The report is published whole: a run whose report stage writes the page alone leaves
+    no figure PNG of the earlier run beside it; a run that draws them keeps every one."""
+    from helpers import CONDITIONING_STAGES, run_ok
+
+    trial = copy_trial()
+    pipes = {}
+    for formats in (["png", "html"], ["html"]):
+        path = tmp_path / f"report-{len(formats)}.toml"
+        path.write_text(pipeline_toml("r", *CONDITIONING_STAGES, ("report", {"formats": formats})))
+        pipes[len(formats)] = path
+    run_ok(pipes[2], trial)
+    drawn = sorted(p.name for p in (trial / "out" / "report").glob("*.png"))
+    assert len(drawn) >= 4
+    run_ok(pipes[2], trial, force=True)
+    assert sorted(p.name for p in (trial / "out" / "report").glob("*.png")) == drawn
+    run_ok(pipes[1], trial)
+    assert list((trial / "out" / "report").glob("*.png")) == []
+    assert (trial / "out" / "report" / "report.html").is_file()
