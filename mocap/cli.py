@@ -436,17 +436,21 @@ def dynamics(
     trial_dir = Path(trial_dir)
     src = trial_dir / "out" / ("sar_joints.csv" if robot == "sar" else "joints.csv")
     table = read_result_table(src)
-    R = None
+    R, stick = None, None
     q = trial_dir / "out" / "quality.json"
-    if robot != "sar" and q.is_file():
+    if q.is_file():
         try:
-            R = json.loads(q.read_text()).get("rcm", {}).get("frame_rotation")
+            recorded = json.loads(q.read_text())
+            R = recorded.get("rcm", {}).get("frame_rotation") if robot != "sar" else None
+            sar = (recorded.get("sar") or {}) if robot == "sar" else {}
         except (ValueError, AttributeError) as exc:
             raise InputFileError(q, f"not valid JSON ({exc})") from None
+        if "mass_kg" in sar and "com_m" in sar:     # the stick sar_joints.csv was made with
+            stick = (sar["mass_kg"], sar["com_m"])
     try:
         summary, paths = dynamics_of_joints(table, trial_dir, robot=robot, mode=mode, method=method,
                                             servo_rate_hz=servo_rate, reference=reference,
-                                            simulate=simulate, gaps=gaps, frame_rotation=R)
+                                            simulate=simulate, gaps=gaps, frame_rotation=R, stick=stick)
     except (InputFileError, OptionError):   # an option error is no fault of joints.csv
         raise
     except MocapValueError as exc:

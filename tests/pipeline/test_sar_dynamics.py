@@ -22,13 +22,24 @@ def test_sar_gravity_loads_are_the_statics_plus_the_carriages(copy_trial, tmp_pa
     """torques.csv's gravity-only q1-q3 loads equal sar_forces.csv's F_A plus the weight of
     the carriages above each axis, also when trial.toml [sar] sets another stick than the
     robot file's (the case where the two tables used to disagree by up to 9.6 N)."""
-    from mocap.io.robot import load_robot_config
-
     trial = copy_trial()
     if stick is not None:
         with open(trial / "trial.toml", "a") as f:
             f.write(f"\n[sar]\nmass_kg = {stick[0]}\ncom_m = {stick[1]}\n")
     run_ok(_sar_pipeline(tmp_path), trial)
+    _assert_loads_match_statics(trial)
+    if stick is not None:           # `mocap dynamics` on its own takes the stick of the run
+        from helpers import invoke
+
+        (trial / "out" / "torques.csv").unlink()
+        result = invoke(["dynamics", trial, "--robot", "sar", "--no-simulate"])
+        assert result.exit_code == 0, result.stdout + result.stderr
+        _assert_loads_match_statics(trial)
+
+
+def _assert_loads_match_statics(trial):
+    from mocap.io.robot import load_robot_config
+
     out = trial / "out"
     torques, forces = pd.read_csv(out / "torques.csv"), pd.read_csv(out / "sar_forces.csv")
     both = torques.merge(forces, on="frame", suffixes=("", "_statics"))
