@@ -14,18 +14,27 @@ def _write(path, header, row):
     return path
 
 
-@pytest.mark.parametrize("header, missing, offered", [
-    ("frame,camera,marker,u,v_px", "u_px", "u"),
-    ("frame,camera,marker,u_px,v", "v_px", "v"),
-    ("frame,camera,marker,U_PX,v_px", "u_px", "U_PX"),
+POINTS2D = (read_points2d, "points2d.csv", "0,cam1,T1,10.0,20.0", ("u_px", "v_px"))
+MARKERS3D = (read_markers3d, "markers3d.csv", "0,0.0,T1,0.1,0.2,0.3", ("x_m", "y_m", "z_m"))
+
+
+@pytest.mark.parametrize("reader, header, missing, offered", [
+    (POINTS2D, "frame,camera,marker,u,v_px", "u_px", "u"),
+    (POINTS2D, "frame,camera,marker,u_px,v", "v_px", "v"),
+    (POINTS2D, "frame,camera,marker,U_PX,v_px", "u_px", "U_PX"),
+    (MARKERS3D, "frame,time_s,marker,X,y_m,z_m", "x_m", "X"),
+    (MARKERS3D, "frame,time_s,marker,x_m,y_m,z", "z_m", "z"),
 ])
-def test_points2d_hint_names_the_stray_column(tmp_path, header, missing, offered):
-    path = _write(tmp_path / "points2d.csv", header, "0,cam1,T1,10.0,20.0")
+def test_hint_names_the_stray_column_and_no_expected_one(tmp_path, reader, header, missing, offered):
+    read, name, row, coordinates = reader
     with pytest.raises(InputFileError) as exc:
-        read_points2d(path)
+        read(_write(tmp_path / name, header, row))
     msg = str(exc.value)
     assert f"field '{missing}'" in msg
     assert f"(found '{offered}': misspelt?)" in msg
+    for present in coordinates:
+        if present != missing:
+            assert f"found '{present}'" not in msg
 
 
 def test_points2d_hint_never_offers_an_expected_present_column(tmp_path):
@@ -37,17 +46,3 @@ def test_points2d_hint_never_offers_an_expected_present_column(tmp_path):
     assert "misspelt" not in str(exc.value)
 
 
-@pytest.mark.parametrize("header, missing, offered", [
-    ("frame,time_s,marker,X,y_m,z_m", "x_m", "X"),
-    ("frame,time_s,marker,x_m,y_m,z", "z_m", "z"),
-])
-def test_markers3d_hint_names_the_stray_column(tmp_path, header, missing, offered):
-    path = _write(tmp_path / "markers3d.csv", header, "0,0.0,T1,0.1,0.2,0.3")
-    with pytest.raises(InputFileError) as exc:
-        read_markers3d(path)
-    msg = str(exc.value)
-    assert f"field '{missing}'" in msg
-    assert f"(found '{offered}': misspelt?)" in msg
-    for present in ("x_m", "y_m", "z_m"):
-        if present != missing:
-            assert f"found '{present}'" not in msg
