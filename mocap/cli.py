@@ -9,6 +9,7 @@ See docs/errors.md.
 from __future__ import annotations
 
 import functools
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -569,20 +570,35 @@ def sar_identify(
     samples: Path = typer.Argument(..., help="CSV of static poses: ax_m..az_m, bx_m..bz_m, fx_n..fz_n (frame 0, Y up)."),
     method: str = typer.Option("lstsq", help="lstsq (stacked 2n x 2, §c) or regression (horizontal protocol, eqs 25-28)."),
     g: float = typer.Option(9.81, help="Gravity, m/s^2."),
+    sensor_sd_n: Optional[str] = typer.Option(None, "--sensor-sd-n", help="Sensor noise SD per sensor axis, N "
+                                              "('0.2,0.2,0.8' for the HEX-6, or one number): standard errors "
+                                              "propagated from it instead of from the residual scatter."),
+    sensor_mount: str = typer.Option("Zhoriz", help="Sensor mounting for --sensor-sd-n: Zhoriz or Zvert."),
 ):
     """Identify the manipulator's mass and centre of mass; prints JSON."""
     import json
 
-    from mocap.core.errors import InputFileError, MocapValueError
+    from mocap.core.errors import InputFileError, MocapValueError, OptionError
     from mocap.io.atomic import to_jsonable
     from mocap.io.sar import read_sar_samples
-    from mocap.robot.sar import identify_inertial
+    from mocap.robot.sar import SENSOR_MOUNTINGS, identify_inertial, sensor_noise_cov
 
     if method not in ("lstsq", "regression"):
         raise MocapValueError(f"--method: expected 'lstsq' or 'regression', got {method!r}")
+    force_cov = None
+    if sensor_sd_n is not None:
+        if sensor_mount not in SENSOR_MOUNTINGS:
+            raise OptionError(f"--sensor-mount: expected {' or '.join(SENSOR_MOUNTINGS)}, got {sensor_mount!r}")
+        try:
+            sd = [float(v) for v in sensor_sd_n.split(",")]
+        except ValueError:
+            sd = []
+        if len(sd) not in (1, 3) or not all(math.isfinite(v) and v > 0 for v in sd):
+            raise OptionError(f"--sensor-sd-n: expected one or three positive numbers (N), got {sensor_sd_n!r}")
+        force_cov = sensor_noise_cov(R_0S=sensor_mount, sigma_n=sd if len(sd) == 3 else sd[0])
     A, B, F, _ = read_sar_samples(samples)
     try:
-        est = identify_inertial(A, B, F, method=method, g=g)
+        est = identify_inertial(A, B, F, method=method, g=g, force_cov_n2=force_cov)
     except MocapValueError as exc:
         raise InputFileError(samples, str(exc)) from None
     out = {k: getattr(est, k) for k in ("mass_kg", "com_m", "mass_se_kg", "com_se_m", "correlation",

@@ -50,6 +50,27 @@ def test_identify_round_trip(tmp_path):
         assert out["sign_ok"] is True and out["residual_rms_n"] < 1e-9
 
 
+def test_identify_propagates_a_given_sensor_noise(tmp_path):
+    """--sensor-sd-n gives the SEs of the API's force_cov_n2 (sensor_noise_cov of that
+    mounting), which on noise-free samples are finite although the residuals are zero."""
+    from mocap.robot.sar import identify_inertial, sensor_noise_cov
+
+    A = _poses(horizontal=False)
+    F = static_forces(A, B, mass_kg=MASS, com_m=COM, L=L).sensor_force_n
+    _samples_csv(tmp_path / "s.csv", A, F)
+    for mount in ("Zhoriz", "Zvert"):
+        r = runner.invoke(app, ["sar", "identify", str(tmp_path / "s.csv"), "--sensor-sd-n", "0.2,0.2,0.8",
+                                "--sensor-mount", mount])
+        assert r.exit_code == 0, r.stderr
+        out = json.loads(r.stdout)
+        want = identify_inertial(A, B, F, force_cov_n2=sensor_noise_cov(R_0S=mount, sigma_n=(0.2, 0.2, 0.8)))
+        assert out["se_source"] == "force_cov" and out["mass_se_kg"] == pytest.approx(want.mass_se_kg, rel=1e-12)
+        assert out["mass_se_kg"] > 1e-4
+    for bad in (["--sensor-sd-n", "0.2,x"], ["--sensor-sd-n", "-1"], ["--sensor-sd-n", "1", "--sensor-mount", "up"]):
+        r = runner.invoke(app, ["sar", "identify", str(tmp_path / "s.csv"), *bad])
+        assert r.exit_code == 2 and "--sensor" in r.stderr and "Traceback" not in r.stderr
+
+
 @pytest.mark.parametrize("case, fragment", [
     ("wrong_sign", "sign"),
     ("one_distance", "distance"),
