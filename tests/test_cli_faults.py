@@ -379,10 +379,15 @@ def _start(args, **kwargs):
 
 
 def _wait_for_staging(trials, proc, timeout=120.0):
-    """Wait until every trial has a staging folder with a file in it (the run is writing)."""
+    """Wait until a trial has a staging folder with a file in it (the run is writing).
+
+    The first one, not all: with --jobs 2 the second worker can start late enough that the
+    first trial publishes before the second writes, and waiting for both would then
+    interrupt after a publication (a race of the test, seen once on a fast machine). Any
+    other trial is at that moment either not started or running: both must keep their outputs."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
-        if all(any(p.is_file() for p in Path(t, "out").glob(".staging-*/*")) for t in trials):
+        if any(any(p.is_file() for p in Path(t, "out").glob(".staging-*/*")) for t in trials):
             return
         if proc.poll() is not None:
             pytest.fail(f"the run ended before it could be interrupted: {proc.communicate()}")
