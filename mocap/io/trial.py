@@ -17,6 +17,8 @@ from .toml import read_toml
 
 TRIAL_FILE = "trial.toml"
 POINTS2D_FILES = ("points2d.csv", "xypts.csv")
+#: A trial's own 3D data, read instead of 2D data (the first present, in this order).
+MARKERS3D_FILES = ("markers3d.csv", "markers3d.c3d", "markers3d.trc")
 
 #: Every key trial.toml may hold, per table ("" is the top level), with the kind of value
 #: (mocap.core.params; "any": checked by the stage that reads it, e.g. ``[video]`` by digitize).

@@ -32,6 +32,7 @@ from pathlib import Path
 from mocap.core.errors import InputFileError, MocapValueError, output_folder_error
 from mocap.core.hints import did_you_mean
 from mocap.io.toml import read_toml
+from mocap.io.trial import MARKERS3D_FILES, POINTS2D_FILES
 
 QUALITY_FORMAT = "mocap.quality/1"
 
@@ -215,7 +216,7 @@ def _fingerprint(pipeline: Pipeline, cfg, steps=()) -> str:
     when a pipeline without a triangulate stage reads it), robot files and videos."""
     h = hashlib.sha256(pipeline.digest.encode())
     files = [cfg.folder / "trial.toml", cfg.calibration]
-    files += [cfg.folder / n for n in ("points2d.csv", "xypts.csv", "markers3d.csv", "markers3d.c3d", "markers3d.trc")]
+    files += [cfg.folder / n for n in (*POINTS2D_FILES, *MARKERS3D_FILES)]
     for _, params, _ in steps:
         robot = params.get("robot")
         if isinstance(robot, str) and robot.endswith(".toml"):

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from mocap.core.errors import InputFileError, MocapValueError, MocapWarning
+from mocap.io.trial import MARKERS3D_FILES, POINTS2D_FILES
 
 from .state import TrialState
 
@@ -401,7 +402,7 @@ def triangulation_summary(tri, *, cameras, markers) -> dict:
 
 def find_markers3d_input(folder: Path) -> Path | None:
     """A trial's own 3D input (docs/formats.md: a trial that starts from 3D data)."""
-    for name in ("markers3d.csv", "markers3d.c3d", "markers3d.trc"):
+    for name in MARKERS3D_FILES:
         if (folder / name).is_file():
             return folder / name
     return None
@@ -425,7 +426,7 @@ def load_markers3d_input(state: TrialState) -> None:
     cfg = state.cfg
     path = markers3d_source(cfg.folder)
     if path is None:
-        has_2d = any((cfg.folder / n).is_file() for n in ("points2d.csv", "xypts.csv"))
+        has_2d = any((cfg.folder / n).is_file() for n in POINTS2D_FILES)
         hint = (" (the trial has 2D data: run `mocap triangulate` first, or a pipeline with a "
                 "triangulate stage)" if has_2d else "")
         raise InputFileError(cfg.folder, "no 3D marker data: expected markers3d.csv, .c3d or .trc in the "
@@ -470,7 +471,7 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
     downstream); ``pixel_sd_px``: see :func:`triangulate_trial`.
     """
     cfg = state.cfg
-    has_2d = any((cfg.folder / n).is_file() for n in ("points2d.csv", "xypts.csv"))
+    has_2d = any((cfg.folder / n).is_file() for n in POINTS2D_FILES)
     if not has_2d and find_markers3d_input(cfg.folder) is not None:
         load_markers3d_input(state)
         state.quality["triangulation"] = {"skipped": "the trial holds 3D data"}
