@@ -425,7 +425,7 @@ def dynamics(
     from mocap.core.errors import InputFileError, MocapValueError, OptionError
     from mocap.io.atomic import write_json_atomic
     from mocap.io.results import read_result_table
-    from mocap.pipeline.steps_robot import dynamics_of_joints
+    from mocap.pipeline.steps_robot import dynamics_of_joints, recorded_stick
     from mocap.robot.dynamics import METHODS, MODES
 
     if mode is not None and mode not in MODES:
@@ -443,11 +443,9 @@ def dynamics(
         try:
             recorded = json.loads(q.read_text())
             R = recorded.get("rcm", {}).get("frame_rotation") if robot != "sar" else None
-            sar = (recorded.get("sar") or {}) if robot == "sar" else {}
+            stick = recorded_stick(recorded.get("sar")) if robot == "sar" else None   # sar_joints.csv's stick
         except (ValueError, AttributeError) as exc:
             raise InputFileError(q, f"not valid JSON ({exc})") from None
-        if "mass_kg" in sar and "com_m" in sar:     # the stick sar_joints.csv was made with
-            stick = (sar["mass_kg"], sar["com_m"])
     try:
         summary, paths = dynamics_of_joints(table, trial_dir, robot=robot, mode=mode, method=method,
                                             servo_rate_hz=servo_rate, reference=reference,

@@ -484,6 +484,12 @@ def with_stick(cfg, mass_kg, com_m):
     return cfg, None
 
 
+def recorded_stick(sar_quality) -> tuple | None:
+    """``(mass_kg, com_m)`` the sar stage recorded (its ``quality.json`` ``sar`` section), or None."""
+    sar = sar_quality if isinstance(sar_quality, dict) else {}
+    return (sar["mass_kg"], sar["com_m"]) if "mass_kg" in sar and "com_m" in sar else None
+
+
 def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, simulate=True, gaps="bridge",
                        frame_rotation=None, gravity_lab_m_s2=(0.0, 0.0, -9.81), out_dir=None, servo_rate_hz=None,
                        reference="samples", tables=None, stick=None):
@@ -548,8 +554,7 @@ def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, sim
         from mocap.io.results import read_sar_joints
 
         table, R = read_sar_joints(path), None
-        sar = state.quality.get("sar") or {}
-        stick = (sar["mass_kg"], sar["com_m"]) if "mass_kg" in sar and "com_m" in sar else None
+        stick = recorded_stick(state.quality.get("sar"))
     else:
         stick = None
         table = joints_table(state)
