@@ -509,10 +509,8 @@ def simulate_drives(
         raise MocapValueError(f"unknown ODE method {method!r}; choose one of {', '.join(METHODS)}")
     setup = _setup(time_s, q_ref, v_ref, a_ref, drives, mode=mode, joint_load=joint_load, plant=plant,
                    anti_windup=anti_windup)
+    check_servo_mode(mode, method)
     if method == "servo":
-        if setup.coupled:
-            raise OptionError("method 'servo' simulates the decoupled drives; for mode 'coupled' use a "
-                                  "continuous method (RK45, Radau, LSODA)")
         return _simulate_servo(setup, servo_rate_hz)
     return _simulate_continuous(setup, plant, method=method, rtol=rtol, atol_scale=atol_scale,
                                 max_step_s=max_step_s)
@@ -641,6 +639,13 @@ def _continuous_rhs(setup: _Setup, plant):
         return dx
 
     return rhs, None
+
+
+def check_servo_mode(mode, method) -> None:
+    """The servo method simulates the decoupled drives only: an OptionError for ``mode = "coupled"``."""
+    if mode == "coupled" and method == "servo":
+        raise OptionError("method 'servo' simulates the decoupled drives; for mode 'coupled' use a "
+                          "continuous method (RK45, Radau, LSODA)")
 
 
 def _simulate_servo(setup: _Setup, servo_rate_hz) -> DriveResult:

@@ -52,6 +52,7 @@ from mocap.robot.drives import (
     METHODS,
     DriveResult,
     JointReference,
+    check_servo_mode,
     simulate_drives,
     sizing_summary,
 )
@@ -770,9 +771,7 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
         raise OptionError(f"mode must be one of {MODES}, got {mode!r}")
     if method not in METHODS:
         raise OptionError(f"method must be one of {METHODS}, got {method!r}")
-    if mode == "coupled" and method == "servo":
-        raise OptionError("method 'servo' simulates the decoupled drives; for mode 'coupled' use a continuous "
-                          "method (RK45, Radau, LSODA)")
+    check_servo_mode(mode, method)
     if gravity_m_s2 is not None:
         config = config.with_gravity(gravity_m_s2)
     if reference not in REFERENCES:
