@@ -192,19 +192,16 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
             with atomic_write(path, "wb") as fh:
                 fh.write(png)
             written[name] = path
-        for name in skipped:                  # a figure from an earlier run would now be stale
-            stale = out_dir / f"{name}.png"
-            if stale.is_file():
-                stale.unlink()
     if "html" in formats:
         path = out_dir / "report.html"
         write_text_atomic(path, _page(o, figures, skipped, notes))
         written["html"] = path
-    if "png" not in formats:  # the page embeds its figures: PNGs beside it are an earlier report's,
-        for name in FIGURES:  # drawn from the outputs of that time
-            stale = out_dir / f"{name}.png"
-            if stale.is_file():
-                stale.unlink()
+    # A figure PNG not written now is an earlier report's (a figure skipped this time, or
+    # none drawn: the page embeds its own), drawn from the outputs of that time.
+    for name in FIGURES:
+        stale = out_dir / f"{name}.png"
+        if name not in written and stale.is_file():
+            stale.unlink()
     return written
 
 
