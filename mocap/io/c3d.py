@@ -70,7 +70,7 @@ import numpy as np
 from ..core.errors import InputFileError, MocapValueError, MocapWarning
 from ..core.vocabulary import FILLED, MEASURED, MISSING
 from .markers3d import Markers3D
-from .tables import check_input_file
+from .tables import check_input_file, on_time_grid
 
 UNIT_SCALE_M = {"mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "m": 1.0, "in": 0.0254, "ft": 0.3048}
 """Metres per unit for the ``POINT:UNITS`` values understood by :func:`read_c3d`."""
@@ -594,8 +594,6 @@ def _check_time(time_s, rate: float, T: int) -> None:
         raise MocapValueError(f"time_s must have shape ({T},), got {t.shape}")
     if T > 1:
         dt = np.diff(t)
-        from .tables import on_time_grid
-
         # steps within 0.1 %, or time stamps that are the grid rounded as written (a 120 Hz
         # column written to 1 ms has steps of 8 and 9 ms)
         if not np.isfinite(dt).all() or (np.max(np.abs(dt * rate - 1.0)) > 1e-3
