@@ -31,8 +31,11 @@ demo-video: install
 	$(MOCAP) digitize demo/video-session/trial_01
 	$(MOCAP) run pipelines/joint-inputs.toml demo/video-session/trial_01
 
+# Two pytest workers (pytest-xdist; the machine's cores), work stealing so a slow test at the end
+# does not leave one worker idle; the 15 slowest tests are listed so a change sees what it made slow.
+TEST_JOBS ?= auto
 test: install
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist worksteal --durations=15
 
 # Everything but the tests marked slow (end-to-end runs, Monte Carlo, video): under 30 s idle.
 test-fast: install
