@@ -120,3 +120,104 @@ def test_module_cycles_absent():
     for n in list(names):
         if n not in state:
             visit(n, [])
+
+
+def _module_name(root: Path, path: Path) -> str:
+    """Dotted name of ``path`` in the package whose folder is ``root`` (a package's ``__init__`` is the package)."""
+    parts = path.relative_to(root).with_suffix("").parts
+    return ".".join((root.name, *(parts[:-1] if parts[-1] == "__init__" else parts)))
+
+
+def import_cycles(root: Path) -> list:
+    """The import cycles between the modules inside each package under ``root`` (a package folder).
+
+    The nodes of a package are its modules and its subpackages (a subpackage's files count as
+    one node, the subpackage); an edge is an import anywhere in a file, inside functions too,
+    with relative imports resolved and ``from P import m`` of a submodule ``m`` counted as an
+    import of ``P.m``. A package's own ``__init__`` is not a node (it runs first whatever is
+    imported). Returns the cycles a depth-first search closes (one per edge back into its
+    path; empty exactly when there is no cycle), each as modules in order, the first repeated last.
+    """
+    files = {_module_name(root, p): p for p in sorted(root.rglob("*.py"))}
+    targets = {}
+    for name, path in files.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                found.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    mod = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    mod = node.module or ""
+                for a in node.names:
+                    found.add(f"{mod}.{a.name}" if f"{mod}.{a.name}" in files else mod)
+        targets[name] = found
+
+    def child(package: str, module: str):
+        """The node of ``package`` that holds ``module`` (None: the package itself, or outside it)."""
+        if not module.startswith(package + "."):
+            return None
+        return package + "." + module[len(package) + 1:].split(".")[0]
+
+    cycles = []
+    for package in sorted(n for n, p in files.items() if p.name == "__init__.py"):
+        edges = {}
+        for src, found in targets.items():
+            a = child(package, src)
+            for t in found:
+                b = child(package, t)
+                if a and b and a != b:
+                    edges.setdefault(a, set()).add(b)
+        state = {}
+
+        def visit(n, stack):
+            state[n] = 1
+            for m in sorted(edges.get(n, ())):
+                if state.get(m) == 1:
+                    cycle = stack[stack.index(m):] + [n] if m in stack else [n]
+                    cycles.append(cycle + [m])
+                elif m not in state:
+                    visit(m, stack + [n])
+            state[n] = 2
+
+        for n in sorted(edges):
+            if n not in state:
+                visit(n, [])
+    return cycles
+
+
+def test_no_import_cycle_inside_a_package():
+    """No module of a package imports another that imports it back, directly or through
+    others of the package, lazy imports (inside functions) included: the modules of a
+    package have an order (docs/architecture.md shows the pipeline package's)."""
+    cycles = import_cycles(PACKAGE)
+    assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+def test_import_cycles_finds_a_lazy_cycle(tmp_path):
+    """The detector of the test above, on a fake package: a cycle closed by an import inside
+    a function (also in a subpackage, and through ``from . import m``) is found; a package
+    whose modules import one way only is clean."""
+    pkg = tmp_path / "fake"
+    (pkg / "sub").mkdir(parents=True)
+    files = {
+        "__init__.py": "from .a import A\n",
+        "a.py": "from . import b\n\nA = 1\n",
+        "b.py": "def f():\n    from fake.c import C\n    return C\n",
+        "c.py": "def g():\n    from .a import A\n    return A\n",
+        "d.py": "import fake.a\n",                       # imports into the cycle, not part of it
+        "sub/__init__.py": "",
+        "sub/x.py": "from fake.sub import y\n",
+        "sub/y.py": "def h():\n    import fake.sub.x\n",
+    }
+    for rel, text in files.items():
+        (pkg / rel).write_text(text, encoding="utf-8")
+    cycles = import_cycles(pkg)
+    assert sorted(map(tuple, cycles)) == [("fake.a", "fake.b", "fake.c", "fake.a"),
+                                          ("fake.sub.x", "fake.sub.y", "fake.sub.x")]
+    (pkg / "c.py").write_text("C = 2\n", encoding="utf-8")        # b -> c only now
+    (pkg / "sub" / "y.py").write_text("Y = 3\n", encoding="utf-8")
+    assert import_cycles(pkg) == []

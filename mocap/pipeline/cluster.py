@@ -1,7 +1,7 @@
 """Run a batch of trials on a Dask distributed cluster (``mocap run --scheduler`` / ``--cluster``).
 
 Dask does the scheduling; this module submits one task per trial and turns each finished
-future into a :class:`~mocap.pipeline.runner.TrialResult`. A task runs
+future into a :class:`~mocap.pipeline.result.TrialResult`. A task runs
 :func:`~mocap.pipeline.runner.run_trial` on a worker, so the guarantees of a local run hold
 unchanged: the fingerprint skip, staging in ``out/.staging-<host>-<pid>`` and publication by
 renames, and a bad trial reported without stopping the others. The workers read and write
@@ -15,6 +15,9 @@ and after that the trial is reported as failed.
 
 Dask is an optional dependency (``pip install mocap[cluster]``), imported only here and
 only when a cluster is asked for.
+
+The runner imports this module (lazily, for ``run_pipeline(..., cluster=...)``) and hands it
+``run_trial``, the function of one trial: this module does not import the runner back.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from mocap.core.errors import MocapValueError
-from mocap.pipeline.runner import TrialResult, run_trial
+from mocap.pipeline.result import TrialResult
 
 #: ``--cluster local:N``: a LocalCluster of N worker processes on this machine.
 LOCAL_PREFIX = "local:"
@@ -81,8 +84,9 @@ def _distributed():
     return distributed
 
 
-def run_trial_task(pipeline, trial_dir: str, *, force: bool = False) -> TrialResult:
-    """The Dask task of one trial: :func:`run_trial` on a worker, one trial per process at a time."""
+def run_trial_task(run_trial, pipeline, trial_dir: str, *, force: bool = False) -> TrialResult:
+    """The Dask task of one trial: ``run_trial`` (:func:`mocap.pipeline.runner.run_trial`, sent
+    by reference: the worker imports it) on a worker, one trial per process at a time."""
     if not Path(trial_dir).is_dir():
         import socket
 
@@ -141,7 +145,7 @@ def _describe(client, n_local, on_note) -> None:
                 "--nthreads 1 and as many --nworkers as cores")
 
 
-def run_on_dask(pipeline, trial_dirs, target: str, *, force: bool = False, on_note=None):
+def run_on_dask(pipeline, trial_dirs, target: str, *, run, force: bool = False, on_note=None):
     """(trial, TrialResult) pairs as each trial finishes on the Dask cluster ``target``.
 
     Parameters
@@ -152,6 +156,10 @@ def run_on_dask(pipeline, trial_dirs, target: str, *, force: bool = False, on_no
         Trial folders; they are sent as absolute paths, which the workers must see.
     target : str
         Scheduler address, scheduler file, or ``local:N``.
+    run : callable
+        The function of one trial, ``run(pipeline, trial_dir, force=force) -> TrialResult``
+        (:func:`mocap.pipeline.runner.run_trial`); a module-level function, so that Dask sends
+        it by name.
     on_note : callable, optional
         Called with one-line notes about the cluster (dashboard address, worker settings).
 
@@ -163,7 +171,7 @@ def run_on_dask(pipeline, trial_dirs, target: str, *, force: bool = False, on_no
     """
     distributed = _distributed()
     with dask_client(target, on_note) as client:
-        futures = {client.submit(run_trial_task, pipeline, str(Path(t).resolve()), force=force, pure=False): t
+        futures = {client.submit(run_trial_task, run, pipeline, str(Path(t).resolve()), force=force, pure=False): t
                    for t in trial_dirs}
         try:
             for fut in distributed.as_completed(futures, loop=client.loop):

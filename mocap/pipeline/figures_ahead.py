@@ -167,11 +167,11 @@ def _sweep_folders(tmp: Path) -> None:
     """Remove the request folders of processes that are gone (a run killed with its worker)."""
     import shutil
 
-    from .runner import _pid_alive
+    from .processes import pid_alive
 
     for folder in tmp.glob(f"{_FOLDER_PREFIX}*-*"):
         pid = folder.name[len(_FOLDER_PREFIX):].split("-", 1)[0]
-        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+        if pid.isdigit() and int(pid) != os.getpid() and not pid_alive(int(pid)):
             shutil.rmtree(folder, ignore_errors=True)
 
 

@@ -26,13 +26,16 @@ import shutil
 import time
 import traceback
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from mocap.core.errors import InputFileError, MocapValueError, output_folder_error
 from mocap.core.hints import did_you_mean
 from mocap.io.toml import read_toml
 from mocap.io.trial import MARKERS3D_FILES, POINTS2D_FILES
+
+from .processes import pid_alive
+from .result import TrialResult  # made here, and imported from here by callers
 
 QUALITY_FORMAT = "mocap.quality/1"
 
@@ -77,16 +80,6 @@ def _staging(trial_dir) -> Path:
     return Path(trial_dir) / "out" / f"{STAGING_PREFIX}{socket.gethostname()}-{os.getpid()}"
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:      # another user's live process
-        return True
-    return True
-
-
 def _staging_owner(folder: Path):
     """(host, pid) of a staging folder's name; host None for the round-1 form ``.staging-<pid>``."""
     rest = folder.name[len(STAGING_PREFIX):]
@@ -111,7 +104,7 @@ def sweep_stale_staging(trial_dirs) -> list:
         for folder in sorted(out.glob(f"{STAGING_PREFIX}*")):
             host, pid = _staging_owner(folder)
             if (folder.is_dir() and pid is not None and host in (None, here) and pid != os.getpid()
-                    and not _pid_alive(pid)):
+                    and not pid_alive(pid)):
                 shutil.rmtree(folder, ignore_errors=True)
                 if not folder.exists():
                     removed.append(folder)
@@ -127,19 +120,6 @@ class Pipeline:
     description: str
     stages: tuple
     digest: str
-
-
-@dataclass
-class TrialResult:
-    """Outcome of one trial: ``status`` is ok, failed or up-to-date."""
-
-    trial: str
-    status: str
-    reason: str = ""
-    figures: dict = field(default_factory=dict)
-    warnings: list = field(default_factory=list)
-    seconds: float = 0.0
-    bad_input: bool = False
 
 
 def resolve_pipeline(name_or_path) -> Path:
@@ -471,7 +451,7 @@ def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on
     if cluster is not None:
         from mocap.pipeline.cluster import run_on_dask
 
-        completed = run_on_dask(pipeline, trial_dirs, cluster, force=force, on_note=on_note)
+        completed = run_on_dask(pipeline, trial_dirs, cluster, run=run_trial, force=force, on_note=on_note)
     elif jobs <= 1 or len(trial_dirs) <= 1:
         completed = ((t, run_trial(pipeline, t, force=force)) for t in trial_dirs)
     else:
