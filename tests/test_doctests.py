@@ -18,6 +18,7 @@ MODULES = [
     "mocap.conditioning.gaps",
     "mocap.conditioning.metrics",
     "mocap.core.hints",
+    "mocap.core.timegrid",
     "mocap.robot.tool",
     "mocap.robot.rcm",
     "mocap.robot.trocar",

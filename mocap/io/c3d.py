@@ -68,9 +68,10 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputFileError, MocapValueError, MocapWarning
+from ..core.timegrid import time_grid
 from ..core.vocabulary import FILLED, MEASURED, MISSING
 from .markers3d import Markers3D
-from .tables import check_input_file, on_time_grid
+from .tables import check_input_file
 
 UNIT_SCALE_M = {"mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "m": 1.0, "in": 0.0254, "ft": 0.3048}
 """Metres per unit for the ``POINT:UNITS`` values understood by :func:`read_c3d`."""
@@ -592,14 +593,11 @@ def _check_time(time_s, rate: float, T: int) -> None:
     t = np.asarray(time_s, dtype=float)
     if t.shape != (T,):
         raise MocapValueError(f"time_s must have shape ({T},), got {t.shape}")
-    if T > 1:
-        dt = np.diff(t)
-        # steps within 0.1 %, or time stamps that are the grid rounded as written (a 120 Hz
-        # column written to 1 ms has steps of 8 and 9 ms)
-        if not np.isfinite(dt).all() or (np.max(np.abs(dt * rate - 1.0)) > 1e-3
-                                         and not on_time_grid(t, np.arange(T), rate)):
-            raise MocapValueError(f"time_s is not evenly spaced at {rate:g} Hz; C3D stores only a rate "
-                                  "(resample, or pass the rate of the data)")
+    # one grid at the rate (mocap.core.timegrid: each stamp within its written rounding plus
+    # 0.5 % of a step; a 120 Hz column written to 1 ms, with steps of 8 and 9 ms, is on it)
+    if T > 1 and not time_grid(t, rate_hz=rate).ok:
+        raise MocapValueError(f"time_s is not evenly spaced at {rate:g} Hz; C3D stores only a rate "
+                              "(resample, or pass the rate of the data)")
 
 
 def _write_via_temp(c, path: Path, point_scale: float, words: np.ndarray) -> None:

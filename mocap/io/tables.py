@@ -12,6 +12,7 @@ import numpy as np
 
 from ..core.errors import InputFileError
 from ..core.hints import misspelt_hint
+from ..core.timegrid import GRID_JITTER, time_grid
 
 
 def write_table(path, df, *, float_format: str = "%.9g") -> None:
@@ -467,15 +468,11 @@ def rate_from_time(time_s, frames=None) -> float | None:
 
 
 def on_time_grid(time_s, frames, rate_hz) -> bool:
-    """Whether every time stamp is ``t0 + (frame - f0) / rate_hz`` rounded as the column was
-    written (to its last decimal; :func:`rate_from_time`'s test), shape (T,) s and (T,)."""
+    """Whether the time stamps lie on the grid ``t0 + (frame - f0) / rate_hz``, shape (T,) s
+    and (T,): :func:`mocap.core.timegrid.time_grid`'s rule (each stamp within its written
+    rounding plus 0.5 % of a step); False for fewer than two times or a NaN."""
     t = np.asarray(time_s, float)
-    f = np.asarray(frames, float)
-    if t.size < 2 or not np.all(np.isfinite(t)):
-        return False
-    off = t - (f - f[0]) / float(rate_hz)        # constant on an even grid, up to the rounding
-    allowed = 2.0 * _time_resolution_s(t) + 64 * np.finfo(float).eps * max(1.0, float(np.max(np.abs(t))))
-    return bool(np.ptp(off) <= allowed)
+    return t.size >= 2 and time_grid(t, frames, rate_hz=rate_hz).ok
 
 
 def even_time_rate(path, time_s, frames) -> float | None:
@@ -483,9 +480,11 @@ def even_time_rate(path, time_s, frames) -> float | None:
 
     The rate is :func:`~mocap.io.tables.rate_from_time`'s (the nominal rate when the
     differences are the rounding of the written times). The column is evenly spaced when
-    every time stamp is within the column's rounding of ``t0 + (frame - f0) / rate`` (a
-    120 Hz column written to 1 ms has steps of 8 and 9 ms), or every step is within 1 %
-    of ``1 / rate`` (a clock with a little jitter).
+    the stamps lie on one grid (:func:`mocap.core.timegrid.time_grid`): every time stamp is
+    within its written rounding plus 0.5 % of a step of ``t0 + (frame - f0) / rate`` (a
+    120 Hz column written to 1 ms has steps of 8 and 9 ms; a clock that wobbles by a few
+    thousandths of a step is even, one that drifts is not). When the grid at that rate does
+    not fit but another does, its rate is returned.
 
     Parameters
     ----------
@@ -507,13 +506,20 @@ def even_time_rate(path, time_s, frames) -> float | None:
     if not (dt.size and np.all(np.isfinite(dt)) and np.median(dt) > 0):
         return None
     rate = rate_from_time(t, f) or 1.0 / float(np.median(dt))
-    if on_time_grid(t, f, rate) or np.max(np.abs(dt * rate - 1.0)) <= 0.01:
+    grid = time_grid(t, f, rate_hz=rate)
+    if grid.ok:
         return rate
-    q = _time_resolution_s(t)
-    off = t - (f - f[0]) / rate
-    dev = off - np.median(off)
-    k = int(np.argmax(np.abs(dev)))
-    rounding = f"the column's rounding, {q:.3g} s" if q else "rounding (the times are written in full)"
-    raise InputFileError(path, f"time_s is not evenly spaced: frame {int(f[k])} is at {t[k]:.9g} s, {dev[k]:+.6g} s "
-                               f"from the {rate:.6g} Hz grid t0 + (frame - f0) / rate, more than {rounding}: "
+    if grid.problem == "not increasing":
+        k = grid.index
+        raise InputFileError(path, f"time_s is not evenly spaced: frame {int(f[k])} is at {t[k]:.9g} s, not after "
+                                   f"frame {int(f[k - 1])} at {t[k - 1]:.9g} s (time must increase)", field="time_s")
+    fitted = time_grid(t, f)
+    if fitted.ok:
+        return fitted.rate_hz
+    k, dev, q = grid.index, grid.deviation_s, grid.resolution_s
+    allowed = (f"the column's rounding, {q:.3g} s, plus {GRID_JITTER:.1%} of a step" if q else
+               f"{GRID_JITTER:.1%} of a step (the times are written in full)")
+    raise InputFileError(path, f"time_s is not evenly spaced: frame {int(f[k])} is at {t[k]:.9g} s, {dev:+.6g} s "
+                               f"from the {rate:.6g} Hz grid t0 + (frame - f0) / rate, more than "
+                               f"{grid.tolerance_s:.3g} s ({allowed}): "
                                "resample first", field="time_s")

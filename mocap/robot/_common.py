@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from mocap.core.errors import MocapValueError
+from mocap.core.timegrid import time_grid
 
 #: Lines whose LS normal matrix has lambda_min / lambda_max below this are "all parallel".
 PARALLEL_TOL = 1e-10
@@ -271,23 +272,17 @@ def _weights(weights, T: int) -> np.ndarray:
     return w
 
 
-#: Sample times are one uniform grid when every stamp is within this fraction of a step of
-#: ``t0 + k h``: wide enough for times written to 9 significant digits (up to hours at
-#: 120 Hz), far below what would change a simulation (a thousandth of a sample interval).
-UNIFORM_STEP_TOL = 1e-3
-
-
 def uniform_step(time_s) -> float | None:
     """The step h (s) of sample times that lie on one grid ``t0 + k h``, else None.
+
+    The grid test is :func:`mocap.core.timegrid.time_grid` (every stamp within its written
+    rounding plus 0.5 % of a step of the grid), the same that the readers and the C3D writer
+    apply, so times a reader accepted as even are even here too.
 
     Parameters
     ----------
     time_s : array_like, shape (T,)
         Increasing sample times (s), T >= 2.
     """
-    t = np.asarray(time_s, dtype=float)
-    h = float(t[-1] - t[0]) / (t.size - 1)
-    if not (np.isfinite(h) and h > 0):
-        return None
-    grid = t[0] + h * np.arange(t.size)
-    return h if float(np.max(np.abs(t - grid))) <= UNIFORM_STEP_TOL * h else None
+    grid = time_grid(time_s)
+    return grid.step_s if grid.ok else None

@@ -32,7 +32,7 @@ import numpy as np
 
 from mocap.core.errors import MocapValueError, OptionError
 
-from ._common import UNIFORM_STEP_TOL, uniform_step
+from ._common import uniform_step
 
 #: Default servo rate (Hz): 1 kHz, raised to ``SERVO_TICKS_PER_TAU / (L_a/R)`` for a motor
 #: whose electrical time constant is short (docs/dynamics.md: why).
@@ -43,6 +43,11 @@ SERVO_TICKS_PER_TAU = 1.5
 _SETTLE_TICKS = 16
 _FIRST_CHUNK = 512     # sample intervals per chunk of the lifted loop, doubled while unclamped
 _MAX_CHUNK = 1 << 16
+
+#: Periods per frame within this fraction of a whole number are that number: a step read from
+#: rounded times sits a hair off (100 Hz from an offset clock at 9 digits: 10.0000001 periods
+#: at 1 kHz, which is 10, not 11).
+_WHOLE_PERIODS_RTOL = 1e-3
 
 
 def default_servo_rate(drives) -> float:
@@ -79,7 +84,7 @@ def servo_grid(time_s, rate_hz: float):
         # Periods per frame, rounded up; a step taken from rounded times can sit a hair above
         # a whole number (10.0000001), which is that number, not the next.
         x = rate * hu
-        m = max(1, round(x) if abs(x - round(x)) <= UNIFORM_STEP_TOL * x else math.ceil(x))
+        m = max(1, round(x) if abs(x - round(x)) <= _WHOLE_PERIODS_RTOL * x else math.ceil(x))
         K = (t.size - 1) * m + 1
         return hu / m, m, t[0] + (hu / m) * np.arange(K)
     Ts = 1.0 / rate

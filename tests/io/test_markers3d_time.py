@@ -157,6 +157,23 @@ def test_even_time_rate_keeps_small_step_jitter_and_refuses_drift():
         even_time_rate("x.csv", np.round(two_rates, 6), f)
 
 
+@pytest.mark.slow
+def test_a_wobbling_clock_the_reader_accepts_is_exported_to_c3d(tmp_path):
+    """Stamps 0.4 % of a step off the 100 Hz grid on every other frame lie on one grid
+    (mocap.core.timegrid): the C3D export at the file's rate takes them too (it refused them,
+    steps differing by more than 0.1 %, and the run failed after reading the file)."""
+    T = 300
+    f = np.arange(T)
+    t = f / 100 + np.where(f % 2 == 0, 0.0, 0.004 / 100)
+    x = np.stack([0.1 * np.sin(t), np.zeros(T), np.ones(T)], axis=-1)[:, None]
+    trial = _trial(tmp_path, _table(x, t), float_format="%.6f")
+    res = _run(tmp_path, trial)
+    assert res.exit_code == 0, res.stderr
+    from mocap.io.c3d import read_c3d
+
+    assert read_c3d(trial / "out" / "kinematics.c3d").rate_hz == pytest.approx(100.0, rel=1e-4)
+
+
 # ------------------------------------------------------------------ absent frames and empty times
 
 @pytest.mark.parametrize("how", ["rows removed", "time empty"])
