@@ -43,6 +43,7 @@ MAX_ROUNDING_STEPS = 0.25
 
 _EPS = np.finfo(float).eps
 _MAX_DIGITS = 13            # beyond 13 significant digits a parsed float is "written in full"
+_POW10 = 10.0 ** np.arange(40)
 
 
 @dataclass(frozen=True)
@@ -101,32 +102,37 @@ def written_resolution_s(time_s) -> np.ndarray:
         Seconds; NaN allowed (its resolution is 0).
     """
     t = np.asarray(time_s, dtype=float).ravel()
-    a = np.abs(t)
-    fin = np.isfinite(t)
-    nz = fin & (a > 0)
-    expo = np.zeros(t.size)
-    expo[nz] = np.floor(np.log10(a[nz]))
-    decimals = np.full(t.size, -1)                      # -1: needs more digits than a text column holds
-    decimals[fin & (a == 0)] = 0
-    todo = nz.copy()
-    for d in range(0, 25):
-        if not todo.any():
-            break
-        sig = d + expo + 1                              # significant digits of t at d decimals
-        x = t * 10.0 ** d
-        whole = todo & (np.abs(x - np.round(x)) <= 4 * _EPS * np.abs(x) + 1e-9) & (sig <= _MAX_DIGITS)
-        decimals[whole] = d
-        todo &= ~whole & (sig < _MAX_DIGITS)
-    if np.any(nz & (decimals < 0)):                     # some time is written in full: no rounding
-        return np.zeros(t.size)
     q = np.zeros(t.size)
-    if fin.any():
-        q_fixed = 0.5 * 10.0 ** -float(decimals[fin].max())
-        q[fin] = q_fixed
-        if nz.any():
-            digits = float((decimals[nz] + expo[nz] + 1).max())
-            q[nz] = np.maximum(q_fixed, 0.5 * 10.0 ** (expo[nz] - digits + 1))
+    nz = np.isfinite(t) & (t != 0)
+    if not nz.any():
+        return q
+    tz = t[nz]
+    expo = np.floor(np.log10(np.abs(tz))).astype(int)
+    # fewest decimals that write each value: whole at d implies whole at d + 1, so bisect
+    # per value between -1 (not written with 0) and the decimals of _MAX_DIGITS digits
+    hi = np.maximum(_MAX_DIGITS - 1 - expo, 0)
+    if not _whole(tz, hi).all():                        # some time is written in full: no rounding
+        return q
+    lo = np.full(tz.size, -1)
+    while True:
+        open_ = hi - lo > 1
+        if not open_.any():
+            break
+        mid = (lo + hi) // 2
+        w = _whole(tz, np.maximum(mid, 0))
+        hi = np.where(open_ & w, mid, hi)
+        lo = np.where(open_ & ~w, mid, lo)
+    q_fixed = 0.5 * 10.0 ** -float(hi.max())
+    digits = int((hi + expo + 1).max())
+    q[np.isfinite(t)] = q_fixed
+    q[nz] = np.maximum(q_fixed, 0.5 * 10.0 ** (expo - digits + 1).astype(float))
     return q
+
+
+def _whole(t, decimals) -> np.ndarray:
+    """Whether each ``t * 10**decimals`` is a whole number, up to a parsed float's error."""
+    x = t * _POW10[decimals]
+    return np.abs(x - np.round(x)) <= 4 * _EPS * np.abs(x) + 1e-9
 
 
 def time_grid(time_s, frames=None, *, rate_hz: float | None = None, resolution_s=None) -> TimeGrid:

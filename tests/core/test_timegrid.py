@@ -137,13 +137,13 @@ def test_jitter_on_top_of_the_written_rounding():
 
 
 def test_a_drift_is_refused_although_every_step_is_within_1_percent():
-    """100 Hz then 100.9 Hz: each step within 0.9 % of the mean one, but after 500 frames the
-    stamps are 2 steps off any one grid."""
+    """100 Hz then 100.9 Hz: each step within 0.9 % of the mean one, but the stamps are more
+    than a step off any one grid."""
     f = np.arange(1000)
     t = np.where(f < 500, f / 100.0, 5.0 + (f - 500) / 100.9)
     assert np.abs(np.diff(t) * 100.45 - 1).max() < 0.01
     g = time_grid(np.round(t, 6))
-    assert not g.ok and g.problem == "off the grid"
+    assert not g.ok and g.problem == "off the grid" and abs(g.deviation_s) > g.step_s
 
 
 def test_short_decimals_cannot_hide_a_skipped_step():
