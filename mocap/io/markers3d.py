@@ -72,7 +72,8 @@ def read_markers3d(path, *, rate_hz: float | None = None) -> Markers3D:
     InputFileError
         No ``time_s`` and no ``rate_hz``; a time that does not increase with the frame or
         differs between rows of one frame; a negative frame number or standard deviation;
-        one SD column empty in every row while the others are given.
+        some but not all of the SD columns ``x_sd_m, y_sd_m, z_sd_m``, or one of them empty
+        in every row while the others are given.
     """
     return _read(path, rate_hz, check_even=False)[0]
 
@@ -157,9 +158,14 @@ def _read(path, rate_hz, *, check_even):
 
 
 def _check_sd_columns(path, df) -> None:
-    """Standard deviations are >= 0, and the three SD columns come together: one that is
-    empty in every row while the others are given would make every sample's SD unknown."""
+    """Standard deviations are >= 0, and the three SD columns come together: a file with only
+    some of them, or with one empty in every row while the others are given, would make every
+    sample's SD unknown (it is refused rather than read without uncertainty)."""
     present = [c for c in MARKERS3D_SD_COLUMNS if c in df.columns]
+    if 0 < len(present) < len(MARKERS3D_SD_COLUMNS):
+        absent = [c for c in MARKERS3D_SD_COLUMNS if c not in present]
+        raise InputFileError(path, f"missing column(s) {', '.join(absent)}: the file has {', '.join(present)}; give "
+                                   f"all three of {', '.join(MARKERS3D_SD_COLUMNS)} or none", field=absent[0])
     for col in present:
         neg = df[col].to_numpy() < 0
         if neg.any():

@@ -217,6 +217,25 @@ def test_an_sd_column_empty_in_every_row_is_refused(tmp_path):
     assert np.isnan(read_markers3d(p).covariance_m2).all()
 
 
+def test_only_some_sd_columns_are_refused(tmp_path):
+    """x_sd_m and z_sd_m without y_sd_m: an error naming the missing column, not a file read
+    silently without uncertainty."""
+    e = _read_error(tmp_path, "frame,time_s,marker,x_m,y_m,z_m,x_sd_m,z_sd_m\n"
+                              "0,0.0,A,0,0,0,0.001,0.001\n1,0.01,A,0,0,0,0.001,0.001\n")
+    assert e.field == "y_sd_m" and "y_sd_m" in e.detail and "x_sd_m" in e.detail
+
+
+def test_only_some_sd_columns_exit_2_through_the_cli(tmp_path):
+    """One line on stderr naming the file and every missing SD column, exit status 2, nothing written."""
+    x = np.stack([np.linspace(0, 0.1, 50), np.zeros(50), np.ones(50)], axis=-1)[:, None]
+    df = _table(x, np.arange(50) / 100.0)
+    df["x_sd_m"] = 1e-3
+    trial = _trial(tmp_path, df)
+    line = _error_line(_run(tmp_path, trial))
+    assert str(trial / "markers3d.csv") in line and "y_sd_m" in line and "z_sd_m" in line, line
+    assert not (trial / "out" / "kinematics.csv").exists()
+
+
 def test_a_rate_within_1_percent_of_the_default_is_the_files_own(tmp_path):
     """100.5 Hz without rate_hz in trial.toml runs at 100.5 Hz, not at the 100 Hz default."""
     T = 400
