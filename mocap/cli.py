@@ -206,20 +206,26 @@ def triangulate(
     gross_px: Optional[float] = typer.Option(None, "--gross-error-px", help="Drop observations with a larger "
                                              "reprojection error, px (default: 20 x the calibration's RMS, at least "
                                              "10 px; inf: keep all)."),
+    uncertainty: bool = typer.Option(True, "--uncertainty/--no-uncertainty",
+                                     help="Write the x_sd_m, y_sd_m, z_sd_m columns (as the pipeline's triangulate "
+                                          "stage does) or leave them out."),
 ):
-    """Triangulate every frame and marker from all cameras that see it; write out/markers3d.csv."""
+    """Triangulate every frame and marker from all cameras that see it; write out/markers3d.csv
+    (the file the pipeline's triangulate stage writes, SD columns included)."""
     from mocap.core.errors import MocapValueError
-    from mocap.pipeline.steps_camera import triangulate_trial
+    from mocap.pipeline.steps_camera import triangulate_stage
 
     if weighting not in ("depth", "none"):
         raise MocapValueError(f"--weighting: expected 'depth' or 'none', got {weighting!r}")
-    markers, summary = triangulate_trial(trial_dir, weighting=weighting, reject_outliers=reject_outliers,
-                                         outlier_threshold_px=outlier_px, gross_error_px=gross_px)
+    markers, summary = triangulate_stage(trial_dir, weighting=weighting, reject_outliers=reject_outliers,
+                                         outlier_threshold_px=outlier_px, gross_error_px=gross_px,
+                                         uncertainty=uncertainty)
     # before any printing: a closed stdout (`| head`) must not leave quality.json unmarked
     recorded = _record_standalone(trial_dir, "triangulate", {"weighting": (weighting, "depth"),
                                                              "reject_outliers": (reject_outliers, False),
                                                              "outlier_px": (outlier_px, None),
-                                                             "gross_error_px": (gross_px, None)},
+                                                             "gross_error_px": (gross_px, None),
+                                                             "uncertainty": (uncertainty, True)},
                                   ["out/markers3d.csv", "out/triangulation.json"], section="triangulation",
                                   summary=summary)
     T, M = markers.points_m.shape[:2]

@@ -92,7 +92,9 @@ def test_calibrate_and_triangulate(lab):
     r = _ok(["triangulate", lab["trial"]])
     assert "reconstructed" in r.stdout
     out = pd.read_csv(lab["trial"] / "out" / "markers3d.csv")
-    assert list(out.columns) == ["frame", "time_s", "marker", "x_m", "y_m", "z_m", "residual_px", "n_cameras"]
+    assert list(out.columns) == ["frame", "time_s", "marker", "x_m", "y_m", "z_m", "residual_px", "n_cameras",
+                                 "x_sd_m", "y_sd_m", "z_sd_m"]    # the pipeline stage's file (docs/formats.md)
+    assert (out[["x_sd_m", "y_sd_m", "z_sd_m"]].isna().to_numpy() == out[["x_m", "y_m", "z_m"]].isna().to_numpy()).all()
     assert len(out) == 100 and list(out["marker"][:2]) == ["T1", "T2"]
     t1 = out[out.marker == "T1"].set_index("frame")
     assert t1.loc[10:14, "x_m"].isna().all() and (t1.loc[10:14, "n_cameras"] == 1).all()
@@ -103,6 +105,10 @@ def test_calibrate_and_triangulate(lab):
     ok = np.isfinite(err).all(axis=1)
     assert np.sqrt(np.mean(np.sum(err[ok] ** 2, axis=1))) < 0.004
     assert (lab["trial"] / "out" / "triangulation.json").is_file()
+    _ok(["triangulate", lab["trial"], "--no-uncertainty"])
+    plain = pd.read_csv(lab["trial"] / "out" / "markers3d.csv")
+    assert list(plain.columns) == list(out.columns[:8])
+    pd.testing.assert_frame_equal(plain, out[plain.columns])
 
 
 def test_dltdv_inputs(lab):

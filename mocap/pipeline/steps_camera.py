@@ -463,6 +463,24 @@ def load_markers3d_input(state: TrialState) -> None:
     state.quality["input"] = {"source": str(path), "n_frames": int(len(m.frames)), "markers": list(m.markers)}
 
 
+def triangulate_stage(trial_dir, *, out_dir=None, whole_trial=False, held=None, weighting="depth",
+                      reject_outliers=False, outlier_threshold_px=None, gross_error_px=None, uncertainty=True,
+                      pixel_sd_px="trial"):
+    """The triangulate stage's ``markers3d.csv`` and ``triangulation.json``, with the stage's
+    defaults: the one path of the pipeline's triangulate stage and of ``mocap triangulate``,
+    so that the two write the same files (uncertainty on: the ``x_sd_m, y_sd_m, z_sd_m``
+    columns, unless ``uncertainty`` is false).
+
+    ``out_dir`` defaults to the trial's ``out/``; ``whole_trial`` and ``held`` as in
+    :func:`triangulate_trial` (they change what is refused and kept in memory, not what is
+    written). Returns what :func:`triangulate_trial` returns.
+    """
+    return triangulate_trial(trial_dir, weighting=weighting, reject_outliers=reject_outliers,
+                             outlier_threshold_px=outlier_threshold_px, out_dir=out_dir, whole_trial=whole_trial,
+                             gross_error_px=gross_error_px, uncertainty=bool(uncertainty), pixel_sd_px=pixel_sd_px,
+                             held=held)
+
+
 def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
                      gross_error_px=None, uncertainty=True, pixel_sd_px="trial"):
     """Triangulate the trial's 2D data; a trial that holds 3D data skips to reading it.
@@ -476,11 +494,10 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
         load_markers3d_input(state)
         state.quality["triangulation"] = {"skipped": "the trial holds 3D data"}
         return
-    markers, summary = triangulate_trial(cfg.folder, weighting=weighting, reject_outliers=reject_outliers,
-                                         outlier_threshold_px=outlier_threshold_px, out_dir=cfg.out,
-                                         whole_trial=True, gross_error_px=gross_error_px,
-                                         uncertainty=bool(uncertainty), pixel_sd_px=pixel_sd_px,
-                                         held=state.tables)
+    markers, summary = triangulate_stage(cfg.folder, out_dir=cfg.out, whole_trial=True, held=state.tables,
+                                         weighting=weighting, reject_outliers=reject_outliers,
+                                         outlier_threshold_px=outlier_threshold_px, gross_error_px=gross_error_px,
+                                         uncertainty=uncertainty, pixel_sd_px=pixel_sd_px)
     state.markers3d = markers
     state.outputs += [cfg.out / "markers3d.csv", cfg.out / "triangulation.json"]
     never = [n for n, v in summary["markers"].items() if v["reconstructed_share"] == 0]
