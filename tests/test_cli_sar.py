@@ -145,7 +145,15 @@ def test_sar_stage_on_a_trial(copy_trial):
     fb = f.loc[ok, ["fb_x_n", "fb_y_n", "fb_z_n"]].to_numpy()
     np.testing.assert_allclose(fa + fb + [0.0, -1.611 * 9.81, 0.0], 0.0, atol=1e-6)
     assert np.abs(np.sum(fb * u, axis=1)).max() < 1e-6
-    assert q["sar"]["mass_kg"] == 1.611 and f.quasi_static.isin([0, 1]).all()
+    assert q["sar"]["mass_kg"] == 1.611
+    # quasi_static is judged only where the inertial ratio was computed: 0 or 1 there, empty
+    # elsewhere (frames without a pose or without an acceleration), never 1 by default.
+    known = f.inertial_ratio.notna()
+    assert f.quasi_static[known].isin([0, 1]).all() and f.quasi_static[~known].isna().all()
+    assert (f.quasi_static[known] == (f.inertial_ratio[known] <= 0.1)).all()
+    no_pose = f.fa_x_n.isna()
+    assert no_pose.sum() > 0 and not known[no_pose].any()          # the synthetic trial has gaps
+    assert q["sar"]["frames_quasi_static_unknown"] == int((~known).sum())
 
 
 @pytest.mark.slow

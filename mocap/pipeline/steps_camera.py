@@ -380,14 +380,23 @@ def _calibration_figures(path) -> dict:
 
 
 def triangulation_summary(tri, *, cameras, markers) -> dict:
-    """Figures a user reads after triangulation."""
+    """Figures a user reads after triangulation.
+
+    Per camera, ``n_used`` counts the observations that entered a solve of two or more
+    cameras: the very ones ``rms_px`` and ``median_px`` are computed over (and the residual
+    figure draws). ``n_single_view`` counts those of samples no other camera kept, which
+    cannot be triangulated and so have no residual; ``n_rejected`` those the outlier and
+    gross-error rules dropped.
+    """
     per_cam = {}
     for c, name in enumerate(cameras):
-        e = tri.camera_residual_px[c][tri.used[c] & tri.reconstructed]
+        solved = tri.used[c] & tri.reconstructed
+        e = tri.camera_residual_px[c][solved]
         per_cam[name] = {
             "rms_px": float(np.sqrt(np.mean(e**2))) if e.size else None,
             "median_px": float(np.median(e)) if e.size else None,
-            "n_used": int(tri.used[c].sum()),
+            "n_used": int(solved.sum()),
+            "n_single_view": int((tri.used[c] & ~tri.reconstructed).sum()),
             "n_rejected": int((np.isfinite(tri.camera_residual_px[c]) & ~tri.used[c]).sum()),
         }
     rec = tri.reconstructed

@@ -355,7 +355,8 @@ def step_sar(state: TrialState, *, length_m=None, mass_kg=None, com_m=None, tip_
                           accel_com=np.where(acc_ok[ok, None], acc[ok], 0.0), quasi_static_ratio=quasi_static_ratio)
     ratio = full(f.inertial_ratio)
     ratio[~acc_ok] = np.nan
-    quasi = np.where(np.isfinite(ratio), ratio <= quasi_static_ratio, True)
+    known = np.isfinite(ratio)             # no pose, or no acceleration (ends, around gaps): not judged
+    quasi = np.where(known, ratio <= quasi_static_ratio, True)
     n_dyn = int((~quasi).sum())
     if n_dyn:
         warnings.warn(f"sar: {n_dyn} frames ({100 * n_dyn / T:.1f} %) exceed the quasi-static limit "
@@ -380,7 +381,7 @@ def step_sar(state: TrialState, *, length_m=None, mass_kg=None, com_m=None, tip_
     forces = pd.DataFrame({**base, **vector_columns("fa_", "n", full(f.sensor_force_n)),
                            **vector_columns("fb_", "n", full(f.support_force_n)),
                            **vector_columns("fd_", "n", full(f.tip_force_n)),
-                           "inertial_ratio": ratio, "quasi_static": quasi.astype(int),
+                           "inertial_ratio": ratio, "quasi_static": np.where(known, quasi, np.nan),
                            "status": names[np.maximum(st, acc_status)]})
     out = state.cfg.out
     write_table(out / "sar_joints.csv", joints)
@@ -396,6 +397,7 @@ def step_sar(state: TrialState, *, length_m=None, mass_kg=None, com_m=None, tip_
                          for i, n in enumerate(("q1_m", "q2_m", "q3_m", "q4_rad", "q5_rad"))},
         "sensor_force_n": {"median": float(np.median(fa)), "max": float(fa.max())},
         "frames_not_quasi_static": n_dyn,
+        "frames_quasi_static_unknown": int((~known).sum()),
         "max_inertial_ratio": float(np.nanmax(ratio)) if np.isfinite(ratio).any() else None,
     }
 

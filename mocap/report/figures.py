@@ -490,8 +490,13 @@ def _fig_residuals(o: _Outputs):
             if not e.size:
                 continue
             rms = float(np.sqrt(np.mean(e**2)))
-            ax_h.hist(np.minimum(e, bins[-1]), bins=bins, histtype="step", color=_color(c), lw=1.2,
-                      label=f"{name}: RMS {rms:.2f} px, n={e.size}")
+            # n as triangulation.json's n_used (observations of >= 2-camera solves); the
+            # rejected ones drawn besides are counted apart
+            n_used = (cam_summary.get(name) or {}).get("n_used")
+            extra = e.size - n_used if isinstance(n_used, int) else 0
+            label = (f"{name}: RMS {rms:.2f} px, n={e.size}" if extra <= 0 else
+                     f"{name}: RMS {rms:.2f} px (all drawn), n={n_used} used + {extra} rejected")
+            ax_h.hist(np.minimum(e, bins[-1]), bins=bins, histtype="step", color=_color(c), lw=1.2, label=label)
             ax_t.plot(*_thin(t, _moving_rms(err[c], window, pool=True)[:, 0]),
                       color=_color(c), lw=1.0, label=name)
         if isinstance(threshold, (int, float)):
