@@ -28,7 +28,8 @@ TRIAL_SCHEMA = {
     "": {"rate_hz": "positive", "calibration": "str", "tool": "table", "rcm": "table", "gaps": "table",
          "lowpass": "table", "video": "table", "dltdv": "table", "sar": "table", "dynamics": "table",
          "metrics": "table"},
-    "tool": {"markers": "names", "tip_offset_m": "number", "marker_spacing_m": "positive"},
+    # the tip lies beyond the distal marker, along the shaft away from the proximal one
+    "tool": {"markers": "names", "tip_offset_m": "non-negative", "marker_spacing_m": "positive"},
     "rcm": {"trocar_m": "any", "frame_rotation": "any"},
     # the keys that override step parameters have the kinds of those parameters
     "gaps": {"max_gap_s": STEP_PARAMETERS["fill"]["max_gap_s"]},
@@ -122,7 +123,7 @@ def read_trial(folder) -> TrialConfig:
         rate_hz=_get(raw, "rate_hz", "positive", path, 100.0),
         calibration=Path(os.path.normpath(folder / calib)),
         tool_markers=_get(tool, "markers", "names", path, ("T1", "T2"), "tool"),
-        tip_offset_m=_get(tool, "tip_offset_m", "number", path, 0.25, "tool"),
+        tip_offset_m=_get(tool, "tip_offset_m", TRIAL_SCHEMA["tool"]["tip_offset_m"], path, 0.25, "tool"),
         marker_spacing_m=_get(tool, "marker_spacing_m", "positive", path, None, "tool"),
         trocar=trocar if trocar == "estimate" else tuple(float(v) for v in trocar),
         max_gap_s=_get(gaps, "max_gap_s", TRIAL_SCHEMA["gaps"]["max_gap_s"], path, 0.2, "gaps"),

@@ -161,3 +161,24 @@ def test_mocap_report_checks_metrics_markers_like_the_pipeline(copy_trial, tmp_p
         f.write('\n[metrics]\nmarkers = "T1"\n')
     line = _error_line(invoke(["report", trial]))
     assert "trial.toml" in line and "field 'metrics.markers'" in line and "list of names" in line
+
+
+@pytest.mark.parametrize("value", ["-0.1", "-1e-9"])
+def test_negative_tip_offset_is_refused_when_trial_toml_loads(tmp_path, value):
+    """A tip behind the distal marker (issue 24: accepted, then an s3-limits failure in the
+    dynamics stage that did not name trial.toml) is one line naming the file and the field,
+    before any stage runs."""
+    pipe = tmp_path / "all.toml"
+    pipe.write_text(pipeline_toml("all", *STEPS))
+    trial = tmp_path / "trial"
+    trial.mkdir()
+    (trial / "trial.toml").write_text(f'[tool]\nmarkers = ["T1", "T2"]\ntip_offset_m = {value}\n')
+    line = _error_line(invoke(["run", pipe, trial]))
+    assert "trial.toml" in line and "field 'tool.tip_offset_m'" in line and ">= 0" in line
+    from mocap.core.errors import InputFileError
+    from mocap.io.trial import read_trial
+
+    with pytest.raises(InputFileError, match="tool.tip_offset_m"):
+        read_trial(trial)
+    (trial / "trial.toml").write_text('[tool]\ntip_offset_m = 0\n')      # the tip on the distal marker
+    assert read_trial(trial).tip_offset_m == 0.0
