@@ -23,12 +23,14 @@ demo: install
 	$(MOCAP) run pipelines/joint-inputs.toml $(DEMO)/trial_* --jobs 2
 
 # The whole chain from video: rendered cube and trial -> digitize -> calibrate -> pipeline.
+# synth also writes the 2D points it projected; digitize replaces them with those it finds
+# in the videos (--overwrite: it never replaces a points2d.csv unasked).
 demo-video: install
 	rm -rf demo/video-session
 	$(MOCAP) synth demo/video-session --seed 2 --duration 4 --video --video-codec MJPG
-	$(MOCAP) digitize demo/video-session/calib --calibration
+	$(MOCAP) digitize demo/video-session/calib --calibration --overwrite
 	$(MOCAP) calibrate demo/video-session/calib
-	$(MOCAP) digitize demo/video-session/trial_01
+	$(MOCAP) digitize demo/video-session/trial_01 --overwrite
 	$(MOCAP) run pipelines/joint-inputs.toml demo/video-session/trial_01
 
 test: install

@@ -105,7 +105,7 @@ def main():
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     t0 = time.perf_counter()
-                    obs = digitize_trial(trial, overlay=overlay)
+                    obs = digitize_trial(trial, overlay=overlay, overwrite=True)
                     dt = time.perf_counter() - t0
                 line(f"digitize_trial, {codec}{' + overlay' if overlay else ''} "
                      f"({min(len(NAMES), os.cpu_count() or 1)} threads)", len(NAMES) * T / dt)

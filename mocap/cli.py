@@ -493,16 +493,21 @@ def digitize(
     seed: Optional[Path] = typer.Option(None, "--seed", help="Calibration: JSON {camera: {point: [u, v]}} of "
                                         "clicked points (default calib/video/seed.json when present)."),
     overlay: bool = typer.Option(True, "--overlay/--no-overlay", help="Write overlay videos / images for checking."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing points2d.csv (refused without it: "
+                                   "it is the input of the pipeline / of mocap calibrate)."),
 ):
     """Find the reflective markers in the videos and write points2d.csv."""
     import json
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from mocap.pipeline.digitize import digitize_calibration, digitize_trial
+    from mocap.pipeline.digitize import digitize_calibration, digitize_trial, refuse_existing_points, sightings_summary
     from mocap.core.errors import InputFileError
 
     folder = Path(folder)
+    out = folder / "points2d.csv"
+    if not overwrite:
+        refuse_existing_points(out)          # before the progress bar: one line, exit 2
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
     with Progress(*columns, transient=True) as bar:
         task = bar.add_task(f"digitising {folder}", total=None)
@@ -520,14 +525,24 @@ def digitize(
                     raise InputFileError(seed_path, "file not found") from None
                 except ValueError as exc:
                     raise InputFileError(seed_path, f"not valid JSON ({exc})") from None
-            obs = digitize_calibration(folder, seed=clicks, overlay=overlay, progress=progress)
-            out = folder / "points2d.csv"
+            obs = digitize_calibration(folder, seed=clicks, overlay=overlay, progress=progress, overwrite=overwrite)
+            found = sightings_summary(obs.seen)
         else:
-            obs = digitize_trial(folder, overlay=overlay, progress=progress)
-            out = folder / "points2d.csv"
+            obs, rep = digitize_trial(folder, overlay=overlay, progress=progress, overwrite=overwrite,
+                                      return_report=True)
+            found = rep["sightings"]
     seen = obs.seen
-    print(f"{len(obs.cameras)} cameras x {seen.shape[1]} frames x {len(obs.markers)} markers: "
-          f"{100 * seen.mean():.1f} % of marker sightings found")
+    head = f"{len(obs.cameras)} cameras x {seen.shape[1]} frames x {len(obs.markers)} markers: "
+    if found["denominator"] == "visible":
+        extra = found["found_not_visible"]
+        print(head + f"{found['found_visible']} of {found['visible']} visible marker sightings found"
+              + (f" ({100 * found['found_share']:.2f} %)" if found["found_share"] is not None else "")
+              + f"; visibility from the synthetic truth {found['visibility_from']}"
+              + (f"; {extra} found where the truth has the marker occluded" if extra else ""))
+    else:
+        print(head + f"{found['found']} marker sightings found, {100 * found['found_share']:.1f} % of the "
+              f"{found['slots']} camera-frame-marker slots (occluded markers count in this denominator: "
+              "the video cannot tell them from missed ones)")
     for c, cam in enumerate(obs.cameras):
         print(f"  {cam}: {int(seen[c].sum())} observations")
     print(f"wrote {out}")

@@ -18,10 +18,12 @@
    across cameras (markers = ``[tool] markers``, proximal first; ordering rule: farther from
    ``[rcm] trocar_m`` when it is a point, else higher along +z; optional
    ``[tool] marker_spacing_m`` check and ``[video.seed]`` clicks).
-4. Writes ``points2d.csv`` (atomically), ``out/digitize.json`` (counts a user checks: frames
-   without blobs, frames with more blobs than markers, dropped tracks and observations,
-   marker spacing) and, with ``overlay``, ``out/overlay/<camera>.avi`` (MJPG, or PNG folders
-   with ``overlay = "png"``) showing every blob and the labelled markers.
+4. Writes ``points2d.csv``, ``out/digitize.json`` (counts a user checks: frames without
+   blobs, frames with more blobs than markers, dropped tracks and observations, marker
+   spacing, sightings found) and, with ``overlay``, ``out/overlay/<camera>.avi`` (MJPG, or
+   PNG folders with ``overlay = "png"``) showing every blob and the labelled markers. An
+   existing ``points2d.csv`` is refused unless ``overwrite``; the outputs are staged and
+   published together, so an interrupted run leaves the previous ones whole.
 
 ``[video]`` keys (all optional except ``files``; keyword arguments of :func:`digitize_trial`
 override them)::
@@ -51,6 +53,8 @@ the cube's symmetry); it writes ``calib/points2d.csv`` for ``mocap calibrate``.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import threading
 import time
 import warnings
@@ -266,6 +270,7 @@ def digitize_trial(
     marker_spacing_m=None,
     workers: int | None = None,
     return_report: bool = False,
+    overwrite: bool = False,
 ):
     """Digitise a trial's videos into ``points2d.csv``.
 
@@ -300,6 +305,9 @@ def digitize_trial(
         Threads (default: one per camera, at most the CPU count).
     return_report : bool
         Also return the report dict (what ``out/digitize.json`` holds).
+    overwrite : bool
+        Replace an existing ``points2d.csv`` (an input of the trial's pipeline). Without
+        it an existing file is refused before any video is decoded.
 
     Returns
     -------
@@ -311,12 +319,20 @@ def digitize_trial(
     ------
     InputFileError
         Missing or bad ``trial.toml`` entries, missing/undecodable videos, videos that
-        differ in length or rate, cameras not in the calibration.
+        differ in length or rate, cameras not in the calibration; ``points2d.csv`` exists
+        and ``overwrite`` is false.
+
+    Notes
+    -----
+    The outputs are published together (:func:`_publish`): the overlays, ``digitize.json``
+    and ``points2d.csv`` are written into a staging folder ``out/.staging-<host>-<pid>/``
+    (``points2d.csv`` into a temporary file beside it) and renamed into place only when
+    all are written, the overlay folder as a whole. An interrupted or failed digitisation
+    leaves the previous outputs as they were. Without overlays, the overlays of an earlier
+    digitisation are removed: they showed other detections.
     MocapValueError
         No marker could be labelled.
     """
-    import os
-
     from mocap.io.atomic import write_json_atomic
     from mocap.io.points2d import write_points2d
     from mocap.io.trial import read_trial
@@ -332,6 +348,9 @@ def digitize_trial(
                      min_roundness=min_roundness, max_jump_px=max_jump_px, max_residual_px=max_residual_px,
                      reflection_mask=reflection_mask, overlay=overlay)
     vcfg.update({k: v for k, v in overrides.items() if v is not None})
+    points_path = folder / "points2d.csv" if output is None else Path(output)
+    if output is not False and not overwrite:
+        refuse_existing_points(points_path)
     names, cams = _video_cameras(cfg, vcfg, toml_path)
     readers = {c: open_video(folder / vcfg["files"][c], label=c) for c in names}
     n_frames, fps = check_videos(readers, rate_hz=cfg.rate_hz, where=toml_path)
@@ -366,27 +385,99 @@ def digitize_trial(
     if not seen.any():
         hint = "the threshold and the calibration"
         if do_overlay and output is not False:       # show the user what was detected
-            write_overlays(readers, obs, detections, cfg.out / "overlay", fps=fps or cfg.rate_hz,
-                           fmt="png" if do_overlay == "png" else "avi", workers=workers)
+            with _staging(cfg.out) as staging:
+                write_overlays(readers, obs, detections, staging / "overlay", fps=fps or cfg.rate_hz,
+                               fmt="png" if do_overlay == "png" else "avi", workers=workers)
+                _swap_overlays(staging, cfg.out)
             hint += f", and the detections drawn in {cfg.out / 'overlay'}"
         raise MocapValueError(f"{folder}: no marker could be labelled in any camera; check {hint}")
     for ci, c in enumerate(names):
         if not seen[ci].any():
             warnings.warn(f"camera {c}: no marker labelled (blobs not consistent with the other cameras); check "
                           "its calibration, threshold or region of interest", MocapWarning, stacklevel=2)
+    from mocap.synth.session import truth_visibility
+
     report = _digitize_report(readers, names, detections, per_cam, tracks, lab, vcfg, n_frames, fps,
-                              marker_spacing_m, seed_labels)
+                              marker_spacing_m, seed_labels,
+                              truth_visibility(folder, cameras=names, markers=markers, n_frames=n_frames))
 
     if output is not False:
-        write_points2d(obs, folder / "points2d.csv" if output is None else Path(output))
-        write_json_atomic(cfg.out / "digitize.json", report)
-    if do_overlay and output is not False:
-        write_overlays(readers, obs, detections, cfg.out / "overlay", fps=fps or cfg.rate_hz,
-                       fmt="png" if do_overlay == "png" else "avi", progress=progress, total=total,
-                       offset=n_frames * len(names), workers=workers)
-    elif progress is not None:
+        with _staging(cfg.out) as staging:
+            if do_overlay:
+                write_overlays(readers, obs, detections, staging / "overlay", fps=fps or cfg.rate_hz,
+                               fmt="png" if do_overlay == "png" else "avi", progress=progress, total=total,
+                               offset=n_frames * len(names), workers=workers)
+            write_json_atomic(staging / "digitize.json", report)
+            with _beside(points_path) as points_tmp:
+                write_points2d(obs, points_tmp)
+                _publish(staging, cfg.out, points_tmp, points_path)
+    if progress is not None and not (do_overlay and output is not False):
         progress(total, total)
     return (obs, report) if return_report else obs
+
+
+def refuse_existing_points(path) -> None:
+    """Digitising never replaces a ``points2d.csv`` (the trial's input) unless asked to."""
+    path = Path(path)
+    if path.exists():
+        raise InputFileError(path, "exists and digitising would replace it (it is the input of the trial's "
+                                   "pipeline); pass --overwrite to replace it (overwrite=True from Python)")
+
+
+@contextlib.contextmanager
+def _staging(out: Path):
+    """A fresh staging folder ``out/.staging-<host>-<pid>`` (named as the runner's, so that
+    ``mocap run`` removes one that a killed digitisation left), removed on exit."""
+    import shutil
+    import socket
+
+    from mocap.pipeline.runner import STAGING_PREFIX
+
+    folder = Path(out) / f"{STAGING_PREFIX}{socket.gethostname()}-{os.getpid()}"
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    try:
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _beside(path: Path):
+    """A temporary file name beside ``path`` (same folder, so a rename publishes it), removed on exit
+    if it was not renamed."""
+    tmp = path.parent / f".{path.name}.digitize-{os.getpid()}.tmp"
+    try:
+        yield tmp
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _swap_overlays(staging: Path, out: Path) -> None:
+    """Replace ``out/overlay`` by ``staging/overlay`` as a whole (no overlay staged: remove it).
+
+    Two renames: the previous folder into the staging folder, the new one into its place; an
+    interruption between them puts the previous folder back.
+    """
+    new, dst, previous = staging / "overlay", out / "overlay", staging / ".overlay-previous"
+    if dst.exists():
+        os.replace(dst, previous)
+    try:
+        if new.exists():
+            os.replace(new, dst)
+    except BaseException:
+        if previous.exists() and not dst.exists():
+            os.replace(previous, dst)
+        raise
+
+
+def _publish(staging: Path, out: Path, points_tmp: Path, points_path: Path) -> None:
+    """Rename a digitisation's staged outputs into place: the overlays (as a whole),
+    ``digitize.json``, then ``points2d.csv``, the input of the pipeline, last."""
+    _swap_overlays(staging, out)
+    os.replace(staging / "digitize.json", out / "digitize.json")
+    points_path.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(points_tmp, points_path)
 
 
 def _video_cameras(cfg, vcfg, toml_path):
@@ -439,9 +530,44 @@ def _detect_cameras(readers, names, vcfg, folder, toml_path, n_frames, total, pr
     return detections, per_cam
 
 
+def sightings_summary(seen, truth=None) -> dict:
+    """How many marker sightings were found, and over which denominator.
+
+    Parameters
+    ----------
+    seen : ndarray of bool, shape (C, T, M)
+        The labelled observations.
+    truth : (ndarray of bool, shape (C, T, M), Path), optional
+        Which sightings were visible and the file that says so (a synthetic trial's truth,
+        :func:`mocap.synth.session.truth_visibility`).
+
+    Returns
+    -------
+    dict
+        ``found`` and ``slots`` (cameras x frames x markers, the occluded sightings
+        included: a video alone cannot tell an occluded marker from a missed one), and with
+        the truth ``visible`` (its visible sightings), ``found_visible`` (those found),
+        ``found_share`` = found_visible / visible, ``found_not_visible`` (found where the
+        truth says occluded) and ``visibility_from``; without it ``found_share`` = found / slots.
+        ``denominator`` says which (``"visible"`` or ``"slots"``).
+    """
+    seen = np.asarray(seen, dtype=bool)
+    out = {"found": int(seen.sum()), "slots": int(seen.size)}
+    if truth is None:
+        out.update(found_share=out["found"] / max(out["slots"], 1), denominator="slots", visibility_from=None)
+        return out
+    vis, path = truth
+    n_vis = int(vis.sum())
+    out.update(visible=n_vis, found_visible=int((seen & vis).sum()), found_not_visible=int((seen & ~vis).sum()),
+               denominator="visible", visibility_from=str(path))
+    out["found_share"] = out["found_visible"] / n_vis if n_vis else None
+    return out
+
+
 def _digitize_report(readers, names, detections, per_cam, tracks, lab, vcfg, n_frames, fps, marker_spacing_m,
-                     seed_labels) -> dict:
-    """What ``out/digitize.json`` holds: per camera detections and tracks, and the labelling."""
+                     seed_labels, truth=None) -> dict:
+    """What ``out/digitize.json`` holds: per camera detections and tracks, the labelling and
+    the sightings found (:func:`sightings_summary`)."""
     markers = lab.observations.markers
     seen = lab.observations.seen
     cams_report = {}
@@ -475,6 +601,7 @@ def _digitize_report(readers, names, detections, per_cam, tracks, lab, vcfg, n_f
             "expected_spacing_m": marker_spacing_m,
             "seeded": bool(seed_labels),
         },
+        "sightings": sightings_summary(seen, truth),
     }
 
 
@@ -545,6 +672,7 @@ def digitize_calibration(
     output=None,
     overlay: bool = True,
     progress=None,
+    overwrite: bool = False,
 ) -> Observations2D:
     """Digitise the calibration object's markers, one video or image per camera.
 
@@ -575,6 +703,9 @@ def digitize_calibration(
         Write ``calib_dir/overlay/<camera>.png`` with the labelled points.
     progress : callable, optional
         ``progress(cameras_done, cameras_total)``.
+    overwrite : bool
+        Replace an existing ``points2d.csv`` (the input of ``mocap calibrate``); without it
+        an existing file is refused before any image is read.
 
     Returns
     -------
@@ -584,7 +715,8 @@ def digitize_calibration(
     Raises
     ------
     InputFileError
-        No files, unreadable files, unknown cameras in the seed or the initial calibration.
+        No files, unreadable files, unknown cameras in the seed or the initial calibration;
+        ``points2d.csv`` exists and ``overwrite`` is false.
     MocapValueError
         A camera whose blobs cannot be labelled (message says what to add: a seed, an ROI).
     """
@@ -596,6 +728,8 @@ def digitize_calibration(
     from mocap.io.video import IMAGE_SUFFIXES, draw_overlay, open_video
 
     calib_dir = Path(calib_dir)
+    if output is not False and not overwrite:
+        refuse_existing_points(calib_dir / "points2d.csv" if output is None else Path(output))
     if object_path is None:
         object_path = calib_dir / "object.csv"
         if not object_path.is_file():

@@ -285,3 +285,48 @@ def write_session(session, session_dir, *, overwrite: bool = False, video: bool 
     for i, trial in enumerate(session.trials):
         _write_trial_truth(trial, cams, truth if i == 0 else truth / trial.name, written)
     return written
+
+
+def truth_visibility(trial_dir, *, cameras, markers, n_frames: int) -> tuple[np.ndarray, Path] | None:
+    """Which sightings of a synthetic trial were visible, from the truth :func:`write_session` wrote.
+
+    A trial of a session written here has its truth folder named in the session's
+    ``truth/session.json`` (``trials``: trial name -> folder), whose ``points2d.csv`` has a
+    ``visible`` column (0 where the marker is occluded from the camera).
+
+    Parameters
+    ----------
+    trial_dir : path-like
+        The trial folder (``session/trial_01``).
+    cameras, markers : sequence of str
+        Names, in the order of the array returned.
+    n_frames : int
+        Frames ``0 .. n_frames - 1``.
+
+    Returns
+    -------
+    (ndarray of bool, shape (C, n_frames, M), Path) or None
+        The visibility and the truth file it came from; None for a trial that is not of a
+        synthetic session, or whose truth does not cover these cameras, markers and frames.
+    """
+    trial_dir = Path(trial_dir).resolve()
+    root = trial_dir.parent
+    try:
+        meta = json.loads((root / "truth" / "session.json").read_text(encoding="utf-8"))
+        rel = meta["trials"][trial_dir.name]
+        path = root / rel / "points2d.csv"
+        df = pd.read_csv(path, usecols=["frame", "camera", "marker", "visible"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    cams, marks = list(cameras), list(markers)
+    if not (set(cams) <= set(df["camera"]) and set(marks) <= set(df["marker"])):
+        return None
+    df = df[df["camera"].isin(cams) & df["marker"].isin(marks)]
+    frames = df["frame"].to_numpy()
+    if frames.size == 0 or frames.min() != 0 or frames.max() != n_frames - 1:
+        return None
+    vis = np.zeros((len(cams), n_frames, len(marks)), dtype=bool)
+    c = df["camera"].map({n: i for i, n in enumerate(cams)}).to_numpy()
+    m = df["marker"].map({n: i for i, n in enumerate(marks)}).to_numpy()
+    vis[c, frames, m] = df["visible"].to_numpy() == 1
+    return vis, path

@@ -2,6 +2,7 @@
 
 import json
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -104,6 +105,11 @@ def test_outputs_written(digitized):
         assert ov.n_frames == 100 and ov.info.size == SIZE
     assert calls[-1][0] == calls[-1][1] == 2 * 4 * 100              # detection + overlay passes
     assert all(a <= b for a, b in calls)
+    # No truth beside this trial: the found share is over every camera x frame x marker
+    # slot, occluded ones included, and the file says so.
+    assert rep["sightings"] == {"found": int(visible.sum()), "slots": 4 * 100 * 2, "denominator": "slots",
+                                "found_share": visible.sum() / 800, "visibility_from": None}
+    assert not [p for p in (trial / "out").iterdir() if p.name.startswith(".staging")]
 
 
 @pytest.mark.slow
@@ -131,6 +137,70 @@ def test_seed_from_trial_toml_reverses_the_rule(tmp_path):
     obs = digitize_trial(tmp_path / "trial_01", overlay=False)
     err = np.linalg.norm(obs.uv[:, :, ::-1] - uv, axis=-1)          # names swapped by the seed
     assert err.max() < 0.1
+
+
+# ------------------------------------------------------------------ outputs: never unasked, all or nothing
+
+def test_existing_points2d_is_refused_without_overwrite(tmp_path):
+    """points2d.csv is the trial's input: digitize refuses to replace it unless --overwrite,
+    before any video is decoded (here there are none), in one line naming the file."""
+    from helpers import invoke
+
+    write_calibration_json(tmp_path / "calib" / "calibration.json", CameraSet(NAMES, small_cameras()).to_dict())
+    trial = tmp_path / "trial_01"
+    trial.mkdir()
+    (trial / "trial.toml").write_text(TOML.format(files=_files(), extra=""))
+    mine = "frame,camera,marker,u_px,v_px\n0,cam1,T1,1.0,2.0\n"
+    (trial / "points2d.csv").write_text(mine)
+    with pytest.raises(InputFileError, match=r"points2d\.csv.*exists.*--overwrite"):
+        digitize_trial(trial)
+    r = invoke(["digitize", trial])
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.exit_code == 2 and len(lines) == 1 and "points2d.csv" in lines[0] and "--overwrite" in lines[0]
+    assert (trial / "points2d.csv").read_text() == mine
+    # With --overwrite it goes on (and fails on the first missing video).
+    r = invoke(["digitize", trial, "--overwrite"])
+    assert r.exit_code == 2 and "cam1.avi" in r.stderr and (trial / "points2d.csv").read_text() == mine
+    calib = tmp_path / "calib"
+    (calib / "points2d.csv").write_text(mine)
+    r = invoke(["digitize", calib, "--calibration"])
+    assert r.exit_code == 2 and "--overwrite" in r.stderr and (calib / "points2d.csv").read_text() == mine
+
+
+@pytest.mark.slow
+def test_interrupted_digitize_leaves_the_previous_outputs_whole(tmp_path, monkeypatch):
+    """A digitisation that fails while writing its overlays (the slow part) publishes
+    nothing: the previous points2d.csv, digitize.json and every previous overlay stay (the
+    same files, not rewritten), and no staging folder or temporary file is left."""
+    import mocap.io.video as video_io
+
+    make_session(tmp_path, T=30, codec="GREY")
+    trial = tmp_path / "trial_01"
+    digitize_trial(trial, workers=1)
+    out = trial / "out"
+    before = {p: (p.stat().st_ino, p.stat().st_mtime_ns, p.read_bytes())
+              for p in [trial / "points2d.csv", out / "digitize.json", *sorted((out / "overlay").iterdir())]}
+    assert len(before) == 2 + 4
+    real = video_io.write_video
+
+    def failing(path, frames, **kw):
+        if Path(path).name == "cam3.avi":              # cam1 and cam2 are written first (one worker)
+            raise OSError(28, "No space left on device", str(path))
+        return real(path, frames, **kw)
+
+    monkeypatch.setattr(video_io, "write_video", failing)
+    with pytest.raises(OSError):
+        digitize_trial(trial, workers=1, overwrite=True)
+    after = {p: (p.stat().st_ino, p.stat().st_mtime_ns, p.read_bytes()) for p in before}
+    assert after == before
+    assert sorted(p.name for p in (out / "overlay").iterdir()) == [f"{c}.avi" for c in NAMES]
+    assert sorted(p.name for p in out.iterdir()) == ["digitize.json", "overlay"]
+    assert not [p for p in trial.iterdir() if p.name.startswith(".")]
+    # A digitisation without overlays removes the earlier ones: they showed other detections.
+    monkeypatch.setattr(video_io, "write_video", real)
+    digitize_trial(trial, overlay=False, overwrite=True)
+    assert sorted(p.name for p in out.iterdir()) == ["digitize.json"]
+    assert (trial / "points2d.csv").stat().st_ino != before[trial / "points2d.csv"][0]
 
 
 # ------------------------------------------------------------------ bad input

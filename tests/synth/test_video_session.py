@@ -35,7 +35,7 @@ def test_synth_writes_videos_and_their_table(video_session):
 
 @pytest.mark.slow
 def test_digitize_cube_and_trial_match_the_truth(video_session):
-    r = runner.invoke(app, ["digitize", str(video_session / "calib"), "--calibration", "--no-overlay"])
+    r = runner.invoke(app, ["digitize", str(video_session / "calib"), "--calibration", "--no-overlay", "--overwrite"])
     assert r.exit_code == 0, r.stderr
     truth_cal = json.loads((video_session / "truth" / "cameras.json").read_text())
     from mocap.camera.dlt import project
@@ -53,7 +53,7 @@ def test_digitize_cube_and_trial_match_the_truth(video_session):
     assert runner.invoke(app, ["calibrate", str(video_session / "calib")]).exit_code == 0
 
     trial = video_session / "trial_01"
-    r = runner.invoke(app, ["digitize", str(trial), "--no-overlay"])
+    r = runner.invoke(app, ["digitize", str(trial), "--no-overlay", "--overwrite"])
     assert r.exit_code == 0, r.stderr
     got = pd.read_csv(trial / "points2d.csv")
     truth = pd.read_csv(video_session / "truth" / "points2d.csv")
@@ -61,6 +61,12 @@ def test_digitize_cube_and_trial_match_the_truth(video_session):
     m = truth.merge(got, on=["frame", "camera", "marker"], suffixes=("_t", ""), how="left")
     found = m.u_px.notna()
     assert found.mean() > 0.98                       # every visible sighting, under its own name
+    # The found share is over the visible sightings (the truth knows them), not over every
+    # camera x frame x marker slot, occluded ones included (issue 24: 89.5 % for 2865 of 2866).
+    sight = json.loads((trial / "out" / "digitize.json").read_text())["sightings"]
+    assert sight["visible"] == len(truth) and sight["found_visible"] == int(found.sum())
+    assert sight["slots"] > sight["visible"]          # the trial has occlusions
+    assert f"{int(found.sum())} of {len(truth)} visible marker sightings found" in r.stdout
     err = np.hypot(m.u_px - m.u_px_t, m.v_px - m.v_px_t)[found]
     assert np.median(err) < 0.1 and err.max() < 0.5
     # 3D from video against 3D from the true 2D points.
@@ -82,6 +88,6 @@ def test_digitize_missing_video_is_a_clear_error(video_session, tmp_path):
     shutil.copytree(video_session / "calib", tmp_path / "calib")
     assert runner.invoke(app, ["calibrate", str(tmp_path / "calib")]).exit_code == 0
     (trial / "video" / "cam2.avi").unlink()
-    r = runner.invoke(app, ["digitize", str(trial), "--no-overlay"])
+    r = runner.invoke(app, ["digitize", str(trial), "--no-overlay", "--overwrite"])
     assert r.exit_code == 2
     assert "cam2.avi" in r.stderr and "Traceback" not in r.stderr
