@@ -16,6 +16,8 @@ The RCM functions are re-exported here. Arrays are time-first, metres and radian
 from .rcm import (
     DEFAULT_MAX_PHI2_RAD,
     DEFAULT_MIN_S3_M,
+    FRAME_SPREAD_MAX_DEG,
+    default_rcm_frame,
     forward_kinematics,
     ik_jacobian,
     joint_covariance,
@@ -24,6 +26,8 @@ from .rcm import (
     joint_accelerations_from_acceleration,
     joint_rates_from_velocity,
     rcm_frame_from_data,
+    rcm_frame_spread,
+    rotation_angle_deg,
     tool_velocities,
     validate_rotation,
 )
@@ -45,6 +49,7 @@ __all__ = [
     "shaft_axis", "tool_tip",
     "TrocarEstimate", "TrocarDrift", "estimate_trocar", "estimate_trocar_windows",
     "DEFAULT_MAX_PHI2_RAD", "DEFAULT_MIN_S3_M", "validate_rotation", "rcm_frame_from_data",
+    "default_rcm_frame", "rcm_frame_spread", "rotation_angle_deg", "FRAME_SPREAD_MAX_DEG",
     "inverse_kinematics", "ik_from_tip", "forward_kinematics", "tool_velocities",
     "joint_rates_from_velocity", "joint_accelerations_from_acceleration",
     "ik_jacobian", "joint_covariance", "TrocarCovariance", "trocar_covariance", "trocar_covariance_sandwich",

@@ -32,7 +32,9 @@ Contents
 * tool model: :func:`shaft_axis`, :func:`tool_tip`;
 * trocar: :func:`estimate_trocar` (closest-point LS, then the constrained-line maximum
   likelihood of §g), :func:`estimate_trocar_windows` (drift);
-* RCM frame: :func:`rcm_frame_from_data`, :func:`validate_rotation`;
+* RCM frame: :func:`default_rcm_frame` (the set-up's, independent of the motion),
+  :func:`rcm_frame_from_data` and :func:`rcm_frame_spread` (how well the data fix it),
+  :func:`validate_rotation`;
 * kinematics: :func:`inverse_kinematics`, :func:`ik_from_tip`, :func:`forward_kinematics`;
 * rates: :func:`tool_velocities` (eqs 6-7 with sliding insertion),
   :func:`joint_rates_from_velocity`, :func:`joint_accelerations_from_acceleration`;
@@ -113,6 +115,119 @@ def validate_rotation(R, *, atol: float = 1e-6) -> np.ndarray:
             f"right-handed (y_C = z_C x x_C); flip the sign of one axis"
         )
     return R
+
+
+def default_rcm_frame(up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """The RCM frame of a session that states none: fixed by the lab frame and ``up`` only.
+
+    * ``z_C = -up`` (vertical, down into the patient): at phi1 = phi2 = 0 (the zero pose)
+      the tool points straight down;
+    * ``x_C`` (first joint axis) = the lab axis most perpendicular to ``up`` (the first
+      of them on a tie: lab x for ``up = z``), made horizontal (its component along
+      ``up`` removed) -- the first joint axis parallel to the ground;
+    * ``y_C = z_C x x_C``.
+
+    It does not depend on the motion, so every trial of a session gets the same axes.
+    With the lab's ``up = +z`` it is ``x_C = +x``, ``y_C = -y``, ``z_C = -z``; phi1 then
+    turns the tool about the lab x axis (its tip towards +y for phi1 > 0) and phi2 tilts
+    it towards +x.
+
+    Parameters
+    ----------
+    up : array_like, shape (3,)
+        Lab vertical (pointing up), need not be unit.
+
+    Returns
+    -------
+    R_lab_rcm : ndarray, shape (3, 3)
+        Columns x_C, y_C, z_C in the lab frame.
+
+    Examples
+    --------
+    >>> default_rcm_frame()
+    array([[ 1.,  0.,  0.],
+           [ 0., -1.,  0.],
+           [ 0.,  0., -1.]])
+    """
+    up = _as_point(up, "up")
+    n = np.linalg.norm(up)
+    if not n > 0:
+        raise MocapValueError("up must be a non-zero vector")
+    up = up / n
+    lab = _EYE3[int(np.argmin(np.abs(_EYE3 @ up)))]
+    x = lab - (lab @ up) * up
+    x = x / np.linalg.norm(x)
+    z = -up
+    return np.column_stack([x, np.cross(z, x), z]) + 0.0
+
+
+#: Blocks of a trial over which :func:`rcm_frame_spread` refits the data-driven frame.
+FRAME_SPREAD_BLOCKS = 8
+
+#: Standard error (deg) of the data-driven frame above which it is called poorly
+#: determined. A turn alpha of x_C about z_C moves about alpha * |phi| between phi1 and
+#: phi2: 1 deg at the 25 deg (0.44 rad) excursions of the synthetic surgeon gives
+#: 0.008 rad, 2.3 times the joint noise of a trial whose frame is given (0.0033 rad RMS
+#: in ``make demo``), inside the 3x that makes trials comparable at the noise level.
+FRAME_SPREAD_MAX_DEG = 1.0
+
+
+def rotation_angle_deg(R_a, R_b) -> float:
+    """The angle (deg) of the rotation taking the axes ``R_a`` (3, 3) to ``R_b`` (3, 3).
+
+    ``atan2(sin, cos)`` of ``M = R_a^T R_b``: ``cos = (tr M - 1) / 2`` and ``sin`` the norm
+    of M's axial vector, accurate at small angles too (``acos`` alone is not).
+    """
+    M = np.asarray(R_a, float).T @ np.asarray(R_b, float)
+    axial = np.array([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]]) / 2.0
+    return math.degrees(math.atan2(float(np.linalg.norm(axial)), (np.trace(M) - 1.0) / 2.0))
+
+
+def rcm_frame_spread(directions, *, up=(0.0, 0.0, 1.0), n_blocks: int = FRAME_SPREAD_BLOCKS,
+                     **frame_options) -> dict:
+    """How well the shaft directions fix the data-driven RCM frame (:func:`rcm_frame_from_data`).
+
+    The valid directions are cut into ``n_blocks`` consecutive blocks, the frame is fitted
+    on each, and ``theta_k`` is the rotation angle from the whole trial's frame to block
+    k's. Treating the blocks as independent repeats of the motion, the standard error of
+    the whole-trial frame is ``sd_deg = sqrt(sum theta_k^2 / (K (K - 1)))``: about how
+    far another trial of the same set-up, with other movements, would put its axes. A
+    mean shaft a few degrees off vertical leaves the first axis (horizontal, normal to
+    the mean shaft) set by which way the tool happened to lean, and ``sd_deg`` is tens
+    of degrees.
+
+    Parameters
+    ----------
+    directions : array_like, shape (T, 3)
+        Shaft directions (lab frame); NaN rows are ignored.
+    up : array_like, shape (3,)
+        Lab vertical.
+    n_blocks : int
+        K >= 2 blocks (fewer when there are fewer than 10 directions per block).
+    **frame_options
+        Passed to :func:`rcm_frame_from_data`.
+
+    Returns
+    -------
+    dict
+        ``sd_deg`` (None with fewer than 2 blocks), ``block_angles_deg`` (K,),
+        ``n_blocks``, ``tilt_deg`` (angle of the mean shaft direction from straight down,
+        -up) and ``threshold_deg`` (:data:`FRAME_SPREAD_MAX_DEG`).
+    """
+    U = _as_vectors(directions, "directions")
+    U = U[np.all(np.isfinite(U), axis=1)]
+    R = rcm_frame_from_data(U, up=up, **frame_options)
+    upv = _as_point(up, "up")
+    tilt = math.degrees(math.acos(min(1.0, max(-1.0, float(-R[:, 2] @ upv) / np.linalg.norm(upv)))))
+    K = int(min(n_blocks, len(U) // 10))
+    angles = []
+    if K >= 2:
+        for block in np.array_split(U, K):
+            angles.append(rotation_angle_deg(R, rcm_frame_from_data(block, up=up, **frame_options)))
+    a = np.asarray(angles)
+    sd = float(np.sqrt(np.sum(a**2) / (K * (K - 1)))) if K >= 2 else None
+    return {"sd_deg": sd, "block_angles_deg": a, "n_blocks": K if K >= 2 else 0, "tilt_deg": tilt,
+            "threshold_deg": FRAME_SPREAD_MAX_DEG}
 
 
 def rcm_frame_from_data(directions, *, up=(0.0, 0.0, 1.0), horizontal_tolerance: float = 1.25) -> np.ndarray:
