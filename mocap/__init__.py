@@ -16,7 +16,8 @@ Skill metrics (:mod:`mocap.conditioning.metrics`, docs/metrics.md)
     skill_metrics, path_length, speed, count_velocity_peaks, idle_time, economy_of_volume,
     log_dimensionless_jerk, sparc, motion_frequency_95
 Tool, trocar and RCM kinematics (:mod:`mocap.robot`)
-    shaft_axis, tool_tip, estimate_trocar, estimate_trocar_windows, rcm_frame_from_data,
+    shaft_axis, tool_tip, estimate_trocar, estimate_trocar_windows, default_rcm_frame,
+    rcm_frame_from_data, rcm_frame_spread, trial_rcm_frame (the frame the pipeline uses),
     inverse_kinematics, ik_from_tip, forward_kinematics, joint_rates_from_velocity,
     joint_accelerations_from_acceleration, workspace_volume, joint_ranges, check_joint_limits
 SAR models (:mod:`mocap.robot.sar`, also as ``mocap.sar``)
@@ -86,6 +87,9 @@ _API = {
     "estimate_trocar": "mocap.robot.trocar",
     "estimate_trocar_windows": "mocap.robot.trocar_windows",
     "rcm_frame_from_data": "mocap.robot.rcm",
+    "default_rcm_frame": "mocap.robot.rcm",
+    "rcm_frame_spread": "mocap.robot.rcm",
+    "trial_rcm_frame": "mocap.pipeline.steps_robot",
     "inverse_kinematics": "mocap.robot.rcm",
     "ik_from_tip": "mocap.robot.rcm",
     "forward_kinematics": "mocap.robot.rcm",

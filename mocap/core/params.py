@@ -67,7 +67,7 @@ STEP_PARAMETERS = {
     "derivatives": {},
     "write_kinematics": {},
     "shaft_check": {"markers": "names"},
-    "rcm": {"trocar": _choices("trial", "estimate") + "|vector3", "frame": '"auto"|matrix3', "up": "vector3",
+    "rcm": {"trocar": _choices("trial", "estimate") + "|vector3", "frame": '"auto"|"data"|matrix3', "up": "vector3",
             "max_phi2_deg": "positive", "min_s3_m": "non-negative", "min_excursion_deg": "non-negative",
             "drift_window_s": "non-negative", "limits": "table", "robot": "str", "max_trocar_miss_m": "positive"},
     "export": {"formats": f"list({_choices('csv', 'mat', 'mot')})|empty", "nan_policy": _choices("drop", "keep", "error"),

@@ -2,6 +2,10 @@
 
 Every key of ``trial.toml`` has a default (docs/formats.md), so a folder holding only
 ``points2d.csv`` next to ``../calib/calibration.json`` is a valid trial.
+
+The set-up shared by a session's trials (the robot's RCM frame, a fixed trocar) may be
+stated once in ``session.toml`` in the trial's parent folder (beside ``calib/``); a
+trial inherits it, and its own ``trial.toml`` overrides it key by key.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from ..core.params import STEP_PARAMETERS, check_value
 from .toml import read_toml
 
 TRIAL_FILE = "trial.toml"
+#: The session's set-up, in the trial's parent folder, inherited by every trial.
+SESSION_FILE = "session.toml"
 POINTS2D_FILES = ("points2d.csv", "xypts.csv")
 #: A trial's own 3D data, read instead of 2D data (the first present, in this order).
 MARKERS3D_FILES = ("markers3d.csv", "markers3d.c3d", "markers3d.trc")
@@ -29,7 +35,7 @@ TRIAL_SCHEMA = {
          "lowpass": "table", "video": "table", "dltdv": "table", "sar": "table", "dynamics": "table",
          "metrics": "table"},
     "tool": {"markers": "names", "tip_offset_m": "number", "marker_spacing_m": "positive"},
-    "rcm": {"trocar_m": "any", "frame_rotation": "any"},
+    "rcm": {"trocar_m": "any", "frame_rotation": "matrix3"},
     # the keys that override step parameters have the kinds of those parameters
     "gaps": {"max_gap_s": STEP_PARAMETERS["fill"]["max_gap_s"]},
     "lowpass": {"cutoff_hz": STEP_PARAMETERS["lowpass"]["cutoff_hz"], "order": STEP_PARAMETERS["lowpass"]["order"]},
@@ -39,6 +45,13 @@ TRIAL_SCHEMA = {
               "reflection_mask": "bool", "overlay": "any", "roi": "table", "mask": "table", "seed": "table"},
 }
 KNOWN_KEYS = set(TRIAL_SCHEMA[""])
+
+#: Every key session.toml may hold: the set-up its trials share (a trial.toml key of the
+#: same name overrides it for that trial).
+SESSION_SCHEMA = {
+    "": {"rcm": "table"},
+    "rcm": {"trocar_m": "any", "frame_rotation": "matrix3"},
+}
 
 
 @dataclass(frozen=True)
@@ -64,6 +77,22 @@ class TrialConfig:
     image_height_px: float | None = None
     raw: dict = field(default_factory=dict)
     out_dir: Path | None = None
+    #: RCM axes (columns, calibration frame) stated by trial.toml or session.toml, else None.
+    frame_rotation: tuple | None = None
+    #: Where ``frame_rotation`` and ``trocar`` come from: "trial", "session" or None (not stated).
+    frame_from: str | None = None
+    trocar_from: str | None = None
+    #: The session.toml the trial inherits from (None when there is none).
+    session_file: Path | None = None
+
+    @property
+    def setup_files(self) -> tuple:
+        """The settings files the trial reads: trial.toml and, when present, session.toml."""
+        return (self.folder / TRIAL_FILE,) + ((self.session_file,) if self.session_file else ())
+
+    def setting_path(self, source: str | None) -> Path:
+        """The file a setting of ``source`` ("trial" or "session") was read from."""
+        return self.session_file if source == "session" and self.session_file else self.folder / TRIAL_FILE
 
     @property
     def out(self) -> Path:
@@ -107,16 +136,24 @@ def read_trial(folder) -> TrialConfig:
     if path.is_file():
         raw = read_toml(path)
     check_trial_keys(raw, path)
+    session_path = folder.parent / SESSION_FILE
+    session = read_session(session_path) if session_path.is_file() else {}
     tool = _get(raw, "tool", "table", path, {})
     rcm = _get(raw, "rcm", "table", path, {})
+    setup = {"trocar_m": (None, None), "frame_rotation": (None, None)}
+    for source, table, where in (("session", session.get("rcm", {}), session_path), ("trial", rcm, path)):
+        for key in setup:
+            if key in table:
+                setup[key] = (source, table[key])
+                if key == "trocar_m":
+                    _check_trocar(table[key], where)
+    trocar_from, trocar = setup["trocar_m"]
+    frame_from, frame = setup["frame_rotation"]
+    trocar = "estimate" if trocar is None else trocar
     gaps = _get(raw, "gaps", "table", path, {})
     lowpass = _get(raw, "lowpass", "table", path, {})
     dltdv = _get(raw, "dltdv", "table", path, {})
     calib = _get(raw, "calibration", "str", path, "../calib/calibration.json")
-    trocar = rcm.get("trocar_m", "estimate")
-    if not (trocar == "estimate" or (isinstance(trocar, list) and len(trocar) == 3
-                                     and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in trocar))):
-        raise InputFileError(path, f"expected \"estimate\" or [x, y, z] in metres, got {trocar!r}", field="rcm.trocar_m")
     return TrialConfig(
         folder=folder,
         rate_hz=_get(raw, "rate_hz", "positive", path, 100.0),
@@ -132,16 +169,51 @@ def read_trial(folder) -> TrialConfig:
         dltdv_cameras=_get(dltdv, "cameras", "names", path, None, "dltdv"),
         image_height_px=_get(dltdv, "image_height_px", "positive", path, None, "dltdv"),
         raw=raw,
+        frame_rotation=None if frame is None else tuple(tuple(float(v) for v in row) for row in frame),
+        frame_from=frame_from,
+        trocar_from=trocar_from,
+        session_file=session_path if session_path.is_file() else None,
     )
 
 
-def check_trial_keys(raw: dict, path) -> None:
+def _check_trocar(trocar, path) -> None:
+    if not (trocar == "estimate" or (isinstance(trocar, list) and len(trocar) == 3
+                                     and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in trocar))):
+        raise InputFileError(path, f"expected \"estimate\" or [x, y, z] in metres, got {trocar!r}", field="rcm.trocar_m")
+
+
+def read_session(path) -> dict:
+    """Read and check a ``session.toml`` (docs/formats.md): the set-up every trial beside it inherits.
+
+    Parameters
+    ----------
+    path : path-like
+        The file (``<session>/session.toml``).
+
+    Returns
+    -------
+    dict
+        The parsed TOML (``{"rcm": {"frame_rotation": ..., "trocar_m": ...}}``, keys optional).
+
+    Raises
+    ------
+    InputFileError
+        Not TOML, an unknown key (with a near-miss hint) or a value of the wrong kind.
+    """
+    raw = read_toml(path)
+    check_trial_keys(raw, path, SESSION_SCHEMA)
+    _get(raw, "rcm", "table", path, {})
+    return raw
+
+
+def check_trial_keys(raw: dict, path, schema=None) -> None:
     """Unknown keys and wrongly typed values in trial.toml are errors, with a near-miss hint.
 
     A misspelt key would otherwise be ignored and its default used without a word
-    (``[lowpass] cutof_hz = 2`` filtering at 5 Hz).
+    (``[lowpass] cutof_hz = 2`` filtering at 5 Hz). ``schema`` is :data:`TRIAL_SCHEMA`
+    by default (:data:`SESSION_SCHEMA` for session.toml).
     """
-    for section, allowed in TRIAL_SCHEMA.items():
+    for section, allowed in (TRIAL_SCHEMA if schema is None else schema).items():
         table = raw if section == "" else raw.get(section)
         if not isinstance(table, dict):
             continue                        # absent, or not a table: _get says so

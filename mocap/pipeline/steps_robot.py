@@ -39,10 +39,13 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
     --------------------------
     trocar : "trial" | "estimate" | [x, y, z]
         "trial" takes ``[rcm] trocar_m`` of trial.toml ("estimate" by default).
-    frame : "auto" | 3 x 3 list
-        RCM axes (columns) in the calibration frame; "auto" chooses them from the data
-        (z along the mean shaft direction, x where the shaft moves least), or
-        ``[rcm] frame_rotation`` of trial.toml when given there.
+    frame : "auto" | "data" | 3 x 3 list
+        RCM axes (columns) in the calibration frame. "auto": ``[rcm] frame_rotation`` of
+        trial.toml, else of session.toml, else the default frame (z_C down, x_C
+        horizontal; :func:`mocap.robot.default_rcm_frame`), the same for every trial of a
+        session. "data": fitted to this trial's shaft directions (z along the mean shaft
+        direction, x where the shaft moves least), with a warning when poorly
+        determined (:func:`trial_rcm_frame`).
     drift_window_s : float
         > 0: also estimate the trocar over sliding windows of this length and report the drift.
     max_trocar_miss_m : float
@@ -67,7 +70,8 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
     measured = (k.status[:, idx] == MEASURED).all(axis=1)
     X_measured = np.where(measured[:, None, None], X, np.nan)
     C, estimate = _rcm_trocar(state, trocar, X_measured, min_excursion_deg)
-    R, frame_source = _rcm_frame(state, frame, X_measured, up)
+    R, frame_source, spread = trial_rcm_frame(state.cfg, frame=frame, up=up,
+                                              directions=rcm.shaft_axis(X_measured)[1] if frame == "data" else None)
     ik = rcm.inverse_kinematics(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=state.cfg.tip_offset_m,
                                 max_phi2_rad=np.radians(max_phi2_deg), min_s3_m=min_s3_m)
     if estimate is None:
@@ -75,6 +79,10 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
     quality = _rcm_joints(state, idx, ik, C, R)
     quality.update({"trocar_source": "estimate" if estimate is not None else "given",
                     "frame_source": frame_source})
+    if estimate is None:
+        quality["trocar_given_in"] = _trocar_given_in(state.cfg, trocar)
+    if spread is not None:
+        quality["frame_data"] = spread
     if estimate is not None:
         quality["trocar_estimate"] = _trocar_estimate_quality(estimate)
     from .steps_uncertainty import joint_uncertainty
@@ -103,27 +111,81 @@ def _rcm_trocar(state, trocar, X_measured, min_excursion_deg):
     return C, None
 
 
-def _rcm_frame(state, frame, X_measured, up):
-    """RCM axes (3, 3) and where they came from."""
+#: ``rcm.frame_source`` of quality.json: where the RCM axes came from.
+FRAME_SOURCES = ("pipeline", "trial", "session", "default", "data")
+
+
+def trial_rcm_frame(cfg, *, frame="auto", up=(0.0, 0.0, 1.0), directions=None):
+    """The RCM axes a trial uses, and where they come from: the rule of the rcm stage.
+
+    ``frame = "auto"`` (the stage's default) takes ``[rcm] frame_rotation`` of the
+    trial's trial.toml, else of the session's session.toml, else
+    :func:`mocap.robot.default_rcm_frame` (z_C down, x_C horizontal along the lab axis
+    most perpendicular to ``up``): never the motion, so every trial of a session gets the
+    same axes. ``frame = "data"`` fits them to this trial's shaft ``directions``
+    (:func:`mocap.robot.rcm_frame_from_data`) and says how well they are determined
+    (:func:`mocap.robot.rcm_frame_spread`), warning when poorly. A 3 x 3 list is taken as
+    given (columns = axes in the calibration frame).
+
+    Parameters
+    ----------
+    cfg : mocap.io.trial.TrialConfig
+        From :func:`mocap.io.trial.read_trial`.
+    frame : "auto" | "data" | array_like, shape (3, 3)
+    up : array_like, shape (3,)
+        Lab vertical.
+    directions : array_like, shape (T, 3), optional
+        Shaft directions (lab frame, NaN = missing); needed for ``frame = "data"``.
+
+    Returns
+    -------
+    R_lab_rcm : ndarray, shape (3, 3)
+        Columns x_C, y_C, z_C in the calibration frame.
+    source : str
+        One of :data:`FRAME_SOURCES`.
+    spread : dict or None
+        For "data": :func:`mocap.robot.rcm_frame_spread` (``sd_deg``, ``tilt_deg`` ...).
+
+    Warns
+    -----
+    MocapWarning
+        "data" axes whose standard error exceeds ``FRAME_SPREAD_MAX_DEG``.
+    """
     from mocap import robot as rcm
 
-    cfg = state.cfg
-    rcm_cfg = cfg.raw.get("rcm", {}) if isinstance(cfg.raw.get("rcm", {}), dict) else {}
     if not isinstance(frame, str):
-        return _rotation_param(frame, "rcm: frame"), "pipeline"
+        return _rotation_param(frame, "rcm: frame"), "pipeline", None
+    if frame == "data":
+        if directions is None:
+            raise MocapValueError("rcm: frame = \"data\" needs the shaft directions")
+        R = rcm.rcm_frame_from_data(directions, up=up)
+        spread = rcm.rcm_frame_spread(directions, up=up)
+        sd = spread["sd_deg"]
+        if sd is not None and sd > spread["threshold_deg"]:
+            warnings.warn(
+                f"rcm: the axes fitted to this trial's shaft directions are poorly determined: their standard "
+                f"error over {spread['n_blocks']} blocks of the trial is {sd:.1f} deg (> "
+                f"{spread['threshold_deg']:g} deg; mean shaft {spread['tilt_deg']:.1f} deg from vertical), so "
+                "another trial would get other axes; state the robot's frame in session.toml "
+                "[rcm] frame_rotation, or use frame = \"auto\"", MocapWarning, stacklevel=3)
+        return R, "data", {**spread, "block_angles_deg": spread["block_angles_deg"].tolist()}
     if frame != "auto":
-        raise MocapValueError(f"rcm: frame must be \"auto\" or a 3 x 3 rotation, got {frame!r}")
-    if "frame_rotation" in rcm_cfg:
-        where = f"{cfg.folder / 'trial.toml'}: field 'rcm.frame_rotation'"
-        return _rotation_param(rcm_cfg["frame_rotation"], where), "trial.toml"
-    _, u = rcm.shaft_axis(X_measured)
-    return rcm.rcm_frame_from_data(u, up=up), "auto"
+        raise MocapValueError(f"rcm: frame must be \"auto\", \"data\" or a 3 x 3 rotation, got {frame!r}")
+    if cfg.frame_rotation is not None:
+        where = f"{cfg.setting_path(cfg.frame_from)}: field 'rcm.frame_rotation'"
+        return _rotation_param(cfg.frame_rotation, where), cfg.frame_from, None
+    return rcm.default_rcm_frame(up), "default", None
+
+
+def _trocar_given_in(cfg, trocar) -> str:
+    """Where a given trocar was stated: "pipeline", "trial" or "session"."""
+    return (cfg.trocar_from or "trial") if isinstance(trocar, str) and trocar == "trial" else "pipeline"
 
 
 def _check_given_trocar(state, C, miss, max_trocar_miss_m):
     """A given trocar must lie on the shaft lines: far from them the joints are garbage."""
     if miss.size and np.median(miss) > max_trocar_miss_m:
-        raise InputFileError(state.cfg.folder / "trial.toml",
+        raise InputFileError(state.cfg.setting_path(state.cfg.trocar_from),
                              f"the trocar {np.round(C, 4).tolist()} m is {np.median(miss) * 1e3:.0f} mm (median) "
                              f"from the tool's shaft lines, more than {max_trocar_miss_m * 1e3:.0f} mm: it is not "
                              "the point the tool pivots about (wrong units or frame?); give it in metres in the "

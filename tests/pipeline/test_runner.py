@@ -126,7 +126,7 @@ def test_rcm_joints_in_the_true_frame(copy_trial, calibrated_session):
     res = run_trial(load_pipeline(JOINT_INPUTS), trial)
     assert res.status == "ok", res.reason
     q = json.loads((trial / "out" / "quality.json").read_text())
-    assert q["rcm"]["frame_source"] == "trial.toml" and q["rcm"]["trocar_source"] == "given"
+    assert q["rcm"]["frame_source"] == "trial" and q["rcm"]["trocar_source"] == "given"
     j = pd.read_csv(trial / "out" / "joints.csv")
     tj = pd.read_csv(calibrated_session / "truth" / "joints.csv")
     ok = (j.status == "measured").to_numpy()
