@@ -203,13 +203,15 @@ def make_calibrated_session(root, *, seed, duration_s=20.0, **kw):
 
 def copy_trial_to(session, root, name="trial_01"):
     """Copy trial ``name`` of the session folder ``session`` (without its out/) into ``root``,
-    with calib/ beside it (copied once); returns the copied trial folder."""
+    with calib/ and session.toml beside it (copied once); returns the copied trial folder."""
     import shutil
     from pathlib import Path
 
     session, root = Path(session), Path(root)
     if not (root / "calib").exists():
         shutil.copytree(session / "calib", root / "calib")
+        if (session / "session.toml").is_file():
+            shutil.copy2(session / "session.toml", root / "session.toml")
     shutil.copytree(session / name, root / name, ignore=shutil.ignore_patterns("out"))
     return root / name
 

@@ -538,6 +538,35 @@ class ToolTruth:
     def trocar_m(self) -> np.ndarray:
         return self.motion.trocar_m
 
+    def joints_in(self, R_lab_rcm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The joints, exactly, in another RCM frame with the same trocar.
+
+        ``joints`` are in the frame the motion was drawn in (``R_lab_rcm``); the same
+        shaft motion has other φ1, φ2 in another frame (s3 is the same). From the exact
+        tip position, velocity and acceleration: :func:`mocap.robot.ik_from_tip` and the
+        inverses of eqs 6-7 (docs/equations.md §f.4), no finite differences.
+
+        Parameters
+        ----------
+        R_lab_rcm : array_like, shape (3, 3)
+            Columns = the frame's axes in the lab frame.
+
+        Returns
+        -------
+        q, dq, ddq : ndarray, shape (T, 3)
+            ``(φ1 [rad], φ2 [rad], s3 [m])`` and their first and second time derivatives.
+        """
+        from mocap.robot import ik_from_tip, joint_accelerations_from_acceleration, joint_rates_from_velocity
+
+        i = self.marker_names.index(TIP)
+        tip, v, a = self.positions_m[:, i], self.velocities_m_s[:, i], self.accelerations_m_s2[:, i]
+        C = self.motion.trocar_m
+        j = ik_from_tip(tip, trocar_m=C, R_lab_rcm=R_lab_rcm)
+        rates = joint_rates_from_velocity(tip - C, v, R_lab_rcm=R_lab_rcm)
+        accs = joint_accelerations_from_acceleration(tip - C, v, a, R_lab_rcm=R_lab_rcm)
+        return (np.column_stack([j.phi1_rad, j.phi2_rad, j.s3_m]), np.column_stack(rates),
+                np.column_stack(accs))
+
     @property
     def R_lab_rcm(self) -> np.ndarray:
         return self.motion.R_lab_rcm
@@ -952,6 +981,11 @@ class SyntheticSession:
     trials : tuple of SyntheticTrial
     calib_uv_frames_px : ndarray, shape (C, K, N, 2)
         Every digitised frame of the static cube (K = ``calib_frames``).
+
+    The robot is mounted once per session: :attr:`frame_rotation` is the session's RCM
+    frame (the pipeline's default, :func:`mocap.robot.default_rcm_frame`), the frame of
+    the truth's joints (:meth:`truth_joints`); each trial's motion is drawn in a frame of
+    its own (``tool.R_lab_rcm``), which only makes the movements vary.
     """
 
     seed: int
@@ -963,6 +997,18 @@ class SyntheticSession:
     calib_uv_px: np.ndarray
     trials: tuple[SyntheticTrial, ...]
     calib_uv_frames_px: np.ndarray | None = None
+
+    @property
+    def frame_rotation(self) -> np.ndarray:
+        """(3, 3): the session's RCM axes (columns) in the lab frame, z up: x_C = x, z_C = -z."""
+        from mocap.robot import default_rcm_frame
+
+        return default_rcm_frame((0.0, 0.0, 1.0))
+
+    def truth_joints(self, trial) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A trial's exact joints in the session frame, ``(q, dq, ddq)`` each (T, 3) (ToolTruth.joints_in)."""
+        t = self.trial(trial) if isinstance(trial, str) else trial
+        return t.tool.joints_in(self.frame_rotation)
 
     def trial(self, name: str) -> SyntheticTrial:
         for t in self.trials:

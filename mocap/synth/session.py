@@ -2,6 +2,7 @@
 
 ```
 session/
+  session.toml                                                                 (the robot's RCM frame)
   calib/object.csv, calib/points2d.csv
   trial_01/trial.toml, trial_01/points2d.csv
   trial_02/ ...
@@ -11,6 +12,9 @@ session/
 ```
 
 ``calib/calibration.json`` is not written: that is the output of ``mocap calibrate``.
+``session.toml`` states the session's RCM frame (``[rcm] frame_rotation``, the pipeline's
+default frame), and ``truth/joints.csv`` holds the exact joints in that frame, so the
+pipeline's ``joints.csv`` equals it to the noise out of the box.
 Every file goes through :func:`mocap.io.atomic.atomic_write`.
 """
 
@@ -119,8 +123,23 @@ def _markers3d_frame(tool) -> pd.DataFrame:
     return pd.DataFrame(cols)[MARKERS3D_COLUMNS]
 
 
-def _joints_frame(tool) -> pd.DataFrame:
-    q, qd, qdd = tool.joints, tool.joints_vel, tool.joints_acc
+def session_toml(session) -> str:
+    """The ``session.toml`` text of a synthetic session: the RCM frame of its truth."""
+    rows = ", ".join("[" + ", ".join(_toml_number(v) for v in row) + "]" for row in session.frame_rotation)
+    origin = f" (seed {session.seed})" if session.seed is not None else ""
+    return (
+        f"# Synthetic session written by mocap.synth{origin}: the set-up every trial inherits\n"
+        "# (a trial's trial.toml overrides it key by key; docs/formats.md).\n"
+        "\n[rcm]\n"
+        "# The robot's RCM axes x_C, y_C, z_C (columns) in the calibration frame: z_C down into the\n"
+        "# patient, x_C (first joint axis) horizontal along lab x -- the pipeline's default frame.\n"
+        "# truth/joints.csv is expressed in it.\n"
+        f"frame_rotation = [{rows}]\n"
+    )
+
+
+def _joints_frame(tool, R_lab_rcm) -> pd.DataFrame:
+    q, qd, qdd = tool.joints_in(R_lab_rcm)
     tip = tool.tip_m
     cols = {"frame": np.arange(len(q)), "time_s": tool.time_s}
     for i, (name, unit) in enumerate((("phi1", "rad"), ("phi2", "rad"), ("s3", "m"))):
@@ -143,14 +162,16 @@ def _occlusions_frame(trial) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=OCCLUSIONS_COLUMNS)
 
 
-def _write_trial_truth(trial, cameras, folder: Path, written: list) -> None:
+def _write_trial_truth(trial, cameras, folder: Path, written: list, R_lab_rcm) -> None:
     tool = trial.tool
     _write_csv(folder / "markers3d.csv", _markers3d_frame(tool), TRUTH_FORMAT, written)
-    _write_csv(folder / "joints.csv", _joints_frame(tool), TRUTH_FORMAT, written)
+    _write_csv(folder / "joints.csv", _joints_frame(tool, R_lab_rcm), TRUTH_FORMAT, written)
     _write_json(folder / "trocar.json", {
         "trocar_m": tool.trocar_m.tolist(),
-        "frame_rotation": tool.R_lab_rcm.tolist(),
-        "frame_rotation_columns": "x_C, y_C, z_C of the RCM frame in the calibration frame",
+        "frame_rotation": np.asarray(R_lab_rcm).tolist(),
+        "frame_rotation_columns": "x_C, y_C, z_C of the RCM frame in the calibration frame (that of joints.csv "
+                                  "and session.toml)",
+        "motion_frame_rotation": tool.R_lab_rcm.tolist(),
         "tip_offset_m": tool.tip_offset_m,
         "marker_spacing_m": tool.marker_spacing_m,
         "markers": list(tool.tool_markers),
@@ -246,6 +267,8 @@ def write_session(session, session_dir, *, overwrite: bool = False, video: bool 
     root.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     cams = session.cameras
+    write_text_atomic(root / "session.toml", session_toml(session))
+    written.append(root / "session.toml")
 
     # Calibration.
     obj = pd.DataFrame({"marker": list(session.object_names)})
@@ -283,5 +306,5 @@ def write_session(session, session_dir, *, overwrite: bool = False, video: bool 
         "trials": {t.name: ("truth" if i == 0 else f"truth/{t.name}") for i, t in enumerate(session.trials)},
     }, written)
     for i, trial in enumerate(session.trials):
-        _write_trial_truth(trial, cams, truth if i == 0 else truth / trial.name, written)
+        _write_trial_truth(trial, cams, truth if i == 0 else truth / trial.name, written, session.frame_rotation)
     return written

@@ -382,8 +382,10 @@ def test_random_occlusion_intervals():
 
 @pytest.mark.slow
 def test_written_layout_and_columns(written, session, trial):
-    assert sorted(p.name for p in written.iterdir()) == ["calib", "trial_01", "truth"]
+    assert sorted(p.name for p in written.iterdir()) == ["calib", "session.toml", "trial_01", "truth"]
     assert not (written / "calib" / "calibration.json").exists()
+    setup = tomllib.loads((written / "session.toml").read_text())
+    assert setup == {"rcm": {"frame_rotation": session.frame_rotation.tolist()}}
     obj = pd.read_csv(written / "calib" / "object.csv")
     assert list(obj.columns) == ["marker", "x_m", "y_m", "z_m"]
     assert np.array_equal(obj[["x_m", "y_m", "z_m"]].to_numpy(), session.object_points_m)
@@ -422,15 +424,28 @@ def test_written_truth(written, session, trial):
                        atol=1e-9)
     jt = pd.read_csv(truth / "joints.csv")
     assert list(jt.columns) == JOINTS_COLUMNS
-    assert np.allclose(jt[["phi1_rad", "phi2_rad", "s3_m"]].to_numpy(), trial.tool.joints, atol=1e-9)
-    assert np.allclose(jt[["phi1_rad_s2", "phi2_rad_s2", "s3_m_s2"]].to_numpy(), trial.tool.joints_acc, atol=1e-9)
+    # the joints in the session's frame (session.toml): the §f.1 formula written out gives the tip
+    q = jt[["phi1_rad", "phi2_rad", "s3_m"]].to_numpy()
+    R = session.frame_rotation
+    u = np.stack([np.sin(q[:, 1]), -np.sin(q[:, 0]) * np.cos(q[:, 1]), np.cos(q[:, 0]) * np.cos(q[:, 1])], axis=1)
+    assert np.allclose(trial.tool.trocar_m + q[:, 2:] * (u @ R.T), trial.tool.tip_m, atol=1e-8)
+    assert np.allclose(q[:, 2], trial.tool.joints[:, 2], atol=1e-9)             # s3 has no frame
+    assert np.abs(q[:, :2] - trial.tool.joints[:, :2]).max() > 0.05          # phi1, phi2 have one
+    q_s, dq_s, ddq_s = session.truth_joints(trial)
+    assert np.allclose(q, q_s, atol=1e-9)
+    assert np.allclose(jt[["phi1_rad_s", "phi2_rad_s", "s3_m_s"]].to_numpy(), dq_s, atol=1e-9)
+    assert np.allclose(jt[["phi1_rad_s2", "phi2_rad_s2", "s3_m_s2"]].to_numpy(), ddq_s, atol=1e-9)
+    # in the motion's own frame, the joints it was drawn with
+    q_m, dq_m, ddq_m = trial.tool.joints_in(trial.tool.R_lab_rcm)
+    assert np.allclose(q_m, trial.tool.joints, atol=1e-12) and np.allclose(dq_m, trial.tool.joints_vel, atol=1e-11)
+    assert np.allclose(ddq_m, trial.tool.joints_acc, atol=1e-10)
     assert np.allclose(jt[["tip_x_m", "tip_y_m", "tip_z_m"]].to_numpy(), trial.tool.tip_m, atol=1e-9)
     assert np.allclose(jt.time_s, np.arange(T) / 100.0, atol=1e-12)
 
     troc = json.loads((truth / "trocar.json").read_text())
     assert np.allclose(troc["trocar_m"], trial.tool.trocar_m, rtol=0, atol=0)
-    assert np.array(troc["frame_rotation"]).shape == (3, 3)
-    assert np.array_equal(np.array(troc["frame_rotation"]), trial.tool.R_lab_rcm)
+    assert np.array_equal(np.array(troc["frame_rotation"]), session.frame_rotation)
+    assert np.array_equal(np.array(troc["motion_frame_rotation"]), trial.tool.R_lab_rcm)
 
     cams = json.loads((truth / "cameras.json").read_text())
     assert [c["name"] for c in cams["cameras"]] == ["cam1", "cam2", "cam3", "cam4"]
