@@ -236,7 +236,7 @@ def _section_rcm(o: _Outputs) -> str:
         ("RCM miss distance, RMS (mm)", _f(rcm.get("miss_rms_m"), 3, 1e3)),
         ("RCM miss distance, max (mm)", _f(rcm.get("miss_max_m"), 3, 1e3)),
         ("frames near singular", _f(rcm.get("n_near_singular"))),
-        ("frame of the RCM axes", str(rcm.get("frame_source", "–"))),
+        ("RCM frame (axes in the calibration frame)", _frame_line(rcm)),
         ("tip velocity eq 6 vs finite differences, RMS (m/s)", _g(rcm.get("tip_velocity_eq6_vs_fd_rms_m_s")))
         if "tip_velocity_eq6_vs_fd_rms_m_s" in rcm else None,
     ]))
@@ -276,6 +276,31 @@ def _section_rcm(o: _Outputs) -> str:
                      + _table(("", "x_rcm", "y_rcm", "z_rcm"),
                               [[a, *(_f(v, 4) for v in row)] for a, row in zip("xyz", rot)]))
     return "".join(parts) + "</section>"
+
+
+#: What each ``rcm.frame_source`` of quality.json means, for the report.
+_FRAME_SOURCES = {
+    "session": "session.toml", "trial": "trial.toml", "pipeline": "the pipeline file",
+    "default": "the default: no session.toml or trial.toml states one",
+    "data": "fitted to this trial's shaft directions",
+}
+
+
+def _frame_line(rcm) -> str:
+    """One line: where the RCM axes come from, x_C and z_C, and for a data frame its standard error."""
+    src = str(rcm.get("frame_source", "–"))
+    line = f"{src} ({_FRAME_SOURCES[src]})" if src in _FRAME_SOURCES else src
+    rot = rcm.get("frame_rotation")
+    if isinstance(rot, list) and len(rot) == 3 and all(isinstance(r, list) and len(r) == 3 for r in rot):
+        col = [[r[i] for r in rot] for i in (0, 2)]
+        if all(_num(v) for c in col for v in c):
+            line += "; x_C = (" + ", ".join(f"{v:.3f}" for v in col[0]) + "), z_C = (" + \
+                ", ".join(f"{v:.3f}" for v in col[1]) + ")"
+    data = _d(rcm.get("frame_data"))
+    if _num(data.get("sd_deg")):
+        poor = _num(data.get("threshold_deg")) and data["sd_deg"] > data["threshold_deg"]
+        line += f"; standard error {data['sd_deg']:.1f}°" + (" (poorly determined)" if poor else "")
+    return line
 
 
 def _ratio(value, limit) -> str:
