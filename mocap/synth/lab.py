@@ -51,6 +51,9 @@ TROCAR_NOMINAL_M = (0.5, 0.5, 0.8)
 #: Names of the shaft markers, proximal to distal, and of the tip pseudo-marker.
 TOOL_MARKERS = ("T1", "T2")
 TIP = "tip"
+#: The RCM frame of every synthetic session (columns x_C, y_C, z_C in the lab frame, z up):
+#: z_C down, x_C along lab x -- the pipeline's default frame (a test checks they agree).
+SESSION_FRAME = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
 
 
 # ------------------------------------------------------------------ small helpers
@@ -542,9 +545,11 @@ class ToolTruth:
         """The joints, exactly, in another RCM frame with the same trocar.
 
         ``joints`` are in the frame the motion was drawn in (``R_lab_rcm``); the same
-        shaft motion has other φ1, φ2 in another frame (s3 is the same). From the exact
-        tip position, velocity and acceleration: :func:`mocap.robot.ik_from_tip` and the
-        inverses of eqs 6-7 (docs/equations.md §f.4), no finite differences.
+        shaft motion has other φ1, φ2 in another frame (s3 is the same). The shaft
+        direction and its derivatives are exact, ``u = (tip - T2) / tip_offset_m`` from the
+        marker jets; in the frame, ``v = Rᵀu``, ``φ2 = asin v_x`` and
+        ``φ1 = atan2(-v_y, v_z)`` (docs/equations.md §f.2) are differentiated in closed
+        form here (independently of :mod:`mocap.robot`, which the truth checks).
 
         Parameters
         ----------
@@ -556,16 +561,22 @@ class ToolTruth:
         q, dq, ddq : ndarray, shape (T, 3)
             ``(φ1 [rad], φ2 [rad], s3 [m])`` and their first and second time derivatives.
         """
-        from mocap.robot import ik_from_tip, joint_accelerations_from_acceleration, joint_rates_from_velocity
-
-        i = self.marker_names.index(TIP)
-        tip, v, a = self.positions_m[:, i], self.velocities_m_s[:, i], self.accelerations_m_s2[:, i]
-        C = self.motion.trocar_m
-        j = ik_from_tip(tip, trocar_m=C, R_lab_rcm=R_lab_rcm)
-        rates = joint_rates_from_velocity(tip - C, v, R_lab_rcm=R_lab_rcm)
-        accs = joint_accelerations_from_acceleration(tip - C, v, a, R_lab_rcm=R_lab_rcm)
-        return (np.column_stack([j.phi1_rad, j.phi2_rad, j.s3_m]), np.column_stack(rates),
-                np.column_stack(accs))
+        R = np.asarray(R_lab_rcm, dtype=float)
+        i, k = self.marker_names.index(TIP), self.marker_names.index(self.tool_markers[-1])
+        jets = (self.positions_m, self.velocities_m_s, self.accelerations_m_s2)
+        v, v1, v2 = ((J[:, i] - J[:, k]) / self.tip_offset_m @ R for J in jets)     # (T, 3) each, in {C}
+        x, x1, x2 = v[:, 0], v1[:, 0], v2[:, 0]
+        c = np.sqrt(1.0 - x * x)
+        p2, p2_1, p2_2 = np.arcsin(x), x1 / c, x2 / c + x * x1 * x1 / c**3
+        a, a1, a2 = -v[:, 1], -v1[:, 1], -v2[:, 1]
+        b, b1, b2 = v[:, 2], v1[:, 2], v2[:, 2]
+        n, d = b * a1 - a * b1, a * a + b * b
+        n1, d1 = b * a2 - a * b2, 2.0 * (a * a1 + b * b1)
+        p1 = np.unwrap(np.arctan2(a, b))
+        p1_1, p1_2 = n / d, (n1 * d - n * d1) / d**2
+        s3 = self.joints[:, 2]
+        return (np.column_stack([p1, p2, s3]), np.column_stack([p1_1, p2_1, self.joints_vel[:, 2]]),
+                np.column_stack([p1_2, p2_2, self.joints_acc[:, 2]]))
 
     @property
     def R_lab_rcm(self) -> np.ndarray:
@@ -1000,10 +1011,8 @@ class SyntheticSession:
 
     @property
     def frame_rotation(self) -> np.ndarray:
-        """(3, 3): the session's RCM axes (columns) in the lab frame, z up: x_C = x, z_C = -z."""
-        from mocap.robot import default_rcm_frame
-
-        return default_rcm_frame((0.0, 0.0, 1.0))
+        """(3, 3): the session's RCM axes (columns) in the lab frame, :data:`SESSION_FRAME`."""
+        return np.array(SESSION_FRAME, dtype=float)
 
     def truth_joints(self, trial) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """A trial's exact joints in the session frame, ``(q, dq, ddq)`` each (T, 3) (ToolTruth.joints_in)."""

@@ -79,3 +79,10 @@ def test_spread_small_for_a_steady_tilted_tool():
 def test_spread_of_too_few_directions_is_unknown():
     s = rcm.rcm_frame_spread(np.tile([0.1, 0.0, -1.0], (15, 1)))
     assert s["sd_deg"] is None and s["n_blocks"] == 0
+
+
+def test_the_synthetic_sessions_frame_is_the_default():
+    """mocap synth writes its truth in the frame a session without session.toml gets."""
+    from mocap.synth.lab import SESSION_FRAME
+
+    np.testing.assert_array_equal(np.array(SESSION_FRAME), rcm.default_rcm_frame())
