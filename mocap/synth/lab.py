@@ -51,6 +51,9 @@ TROCAR_NOMINAL_M = (0.5, 0.5, 0.8)
 #: Names of the shaft markers, proximal to distal, and of the tip pseudo-marker.
 TOOL_MARKERS = ("T1", "T2")
 TIP = "tip"
+#: The RCM frame of every synthetic session (columns x_C, y_C, z_C in the lab frame, z up):
+#: z_C down, x_C along lab x -- the pipeline's default frame (a test checks they agree).
+SESSION_FRAME = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0))
 
 
 # ------------------------------------------------------------------ small helpers
@@ -538,6 +541,43 @@ class ToolTruth:
     def trocar_m(self) -> np.ndarray:
         return self.motion.trocar_m
 
+    def joints_in(self, R_lab_rcm) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The joints, exactly, in another RCM frame with the same trocar.
+
+        ``joints`` are in the frame the motion was drawn in (``R_lab_rcm``); the same
+        shaft motion has other φ1, φ2 in another frame (s3 is the same). The shaft
+        direction and its derivatives are exact, ``u = (tip - T2) / tip_offset_m`` from the
+        marker jets; in the frame, ``v = Rᵀu``, ``φ2 = asin v_x`` and
+        ``φ1 = atan2(-v_y, v_z)`` (docs/equations.md §f.2) are differentiated in closed
+        form here (independently of :mod:`mocap.robot`, which the truth checks).
+
+        Parameters
+        ----------
+        R_lab_rcm : array_like, shape (3, 3)
+            Columns = the frame's axes in the lab frame.
+
+        Returns
+        -------
+        q, dq, ddq : ndarray, shape (T, 3)
+            ``(φ1 [rad], φ2 [rad], s3 [m])`` and their first and second time derivatives.
+        """
+        R = np.asarray(R_lab_rcm, dtype=float)
+        i, k = self.marker_names.index(TIP), self.marker_names.index(self.tool_markers[-1])
+        jets = (self.positions_m, self.velocities_m_s, self.accelerations_m_s2)
+        v, v1, v2 = ((J[:, i] - J[:, k]) / self.tip_offset_m @ R for J in jets)     # (T, 3) each, in {C}
+        x, x1, x2 = v[:, 0], v1[:, 0], v2[:, 0]
+        c = np.sqrt(1.0 - x * x)
+        p2, p2_1, p2_2 = np.arcsin(x), x1 / c, x2 / c + x * x1 * x1 / c**3
+        a, a1, a2 = -v[:, 1], -v1[:, 1], -v2[:, 1]
+        b, b1, b2 = v[:, 2], v1[:, 2], v2[:, 2]
+        n, d = b * a1 - a * b1, a * a + b * b
+        n1, d1 = b * a2 - a * b2, 2.0 * (a * a1 + b * b1)
+        p1 = np.unwrap(np.arctan2(a, b))
+        p1_1, p1_2 = n / d, (n1 * d - n * d1) / d**2
+        s3 = self.joints[:, 2]
+        return (np.column_stack([p1, p2, s3]), np.column_stack([p1_1, p2_1, self.joints_vel[:, 2]]),
+                np.column_stack([p1_2, p2_2, self.joints_acc[:, 2]]))
+
     @property
     def R_lab_rcm(self) -> np.ndarray:
         return self.motion.R_lab_rcm
@@ -952,6 +992,11 @@ class SyntheticSession:
     trials : tuple of SyntheticTrial
     calib_uv_frames_px : ndarray, shape (C, K, N, 2)
         Every digitised frame of the static cube (K = ``calib_frames``).
+
+    The robot is mounted once per session: :attr:`frame_rotation` is the session's RCM
+    frame (the pipeline's default, :func:`mocap.robot.default_rcm_frame`), the frame of
+    the truth's joints (:meth:`truth_joints`); each trial's motion is drawn in a frame of
+    its own (``tool.R_lab_rcm``), which only makes the movements vary.
     """
 
     seed: int
@@ -963,6 +1008,16 @@ class SyntheticSession:
     calib_uv_px: np.ndarray
     trials: tuple[SyntheticTrial, ...]
     calib_uv_frames_px: np.ndarray | None = None
+
+    @property
+    def frame_rotation(self) -> np.ndarray:
+        """(3, 3): the session's RCM axes (columns) in the lab frame, :data:`SESSION_FRAME`."""
+        return np.array(SESSION_FRAME, dtype=float)
+
+    def truth_joints(self, trial) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A trial's exact joints in the session frame, ``(q, dq, ddq)`` each (T, 3) (ToolTruth.joints_in)."""
+        t = self.trial(trial) if isinstance(trial, str) else trial
+        return t.tool.joints_in(self.frame_rotation)
 
     def trial(self, name: str) -> SyntheticTrial:
         for t in self.trials:
