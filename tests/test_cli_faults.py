@@ -337,8 +337,12 @@ def test_pixel_typo_is_dropped_and_the_point_retriangulated(copy_trial):
     assert d < 0.003                                     # noise of 3 cameras instead of 4; it was metres
     assert fixed.loc[(frame, "T1"), "n_cameras"] == 3
     assert fixed.loc[(frame, "T1"), "residual_px"] < 5
-    other = fixed.drop(index=(frame, "T1"))
-    pd.testing.assert_frame_equal(other, good.drop(index=(frame, "T1")))
+    other, good_other = fixed.drop(index=(frame, "T1")), good.drop(index=(frame, "T1"))
+    sd = ["x_sd_m", "y_sd_m", "z_sd_m"]
+    pd.testing.assert_frame_equal(other.drop(columns=sd), good_other.drop(columns=sd))
+    # the SDs scale with the trial's pixel noise, estimated from all its residuals: one
+    # observation fewer moves that estimate a little, and the SDs with it (< 1 %)
+    np.testing.assert_allclose(other[sd].to_numpy(float), good_other[sd].to_numpy(float), rtol=0.01)
     tri = json.loads((trial / "out" / "triangulation.json").read_text())
     g = tri["gross_errors"]
     assert g["n_dropped"] == 1 and g["observations"][0]["camera"] == cam and g["observations"][0]["frame"] == frame
@@ -359,7 +363,7 @@ def test_pixel_typo_seen_by_two_cameras_leaves_the_point_missing(copy_trial):
 def test_normal_data_is_unchanged_by_the_gross_error_rule(copy_trial):
     """No observation of clean data comes near the threshold: the default output equals the
     triangulation with the rule switched off, byte for byte."""
-    from mocap.pipeline.steps_camera import triangulate_trial
+    from mocap.pipeline.steps_camera import triangulate_stage
 
     trial = copy_trial()
     r = invoke(["triangulate", trial])
@@ -367,7 +371,7 @@ def test_normal_data_is_unchanged_by_the_gross_error_rule(copy_trial):
     default = (trial / "out" / "markers3d.csv").read_bytes()
     tri = json.loads((trial / "out" / "triangulation.json").read_text())
     assert tri["gross_errors"]["n_dropped"] == 0 and tri["gross_errors"]["threshold_px"] >= 10
-    triangulate_trial(trial, gross_error_px=float("inf"))
+    triangulate_stage(trial, gross_error_px=float("inf"))      # what `mocap triangulate` runs
     assert (trial / "out" / "markers3d.csv").read_bytes() == default
 
 

@@ -160,10 +160,18 @@ def test_fdm_joint_rates_agree_with_velocity_inversion(calibrated_session, tmp_p
         fdm = j[col].to_numpy()[ok]
         # Two second-order routes through the same data: O((2 pi f dt)^2 / 6) apart, < 1 %.
         assert np.sqrt(np.mean((inv[ok] - fdm) ** 2)) < 0.01 * np.sqrt(np.mean(fdm**2)), col
+    from scipy.signal import butter, filtfilt
+
     tj = pd.read_csv(calibrated_session / "truth" / "joints.csv")
-    # And against the exact derivatives: the 5 Hz low-pass removes the 8-12 Hz tremor only.
-    err = np.sqrt(np.nanmean((j.phi1_rad_s - tj.phi1_rad_s) ** 2))
-    assert err < 0.05 * np.sqrt(np.mean(tj.phi1_rad_s**2))
+    # And against the exact derivatives: the 5 Hz low-pass removes the 8-12 Hz tremor only,
+    # so the rates equal the truth's rates through the same zero-phase filter (order 2 per
+    # pass), and differ from the unfiltered truth by what that filter takes out.
+    exact = tj.phi1_rad_s.to_numpy()
+    filtered = filtfilt(*butter(2, 5.0 / 50.0), exact)
+    rms = np.sqrt(np.mean(exact**2))
+    assert np.sqrt(np.nanmean((j.phi1_rad_s - filtered) ** 2)) < 0.02 * rms
+    err, removed = np.sqrt(np.nanmean((j.phi1_rad_s - exact) ** 2)), np.sqrt(np.mean((exact - filtered) ** 2))
+    assert abs(err - removed) < 0.2 * removed
 
 
 @pytest.mark.slow
