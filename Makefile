@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 MOCAP  := $(VENV)/bin/mocap
 DEMO   := demo/session
 
-.PHONY: install demo demo-video test test-fast bench clean
+.PHONY: install demo demo-video test test-fast bench bench-quick bench-long clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -43,14 +43,18 @@ test: install
 test-fast: install
 	$(PY) -m pytest -q -m "not slow"
 
+# Every bench that README.md and docs/ cite, in one sitting, into bench/results/<UTC date>-<rev>.txt
+# with the machine, the date and the git revision: about 20 minutes on an idle 2-core machine.
+# bench-quick: every script with tiny sizes (2-3 minutes), a check that they run, figures meaningless.
+# bench-long: the configurations too long for `make bench` (bench/dynamics.py with every method and mode).
 bench: install
-	$(PY) bench/triangulate.py
-	$(PY) bench/conditioning.py
-	$(PY) bench/accuracy.py
-	$(PY) bench/dynamics.py
-	$(PY) bench/digitize.py
-	$(PY) bench/sar_tables.py
-	$(PY) bench/batch.py
+	$(PY) bench/run_all.py
+
+bench-quick: install
+	$(PY) bench/run_all.py --profile quick
+
+bench-long: install
+	$(PY) bench/run_all.py --profile long
 
 clean:
 	rm -rf demo .pytest_cache

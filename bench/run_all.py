@@ -1,0 +1,462 @@
+"""Run every bench script that README.md and docs/ cite, in one sitting, into one result file.
+
+Run from the repository root (``make bench`` does)::
+
+    .venv/bin/python bench/run_all.py [--profile full|quick|long] [--only NAME,...] [--list] [--out FILE]
+
+* ``full`` (the default, ``make bench``): the configurations the figures in README.md and
+  docs/*.md come from, cheap scripts first; about 20 minutes on an idle 2-core machine.
+* ``quick`` (``make bench-quick``): every script with tiny sizes, a check that each starts
+  and prints its table (2-3 minutes); its figures mean nothing.
+* ``long`` (``make bench-long``): the configurations left out of ``full`` because one of
+  them alone takes several minutes (``bench/dynamics.py`` with every method and mode).
+
+The output goes to ``bench/results/<UTC date>-<short git rev>.txt`` (``-dirty`` when the work
+tree has uncommitted changes, ``-quick`` / ``-long`` for those profiles; ``-2``, ``-3`` … when
+the name is taken), written as ``<name>.partial`` while the run lasts and renamed at its end.
+It starts with the date and time (UTC), the git revision, the CPU (``lscpu``), cores, memory,
+Python and package versions, and the environment variables that change the timings; then,
+per script, the command, the load average before it, its output, its exit status, its wall
+time and the CPU time of its processes. A table of every step closes the file. Every line
+is also printed as it comes.
+
+The scripts run one after another in child processes of this interpreter, with the
+repository root first on ``PYTHONPATH`` (so that their own ``python -m mocap.cli`` children
+import this tree's code). Nothing in the scripts is changed: the arguments are those the
+documents cite. A script that fails is recorded and the run goes on; the exit status is 1
+if any failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import re
+import resource
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+# bench/ holds scripts named like modules: keep it off the path.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != ROOT / "bench"]
+RESULTS = ROOT / "bench" / "results"
+
+#: Environment variables that change what the scripts measure (thread pools, the interpreter).
+TIMING_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+              "PYTHONHASHSEED", "PYTHONOPTIMIZE")
+#: Distributions whose versions go in the header (the first name found of each tuple).
+PACKAGES = (("numpy",), ("scipy",), ("pandas",), ("matplotlib",), ("pin",), ("opencv-python-headless",
+            "opencv-python"), ("dask",), ("distributed",), ("typer",))
+#: The modules whose import times the ``imports`` step reports, in the order a pipeline run meets them.
+IMPORTED = ("mocap.cli", "typer", "rich", "numpy", "pandas", "scipy.signal", "pinocchio")
+
+
+@dataclass
+class Step:
+    """One bench script (or a few commands) and what it is for.
+
+    ``commands`` are argument lists; ``{py}`` is this interpreter, ``{tmp}`` the run's
+    temporary folder, ``{session}`` the shared 10-minute session (made by the ``session``
+    step, which every step that names ``{session}`` needs). ``estimate_s`` is the expected
+    wall time on an idle 2-core machine, ``cites`` the figures it produces.
+    """
+
+    name: str
+    commands: list
+    estimate_s: float
+    cites: str = ""
+    echo: bool = True
+    post: object = None
+    tags: tuple = ()
+    result: dict = field(default_factory=dict)
+
+
+def _py(script, *args):
+    return ["{py}", f"bench/{script}", *map(str, args)]
+
+
+def _session(minutes):
+    return [["{py}", "-m", "mocap.cli", "synth", "{session}", "--duration", f"{60 * minutes:g}", "--trials", "1"],
+            ["{py}", "-m", "mocap.cli", "calibrate", "{session}/calib"]]
+
+
+def condition_numbers(path):
+    """One line: the condition number of each camera's normalised DLT system in a calibration.json."""
+    import json
+    import statistics
+
+    k = [c["condition_number"] for c in json.loads(Path(path).read_text())["cameras"]]
+    return (f"condition numbers of the normalised systems: {', '.join(f'{x:.3f}' for x in k)} "
+            f"(mean {statistics.mean(k):.3f}, median {statistics.median(k):.3f})")
+
+
+def _calibration_seed1(duration_s):
+    return [["{py}", "-m", "mocap.cli", "synth", "{tmp}/seed1", "--seed", "1", "--trials", "1",
+             "--duration", str(duration_s)],
+            ["{py}", "-m", "mocap.cli", "calibrate", "{tmp}/seed1/calib"],
+            ["{py}", "bench/run_all.py", "--condition-numbers", "{tmp}/seed1/calib/calibration.json"]]
+
+
+def _imports():
+    code = "; ".join(f"import {m}" for m in IMPORTED if m != "typer")   # mocap.cli imports typer
+    return [["{py}", "-X", "importtime", "-c", code]]
+
+
+def summarise_imports(lines):
+    """The cumulative import time of each module of IMPORTED, from ``python -X importtime``."""
+    cum = {}
+    for line in lines:
+        m = re.match(r"import time:\s+\d+\s+\|\s+(\d+)\s+\|\s*(\S+)\s*$", line)
+        if m and m.group(2) in IMPORTED and m.group(2) not in cum:
+            cum[m.group(2)] = int(m.group(1)) / 1e6
+    out = ["cumulative import times (python -X importtime, in this order, each without what was "
+           "already imported):"]
+    out += [f"  {name:14s} {cum[name]:6.2f} s" if name in cum else f"  {name:14s}   (not imported)"
+            for name in IMPORTED]
+    return out
+
+
+def summarise_gap_filling(steps):
+    """Pooled filled-sample RMS per method over the accuracy runs of several seeds."""
+    per = {}
+    seeds = 0
+    for s in steps:
+        if "accuracy-seeds" not in s.tags or s.result.get("rc") != 0:
+            continue
+        seeds += 1
+        section = False
+        for line in s.result.get("lines", []):
+            if line.startswith("gap filling"):
+                section = True
+                continue
+            m = re.match(r"\s+(.+?)\s+(\d+(?:\.\d+)?)\s+\((\d+) samples\)", line) if section else None
+            if m:
+                per.setdefault(m.group(1), []).append((float(m.group(2)), int(m.group(3))))
+            elif section and line.strip() == "":
+                section = False
+    if seeds < 2 or not per:
+        return []
+    out = [f"gap filling over {seeds} seeds of bench/accuracy.py (filled samples vs truth, mm):",
+           f"  {'method':28s} {'pooled RMS':>10s} {'mean of seeds':>14s} {'range':>13s}"]
+    for name, vals in per.items():
+        n = sum(k for _, k in vals)
+        pooled = (sum(r * r * k for r, k in vals) / n) ** 0.5
+        rs = [r for r, _ in vals]
+        out.append(f"  {name:28s} {pooled:10.2f} {sum(rs) / len(rs):14.2f} {min(rs):6.2f}-{max(rs):.2f}")
+    names = list(per)
+    if len(names) >= 2 and all(len(per[k]) == seeds for k in names):
+        for other in names[1:]:
+            wins = sum(a[0] < b[0] for a, b in zip(per[names[0]], per[other]))
+            out.append(f"  {names[0]} below {other} on {wins} of {seeds} seeds")
+    return out
+
+
+def summarise_coverage(lines):
+    """Per-seed spread of bench/uncertainty.py's coverage table (range, SD) and the trocar's mean d²."""
+    head = next((ln.split() for ln in lines if ln.startswith("seed ")), None)
+    rows = [ln.split() for ln in lines if re.match(r"\s*\d+\s+[\d.]+%", ln)]
+    if not head or len(rows) < 2:
+        return []
+    names = head[1:-2]                                   # position ... s3 (the last two words: "trocar d²")
+    out = [f"coverage per seed over {len(rows)} seeds (bench/uncertainty.py's rows): range, SD (n - 1)"]
+    for i, name in enumerate(names, 1):
+        v = [float(r[i].rstrip("%")) for r in rows]
+        m = sum(v) / len(v)
+        sd = (sum((x - m) ** 2 for x in v) / (len(v) - 1)) ** 0.5
+        out.append(f"  {name:9s} {min(v):5.1f}-{max(v):5.1f} %   SD {sd:4.1f} %")
+    d2 = [float(r[-1]) for r in rows]
+    out.append(f"  trocar d²: mean {sum(d2) / len(d2):.2f} (E[chi2_3] = 3), inside the 95 % ellipsoid "
+               f"(d² <= 7.815) in {sum(x <= 7.814727903251178 for x in d2)} of {len(d2)}")
+    return out
+
+
+ACCURACY_SEEDS = range(1, 9)
+
+
+def profile_steps(profile):
+    """The steps of a profile, cheap ones first."""
+    if profile == "quick":
+        return [
+            Step("imports", _imports(), 4, echo=False, post=summarise_imports),
+            Step("calibration-seed1", _calibration_seed1(5), 5),
+            Step("triangulate", [_py("triangulate.py")], 15),
+            Step("conditioning", [_py("conditioning.py", 6000)], 4),
+            Step("dynamics-rcm", [_py("dynamics.py", "--minutes", 0.1, "--methods", "servo,RK45",
+                                      "--modes", "decoupled,coupled")], 6),
+            Step("dynamics-sar", [_py("dynamics.py", "--robot", "sar", "--minutes", 0.02, "--methods",
+                                      "servo,LSODA", "--modes", "decoupled,coupled")], 5),
+            Step("digitize", [_py("digitize.py", "--frames", 10)], 10),
+            Step("sar_tables", [_py("sar_tables.py", "--trials", 20)], 3),
+            Step("accuracy-seed1", [_py("accuracy.py", "--seed", 1, "--duration", 5, "--windows", 2)], 8),
+            Step("session", _session(0.1), 5),
+            Step("pipeline", [_py("pipeline.py", "--session", "{session}", "--methods", "servo,RK45",
+                                  "--cli-runs", 1)], 15),
+            Step("pipeline-warm", [_py("pipeline.py", "--session", "{session}", "--methods", "servo,servo-nounc",
+                                       "--warm", "--cli-runs", 0)], 8),
+            Step("report", [_py("report.py", "--session", "{session}", "--repeat", 1)], 15),
+            Step("uncertainty", [_py("uncertainty.py", "--seeds", 2, "--trocar-sessions", 20,
+                                     "--cost-duration", 6)], 10, post=summarise_coverage),
+            Step("batch", [_py("batch.py", "--trials", 4, "--duration", 2, "--runs", "1,2,cluster",
+                               "--rounds", 1)], 20),
+            Step("calibrate", [_py("calibrate.py", "--seeds", 1, "--calib-frames", 1, "--no-timing")], 8),
+        ]
+    if profile == "long":
+        return [
+            Step("dynamics-rcm-all", [_py("dynamics.py")], 330,
+                 "bench/dynamics.py's own default: RCM, 10 min, servo/RK45/LSODA, decoupled and coupled"),
+            Step("dynamics-sar-all", [_py("dynamics.py", "--robot", "sar", "--minutes", 1)], 240,
+                 "SAR, 1 min, every method and mode"),
+        ]
+    return [
+        Step("imports", _imports(), 4, "README Dynamics: 'a fresh process spends about 2 s importing: "
+             "scipy.signal, pandas, Pinocchio, typer and rich'", echo=False, post=summarise_imports),
+        Step("calibration-seed1", _calibration_seed1(5), 5,
+             "README Calibration: reprojection per camera, control points, leave-one-out, condition number"),
+        Step("triangulate", [_py("triangulate.py")], 15,
+             "README Triangulation speed table; the 10-minute trial's read/solve/write and whole command"),
+        Step("conditioning", [_py("conditioning.py")], 40,
+             "README Filter: the chain at 60,000 frames (ms, ratio to scipy) and at 600,000 frames"),
+        Step("dynamics-rcm", [_py("dynamics.py", "--minutes", 1, "--methods", "servo,LSODA",
+                                  "--modes", "decoupled,coupled")], 15,
+             "the drives alone on the RCM (real-time factors; coupled against decoupled)"),
+        Step("dynamics-sar", [_py("dynamics.py", "--robot", "sar", "--minutes", "0.3333", "--methods",
+                                  "servo,LSODA", "--modes", "decoupled,coupled")], 45,
+             "docs/dynamics.md, README Robots: the SAR's coupled mode against decoupled on a 20 s trial"),
+        Step("digitize", [_py("digitize.py")], 75, "README From video: accuracy and frames/s (GREY, FFV1)"),
+        Step("sar_tables", [_py("sar_tables.py")], 90,
+             "README SAR: Table 2, Table 3, Figure 9 (1500 trials per cell, the default seed)"),
+        *[Step(f"accuracy-seed{s}", [_py("accuracy.py", "--seed", s)], 15,
+               "README's synthetic-session figures: calibration, triangulated positions, Conditioning "
+               "table, RCM, Rigid shaft" if s == 1 else "README Gap filling over 8 sessions (the summary at the end)",
+               tags=("accuracy-seeds",)) for s in ACCURACY_SEEDS],
+        Step("session", _session(10), 12, "the 10-minute trial (mocap synth, seed 0; mocap calibrate) of "
+             "bench/pipeline.py and bench/report.py"),
+        Step("pipeline", [_py("pipeline.py", "--session", "{session}", "--methods", "servo,RK45",
+                              "--cli-runs", 5)], 115,
+             "README Dynamics table (stages, servo and RK45), fresh `mocap run` 5 runs, servo vs RK45 "
+             "agreement; docs/dynamics.md"),
+        Step("pipeline-warm", [_py("pipeline.py", "--session", "{session}", "--methods", "servo,servo-nounc",
+                                   "--warm", "--cli-runs", 0)], 20,
+             "README Dynamics 'in a warm process'; README Uncertainty cost on the shipped pipeline "
+             "(wall and CPU, with and without); docs/uncertainty.md"),
+        Step("report", [_py("report.py", "--session", "{session}", "--repeat", 3)], 75,
+             "docs/architecture.md: the report stage against the previous drawing and plain figures"),
+        Step("uncertainty", [_py("uncertainty.py")], 120,
+             "README Uncertainty and docs/uncertainty.md: coverage over 40 seeds x 20 s, 300 trocar fits, "
+             "the cost on the triangulation-to-joints chain (10 minutes)", post=summarise_coverage),
+        Step("batch", [_py("batch.py", "--trials", 20, "--duration", 10, "--runs", "1,2,cluster",
+                           "--rounds", 2)], 180,
+             "README Batch and docs/cluster.md: --jobs 1, --jobs 2 and the 2-worker Dask cluster"),
+        Step("calibrate", [_py("calibrate.py", "--seeds", "1,2,3,4,5,6,7,8", "--calib-frames", "1,10")], 330,
+             "README Wand calibration, docs/calibration.md: refinement time and the 48-session table"),
+    ]
+
+
+def _run(cmd, env):
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=ROOT).stdout.strip()
+
+
+def git_revision():
+    rev = _run(["git", "rev-parse", "--short", "HEAD"], None) or "unknown"
+    branch = _run(["git", "rev-parse", "--abbrev-ref", "HEAD"], None)
+    changed = [line for line in _run(["git", "status", "--porcelain", "--untracked-files=no"], None).splitlines()
+               if line.strip()]
+    return rev, branch, changed
+
+
+def machine_lines():
+    info = {}
+    try:
+        for line in subprocess.run(["lscpu"], capture_output=True, text=True, env={**os.environ, "LC_ALL": "C"}
+                                   ).stdout.splitlines():
+            key, _, value = line.partition(":")
+            info[key.strip()] = value.strip()
+    except OSError:
+        pass
+    mem = "?"
+    try:
+        kb = int(re.search(r"MemTotal:\s+(\d+)", Path("/proc/meminfo").read_text()).group(1))
+        mem = f"{kb / 1024 ** 2:.1f} GiB"
+    except (OSError, AttributeError):
+        pass
+    cores = info.get("Core(s) per socket"), info.get("Socket(s)"), info.get("Thread(s) per core")
+    lines = [f"cpu: {info.get('Model name', platform.processor() or '?')}"
+             + (f" ({info['Hypervisor vendor']} virtual machine)" if info.get("Hypervisor vendor") else ""),
+             f"cores: {os.cpu_count()} logical CPUs"
+             + (f" = {cores[1]} socket(s) x {cores[0]} core(s) x {cores[2]} thread(s)" if all(cores) else ""),
+             f"memory: {mem}",
+             f"os: {platform.platform()}"]
+    return lines
+
+
+def version_lines():
+    vers = []
+    for names in PACKAGES:
+        for name in names:
+            try:
+                vers.append(f"{name} {metadata.version(name)}")
+                break
+            except metadata.PackageNotFoundError:
+                continue
+    env = ", ".join(f"{k}={os.environ[k]}" for k in TIMING_ENV if k in os.environ) or "none set"
+    return [f"python: {platform.python_version()} ({sys.executable})",
+            "packages: " + ", ".join(vers),
+            f"environment ({', '.join(TIMING_ENV)}): {env}"]
+
+
+def load():
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def utc_now():
+    return dt.datetime.now(dt.timezone.utc)
+
+
+def result_path(profile, rev, dirty):
+    stem = f"{utc_now():%Y-%m-%d}-{rev}" + ("-dirty" if dirty else "") + ("" if profile == "full" else f"-{profile}")
+    path, k = RESULTS / f"{stem}.txt", 1
+    while path.exists() or path.with_suffix(".txt.partial").exists():
+        k += 1
+        path = RESULTS / f"{stem}-{k}.txt"
+    return path
+
+
+class Log:
+    """Every line to the result file (flushed) and to stdout."""
+
+    def __init__(self, path: Path):
+        self.file = path.open("w", encoding="utf-8")
+
+    def __call__(self, text="", to_file=True):
+        for line in str(text).split("\n"):
+            if to_file:
+                self.file.write(line + "\n")
+            print(line, flush=True)
+        self.file.flush()
+
+
+def _substitute(arg, subst):
+    """``arg`` with ``{py}``, ``{tmp}`` and ``{session}`` replaced (no other braces touched)."""
+    for key, value in subst.items():
+        arg = arg.replace("{" + key + "}", value)
+    return arg
+
+
+def run_step(step, n, total, subst, env, log):
+    log(f"\n== [{n}/{total}] {step.name}" + (f": {step.cites}" if step.cites else ""))
+    log(f"   load average before: {load()}   started {utc_now():%H:%M:%S} UTC   "
+        f"(estimate on an idle 2-core machine: {step.estimate_s:.0f} s)")
+    lines, rc = [], 0
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    for cmd in step.commands:
+        argv = [_substitute(a, subst) for a in cmd]
+        shown = " ".join(shlex.quote(a) for a in argv).replace(sys.executable, "python")
+        log(f"$ {shown}")
+        proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True, bufsize=1)
+        for line in proc.stdout:
+            line = line.rstrip("\n")
+            lines.append(line)
+            if step.echo:
+                log(line)
+        rc = proc.wait()
+        if rc != 0:
+            if not step.echo:
+                log("\n".join(lines[-20:]))
+            break
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    if step.post and rc == 0:
+        log("\n".join(step.post(lines)))
+    log(f"-- {step.name}: exit {rc}, wall {wall:.1f} s, CPU of its processes {cpu:.1f} s, "
+        f"load average after: {load()}")
+    step.result = {"rc": rc, "wall": wall, "cpu": cpu, "lines": lines}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", choices=("full", "quick", "long"), default="full")
+    ap.add_argument("--only", help="comma-separated step names (see --list); the session step is added "
+                    "when a step needs it")
+    ap.add_argument("--list", action="store_true", help="print the steps, their commands and estimates; run nothing")
+    ap.add_argument("--out", type=Path, help="result file (default: bench/results/<UTC date>-<rev>.txt)")
+    ap.add_argument("--condition-numbers", type=Path, metavar="CALIBRATION_JSON", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.condition_numbers:
+        print(condition_numbers(args.condition_numbers))
+        return 0
+
+    steps = profile_steps(args.profile)
+    if args.only:
+        wanted = {w.strip() for w in args.only.split(",") if w.strip()}
+        unknown = wanted - {s.name for s in steps}
+        if unknown:
+            raise SystemExit(f"--only: no step {', '.join(sorted(unknown))} in profile {args.profile} "
+                             f"(steps: {', '.join(s.name for s in steps)})")
+        if any("{session}" in a for s in steps if s.name in wanted for c in s.commands for a in c):
+            wanted.add("session")
+        steps = [s for s in steps if s.name in wanted]
+    estimate = sum(s.estimate_s for s in steps)
+    if args.list:
+        for s in steps:
+            print(f"{s.name:18s} ~{s.estimate_s:4.0f} s  "
+                  + " && ".join(" ".join(c).replace("{py}", "python") for c in s.commands))
+            if s.cites:
+                print(f"{'':26s}{s.cites}")
+        print(f"estimated total on an idle 2-core machine: {estimate / 60:.1f} min")
+        return 0
+
+    rev, branch, changed = git_revision()
+    path = args.out or result_path(args.profile, rev, bool(changed))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    log = Log(partial)
+    start = utc_now()
+    log(f"# mocap benchmarks, profile {args.profile} (bench/run_all.py)")
+    log(f"date: {start:%Y-%m-%d %H:%M:%S} UTC")
+    log(f"git: {rev} (branch {branch})" + (f", with uncommitted changes to {len(changed)} tracked file(s): "
+                                           + ", ".join(c[3:] for c in changed) if changed else ", work tree clean"))
+    log("\n".join(machine_lines() + version_lines()))
+    log(f"load average at start (1, 5, 15 min): {load()}"
+        + ("   NOTE: the machine is not idle" if os.getloadavg()[0] > 0.5 else ""))
+    log(f"steps: {len(steps)}, estimated {estimate / 60:.1f} min on an idle 2-core machine")
+
+    env = {**os.environ, "PYTHONUNBUFFERED": "1",
+           "PYTHONPATH": os.pathsep.join([str(ROOT)] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep)
+                                                         if p])}
+    with tempfile.TemporaryDirectory(prefix="mocap-bench-all-") as tmp:
+        subst = {"py": sys.executable, "tmp": tmp, "session": str(Path(tmp) / "session")}
+        for n, step in enumerate(steps, 1):
+            run_step(step, n, len(steps), subst, env, log)
+    summary = summarise_gap_filling(steps)
+    if summary:
+        log("\n== summary")
+        log("\n".join(summary))
+    total = (utc_now() - start).total_seconds()
+    log(f"\n== steps ({start:%Y-%m-%d} from {start:%H:%M} UTC, git {rev})")
+    log(f"{'step':20s} {'exit':>4s} {'wall s':>8s} {'CPU s':>8s} {'estimate s':>10s}")
+    for s in steps:
+        r = s.result
+        log(f"{s.name:20s} {r.get('rc', '-'):>4} {r.get('wall', float('nan')):8.1f} "
+            f"{r.get('cpu', float('nan')):8.1f} {s.estimate_s:10.0f}")
+    failed = [s.name for s in steps if s.result.get("rc") != 0]
+    log(f"total wall {total / 60:.1f} min; load average at the end: {load()}"
+        + (f"; FAILED: {', '.join(failed)}" if failed else "; every step exited 0"))
+    log.file.close()
+    partial.replace(path)
+    print(f"\nresults: {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
