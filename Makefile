@@ -43,12 +43,14 @@ test: install
 test-fast: install
 	$(PY) -m pytest -q -m "not slow"
 
-# Every bench that README.md and docs/ cite, in one sitting, into bench/results/<UTC date>-<rev>.txt
-# with the machine, the date and the git revision: about 20 minutes on an idle 2-core machine.
-# bench-quick: every script with tiny sizes (2-3 minutes), a check that they run, figures meaningless.
-# bench-long: the configurations too long for `make bench` (bench/dynamics.py with every method and mode).
+# Every bench script whose figures README.md and docs/ quote, in one sitting, into
+# bench/results/<UTC date>-<rev>.txt under a header naming the date, revision and machine:
+# about 21 minutes on an idle 2-core machine (bench/README.md maps figures to steps).
+# bench-quick (or `make bench BENCH_QUICK=1`): every script at its smallest size, about
+# 2 minutes, a check that they run (its figures mean nothing).
+# bench-long: the configurations too long for `make bench` (bench/dynamics.py, every method and mode).
 bench: install
-	$(PY) bench/run_all.py
+	$(PY) bench/run_all.py $(if $(filter-out 0,$(BENCH_QUICK)),--profile quick)
 
 bench-quick: install
 	$(PY) bench/run_all.py --profile quick

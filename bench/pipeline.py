@@ -166,8 +166,9 @@ def main():
               "(quality.json 'seconds', 'cpu_seconds'); on a busy shared machine CPU time is the stable figure")
         for what, idx in (("wall", 1), ("CPU", 4)):
             print(f"\n{what} time")
-            print(f"{'stage':18s}" + "".join(f"{m + ' (s)':>14s}" for m in methods)
-                  + "".join(f"{m + '/' + first:>14s}" for m in methods[1:]))
+            # two spaces before each heading keep the columns apart when a heading is wider than 12
+            print(f"{'stage':18s}" + "".join(f"  {m + ' (s)':>12s}" for m in methods)
+                  + "".join(f"  {m + '/' + first:>12s}" for m in methods[1:]))
             for s in results[first][idx]:
                 base = results[first][idx][s]
                 row = f"{s:18s}" + "".join(f"{results[m][idx].get(s, float('nan')):14.2f}" for m in methods)

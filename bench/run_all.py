@@ -66,13 +66,15 @@ class Step:
     ``commands`` are argument lists; ``{py}`` is this interpreter, ``{tmp}`` the run's
     temporary folder, ``{session}`` the shared 10-minute session (made by the ``session``
     step, which every step that names ``{session}`` needs). ``estimate_s`` is the expected
-    wall time on an idle 2-core machine, ``cites`` the figures it produces.
+    wall time on an idle 2-core machine, ``cites`` the figures it produces and ``where``
+    the places that quote them, each ``"FILE#HEADING"`` (see :func:`find_section`).
     """
 
     name: str
     commands: list
     estimate_s: float
     cites: str = ""
+    where: tuple = ()
     echo: bool = True
     post: object = None
     tags: tuple = ()
@@ -179,6 +181,8 @@ def summarise_coverage(lines):
 
 
 ACCURACY_SEEDS = range(1, 9)
+DYN_SPEED = "docs/dynamics.md#Speed: a 10-minute trial through the whole pipeline"
+UNC_COST = "docs/uncertainty.md#Cost"
 
 
 def profile_steps(profile):
@@ -215,48 +219,59 @@ def profile_steps(profile):
             Step("dynamics-sar-all", [_py("dynamics.py", "--robot", "sar", "--minutes", 1)], 240,
                  "SAR, 1 min, every method and mode"),
         ]
+    readme = "README.md#"
     return [
-        Step("imports", _imports(), 4, "README Dynamics: 'a fresh process spends about 2 s importing: "
-             "scipy.signal, pandas, Pinocchio, typer and rich'", echo=False, post=summarise_imports),
-        Step("calibration-seed1", _calibration_seed1(5), 5,
-             "README Calibration: reprojection per camera, control points, leave-one-out, condition number"),
-        Step("triangulate", [_py("triangulate.py")], 15,
-             "README Triangulation speed table; the 10-minute trial's read/solve/write and whole command"),
-        Step("conditioning", [_py("conditioning.py")], 40,
-             "README Filter: the chain at 60,000 frames (ms, ratio to scipy) and at 600,000 frames"),
+        Step("imports", _imports(), 4, "a fresh process's import times (scipy.signal, pandas, Pinocchio, "
+             "typer and rich)", (readme + "Dynamics", DYN_SPEED), echo=False, post=summarise_imports),
+        Step("calibration-seed1", _calibration_seed1(5), 5, "the synthetic session's calibration: reprojection "
+             "per camera, control points, leave-one-out, condition number", (readme + "Calibration and triangulation",)),
+        Step("triangulate", [_py("triangulate.py")], 15, "the speed table (points/s, ratio to a lstsq loop); "
+             "the 10-minute trial's read / solve / write and whole command", (readme + "Triangulation speed",)),
+        Step("conditioning", [_py("conditioning.py")], 40, "the chain at 60,000 frames (ms, ratio to scipy) and "
+             "at 600,000 frames", (readme + "Filter",)),
         Step("dynamics-rcm", [_py("dynamics.py", "--minutes", 1, "--methods", "servo,LSODA",
                                   "--modes", "decoupled,coupled")], 15,
-             "the drives alone on the RCM (real-time factors; coupled against decoupled)"),
+             "the RCM's drives alone, 1 min: real-time factors, coupled against decoupled", (readme + "Dynamics",)),
         Step("dynamics-sar", [_py("dynamics.py", "--robot", "sar", "--minutes", "0.3333", "--methods",
                                   "servo,LSODA", "--modes", "decoupled,coupled")], 45,
-             "docs/dynamics.md, README Robots: the SAR's coupled mode against decoupled on a 20 s trial"),
-        Step("digitize", [_py("digitize.py")], 75, "README From video: accuracy and frames/s (GREY, FFV1)"),
-        Step("sar_tables", [_py("sar_tables.py")], 90,
-             "README SAR: Table 2, Table 3, Figure 9 (1500 trials per cell, the default seed)"),
+             "the SAR's coupled mode against decoupled on a 20 s trial (LSODA wall times, their ratio)",
+             (readme + "Robots", "docs/dynamics.md#SAR: the support carries what the U-joint cannot")),
+        Step("digitize", [_py("digitize.py")], 75, "centroid and 3D accuracy; camera frames/s with GREY and FFV1",
+             (readme + "From video",)),
+        Step("sar_tables", [_py("sar_tables.py")], 90, "Table 2, Table 3, Figure 9 (1500 trials per cell, the "
+             "default seed)", (readme + "SAR",)),
         *[Step(f"accuracy-seed{s}", [_py("accuracy.py", "--seed", s)], 15,
-               "README's synthetic-session figures: calibration, triangulated positions, Conditioning "
-               "table, RCM, Rigid shaft" if s == 1 else "README Gap filling over 8 sessions (the summary at the end)",
+               "seed 1: calibration, triangulated positions, the conditioning table, gap filling, trocar, tip, "
+               "s3, RCM miss, shaft length SD" if s == 1 else f"seed {s} of the gap-filling summary (8 seeds)",
+               tuple(readme + h for h in ("Calibration and triangulation", "Conditioning", "Gap filling",
+                                          "Rigid shaft", "RCM")) if s == 1 else (readme + "Gap filling",),
                tags=("accuracy-seeds",)) for s in ACCURACY_SEEDS],
-        Step("session", _session(10), 12, "the 10-minute trial (mocap synth, seed 0; mocap calibrate) of "
-             "bench/pipeline.py and bench/report.py"),
+        Step("session", _session(10), 12, "the 10-minute trial (mocap synth, seed 0; mocap calibrate) that "
+             "bench/pipeline.py and bench/report.py share (no figure)"),
         Step("pipeline", [_py("pipeline.py", "--session", "{session}", "--methods", "servo,RK45",
                               "--cli-runs", 5)], 115,
-             "README Dynamics table (stages, servo and RK45), fresh `mocap run` 5 runs, servo vs RK45 "
-             "agreement; docs/dynamics.md"),
+             "the stage table (servo and RK45), 5 fresh `mocap run` processes, servo against RK45",
+             (readme + "Dynamics", DYN_SPEED)),
         Step("pipeline-warm", [_py("pipeline.py", "--session", "{session}", "--methods", "servo,servo-nounc",
                                    "--warm", "--cli-runs", 0)], 20,
-             "README Dynamics 'in a warm process'; README Uncertainty cost on the shipped pipeline "
-             "(wall and CPU, with and without); docs/uncertainty.md"),
+             "a warm process's whole pipeline; the uncertainty's cost on the shipped pipeline (wall and CPU, "
+             "with and without)", (readme + "Dynamics", readme + "Uncertainty", DYN_SPEED, UNC_COST)),
         Step("report", [_py("report.py", "--session", "{session}", "--repeat", 3)], 75,
-             "docs/architecture.md: the report stage against the previous drawing and plain figures"),
+             "the report stage against the previous drawing and plain figures (CPU s, best of 3)",
+             ("docs/architecture.md#The report's figures",)),
         Step("uncertainty", [_py("uncertainty.py")], 120,
-             "README Uncertainty and docs/uncertainty.md: coverage over 40 seeds x 20 s, 300 trocar fits, "
-             "the cost on the triangulation-to-joints chain (10 minutes)", post=summarise_coverage),
+             "coverage over 40 seeds x 20 s (pooled, per-seed range and SD), 300 trocar fits, the cost on the "
+             "triangulation-to-joints chain (10 minutes)",
+             (readme + "Uncertainty", "docs/uncertainty.md#How well the intervals hold (coverage)", UNC_COST),
+             post=summarise_coverage),
         Step("batch", [_py("batch.py", "--trials", 20, "--duration", 10, "--runs", "1,2,cluster",
                            "--rounds", 2)], 180,
-             "README Batch and docs/cluster.md: --jobs 1, --jobs 2 and the 2-worker Dask cluster"),
+             "--jobs 1, --jobs 2 and the 2-worker Dask cluster: wall times and ratios",
+             (readme + "Batch", "docs/cluster.md#How fast")),
         Step("calibrate", [_py("calibrate.py", "--seeds", "1,2,3,4,5,6,7,8", "--calib-frames", "1,10")], 330,
-             "README Wand calibration, docs/calibration.md: refinement time and the 48-session table"),
+             "the wand refinement's time and the 48-session accuracy table",
+             (readme + "Wand calibration", "docs/calibration.md#Accuracy and choices (measured with "
+              "`bench/calibrate.py`)")),
     ]
 
 
@@ -272,7 +287,16 @@ def git_revision():
     return rev, branch, changed
 
 
-def machine_lines():
+def machine_info():
+    """The machine as the header and the stamp name it: CPU model, logical CPUs, memory, OS.
+
+    Returns
+    -------
+    dict
+        ``cpu`` (model name, with the hypervisor when ``lscpu`` reports one), ``cpus`` (logical
+        CPUs, int), ``topology`` (sockets x cores x threads, or ""), ``memory`` ("23.5 GiB" or
+        "?"), ``os``.
+    """
     info = {}
     try:
         for line in subprocess.run(["lscpu"], capture_output=True, text=True, env={**os.environ, "LC_ALL": "C"}
@@ -288,13 +312,32 @@ def machine_lines():
     except (OSError, AttributeError):
         pass
     cores = info.get("Core(s) per socket"), info.get("Socket(s)"), info.get("Thread(s) per core")
-    lines = [f"cpu: {info.get('Model name', platform.processor() or '?')}"
-             + (f" ({info['Hypervisor vendor']} virtual machine)" if info.get("Hypervisor vendor") else ""),
-             f"cores: {os.cpu_count()} logical CPUs"
-             + (f" = {cores[1]} socket(s) x {cores[0]} core(s) x {cores[2]} thread(s)" if all(cores) else ""),
-             f"memory: {mem}",
-             f"os: {platform.platform()}"]
-    return lines
+    cpu = info.get("Model name") or platform.processor() or "unknown CPU"
+    if info.get("Hypervisor vendor"):
+        cpu += f" ({info['Hypervisor vendor']} virtual machine)"
+    return {"cpu": cpu, "cpus": os.cpu_count(),
+            "topology": f"{cores[1]} socket(s) x {cores[0]} core(s) x {cores[2]} thread(s)" if all(cores) else "",
+            "memory": mem, "os": platform.platform()}
+
+
+def machine_lines(info=None):
+    """The header's machine lines (``cpu:``, ``cores:``, ``memory:``, ``os:``)."""
+    info = info or machine_info()
+    return [f"cpu: {info['cpu']}",
+            f"cores: {info['cpus']} logical CPUs" + (f" = {info['topology']}" if info["topology"] else ""),
+            f"memory: {info['memory']}",
+            f"os: {info['os']}"]
+
+
+def stamp_line(start, info, rev, path):
+    """The line each README bench section carries once its figures come from this run.
+
+    ``start`` is the run's start (UTC datetime), ``info`` :func:`machine_info`, ``rev`` the short
+    git revision, ``path`` the result file.
+    """
+    name = path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else path.name
+    return (f"_measured {start:%Y-%m-%d} on {info['cpu']}, {info['cpus']} CPUs, {info['memory']} RAM "
+            f"by `make bench` (git {rev}, {name})_")
 
 
 def version_lines():
@@ -320,12 +363,19 @@ def utc_now():
     return dt.datetime.now(dt.timezone.utc)
 
 
-def result_path(profile, rev, dirty):
-    stem = f"{utc_now():%Y-%m-%d}-{rev}" + ("-dirty" if dirty else "") + ("" if profile == "full" else f"-{profile}")
-    path, k = RESULTS / f"{stem}.txt", 1
-    while path.exists() or path.with_suffix(".txt.partial").exists():
+def result_path(profile, rev, dirty, now=None, results=None):
+    """``<results>/<UTC date>-<rev>[-dirty][-<profile>].txt``, with ``-2``, ``-3`` … when taken.
+
+    ``now`` defaults to the current UTC time, ``results`` to ``bench/results``; a name is taken
+    when the file or its ``.partial`` exists.
+    """
+    results = RESULTS if results is None else Path(results)
+    stem = (f"{(now or utc_now()):%Y-%m-%d}-{rev}" + ("-dirty" if dirty else "")
+            + ("" if profile == "full" else f"-{profile}"))
+    path, k = results / f"{stem}.txt", 1
+    while path.exists() or path.with_name(path.name + ".partial").exists():
         k += 1
-        path = RESULTS / f"{stem}-{k}.txt"
+        path = results / f"{stem}-{k}.txt"
     return path
 
 
@@ -352,6 +402,8 @@ def _substitute(arg, subst):
 
 def run_step(step, n, total, subst, env, log):
     log(f"\n== [{n}/{total}] {step.name}" + (f": {step.cites}" if step.cites else ""))
+    if step.where:
+        log("   quoted in: " + "; ".join(w.replace("#", ": ", 1) for w in step.where))
     log(f"   load average before: {load()}   started {utc_now():%H:%M:%S} UTC   "
         f"(estimate on an idle 2-core machine: {step.estimate_s:.0f} s)")
     lines, rc = [], 0
@@ -383,18 +435,171 @@ def run_step(step, n, total, subst, env, log):
     step.result = {"rc": rc, "wall": wall, "cpu": cpu, "lines": lines}
 
 
+#: Scripts of bench/ that README.md or docs/ name but that measure no figure: a byte-for-byte
+#: comparison of two revisions' demo outputs, this runner, and the timing helpers.
+NOT_FIGURES = {"bench/demo_identical.py": "compares two revisions' demo outputs byte for byte (needs OLD_REV)",
+               "bench/run_all.py": "this runner", "bench/timing.py": "timing helpers the scripts import"}
+#: Where README.md's bench figures live: its bold-headed sections under this heading.
+MEASURED = "## Measured figures"
+STAMP = re.compile(r"^_measured (?P<date>\d{4}-\d\d-\d\d) on (?P<machine>.+?) by `make bench`(?P<rest>.*)_$")
+STAMP_PENDING = re.compile(r"^_measured: not yet by `make bench`.*_$")
+CITED = re.compile(r"\bbench/[A-Za-z0-9_]+\.py\b")
+MAP_BEGIN = "<!-- begin map: bench/run_all.py --map -->"
+MAP_END = "<!-- end map -->"
+
+
+def readme_bench_headings(text):
+    """The bold headings (``**Name**`` or ``**Name:**`` at a line's start) under ``## Measured figures``."""
+    lines = text.splitlines()
+    try:
+        first = lines.index(MEASURED)
+    except ValueError:
+        return []
+    out = []
+    for line in lines[first + 1:]:
+        if line.startswith("## "):
+            break
+        m = re.match(r"\*\*([^*]+?):?\*\*", line)
+        if m:
+            out.append(m.group(1))
+    return out
+
+
+def find_section(text, heading):
+    """Lines ``[start, end)`` of the section named ``heading`` in a Markdown text, or None.
+
+    A bold heading under README.md's ``## Measured figures`` (``**Name**`` at a line's start) runs
+    to the next bold heading or ``#`` heading and is preferred; otherwise ``heading`` is the
+    text of a ``#`` heading, whose section runs to the next heading of its level or above.
+    """
+    lines = text.splitlines()
+    if heading in readme_bench_headings(text):
+        first = lines.index(MEASURED)
+        for i in range(first + 1, len(lines)):
+            m = re.match(r"\*\*([^*]+?):?\*\*", lines[i])
+            if m and m.group(1) == heading:
+                end = next((j for j in range(i + 1, len(lines))
+                            if lines[j].startswith("#") or re.match(r"\*\*[^*]+\*\*", lines[j])), len(lines))
+                return i, end
+    for i, line in enumerate(lines):
+        m = re.match(r"(#+) (.*)$", line)
+        if m and m.group(2).strip() == heading:
+            level = len(m.group(1))
+            end = next((j for j in range(i + 1, len(lines))
+                        if re.match(r"#{1,%d} " % level, lines[j])), len(lines))
+            return i, end
+    return None
+
+
+def cited_scripts(root=ROOT):
+    """``{"bench/x.py": ["README.md", "docs/y.md", ...]}``: every bench script README.md and docs/*.md name."""
+    cited = {}
+    for doc in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        for name in CITED.findall(doc.read_text(encoding="utf-8")):
+            where = doc.relative_to(root).as_posix()
+            if where not in cited.setdefault(name, []):
+                cited[name].append(where)
+    return cited
+
+
+def step_scripts(steps):
+    """The ``bench/*.py`` scripts the steps' commands run."""
+    return {a for s in steps for c in s.commands for a in c if CITED.fullmatch(a)}
+
+
+def map_markdown(steps=None):
+    """The Markdown table from each place a figure is quoted to the step and command of ``make bench``."""
+    steps = profile_steps("full") if steps is None else steps
+    rows = ["| where the figures are quoted | what | `make bench` step | command |", "| --- | --- | --- | --- |"]
+    for s in steps:
+        cmd = " && ".join(" ".join(c).replace("{py}", "python") for c in s.commands)
+        where = "<br>".join(w.replace("#", ": ", 1) for w in s.where) or "–"
+        rows.append(f"| {where} | {s.cites} | `{s.name}` | `{cmd}` |")
+    return "\n".join(rows)
+
+
+def check_docs(root=ROOT, strict=False):
+    """What is wrong between the documents, the full profile and bench/README.md; [] when nothing.
+
+    Checks that every bench script README.md or docs/*.md names is run by a step of the full
+    profile (or is one of :data:`NOT_FIGURES`); that every step's ``where`` names a section that
+    exists; that every bold-headed section under README.md's ``## Measured figures`` is some
+    step's ``where``; that each holds exactly one stamp line (``_measured <date> on <machine>
+    by `make bench` ..._``, or, unless ``strict``, the placeholder ``_measured: not yet by
+    `make bench` ..._``), whose result file, when it names one, exists; and that
+    bench/README.md holds :func:`map_markdown` between its map markers.
+    """
+    steps = profile_steps("full")
+    problems = []
+    run = step_scripts(steps)
+    for script, docs in sorted(cited_scripts(root).items()):
+        if script not in run and script not in NOT_FIGURES:
+            problems.append(f"{script} (cited in {', '.join(docs)}) is run by no step of `make bench`")
+    texts = {}
+    for s in steps:
+        for w in s.where:
+            doc, _, heading = w.partition("#")
+            if doc not in texts:
+                texts[doc] = (root / doc).read_text(encoding="utf-8") if (root / doc).exists() else ""
+            if find_section(texts[doc], heading) is None:
+                problems.append(f"step {s.name}: {doc} has no section {heading!r}")
+    readme = (root / "README.md").read_text(encoding="utf-8")
+    mapped = {w.partition("#")[2] for s in steps for w in s.where if w.startswith("README.md#")}
+    lines = readme.splitlines()
+    for heading in readme_bench_headings(readme):
+        if heading not in mapped:
+            problems.append(f"README.md section {heading!r}: no step of `make bench` names it")
+        start, end = find_section(readme, heading)
+        stamps = [ln for ln in lines[start:end] if ln.startswith("_measured")]
+        real = [ln for ln in stamps if STAMP.match(ln)]
+        pending = [ln for ln in stamps if STAMP_PENDING.match(ln)]
+        if len(stamps) != 1 or len(real) + len(pending) != 1:
+            problems.append(f"README.md section {heading!r}: {len(stamps)} stamp lines, expected one "
+                            "'_measured <YYYY-MM-DD> on <machine> by `make bench` ..._'")
+        elif pending and strict:
+            problems.append(f"README.md section {heading!r}: not yet measured by `make bench`")
+        for ln in real:
+            for name in re.findall(r"bench/results/[^\s,)]+\.txt", ln):
+                if not (root / name).exists():
+                    problems.append(f"README.md section {heading!r}: its stamp names {name}, which does not exist")
+    bench_readme = root / "bench" / "README.md"
+    text = bench_readme.read_text(encoding="utf-8") if bench_readme.exists() else ""
+    if MAP_BEGIN not in text or MAP_END not in text:
+        problems.append(f"bench/README.md: no map between {MAP_BEGIN} and {MAP_END}")
+    elif text.split(MAP_BEGIN, 1)[1].split(MAP_END, 1)[0].strip() != map_markdown(steps):
+        problems.append("bench/README.md: its map differs from `bench/run_all.py --map` (paste the latter)")
+    return problems
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", choices=("full", "quick", "long"), default="full")
+    quick = os.environ.get("BENCH_QUICK", "").strip() not in ("", "0")
+    ap.add_argument("--profile", choices=("full", "quick", "long"), default="quick" if quick else "full",
+                    help="default: full, or quick when the environment sets BENCH_QUICK=1")
     ap.add_argument("--only", help="comma-separated step names (see --list); the session step is added "
                     "when a step needs it")
     ap.add_argument("--list", action="store_true", help="print the steps, their commands and estimates; run nothing")
     ap.add_argument("--out", type=Path, help="result file (default: bench/results/<UTC date>-<rev>.txt)")
+    ap.add_argument("--map", action="store_true", help="print the Markdown map from the documents' figures to "
+                    "the steps (bench/README.md holds it); run nothing")
+    ap.add_argument("--check-docs", action="store_true", help="check that every bench script the documents cite "
+                    "is run, every README bench section is mapped and stamped, and bench/README.md's map is "
+                    "current; exit 1 if not")
+    ap.add_argument("--strict", action="store_true", help="with --check-docs: a section not yet measured by "
+                    "`make bench` is a problem too")
     ap.add_argument("--condition-numbers", type=Path, metavar="CALIBRATION_JSON", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.condition_numbers:
         print(condition_numbers(args.condition_numbers))
         return 0
+
+    if args.map:
+        print(map_markdown())
+        return 0
+    if args.check_docs:
+        problems = check_docs(strict=args.strict)
+        print("\n".join(problems) if problems else "documents, steps and bench/README.md agree")
+        return 1 if problems else 0
 
     steps = profile_steps(args.profile)
     if args.only:
@@ -426,7 +631,8 @@ def main(argv=None) -> int:
     log(f"date: {start:%Y-%m-%d %H:%M:%S} UTC")
     log(f"git: {rev} (branch {branch})" + (f", with uncommitted changes to {len(changed)} tracked file(s): "
                                            + ", ".join(c[3:] for c in changed) if changed else ", work tree clean"))
-    log("\n".join(machine_lines() + version_lines()))
+    info = machine_info()
+    log("\n".join(machine_lines(info) + version_lines()))
     log(f"load average at start (1, 5, 15 min): {load()}"
         + ("   NOTE: the machine is not idle" if os.getloadavg()[0] > 0.5 else ""))
     log(f"steps: {len(steps)}, estimated {estimate / 60:.1f} min on an idle 2-core machine")
@@ -452,6 +658,9 @@ def main(argv=None) -> int:
     failed = [s.name for s in steps if s.result.get("rc") != 0]
     log(f"total wall {total / 60:.1f} min; load average at the end: {load()}"
         + (f"; FAILED: {', '.join(failed)}" if failed else "; every step exited 0"))
+    if args.profile == "full" and not args.only:
+        log("\nstamp for each README section whose figures come from this file (see bench/README.md):")
+        log(stamp_line(start, info, rev + ("-dirty" if changed else ""), path))
     log.file.close()
     partial.replace(path)
     print(f"\nresults: {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
