@@ -75,6 +75,7 @@ class Step:
     estimate_s: float
     cites: str = ""
     where: tuple = ()
+    figures: tuple = ()
     echo: bool = True
     post: object = None
     tags: tuple = ()
@@ -186,7 +187,14 @@ UNC_COST = "docs/uncertainty.md#Cost"
 
 
 def profile_steps(profile):
-    """The steps of a profile, cheap ones first."""
+    """The steps of a profile, cheap ones first, each with its :data:`FIGURES`."""
+    steps = _profile_steps(profile)
+    for s in steps:
+        s.figures = FIGURES.get(s.name, ())
+    return steps
+
+
+def _profile_steps(profile):
     if profile == "quick":
         return [
             Step("imports", _imports(), 4, echo=False, post=summarise_imports),
@@ -282,8 +290,9 @@ def _run(cmd, env):
 def git_revision():
     rev = _run(["git", "rev-parse", "--short", "HEAD"], None) or "unknown"
     branch = _run(["git", "rev-parse", "--abbrev-ref", "HEAD"], None)
-    changed = [line for line in _run(["git", "status", "--porcelain", "--untracked-files=no"], None).splitlines()
-               if line.strip()]
+    status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True,
+                            cwd=ROOT).stdout
+    changed = [line[3:] for line in status.splitlines() if line.strip()]      # "XY path": the paths
     return rev, branch, changed
 
 
@@ -317,7 +326,9 @@ def machine_info():
         cpu += f" ({info['Hypervisor vendor']} virtual machine)"
     return {"cpu": cpu, "cpus": os.cpu_count(),
             "topology": f"{cores[1]} socket(s) x {cores[0]} core(s) x {cores[2]} thread(s)" if all(cores) else "",
-            "memory": mem, "os": platform.platform()}
+            "memory": mem, "os": platform.platform(), "python": platform.python_version(),
+            "numpy": package_versions().get("numpy", "?"), "packages": package_versions(),
+            "environment": {k: os.environ[k] for k in TIMING_ENV if k in os.environ}}
 
 
 def machine_lines(info=None):
@@ -329,29 +340,25 @@ def machine_lines(info=None):
             f"os: {info['os']}"]
 
 
-def stamp_line(start, info, rev, path):
-    """The line each README bench section carries once its figures come from this run.
-
-    ``start`` is the run's start (UTC datetime), ``info`` :func:`machine_info`, ``rev`` the short
-    git revision, ``path`` the result file.
-    """
-    name = path.relative_to(ROOT).as_posix() if path.is_relative_to(ROOT) else path.name
-    return (f"_measured {start:%Y-%m-%d} on {info['cpu']}, {info['cpus']} CPUs, {info['memory']} RAM "
-            f"by `make bench` (git {rev}, {name})_")
-
-
-def version_lines():
-    vers = []
+def package_versions():
+    """``{distribution: version}`` of :data:`PACKAGES` that are installed (the first name found of each)."""
+    vers = {}
     for names in PACKAGES:
         for name in names:
             try:
-                vers.append(f"{name} {metadata.version(name)}")
+                vers[name] = metadata.version(name)
                 break
             except metadata.PackageNotFoundError:
                 continue
-    env = ", ".join(f"{k}={os.environ[k]}" for k in TIMING_ENV if k in os.environ) or "none set"
-    return [f"python: {platform.python_version()} ({sys.executable})",
-            "packages: " + ", ".join(vers),
+    return vers
+
+
+def version_lines(info=None):
+    """The header's ``python:``, ``packages:`` and ``environment`` lines."""
+    info = info or machine_info()
+    env = ", ".join(f"{k}={v}" for k, v in info["environment"].items()) or "none set"
+    return [f"python: {info['python']} ({sys.executable})",
+            "packages: " + ", ".join(f"{k} {v}" for k, v in info["packages"].items()),
             f"environment ({', '.join(TIMING_ENV)}): {env}"]
 
 
@@ -404,7 +411,8 @@ def run_step(step, n, total, subst, env, log):
     log(f"\n== [{n}/{total}] {step.name}" + (f": {step.cites}" if step.cites else ""))
     if step.where:
         log("   quoted in: " + "; ".join(w.replace("#", ": ", 1) for w in step.where))
-    log(f"   load average before: {load()}   started {utc_now():%H:%M:%S} UTC   "
+    load_before, started = load(), utc_now()
+    log(f"   load average before: {load_before}   started {started:%H:%M:%S} UTC   "
         f"(estimate on an idle 2-core machine: {step.estimate_s:.0f} s)")
     lines, rc = [], 0
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -428,11 +436,13 @@ def run_step(step, n, total, subst, env, log):
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-    if step.post and rc == 0:
-        log("\n".join(step.post(lines)))
+    summary = step.post(lines) if step.post and rc == 0 else []
+    if summary:
+        log("\n".join(summary))
     log(f"-- {step.name}: exit {rc}, wall {wall:.1f} s, CPU of its processes {cpu:.1f} s, "
         f"load average after: {load()}")
-    step.result = {"rc": rc, "wall": wall, "cpu": cpu, "lines": lines}
+    step.result = {"rc": rc, "wall": wall, "cpu": cpu, "lines": lines, "summary": summary,
+                   "load_before": load_before, "started": f"{started:%H:%M:%S}"}
 
 
 #: Scripts of bench/ that README.md or docs/ name but that measure no figure: a byte-for-byte
@@ -441,8 +451,8 @@ NOT_FIGURES = {"bench/demo_identical.py": "compares two revisions' demo outputs 
                "bench/run_all.py": "this runner", "bench/timing.py": "timing helpers the scripts import"}
 #: Where README.md's bench figures live: its bold-headed sections under this heading.
 MEASURED = "## Measured figures"
-STAMP = re.compile(r"^_measured (?P<date>\d{4}-\d\d-\d\d) on (?P<machine>.+?) by `make bench`(?P<rest>.*)_$")
-STAMP_PENDING = re.compile(r"^_measured: not yet by `make bench`.*_$")
+#: The first line of a block that a full run wrote (see :func:`stamp`).
+STAMPED = re.compile(r"^_Measured \d{4}-\d\d-\d\d by `make bench` on .+_$")
 CITED = re.compile(r"\bbench/[A-Za-z0-9_]+\.py\b")
 MAP_BEGIN = "<!-- begin map: bench/run_all.py --map -->"
 MAP_END = "<!-- end map -->"
@@ -524,12 +534,13 @@ def check_docs(root=ROOT, strict=False):
     Checks that every bench script README.md or docs/*.md names is run by a step of the full
     profile (or is one of :data:`NOT_FIGURES`); that every step's ``where`` names a section that
     exists; that every bold-headed section under README.md's ``## Measured figures`` is some
-    step's ``where``; that each holds exactly one stamp line (``_measured <date> on <machine>
-    by `make bench` ..._``, or, unless ``strict``, the placeholder ``_measured: not yet by
-    `make bench` ..._``), whose result file, when it names one, exists; and that
+    step's ``where`` and holds a bench block of such a step; that every block of README.md and
+    docs/*.md pairs up and names a step (and figures) of the full profile; with ``strict``, that
+    every block was written by a run (starts with its ``_Measured ...`` stamp); and that
     bench/README.md holds :func:`map_markdown` between its map markers.
     """
     steps = profile_steps("full")
+    figs = figures_by_step("full")
     problems = []
     run = step_scripts(steps)
     for script, docs in sorted(cited_scripts(root).items()):
@@ -544,24 +555,32 @@ def check_docs(root=ROOT, strict=False):
             if find_section(texts[doc], heading) is None:
                 problems.append(f"step {s.name}: {doc} has no section {heading!r}")
     readme = (root / "README.md").read_text(encoding="utf-8")
-    mapped = {w.partition("#")[2] for s in steps for w in s.where if w.startswith("README.md#")}
     lines = readme.splitlines()
     for heading in readme_bench_headings(readme):
-        if heading not in mapped:
+        owners = {s.name for s in steps if f"README.md#{heading}" in s.where}
+        if heading == "Gap filling":
+            owners.add(SUMMARY_STEP)
+        if not owners:
             problems.append(f"README.md section {heading!r}: no step of `make bench` names it")
+            continue
         start, end = find_section(readme, heading)
-        stamps = [ln for ln in lines[start:end] if ln.startswith("_measured")]
-        real = [ln for ln in stamps if STAMP.match(ln)]
-        pending = [ln for ln in stamps if STAMP_PENDING.match(ln)]
-        if len(stamps) != 1 or len(real) + len(pending) != 1:
-            problems.append(f"README.md section {heading!r}: {len(stamps)} stamp lines, expected one "
-                            "'_measured <YYYY-MM-DD> on <machine> by `make bench` ..._'")
-        elif pending and strict:
-            problems.append(f"README.md section {heading!r}: not yet measured by `make bench`")
-        for ln in real:
-            for name in re.findall(r"bench/results/[^\s,)]+\.txt", ln):
-                if not (root / name).exists():
-                    problems.append(f"README.md section {heading!r}: its stamp names {name}, which does not exist")
+        refs = block_refs("\n".join(lines[start:end]) + "\n")
+        if not any(r.partition(".")[0] in owners for r in refs):
+            problems.append(f"README.md section {heading!r}: no bench block of its step(s) "
+                            f"({', '.join(sorted(owners))}); add '<!-- bench: STEP -->' ... '{BLOCK_CLOSE}'")
+    for doc in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        text = doc.read_text(encoding="utf-8")
+        name = doc.relative_to(root).as_posix()
+        opens, closes = len(BLOCK_OPEN.findall(text)), text.count(BLOCK_CLOSE)
+        if opens != closes or len(BLOCK.findall(text)) != opens:
+            problems.append(f"{name}: {opens} bench block openings and {closes} closings do not pair up")
+        for m in BLOCK.finditer(text):
+            step_name, _, key = m.group("ref").partition(".")
+            if step_name not in figs or (key and key not in figs[step_name]):
+                problems.append(f"{name}: block {m.group('ref')!r} names no step or figures of the full profile")
+            elif strict and not STAMPED.match(m.group("body").splitlines()[0] if m.group("body") else ""):
+                problems.append(f"{name}: block {m.group('ref')!r} not yet written by `make bench` "
+                                "(bench/run_all.py --update-docs RESULT.json)")
     bench_readme = root / "bench" / "README.md"
     text = bench_readme.read_text(encoding="utf-8") if bench_readme.exists() else ""
     if MAP_BEGIN not in text or MAP_END not in text:
@@ -571,28 +590,408 @@ def check_docs(root=ROOT, strict=False):
     return problems
 
 
+# ---------------------------------------------------------------------------------------------
+# The figures: which part of each step's output the documents quote, and how it is rendered.
+
+
+@dataclass(frozen=True)
+class Figures:
+    """One part of a step's output that the documents quote (a table, or a few lines).
+
+    ``key`` names it within its step (a document's block names ``STEP.KEY``); ``title`` says
+    what it is and what its ratios are against. ``start`` is a regular expression of its first
+    line; it runs to the first blank line (``stop="blank"``), to the end of the output
+    (``"end"``) or over ``stop`` lines (an int). With ``every`` it is instead every line that
+    ``start`` matches. ``nth`` picks a later occurrence of ``start``. With ``table`` the part is
+    rendered as a Markdown table, its columns split at runs of two or more spaces (as text when
+    its rows do not split into the heading's columns); ``render`` overrides both.
+    """
+
+    key: str
+    title: str
+    start: str
+    stop: object = "blank"
+    every: bool = False
+    nth: int = 0
+    table: bool = False
+    render: object = None
+
+
+def extract(lines, fig):
+    """The lines of ``lines`` (a step's output, list of str) that ``fig`` selects; [] when absent."""
+    pat = re.compile(fig.start)
+    if fig.every:
+        return [ln for ln in lines if pat.search(ln)]
+    hits = [i for i, ln in enumerate(lines) if pat.search(ln)]
+    if len(hits) <= fig.nth:
+        return []
+    i = hits[fig.nth]
+    if fig.stop == "end":
+        j = len(lines)
+    elif fig.stop == "blank":
+        j = next((k for k in range(i + 1, len(lines)) if not lines[k].strip()), len(lines))
+    else:
+        j = i + int(fig.stop)
+    part = [ln.rstrip() for ln in lines[i:j]]
+    if fig.table:                       # a table ends at its first line of one cell (a note, a caption)
+        end = next((k for k in range(1, len(part)) if len(re.split(r"\s{2,}", part[k].strip())) < 2), len(part))
+        part = part[:end]
+    return part
+
+
+def _cell(text):
+    return text.strip().replace("|", "\\|")
+
+
+def aligned_table(lines):
+    """A Markdown table from a printed table whose columns are two or more spaces apart, or None.
+
+    The first line is the heading (a heading indented where the rows have their name counts
+    as having an empty first column); rows with fewer cells are padded at the end. None when
+    a row has more cells than the heading or there is no row.
+    """
+    if len(lines) < 2:
+        return None
+    head = re.split(r"\s{2,}", lines[0].strip())
+    rows = [re.split(r"\s{2,}", ln.strip()) for ln in lines[1:] if ln.strip()]
+    width = max(len(r) for r in rows) if rows else 0
+    if lines[0][:1].isspace() and width == len(head) + 1:
+        head = [""] + head
+    if not rows or len(head) < 2 or width > len(head):
+        return None
+    out = ["| " + " | ".join(_cell(h) for h in head) + " |", "|" + " --- |" * len(head)]
+    out += ["| " + " | ".join(_cell(c) for c in r + [""] * (len(head) - len(r))) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def text_block(lines):
+    """``lines`` as a fenced text block (the script's own layout kept)."""
+    return "\n".join(["```text", *lines, "```"])
+
+
+def render_figures(lines, fig):
+    """The Markdown of ``fig`` in a step's output ``lines``; a note when the output lacks it."""
+    part = extract(lines, fig)
+    if not part:
+        return f"_(no `{fig.key}` figures in this step's output)_"
+    if fig.render:
+        return fig.render(part)
+    return (aligned_table(part) if fig.table else None) or text_block(part)
+
+
+TRIANGULATE_ROW = re.compile(
+    r"^\s*([\d,]+) points, (\d+) cameras: vectorised\s+([\d.]+) M points/s \(depth-weighted, 3 solves:\s+"
+    r"([\d.]+) M/s\); lstsq loop\s+([\d.]+) k points/s; ratio\s+(\d+)x \(\s*(\d+)x weighted\)")
+
+
+def triangulate_table(lines):
+    """bench/triangulate.py's rate lines as README's table: variant, rate, ratio to the lstsq loop."""
+    rows = ["| points, cameras | variant | rate | against a per-point `numpy.linalg.lstsq` loop |",
+            "| --- | --- | --- | --- |"]
+    for ln in lines:
+        m = TRIANGULATE_ROW.match(ln)
+        if not m:
+            return text_block(lines)
+        n, cams, plain, depth, loop, r_plain, r_depth = m.groups()
+        rows.append(f"| {n}, {cams} | eq 4 as printed | {plain} M points/s | {r_plain} × (loop {loop} k points/s) |")
+        rows.append(f"| {n}, {cams} | default, depth re-weighting (3 solves) | {depth} M points/s | {r_depth} × |")
+    return "\n".join(rows)
+
+
+#: Figures of the pooled summary over the eight accuracy seeds (a pseudo-step of the record).
+SUMMARY_STEP = "accuracy-summary"
+SUMMARY_FIGURES = (Figures("gap", "filled-sample RMS per method pooled over the 8 seeds, and how often the default "
+                           "beats each other method", r"^gap filling over", stop="end"),)
+
+
+def figures_by_step(profile="full"):
+    """``{step name: {key: Figures}}`` of a profile, the pooled accuracy summary included."""
+    out = {s.name: {f.key: f for f in s.figures} for s in profile_steps(profile)}
+    out[SUMMARY_STEP] = {f.key: f for f in SUMMARY_FIGURES}
+    return out
+
+
+def _figures():
+    F = Figures
+    table = r"^stage\s+servo \(s\)"
+    return {
+        "imports": (F("times", "cumulative import time of each module in a fresh process (python -X importtime)",
+                      r"^cumulative import times"),),
+        "calibration-seed1": (F("calibration", "reprojection per camera, control points rebuilt and left out, "
+                                "condition numbers of the normalised systems",
+                                r"^\s+cam\d+: |^control points rebuilt|^condition numbers", every=True),),
+        "triangulate": (F("speed", "points/s of the vectorised solver, plain (eq 4) and depth-weighted, and its "
+                          "ratio to a per-point numpy.linalg.lstsq loop timed in the same run",
+                          r"points, \d+ cameras: vectorised", every=True, render=triangulate_table),
+                        F("trial", "where `mocap triangulate`'s time goes on the 10-minute trial",
+                          r"^10-minute trial", every=True)),
+        "conditioning": (F("chain", "the whole chain (fill + low-pass + derivatives + status) in ms against "
+                           "scipy's bare building blocks on the same arrays, at each size (ratio = ours / scipy)",
+                           r"^== |^whole chain|^per frame", every=True),
+                         F("stages", "each stage at the first size, ms, against its scipy baseline (ratio = "
+                           "ours / scipy)", r"^ours\s+ms", table=True)),
+        "dynamics-rcm": (F("drives", "wall time and real-time factor (trial s / wall s) of each method and "
+                           "mode, in one run", r"^stage\s+wall s", table=True),),
+        "dynamics-sar": (F("drives", "wall time and real-time factor (trial s / wall s) of each method and "
+                           "mode, in one run", r"^stage\s+wall s", table=True),),
+        "digitize": (F("speed", "camera frames/s of each path against the recording's 4 x 100 Hz (x real time)",
+                       r"camera frames/s", every=True),
+                     F("accuracy", "centroid and 3D accuracy against the truth", r"^\s+accuracy \(", every=True)),
+        "sar_tables": (F("tables", "Table 2, Table 3, Figure 9 and the §d.4 check (errors %, beside the paper's)",
+                         r"^Table 2", stop="end"),),
+        "accuracy-seed1": (F("calibration", "calibration and unfiltered positions", r"^calibration:|^triangulated",
+                             every=True),
+                           F("conditioning", "RMS errors of measured and filled samples (vs raw truth | vs "
+                             "5 Hz-filtered truth)", r"^\s+measured\s+filled"),
+                           F("gap", "filled-sample RMS per gap-filling method", r"^gap filling on"),
+                           F("rcm", "trocar, tip, insertion, RCM miss and shaft length", r"^trocar estimate|^tip:",
+                             every=True)),
+        "pipeline": (F("wall", "wall s per stage with the servo and the RK45 drives, in one run (ratio "
+                       "RK45 / servo)", table, table=True),
+                     F("cpu", "CPU s per stage, same runs", table, nth=1, table=True),
+                     F("fresh", "fresh `mocap run` processes, start to exit; the drives and the figure worker",
+                       r"^fresh `mocap run`|^figure worker|drive simulation", every=True)),
+        "pipeline-warm": (F("wall", "wall s per stage in a warm process, with and without the uncertainty, in one "
+                            "run (ratio without / with)", table, table=True),
+                          F("cpu", "CPU s per stage, same runs", table, nth=1, table=True)),
+        "report": (F("cpu", "CPU s of the report stage against the previous drawing and plain figures (ratio to "
+                     "the report stage)", r"CPU \(s\)\s+/ report stage", table=True),),
+        "uncertainty": (F("coverage", "pooled coverage, the trocar's ellipsoid, the cost with against without "
+                          "in one run", r"^Coverage of|^all |^Trocar inside|^Cost on", every=True),
+                        F("spread", "coverage per seed: range and SD", r"^coverage per seed")),
+        "batch": (F("times", "wall time of the trials with --jobs 1, --jobs 2 and the Dask cluster, and their "
+                    "ratios in the same run", r"^\s+(--jobs|cluster \(|speed-up|throughput|round done)", every=True),),
+        "calibrate": (F("timing", "the wand refinement's time against the cube-only DLT (baseline) in one run",
+                        r"^timing:"),
+                      F("accuracy1", "3D RMS error ratios to the true cameras, 1 cube frame", r"^accuracy \("),
+                      F("accuracy10", "the same with 10 cube frames", r"^accuracy \(", nth=1)),
+    }
+
+
+FIGURES = _figures()
+
+
+# ---------------------------------------------------------------------------------------------
+# The record of a run (bench/results/<date>-<rev>.json), its Markdown, and the documents' blocks.
+
+RECORD_FORMAT = "mocap-bench-1"
+
+
+def display_command(cmd):
+    """A step's command as the documents show it (``{py}`` as ``python``)."""
+    return " ".join(shlex.quote(a) if " " in a or ";" in a else a for a in cmd).replace("{py}", "python")
+
+
+def step_record(step):
+    """The JSON record of a step that has run (``step.result`` filled by :func:`run_step`)."""
+    r = step.result
+    lines = r.get("lines", [])
+    summary = r.get("summary", [])
+    return {"name": step.name, "commands": [display_command(c) for c in step.commands], "cites": step.cites,
+            "where": list(step.where), "estimate_s": step.estimate_s, "rc": r.get("rc"),
+            "wall_s": round(r.get("wall", float("nan")), 3), "cpu_s": round(r.get("cpu", float("nan")), 3),
+            "load_before": r.get("load_before", ""), "started_utc": r.get("started", ""),
+            "output": lines, "summary": summary,
+            "figures": {f.key: extract(lines + summary, f) for f in step.figures}}
+
+
+def machine_stamp(record):
+    """``AMD EPYC (KVM virtual machine), 2 cores, 23.5 GiB, Python 3.11.7, numpy 2.4.6``."""
+    m = record["machine"]
+    return (f"{m['cpu']}, {m['cpus']} cores, {m['memory']}, Python {m['python']}, "
+            f"numpy {m['numpy']}")
+
+
+def stamp(record, step, source=None):
+    """The italic line a document's block starts with: when, on what, by which command, from which file."""
+    cmd = " && ".join(step["commands"])
+    day = record["date_utc"][:10]
+    src = f"; {source}" if source else ""
+    return (f"_Measured {day} by `make bench` on {machine_stamp(record)} (git {record['git']['rev']}{src}); "
+            f"step `{step['name']}`: `{cmd}`, {step['wall_s']:.0f} s wall._")
+
+
+def render_step(record, step, key=None, source=None):
+    """The Markdown of one step's figures (or only ``key``'s), under its stamp line."""
+    figs = figures_by_step(record.get("profile", "full")).get(step["name"], {})
+    lines = step["output"] + step.get("summary", [])
+    if key is not None:
+        if key not in figs:
+            raise KeyError(f"step {step['name']} has no figures {key!r} (it has: {', '.join(figs) or 'none'})")
+        parts = [render_figures(lines, figs[key])]
+    else:
+        parts = [f"{f.title}:\n\n{render_figures(lines, f)}" for f in figs.values()] or [text_block(lines)]
+    return "\n\n".join([stamp(record, step, source), *parts])
+
+
+def render_markdown(record, source=None):
+    """The whole run as Markdown: the machine, every step's stamp and figures, and the step times."""
+    m, g = record["machine"], record["git"]
+    out = [f"# mocap benchmarks, {record['date_utc']} UTC (`make bench`, profile {record['profile']})", "",
+           "| | |", "| --- | --- |",
+           f"| date | {record['date_utc']} UTC, {record['total_wall_s'] / 60:.1f} min in all |",
+           f"| git | {g['rev']} (branch {g['branch']}){', uncommitted changes: ' + ', '.join(g['changed']) if g['changed'] else ''} |",
+           f"| CPU | {m['cpu']} |", f"| cores | {m['cpus']} logical CPUs{' = ' + m['topology'] if m['topology'] else ''} |",
+           f"| memory | {m['memory']} |", f"| OS | {m['os']} |", f"| Python | {m['python']} |",
+           f"| packages | {', '.join(f'{k} {v}' for k, v in m['packages'].items())} |",
+           f"| thread environment | {', '.join(f'{k}={v}' for k, v in m['environment'].items()) or 'none set'} |",
+           f"| load average at start, end | {record['load_start']}; {record['load_end']} |", ""]
+    for step in record["steps"]:
+        if step["rc"] != 0:
+            out += [f"## {step['name']}: FAILED (exit {step['rc']})", "", text_block(step["output"][-20:]), ""]
+            continue
+        out += [f"## {step['name']}" + (f": {step['cites']}" if step["cites"] else ""), ""]
+        if step["where"]:
+            out += ["Quoted in " + "; ".join(w.replace("#", ": ", 1) for w in step["where"]) + ".", ""]
+        out += [render_step(record, step, source=source), ""]
+    out += ["## Step times", "", "| step | exit | wall s | CPU s | estimate s | load average before |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    out += [f"| {s['name']} | {s['rc']} | {s['wall_s']:.1f} | {s['cpu_s']:.1f} | {s['estimate_s']:.0f} | "
+            f"{s['load_before']} |" for s in record["steps"]]
+    return "\n".join(out) + "\n"
+
+
+#: A block of a document that bench/run_all.py --update-docs rewrites: ``STEP`` or ``STEP.KEY``.
+BLOCK = re.compile(r"<!-- bench: (?P<ref>[\w-]+(?:\.[\w-]+)?) -->\n(?P<body>.*?)<!-- /bench -->", re.S)
+BLOCK_OPEN = re.compile(r"<!-- bench: ")
+BLOCK_CLOSE = "<!-- /bench -->"
+
+
+def block_refs(text):
+    """The ``STEP`` / ``STEP.KEY`` names of a Markdown text's bench blocks, in order."""
+    return [m.group("ref") for m in BLOCK.finditer(text)]
+
+
+def update_blocks(text, record, source=None, name="the document"):
+    """``text`` with every bench block rewritten from ``record``; ``(new text, refs rewritten, refs kept)``.
+
+    A block of a step that failed in the run keeps its old content (it is in the second list).
+    Raises ValueError, naming ``name`` and the line, when a block is not closed or names a step
+    or figures that the run's profile does not have.
+    """
+    opens, closes = len(BLOCK_OPEN.findall(text)), text.count(BLOCK_CLOSE)
+    if opens != closes or len(BLOCK.findall(text)) != opens:
+        bad = next((i for i, ln in enumerate(text.splitlines(), 1) if "<!-- bench" in ln or BLOCK_CLOSE in ln), 0)
+        raise ValueError(f"{name}: {opens} bench block openings and {closes} closings do not pair up "
+                         f"(near line {bad}); each block is '<!-- bench: STEP[.KEY] -->' ... '{BLOCK_CLOSE}'")
+    steps = {s["name"]: s for s in record["steps"]}
+    figs = figures_by_step(record.get("profile", "full"))
+    done, kept = [], []
+
+    def repl(m):
+        ref = m.group("ref")
+        step_name, _, key = ref.partition(".")
+        line = text.count("\n", 0, m.start()) + 1
+        if step_name not in figs or (key and key not in figs[step_name]):
+            raise ValueError(f"{name}, line {line}: block {ref!r} names no step or figures of bench/run_all.py "
+                             f"(expected STEP or STEP.KEY, see `bench/run_all.py --list`)")
+        step = steps.get(step_name)
+        if step is None or step["rc"] != 0:
+            kept.append(ref)
+            return m.group(0)
+        done.append(ref)
+        return f"<!-- bench: {ref} -->\n{render_step(record, step, key or None, source)}\n{BLOCK_CLOSE}"
+
+    return BLOCK.sub(repl, text), done, kept
+
+
+def read_record(path):
+    """A run's record from its JSON file; ValueError naming the file and what is wrong."""
+    import json
+
+    try:
+        record = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read it ({e.strerror})") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: line {e.lineno}: not JSON ({e.msg})") from None
+    if not isinstance(record, dict) or record.get("format") != RECORD_FORMAT:
+        raise ValueError(f"{path}: field 'format': expected {RECORD_FORMAT!r} (a bench/run_all.py result file)")
+    return record
+
+
+def write_staged(path, text):
+    """Write ``text`` to ``path`` through a temporary file in its folder, renamed at the end."""
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
+def update_docs(record_path, docs=None, root=ROOT, allow_partial=False):
+    """Rewrite the bench blocks of README.md and docs/*.md (or ``docs``) from a full run's record.
+
+    Returns the lines to print. Raises ValueError (one line) when the record is not a full run
+    (a quick run's figures mean nothing) or a document's blocks are malformed; no document is
+    written unless every one parses.
+    """
+    record = read_record(record_path)
+    if record.get("profile") != "full" or (record.get("only") and not allow_partial):
+        raise ValueError(f"{record_path}: field 'profile': expected a full run of every step (this one: "
+                         f"{record.get('profile')}{', --only ' + record['only'] if record.get('only') else ''}); "
+                         "the documents are rewritten only from `make bench`")
+    rp = Path(record_path).resolve()
+    source = rp.relative_to(root).as_posix() if rp.is_relative_to(root) else rp.name
+    docs = [root / "README.md", *sorted((root / "docs").glob("*.md"))] if docs is None else [Path(d) for d in docs]
+    new = {}
+    report = []
+    for doc in docs:
+        text = doc.read_text(encoding="utf-8")
+        shown = doc.relative_to(root).as_posix() if doc.resolve().is_relative_to(root) else str(doc)
+        out, done, kept = update_blocks(text, record, source, shown)
+        if done or kept:
+            report.append(f"{shown}: {len(done)} block(s) rewritten"
+                          + (f"; kept (step failed or not run): {', '.join(kept)}" if kept else ""))
+        if out != text:
+            new[doc] = out
+    for doc, out in new.items():
+        write_staged(doc, out)
+    return report or ["no bench blocks found"]
+
+
+def build_record(steps, profile, only, start, end, info, git, load_start, load_end):
+    """The JSON record of a run: when, on what, and every step's command, times and output."""
+    rev, branch, changed = git
+    recs = [step_record(s) for s in steps]
+    summary = summarise_gap_filling(steps)
+    if summary:
+        recs.append({"name": SUMMARY_STEP, "commands": ["bench/run_all.py: the accuracy-seed* steps pooled"],
+                     "cites": "gap filling pooled over the accuracy seeds", "where": ["README.md#Gap filling"],
+                     "estimate_s": 0, "rc": 0, "wall_s": 0.0, "cpu_s": 0.0, "load_before": "", "started_utc": "",
+                     "output": summary, "summary": [],
+                     "figures": {f.key: extract(summary, f) for f in SUMMARY_FIGURES}})
+    return {"format": RECORD_FORMAT, "profile": profile, "only": only or "",
+            "date_utc": f"{start:%Y-%m-%d %H:%M:%S}", "total_wall_s": round((end - start).total_seconds(), 1),
+            "git": {"rev": rev + ("-dirty" if changed else ""), "branch": branch, "changed": list(changed)},
+            "machine": info, "load_start": load_start, "load_end": load_end, "steps": recs}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     quick = os.environ.get("BENCH_QUICK", "").strip() not in ("", "0")
     ap.add_argument("--profile", choices=("full", "quick", "long"), default="quick" if quick else "full",
                     help="default: full, or quick when the environment sets BENCH_QUICK=1")
+    ap.add_argument("--quick", action="store_const", const="quick", dest="profile",
+                    help="the same as --profile quick: every script at its smallest size (figures meaningless)")
     ap.add_argument("--only", help="comma-separated step names (see --list); the session step is added "
                     "when a step needs it")
     ap.add_argument("--list", action="store_true", help="print the steps, their commands and estimates; run nothing")
-    ap.add_argument("--out", type=Path, help="result file (default: bench/results/<UTC date>-<rev>.txt)")
+    ap.add_argument("--out", type=Path, help="result log (default: bench/results/<UTC date>-<rev>.txt); the "
+                    "record and its Markdown go beside it (.json, .md)")
+    ap.add_argument("--render", type=Path, metavar="RESULT_JSON", help="print a run's record as Markdown; run nothing")
+    ap.add_argument("--update-docs", type=Path, metavar="RESULT_JSON", help="rewrite the bench blocks of "
+                    "README.md and docs/*.md from a full run's record; run nothing")
     ap.add_argument("--map", action="store_true", help="print the Markdown map from the documents' figures to "
                     "the steps (bench/README.md holds it); run nothing")
     ap.add_argument("--check-docs", action="store_true", help="check that every bench script the documents cite "
-                    "is run, every README bench section is mapped and stamped, and bench/README.md's map is "
-                    "current; exit 1 if not")
-    ap.add_argument("--strict", action="store_true", help="with --check-docs: a section not yet measured by "
+                    "is run, every README bench section is mapped and holds a block of its step, every block "
+                    "names a step, and bench/README.md's map is current; exit 1 if not")
+    ap.add_argument("--strict", action="store_true", help="with --check-docs: a block not yet written by "
                     "`make bench` is a problem too")
     ap.add_argument("--condition-numbers", type=Path, metavar="CALIBRATION_JSON", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.condition_numbers:
         print(condition_numbers(args.condition_numbers))
         return 0
-
     if args.map:
         print(map_markdown())
         return 0
@@ -600,28 +999,39 @@ def main(argv=None) -> int:
         problems = check_docs(strict=args.strict)
         print("\n".join(problems) if problems else "documents, steps and bench/README.md agree")
         return 1 if problems else 0
+    if args.render or args.update_docs:
+        try:
+            if args.render:
+                print(render_markdown(read_record(args.render)), end="")
+            else:
+                print("\n".join(update_docs(args.update_docs)))
+        except (ValueError, KeyError) as e:
+            print(f"error: {e.args[0]}", file=sys.stderr)
+            return 2
+        return 0
 
     steps = profile_steps(args.profile)
     if args.only:
         wanted = {w.strip() for w in args.only.split(",") if w.strip()}
         unknown = wanted - {s.name for s in steps}
         if unknown:
-            raise SystemExit(f"--only: no step {', '.join(sorted(unknown))} in profile {args.profile} "
-                             f"(steps: {', '.join(s.name for s in steps)})")
+            print(f"error: --only: no step {', '.join(sorted(unknown))} in profile {args.profile} "
+                  f"(steps: {', '.join(s.name for s in steps)})", file=sys.stderr)
+            return 2
         if any("{session}" in a for s in steps if s.name in wanted for c in s.commands for a in c):
             wanted.add("session")
         steps = [s for s in steps if s.name in wanted]
     estimate = sum(s.estimate_s for s in steps)
     if args.list:
         for s in steps:
-            print(f"{s.name:18s} ~{s.estimate_s:4.0f} s  "
-                  + " && ".join(" ".join(c).replace("{py}", "python") for c in s.commands))
+            print(f"{s.name:18s} ~{s.estimate_s:4.0f} s  " + " && ".join(display_command(c) for c in s.commands))
             if s.cites:
                 print(f"{'':26s}{s.cites}")
         print(f"estimated total on an idle 2-core machine: {estimate / 60:.1f} min")
         return 0
 
-    rev, branch, changed = git_revision()
+    git = git_revision()
+    rev, branch, changed = git
     path = args.out or result_path(args.profile, rev, bool(changed))
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.name + ".partial")
@@ -630,10 +1040,11 @@ def main(argv=None) -> int:
     log(f"# mocap benchmarks, profile {args.profile} (bench/run_all.py)")
     log(f"date: {start:%Y-%m-%d %H:%M:%S} UTC")
     log(f"git: {rev} (branch {branch})" + (f", with uncommitted changes to {len(changed)} tracked file(s): "
-                                           + ", ".join(c[3:] for c in changed) if changed else ", work tree clean"))
+                                           + ", ".join(changed) if changed else ", work tree clean"))
     info = machine_info()
-    log("\n".join(machine_lines(info) + version_lines()))
-    log(f"load average at start (1, 5, 15 min): {load()}"
+    log("\n".join(machine_lines(info) + version_lines(info)))
+    load_start = load()
+    log(f"load average at start (1, 5, 15 min): {load_start}"
         + ("   NOTE: the machine is not idle" if os.getloadavg()[0] > 0.5 else ""))
     log(f"steps: {len(steps)}, estimated {estimate / 60:.1f} min on an idle 2-core machine")
 
@@ -648,7 +1059,8 @@ def main(argv=None) -> int:
     if summary:
         log("\n== summary")
         log("\n".join(summary))
-    total = (utc_now() - start).total_seconds()
+    end = utc_now()
+    total = (end - start).total_seconds()
     log(f"\n== steps ({start:%Y-%m-%d} from {start:%H:%M} UTC, git {rev})")
     log(f"{'step':20s} {'exit':>4s} {'wall s':>8s} {'CPU s':>8s} {'estimate s':>10s}")
     for s in steps:
@@ -656,16 +1068,24 @@ def main(argv=None) -> int:
         log(f"{s.name:20s} {r.get('rc', '-'):>4} {r.get('wall', float('nan')):8.1f} "
             f"{r.get('cpu', float('nan')):8.1f} {s.estimate_s:10.0f}")
     failed = [s.name for s in steps if s.result.get("rc") != 0]
-    log(f"total wall {total / 60:.1f} min; load average at the end: {load()}"
+    load_end = load()
+    log(f"total wall {total / 60:.1f} min; load average at the end: {load_end}"
         + (f"; FAILED: {', '.join(failed)}" if failed else "; every step exited 0"))
-    if args.profile == "full" and not args.only:
-        log("\nstamp for each README section whose figures come from this file (see bench/README.md):")
-        log(stamp_line(start, info, rev + ("-dirty" if changed else ""), path))
+    import json
+
+    record = build_record(steps, args.profile, args.only, start, end, info, git, load_start, load_end)
+    json_path, md_path = path.with_suffix(".json"), path.with_suffix(".md")
+    write_staged(json_path, json.dumps(record, indent=1, ensure_ascii=False) + "\n")
+    shown = {p: (p.relative_to(ROOT).as_posix() if p.resolve().is_relative_to(ROOT) else str(p))
+             for p in (path, json_path, md_path)}
+    write_staged(md_path, render_markdown(record, shown[json_path]))
     log.file.close()
     partial.replace(path)
-    print(f"\nresults: {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
+    print(f"\nresults: {shown[path]} (log), {shown[json_path]} (record), {shown[md_path]} (tables)")
+    if args.profile == "full" and not args.only:
+        print(f"to rewrite the documents' bench blocks from it: {Path(sys.executable).name} bench/run_all.py "
+              f"--update-docs {shown[json_path]}")
     return 1 if failed else 0
-
 
 if __name__ == "__main__":
     sys.exit(main())
