@@ -303,8 +303,10 @@ def machine_info():
     -------
     dict
         ``cpu`` (model name, with the hypervisor when ``lscpu`` reports one), ``cpus`` (logical
-        CPUs, int), ``topology`` (sockets x cores x threads, or ""), ``memory`` ("23.5 GiB" or
-        "?"), ``os``.
+        CPUs, int), ``cores`` (physical cores when ``lscpu`` tells them, else ``cpus``),
+        ``topology`` (sockets x cores x threads, or ""), ``memory`` ("23.5 GiB" or "?"), ``os``,
+        ``python`` and ``numpy`` (versions), ``packages`` ({distribution: version}) and
+        ``environment`` (the :data:`TIMING_ENV` variables that are set).
     """
     info = {}
     try:
@@ -324,7 +326,11 @@ def machine_info():
     cpu = info.get("Model name") or platform.processor() or "unknown CPU"
     if info.get("Hypervisor vendor"):
         cpu += f" ({info['Hypervisor vendor']} virtual machine)"
-    return {"cpu": cpu, "cpus": os.cpu_count(),
+    try:
+        n_cores = int(cores[0]) * int(cores[1])
+    except (TypeError, ValueError):
+        n_cores = os.cpu_count()
+    return {"cpu": cpu, "cpus": os.cpu_count(), "cores": n_cores,
             "topology": f"{cores[1]} socket(s) x {cores[0]} core(s) x {cores[2]} thread(s)" if all(cores) else "",
             "memory": mem, "os": platform.platform(), "python": platform.python_version(),
             "numpy": package_versions().get("numpy", "?"), "packages": package_versions(),
@@ -575,9 +581,12 @@ def check_docs(root=ROOT, strict=False):
         if opens != closes or len(BLOCK.findall(text)) != opens:
             problems.append(f"{name}: {opens} bench block openings and {closes} closings do not pair up")
         for m in BLOCK.finditer(text):
-            step_name, _, key = m.group("ref").partition(".")
-            if step_name not in figs or (key and key not in figs[step_name]):
-                problems.append(f"{name}: block {m.group('ref')!r} names no step or figures of the full profile")
+            bad = [r for r in m.group("ref").split()
+                   if r.partition(".")[0] not in figs or (r.partition(".")[2] and r.partition(".")[2] not in
+                                                          figs[r.partition(".")[0]])]
+            if bad:
+                problems.append(f"{name}: block {m.group('ref')!r} names no step or figures of the full profile: "
+                                + ", ".join(bad))
             elif strict and not STAMPED.match(m.group("body").splitlines()[0] if m.group("body") else ""):
                 problems.append(f"{name}: block {m.group('ref')!r} not yet written by `make bench` "
                                 "(bench/run_all.py --update-docs RESULT.json)")
@@ -676,7 +685,14 @@ def render_figures(lines, fig):
         return f"_(no `{fig.key}` figures in this step's output)_"
     if fig.render:
         return fig.render(part)
-    return (aligned_table(part) if fig.table else None) or text_block(part)
+    md = (aligned_table(part) if fig.table else None) or text_block(part)
+    if len(part) > FOLD_LINES:          # long parts folded, so that a document still reads
+        md = f"<details><summary>{len(part)} lines</summary>\n\n{md}\n\n</details>"
+    return md
+
+
+#: Parts of more lines than this are rendered folded (``<details>``).
+FOLD_LINES = 16
 
 
 TRIANGULATE_ROW = re.compile(
@@ -798,7 +814,8 @@ def step_record(step):
 def machine_stamp(record):
     """``AMD EPYC (KVM virtual machine), 2 cores, 23.5 GiB, Python 3.11.7, numpy 2.4.6``."""
     m = record["machine"]
-    return (f"{m['cpu']}, {m['cpus']} cores, {m['memory']}, Python {m['python']}, "
+    threads = f" ({m['cpus']} threads)" if m.get("cores", m["cpus"]) != m["cpus"] else ""
+    return (f"{m['cpu']}, {m.get('cores', m['cpus'])} cores{threads}, {m['memory']}, Python {m['python']}, "
             f"numpy {m['numpy']}")
 
 
@@ -852,14 +869,18 @@ def render_markdown(record, source=None):
 
 
 #: A block of a document that bench/run_all.py --update-docs rewrites: ``STEP`` or ``STEP.KEY``.
-BLOCK = re.compile(r"<!-- bench: (?P<ref>[\w-]+(?:\.[\w-]+)?) -->\n(?P<body>.*?)<!-- /bench -->", re.S)
+BLOCK = re.compile(r"<!-- bench: (?P<ref>[\w-]+(?:\.[\w-]+)?(?: [\w-]+(?:\.[\w-]+)?)*) -->\n(?P<body>.*?)"
+                   r"<!-- /bench -->", re.S)
 BLOCK_OPEN = re.compile(r"<!-- bench: ")
 BLOCK_CLOSE = "<!-- /bench -->"
 
 
 def block_refs(text):
-    """The ``STEP`` / ``STEP.KEY`` names of a Markdown text's bench blocks, in order."""
-    return [m.group("ref") for m in BLOCK.finditer(text)]
+    """The ``STEP`` / ``STEP.KEY`` names of a Markdown text's bench blocks, in order.
+
+    A block names one or more, space-separated: ``<!-- bench: pipeline.fresh imports -->``.
+    """
+    return [r for m in BLOCK.finditer(text) for r in m.group("ref").split()]
 
 
 def update_blocks(text, record, source=None, name="the document"):
@@ -879,18 +900,21 @@ def update_blocks(text, record, source=None, name="the document"):
     done, kept = [], []
 
     def repl(m):
-        ref = m.group("ref")
-        step_name, _, key = ref.partition(".")
+        refs = m.group("ref").split()
         line = text.count("\n", 0, m.start()) + 1
-        if step_name not in figs or (key and key not in figs[step_name]):
-            raise ValueError(f"{name}, line {line}: block {ref!r} names no step or figures of bench/run_all.py "
-                             f"(expected STEP or STEP.KEY, see `bench/run_all.py --list`)")
-        step = steps.get(step_name)
-        if step is None or step["rc"] != 0:
-            kept.append(ref)
+        for ref in refs:
+            step_name, _, key = ref.partition(".")
+            if step_name not in figs or (key and key not in figs[step_name]):
+                raise ValueError(f"{name}, line {line}: block names {ref!r}, no step or figures of bench/run_all.py "
+                                 f"(expected STEP or STEP.KEY, see `bench/run_all.py --list`)")
+        missing = [r for r in refs if steps.get(r.partition(".")[0], {}).get("rc") != 0]
+        if missing:
+            kept.extend(refs)
             return m.group(0)
-        done.append(ref)
-        return f"<!-- bench: {ref} -->\n{render_step(record, step, key or None, source)}\n{BLOCK_CLOSE}"
+        done.extend(refs)
+        body = "\n\n".join(render_step(record, steps[r.partition(".")[0]], r.partition(".")[2] or None, source)
+                            for r in refs)
+        return f"<!-- bench: {m.group('ref')} -->\n{body}\n{BLOCK_CLOSE}"
 
     return BLOCK.sub(repl, text), done, kept
 
