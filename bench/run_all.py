@@ -273,7 +273,7 @@ def _profile_steps(profile):
              (readme + "Uncertainty", "docs/uncertainty.md#How well the intervals hold (coverage)", UNC_COST),
              post=summarise_coverage),
         Step("batch", [_py("batch.py", "--trials", 20, "--duration", 10, "--runs", "1,2,cluster",
-                           "--rounds", 2)], 180,
+                           "--rounds", 2)], 240,
              "--jobs 1, --jobs 2 and the 2-worker Dask cluster: wall times and ratios",
              (readme + "Batch", "docs/cluster.md#How fast")),
         Step("calibrate", [_py("calibrate.py", "--seeds", "1,2,3,4,5,6,7,8", "--calib-frames", "1,10")], 330,
