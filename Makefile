@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 MOCAP  := $(VENV)/bin/mocap
 DEMO   := demo/session
 
-.PHONY: install demo demo-video test test-fast bench bench-quick bench-long clean
+.PHONY: install demo demo-video test test-fast bench bench-docs bench-quick bench-long clean
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -43,17 +43,22 @@ test: install
 test-fast: install
 	$(PY) -m pytest -q -m "not slow"
 
-# Every bench script whose figures README.md and docs/ quote, in one sitting, into
-# bench/results/<UTC date>-<rev>.txt under a header naming the date, revision and machine:
-# about 21 minutes on an idle 2-core machine (bench/README.md maps figures to steps).
+# Every bench script whose figures README.md and docs/ quote, one after another in one sitting
+# (about 22 minutes on an idle 2-core machine): bench/results/<UTC date>-<rev>.txt (the log),
+# .json (the record: date, machine, every step's output and times) and .md (its tables).
+# bench-docs: rewrite README's bench blocks from the newest full record (no hand-edited numbers).
 # bench-quick (or `make bench BENCH_QUICK=1`): every script at its smallest size, about
-# 2 minutes, a check that they run (its figures mean nothing).
+# 2.5 minutes, a check that the scripts and the runner work (its figures mean nothing).
 # bench-long: the configurations too long for `make bench` (bench/dynamics.py, every method and mode).
+# bench/README.md says what each step measures and against what.
 bench: install
-	$(PY) bench/run_all.py $(if $(filter-out 0,$(BENCH_QUICK)),--profile quick)
+	$(PY) bench/run_all.py $(if $(filter-out 0,$(BENCH_QUICK)),--quick)
+
+bench-docs: install
+	$(PY) bench/run_all.py --update-docs
 
 bench-quick: install
-	$(PY) bench/run_all.py --profile quick
+	$(PY) bench/run_all.py --quick
 
 bench-long: install
 	$(PY) bench/run_all.py --profile long

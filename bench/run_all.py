@@ -1,31 +1,36 @@
-"""Run every bench script that README.md and docs/ cite, in one sitting, into one result file.
+"""Run every bench script that README.md and docs/ cite, in one sitting, into one record.
 
 Run from the repository root (``make bench`` does)::
 
-    .venv/bin/python bench/run_all.py [--profile full|quick|long] [--only NAME,...] [--list] [--out FILE]
+    .venv/bin/python bench/run_all.py [--profile full|quick|long | --quick] [--only NAME,...] [--out FILE]
+    .venv/bin/python bench/run_all.py --update-docs [RESULT.json]     # make bench-docs
+    .venv/bin/python bench/run_all.py --list | --map | --render RESULT.json | --check-docs [--strict]
 
 * ``full`` (the default, ``make bench``): the configurations the figures in README.md and
-  docs/*.md come from, cheap scripts first; about 20 minutes on an idle 2-core machine.
-* ``quick`` (``make bench-quick``): every script with tiny sizes, a check that each starts
-  and prints its table (2-3 minutes); its figures mean nothing.
+  docs/*.md come from, cheap scripts first; about 22 minutes on an idle 2-core machine.
+* ``quick`` (``--quick``, ``make bench-quick``): every script at its smallest size, a check
+  that each runs and prints what the runner extracts (about 2.5 minutes); its figures mean
+  nothing.
 * ``long`` (``make bench-long``): the configurations left out of ``full`` because one of
   them alone takes several minutes (``bench/dynamics.py`` with every method and mode).
 
-The output goes to ``bench/results/<UTC date>-<short git rev>.txt`` (``-dirty`` when the work
-tree has uncommitted changes, ``-quick`` / ``-long`` for those profiles; ``-2``, ``-3`` … when
-the name is taken), written as ``<name>.partial`` while the run lasts and renamed at its end.
-It starts with the date and time (UTC), the git revision, the CPU (``lscpu``), cores, memory,
-Python and package versions, and the environment variables that change the timings; then,
-per script, the command, the load average before it, its output, its exit status, its wall
-time and the CPU time of its processes. A table of every step closes the file. Every line
-is also printed as it comes.
+The scripts run one after another (never two at once) in child processes of this
+interpreter, with the repository root first on ``PYTHONPATH`` (so that their own ``python -m
+mocap.cli`` children import this tree's code). Nothing in the scripts is changed: the
+arguments are those the documents cite. A script that fails is recorded and the run goes
+on; the exit status is 1 if any failed.
 
-The scripts run one after another in child processes of this interpreter, with the
-repository root first on ``PYTHONPATH`` (so that their own ``python -m mocap.cli`` children
-import this tree's code). Nothing in the scripts is changed: the arguments are those the
-documents cite. A script that fails is recorded and the run goes on; the exit status is 1
-if any failed.
+Three files are written, named ``bench/results/<UTC date>-<short git rev>`` (``-dirty`` when
+tracked files have uncommitted changes, ``-quick`` / ``-long`` for those profiles, ``-2``,
+``-3`` … when the name is taken): the log ``.txt`` as the run goes (``.txt.partial`` until its
+end: the machine, then each step's command, load average, output, exit status, wall and
+CPU time); the record ``.json`` (:func:`build_record`); and its Markdown ``.md``
+(:func:`render_markdown`). ``--update-docs`` rewrites the ``<!-- bench: STEP[.KEY] -->`` …
+``<!-- /bench -->`` blocks of README.md and docs/*.md from a full run's record
+(:func:`update_blocks`): a stamp line (date, machine, revision, command) and the step's
+:class:`Figures`. bench/README.md describes the steps and their baselines.
 """
+
 
 from __future__ import annotations
 
@@ -526,11 +531,15 @@ def step_scripts(steps):
 def map_markdown(steps=None):
     """The Markdown table from each place a figure is quoted to the step and command of ``make bench``."""
     steps = profile_steps("full") if steps is None else steps
-    rows = ["| where the figures are quoted | what | `make bench` step | command |", "| --- | --- | --- | --- |"]
+    rows = ["| where the figures are quoted | what | `make bench` step | its figures (`STEP.KEY` in a block) | command |",
+            "| --- | --- | --- | --- | --- |"]
     for s in steps:
         cmd = " && ".join(" ".join(c).replace("{py}", "python") for c in s.commands)
         where = "<br>".join(w.replace("#", ": ", 1) for w in s.where) or "–"
-        rows.append(f"| {where} | {s.cites} | `{s.name}` | `{cmd}` |")
+        keys = ", ".join(f"`{f.key}`" for f in s.figures) or "–"
+        rows.append(f"| {where} | {s.cites} | `{s.name}` | {keys} | `{cmd}` |")
+    rows.append(f"| README.md: Gap filling | {SUMMARY_FIGURES[0].title} | `{SUMMARY_STEP}` (computed by the runner "
+                f"from the `accuracy-seed*` steps) | `{SUMMARY_FIGURES[0].key}` | – |")
     return "\n".join(rows)
 
 
@@ -934,6 +943,27 @@ def read_record(path):
     return record
 
 
+def latest_full_record(results=None):
+    """The newest record (by modification time) of a full run of every step in ``results``.
+
+    ``results`` defaults to bench/results; ValueError when it holds none.
+    """
+    import json
+
+    results = RESULTS if results is None else Path(results)
+    found = []
+    for p in results.glob("*.json"):
+        try:
+            r = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(r, dict) and r.get("format") == RECORD_FORMAT and r.get("profile") == "full" and not r.get("only"):
+            found.append((p.stat().st_mtime, p))
+    if not found:
+        raise ValueError(f"{results}: no record of a full run (bench/run_all.py, `make bench`) to update from")
+    return max(found)[1]
+
+
 def write_staged(path, text):
     """Write ``text`` to ``path`` through a temporary file in its folder, renamed at the end."""
     tmp = path.with_name(path.name + ".partial")
@@ -1002,8 +1032,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, help="result log (default: bench/results/<UTC date>-<rev>.txt); the "
                     "record and its Markdown go beside it (.json, .md)")
     ap.add_argument("--render", type=Path, metavar="RESULT_JSON", help="print a run's record as Markdown; run nothing")
-    ap.add_argument("--update-docs", type=Path, metavar="RESULT_JSON", help="rewrite the bench blocks of "
-                    "README.md and docs/*.md from a full run's record; run nothing")
+    ap.add_argument("--update-docs", nargs="?", const="latest", metavar="RESULT_JSON", help="rewrite the bench "
+                    "blocks of README.md and docs/*.md from a full run's record (default: the newest full run in "
+                    "bench/results); run nothing")
     ap.add_argument("--map", action="store_true", help="print the Markdown map from the documents' figures to "
                     "the steps (bench/README.md holds it); run nothing")
     ap.add_argument("--check-docs", action="store_true", help="check that every bench script the documents cite "
@@ -1028,7 +1059,9 @@ def main(argv=None) -> int:
             if args.render:
                 print(render_markdown(read_record(args.render)), end="")
             else:
-                print("\n".join(update_docs(args.update_docs)))
+                record = latest_full_record() if args.update_docs == "latest" else Path(args.update_docs)
+                print(f"from {record}:")
+                print("\n".join(update_docs(record)))
         except (ValueError, KeyError) as e:
             print(f"error: {e.args[0]}", file=sys.stderr)
             return 2

@@ -313,3 +313,17 @@ def test_check_docs_finds_a_section_without_its_block(run_all, tmp_path):
     assert any("block 'digitize.nokey' names no step" in p for p in problems), problems
     strict = run_all.check_docs(ROOT, strict=True)            # the README's blocks wait for a `make bench` run
     assert any("not yet written by `make bench`" in p for p in strict)
+
+
+def test_latest_full_record_skips_quick_and_partial_runs(run_all, tmp_path):
+    import json
+    import os
+
+    with pytest.raises(ValueError, match="no record of a full run"):
+        run_all.latest_full_record(tmp_path)
+    for i, (name, profile, only) in enumerate([("a.json", "full", ""), ("b.json", "full", ""),
+                                               ("c.json", "quick", ""), ("d.json", "full", "triangulate")]):
+        (tmp_path / name).write_text(json.dumps({"format": "mocap-bench-1", "profile": profile, "only": only}))
+        os.utime(tmp_path / name, (1000 + i, 1000 + i))
+    (tmp_path / "e.json").write_text("{broken")
+    assert run_all.latest_full_record(tmp_path) == tmp_path / "b.json"
