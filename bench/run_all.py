@@ -833,7 +833,8 @@ def stamp(record, step, source=None):
     cmd = " && ".join(step["commands"])
     day = record["date_utc"][:10]
     src = f"; {source}" if source else ""
-    return (f"_Measured {day} by `make bench` on {machine_stamp(record)} (git {record['git']['rev']}{src}); "
+    by = "`make bench`" if record.get("profile") == "full" else f"`bench/run_all.py --profile {record.get('profile')}`"
+    return (f"_Measured {day} by {by} on {machine_stamp(record)} (git {record['git']['rev']}{src}); "
             f"step `{step['name']}`: `{cmd}`, {step['wall_s']:.0f} s wall._")
 
 
@@ -844,7 +845,7 @@ def render_step(record, step, key=None, source=None):
     if key is not None:
         if key not in figs:
             raise KeyError(f"step {step['name']} has no figures {key!r} (it has: {', '.join(figs) or 'none'})")
-        parts = [render_figures(lines, figs[key])]
+        parts = [f"{figs[key].title}:\n\n{render_figures(lines, figs[key])}"]
     else:
         parts = [f"{f.title}:\n\n{render_figures(lines, f)}" for f in figs.values()] or [text_block(lines)]
     return "\n\n".join([stamp(record, step, source), *parts])
