@@ -204,7 +204,7 @@ def _profile_steps(profile):
         return [
             Step("imports", _imports(), 4, echo=False, post=summarise_imports),
             Step("calibration-seed1", _calibration_seed1(5), 5),
-            Step("triangulate", [_py("triangulate.py")], 15),
+            Step("triangulate", [_py("triangulate.py", "--points", 20000)], 6),
             Step("conditioning", [_py("conditioning.py", 6000)], 4),
             Step("dynamics-rcm", [_py("dynamics.py", "--minutes", 0.1, "--methods", "servo,RK45",
                                       "--modes", "decoupled,coupled")], 6),

@@ -1,7 +1,7 @@
 """Triangulation speed: the vectorised solve against a per-point numpy.linalg.lstsq loop.
 
-Run from the repository root: ``.venv/bin/python bench/triangulate.py``. Prints points
-per second for 10⁵ and 10⁶ points seen by four cameras (some by three or two), the
+Run from the repository root: ``.venv/bin/python bench/triangulate.py [--points 100000,1000000]``.
+Prints points per second for 10⁵ and 10⁶ points (or the ``--points`` sizes) seen by four cameras (some by three or two), the
 loop's rate in the same run (on a sample, extrapolated), their ratio, and the time of
 ``mocap triangulate`` on a 10-minute 100 Hz trial split into reading, solving and writing.
 """
@@ -41,11 +41,16 @@ def lstsq_loop(dlt, uv):
     return out
 
 
-def main():
+def main(argv=None):
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", default="100000,1000000", help="comma-separated numbers of points")
+    sizes = [int(n) for n in ap.parse_args(argv).points.split(",")]
     rng = np.random.default_rng(0)
     dlt, *_ = four_cameras()
-    loop_n = 20_000
-    for n in (100_000, 1_000_000):
+    for n in sizes:
+        loop_n = min(n, 20_000)
         X = rng.uniform(0, 1, (n, 3))
         uv = project(dlt, X) + rng.normal(0, 0.5, (4, n, 2))
         uv[rng.random((4, n)) < 0.1] = np.nan

@@ -43,6 +43,7 @@ def test_full_profile_runs_the_cited_configurations(run_all):
     cmds = {s.name: " ".join(a for c in s.commands for a in c) for s in run_all.profile_steps("full")}
     assert cmds["calibrate"].endswith("calibrate.py --seeds 1,2,3,4,5,6,7,8 --calib-frames 1,10")
     assert cmds["uncertainty"].endswith("uncertainty.py")                      # 40 seeds x 20 s, 300, 600 s
+    assert cmds["triangulate"].endswith("triangulate.py")                      # 10^5 and 10^6 points
     assert cmds["batch"].endswith("--trials 20 --duration 10 --runs 1,2,cluster --rounds 2")
     assert cmds["pipeline"].endswith("--methods servo,RK45 --cli-runs 5")
     assert "--methods servo,servo-nounc --warm" in cmds["pipeline-warm"]
