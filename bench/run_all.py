@@ -72,7 +72,8 @@ class Step:
     temporary folder, ``{session}`` the shared 10-minute session (made by the ``session``
     step, which every step that names ``{session}`` needs). ``estimate_s`` is the expected
     wall time on an idle 2-core machine, ``cites`` the figures it produces and ``where``
-    the places that quote them, each ``"FILE#HEADING"`` (see :func:`find_section`).
+    the places that quote them, each ``"FILE#HEADING"`` (see :func:`find_section`);
+    ``figures`` the parts of its output that the documents' blocks show (:data:`FIGURES`).
     """
 
     name: str
