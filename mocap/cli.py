@@ -290,6 +290,9 @@ def run(
     for r in results:
         for w in r.warnings:
             print(f"warning: {r.trial}: {w}", file=sys.stderr)
+        if r.moved:     # files of an earlier run that this one does not write (docs/formats.md)
+            print(f"note: {r.trial}: moved {len(r.moved)} file(s) of an earlier run that this run does not write to "
+                  f"{Path(r.trial) / 'out' / 'previous'}/: {', '.join(r.moved)}", file=sys.stderr)
     _print_results(results)
     if table is not None:
         _write_batch_table(table, results)

@@ -302,7 +302,7 @@ def report_inputs(state) -> tuple[dict, dict]:
     quality = {"rate_hz": state.rate_hz, **state.quality, "warnings": state.warning_messages(),
                "skipped": dict(state.skipped)}
     # What this run wrote and still holds need not be read back (40 MB of kinematics.csv
-    # for a 10-minute trial); a file of an earlier run is read as usual.
+    # for a 10-minute trial); a file of an earlier run is never read (write_report readable=).
     written = set(state.outputs)
     preloaded = {name: obj for name, obj in (("kinematics.csv", state.kinematics), ("markers3d.csv", state.markers3d))
                  if obj is not None and state.cfg.out / name in written}
@@ -322,6 +322,6 @@ def _outputs_for(names, state):
     files = set(TABLE_FILES.values())
     keep = {TABLE_FILES[f] for f in fields}
     preloaded = {k: v for k, v in preloaded.items() if k in keep or (k not in files and "residuals" in names)}
-    outputs = _load(state.cfg.folder, state.cfg.out, preloaded, fields=fields)
+    outputs = _load(state.cfg.folder, state.cfg.out, preloaded, fields=fields, readable=state.read_from_out)
     outputs.quality = to_jsonable(quality)
     return outputs

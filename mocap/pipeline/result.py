@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 
 @dataclass
 class TrialResult:
-    """Outcome of one trial: ``status`` is ok, failed or up-to-date."""
+    """Outcome of one trial: ``status`` is ok, failed or up-to-date; ``moved``: the files of an
+    earlier run that its publication set aside in ``out/previous/`` (relative to ``out/``)."""
 
     trial: str
     status: str
@@ -21,3 +22,4 @@ class TrialResult:
     warnings: list = field(default_factory=list)
     seconds: float = 0.0
     bad_input: bool = False
+    moved: list = field(default_factory=list)

@@ -357,14 +357,16 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
             "warnings": messages,
             "outputs": [str(Path("out") / Path(o).relative_to(staging)) for o in state.outputs]
             + ["out/quality.json"],
+            **({"read_from_out": [f"out/{n}" for n in sorted(state.read_from_out)]} if state.read_from_out else {}),
             "fingerprint": fp,
         }
         write_json_atomic(staging / "quality.json", quality)
         from mocap.pipeline.interrupt import signals_deferred
 
         with signals_deferred():        # all of the trial's new outputs, or none of them
-            _publish(staging, cfg.folder / "out")
-        return TrialResult(str(trial_dir), "ok", "", key_figures(quality), messages, time.perf_counter() - t0)
+            moved = _publish(staging, cfg.folder / "out", read=state.read_from_out)
+        return TrialResult(str(trial_dir), "ok", "", key_figures(quality), messages, time.perf_counter() - t0,
+                           moved=moved)
     except KeyboardInterrupt:   # Ctrl-C, or SIGTERM inside signals_raise: leave nothing behind
         _discard(trial_dir)
         raise
@@ -383,31 +385,68 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
                            seconds=time.perf_counter() - t0)
 
 
-def _publish(staging: Path, out: Path) -> None:
-    """Move every staged file into ``out/`` (each by an atomic rename), then drop the folder.
+def _publish(staging: Path, out: Path, read=()) -> list:
+    """Move every staged file into ``out/`` (each by an atomic rename), then drop the folder;
+    files of an earlier run that this one neither writes nor ``read`` go to ``out/previous/``.
 
-    ``quality.json`` goes last: it holds the fingerprint, so a publication for changed
-    inputs that is cut short (a killed worker) keeps the previous fingerprint, and the next
+    The earlier run's files are those its quality.json records (outputs, files read from
+    ``out/``, files of standalone commands since: :func:`mocap.io.published.recorded_files`;
+    without a record, files of mocap's output names), and the report's page and figures in
+    ``out/report/`` (``mocap report`` records none). Each goes to the same path inside
+    ``out/previous/``, replacing a file of that name set aside earlier, and the earlier
+    quality.json goes with them; files no run recorded (a user's own) stay where they are.
+    When there are none, ``out/previous/`` is left as it is and out/ gets exactly the
+    staged files.
+
+    Every move is one rename, so a publication cut short (a killed worker) loses no file: an
+    earlier run's file is in ``out/`` or in ``out/previous/``. ``quality.json`` goes last: it
+    holds the fingerprint, so such a publication keeps the previous fingerprint, and the next
     run does the trial again instead of taking it as up to date.
+
+    Parameters
+    ----------
+    staging : Path
+        The staging folder, inside ``out``.
+    out : Path
+        The trial's ``out/``.
+    read : iterable of str
+        Files of ``out/`` this run read as inputs (relative to ``out/``): never moved.
+
+    Returns
+    -------
+    list of str
+        The files moved to ``out/previous/``, relative to ``out/``, sorted.
     """
+    from mocap.io.published import PREVIOUS, stale_outputs
+    from mocap.report import FIGURES
+
     staged = sorted(p for p in staging.rglob("*") if p.is_file())
-    report = {p.name for p in staged if p.parent == staging / "report"}
+    written = {p.relative_to(staging).as_posix() for p in staged}
+    report = [f"report/{n}.png" for n in FIGURES] + ["report/report.html"]
+    stale = stale_outputs(out, written, read, also=report)
+    previous = out / PREVIOUS
+    if stale and previous.exists() and not previous.is_dir():
+        raise InputFileError(previous, "not a folder: mocap moves the files of an earlier run that this run "
+                                       "does not write into out/previous/; rename or remove this file")
+    for rel in stale:
+        dst = previous / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if dst.is_dir() and not dst.is_symlink():
+            shutil.rmtree(dst)
+        os.replace(out / rel, dst)
+    for folder in sorted({(out / rel).parent for rel in stale} - {out}, key=lambda f: -len(f.parts)):
+        try:
+            folder.rmdir()          # a folder the earlier run's files left empty (report/)
+        except OSError:
+            pass
     for src in sorted(staged, key=lambda p: p == staging / "quality.json"):
-        if src == staging / "quality.json" and report:
-            _drop_stale_figures(report, out / "report")
         dst = out / src.relative_to(staging)
+        if src == staging / "quality.json" and stale and dst.is_file():
+            os.replace(dst, previous / "quality.json")     # the record of the files set aside
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.replace(src, dst)
     shutil.rmtree(staging, ignore_errors=True)
-
-
-def _drop_stale_figures(report_names: set, published_report: Path) -> None:
-    """A report is published whole: figure PNGs of an earlier run that this run's report
-    (``report_names``, the files it staged) did not draw (``formats = ["html"]``, or a
-    figure it skipped) would sit beside a page that no longer matches them: removed."""
-    for old in published_report.glob("*.png"):
-        if old.name not in report_names:
-            old.unlink(missing_ok=True)
+    return stale
 
 
 def _discard(trial_dir) -> None:

@@ -42,6 +42,9 @@ class TrialState:
     # the report stage draws them without reading the files again.
     tables: dict = field(default_factory=dict)
     figures_ahead: object = None     # mocap.pipeline.figures_ahead.FiguresAhead, when the report draws ahead
+    # Files of the trial's out/ this run read as inputs (relative to out/: "markers3d.csv"):
+    # kept there at publication, and the only files of out/ the report stage reads.
+    read_from_out: list = field(default_factory=list)
 
     @property
     def rate_hz(self) -> float:

@@ -470,6 +470,10 @@ def load_markers3d_input(state: TrialState) -> None:
                                    "differentiate", field="frame")
     state.markers3d = m
     state.quality["input"] = {"source": str(path), "n_frames": int(len(m.frames)), "markers": list(m.markers)}
+    if path.parent == cfg.folder / "out":
+        # An earlier triangulation's output, read as this run's input, with its record (the
+        # report shows its residuals): both stay in out/ when this run is published.
+        state.read_from_out += [n for n in ("markers3d.csv", "triangulation.json") if (path.parent / n).is_file()]
 
 
 def triangulate_stage(trial_dir, *, out_dir=None, whole_trial=False, held=None, weighting="depth",

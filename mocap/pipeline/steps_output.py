@@ -192,7 +192,8 @@ def step_report(state: TrialState, *, formats=("png", "html"), figure_process="a
     # the same lists once the last stage has run).
     quality, preloaded = report_inputs(state)
     paths = write_report(state.cfg.folder, formats=tuple(formats), quality=quality, staged=state.cfg.out,
-                         out_dir=state.cfg.out / "report", preloaded=preloaded, ahead=state.figures_ahead)
+                         out_dir=state.cfg.out / "report", preloaded=preloaded, ahead=state.figures_ahead,
+                         readable=state.read_from_out)
     state.outputs += list(paths.values())
 
 

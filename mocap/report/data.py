@@ -62,25 +62,37 @@ def _read_json(path: Path) -> dict | None:
 
 
 class _Folders:
-    """``out/`` files, looked up first in a staging folder (a pipeline run in progress)."""
+    """``out/`` files, looked up first in a staging folder (a pipeline run in progress).
 
-    def __init__(self, out: Path, staged: Path | None):
+    ``readable`` names the files of ``out/`` itself (relative to it) that belong to the run
+    being reported, the only ones read; None: every file (an ``out/`` that records no run).
+    A file of an earlier run, or a user's own, reads as absent.
+    """
+
+    def __init__(self, out: Path, staged: Path | None, readable=None):
         self.out, self.staged = out, staged
+        self.readable = None if readable is None else frozenset(readable)
 
     def __truediv__(self, name) -> Path:
         if self.staged is not None and (self.staged / name).is_file():
             return self.staged / name
-        return self.out / name
+        if self.readable is None or str(name) in self.readable:
+            return self.out / name
+        return self.out / ".not-of-this-run" / name       # no such file
 
     def is_dir(self) -> bool:
         return self.out.is_dir() or (self.staged is not None and self.staged.is_dir())
 
     def iterdir(self):
+        """The readable entries of the two folders, by name (staged ones first)."""
         seen = {}
-        for folder in (self.out, self.staged):
-            if folder is not None and folder.is_dir():
-                for p in folder.iterdir():
+        if self.out.is_dir():
+            for p in self.out.iterdir():
+                if self.readable is None or p.name in self.readable:
                     seen[p.name] = p
+        if self.staged is not None and self.staged.is_dir():
+            for p in self.staged.iterdir():
+                seen[p.name] = p
         return iter(seen.values())
 
 
@@ -89,17 +101,28 @@ TABLE_FILES = {"kinematics": "kinematics.csv", "markers3d": "markers3d.csv", "jo
                "torques": "torques.csv", "motors": "motors.csv", "sar_forces": "sar_forces.csv"}
 
 
-def _load(trial_dir, staged=None, preloaded=None, fields=None) -> _Outputs:
+def _load(trial_dir, staged=None, preloaded=None, fields=None, readable=None) -> _Outputs:
     """Read a trial's outputs; ``preloaded`` maps a file name (``"kinematics.csv"``,
     ``"markers3d.csv"``, ``"joints.csv"`` ...) to the object just written there, used
     instead of reading it. ``fields`` names the tables to load (keys of
-    :data:`TABLE_FILES`; default all), the JSON files being read in any case."""
+    :data:`TABLE_FILES`; default all), the JSON files being read in any case.
+
+    ``readable``: the files of ``out/`` that are the reported run's (relative to ``out/``;
+    staged files always are). Default: with ``staged``, none; without, those that
+    ``out/quality.json`` records (:func:`mocap.io.published.recorded_files`), or every file
+    when it records no run."""
     wanted = set(TABLE_FILES) if fields is None else set(fields)
     preloaded = preloaded or {}
     trial_dir = Path(trial_dir)
     if not trial_dir.is_dir():
         raise InputFileError(trial_dir, "trial folder not found")
-    out = _Folders(trial_dir / "out", Path(staged) if staged is not None else None)
+    if readable is None and staged is None:
+        from mocap.io.published import recorded_files
+
+        readable = recorded_files(trial_dir / "out")
+    elif readable is None:
+        readable = ()
+    out = _Folders(trial_dir / "out", Path(staged) if staged is not None else None, readable)
     expected = "kinematics.csv, markers3d.csv, joints.csv or quality.json"
     hint = "run `mocap run PIPELINE TRIAL_DIR` (e.g. pipelines/joint-inputs.toml) first"
     if out.out.is_file() and staged is None:

@@ -85,7 +85,7 @@ def draw_figures(names, outputs) -> dict:
 
 
 def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=None, staged=None,
-                 preloaded=None, ahead=None) -> dict:
+                 preloaded=None, ahead=None, readable=None) -> dict:
     """Write a trial's figures and its HTML report.
 
     Parameters
@@ -107,6 +107,13 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
     staged : path-like, optional
         A folder of outputs not yet moved into ``out/`` (a pipeline run in progress), read
         before ``out/``.
+    readable : iterable of str, optional
+        The files of ``out/`` itself (relative to it, ``"markers3d.csv"``) that are the
+        reported run's, the only ones of ``out/`` read and listed: the inputs a pipeline run
+        read there. Default: with ``staged``, none (the run's outputs are all staged);
+        without, the files ``out/quality.json`` records (its ``outputs``, ``read_from_out``
+        and ``changed_after_run`` files: docs/formats.md), or every file when it records no
+        run. Files of an earlier run left in ``out/`` are thus never read as this run's.
     preloaded : dict, optional
         Objects already in memory that were just written to some of the output files,
         by file name: ``"kinematics.csv"`` (:class:`~mocap.core.types.Kinematics`),
@@ -147,7 +154,7 @@ def write_report(trial_dir, *, out_dir=None, formats=REPORT_FORMATS, quality=Non
     if unknown or not formats:
         raise MocapValueError(f"report: unknown format {unknown[0]!r}; expected 'png' and/or 'html'" if unknown
                               else "report: no format given; expected 'png' and/or 'html'")
-    o = _load(trial_dir, staged, preloaded)
+    o = _load(trial_dir, staged, preloaded, readable=readable)
     if quality is not None:
         from mocap.io.atomic import to_jsonable
 

@@ -5,6 +5,7 @@ are set aside in out/previous/, with one line naming them; a user's own files st
 report reads only the files of this run.
 """
 
+import html
 import json
 import re
 from pathlib import Path
@@ -51,6 +52,7 @@ def _files_row(page: str) -> list:
 def _assert_no_dynamics(page: str) -> None:
     """A page that shows no joints, no SAR and no dynamics: no figure, table or file of them;
     the only mention of torques is the reason the dynamics figure is left out."""
+    page = html.unescape(page)
     for fig in ("joints", "dynamics", "sar"):
         assert f"id='fig-{fig}'" not in page, fig
     assert "No joints.csv" in page
@@ -181,28 +183,49 @@ def test_a_standalone_commands_files_count_as_outputs_of_an_earlier_run(copy_tri
     assert "read_from_out" not in _quality(trial)
 
 
-def test_previous_is_replaced_whole(tmp_path):
-    """out/previous/ holds the files set aside by the last publication that set any aside."""
+def test_previous_entries_of_the_same_name_are_replaced(tmp_path):
+    """A file set aside replaces the out/previous/ file of the same name; other entries of
+    out/previous/ stay; the earlier quality.json goes with the files; a user's file stays."""
     from mocap.pipeline.runner import _publish
 
     out = tmp_path / "t" / "out"
     (out / "previous" / "sub").mkdir(parents=True)
     (out / "previous" / "sub" / "old.csv").write_text("older\n")
+    (out / "previous" / "b.csv").write_text("b of run 0\n")
     (out / "a.csv").write_text("a of run 1\n")
     (out / "b.csv").write_text("b of run 1\n")
     (out / "mine.txt").write_text("the user's\n")
-    (out / "quality.json").write_text(json.dumps({"outputs": ["out/a.csv", "out/b.csv", "out/quality.json"]}))
+    q1 = json.dumps({"outputs": ["out/a.csv", "out/b.csv", "out/quality.json"]})
+    q2 = json.dumps({"outputs": ["out/a.csv", "out/quality.json"]})
+    (out / "quality.json").write_text(q1)
     staging = out / ".staging-test"
     staging.mkdir()
     (staging / "a.csv").write_text("a of run 2\n")
-    (staging / "quality.json").write_text(json.dumps({"outputs": ["out/a.csv", "out/quality.json"]}))
+    (staging / "quality.json").write_text(q2)
     assert _publish(staging, out) == ["b.csv"]
-    assert _files(out) == {"a.csv": b"a of run 2\n", "mine.txt": b"the user's\n",
-                           "quality.json": json.dumps({"outputs": ["out/a.csv", "out/quality.json"]}).encode(),
-                           "previous/b.csv": b"b of run 1\n",
-                           "previous/quality.json": json.dumps({"outputs": ["out/a.csv", "out/b.csv",
-                                                                            "out/quality.json"]}).encode()}
+    assert _files(out) == {"a.csv": b"a of run 2\n", "mine.txt": b"the user's\n", "quality.json": q2.encode(),
+                           "previous/b.csv": b"b of run 1\n", "previous/sub/old.csv": b"older\n",
+                           "previous/quality.json": q1.encode()}
     assert not staging.exists()
+
+
+def test_an_out_folder_without_a_record_sets_aside_mocaps_output_names_only(tmp_path):
+    """No quality.json (only standalone commands wrote out/): files named as mocap's outputs
+    (docs/formats.md) that this run does not write are an earlier run's; others stay."""
+    from mocap.pipeline.runner import _publish
+
+    out = tmp_path / "t" / "out"
+    (out / "report").mkdir(parents=True)
+    for name in ("markers3d.csv", "torques.csv", "notes.csv", "report/joints.png"):
+        (out / name).write_text(f"{name} of before\n")
+    staging = out / ".staging-test"
+    staging.mkdir()
+    (staging / "markers3d.csv").write_text("new\n")
+    (staging / "quality.json").write_text("{}")
+    assert _publish(staging, out) == ["report/joints.png", "torques.csv"]
+    assert _files(out) == {"markers3d.csv": b"new\n", "notes.csv": b"notes.csv of before\n", "quality.json": b"{}",
+                           "previous/torques.csv": b"torques.csv of before\n",
+                           "previous/report/joints.png": b"report/joints.png of before\n"}
 
 
 def test_nothing_stale_changes_nothing(copy_trial, tmp_path):
