@@ -393,15 +393,16 @@ def _publish(staging: Path, out: Path, read=()) -> list:
     ``out/``, files of standalone commands since: :func:`mocap.io.published.recorded_files`;
     without a record, files of mocap's output names), and the report's page and figures in
     ``out/report/`` (``mocap report`` records none). Each goes to the same path inside
-    ``out/previous/``, replacing a file of that name set aside earlier, and the earlier
-    quality.json goes with them; files no run recorded (a user's own) stay where they are.
+    ``out/previous/``, replacing a file of that name set aside earlier, and a copy of the
+    earlier quality.json goes with them; files no run recorded (a user's own) stay where they are.
     When there are none, ``out/previous/`` is left as it is and out/ gets exactly the
     staged files.
 
     Every move is one rename, so a publication cut short (a killed worker) loses no file: an
     earlier run's file is in ``out/`` or in ``out/previous/``. ``quality.json`` goes last: it
-    holds the fingerprint, so such a publication keeps the previous fingerprint, and the next
-    run does the trial again instead of taking it as up to date.
+    holds the fingerprint, so such a publication keeps the previous fingerprint and record,
+    and the next run does the trial again (instead of taking it as up to date) and sets
+    aside what is left by that record.
 
     Parameters
     ----------
@@ -428,6 +429,13 @@ def _publish(staging: Path, out: Path, read=()) -> list:
     if stale and previous.exists() and not previous.is_dir():
         raise InputFileError(previous, "not a folder: mocap moves the files of an earlier run that this run "
                                        "does not write into out/previous/; rename or remove this file")
+    if stale and (out / "quality.json").is_file():
+        # The record of the files set aside goes with them, copied first: a publication cut
+        # short keeps it in out/ too, and the next one sets aside the rest by it.
+        previous.mkdir(exist_ok=True)
+        tmp = previous / f".quality.json.{os.getpid()}.tmp"
+        shutil.copyfile(out / "quality.json", tmp)
+        os.replace(tmp, previous / "quality.json")
     for rel in stale:
         dst = previous / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
@@ -441,8 +449,6 @@ def _publish(staging: Path, out: Path, read=()) -> list:
             pass
     for src in sorted(staged, key=lambda p: p == staging / "quality.json"):
         dst = out / src.relative_to(staging)
-        if src == staging / "quality.json" and stale and dst.is_file():
-            os.replace(dst, previous / "quality.json")     # the record of the files set aside
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.replace(src, dst)
     shutil.rmtree(staging, ignore_errors=True)

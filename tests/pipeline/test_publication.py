@@ -254,3 +254,88 @@ def test_a_file_named_previous_is_a_clear_error(tmp_path):
     with pytest.raises(InputFileError, match=r"previous: .*not a folder"):
         _publish(staging, out)
     assert (out / "b.csv").is_file() and (out / "previous").read_text() == "a file of the user's\n"
+
+
+def _earlier_out(out: Path) -> dict:
+    """An out/ of an earlier run: files a.csv, b.csv, report/x.png (recorded), a user's file."""
+    files = {"a.csv": b"a of run 1\n", "b.csv": b"b of run 1\n", "report/report.html": b"page of run 1\n",
+             "mine.txt": b"the user's\n",
+             "quality.json": json.dumps({"outputs": ["out/a.csv", "out/b.csv", "out/report/report.html",
+                                                     "out/quality.json"]}).encode()}
+    for rel, body in files.items():
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        (out / rel).write_bytes(body)
+    return files
+
+
+def _stage(out: Path) -> Path:
+    staging = out / ".staging-test"
+    (staging / "sub").mkdir(parents=True)
+    (staging / "a.csv").write_bytes(b"a of run 2\n")
+    (staging / "sub" / "c.csv").write_bytes(b"c of run 2\n")
+    (staging / "quality.json").write_bytes(b'{"outputs": ["out/a.csv", "out/sub/c.csv", "out/quality.json"]}')
+    return staging
+
+
+def test_a_publication_cut_short_loses_no_file(tmp_path, monkeypatch):
+    """Cut the publication at every rename in turn (a kill): each file of the earlier run is
+    then in out/ or in out/previous/, byte for byte, out/quality.json is still the earlier
+    record, and the next publication ends where an uncut one does."""
+    import os
+
+    from mocap.pipeline import runner
+
+    done = tmp_path / "uncut" / "out"
+    earlier = _earlier_out(done)
+    runner._publish(_stage(done), done)
+    expected = _files(done)
+    assert expected["previous/b.csv"] == earlier["b.csv"] and "a.csv" not in {k[9:] for k in expected if
+                                                                             k.startswith("previous/")}
+    real = os.replace
+    cut = 0
+    while True:
+        out = tmp_path / f"cut{cut}" / "out"
+        _earlier_out(out)
+        staging = _stage(out)
+        calls = []
+
+        def replace(src, dst, calls=calls, cut=cut):
+            if len(calls) == cut:
+                raise KeyboardInterrupt("killed")
+            calls.append(dst)
+            real(src, dst)
+
+        monkeypatch.setattr(runner.os, "replace", replace)
+        try:
+            runner._publish(staging, out)
+            finished = True
+        except KeyboardInterrupt:
+            finished = False
+        monkeypatch.setattr(runner.os, "replace", real)
+        if finished:
+            break
+        now = _files(out)
+        assert now["quality.json"] == earlier["quality.json"], cut
+        for rel, body in earlier.items():
+            assert now.get(rel) == body or now.get(f"previous/{rel}") == body or rel == "a.csv", (cut, rel)
+        import shutil
+
+        shutil.rmtree(staging)                 # the sweep of a dead run's staging folder
+        runner._publish(_stage(out), out)      # the next run
+        assert _files(out) == expected, cut
+        cut += 1
+    assert cut >= 5                            # every rename of the publication was cut once
+
+
+def test_the_output_names_are_those_of_the_formats_table():
+    """Without a record, the files taken for an earlier run's are exactly the top-level files
+    of docs/formats.md's table "Outputs of a trial" (the report folder named apart)."""
+    from mocap.io.published import OUTPUT_NAMES
+
+    text = (REPO / "docs" / "formats.md").read_text(encoding="utf-8")
+    table = text[text.index("## Outputs of a trial"):text.index("#### What `out/` holds after a run")]
+    names = set()
+    for line in table.splitlines():
+        if line.startswith("| `"):
+            names |= set(re.findall(r"`([^`/]+\.[a-z0-9]+)`", line.split("|")[1]))
+    assert names - {"quality.json"} == set(OUTPUT_NAMES)
