@@ -140,8 +140,18 @@ class C3DPoints:
 # --------------------------------------------------------------------------------------
 # reading
 # --------------------------------------------------------------------------------------
+PROCESSORS = {84: "Intel", 85: "DEC", 86: "MIPS"}
+"""C3D processor types (byte 4 of the parameter section) read by :func:`read_c3d`."""
+
+
 def read_c3d(path) -> C3DPoints:
     """Read the 3D points of a C3D file.
+
+    The file is decoded here, from the 512-byte header, the parameter section and the data
+    block, in one reading: positions and residual words come from the same frames, laid out
+    by the header (points per frame, analog words per frame, data start, integer or
+    floating-point storage). Intel, DEC and MIPS (SGI) processor types, integer and
+    floating-point data, with or without analog channels, are read.
 
     Parameters
     ----------
@@ -155,8 +165,11 @@ def read_c3d(path) -> C3DPoints:
     Raises
     ------
     InputFileError
-        Missing, empty, corrupt or truncated file; no 3D points or no frames; unknown
-        ``POINT:UNITS``; a non-positive rate; empty or duplicate labels.
+        Missing, empty, corrupt or truncated file; an unknown processor type; a header that
+        disagrees with the parameters on the layout of the data block (points per frame,
+        integer or floating-point storage); no 3D points or no frames; unknown
+        ``POINT:UNITS``; a non-positive rate; empty or duplicate labels. Always one line
+        naming the file.
 
     Warns
     -----
@@ -164,32 +177,28 @@ def read_c3d(path) -> C3DPoints:
         ``POINT:UNITS`` missing (millimetres assumed); model outputs left out.
     """
     path = check_input_file(path)
-    expected = _header_frames(path)
-    c = _open_ezc3d(path)
-    params = c["parameters"]
+    lay = _layout(path, strict=True)
+    params = _parameters(path, lay)
     if "POINT" not in params:
         raise InputFileError(path, "no POINT parameter group: not a C3D file with 3D points")
     point = params["POINT"]
-    pts = np.asarray(c["data"]["points"], dtype=float)
-    if pts.ndim != 3 or pts.shape[1] == 0:
+    M = _point_count(path, point, lay)
+    if M == 0:
         raise InputFileError(path, "no 3D points in the file (POINT:USED = 0; analog-only C3D?)",
                              field="POINT:USED")
-    M, T = pts.shape[1], pts.shape[2]
-    if T == 0:
-        raise InputFileError(path, "the file has 3D points but no frames", field="POINT:FRAMES")
-    if expected is not None and expected[2] < expected[1]:
-        raise InputFileError(path, f"truncated or corrupt C3D: the header announces {expected[0]} frames "
-                                   f"({expected[1]} bytes) but the file has {expected[2]} bytes "
-                                   f"({T} complete frames)")
+    T = _frame_count(path, point, lay)
 
     labels = _point_labels(path, point, M)
-    rate = _point_rate(path, point, c)
+    rate = _point_rate(path, point, lay)
     units, units_scale = _point_units(path, point)
-    scale = float(np.asarray(_param(point, "SCALE", [-1.0])).ravel()[0])
+    scale = _point_scale(path, point, lay)
 
-    res, masks = _point_words(path, T, M, scale, c)
+    block = _data_block(path, lay, T)  # (T, stride) in file units, or raw integers
+    cols = block[:, : 4 * M].reshape(T, M, 4)
+    xyz_file = cols[..., :3] * (abs(scale) if not lay["is_float"] else 1.0)
+    res, masks = decode_point_words(cols[..., 3], scale)
 
-    xyz = pts[:3].transpose(2, 1, 0) * units_scale  # (T, M, 3) metres
+    xyz = xyz_file * units_scale  # (T, M, 3) metres
     missing = (~np.isfinite(xyz).all(axis=2)) | ~np.isfinite(res) | (res < 0) | (xyz == 0).all(axis=2)
     xyz[missing] = np.nan
     status = np.where(missing, MISSING, np.where(res > 0, MEASURED, FILLED)).astype(np.int8)
@@ -213,64 +222,230 @@ def read_c3d(path) -> C3DPoints:
     m3d = Markers3D(frames=frames, time_s=frames / rate, markers=tuple(labels), points_m=xyz,
                     residual_px=np.full(status.shape, np.nan), n_cameras=ncam,
                     cameras_used=masks if has_mask.any() else None)  # carried to the C3D we write
-    first = int(c["header"]["points"].get("first_frame", 0))
+    first = max(int(lay["first"]) - 1, 0)  # 0-based, as ezc3d reports it
     return C3DPoints(markers3d=m3d, rate_hz=rate, units=units, units_scale=units_scale, point_scale=scale,
                      residual=res, camera_masks=masks if has_mask.any() else None, status=status,
                      first_frame=first, skipped=skipped)
 
 
-def _open_ezc3d(path: Path):
-    try:
-        import ezc3d
-    except ImportError as exc:  # pragma: no cover - ezc3d is a dependency
-        raise MocapValueError("reading C3D files needs the 'ezc3d' package (pip install ezc3d)") from exc
-    try:
-        return ezc3d.c3d(str(path))
-    except Exception as exc:  # ezc3d raises RuntimeError, OSError, IndexError, ... on bad files
-        msg = " ".join(str(exc).split()) or type(exc).__name__
-        raise InputFileError(path, f"not a readable C3D file (corrupt or truncated?): {msg}") from None
+def _layout(path: Path, strict: bool = False):
+    """What the 512-byte header and the parameter section's first bytes say about the file.
 
+    Returns a dict (``endian``, ``processor``, ``dec``, ``is_float``, ``n_points``,
+    ``analog_words``, ``first``, ``last``, ``data_start``, ``param_start``,
+    ``param_blocks``, ``header_scale``, ``header_rate``, ``size``), or None when the file is
+    not a C3D (``strict=False``); with ``strict=True`` an InputFileError says why instead.
+    """
+    def bad(msg):
+        if strict:
+            raise InputFileError(path, f"not a readable C3D file: {msg}")
+        return None
 
-def _layout(path: Path):
-    """What the 512-byte header and the parameter section's first bytes say about the data
-    block, or None when the file is too short or not a C3D (ezc3d will say why)."""
+    size = path.stat().st_size
     with open(path, "rb") as fh:
         head = fh.read(512)
         if len(head) < 512:
-            return None
-        fh.seek(max(head[0] - 1, 0) * 512)
+            return bad(f"{size} bytes, shorter than the 512-byte C3D header (truncated?)")
+        if head[1] != 0x50:
+            return bad(f"byte 2 of the header is {head[1]}, not 80 (0x50), the C3D key")
+        param_start = max(head[0] - 1, 0) * 512
+        fh.seek(param_start)
         phead = fh.read(4)
-    if len(phead) < 4 or head[1] != 0x50:
-        return None
-    processor = phead[3]  # 84 Intel, 85 DEC (little-endian words, DEC floats), 86 MIPS (big-endian)
+    if len(phead) < 4:
+        return bad(f"the header puts the parameter section at block {head[0]}, past the end of the file "
+                   "(truncated?)")
+    processor = phead[3]
+    if processor not in PROCESSORS:
+        return bad(f"processor type {phead[3]} in the parameter section (expected 84 Intel, 85 DEC "
+                   "or 86 MIPS)")
     endian = ">" if processor == 86 else "<"
     words = struct.unpack(endian + "12H", head[:24])
+    dec = processor == 85
     scale_bytes = head[12:16]
-    if processor == 85:  # DEC float: the sign is the top bit of the first 16-bit word
-        is_float = bool(scale_bytes[1] & 0x80)
-    else:
-        is_float = struct.unpack(endian + "f", scale_bytes)[0] < 0
-    return dict(endian=endian, dec=processor == 85, is_float=is_float, n_points=words[1],
+    header_scale = float(_floats(scale_bytes, processor)[0])
+    header_rate = float(_floats(head[20:24], processor)[0])
+    is_float = header_scale < 0
+    return dict(endian=endian, processor=processor, dec=dec, is_float=is_float, n_points=words[1],
                 analog_words=words[2], first=words[3], last=words[4], data_start=words[8],
-                size=path.stat().st_size)
+                param_start=param_start, param_blocks=phead[2], header_scale=header_scale,
+                header_rate=header_rate, size=size)
 
 
-def _header_frames(path: Path):
-    """(frames announced by the header, bytes they need, file size), or None if unknown.
+def _floats(raw: bytes, processor: int) -> np.ndarray:
+    """4-byte floats of a C3D file of this processor type, as float64."""
+    if processor == 85:
+        return dec_to_float(np.frombuffer(raw, dtype=np.uint8))
+    return np.frombuffer(raw, dtype=(">f4" if processor == 86 else "<f4")).astype(float)
 
-    ezc3d quietly returns the complete frames of a truncated file and rewrites its frame
-    count, so the announced count is read from the 512-byte header here.
+
+def _parameters(path: Path, lay: dict) -> dict:
+    """The parameter section: {GROUP: {NAME: value}}, names upper case.
+
+    A value is a list of str for character parameters (one string per entry of the first
+    dimension), else a flat ndarray (uint8, int16 or float64). The walk follows the records'
+    offsets within the section (the header's block count, or up to the data block) and stops
+    at a zero offset, a zero-length name, or an offset that leaves the section; a broken
+    record ends the walk rather than the reading (c3d.org sample18).
     """
-    lay = _layout(path)
-    if lay is None:
+    start = lay["param_start"]
+    data_at = (lay["data_start"] - 1) * 512 if lay["data_start"] >= 1 else 0
+    length = lay["param_blocks"] * 512
+    if data_at > start:
+        length = max(length, data_at - start)
+    with open(path, "rb") as fh:
+        fh.seek(start)
+        buf = fh.read(length)
+    e = lay["endian"]
+    groups_by_id: dict = {}
+    pending: list = []  # (group id, name, value)
+    pos = 4
+    n = len(buf)
+    for _ in range(100000):
+        if pos + 2 > n:
+            break
+        nchars = abs(struct.unpack("b", buf[pos:pos + 1])[0])
+        gid = struct.unpack("b", buf[pos + 1:pos + 2])[0]
+        if nchars == 0 or pos + 2 + nchars + 2 > n:
+            break
+        name = buf[pos + 2:pos + 2 + nchars].decode("latin-1").strip(" \x00").upper()
+        off_at = pos + 2 + nchars
+        offset = struct.unpack(e + "h", buf[off_at:off_at + 2])[0]
+        body = off_at + 2
+        nxt = off_at + offset if offset > 0 else None
+        if gid < 0:
+            groups_by_id[-gid] = name
+        elif gid > 0:
+            value = _parameter_value(buf, body, lay, end=nxt if nxt is not None else n)
+            if value is not None:
+                pending.append((gid, name, value))
+        if nxt is None or nxt <= pos or nxt > n:
+            break
+        pos = nxt
+    params: dict = {}
+    for gid, name, value in pending:
+        group = groups_by_id.get(gid)
+        if group is not None:
+            params.setdefault(group, {}).setdefault(name, value)
+    for group in groups_by_id.values():
+        params.setdefault(group, {})
+    return params
+
+
+def _parameter_value(buf: bytes, at: int, lay: dict, end: int):
+    """The value of the parameter record whose type byte is at ``at`` (None if it does not fit)."""
+    if at + 2 > end:
         return None
-    first, last = lay["first"], lay["last"]
-    if not (first >= 1 and last >= first and last < 65535 and lay["data_start"] >= 2):
-        return None  # long files store their length elsewhere; let ezc3d handle them
+    ptype = struct.unpack("b", buf[at:at + 1])[0]
+    ndim = buf[at + 1]
+    if ptype not in (-1, 1, 2, 4) or at + 2 + ndim > end:
+        return None
+    dims = list(buf[at + 2:at + 2 + ndim])
+    count = int(np.prod(dims)) if dims else 1
+    start = at + 2 + ndim
+    nbytes = count * abs(ptype)
+    if start + nbytes > end:
+        return None
+    raw = buf[start:start + nbytes]
+    if ptype == -1:
+        text = raw.decode("latin-1")
+        if len(dims) <= 1:
+            return [text]
+        w = dims[0]
+        return [text[i:i + w] for i in range(0, len(text), w)] if w else []
+    if ptype == 1:
+        return np.frombuffer(raw, dtype=np.uint8).copy()
+    if ptype == 2:
+        return np.frombuffer(raw, dtype=lay["endian"] + "i2").astype(np.int64)
+    return _floats(raw, lay["processor"])
+
+
+def _param(group, name, default=None):
+    """A parameter's value, or ``default``."""
+    return group.get(name, default)
+
+
+def _texts(value) -> list:
+    """A character parameter's strings ([] for a missing or numeric parameter)."""
+    return list(value) if isinstance(value, list) else []
+
+
+def _scalar(value):
+    """The first number of a numeric parameter value, or None."""
+    if value is None or isinstance(value, list):
+        return None
+    v = np.asarray(value).ravel()
+    return float(v[0]) if v.size else None
+
+
+def _point_count(path: Path, point, lay) -> int:
+    used = _scalar(point.get("USED"))
+    hdr = int(lay["n_points"])
+    if used is None:
+        return hdr
+    used = int(used) % 65536  # an int16 holding counts above 32767
+    if used != hdr:
+        raise InputFileError(path, f"the header lays out {hdr} 3D points per frame but POINT:USED is {used}; "
+                                   "the data block cannot be decoded unambiguously", field="POINT:USED")
+    return hdr
+
+
+def _frame_count(path: Path, point, lay) -> int:
+    """Frames announced (header first..last, or POINT:FRAMES beyond 65535), checked against
+    the bytes of the data block."""
+    first, last = int(lay["first"]), int(lay["last"])
+    n = last - first + 1 if last >= first >= 1 else 0
+    pf = _scalar(point.get("FRAMES"))
+    if pf is not None:
+        pf = int(pf) % 65536 if isinstance(point.get("FRAMES"), np.ndarray) and point["FRAMES"].dtype.kind == "i" \
+            else int(pf)
+        if pf > n and (last == 65535 or n == 0 or pf > 65535):
+            n = pf
+    if n <= 0:
+        raise InputFileError(path, "the file has 3D points but no frames", field="POINT:FRAMES")
+    if lay["data_start"] < 2 or (lay["data_start"] - 1) * 512 <= lay["param_start"]:
+        raise InputFileError(path, f"not a readable C3D file: the header puts the data block at block "
+                                   f"{lay['data_start']}, before the parameter section ends")
     word = 4 if lay["is_float"] else 2
-    n_frames = last - first + 1
-    need = (lay["data_start"] - 1) * 512 + n_frames * (4 * lay["n_points"] + lay["analog_words"]) * word
-    return n_frames, need, lay["size"]
+    stride = 4 * int(lay["n_points"]) + int(lay["analog_words"])
+    need = (lay["data_start"] - 1) * 512 + n * stride * word
+    if lay["size"] < need:
+        have = max(lay["size"] - (lay["data_start"] - 1) * 512, 0) // (stride * word)
+        raise InputFileError(path, f"truncated or corrupt C3D: the header announces {n} frames "
+                                   f"({need} bytes) but the file has {lay['size']} bytes "
+                                   f"({have} complete frames)")
+    return n
+
+
+def _data_block(path: Path, lay: dict, T: int) -> np.ndarray:
+    """The data block as (T, 4 x points + analog words) float64 values (integers as read)."""
+    stride = 4 * int(lay["n_points"]) + int(lay["analog_words"])
+    e = lay["endian"]
+    if lay["is_float"]:
+        dtype, per = ("u1", 4) if lay["dec"] else (e + "f4", 1)
+    else:
+        dtype, per = e + "i2", 1
+    with open(path, "rb") as fh:
+        fh.seek((lay["data_start"] - 1) * 512)
+        block = np.fromfile(fh, dtype=dtype, count=T * stride * per)
+    block = dec_to_float(block) if (lay["is_float"] and lay["dec"]) else block.astype(float)
+    return block.reshape(T, stride)
+
+
+def _point_scale(path: Path, point, lay) -> float:
+    """``POINT:SCALE`` (the header's scale factor if the parameter is absent); its sign must
+    agree with the header's, which decides integer or floating-point storage."""
+    scale = _scalar(point.get("SCALE"))
+    if scale is None or not np.isfinite(scale):
+        scale = lay["header_scale"]
+    if scale == 0:
+        scale = lay["header_scale"] if lay["header_scale"] != 0 else 1.0
+    if (scale < 0) != lay["is_float"]:
+        hs = lay["header_scale"]
+        raise InputFileError(path, f"the header's scale factor ({hs:g}) says {'floating-point' if hs < 0 else 'integer'}"
+                                   f" data but POINT:SCALE ({scale:g}) says "
+                                   f"{'floating-point' if scale < 0 else 'integer'}; refusing to guess",
+                             field="POINT:SCALE")
+    return float(scale)
 
 
 def decode_point_words(words, scale: float):
@@ -335,53 +510,11 @@ def dec_to_float(raw) -> np.ndarray:
     return b.view("<f4").ravel().astype(float) / 4.0
 
 
-def _point_words(path: Path, T: int, M: int, scale: float, c):
-    """Residuals (T, M), file units, and camera masks (T, M, 7) decoded from the file itself.
-
-    ezc3d 1.7 swaps the two bytes of the word (it reads the camera mask from the low byte),
-    so the words are read here from the data block. Files this cannot lay out (none seen
-    so far) fall back to ezc3d's values, put back into a word (its mask holds 7 of the
-    residual's 8 bits: residuals of 128 steps or more lose 128).
-    """
-    lay = _layout(path)
-    stride = None if lay is None else 4 * lay["n_points"] + lay["analog_words"]
-    start = None if lay is None else (lay["data_start"] - 1) * 512
-    nbytes = 4 if lay is not None and lay["is_float"] else 2
-    if lay is None or lay["n_points"] != M or start <= 0 or start + T * stride * nbytes > lay["size"]:
-        warnings.warn(f"{path}: the C3D data block could not be laid out from the header; residuals and "
-                      "camera masks are ezc3d's reading", MocapWarning, stacklevel=3)
-        meta = c["data"]["meta_points"]
-        high = np.asarray(meta["residuals"], dtype=float)  # ezc3d: high byte x |scale|, -1 invalid
-        high = high[0].T if high.size else np.zeros((T, M))
-        low = np.asarray(meta["camera_masks"], dtype=np.int64)  # ezc3d: bits 0-6 of the low byte
-        low = low.transpose(2, 1, 0) if low.size else np.zeros((T, M, N_CAMERA_BITS), np.int64)
-        step = abs(scale) if scale else 1.0
-        mask_int = (low << np.arange(low.shape[-1])).sum(axis=-1)
-        words = (np.round(np.nan_to_num(high) / step).astype(np.int64) << 8) | mask_int
-        return decode_point_words(np.where(np.isfinite(high) & (high >= 0), words, -1), scale)
-    e = lay["endian"]
-    dtype = (e + "i2") if not lay["is_float"] else ("u1" if lay["dec"] else e + "f4")
-    count = T * stride * (4 if lay["dec"] else 1)
-    with open(path, "rb") as fh:
-        fh.seek(start)
-        block = np.fromfile(fh, dtype=dtype, count=count)
-    if lay["dec"]:
-        block = dec_to_float(block)
-    words = block.reshape(T, stride)[:, 3:4 * M:4]
-    return decode_point_words(words, scale)
-
-
-def _param(group, name, default=None):
-    if name in group and "value" in group[name]:
-        return group[name]["value"]
-    return default
-
-
 def _point_labels(path: Path, point, M: int) -> list:
-    labels = list(_param(point, "LABELS", []) or [])
+    labels = _texts(_param(point, "LABELS"))
     i = 2
     while f"LABELS{i}" in point:  # C3D stores more than 255 labels in LABELS2, LABELS3, ...
-        labels.extend(_param(point, f"LABELS{i}", []) or [])
+        labels.extend(_texts(_param(point, f"LABELS{i}")))
         i += 1
     labels = [str(s).rstrip(" \t\r\n\x00") for s in labels]
     if len(labels) < M:
@@ -399,19 +532,18 @@ def _point_labels(path: Path, point, M: int) -> list:
     return labels
 
 
-def _point_rate(path: Path, point, c) -> float:
-    rate = _param(point, "RATE", None)
-    rate = float(np.asarray(rate).ravel()[0]) if rate is not None and np.size(rate) else 0.0
-    if not rate > 0:
-        rate = float(c["header"]["points"].get("frame_rate", 0.0) or 0.0)
+def _point_rate(path: Path, point, lay) -> float:
+    rate = _scalar(_param(point, "RATE", None)) or 0.0
+    if not rate > 0:  # BTS writes no POINT:RATE (c3d.org sample28): the header's frame rate
+        rate = float(lay["header_rate"])
     if not (np.isfinite(rate) and rate > 0):
         raise InputFileError(path, f"point rate must be a positive number of Hz, got {rate}", field="POINT:RATE")
     return rate
 
 
 def _point_units(path: Path, point):
-    units = _param(point, "UNITS", None)
-    units = str(units[0] if isinstance(units, (list, tuple, np.ndarray)) and len(units) else (units or ""))
+    units = _texts(_param(point, "UNITS", None))
+    units = units[0] if units else ""
     units = units.strip(" \x00").lower()
     if not units:
         warnings.warn(f"{path}: POINT:UNITS is empty; millimetres assumed", MocapWarning, stacklevel=3)
@@ -425,9 +557,7 @@ def _point_units(path: Path, point):
 def _model_output_mask(point, labels) -> np.ndarray:
     outputs = set()
     for g in _MODEL_OUTPUT_GROUPS:
-        v = _param(point, g, None)
-        if v is not None:
-            outputs.update(str(s).rstrip(" \x00") for s in v)
+        outputs.update(str(s).rstrip(" \x00") for s in _texts(_param(point, g, None)))
     return np.array([lab not in outputs for lab in labels], dtype=bool)
 
 

@@ -444,21 +444,3 @@ def test_dec_floats():
     # -> exponent 138: words 0x4540, 0x4000; both little-endian on disk
     raw = bytes([0x80, 0x40, 0x00, 0x00, 0x40, 0x45, 0x00, 0x40])
     assert dec_to_float(np.frombuffer(raw, np.uint8)).tolist() == [1.0, 769.0]
-
-
-def test_words_from_ezc3d_when_the_data_block_cannot_be_laid_out(monkeypatch):
-    """The fallback puts ezc3d's swapped reading back into the word: same residuals and masks
-    on Sample01 (residuals below 128 steps) as the direct reading."""
-    import mocap.io.c3d as mc3d
-
-    path = real_data_path("c3d-org-samples") / "Sample01_Eb015pr.c3d"
-    direct = read_c3d(path)
-    real_layout = mc3d._layout
-    calls = iter(range(10**6))
-    # the first call (frame count check) sees the real header; the word reader sees none
-    monkeypatch.setattr(mc3d, "_layout", lambda p: real_layout(p) if next(calls) == 0 else None)
-    with pytest.warns(MocapWarning, match="ezc3d's reading"):
-        fallback = read_c3d(path)
-    assert np.array_equal(fallback.status, direct.status)
-    assert np.allclose(fallback.residual, direct.residual, rtol=1e-6)
-    assert np.array_equal(fallback.camera_masks, direct.camera_masks)
