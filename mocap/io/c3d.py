@@ -186,12 +186,12 @@ def read_c3d(path) -> C3DPoints:
     if M == 0:
         raise InputFileError(path, "no 3D points in the file (POINT:USED = 0; analog-only C3D?)",
                              field="POINT:USED")
+    scale = _point_scale(path, point, lay)
     T = _frame_count(path, point, lay)
 
     labels = _point_labels(path, point, M)
     rate = _point_rate(path, point, lay)
     units, units_scale = _point_units(path, point)
-    scale = _point_scale(path, point, lay)
 
     block = _data_block(path, lay, T)  # (T, stride) in file units, or raw integers
     cols = block[:, : 4 * M].reshape(T, M, 4)

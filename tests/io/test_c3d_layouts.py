@@ -1,0 +1,165 @@
+"""C3D layouts other programs write: processor types, integer storage, analog words.
+
+Files are built byte by byte from the C3D spec (tests/io/c3d_bytes.py), so the expected
+values are the ones packed, not the reader's output; ezc3d's reading is a second reference
+where it reads the file (it refuses MIPS).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ezc3d = pytest.importorskip("ezc3d")
+
+sys.path.insert(0, str(Path(__file__).parent))
+from c3d_bytes import DEC, INTEL, MIPS, build_c3d  # noqa: E402
+from conftest import real_data_path  # noqa: E402
+
+from mocap.core.errors import InputFileError  # noqa: E402
+from mocap.io.c3d import read_c3d  # noqa: E402
+
+T, M, A = 30, 4, 6
+CAMS = 0b0000110  # cameras 2 and 3
+STEPS = 7
+
+
+def trial(seed=1):
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform(-900.0, 900.0, (T, M, 3))
+    words = np.full((T, M), (CAMS << 8) | STEPS)
+    words[3, 1], xyz[3, 1] = -1, 0.0  # an invalid point
+    words[5, 2] = 0  # a processed (interpolated) point
+    analog = rng.integers(-2000, 2000, (T, A))  # raw analog words, as integers fit both storages
+    return xyz, words, analog
+
+
+def expected_mm(xyz, scale):
+    """Integers: the stored steps times POINT:SCALE as stored (float32)."""
+    step = float(np.float32(abs(scale)))
+    return np.round(xyz / abs(scale)) * step if scale > 0 else xyz
+
+
+@pytest.mark.parametrize("processor", [INTEL, DEC, MIPS], ids=["intel", "dec", "mips"])
+@pytest.mark.parametrize("scale", [0.1, -0.1], ids=["integer", "float"])
+def test_every_processor_and_storage_with_analog_words(tmp_path, processor, scale):
+    """Integer + analog DEC files crashed the reader on main (ValueError: cannot reshape)."""
+    xyz, words, analog = trial()
+    path = build_c3d(tmp_path / "t.c3d", processor=processor, scale=scale, xyz=xyz, words=words, analog=analog)
+    p = read_c3d(path)
+    m = p.markers3d
+    assert m.points_m.shape == (T, M, 3) and p.rate_hz == 100.0 and p.point_scale == pytest.approx(scale)
+    assert p.status[3, 1] == 2 and p.status[5, 2] == 1 and (p.status == 0).sum() == T * M - 2
+    ok = p.status != 2
+    # integers: exactly the stored steps (float64 arithmetic); floats: float32 of the value
+    tol = 1e-9 if scale > 0 else 1e-4
+    assert np.abs(m.points_m[ok] * 1e3 - expected_mm(xyz, scale)[ok]).max() < tol
+    assert np.allclose(p.residual[p.status == 0], STEPS * abs(scale))
+    assert p.camera_masks[0, 0].tolist() == [False, True, True, False, False, False, False]
+    if processor != MIPS:  # ezc3d 1.7 refuses MIPS files
+        c = ezc3d.c3d(str(path))
+        ez = c["data"]["points"][:3].transpose(2, 1, 0)
+        assert np.abs(ez[ok] - m.points_m[ok] * 1e3).max() < 1e-6
+        assert np.array_equal(c["data"]["analogs"][0].T, analog)  # the analog words are where the header says
+
+
+@pytest.mark.parametrize("scale", [0.1, -0.1], ids=["integer", "float"])
+def test_mips_dec_and_intel_copies_read_the_same(tmp_path, scale):
+    xyz, words, analog = trial(2)
+    reads = [read_c3d(build_c3d(tmp_path / f"{p}.c3d", processor=p, scale=scale, xyz=xyz, words=words,
+                                analog=analog)) for p in (INTEL, DEC, MIPS)]
+    for r in reads[1:]:
+        assert np.array_equal(r.markers3d.points_m, reads[0].markers3d.points_m, equal_nan=True)
+        assert np.array_equal(r.status, reads[0].status) and np.array_equal(r.residual, reads[0].residual)
+
+
+@pytest.mark.parametrize("scale", [0.1, -0.1], ids=["integer", "float"])
+def test_analog_words_in_the_header_but_analog_used_0_are_skipped_by_the_header(tmp_path, scale):
+    """BTS (c3d.org sample28): ANALOG:USED = 0 while the header lays out analog words in each
+    frame. ezc3d then reads the analog words as points; mocap decodes by the header, positions
+    and validity from the same frames."""
+    xyz, words, analog = trial(3)
+    path = build_c3d(tmp_path / "bts.c3d", scale=scale, xyz=xyz, words=words, analog=analog, analog_used=0)
+    p = read_c3d(path)
+    ok = p.status != 2
+    assert p.status[3, 1] == 2 and (p.status == 0).sum() == T * M - 2
+    tol = 1e-9 if scale > 0 else 1e-4
+    assert np.abs(p.markers3d.points_m[ok] * 1e3 - expected_mm(xyz, scale)[ok]).max() < tol
+    assert np.isnan(p.markers3d.points_m[~ok]).all()
+
+
+def one_line_refusal(path, match):
+    t0 = time.perf_counter()
+    with pytest.raises(InputFileError, match=match) as exc:
+        read_c3d(path)
+    assert time.perf_counter() - t0 < 1.0
+    msg = str(exc.value)
+    assert "\n" not in msg and str(path) in msg
+    return msg
+
+
+def test_header_and_point_used_disagree_is_refused(tmp_path):
+    xyz, words, _ = trial()
+    path = build_c3d(tmp_path / "used.c3d", xyz=xyz, words=words, point_used=M - 1)
+    msg = one_line_refusal(path, "POINT:USED")
+    assert f"{M} 3D points per frame" in msg and f"POINT:USED is {M - 1}" in msg
+
+
+def test_header_and_point_scale_disagree_on_storage_is_refused(tmp_path):
+    xyz, words, _ = trial()
+    path = build_c3d(tmp_path / "scale.c3d", scale=0.1, xyz=xyz, words=words)
+    data = bytearray(path.read_bytes())
+    data[12:16] = np.float32(-0.1).tobytes()  # header: floating-point; POINT:SCALE: integer
+    path.write_bytes(bytes(data))
+    one_line_refusal(path, "POINT:SCALE.*refusing to guess")
+
+
+def test_unknown_processor_and_bad_key_are_refused_at_once(tmp_path):
+    xyz, words, _ = trial()
+    path = build_c3d(tmp_path / "proc.c3d", xyz=xyz, words=words)
+    data = bytearray(path.read_bytes())
+    data[512 + 3] = 99
+    path.write_bytes(bytes(data))
+    one_line_refusal(path, "processor type 99")
+    data[512 + 3], data[1] = INTEL, 0x51
+    path.write_bytes(bytes(data))
+    one_line_refusal(path, "not 80")
+
+
+def test_a_broken_parameter_record_ends_the_walk_not_the_reading(tmp_path):
+    """c3d.org sample18: a record whose offset points backwards (ezc3d 1.7 loops on it). The
+    records before it are kept; a file whose POINT group is lost is refused in one line."""
+    xyz, words, analog = trial()
+    path = build_c3d(tmp_path / "walk.c3d", xyz=xyz, words=words, analog=analog)
+    data = bytearray(path.read_bytes())
+    at = data.index(b"ANALOG", 512)  # the ANALOG group record: name, then its offset word
+    data[at + 6:at + 8] = np.int16(-1).tobytes()
+    path.write_bytes(bytes(data))
+    p = read_c3d(path)
+    assert p.markers3d.points_m.shape == (T, M, 3)
+    at = data.index(b"POINT", 512)
+    data[at - 2] = 0  # the first record has a zero-length name: the section is empty
+    path.write_bytes(bytes(data))
+    one_line_refusal(path, "no POINT parameter group")
+
+
+def test_truncated_data_block_is_refused(tmp_path):
+    xyz, words, analog = trial()
+    path = build_c3d(tmp_path / "cut.c3d", scale=0.1, xyz=xyz, words=words, analog=analog)
+    data = path.read_bytes()
+    path.write_bytes(data[: 512 * 3 + 100])
+    one_line_refusal(path, "truncated or corrupt C3D: the header announces 30 frames")
+
+
+def test_real_integer_and_float_files_agree_with_ezc3d():
+    d = real_data_path("c3d-org-samples")
+    for name in ("Sample01_Eb015pi.c3d", "Sample01_Eb015pr.c3d", "Sample02_pc_real.c3d", "ezc3d_BTS.c3d"):
+        p = read_c3d(d / name)
+        c = ezc3d.c3d(str(d / name))
+        ez = c["data"]["points"][:3].transpose(2, 1, 0) * p.units_scale
+        ok = p.status != 2
+        assert np.abs(ez[ok] - p.markers3d.points_m[ok]).max() < 1e-9, name
