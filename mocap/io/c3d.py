@@ -76,6 +76,12 @@ from .tables import check_input_file
 UNIT_SCALE_M = {"mm": 1e-3, "cm": 1e-2, "dm": 1e-1, "m": 1.0, "in": 0.0254, "ft": 0.3048}
 """Metres per unit for the ``POINT:UNITS`` values understood by :func:`read_c3d`."""
 
+UNIT_ALIASES = {"millimeter": "mm", "millimeters": "mm", "millimetre": "mm", "millimetres": "mm",
+                "centimeter": "cm", "centimeters": "cm", "meter": "m", "meters": "m", "metre": "m",
+                "metres": "m", "mete": "m", "inch": "in", "inches": "in", "feet": "ft", "foot": "ft"}
+"""Spelled-out ``POINT:UNITS`` read as the unit they name ("mete": "meters" cut to the
+parameter's 4 characters, c3d.org sample15)."""
+
 WRITE_UNITS = ("mm", "cm", "m")
 """Units :func:`write_c3d` can write."""
 
@@ -179,6 +185,9 @@ def read_c3d(path) -> C3DPoints:
     path = check_input_file(path)
     lay = _layout(path, strict=True)
     params = _parameters(path, lay)
+    if not params:
+        raise InputFileError(path, "the parameter section holds no parameters (no POINT:LABELS, POINT:UNITS, "
+                                   "...); the 3D points cannot be named")
     if "POINT" not in params:
         raise InputFileError(path, "no POINT parameter group: not a C3D file with 3D points")
     point = params["POINT"]
@@ -548,6 +557,7 @@ def _point_units(path: Path, point):
     if not units:
         warnings.warn(f"{path}: POINT:UNITS is empty; millimetres assumed", MocapWarning, stacklevel=3)
         units = "mm"
+    units = UNIT_ALIASES.get(units, units)
     if units not in UNIT_SCALE_M:
         raise InputFileError(path, f"unknown units '{units}'; expected one of {', '.join(UNIT_SCALE_M)}",
                              field="POINT:UNITS")

@@ -14,7 +14,8 @@ TRC (Motion Analysis "Track Row Column", as read by OpenSim's ``TRCFileAdapter``
   every value (as OpenSim does, so an empty last cell still counts), ``Frame# = frame + 1``
   (TRC numbers frames from 1), and **empty cells** for missing markers, which OpenSim reads
   as NaN. Units are ``"mm"`` (default, as most OpenSim files) or ``"m"``.
-* :func:`read_trc` accepts tab-, comma- (pyomeca's variant) or space-separated files, empty
+* :func:`read_trc` accepts tab-, comma- (pyomeca's variant) or space-separated files, two
+  tabs between the header values (OpenSim's own ``motion_capture_walk.trc``), empty
   or NaN cells for missing samples, short rows (trailing markers unseen), and returns
   :class:`~mocap.io.markers3d.Markers3D` in metres with ``frames = Frame# - 1``.
 
@@ -203,8 +204,11 @@ def read_trc(path) -> TRCMarkers:
         return [c.strip() for c in (line.split(delim) if delim else line.split())]
 
     keys = [k for k in split(lines[1]) if k]
-    values = split(lines[2])[: len(keys)]
-    head = dict(zip(keys, values))
+    values = split(lines[2])
+    filled = [v for v in values if v]
+    if len(filled) == len(keys):  # OpenSim's own examples put two tabs between the values
+        values = filled
+    head = dict(zip(keys, values[: len(keys)]))
     for k in ("DataRate", "NumMarkers", "Units"):
         if k not in head or not head[k]:
             raise InputFileError(path, f"header field '{k}' missing (line 2 names the fields, line 3 their values)",
