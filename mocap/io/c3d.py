@@ -174,13 +174,14 @@ def read_c3d(path) -> C3DPoints:
         Missing, empty, corrupt or truncated file; an unknown processor type; a header that
         disagrees with the parameters on the layout of the data block (points per frame,
         integer or floating-point storage); no 3D points or no frames; unknown
-        ``POINT:UNITS``; a non-positive rate; empty or duplicate labels. Always one line
+        ``POINT:UNITS``; a non-positive rate; fewer labels than points. Always one line
         naming the file.
 
     Warns
     -----
     MocapWarning
-        ``POINT:UNITS`` missing (millimetres assumed); model outputs left out.
+        ``POINT:UNITS`` missing (millimetres assumed); model outputs left out; empty or
+        duplicate labels renamed (``point7``; the second ``RANK`` becomes ``RANK_2``).
     """
     path = check_input_file(path)
     lay = _layout(path, strict=True)
@@ -529,15 +530,25 @@ def _point_labels(path: Path, point, M: int) -> list:
     if len(labels) < M:
         raise InputFileError(path, f"{M} 3D points but only {len(labels)} labels", field="POINT:LABELS")
     labels = labels[:M]  # files may carry spare labels beyond POINT:USED
-    seen = {}
-    for i, lab in enumerate(labels, start=1):
-        if not lab:
-            raise InputFileError(path, f"point {i} has an empty label; every marker needs a name",
-                                 field="POINT:LABELS")
-        if lab in seen:
-            raise InputFileError(path, f"duplicate label '{lab}' at points {seen[lab]} and {i} (1-based); "
-                                       "marker labels must be unique", field="POINT:LABELS")
-        seen[lab] = i
+    taken = set(labels)
+    seen: dict = {}
+    renamed = []
+    for i, lab in enumerate(labels):
+        if lab and lab not in seen:
+            seen[lab] = i
+            continue
+        base = lab or f"point{i + 1}"  # an empty label: named after its (1-based) position
+        new, k = base, 1 if not lab else 2
+        while new in taken or new in seen:
+            new, k = f"{base}_{k}", k + 1
+        renamed.append(f"point {i + 1} '{lab}' -> '{new}'")
+        labels[i] = new
+        seen[new] = i
+        taken.add(new)
+    if renamed:
+        warnings.warn(f"{path}: {len(renamed)} empty or duplicate POINT:LABELS renamed to keep marker names "
+                      f"unique: {', '.join(renamed[:4])}{' ...' if len(renamed) > 4 else ''}",
+                      MocapWarning, stacklevel=3)
     return labels
 
 

@@ -323,12 +323,19 @@ def test_c3d_without_points(tmp_path):
     assert str(path) in one_line(exc)
 
 
-def test_duplicate_labels_name_both_positions(tmp_path):
-    path = write_raw(tmp_path / "dup.c3d", ["T1", "T2", "T1"], np.ones((5, 3, 3)))
-    with pytest.raises(InputFileError) as exc:
-        read_c3d(path)
-    msg = one_line(exc)
-    assert str(path) in msg and "'T1'" in msg and "1 and 3" in msg and "POINT:LABELS" in msg
+def test_duplicate_and_empty_labels_are_renamed_with_one_warning(tmp_path):
+    """Vicon/BTS files repeat labels (c3d.org sample06, sample28) and MotionMonitor leaves them
+    empty (sample24); ezc3d reads them, so mocap reads them under unique names."""
+    xyz = np.arange(5 * 4 * 3, dtype=float).reshape(5, 4, 3) + 1.0
+    path = write_raw(tmp_path / "dup.c3d", ["T1", "T2", "T1", "T1"], xyz)
+    with pytest.warns(MocapWarning, match="3 'T1' -> 'T1_2', point 4 'T1' -> 'T1_3'") as rec:
+        p = read_c3d(path)
+    assert len(rec) == 1 and str(path) in str(rec[0].message)
+    assert p.markers3d.markers == ("T1", "T2", "T1_2", "T1_3")
+    assert np.allclose(p.markers3d.points_m * 1e3, xyz)  # the positions stay with their points
+    path = write_raw(tmp_path / "empty.c3d", ["A", "", "point2"], xyz[:, :3])
+    with pytest.warns(MocapWarning, match="point 2 '' -> 'point2_1'"):
+        assert read_c3d(path).markers3d.markers == ("A", "point2_1", "point2")
 
 
 def test_unknown_units(tmp_path):

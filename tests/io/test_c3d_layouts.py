@@ -132,7 +132,7 @@ def test_unknown_processor_and_bad_key_are_refused_at_once(tmp_path):
 
 def test_a_broken_parameter_record_ends_the_walk_not_the_reading(tmp_path):
     """c3d.org sample18: a record whose offset points backwards (ezc3d 1.7 loops on it). The
-    records before it are kept; a file whose POINT group is lost is refused in one line."""
+    records before it are kept; a file whose parameters are all lost is refused in one line."""
     xyz, words, analog = trial()
     path = build_c3d(tmp_path / "walk.c3d", xyz=xyz, words=words, analog=analog)
     data = bytearray(path.read_bytes())
@@ -144,7 +144,7 @@ def test_a_broken_parameter_record_ends_the_walk_not_the_reading(tmp_path):
     at = data.index(b"POINT", 512)
     data[at - 2] = 0  # the first record has a zero-length name: the section is empty
     path.write_bytes(bytes(data))
-    one_line_refusal(path, "no POINT parameter group")
+    one_line_refusal(path, "the parameter section holds no parameters")
 
 
 def test_truncated_data_block_is_refused(tmp_path):
@@ -163,3 +163,12 @@ def test_real_integer_and_float_files_agree_with_ezc3d():
         ez = c["data"]["points"][:3].transpose(2, 1, 0) * p.units_scale
         ok = p.status != 2
         assert np.abs(ez[ok] - p.markers3d.points_m[ok]).max() < 1e-9, name
+
+
+def test_spelled_out_units(tmp_path):
+    """c3d.org sample15 writes POINT:UNITS 'mete' ('meters' cut to 4 characters)."""
+    xyz, words, _ = trial()
+    p = read_c3d(build_c3d(tmp_path / "m.c3d", xyz=xyz / 1000.0, words=words, units="mete"))
+    assert p.units == "m" and p.units_scale == 1.0
+    ok = p.status != 2
+    assert np.abs(p.markers3d.points_m[ok] - xyz[ok] / 1000.0).max() < 1e-6
