@@ -76,8 +76,7 @@ def step_lowpass(state: TrialState, *, cutoff_hz=5.0, order=4, dual_pass_correct
     y = lowpass_butterworth(filled, rate_hz=state.rate_hz, cutoff_hz=cutoff_hz, order=order,
                             dual_pass_correction=dual_pass_correction, short_segments=short_segments)
     if np.isfinite(filled).any() and not np.isfinite(y).any():
-        raise MocapValueError(f"every stretch of data is shorter than the order-{order} filter needs "
-                              f"({len(y)} frames in the trial): nothing is left to differentiate")
+        _too_short(state, filled, cutoff_hz=cutoff_hz, order=order, dual_pass_correction=dual_pass_correction)
     dropped = np.isfinite(filled).all(axis=-1) & ~np.isfinite(y).all(axis=-1)
     if dropped.any():
         state.status = state.status.copy()
@@ -101,6 +100,28 @@ def step_lowpass(state: TrialState, *, cutoff_hz=5.0, order=4, dual_pass_correct
         "n_samples_dropped": int(dropped.sum()),
         **({"automatic": auto} if auto else {}),
     }
+
+
+def _too_short(state: TrialState, filled, *, cutoff_hz, order, dual_pass_correction):
+    """Raise the error for data with no stretch long enough to filter, naming the 3D file
+    read and how many frames it holds (an InputFileError when the data came from a file)."""
+    from mocap.conditioning import butterworth_sos, filtfilt_padlen, find_segments
+    from mocap.core.errors import InputFileError
+
+    sos = butterworth_sos(rate_hz=state.rate_hz, cutoff_hz=cutoff_hz, order=order,
+                          dual_pass_correction=dual_pass_correction)
+    need = filtfilt_padlen(sos) + 1
+    T = len(filled)
+    starts, stops = find_segments(np.isfinite(filled).all(axis=-1).any(axis=-1))
+    longest = int((stops - starts).max()) if len(starts) else 0
+    what = (f"{T} frame{'s' if T != 1 else ''} ({T / state.rate_hz:.3g} s at {state.rate_hz:g} Hz)"
+            + (f", the longest stretch without a gap {longest}" if longest < T else ""))
+    msg = (f"{what}: the order-{order} low-pass filter needs at least {need} consecutive frames; "
+           "nothing is left to differentiate")
+    source = state.quality.get("input", {}).get("source")
+    if source:
+        raise InputFileError(source, f"the file holds {msg}", field="frame")
+    raise MocapValueError(f"every stretch of data is shorter than the filter needs: the trial has {msg}")
 
 
 def step_derivatives(state: TrialState):
