@@ -1,6 +1,9 @@
-"""C3D marker trajectories (3D points only), read and written with ezc3d.
+"""C3D marker trajectories (3D points only): read by this module, written with ezc3d.
 
-Reading (:func:`read_c3d`) follows docs/formats.md: labels are kept as written in the file
+Reading (:func:`read_c3d`) decodes the file itself, in one reading of the header, the
+parameter section and the data block (Intel, DEC and MIPS processor types; integer and
+floating-point data; analog words skipped as the header counts them), and follows
+docs/formats.md: labels are kept as written in the file
 (a ``Subject:`` prefix included; only trailing blanks and NULs are stripped), coordinates
 are converted from ``POINT:UNITS`` to metres, and frames are numbered from 0 whatever the
 file's first frame (kept in :attr:`C3DPoints.first_frame`). Integer and floating-point
@@ -8,8 +11,7 @@ C3D files read the same.
 
 A sample (frame, marker) is **missing** when any of these holds, per the C3D conventions:
 
-* its residual is negative (-1 marks an invalid point; ezc3d already turns the coordinates
-  of such points into NaN),
+* its residual is negative (-1 marks an invalid point),
 * a coordinate or the residual is NaN (files written with NaN gaps, e.g. by kineticstoolkit),
 * all three coordinates are exactly 0 (older writers store invalid points as 0, 0, 0 with a
   residual of 0; a real marker exactly at the lab origin is indistinguishable from a gap).
@@ -25,9 +27,9 @@ integer (held as a float in floating-point files):
   (file units, so at most ``255 * |POINT:SCALE|``); 0 means "the 3D point has been
   filtered, interpolated, or otherwise modified and is not a measured point".
 
-ezc3d 1.7 reads (and writes) the two bytes the other way round, so :func:`read_c3d` decodes
-the words from the file itself (:func:`decode_point_words`) and :func:`write_c3d` stores
-them after ezc3d has written the file. On the c3d.org sample files this reading gives every
+ezc3d 1.7 reads (and writes) the two bytes the other way round; :func:`read_c3d` decodes
+the words as specified (:func:`decode_point_words`) and :func:`write_c3d` stores them after
+ezc3d has written the file. On the c3d.org sample files this reading gives every
 measured point a mask of two cameras or more and every residual-0 point an empty mask, as a
 3D reconstruction must; ezc3d's reading gives single-camera points.
 
@@ -114,7 +116,7 @@ class C3DPoints:
         ``POINT:SCALE`` as written (negative for floating-point files); its absolute value
         is the residual step in file units.
     residual : ndarray, shape (T, M)
-        The C3D residual in file units, as ezc3d reports it (-1 for invalid points).
+        The C3D residual in file units, decoded from the fourth word (-1 for invalid points).
     camera_masks : ndarray of bool, shape (T, M, 7), or None
         Cameras that contributed to each sample; cleared on missing samples (an invalid
         word of -1 sets every bit); None when no valid sample has a bit set.
