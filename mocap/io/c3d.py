@@ -194,6 +194,8 @@ def read_c3d(path) -> C3DPoints:
     if "POINT" not in params:
         raise InputFileError(path, "no POINT parameter group: not a C3D file with 3D points")
     point = params["POINT"]
+    if lay["data_start"] < 2 and _scalar(point.get("DATA_START")):  # header word 9 left 0
+        lay = dict(lay, data_start=int(_scalar(point["DATA_START"])) % 65536)
     M = _point_count(path, point, lay)
     if M == 0:
         raise InputFileError(path, "no 3D points in the file (POINT:USED = 0; analog-only C3D?)",
@@ -327,7 +329,7 @@ def _parameters(path: Path, lay: dict) -> dict:
         if gid < 0:
             groups_by_id[-gid] = name
         elif gid > 0:
-            value = _parameter_value(buf, body, lay, end=nxt if nxt is not None else n)
+            value = _parameter_value(buf, body, lay, end=min(nxt, n) if nxt is not None else n)
             if value is not None:
                 pending.append((gid, name, value))
         if nxt is None or nxt <= pos or nxt > n:

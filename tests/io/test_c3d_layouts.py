@@ -172,3 +172,18 @@ def test_spelled_out_units(tmp_path):
     assert p.units == "m" and p.units_scale == 1.0
     ok = p.status != 2
     assert np.abs(p.markers3d.points_m[ok] - xyz[ok] / 1000.0).max() < 1e-6
+
+
+@pytest.mark.parametrize("processor", [INTEL, DEC, MIPS], ids=["intel", "dec", "mips"])
+def test_every_cut_through_the_parameter_section_is_a_one_line_refusal(tmp_path, processor):
+    """A file cut inside a float parameter once raised 'ValueError: buffer size must be a
+    multiple of element size' (found by flipping and cutting bytes of real files)."""
+    xyz, words, analog = trial()
+    data = build_c3d(tmp_path / "full.c3d", processor=processor, scale=-0.1, xyz=xyz, words=words,
+                     analog=analog).read_bytes()
+    cut = tmp_path / "cut.c3d"
+    for n in range(512, 1024, 5):
+        cut.write_bytes(data[:n])
+        with pytest.raises(InputFileError) as exc:
+            read_c3d(cut)
+        assert "\n" not in str(exc.value) and str(cut) in str(exc.value)
