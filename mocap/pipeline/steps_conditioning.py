@@ -23,6 +23,15 @@ def step_fill(state: TrialState, *, max_gap_s=0.2, order=None, neighbours=None, 
     if state.markers3d is None:
         load_markers3d_input(state)
     m = state.markers3d
+    if not np.isfinite(m.points_m).any():  # refused before any per-marker warning
+        source = state.quality.get("input", {}).get("source")
+        if source:
+            from mocap.core.errors import InputFileError
+
+            raise InputFileError(source, f"no marker has a single valid 3D sample in the file's {len(m.frames)} "
+                                         f"frames ({len(m.markers)} markers): nothing to process")
+        raise MocapValueError("no marker has a single 3D sample: nothing to process (fewer than two cameras saw "
+                              "every marker, or the 3D file holds no coordinates)")
     kw = dict(rate_hz=state.rate_hz, max_gap_s=max_gap_s, order=order, neighbours=neighbours)
     if uncertainty and m.covariance_m2 is not None:
         from .steps_uncertainty import fill_with_covariance
@@ -46,9 +55,6 @@ def step_fill(state: TrialState, *, max_gap_s=0.2, order=None, neighbours=None, 
         }
         if not np.isfinite(m.points_m[:, j]).any():
             warnings.warn(f"marker {name!r} is never seen: all its samples are missing", MocapWarning, stacklevel=2)
-    if not np.isfinite(m.points_m).any():
-        raise MocapValueError("no marker has a single 3D sample: nothing to process (fewer than two cameras saw "
-                              "every marker, or the 3D file holds no coordinates)")
     state.quality["gaps"] = {"markers": per_marker}
 
 
