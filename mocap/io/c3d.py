@@ -196,12 +196,17 @@ def read_c3d(path) -> C3DPoints:
     point = params["POINT"]
     if lay["data_start"] < 2 and _scalar(point.get("DATA_START")):  # header word 9 left 0
         lay = dict(lay, data_start=int(_scalar(point["DATA_START"])) % 65536)
-    M = _point_count(path, point, lay)
-    if M == 0:
+    if int(lay["n_points"]) == 0 and not _scalar(point.get("USED")):
         raise InputFileError(path, "no 3D points in the file (POINT:USED = 0; analog-only C3D?)",
                              field="POINT:USED")
     scale = _point_scale(path, point, lay)
     T = _frame_count(path, point, lay)
+    lay = _settle_layout(path, params, point, lay, T)
+    M = int(lay["n_points"])
+    if M == 0:
+        raise InputFileError(path, "no 3D points in the file (POINT:USED = 0; analog-only C3D?)",
+                             field="POINT:USED")
+    _check_size(path, lay, T)
 
     labels = _point_labels(path, point, M)
     rate = _point_rate(path, point, lay)
@@ -391,21 +396,57 @@ def _scalar(value):
     return float(v[0]) if v.size else None
 
 
-def _point_count(path: Path, point, lay) -> int:
+def _settle_layout(path: Path, params, point, lay: dict, T: int) -> dict:
+    """Points and analog words per frame: the header's, unless the parameters disagree and
+    only the parameters' layout fills the data block.
+
+    The header (words 2 and 3) and the parameters (``POINT:USED``; ``ANALOG:USED`` x
+    ``ANALOG:RATE / POINT:RATE``) both describe a frame. Exporters get one or the other
+    wrong: BTS writes ``ANALOG:USED = 0`` with analog words in every frame (the header is
+    right), MotionMonitor counts analog channels, not words, in the header (the parameters
+    are right). The header decides when its layout ends within the last 512-byte block of
+    the file; else the one other combination that does (warned about); else the header,
+    which then fails the size check in one line.
+    """
+    hn, ha = int(lay["n_points"]), int(lay["analog_words"])
     used = _scalar(point.get("USED"))
-    hdr = int(lay["n_points"])
-    if used is None:
-        return hdr
-    used = int(used) % 65536  # an int16 holding counts above 32767
-    if used != hdr:
-        raise InputFileError(path, f"the header lays out {hdr} 3D points per frame but POINT:USED is {used}; "
-                                   "the data block cannot be decoded unambiguously", field="POINT:USED")
-    return hdr
+    pn = int(used) % 65536 if used is not None else hn  # an int16 holding counts above 32767
+    pa = ha
+    analog = params.get("ANALOG", {})
+    a_used, a_rate = _scalar(analog.get("USED")), _scalar(analog.get("RATE"))
+    p_rate = _scalar(point.get("RATE")) or lay["header_rate"]
+    if a_used is not None and a_rate and p_rate and a_rate > 0 and p_rate > 0:
+        ratio = a_rate / p_rate
+        if abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1:
+            pa = (int(a_used) % 65536) * int(round(ratio))
+        elif int(a_used) == 0:
+            pa = 0
+    elif a_used is not None and int(a_used) == 0:
+        pa = 0
+    if (pn, pa) == (hn, ha):
+        return lay
+    word = 4 if lay["is_float"] else 2
+    room = lay["size"] - (lay["data_start"] - 1) * 512
+
+    def fits(n, a):
+        return 0 <= room - T * (4 * n + a) * word < 512
+
+    said = f"{hn} points and {ha} analog words per frame in the header, {pn} and {pa} in the parameters"
+    if fits(hn, ha):
+        warnings.warn(f"{path}: {said} (POINT:USED, ANALOG:USED x ANALOG:RATE / POINT:RATE); the header's "
+                      "layout fills the data block: decoded by the header", MocapWarning, stacklevel=3)
+        return lay
+    others = [c for c in dict.fromkeys([(pn, pa), (pn, ha), (hn, pa)]) if c != (hn, ha) and fits(*c)]
+    if len(others) == 1:
+        n, a = others[0]
+        warnings.warn(f"{path}: {said}; only {n} points and {a} analog words per frame fill the data block: "
+                      "decoded so", MocapWarning, stacklevel=3)
+        return dict(lay, n_points=n, analog_words=a)
+    return lay
 
 
 def _frame_count(path: Path, point, lay) -> int:
-    """Frames announced (header first..last, or POINT:FRAMES beyond 65535), checked against
-    the bytes of the data block."""
+    """Frames announced (header first..last, or POINT:FRAMES beyond 65535)."""
     first, last = int(lay["first"]), int(lay["last"])
     n = last - first + 1 if last >= first >= 1 else 0
     pf = _scalar(point.get("FRAMES"))
@@ -419,6 +460,11 @@ def _frame_count(path: Path, point, lay) -> int:
     if lay["data_start"] < 2 or (lay["data_start"] - 1) * 512 <= lay["param_start"]:
         raise InputFileError(path, f"not a readable C3D file: the header puts the data block at block "
                                    f"{lay['data_start']}, before the parameter section ends")
+    return n
+
+
+def _check_size(path: Path, lay: dict, n: int) -> None:
+    """A one-line error if the data block is shorter than ``n`` frames of this layout."""
     word = 4 if lay["is_float"] else 2
     stride = 4 * int(lay["n_points"]) + int(lay["analog_words"])
     need = (lay["data_start"] - 1) * 512 + n * stride * word
@@ -427,7 +473,6 @@ def _frame_count(path: Path, point, lay) -> int:
         raise InputFileError(path, f"truncated or corrupt C3D: the header announces {n} frames "
                                    f"({need} bytes) but the file has {lay['size']} bytes "
                                    f"({have} complete frames)")
-    return n
 
 
 def _data_block(path: Path, lay: dict, T: int) -> np.ndarray:

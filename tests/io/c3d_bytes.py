@@ -53,13 +53,15 @@ def _param(gid, name, kind, value, processor) -> bytes:
 
 def build_c3d(path, *, processor=INTEL, scale=-0.1, xyz=None, words=None, analog=None, labels=None,
               rate=100.0, units="mm", analog_used=None, header_analog_words=None, extra_point=None,
-              header_points=None, point_used=None, first_frame=1):
+              header_points=None, point_used=None, first_frame=1, analog_rate=None):
     """Write a C3D file.
 
     xyz : (T, M, 3) coordinates in file units (integers are rounded to steps of |scale| when
     scale > 0); words : (T, M) the fourth word of each point (as an integer); analog : (T, A)
     analog words per frame (stored raw, integer or float as the points). analog_used sets
-    ANALOG:USED (default: A); header_analog_words the header's word 3 (default: A).
+    ANALOG:USED (default: A); header_analog_words the header's word 3 (default: A);
+    analog_rate ANALOG:RATE (default: the point rate); header_points the header's word 2 and
+    point_used POINT:USED (default: M).
     """
     xyz = np.asarray(xyz, float)
     T, M = xyz.shape[:2]
@@ -73,7 +75,7 @@ def build_c3d(path, *, processor=INTEL, scale=-0.1, xyz=None, words=None, analog
                     ("DATA_START", "i", 0)]  # patched below
     point_params += list(extra_point or [])
     aused = A if analog_used is None else analog_used
-    analog_params = [("USED", "i", aused), ("RATE", "f", rate)]
+    analog_params = [("USED", "i", aused), ("RATE", "f", rate if analog_rate is None else analog_rate)]
     if aused:
         analog_params += [("LABELS", "c", [f"A{i}" for i in range(aused)]), ("SCALE", "f", [1.0] * aused),
                           ("OFFSET", "i", [0] * aused), ("GEN_SCALE", "f", 1.0), ("UNITS", "c", ["V"] * aused)]

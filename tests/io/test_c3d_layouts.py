@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from c3d_bytes import DEC, INTEL, MIPS, build_c3d  # noqa: E402
 from conftest import real_data_path  # noqa: E402
 
-from mocap.core.errors import InputFileError  # noqa: E402
+from mocap.core.errors import InputFileError, MocapWarning  # noqa: E402
 from mocap.io.c3d import read_c3d  # noqa: E402
 
 T, M, A = 30, 4, 6
@@ -84,7 +84,8 @@ def test_analog_words_in_the_header_but_analog_used_0_are_skipped_by_the_header(
     and validity from the same frames."""
     xyz, words, analog = trial(3)
     path = build_c3d(tmp_path / "bts.c3d", scale=scale, xyz=xyz, words=words, analog=analog, analog_used=0)
-    p = read_c3d(path)
+    with pytest.warns(MocapWarning, match="6 analog words per frame in the header, 4 and 0 in the parameters"):
+        p = read_c3d(path)
     ok = p.status != 2
     assert p.status[3, 1] == 2 and (p.status == 0).sum() == T * M - 2
     tol = 1e-9 if scale > 0 else 1e-4
@@ -102,11 +103,30 @@ def one_line_refusal(path, match):
     return msg
 
 
-def test_header_and_point_used_disagree_is_refused(tmp_path):
+def test_point_used_disagreeing_with_the_header_is_decoded_by_the_header(tmp_path):
+    xyz, words, analog = trial()
+    path = build_c3d(tmp_path / "used.c3d", xyz=xyz, words=words, analog=analog, point_used=M - 1)
+    with pytest.warns(MocapWarning, match=f"{M} points and {A} analog words per frame in the header, {M - 1} "
+                                          f"and {A} in the parameters.*decoded by the header"):
+        p = read_c3d(path)
+    ok = p.status != 2
+    assert p.markers3d.points_m.shape == (T, M, 3)
+    assert np.abs(p.markers3d.points_m[ok] * 1e3 - xyz[ok]).max() < 1e-4
+
+
+def test_header_counting_analog_channels_not_words_is_decoded_by_the_parameters(tmp_path):
+    """MotionMonitor (c3d.org sample24): the header's word 3 holds the analog channels (2),
+    the frames hold 2 channels x 7 samples; only the parameters' layout fills the file."""
     xyz, words, _ = trial()
-    path = build_c3d(tmp_path / "used.c3d", xyz=xyz, words=words, point_used=M - 1)
-    msg = one_line_refusal(path, "POINT:USED")
-    assert f"{M} 3D points per frame" in msg and f"POINT:USED is {M - 1}" in msg
+    analog = np.arange(T * 14, dtype=float).reshape(T, 14)
+    path = build_c3d(tmp_path / "mm.c3d", xyz=xyz, words=words, analog=analog, analog_used=2,
+                     analog_rate=700.0, header_analog_words=2)
+    with pytest.warns(MocapWarning, match="only 4 points and 14 analog words per frame fill the data block"):
+        p = read_c3d(path)
+    ok = p.status != 2
+    assert np.abs(p.markers3d.points_m[ok] * 1e3 - xyz[ok]).max() < 1e-4
+    c = ezc3d.c3d(str(path))  # ezc3d lays frames out by the parameters too
+    assert np.abs(c["data"]["points"][:3].transpose(2, 1, 0)[ok] - xyz[ok]).max() < 1e-4
 
 
 def test_header_and_point_scale_disagree_on_storage_is_refused(tmp_path):
