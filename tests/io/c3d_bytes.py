@@ -75,7 +75,9 @@ def build_c3d(path, *, processor=INTEL, scale=-0.1, xyz=None, words=None, analog
                     ("DATA_START", "i", 0)]  # patched below
     point_params += list(extra_point or [])
     aused = A if analog_used is None else analog_used
-    analog_params = [("USED", "i", aused), ("RATE", "f", rate if analog_rate is None else analog_rate)]
+    analog_params = [("USED", "i", aused)]
+    if analog_rate is not False:  # False: no ANALOG:RATE, as BTS writes
+        analog_params.append(("RATE", "f", rate if analog_rate is None else analog_rate))
     if aused:
         analog_params += [("LABELS", "c", [f"A{i}" for i in range(aused)]), ("SCALE", "f", [1.0] * aused),
                           ("OFFSET", "i", [0] * aused), ("GEN_SCALE", "f", 1.0), ("UNITS", "c", ["V"] * aused)]

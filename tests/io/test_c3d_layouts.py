@@ -79,9 +79,9 @@ def test_mips_dec_and_intel_copies_read_the_same(tmp_path, scale):
 
 @pytest.mark.parametrize("scale", [0.1, -0.1], ids=["integer", "float"])
 def test_analog_words_in_the_header_but_analog_used_0_are_skipped_by_the_header(tmp_path, scale):
-    """BTS (c3d.org sample28): ANALOG:USED = 0 while the header lays out analog words in each
-    frame. ezc3d then reads the analog words as points; mocap decodes by the header, positions
-    and validity from the same frames."""
+    """ANALOG:USED = 0 while the header lays out analog words in each frame (what ezc3d makes
+    of BTS files, below). mocap decodes by the header, positions and validity from the same
+    frames (main took positions from ezc3d and validity from the header: mixed)."""
     xyz, words, analog = trial(3)
     path = build_c3d(tmp_path / "bts.c3d", scale=scale, xyz=xyz, words=words, analog=analog, analog_used=0)
     with pytest.warns(MocapWarning, match="6 analog words per frame in the header, 4 and 0 in the parameters"):
@@ -91,6 +91,19 @@ def test_analog_words_in_the_header_but_analog_used_0_are_skipped_by_the_header(
     tol = 1e-9 if scale > 0 else 1e-4
     assert np.abs(p.markers3d.points_m[ok] * 1e3 - expected_mm(xyz, scale)[ok]).max() < tol
     assert np.isnan(p.markers3d.points_m[~ok]).all()
+
+
+def test_bts_file_without_analog_rate(tmp_path):
+    """BTS (c3d.org sample28): ANALOG:USED = 6 but no ANALOG:RATE. ezc3d 1.7 then sets
+    ANALOG:USED to 0 and reads the analog words as points; mocap decodes by the header."""
+    xyz, words, analog = trial(4)
+    path = build_c3d(tmp_path / "bts.c3d", xyz=xyz, words=words, analog=analog, analog_rate=False)
+    p = read_c3d(path)
+    ok = p.status != 2
+    assert ok.sum() == T * M - 1
+    assert np.abs(p.markers3d.points_m[ok] * 1e3 - xyz[ok]).max() < 1e-4
+    ez = ezc3d.c3d(str(path))["data"]["points"][:3].transpose(2, 1, 0)
+    assert np.nanmax(np.abs(ez[ok] - xyz[ok])) > 100.0  # ezc3d's frames are shifted
 
 
 def one_line_refusal(path, match):
