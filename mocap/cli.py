@@ -2,7 +2,8 @@
 
 Exit status: 0 success; 1 a batch in which some trial failed; 2 bad input or
 configuration (one line on stderr naming the file, row and field; warnings one line each
-before it); 130 interrupted (SIGINT or SIGTERM; one line; previous outputs kept).
+before it); 3 ``mocap run --strict`` with a trial whose verdict is doubtful (and none
+failed); 130 interrupted (SIGINT or SIGTERM; one line; previous outputs kept).
 See docs/errors.md.
 """
 
@@ -271,6 +272,8 @@ def run(
                                             "must see the trial folders at the same paths (docs/cluster.md)."),
     cluster: Optional[str] = typer.Option(None, "--cluster", help="local:N starts a Dask cluster of N worker "
                                           "processes on this machine (for Dask's dashboard)."),
+    strict: bool = typer.Option(False, "--strict", help="Exit with status 3 when a trial's verdict is doubtful "
+                                "(its reasons in quality.json verdict_reasons; docs/errors.md)."),
 ):
     """Run the stages of a pipeline file over one or many trials."""
     if jobs > 1:
@@ -302,6 +305,15 @@ def run(
         for r in failed:
             print(f"error: {r.reason if r.trial in r.reason else r.trial + ': ' + r.reason}", file=sys.stderr)
         raise typer.Exit(1)
+    doubtful = [r for r in results if r.verdict == "doubtful"]
+    if strict and doubtful:
+        for r in doubtful:
+            print(f"doubtful: {r.trial}: {'; '.join(r.verdict_reasons)}", file=sys.stderr)
+        raise typer.Exit(EXIT_DOUBTFUL)
+
+
+#: ``mocap run --strict``: some trial's verdict is doubtful (docs/errors.md).
+EXIT_DOUBTFUL = 3
 
 
 def one_blas_thread_per_process():
@@ -372,16 +384,16 @@ def _print_results(results):
     from rich.table import Table
 
     table = Table(show_edge=False, pad_edge=False, box=None)
-    for col in ("trial", "status", "reason"):
-        table.add_column(col)
+    for col in ("trial", "status", "verdict", "n_warnings", "reason"):
+        table.add_column(col, justify="right" if col == "n_warnings" else "left")
     keys = []
     for r in results:
         keys += [k for k in r.figures if k not in keys]
     for k in keys:
         table.add_column(k, justify="right")
     for r in results:
-        reason = r.reason if len(r.reason) <= 60 else r.reason[:57] + "..."
-        table.add_row(r.trial, r.status, reason, *[_fmt(r.figures.get(k)) for k in keys])
+        reason = r.first_reason if len(r.first_reason) <= 60 else r.first_reason[:57] + "..."
+        table.add_row(r.trial, r.status, r.verdict, str(r.n_warnings), reason, *[_fmt(r.figures.get(k)) for k in keys])
     Console(width=200).print(table)
 
 
@@ -394,7 +406,8 @@ def _write_batch_table(path, results):
 
     rows = []
     for r in results:
-        row = {"trial": r.trial, "status": r.status, "reason": r.reason, **r.figures}
+        row = {"trial": r.trial, "status": r.status, "verdict": r.verdict, "n_warnings": r.n_warnings,
+               "reason": r.first_reason, **r.figures}
         m = Path(r.trial) / "out" / "metrics.json"
         if m.is_file():
             try:

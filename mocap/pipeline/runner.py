@@ -327,8 +327,10 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
             fp = _fingerprint(pipeline, cfg, steps)
             if not force and _up_to_date(cfg, fp):
                 body = json.loads((cfg.out / "quality.json").read_text())
+                verdict, reasons = _recorded_verdict(body)
                 return TrialResult(str(trial_dir), "up-to-date", "inputs and pipeline unchanged (use --force)",
-                                   key_figures(body), seconds=time.perf_counter() - t0)
+                                   key_figures(body), seconds=time.perf_counter() - t0, verdict=verdict,
+                                   verdict_reasons=reasons, n_warnings=len(body.get("warnings") or []))
             # Outputs go to a staging folder and are moved into out/ only when every stage
             # has succeeded: a failed run leaves the previous outputs as they were.
             from dataclasses import replace
@@ -359,12 +361,16 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
             + ["out/quality.json"],
             "fingerprint": fp,
         }
+        from .verdict import trial_verdict
+
+        quality["verdict"], quality["verdict_reasons"] = trial_verdict(quality)
         write_json_atomic(staging / "quality.json", quality)
         from mocap.pipeline.interrupt import signals_deferred
 
         with signals_deferred():        # all of the trial's new outputs, or none of them
             _publish(staging, cfg.folder / "out")
-        return TrialResult(str(trial_dir), "ok", "", key_figures(quality), messages, time.perf_counter() - t0)
+        return TrialResult(str(trial_dir), "ok", "", key_figures(quality), messages, time.perf_counter() - t0,
+                           verdict=quality["verdict"], verdict_reasons=quality["verdict_reasons"])
     except KeyboardInterrupt:   # Ctrl-C, or SIGTERM inside signals_raise: leave nothing behind
         _discard(trial_dir)
         raise
@@ -381,6 +387,15 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
         where = next((ln.strip() for ln in reversed(tb) if ln.strip().startswith("File ")), "")
         return TrialResult(str(trial_dir), "failed", f"internal error: {type(exc).__name__}: {exc} ({where})",
                            seconds=time.perf_counter() - t0)
+
+
+def _recorded_verdict(body: dict) -> tuple:
+    """The verdict quality.json records, or (from an older run) the one its figures give."""
+    from .verdict import VERDICTS, trial_verdict
+
+    if body.get("verdict") in VERDICTS and isinstance(body.get("verdict_reasons"), list):
+        return body["verdict"], [str(r) for r in body["verdict_reasons"]]
+    return trial_verdict(body)
 
 
 def _publish(staging: Path, out: Path) -> None:

@@ -158,6 +158,14 @@ def step_shaft_check(state: TrialState, *, markers=None):
         xa = np.where(both[:, None], k.position_m[:, ia], np.nan)
         xb = np.where(both[:, None], k.position_m[:, ib], np.nan)
         out["filtered"] = _rigid_dict(rigid_distance(xa, xb))
+        if state.kinematics_cov is not None and both.any():
+            from .steps_uncertainty import length_variance
+
+            cov = state.kinematics_cov["position"]
+            var = length_variance(xa[both], xb[both], cov[both, ia], cov[both, ib])
+            var = var[np.isfinite(var)]
+            # the SD that the markers' noise alone gives the filtered length (verdict: shaft rigidity)
+            out["filtered"]["sd_predicted_m"] = float(np.sqrt(np.mean(var))) if var.size else None
         out["filtered_incl_filled"] = _rigid_dict(rigid_distance(k.position_m[:, ia], k.position_m[:, ib]))
     state.quality["shaft"] = out
 

@@ -77,6 +77,7 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
     if estimate is None:
         _check_given_trocar(state, C, ik.miss_m[np.isfinite(ik.miss_m) & measured], max_trocar_miss_m)
     quality = _rcm_joints(state, idx, ik, C, R)
+    quality["miss_predicted_rms_m"] = _predicted_miss(state, idx, X, C, ik.miss_m)
     quality.update({"trocar_source": "estimate" if estimate is not None else "given",
                     "frame_source": frame_source})
     if estimate is None:
@@ -92,6 +93,25 @@ def step_rcm(state: TrialState, *, trocar="trial", frame="auto", up=(0.0, 0.0, 1
         quality["trocar_drift"] = _trocar_drift(state, X_measured, drift_window_s, min_excursion_deg)
     quality["workspace"] = _workspace_quality(state.joints["q"], limits, robot, state.cfg.folder)
     state.quality["rcm"] = quality
+
+
+def _predicted_miss(state, idx, X, C, miss_m):
+    """RMS distance from the trocar to the shaft lines that the markers' noise alone predicts,
+    over the frames of ``miss_rms_m`` (None without the markers' covariances): the verdict
+    compares the two (mocap.pipeline.verdict)."""
+    from mocap.conditioning import MISSING
+
+    from .steps_uncertainty import line_offset_variance
+
+    covs = state.kinematics_cov
+    if covs is None:
+        return None
+    ok = np.isfinite(miss_m) & (state.kinematics.status[:, idx].max(axis=1) != MISSING)
+    if not ok.any():
+        return None
+    var = line_offset_variance(X[ok], covs["position"][ok][:, idx], C)
+    var = var[np.isfinite(var)]
+    return float(np.sqrt(np.mean(var))) if var.size else None
 
 
 def _rcm_trocar(state, trocar, X_measured, min_excursion_deg):

@@ -372,3 +372,54 @@ def metric_sds(state: TrialState, tip_status) -> dict:
                                  velocity_noise_cov_m2_s2=j["tip_velocity_noise_cov_m2_s2"],
                                  noise_kernel=state.position_kernel, status=tip_status))
     return out
+
+
+def line_offset_variance(X, cov_m2, point_m) -> np.ndarray:
+    """Expected squared distance that the markers' noise alone puts between a fixed point
+    and the shaft line fitted to them, per frame (the verdict's "predicted miss").
+
+    The line through K markers (centroid and total-least-squares direction) moves at the
+    point's place along it by ``Π⊥ Σ_k w_k δX_k`` with ``w_k = 1/K + s s_k / Σ s_j²``
+    (``s``, ``s_k``: positions of the point and of the markers along the line from the
+    centroid, ``Π⊥ = I - u uᵀ``); the markers' errors are independent, so the expected
+    squared distance is ``Σ_k w_k² tr(Π⊥ Σ_k Π⊥)``. For K = 2 and a point beyond the
+    distal marker by the marker spacing this is ``tr(Π⊥ Σ_1 Π⊥) + 4 tr(Π⊥ Σ_2 Π⊥)``.
+
+    Parameters
+    ----------
+    X : ndarray, shape (T, K, 3)
+        Marker positions, m (NaN = missing).
+    cov_m2 : ndarray, shape (T, K, 3, 3)
+        Their noise covariances, m².
+    point_m : array_like, shape (3,)
+        The fixed point (the trocar), m.
+
+    Returns
+    -------
+    ndarray, shape (T,)
+        m²; NaN where a marker is missing.
+    """
+    X = np.asarray(X, dtype=float)
+    c = X.mean(axis=1)                                           # (T, 3)
+    d = X - c[:, None]
+    if X.shape[1] == 2:
+        u = X[:, 1] - X[:, 0]
+    else:
+        u = np.array([np.linalg.svd(np.nan_to_num(di), full_matrices=False)[2][0] for di in d])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+        s_k = np.einsum("tkj,tj->tk", d, u)                     # (T, K)
+        s = np.einsum("tj,tj->t", np.asarray(point_m, float) - c, u)
+        w = 1.0 / X.shape[1] + s[:, None] * s_k / np.sum(s_k**2, axis=1, keepdims=True)
+    P = np.eye(3) - u[:, :, None] * u[:, None, :]                # (T, 3, 3)
+    tr = np.einsum("tij,tkjl,tli->tk", P, np.asarray(cov_m2, float), P)   # tr(Π⊥ Σ_k Π⊥)
+    return np.sum(w**2 * tr, axis=1)
+
+
+def length_variance(Xa, Xb, cov_a, cov_b) -> np.ndarray:
+    """Variance of the distance between two markers that their noise alone gives, per frame:
+    ``uᵀ (Σ_a + Σ_b) u`` with ``u`` the unit vector between them (m², shape (T,))."""
+    u = np.asarray(Xb, float) - np.asarray(Xa, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    return np.einsum("ti,tij,tj->t", u, np.asarray(cov_a, float) + np.asarray(cov_b, float), u)

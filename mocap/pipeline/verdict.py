@@ -1,0 +1,214 @@
+"""A trial's verdict from its quality figures: ``ok``, ``doubtful`` (with reasons) or ``failed``.
+
+One pure function, :func:`trial_verdict`, reads the dict the runner writes as
+``out/quality.json`` and says whether the trial's numbers can be used as they are. Each rule
+looks at figures earlier stages already record; a rule whose figures are absent (a stage not
+in the pipeline, 3D input without covariances) says nothing. ``failed`` is the runner's: the
+trial raised an error. The thresholds are named below, each with the numbers it was set from
+(synthetic sessions at 0.2-1 px of pixel noise, the demo's three trials, and the faults the
+rules are there to catch: cam1's cube labels turned 90° about the cube, or two corners swapped).
+
+Imports nothing of mocap: the report stage, the runner and the command line all call it.
+"""
+
+from __future__ import annotations
+
+import math
+
+OK, DOUBTFUL, FAILED = "ok", "doubtful", "failed"
+VERDICTS = (OK, DOUBTFUL, FAILED)
+
+#: A camera's median reprojection residual this many times the median of the other cameras'
+#: medians is an outlier. Clean synthetic trials: largest ratio 1.40 (0.2, 0.5 and 1 px,
+#: 5 seeds, the demo's trials 1.10-1.12); cam1's cube labels turned 90°: 10.7; two corners
+#: swapped for cam1: 3.8.
+CAMERA_MEDIAN_RATIO = 3.0
+#: ... and only above this many pixels: a median below it is within digitising noise (clean
+#: trials at 0.2, 0.5 and 1 px of noise: medians 0.2-0.3, 0.5-0.8 and 1.0-1.6 px), however it
+#: compares with cameras that happen to be quieter.
+CAMERA_MEDIAN_FLOOR_PX = 1.0
+#: A camera whose share of observations dropped (gross errors, outlier rejection) exceeds the
+#: median share of the other cameras by this much is an outlier. Clean synthetic trials drop
+#: none; the 90° relabelling drops 77 % of cam1's observations (713 of 932).
+CAMERA_DROPPED_EXCESS = 0.05
+#: A camera's calibration RMS this many times the median of the other cameras' is a bad
+#: calibration of that camera. Eight cube corners leave 5 degrees of freedom, so the RMS of a
+#: good camera varies by chance: largest ratio on clean calibrations 1.62 (6 sessions); two
+#: corners swapped for cam1: 350 (121 px against 0.35 px).
+CALIBRATION_RMS_RATIO = 10.0
+#: ... and only above this many pixels (the same floor as the trial's residuals).
+CALIBRATION_RMS_FLOOR_PX = 1.0
+#: Share of all observations dropped as gross errors above which the trial is doubtful. Clean
+#: synthetic trials drop none (0 of 5900 per 8 s trial); cam1's 90° relabelling drops 19.5 %
+#: of all observations (713 of 3653). One per cent leaves room for the occasional merged or
+#: mislabelled blob of a digitised video without letting a systematically wrong camera pass.
+GROSS_ERROR_SHARE_MAX = 0.01
+#: The RMS distance of the trocar from the shaft lines this many times what the markers'
+#: noise predicts (``rcm.miss_predicted_rms_m``). Clean synthetic trials: 1.08-1.48 (the
+#: low-pass's lag and the calibration's error add a little to the noise; demo 1.16-1.18);
+#: cam1's 90° relabelling: 9.2; two corners swapped: 7.5.
+TROCAR_MISS_RATIO = 3.0
+#: The filtered shaft length's SD this many times what the markers' noise predicts
+#: (``shaft.filtered.sd_predicted_m``). Clean synthetic trials: 1.00-1.34 (demo 1.08-1.15);
+#: cam1's 90° relabelling: 6.6; two corners swapped: 7.4.
+SHAFT_SD_RATIO = 3.0
+#: Without a predicted SD (3D input without covariances): the papers' rigid-shaft check, the
+#: filtered length within ±2 mm of its mean.
+SHAFT_MAX_DEVIATION_M = 0.002
+#: A drive figure (dynamics.json: voltage demand, peak and RMS torque, peak speed, currents)
+#: above this many times its rating. Clean synthetic trials (peak tip speed 0.6 m/s) reach
+#: 1.13 x a rating (peak motor speed; 8 of the 16 clean trials measured exceed one, the
+#: demo's trial_01 by 5 %, its true motion by 7 %): a sizing finding, kept as a warning. cam1's 90° relabelling asks
+#: 3.4 x the voltage rating: the joints are implausible.
+RATING_RATIO_MAX = 1.25
+#: A reconstruction with fewer samples than this share is nearly empty. The synthetic
+#: sessions reconstruct 94-98 % (3 % of the samples occluded per camera); a trial whose cameras
+#: see the tool in fewer than half its frames cannot give a trustworthy trajectory.
+MIN_RECONSTRUCTED_SHARE = 0.5
+
+
+def _num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _median(values):
+    v = sorted(values)
+    n = len(v)
+    return None if n == 0 else (v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2]))
+
+
+def _d(x) -> dict:
+    return x if isinstance(x, dict) else {}
+
+
+def _camera_outliers(values: dict, ratio: float, floor: float):
+    """(camera, value, the others' median) for each camera far above the others (>= 3 cameras)."""
+    values = {c: v for c, v in values.items() if _num(v)}
+    out = []
+    if len(values) < 3:
+        return out
+    for c, v in values.items():
+        others = _median([w for k, w in values.items() if k != c])
+        if v > floor and v > ratio * others:
+            out.append((c, v, others))
+    return out
+
+
+def _camera_rules(q) -> list:
+    reasons = []
+    tri = _d(q.get("triangulation"))
+    cams = {c: _d(v) for c, v in _d(tri.get("cameras")).items()}
+    for c, v, others in _camera_outliers({c: v.get("median_px") for c, v in cams.items()},
+                                         CAMERA_MEDIAN_RATIO, CAMERA_MEDIAN_FLOOR_PX):
+        reasons.append(f"{c}: median reprojection residual {v:.2f} px, {v / others:.0f} x the other cameras' "
+                       f"({others:.2f} px): a wrong calibration or wrong marker labels of {c}")
+    shares = {}
+    for c, v in cams.items():
+        used, dropped = v.get("n_used"), v.get("n_rejected")
+        if _num(used) and _num(dropped) and used + dropped > 0:
+            shares[c] = (dropped / (used + dropped), int(dropped), int(used + dropped))
+    if len(shares) >= 3:
+        for c, (share, n, total) in shares.items():
+            others = _median([s for k, (s, _, _) in shares.items() if k != c])
+            if share - others > CAMERA_DROPPED_EXCESS:
+                reasons.append(f"{c}: {n} of its {total} observations ({100 * share:.0f} %) dropped as gross errors "
+                               f"or outliers, the other cameras {100 * others:.1f} %: check {c}'s calibration and "
+                               f"marker labels")
+    cal = _d(_d(q.get("calibration")).get("rms_px"))
+    for c, v, others in _camera_outliers(cal, CALIBRATION_RMS_RATIO, CALIBRATION_RMS_FLOOR_PX):
+        reasons.append(f"{c}: calibration RMS {v:.2f} px, {v / others:.0f} x the other cameras' ({others:.2f} px): "
+                       f"check {c}'s control-point labels")
+    return reasons
+
+
+def _reconstruction_rules(q) -> list:
+    reasons = []
+    tri = _d(q.get("triangulation"))
+    share = tri.get("reconstructed_share")
+    if _num(share) and share < MIN_RECONSTRUCTED_SHARE:
+        reasons.append(f"only {100 * share:.1f} % of the samples reconstructed (< {100 * MIN_RECONSTRUCTED_SHARE:.0f} %)")
+    gross = _d(tri.get("gross_errors"))
+    n = gross.get("n_dropped")
+    total = sum(_d(v).get("n_used", 0) + _d(v).get("n_rejected", 0) for v in _d(tri.get("cameras")).values()
+                if _num(_d(v).get("n_used", 0)) and _num(_d(v).get("n_rejected", 0)))
+    if _num(n) and total > 0 and n / total > GROSS_ERROR_SHARE_MAX:
+        reasons.append(f"{int(n)} of {int(total)} observations ({100 * n / total:.1f} %) dropped as gross errors "
+                       f"(> {100 * GROSS_ERROR_SHARE_MAX:g} %)")
+    return reasons
+
+
+def _tool_rules(q) -> list:
+    reasons = []
+    filt = _d(_d(q.get("shaft")).get("filtered"))
+    sd, pred = filt.get("sd_m"), filt.get("sd_predicted_m")
+    if _num(sd) and _num(pred) and pred > 0:
+        if sd > SHAFT_SD_RATIO * pred:
+            reasons.append(f"shaft rigidity: the filtered shaft length varies by {1e3 * sd:.2f} mm SD, {sd / pred:.1f} x "
+                           f"what the pixel noise predicts ({1e3 * pred:.2f} mm)")
+    elif _num(filt.get("max_abs_dev_m")) and filt["max_abs_dev_m"] > SHAFT_MAX_DEVIATION_M:
+        reasons.append(f"shaft rigidity: the filtered shaft length strays {1e3 * filt['max_abs_dev_m']:.1f} mm from "
+                       f"its mean (> ±{1e3 * SHAFT_MAX_DEVIATION_M:g} mm)")
+    rcm = _d(q.get("rcm"))
+    miss, pred = rcm.get("miss_rms_m"), rcm.get("miss_predicted_rms_m")
+    if _num(miss) and _num(pred) and pred > 0 and miss > TROCAR_MISS_RATIO * pred:
+        reasons.append(f"trocar miss {1e3 * miss:.2f} mm RMS, {miss / pred:.1f} x what the pixel noise predicts "
+                       f"({1e3 * pred:.2f} mm): the shaft lines do not pass through one point")
+    return reasons
+
+
+#: (drive figure, rating) pairs of dynamics.json that the ratings rule compares.
+RATED_FIGURES = (("peak_voltage_demand_v", "voltage_v", "voltage demand", "V"),
+                 ("peak_torque_nm", "peak_torque_nm", "peak motor torque", "N·m"),
+                 ("rms_torque_nm", "continuous_torque_nm", "RMS motor torque", "N·m"),
+                 ("peak_speed_rad_s", "max_speed_rad_s", "peak motor speed", "rad/s"),
+                 ("peak_current_a", "peak_current_a", "peak current", "A"),
+                 ("rms_current_a", "continuous_current_a", "RMS current", "A"))
+
+
+def _dynamics_rules(q) -> list:
+    """Drive figures above their ratings by more than RATING_RATIO_MAX (the smaller excesses
+    stay warnings: the sizing finding of a trial whose data are sound)."""
+    dyn = _d(q.get("dynamics"))
+    ratings = _d(dyn.get("ratings"))
+    worst = []
+    for joint, rec in _d(dyn.get("drives")).items():
+        rated = _d(ratings.get(joint))
+        for fig, key, what, unit in RATED_FIGURES:
+            value, limit = _d(rec).get(fig), rated.get(key)
+            if _num(value) and _num(limit) and limit > 0 and value > RATING_RATIO_MAX * limit:
+                worst.append((value / limit, f"{joint} {what} {value:.3g} {unit}, {value / limit:.2f} x its rating "
+                                             f"{key} = {limit:.3g} {unit}"))
+    if not worst:
+        return []
+    worst.sort(key=lambda w: -w[0])
+    more = f" (and {len(worst) - 1} more)" if len(worst) > 1 else ""
+    return [f"drive ratings exceeded by more than {100 * (RATING_RATIO_MAX - 1):.0f} %: {worst[0][1]}{more}"]
+
+
+def trial_verdict(quality: dict) -> tuple:
+    """``(verdict, reasons)`` of a trial that ran: ``("ok", [])`` or ``("doubtful", [reason, ...])``.
+
+    Parameters
+    ----------
+    quality : dict
+        The trial's quality figures, as ``out/quality.json`` holds them (sections
+        ``calibration``, ``triangulation``, ``shaft``, ``rcm``, ``dynamics``; absent ones are
+        not judged).
+
+    Returns
+    -------
+    verdict : str
+        ``"ok"`` or ``"doubtful"``.
+    reasons : list of str
+        One sentence per rule broken, cameras first; empty when ok.
+
+    Examples
+    --------
+    >>> trial_verdict({"triangulation": {"reconstructed_share": 0.97}})
+    ('ok', [])
+    >>> trial_verdict({"triangulation": {"reconstructed_share": 0.1}})[1]
+    ['only 10.0 % of the samples reconstructed (< 50 %)']
+    """
+    q = _d(quality)
+    reasons = _camera_rules(q) + _reconstruction_rules(q) + _tool_rules(q) + _dynamics_rules(q)
+    return (DOUBTFUL if reasons else OK), reasons
