@@ -299,8 +299,12 @@ class FiguresAhead:
 def report_inputs(state) -> tuple[dict, dict]:
     """``(quality, preloaded)`` as the report stage passes them to
     :func:`mocap.report.write_report` at this point of the run."""
+    from .verdict import trial_verdict
+
     quality = {"rate_hz": state.rate_hz, **state.quality, "warnings": state.warning_messages(),
                "skipped": dict(state.skipped)}
+    # the verdict on the stages so far (the report's first line; quality.json's is on all of them)
+    quality["verdict"], quality["verdict_reasons"] = trial_verdict(quality)
     # What this run wrote and still holds need not be read back (40 MB of kinematics.csv
     # for a 10-minute trial); a file of an earlier run is read as usual.
     written = set(state.outputs)

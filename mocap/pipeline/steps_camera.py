@@ -265,6 +265,24 @@ def _warn_gross_errors(report, points_path, rule) -> None:
                   f"{report['threshold_px']:.3g} px ({rule}) dropped: {shown}{more}", MocapWarning, stacklevel=3)
 
 
+def _refuse_empty(tri, obs, points_path, calibration) -> None:
+    """An error, before anything is written, when no sample could be reconstructed: an empty
+    markers3d.csv is not a result (docs/errors.md, "Nothing reconstructed")."""
+    if tri.reconstructed.any():
+        return
+    n_seen = int(obs.seen.sum())
+    n_gross = int(tri.gross_rejected.sum()) if tri.gross_rejected is not None else 0
+    with np.errstate(invalid="ignore"):
+        res = tri.camera_residual_px[np.isfinite(tri.camera_residual_px)]
+    med = f", median reprojection error {np.median(res):.4g} px" if res.size else ""
+    why = (f"{n_gross} of its {n_seen} observations are gross errors{med}" if n_gross
+           else f"no frame and marker has observations of two cameras ({n_seen} observations)")
+    raise InputFileError(points_path, f"nothing could be reconstructed ({why}): expected pixels that the "
+                                      f"calibration {calibration} projects the markers to (u and v swapped? pixel "
+                                      "origin ([dltdv] image_height_px)? camera order? another session's "
+                                      "calibration?); nothing written")
+
+
 def _warn_implausible_residuals(tri, cameras, points_path, calibration) -> None:
     """One warning line when cameras' median reprojection residuals say the calibration is wrong."""
     from mocap.camera.triangulate import IMPLAUSIBLE_MEDIAN_RESIDUAL_PX, implausible_cameras
@@ -322,6 +340,7 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
                            outlier_threshold_px=outlier_threshold_px, gross_error_px=gross_px)
     gross = gross_error_report(tri, cameras=obs.cameras, markers=obs.markers, frames=obs.frames)
     gross["rule"] = rule
+    _refuse_empty(tri, obs, points_path, cfg.calibration)
     _warn_gross_errors(gross, points_path, rule)
     _warn_implausible_residuals(tri, obs.cameras, points_path, cfg.calibration)
     markers = Markers3D(

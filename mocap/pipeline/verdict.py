@@ -127,6 +127,12 @@ def _reconstruction_rules(q) -> list:
     share = tri.get("reconstructed_share")
     if _num(share) and share < MIN_RECONSTRUCTED_SHARE:
         reasons.append(f"only {100 * share:.1f} % of the samples reconstructed (< {100 * MIN_RECONSTRUCTED_SHARE:.0f} %)")
+    else:       # one marker nearly empty is as bad for the tool (its shaft needs both)
+        for m, rec in _d(tri.get("markers")).items():
+            s = _d(rec).get("reconstructed_share")
+            if _num(s) and s < MIN_RECONSTRUCTED_SHARE:
+                reasons.append(f"marker {m}: only {100 * s:.1f} % of its frames reconstructed "
+                               f"(< {100 * MIN_RECONSTRUCTED_SHARE:.0f} %)")
     gross = _d(tri.get("gross_errors"))
     n = gross.get("n_dropped")
     total = sum(_d(v).get("n_used", 0) + _d(v).get("n_rejected", 0) for v in _d(tri.get("cameras")).values()

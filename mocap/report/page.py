@@ -411,6 +411,8 @@ td:first-child,th:first-child{text-align:left}table.kv td:last-child,table.kv th
 .warn{color:#a40000}figure{margin:1.5em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:.92em;color:#444}nav a{margin-right:.8em}pre{background:#f7f7f7;padding:.6em;overflow:auto;
 font-size:.8em}
+.verdict{font-size:1.1em;padding:.3em .6em;border-left:6px solid #999}.verdict p{margin:.2em 0}
+.verdict-ok{border-color:#2ca02c}.verdict-doubtful{border-color:#d62728;background:#fff3f3}
 """
 
 
@@ -456,10 +458,28 @@ def _page(o: _Outputs, figures, skipped, notes) -> str:
             "<meta name='viewport' content='width=device-width, initial-scale=1'>"
             f"<title>mocap report: {html.escape(name)}</title><style>{_CSS}</style>"
             f"<script>{_SCRIPT}</script></head>\n<body>"
-            f"<h1>Trial report: {html.escape(name)}</h1>"
+            f"{_verdict_line(o.quality)}<h1>Trial report: {html.escape(name)}</h1>"
             f"<p>Written by mocap {html.escape(__version__)} from the files in <code>{html.escape(name)}/out/</code>. "
             "Data are SI (m, s, rad); the tables show small lengths in mm where the header says so.</p>"
             f"<nav>{nav}</nav>\n" + "\n".join(s for s in sections if s) + raw + "\n</body></html>\n")
+
+
+def _verdict_line(q) -> str:
+    """The page's first line: the trial's verdict (quality.json ``verdict``) and its reasons."""
+    q = _d(q)
+    verdict = q.get("verdict")
+    if verdict not in ("ok", "doubtful", "failed"):
+        text = ("no quality.json" if not q else
+                "not recorded (quality.json of an earlier mocap version: run the pipeline again)")
+        return f"<p id='verdict' class='verdict'>Verdict: {html.escape(text)}</p>"
+    reasons = [str(r) for r in q.get("verdict_reasons") or []]
+    if not reasons:
+        return ("<p id='verdict' class='verdict verdict-ok'>Verdict: <b>ok</b> (no rule of docs/formats.md "
+                "\"The verdict\" broken)</p>")
+    items = "".join(f"<li>{html.escape(r)}</li>" for r in reasons)
+    return (f"<div id='verdict' class='verdict verdict-{html.escape(verdict)}'><p>Verdict: <b>{html.escape(verdict)}"
+            f"</b>: {html.escape(reasons[0])}" + (f" (and {len(reasons) - 1} more)" if len(reasons) > 1 else "")
+            + f"</p><ul id='verdict-reasons'>{items}</ul></div>")
 
 
 def _png_size(png: bytes) -> tuple[int, int]:
