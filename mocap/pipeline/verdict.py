@@ -5,8 +5,8 @@ One pure function, :func:`trial_verdict`, reads the dict the runner writes as
 looks at figures earlier stages already record; a rule whose figures are absent (a stage not
 in the pipeline, 3D input without covariances) says nothing. ``failed`` is the runner's: the
 trial raised an error. The thresholds are named below, each with the numbers it was set from
-(synthetic sessions at 0.2-1 px of pixel noise, the demo's three trials, and the faults the
-rules are there to catch: cam1's cube labels turned 90° about the cube, or two corners swapped).
+(clean synthetic sessions at 0.2-1 px of pixel noise, and the faults the rules are there to
+catch: cam1's cube labels turned 90° about the cube, two corners swapped, ...).
 
 Imports nothing of mocap: the report stage, the runner and the command line all call it.
 """
@@ -18,52 +18,60 @@ import math
 OK, DOUBTFUL, FAILED = "ok", "doubtful", "failed"
 VERDICTS = (OK, DOUBTFUL, FAILED)
 
+# The numbers below: "clean" = 36 synthetic sessions (seeds 1-6; 0.2, 0.5 and 1 px of pixel
+# noise; trials of 4 s and 8 s; four cameras), all ok; the faults are those of
+# tests/pipeline/test_verdict.py on the 4 s trial of seed 1 (docs/formats.md, "The verdict").
+
 #: A camera's median reprojection residual this many times the median of the other cameras'
-#: medians is an outlier. Clean synthetic trials: largest ratio 1.40 (0.2, 0.5 and 1 px,
-#: 5 seeds, the demo's trials 1.10-1.12); cam1's cube labels turned 90°: 10.7; two corners
-#: swapped for cam1: 3.8.
+#: medians is an outlier. Clean: largest ratio 1.71; cam1's cube labels turned 90° about the
+#: cube: 11; two corners swapped for cam1: 3.6; cam1 at 4 px of noise among six cameras: 3.3
+#: (among four, 2.5: least squares share one camera's error with the others).
 CAMERA_MEDIAN_RATIO = 3.0
 #: ... and only above this many pixels: a median below it is within digitising noise (clean
-#: trials at 0.2, 0.5 and 1 px of noise: medians 0.2-0.3, 0.5-0.8 and 1.0-1.6 px), however it
+#: trials at 0.2, 0.5 and 1 px of noise: medians up to 0.34, 0.86 and 1.72 px), however it
 #: compares with cameras that happen to be quieter.
 CAMERA_MEDIAN_FLOOR_PX = 1.0
 #: A camera whose share of observations dropped (gross errors, outlier rejection) exceeds the
-#: median share of the other cameras by this much is an outlier. Clean synthetic trials drop
-#: none; the 90° relabelling drops 77 % of cam1's observations (713 of 932).
+#: median share of the other cameras by this much is an outlier. Clean trials drop none; the
+#: 90° relabelling drops 59 % of cam1's observations (416 of 704); 12 % of cam1's
+#: observations 60 px off: 13 %.
 CAMERA_DROPPED_EXCESS = 0.05
 #: A camera's calibration RMS this many times the median of the other cameras' is a bad
 #: calibration of that camera. Eight cube corners leave 5 degrees of freedom, so the RMS of a
-#: good camera varies by chance: largest ratio on clean calibrations 1.62 (6 sessions); two
-#: corners swapped for cam1: 350 (121 px against 0.35 px).
+#: good camera varies by chance: clean largest ratio 1.84; two corners swapped for cam1: 490
+#: (138.5 px against 0.28 px). The 90° relabelling fits exactly as well as the truth (1.17,
+#: the clean calibration's): only the trial's data show it.
 CALIBRATION_RMS_RATIO = 10.0
 #: ... and only above this many pixels (the same floor as the trial's residuals).
 CALIBRATION_RMS_FLOOR_PX = 1.0
 #: Share of all observations dropped as gross errors above which the trial is doubtful. Clean
-#: synthetic trials drop none (0 of 5900 per 8 s trial); cam1's 90° relabelling drops 19.5 %
-#: of all observations (713 of 3653). One per cent leaves room for the occasional merged or
-#: mislabelled blob of a digitised video without letting a systematically wrong camera pass.
+#: trials drop none; the 90° relabelling drops 14.8 % (418 of 2818), 3 % of every camera's
+#: observations 60 px off 3.2 %, 0.3 % of them 0.3 % (ok). One per cent leaves room for the
+#: occasional merged or mislabelled blob of a digitised video without letting a
+#: systematically wrong camera pass (a quarter of its views among four cameras is 6 %).
 GROSS_ERROR_SHARE_MAX = 0.01
 #: The RMS distance of the trocar from the shaft lines this many times what the markers'
-#: noise predicts (``rcm.miss_predicted_rms_m``). Clean synthetic trials: 1.08-1.48 (the
-#: low-pass's lag and the calibration's error add a little to the noise; demo 1.16-1.18);
-#: cam1's 90° relabelling: 9.2; two corners swapped: 7.5.
+#: noise predicts (``rcm.miss_predicted_rms_m``). Clean: 1.10-1.79 (the low-pass's lag and
+#: the calibration's error add a little to the noise); the tool carried ±6 mm at 0.5 Hz (a
+#: moving trocar): 5.7; the 90° relabelling: 21; two corners swapped: 11.
 TROCAR_MISS_RATIO = 3.0
 #: The filtered shaft length's SD this many times what the markers' noise predicts
-#: (``shaft.filtered.sd_predicted_m``). Clean synthetic trials: 1.00-1.34 (demo 1.08-1.15);
-#: cam1's 90° relabelling: 6.6; two corners swapped: 7.4.
+#: (``shaft.filtered.sd_predicted_m``). Clean: 1.06-1.60; T2 sliding ±3 mm along the shaft:
+#: 6.5; the 90° relabelling: 8.0; two corners swapped: 6.7.
 SHAFT_SD_RATIO = 3.0
 #: Without a predicted SD (3D input without covariances): the papers' rigid-shaft check, the
 #: filtered length within ±2 mm of its mean.
 SHAFT_MAX_DEVIATION_M = 0.002
 #: A drive figure (dynamics.json: voltage demand, peak and RMS torque, peak speed, currents)
-#: above this many times its rating. Clean synthetic trials (peak tip speed 0.6 m/s) reach
-#: 1.13 x a rating (peak motor speed; 8 of the 16 clean trials measured exceed one, the
-#: demo's trial_01 by 5 %, its true motion by 7 %): a sizing finding, kept as a warning. cam1's 90° relabelling asks
-#: 3.4 x the voltage rating: the joints are implausible.
+#: above this many times its rating. Clean synthetic motions (peak tip speed 0.6 m/s, joints
+#: right) reach 1.13 x a rating (peak motor speed; 8 of the 36 clean sessions exceed one): a
+#: sizing finding, kept as a warning (``dynamics.exceeded``). Motors rated for a third of the
+#: speed: 3.2.
 RATING_RATIO_MAX = 1.25
-#: A reconstruction with fewer samples than this share is nearly empty. The synthetic
-#: sessions reconstruct 94-98 % (3 % of the samples occluded per camera); a trial whose cameras
-#: see the tool in fewer than half its frames cannot give a trustworthy trajectory.
+#: A reconstruction (or one marker's) with fewer samples than this share is nearly empty. The
+#: synthetic sessions reconstruct 90-96 % (3 % of the samples occluded per camera); three of
+#: four cameras blind in 70 % of the frames: 24 %. A trial whose cameras see the tool in
+#: fewer than half its frames cannot give a trustworthy trajectory or skill metric.
 MIN_RECONSTRUCTED_SHARE = 0.5
 
 

@@ -382,16 +382,18 @@ def test_triangulate_with_u_and_v_swapped_is_an_error(session, tmp_path):
 
 
 def test_pipeline_triangulate_stage_with_nothing_reconstructed_fails(session, tmp_path):
-    """The pipeline's triangulate stage: the trial fails as bad input (exit 2), out/ untouched."""
+    """The pipeline's triangulate stage: the trial fails as bad input (exit 2), out/ untouched.
+    (On main a pipeline of the triangulate stage alone wrote the empty markers3d.csv, status
+    ok; with later stages the trial failed in 'fill', "no marker has a single 3D sample".)"""
     from mocap.pipeline.runner import load_pipeline, run_trial
 
     trial = _copy(session, tmp_path)
     _swap_uv(trial)
     spec = tmp_path / "p.toml"
-    spec.write_text(pipeline_toml("p", *PIPE_STAGES))
+    spec.write_text(pipeline_toml("p", "triangulate"))
     res = run_trial(load_pipeline(spec), trial)
-    assert res.status == "failed" and res.bad_input and res.verdict == "failed"
-    assert "nothing could be reconstructed" in res.reason
+    assert res.status == "failed" and res.bad_input
+    assert res.reason.startswith(f"{trial / 'points2d.csv'}: nothing could be reconstructed"), res.reason
     assert not (trial / "out" / "markers3d.csv").exists()
     r = invoke(["run", spec, trial, "--quiet"])
     assert r.exit_code == 2, r.stdout + r.stderr
