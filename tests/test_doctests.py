@@ -19,6 +19,7 @@ MODULES = [
     "mocap.conditioning.metrics",
     "mocap.core.hints",
     "mocap.core.timegrid",
+    "mocap.pipeline.verdict",
     "mocap.robot.tool",
     "mocap.robot.rcm",
     "mocap.robot.trocar",
