@@ -341,6 +341,7 @@ def test_strict_exits_3_on_a_doubtful_trial_and_the_tables_say_why(session, tmp_
     body = page.split("<body>", 1)[1]
     assert body.startswith("<div id='verdict' class='verdict verdict-doubtful'><p>Verdict: <b>doubtful</b>")
     assert q["verdict_reasons"][0].replace("'", "&#x27;") in body.split("</p>", 1)[0]
+    assert r.stdout.splitlines()[1].split()[1:3] == ["ok", "doubtful"]     # the end table: status, verdict
     r = invoke(["run", spec, trial, "--quiet", "--strict", "--force"])
     assert r.exit_code == 3, r.stdout + r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("doubtful:")]
@@ -351,11 +352,17 @@ def test_strict_exits_3_on_a_doubtful_trial_and_the_tables_say_why(session, tmp_
 
 
 def test_strict_exits_0_on_an_ok_trial(session, tmp_path):
+    """The clean trial: exit 0 with --strict, `ok` in the end table, the report's first line."""
     trial = _copy(session, tmp_path)
     spec = tmp_path / "p.toml"
-    spec.write_text(pipeline_toml("p", *PIPE_STAGES))
+    spec.write_text(pipeline_toml("p", *PIPE_STAGES, ("report", {"formats": ["html"]})))
     r = invoke(["run", spec, trial, "--quiet", "--strict"])
     assert r.exit_code == 0, r.stdout + r.stderr
+    head, row = r.stdout.splitlines()[:2]
+    assert head.split()[:5] == ["trial", "status", "verdict", "n_warnings", "reason"]
+    assert row.split()[1:3] == ["ok", "ok"]
+    body = (trial / "out" / "report" / "report.html").read_text().split("<body>", 1)[1]
+    assert body.startswith("<p id='verdict' class='verdict verdict-ok'>Verdict: <b>ok</b>")
 
 
 def _swap_uv(trial):
