@@ -321,6 +321,13 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     markers : Markers3D
     summary : dict
         Per-camera residuals (px), share of samples reconstructed per marker, options.
+
+    Raises
+    ------
+    InputFileError
+        Naming the 2D file, when no sample at all could be reconstructed (every observation a
+        gross error: u and v swapped, another pixel origin or calibration): an empty
+        ``markers3d.csv`` is not written.
     """
     from mocap.io.markers3d import Markers3D, write_markers3d
     from mocap.io.points2d import read_points2d
