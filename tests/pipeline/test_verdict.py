@@ -404,3 +404,45 @@ def test_pipeline_triangulate_stage_with_nothing_reconstructed_fails(session, tm
     assert not (trial / "out" / "markers3d.csv").exists()
     r = invoke(["run", spec, trial, "--quiet"])
     assert r.exit_code == 2, r.stdout + r.stderr
+
+
+# ----------------------------------------------------------------- the wrong seed click, end to end
+def test_a_wrong_seed_click_in_digitize_calibration_makes_the_trial_doubtful(session, tmp_path):
+    """`mocap digitize --calibration` on images of the cube, with cam1's one seed click on P2
+    where P1 was asked for (the issue's case): the labels come out turned 90° about the cube's
+    vertical axis, the calibration fits them to well under a pixel, and the trial is doubtful,
+    naming cam1. (On main: verdict absent, exit 0.)"""
+    from mocap.io.video import write_image_sequence
+    from mocap.pipeline.digitize import digitize_calibration
+    from mocap.pipeline.steps_camera import calibrate_folder
+    from mocap.video.render import render_video_array
+
+    trial = _copy(session, tmp_path)
+    calib = trial.parent / "calib"
+    _, _, _, dlts, _ = _truth(trial)
+    cube = _cube(calib)
+    X = np.array(list(cube.values()))
+    names = list(cube)
+    uv = {}
+    for c, (cam, L) in enumerate(dlts.items()):
+        uv[cam] = np.stack(_project(L, X), axis=-1)                     # (8, 2)
+        frames = render_video_array(uv[cam][None], size=(1280, 1024), radius_px=8.0, rng=c)
+        write_image_sequence(calib / "video" / cam, frames)
+    seed = {cam: {"P1": tuple(uv[cam][names.index("P1")] + 1.0)} for cam in dlts}
+    seed["cam1"] = {"P1": tuple(uv["cam1"][names.index("P2")] + 1.0)}     # the wrong corner
+    digitize_calibration(calib, seed=seed, overlay=False, overwrite=True)
+    labelled = {r["marker"]: (float(r["u_px"]), float(r["v_px"]))
+                for r in csv.DictReader(open(calib / "points2d.csv")) if r["camera"] == "cam1"}
+    # cam1's labels are those of the corners a quarter turn away (one way or the other)
+    turned = _turned_90(calib)
+    back = {v: k for k, v in turned.items()}
+    err = [max(np.hypot(*(np.array(labelled[m[k]]) - uv["cam1"][names.index(k)])) for k in names)
+           for m in (turned, back)]
+    assert min(err) < 1.0, err
+    calibrate_folder(calib)
+    q = _run(trial, tmp_path)
+    _figures(q)
+    assert max(q["calibration"]["rms_px"].values()) < 1.0
+    assert q["verdict"] == "doubtful"
+    assert _has(q["verdict_reasons"], "cam1", "median reprojection residual"), q["verdict_reasons"]
+    assert not [r for r in q["verdict_reasons"] if any(c in r for c in ("cam2", "cam3", "cam4"))], q["verdict_reasons"]
