@@ -636,3 +636,57 @@ def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2,
     ok = np.isfinite(sp_bias)
     return {"path_length_noise_bias_m": pl_bias,
             "mean_speed_noise_bias_m_s": float(np.mean(sp_bias[ok])) if ok.any() else float("nan")}
+
+
+#: Relative SD of the noise-bias estimate (:func:`metric_noise_bias`), added to the corrected
+#: metrics' SDs. On 9 synthetic sessions (0.2, 0.5, 1 px; docs/uncertainty.md §6) the estimate
+#: was 76-99 % of the excess measured against the same-filter truth: a 25 % SD holds all nine
+#: residuals within 1σ-1.3σ.
+NOISE_BIAS_RELATIVE_SD = 0.25
+
+_CORRECTED = (("path_length_m", "path_length_sd_m", "path_length_noise_bias_m",
+               "path_length_corrected_m", "path_length_corrected_sd_m"),
+              ("mean_speed_m_s", "mean_speed_sd_m_s", "mean_speed_noise_bias_m_s",
+               "mean_speed_corrected_m_s", "mean_speed_corrected_sd_m_s"))
+
+
+def corrected_metrics(metrics: dict, *, relative_bias_sd: float = NOISE_BIAS_RELATIVE_SD) -> dict:
+    """Path length and mean speed with the noise's expected excess subtracted, with their SDs.
+
+    ``corrected = max(raw − bias, 0)`` and ``sd_corrected = √(sd_raw² + (r · bias)²)``: the
+    raw metric's first-order SD (noise and calibration, :func:`metric_standard_deviations`)
+    and the correction's own uncertainty, ``r`` times the bias (:data:`NOISE_BIAS_RELATIVE_SD`,
+    from the synthetic validation; the estimate tends to be low, see docs/uncertainty.md §6).
+    The raw metrics keep their meaning; these are added beside them.
+
+    Parameters
+    ----------
+    metrics : dict
+        Holds ``path_length_m``, ``path_length_sd_m``, ``path_length_noise_bias_m`` and the
+        same three of ``mean_speed`` (m/s); a metric whose three entries are not all there is
+        left out.
+    relative_bias_sd : float
+        ``r`` above (dimensionless).
+
+    Returns
+    -------
+    dict
+        ``path_length_corrected_m``, ``path_length_corrected_sd_m`` (m),
+        ``mean_speed_corrected_m_s``, ``mean_speed_corrected_sd_m_s`` (m/s).
+
+    Examples
+    --------
+    >>> c = corrected_metrics({"path_length_m": 1.2, "path_length_sd_m": 0.02, "path_length_noise_bias_m": 0.2})
+    >>> round(c["path_length_corrected_m"], 3), round(c["path_length_corrected_sd_m"], 4)
+    (1.0, 0.0539)
+    """
+    if not relative_bias_sd >= 0:
+        raise MocapValueError(f"relative_bias_sd must be >= 0, got {relative_bias_sd!r}")
+    out = {}
+    for raw_key, sd_key, bias_key, key, key_sd in _CORRECTED:
+        if not all(k in metrics for k in (raw_key, sd_key, bias_key)):
+            continue
+        raw, sd, bias = (float(metrics[k]) for k in (raw_key, sd_key, bias_key))
+        out[key] = max(raw - bias, 0.0) if np.isfinite(raw - bias) else math.nan
+        out[key_sd] = math.hypot(sd, relative_bias_sd * bias)
+    return out

@@ -123,18 +123,31 @@ def step_metrics(state: TrialState, *, idle_threshold_m_s=0.005, peak_prominence
 
 
 def _with_sds(body, state, tip_status) -> dict:
-    """``path_length_sd_m`` and ``mean_speed_sd_m_s`` after their metrics, when the uncertainty is on."""
+    """``path_length_sd_m``, ``path_length_noise_bias_m``, ``path_length_corrected_m``,
+    ``path_length_corrected_sd_m`` after ``path_length_m`` (the same four after ``mean_speed_m_s``)
+    and the note ``raw_and_corrected`` before them, when the uncertainty is on."""
     from .steps_uncertainty import metric_sds
 
-    sds = metric_sds(state, tip_status)
+    sds = metric_sds(state, tip_status, body)
     out = {}
     for key, value in body.items():
+        if key == "path_length_m" and "path_length_corrected_m" in sds:
+            out["raw_and_corrected"] = CORRECTED_NOTE
         out[key] = value
-        for extra in {"path_length_m": ("path_length_sd_m", "path_length_noise_bias_m"),
-                      "mean_speed_m_s": ("mean_speed_sd_m_s", "mean_speed_noise_bias_m_s")}.get(key, ()):
+        for extra in {"path_length_m": ("path_length_sd_m", "path_length_noise_bias_m", "path_length_corrected_m",
+                                        "path_length_corrected_sd_m"),
+                      "mean_speed_m_s": ("mean_speed_sd_m_s", "mean_speed_noise_bias_m_s", "mean_speed_corrected_m_s",
+                                         "mean_speed_corrected_sd_m_s")}.get(key, ()):
             if extra in sds:
                 out[extra] = sds[extra]
     return out
+
+
+#: metrics.json ``raw_and_corrected``: which of the path-length and mean-speed entries is which.
+CORRECTED_NOTE = ("path_length_m and mean_speed_m_s are raw (as measured, noise included; their _sd the first-order "
+                  "SD); the _noise_bias entries are the expected excess the noise adds; the _corrected entries are "
+                  "raw minus that excess, with an SD that includes the correction's own uncertainty "
+                  "(docs/uncertainty.md section 6)")
 
 
 def metrics_from_outputs(trial_dir):

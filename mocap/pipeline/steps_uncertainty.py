@@ -350,15 +350,18 @@ def calibration_errors(calibration_path, camera_names, dlt, tri, pixel_sd_px) ->
             "source": "DLT parameter covariance from the control points"}
 
 
-def metric_sds(state: TrialState, tip_status) -> dict:
-    """SDs of the tip's path length and mean speed (metrics.json), or {} without uncertainty.
+def metric_sds(state: TrialState, tip_status, metrics) -> dict:
+    """SDs, noise biases and bias-corrected values of the tip's path length and mean speed
+    (metrics.json; ``metrics`` holds the raw ``path_length_m`` and ``mean_speed_m_s``), or {}
+    without uncertainty.
 
     First order through the metrics' gradients w.r.t. the tip positions
     (:func:`mocap.conditioning.metrics.metric_standard_deviations`): the tip's noise,
     correlated in time as the low-pass correlates it, and the calibration's error, one
-    draw for the whole trial, through the tip's sensitivities.
+    draw for the whole trial, through the tip's sensitivities. The corrected values subtract
+    the noise's expected excess (:func:`mocap.conditioning.metrics.corrected_metrics`).
     """
-    from mocap.conditioning.metrics import metric_standard_deviations
+    from mocap.conditioning.metrics import corrected_metrics, metric_standard_deviations
 
     j = state.joints or {}
     if "tip_noise_cov_m2" not in j or state.position_kernel is None:
@@ -371,4 +374,5 @@ def metric_sds(state: TrialState, tip_status) -> dict:
     out.update(metric_noise_bias(j["tip_m"], rate_hz=state.rate_hz, noise_cov_m2=j["tip_noise_cov_m2"],
                                  velocity_noise_cov_m2_s2=j["tip_velocity_noise_cov_m2_s2"],
                                  noise_kernel=state.position_kernel, status=tip_status))
+    out.update(corrected_metrics({**out, **metrics}))
     return out

@@ -373,13 +373,28 @@ def _section_metrics(o: _Outputs) -> str:
         why = _skipped_stages(o.quality or {}).get("metrics")
         return (f"<section id='metrics'><h2>Skill metrics</h2><p>Not computed: {html.escape(why)}.</p></section>"
                 if why else "")
-    keys = [k for k, v in m.items() if k not in ("format", "trial", "definitions", "signal")
-            and not isinstance(v, (dict, list))]
-    per = {str(n): _d(v) for n, v in _d(m.get("markers")).items()}
-    rows = [(*_metric_label(k), _g(m[k], 4) if _num(m[k]) else _f(m[k]),
-             *(_g(v.get(k), 4) if _num(v.get(k)) else _f(v.get(k)) for v in per.values())) for k in keys]
     sig = f" of the {html.escape(str(m['signal']))}" if m.get("signal") else ""
     ref = f" Definitions: {html.escape(str(m['definitions']))}." if m.get("definitions") else ""
+    keys = [k for k, v in m.items() if k not in ("format", "trial", "definitions", "signal", "raw_and_corrected")
+            and not isinstance(v, (dict, list))]
+    per = {str(n): _d(v) for n, v in _d(m.get("markers")).items()}
+    corrected = "path_length_corrected_m" in m
+
+    def label(k):
+        name, unit = _metric_label(k)
+        if corrected and k in ("path_length_m", "mean_speed_m_s"):
+            name += " (raw, noise included)"
+        elif "_corrected" in k:
+            name = name.replace(" corrected", " (bias-corrected)")
+        return name, unit
+
+    rows = [(*label(k), _g(m[k], 4) if _num(m[k]) else _f(m[k]),
+             *(_g(v.get(k), 4) if _num(v.get(k)) else _f(v.get(k)) for v in per.values())) for k in keys]
+    if corrected:
+        ref += (" Path length and mean speed are given twice: raw, as measured (noise lengthens them), and "
+                "bias-corrected, the raw value minus the expected excess the noise adds (noise bias), with an SD "
+                "that includes the correction's own uncertainty (docs/uncertainty.md §6). Compare trials with "
+                "the corrected values.")
     head = ("metric", "unit", str(m.get("signal", "value")), *(f"marker {n}" for n in per))
     return (f"<section id='metrics'><h2>Skill metrics</h2><p>From metrics.json{sig}.{ref}</p>"
             + _table(head, rows) + "</section>")
