@@ -602,7 +602,42 @@ def _norm_bias(norm_measured, var_per_axis) -> np.ndarray:
     return np.where(np.isfinite(norm_measured), bias, np.nan)
 
 
-def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2, noise_kernel, status=None) -> dict:
+def _edge_gains(n, sos, noise_kernel, cache) -> tuple:
+    """Noise-variance gains of a step and of a velocity sample near the ends of one segment.
+
+    ``sosfiltfilt`` pads a segment with its odd extension, so within about a kernel width of
+    the segment's ends the filtered noise is not the interior kernel's: its steps and its
+    central differences are several times noisier. For white unit input the filter is the
+    matrix ``H = sosfiltfilt(I)`` of the segment; a step's variance is ``Σ_j (H[k+1, j] −
+    H[k, j])²`` and a velocity sample's ``Σ_j (DH)[k, j]²`` (D the central differences,
+    one-sided at the ends). The gains are these over the interior kernel's values
+    (``Σ (Δh)²`` and ``Σ (Dh)²``): 1 far from the ends.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        Shapes (n − 1,) for the steps and (n,) for the velocity, dimensionless.
+    """
+    from scipy import signal
+
+    if n in cache:
+        return cache[n]
+    h = np.asarray(noise_kernel, dtype=float)
+    half = max(500, 4 * len(h))                 # the ends do not see each other beyond this
+    m = min(n, 2 * half)
+    H = signal.sosfiltfilt(np.atleast_2d(sos), np.eye(m), axis=0)
+    step = np.sum(np.diff(H, axis=0) ** 2, axis=1) / np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2)
+    hv = np.gradient(np.concatenate([np.zeros(2), h, np.zeros(2)]))
+    vel = np.sum(np.gradient(H, axis=0) ** 2, axis=1) / np.sum(hv * hv)
+    if m < n:
+        step = np.concatenate([step[:half], np.ones(n - 1 - 2 * half + 1), step[-(half - 1):]])
+        vel = np.concatenate([vel[:half], np.ones(n - 2 * half), vel[-half:]])
+    cache[n] = (step, vel)
+    return cache[n]
+
+
+def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2, noise_kernel, status=None,
+                      sos=None) -> dict:
     """Expected excess of the path length and the mean speed caused by the tip's noise.
 
     Noise adds length: ``E‖s + η‖ > ‖s‖`` for every step s, and the more so the slower the
@@ -610,28 +645,53 @@ def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2,
     second order and is not in the first-order SDs (:func:`metric_standard_deviations`).
     Per sample, as isotropic noise of the same trace (:func:`_norm_bias`): the speed's noise
     is the tip velocity's covariance; a step's noise ``η_k = n_{k+1} - n_k`` has the filtered
-    position covariance times ``Σ_j (h_{j+1} - h_j)² / Σ_j h_j²``. On synthetic sessions
-    (0.5 px, 5 Hz, tip 0.25 m beyond the distal marker) this accounts for 75-85 % of the
-    measured excess (docs/uncertainty.md).
+    position covariance times ``Σ_j (h_{j+1} - h_j)² / Σ_j h_j²``. With ``sos`` (the low-pass
+    applied segment by segment with ``sosfiltfilt``), both are raised near the ends of every
+    valid segment by the filter's edge gains (:func:`_edge_gains`): the interior kernel
+    underestimates the noise there 3-10 fold (docs/uncertainty.md §6).
+
+    Parameters
+    ----------
+    tip_m : array_like, shape (T, 3)
+        Filtered tip, metres; NaN = missing.
+    rate_hz : float
+    noise_cov_m2 : array_like, shape (T, 3, 3)
+        Noise covariance of the filtered tip, m².
+    velocity_noise_cov_m2_s2 : array_like, shape (T, 3, 3)
+        Noise covariance of the tip velocity, m²/s².
+    noise_kernel : array_like, shape (L,)
+        Impulse response of the low-pass (odd length, centred).
+    status : array_like of int, shape (T,), optional
+    sos : array_like, shape (n_sections, 6), optional
+        The low-pass's second-order sections; None = no edge gains.
 
     Returns
     -------
     dict
         ``path_length_noise_bias_m``, ``mean_speed_noise_bias_m_s`` (subtract them for a
-        noise-corrected value).
+        noise-corrected value, :func:`corrected_metrics`).
     """
     rate = check_rate(rate_hz)
     p = _as_2d(tip_m, "tip_m").copy()
     if status is not None:
         p[np.asarray(status).ravel() == MISSING] = np.nan
-    p[~_valid_rows(p)] = np.nan
+    valid = _valid_rows(p)
+    p[~valid] = np.nan
     h = np.asarray(noise_kernel, dtype=float)
     step_gain = np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2) / np.sum(h * h)
     tr_p = np.trace(np.asarray(noise_cov_m2, dtype=float), axis1=-2, axis2=-1)
+    tr_v = np.trace(np.asarray(velocity_noise_cov_m2_s2, dtype=float), axis1=-2, axis2=-1).copy()
+    step_var = 0.5 * (tr_p[1:] + tr_p[:-1]) * step_gain / 3.0
+    if sos is not None:
+        cache = {}
+        for s, e in valid_segments(valid):
+            if e - s >= 2:
+                g_step, g_vel = _edge_gains(e - s, sos, h, cache)
+                step_var[s:e - 1] *= g_step
+                tr_v[s:e] *= g_vel
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    pl_bias = float(np.nansum(_norm_bias(step, 0.5 * (tr_p[1:] + tr_p[:-1]) * step_gain / 3.0)))
+    pl_bias = float(np.nansum(_norm_bias(step, step_var)))
     spd = np.linalg.norm(_segment_gradient(p, rate), axis=1)
-    tr_v = np.trace(np.asarray(velocity_noise_cov_m2_s2, dtype=float), axis1=-2, axis2=-1)
     sp_bias = _norm_bias(spd, tr_v / 3.0)
     ok = np.isfinite(sp_bias)
     return {"path_length_noise_bias_m": pl_bias,

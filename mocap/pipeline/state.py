@@ -34,6 +34,7 @@ class TrialState:
     cov_m2: np.ndarray | None = None          # (T, M, 3, 3) per-sample covariance after filling
     kinematics_cov: dict | None = None        # position/velocity/acceleration/jerk (T, M, 3, 3)
     position_kernel: np.ndarray | None = None  # the low-pass's impulse response (its noise correlation)
+    position_sos: np.ndarray | None = None     # the low-pass's second-order sections (None: no filter)
     quality: dict = field(default_factory=dict)
     outputs: list = field(default_factory=list)
     skipped: dict = field(default_factory=dict)

@@ -171,6 +171,7 @@ def kinematics_covariances(state: TrialState, v_status, a_status, j_status):
     covs = propagate_covariance(state.cov_m2, kernels, defined=defined)
     state.kinematics_cov = covs
     state.position_kernel = kernels["position"]
+    state.position_sos = sos
     cal = state.markers3d.calibration_covariance()
     state.quality["uncertainty"] = {
         "calibration_sd_m": float(np.sqrt(np.nanmedian(np.trace(cal, axis1=-2, axis2=-1)) / 3)),
@@ -373,6 +374,6 @@ def metric_sds(state: TrialState, tip_status, metrics) -> dict:
                                      calibration_sensitivity=j.get("tip_calibration_sensitivity"))
     out.update(metric_noise_bias(j["tip_m"], rate_hz=state.rate_hz, noise_cov_m2=j["tip_noise_cov_m2"],
                                  velocity_noise_cov_m2_s2=j["tip_velocity_noise_cov_m2_s2"],
-                                 noise_kernel=state.position_kernel, status=tip_status))
+                                 noise_kernel=state.position_kernel, status=tip_status, sos=state.position_sos))
     out.update(corrected_metrics({**out, **metrics}))
     return out
