@@ -602,6 +602,89 @@ def _norm_bias(norm_measured, var_per_axis) -> np.ndarray:
     return np.where(np.isfinite(norm_measured), bias, np.nan)
 
 
+#: λ grid of the empirical-Bayes bias estimate (:func:`_norm_bias_eb`): fine where the bias
+#: changes fast (λ < 6), coarser up to 40, beyond the largest normalised norm binned (30).
+_EB_GRID = np.concatenate([np.linspace(0.0, 6.0, 61), np.linspace(6.5, 40.0, 68)])
+_EB_BIN = 0.05          # width of the bins of z = ‖x‖/σ the mixing distribution is fitted to
+_EB_ZMAX = 30.0         # above: the plug-in (its bias there is under 0.5 % of an already small excess)
+
+
+def _chi3_excess(lam) -> np.ndarray:
+    """``E‖μ + Z‖ − ‖μ‖`` for Z ~ N(0, I₃), λ = ‖μ‖ (dimensionless; 2√(2/π) at 0)."""
+    from scipy.special import erf
+
+    lam = np.asarray(lam, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = np.sqrt(2 / np.pi) * np.exp(-0.5 * lam**2) + (lam + 1 / lam) * erf(lam / np.sqrt(2))
+    return np.where(lam == 0, 2 * np.sqrt(2 / np.pi), m) - lam
+
+
+def _norm_bias_eb(norm_measured, var_per_axis, *, n_iter=300) -> np.ndarray:
+    """``E‖μ + n‖ − ‖μ‖`` per sample by empirical Bayes over the samples' λ = ‖μ‖/σ.
+
+    The plug-in (:func:`_norm_bias` at ``‖μ‖ ≈ √max(‖x‖² − 3σ², 0)``) is 21 % low where
+    the tip stands still (λ = 0, where most of the excess is made) and up to 50 % high at
+    λ = 1-3; no function of one sample's ‖x‖ can be right at λ = 0 (‖μ‖ has no unbiased
+    estimator). A trial has thousands of samples from one distribution G of λ, so G is
+    estimated from all of them (a mixture of noncentral χ with 3 degrees of freedom over
+    the grid :data:`_EB_GRID`, z = ‖x‖/σ binned in steps of 0.05, ``n_iter`` EM steps
+    from uniform weights), and each sample's excess is its posterior mean
+    ``σ E[b(λ) | z]`` with ``b(λ) = E‖λe + Z‖ − λ``. Samples with z > 30 take the plug-in.
+
+    The EM is stopped early on purpose: the likelihood hardly tells λ = 0 from λ ≈ 0.4
+    (their noncentral χ are nearly the same), and the fully converged maximum-likelihood
+    G moves the pauses' mass off 0 and is lower still (82 % of the excess on a test
+    mixture, against 87 % here and 86 % for the plug-in). With the true G the posterior
+    mean is exact (within 0.1 %). On the synthetic sessions this estimate is 87-109 % of
+    the measured excess (plug-in 81-98 %), docs/uncertainty.md §6.
+
+    Parameters
+    ----------
+    norm_measured : array_like, shape (N,)
+        ‖x‖ of each sample (NaN = skip).
+    var_per_axis : array_like, shape (N,)
+        σ² of each sample's isotropic noise, per axis.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The expected excess of each sample, in the unit of ``norm_measured``; NaN where it is.
+    """
+    from scipy import stats
+
+    x = np.asarray(norm_measured, dtype=float)
+    var = np.asarray(var_per_axis, dtype=float)
+    out = _norm_bias(x, var)                                   # the plug-in: for z > 30 and σ = 0
+    sigma = np.sqrt(np.maximum(var, 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = x / sigma
+    use = np.isfinite(z) & (sigma > 0) & (z <= _EB_ZMAX)
+    if use.sum() < 20:
+        return out
+    edges = np.arange(0.0, _EB_ZMAX + _EB_BIN, _EB_BIN)
+    zc = 0.5 * (edges[1:] + edges[:-1])
+    counts = np.histogram(z[use], bins=edges)[0].astype(float)
+    lam = _EB_GRID[None]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore", under="ignore"):
+        like = np.where(lam > 0, 2 * zc[:, None] * stats.ncx2.pdf(zc[:, None] ** 2, 3, lam**2),
+                        2 * zc[:, None] * stats.chi2.pdf(zc[:, None] ** 2, 3))
+    like = np.nan_to_num(like)
+    w = np.full(len(_EB_GRID), 1.0 / len(_EB_GRID))           # EM from uniform weights, stopped early:
+    keep = counts > 0                                          # see the docstring
+    L, c = like[keep], counts[keep] / counts.sum()
+    for _ in range(n_iter):
+        post = L * w
+        post /= np.maximum(post.sum(axis=1, keepdims=True), 1e-300)
+        w = c @ post
+    post = like * w
+    post /= np.maximum(post.sum(axis=1, keepdims=True), 1e-300)
+    b_bin = post @ _chi3_excess(_EB_GRID)                      # E[b(λ) | z], per bin
+    b_z = np.interp(z[use], zc, b_bin)
+    out = out.copy()
+    out[use] = sigma[use] * b_z
+    return out
+
+
 def _edge_gains(n, sos, noise_kernel, cache) -> tuple:
     """Noise-variance gains of a step and of a velocity sample near the ends of one segment.
 
@@ -643,12 +726,13 @@ def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2,
     Noise adds length: ``E‖s + η‖ > ‖s‖`` for every step s, and the more so the slower the
     tip, so the measured path length and mean speed exceed the true ones on average. This is
     second order and is not in the first-order SDs (:func:`metric_standard_deviations`).
-    Per sample, as isotropic noise of the same trace (:func:`_norm_bias`): the speed's noise
+    Per sample, as isotropic noise of the same trace (:func:`_norm_bias_eb`): the speed's noise
     is the tip velocity's covariance; a step's noise ``η_k = n_{k+1} - n_k`` has the filtered
     position covariance times ``Σ_j (h_{j+1} - h_j)² / Σ_j h_j²``. With ``sos`` (the low-pass
     applied segment by segment with ``sosfiltfilt``), both are raised near the ends of every
     valid segment by the filter's edge gains (:func:`_edge_gains`): the interior kernel
-    underestimates the noise there 3-10 fold (docs/uncertainty.md §6).
+    underestimates the noise there 3-10 fold. Per sample, the excess is the empirical-Bayes
+    estimate of :func:`_norm_bias_eb` (docs/uncertainty.md §6).
 
     Parameters
     ----------
@@ -690,19 +774,20 @@ def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2,
                 step_var[s:e - 1] *= g_step
                 tr_v[s:e] *= g_vel
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    pl_bias = float(np.nansum(_norm_bias(step, step_var)))
+    pl_bias = float(np.nansum(_norm_bias_eb(step, step_var)))
     spd = np.linalg.norm(_segment_gradient(p, rate), axis=1)
-    sp_bias = _norm_bias(spd, tr_v / 3.0)
+    sp_bias = _norm_bias_eb(spd, tr_v / 3.0)
     ok = np.isfinite(sp_bias)
     return {"path_length_noise_bias_m": pl_bias,
             "mean_speed_noise_bias_m_s": float(np.mean(sp_bias[ok])) if ok.any() else float("nan")}
 
 
 #: Relative SD of the noise-bias estimate (:func:`metric_noise_bias`), added to the corrected
-#: metrics' SDs. On 9 synthetic sessions (0.2, 0.5, 1 px; docs/uncertainty.md §6) the estimate
-#: was 76-99 % of the excess measured against the same-filter truth: a 25 % SD holds all nine
-#: residuals within 1σ-1.3σ.
-NOISE_BIAS_RELATIVE_SD = 0.25
+#: metrics' SDs. Measured: on 24 synthetic sessions (seeds 0-7 at 0.2, 0.5 and 1 px, 20 s) the
+#: estimate was 87-109 % of the excess measured against the same-filter truth, and 85-87 % on
+#: a path made of 0.6 s pauses and 0.8 s moves (Monte Carlo); 0.15 covers the worst of these
+#: at 1σ (docs/uncertainty.md §6).
+NOISE_BIAS_RELATIVE_SD = 0.15
 
 _CORRECTED = (("path_length_m", "path_length_sd_m", "path_length_noise_bias_m",
                "path_length_corrected_m", "path_length_corrected_sd_m"),
@@ -716,7 +801,7 @@ def corrected_metrics(metrics: dict, *, relative_bias_sd: float = NOISE_BIAS_REL
     ``corrected = max(raw − bias, 0)`` and ``sd_corrected = √(sd_raw² + (r · bias)²)``: the
     raw metric's first-order SD (noise and calibration, :func:`metric_standard_deviations`)
     and the correction's own uncertainty, ``r`` times the bias (:data:`NOISE_BIAS_RELATIVE_SD`,
-    from the synthetic validation; the estimate tends to be low, see docs/uncertainty.md §6).
+    measured on synthetic sessions, docs/uncertainty.md §6).
     The raw metrics keep their meaning; these are added beside them.
 
     Parameters
@@ -738,7 +823,7 @@ def corrected_metrics(metrics: dict, *, relative_bias_sd: float = NOISE_BIAS_REL
     --------
     >>> c = corrected_metrics({"path_length_m": 1.2, "path_length_sd_m": 0.02, "path_length_noise_bias_m": 0.2})
     >>> round(c["path_length_corrected_m"], 3), round(c["path_length_corrected_sd_m"], 4)
-    (1.0, 0.0539)
+    (1.0, 0.036)
     """
     if not relative_bias_sd >= 0:
         raise MocapValueError(f"relative_bias_sd must be >= 0, got {relative_bias_sd!r}")
