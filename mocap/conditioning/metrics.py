@@ -823,7 +823,7 @@ def corrected_metrics(metrics: dict, *, relative_bias_sd: float = NOISE_BIAS_REL
     --------
     >>> c = corrected_metrics({"path_length_m": 1.2, "path_length_sd_m": 0.02, "path_length_noise_bias_m": 0.2})
     >>> round(c["path_length_corrected_m"], 3), round(c["path_length_corrected_sd_m"], 4)
-    (1.0, 0.036)
+    (1.0, 0.0361)
     """
     if not relative_bias_sd >= 0:
         raise MocapValueError(f"relative_bias_sd must be >= 0, got {relative_bias_sd!r}")

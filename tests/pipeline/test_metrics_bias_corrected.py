@@ -1,0 +1,85 @@
+"""Bias-corrected path length and mean speed (metrics.json) against the truth of synthetic sessions.
+
+Measured (seeds 0-7, 20 s, tremor off, 4 cameras, the default 5 Hz low-pass; truth = the
+tip of ``truth/joints.csv`` over the frames where the pipeline's tip is valid):
+
+=======  ==============  ==============================  ===========  ==============
+noise    raw path        corrected path, per seed        within 3 %   max |z| (SD)
+=======  ==============  ==============================  ===========  ==============
+0.2 px   +7.8 … +13.5 %  −0.3 … +2.8 %                   8 of 8       0.5
+0.5 px   +21 … +37 %     −1.5 … +6.4 %                   6 of 8       1.4
+1 px     +48 … +81 %     −5.2 … +13.1 %                  4 of 8       1.7
+=======  ==============  ==============================  ===========  ==============
+
+(z = (corrected − truth) / path_length_corrected_sd_m, RMS 0.70 over the 24; the raw path's
+own SD is 4-6 % at 1 px, so 3 % cannot hold for every seed there.) This test runs seed 0:
+0.2 px +0.7 %, 0.5 px +0.8 %, 1 px +2.1 %. Seen failing first: the plug-in estimate of
+commit 2d61f4f left seed 0 at 1 px 4.5 % above the same-filter truth (bias 0.436 m of an
+excess of 0.481 m). docs/uncertainty.md §6.
+"""
+
+import json
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from helpers import CONDITIONING_STAGES, make_calibrated_session, pipeline_toml
+from mocap.conditioning.metrics import path_length
+from mocap.pipeline.runner import load_pipeline, run_trial
+
+
+def _run(tmp_path, px):
+    root = tmp_path / f"s{px}"
+    make_calibrated_session(root, seed=0, duration_s=20.0, pixel_noise_px=px, tremor_scale=0.0)
+    pipe = root / "p.toml"
+    pipe.write_text(pipeline_toml("bias", *CONDITIONING_STAGES, ("rcm", {"robot": ""}),
+                                  ("export", {"formats": ["csv"]}), "metrics"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = run_trial(load_pipeline(pipe), root / "trial_01", force=True)
+    assert r.status == "ok", r.reason
+    out = root / "trial_01" / "out"
+    m = json.loads((out / "metrics.json").read_text())
+    tip = ["tip_x_m", "tip_y_m", "tip_z_m"]
+    ok = np.isfinite(pd.read_csv(out / "joints.csv")[tip].to_numpy()).all(axis=1)
+    truth = pd.read_csv(root / "truth" / "joints.csv")[tip].to_numpy()
+    return m, path_length(np.where(ok[:, None], truth, np.nan))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("px", [0.2, 0.5, 1.0])
+def test_corrected_path_is_within_3_percent_of_the_truth_where_the_raw_is_high(tmp_path, px):
+    m, truth = _run(tmp_path, px)
+    raw, corr, sd = m["path_length_m"], m["path_length_corrected_m"], m["path_length_corrected_sd_m"]
+    assert raw / truth - 1 > 0.05                                    # the noise lengthens the raw path
+    assert abs(corr / truth - 1) < 0.03
+    assert abs(corr - truth) < 3 * sd                                # the SD covers the correction
+    assert sd > m["path_length_sd_m"]                                # ... and includes its own uncertainty
+    assert corr == pytest.approx(raw - m["path_length_noise_bias_m"])
+    # the mean speed: the same correction, same direction
+    assert m["mean_speed_corrected_m_s"] < m["mean_speed_m_s"]
+    assert m["mean_speed_corrected_sd_m_s"] > m["mean_speed_sd_m_s"]
+    assert "raw" in m["raw_and_corrected"] and "corrected" in m["raw_and_corrected"]
+    keys = list(m)
+    assert keys.index("path_length_m") < keys.index("path_length_corrected_m") < keys.index("mean_speed_m_s")
+
+
+def test_empirical_bayes_excess_is_exact_with_the_true_lambda_distribution_and_beats_the_plug_in():
+    """Independent samples, half standing still (λ = 0): the plug-in is ≥ 10 % low there."""
+    from mocap.conditioning.metrics import _norm_bias, _norm_bias_eb
+
+    rng = np.random.default_rng(4)
+    N = 20000
+    sigma = rng.uniform(0.5, 2.0, N)
+    lam = np.where(rng.random(N) < 0.5, 0.0, rng.uniform(0.5, 10, N))
+    d = rng.normal(size=(N, 3))
+    mu = (lam * sigma)[:, None] * d / np.linalg.norm(d, axis=1, keepdims=True)
+    x = np.linalg.norm(mu + sigma[:, None] * rng.normal(size=(N, 3)), axis=1)
+    true = x.sum() - np.linalg.norm(mu, axis=1).sum()
+    plug = _norm_bias(x, sigma**2).sum() / true
+    eb = _norm_bias_eb(x, sigma**2).sum() / true
+    assert plug < 0.9
+    assert plug < eb < 1.05
+    assert np.all(np.isnan(_norm_bias_eb(np.array([np.nan, 1.0]), np.array([1.0, 1.0]))[:1]))
