@@ -215,7 +215,12 @@ def test_page_shows_the_metrics_table(full_report):
     page = paths["html"].read_text(encoding="utf-8")
     m = json.loads((trial / "out" / "metrics.json").read_text())
     assert "id='metrics'" in page
-    assert f"<td>path length</td><td>m</td><td>{m['path_length_m']:.4g}</td>" in page
+    # with the uncertainty on: the raw value says so, the bias-corrected one sits beside it
+    assert f"<td>path length (raw, noise included)</td><td>m</td><td>{m['path_length_m']:.4g}</td>" in page
+    assert (f"<td>path length (bias-corrected)</td><td>m</td><td>{m['path_length_corrected_m']:.4g}</td>"
+            f"") in page
+    assert f"<td>mean speed (bias-corrected) sd</td><td>m/s</td><td>{m['mean_speed_corrected_sd_m_s']:.4g}</td>" in page
+    assert "Compare trials with the corrected values" in page
     assert f"<td>peak speed</td><td>m/s</td><td>{m['peak_speed_m_s']:.4g}</td>" in page
     assert f"<td>n velocity peaks</td><td>–</td><td>{m['n_velocity_peaks']}</td>" in page
 
