@@ -107,3 +107,20 @@ def test_sds_of_undefined_metrics_are_nan_not_zero(case):
     sd = metric_standard_deviations(tip, rate_hz=100.0, noise_cov_m2=np.tile(np.eye(3) * 1e-8, (len(tip), 1, 1)),
                                     noise_kernel=h)
     assert np.isnan(sd["path_length_sd_m"]) and np.isnan(sd["mean_speed_sd_m_s"])
+
+
+def test_corrected_metrics_subtract_the_bias_and_add_its_uncertainty():
+    from mocap.conditioning.metrics import NOISE_BIAS_RELATIVE_SD, corrected_metrics
+    from mocap.core.errors import MocapValueError
+
+    m = {"path_length_m": 1.2, "path_length_sd_m": 0.02, "path_length_noise_bias_m": 0.2,
+         "mean_speed_m_s": 0.01, "mean_speed_sd_m_s": 0.001, "mean_speed_noise_bias_m_s": 0.015}
+    c = corrected_metrics(m)
+    assert c["path_length_corrected_m"] == pytest.approx(1.0)
+    assert c["path_length_corrected_sd_m"] == pytest.approx(np.hypot(0.02, NOISE_BIAS_RELATIVE_SD * 0.2))
+    assert c["mean_speed_corrected_m_s"] == 0.0                     # never below zero
+    assert set(corrected_metrics({"path_length_m": 1.0, "path_length_sd_m": 0.1})) == set()   # no bias: left out
+    nan = corrected_metrics({**m, "path_length_noise_bias_m": float("nan")})
+    assert np.isnan(nan["path_length_corrected_m"]) and np.isnan(nan["path_length_corrected_sd_m"])
+    with pytest.raises(MocapValueError):
+        corrected_metrics(m, relative_bias_sd=-0.1)

@@ -13,7 +13,7 @@ noise    raw path        corrected path, per seed        within 3 %   max |z| (S
 
 (z = (corrected − truth) / path_length_corrected_sd_m, RMS 0.70 over the 24; the raw path's
 own SD is 4-6 % at 1 px, so 3 % cannot hold for every seed there.) This test runs seed 0:
-0.2 px +0.7 %, 0.5 px +0.8 %, 1 px +2.1 %. Seen failing first: the plug-in estimate of
+0.2 px +0.7 %, 0.5 px +0.8 %, 1 px +2.1 % (raw +7.8, +21.5, +48.3 %). Seen failing first: the plug-in estimate of
 commit 2d61f4f left seed 0 at 1 px 4.5 % above the same-filter truth (bias 0.436 m of an
 excess of 0.481 m). docs/uncertainty.md §6.
 """
@@ -26,7 +26,7 @@ import pandas as pd
 import pytest
 
 from helpers import CONDITIONING_STAGES, make_calibrated_session, pipeline_toml
-from mocap.conditioning.metrics import path_length
+from mocap.conditioning.metrics import path_length, skill_metrics
 from mocap.pipeline.runner import load_pipeline, run_trial
 
 
@@ -44,23 +44,27 @@ def _run(tmp_path, px):
     m = json.loads((out / "metrics.json").read_text())
     tip = ["tip_x_m", "tip_y_m", "tip_z_m"]
     ok = np.isfinite(pd.read_csv(out / "joints.csv")[tip].to_numpy()).all(axis=1)
-    truth = pd.read_csv(root / "truth" / "joints.csv")[tip].to_numpy()
-    return m, path_length(np.where(ok[:, None], truth, np.nan))
+    truth = np.where(ok[:, None], pd.read_csv(root / "truth" / "joints.csv")[tip].to_numpy(), np.nan)
+    speed = skill_metrics(np.arange(len(truth)) / 100.0, truth, rate_hz=100.0)["mean_speed_m_s"]
+    return m, path_length(truth), speed
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("px", [0.2, 0.5, 1.0])
 def test_corrected_path_is_within_3_percent_of_the_truth_where_the_raw_is_high(tmp_path, px):
-    m, truth = _run(tmp_path, px)
+    m, truth, truth_speed = _run(tmp_path, px)
     raw, corr, sd = m["path_length_m"], m["path_length_corrected_m"], m["path_length_corrected_sd_m"]
     assert raw / truth - 1 > 0.05                                    # the noise lengthens the raw path
     assert abs(corr / truth - 1) < 0.03
     assert abs(corr - truth) < 3 * sd                                # the SD covers the correction
     assert sd > m["path_length_sd_m"]                                # ... and includes its own uncertainty
     assert corr == pytest.approx(raw - m["path_length_noise_bias_m"])
-    # the mean speed: the same correction, same direction
-    assert m["mean_speed_corrected_m_s"] < m["mean_speed_m_s"]
-    assert m["mean_speed_corrected_sd_m_s"] > m["mean_speed_sd_m_s"]
+    # the mean speed: the same correction (seed 0: raw +7.7/+21/+48 %, corrected +0.7/+1.2/+2.5 %)
+    v, vc, vsd = m["mean_speed_m_s"], m["mean_speed_corrected_m_s"], m["mean_speed_corrected_sd_m_s"]
+    assert v / truth_speed - 1 > 0.05
+    assert abs(vc / truth_speed - 1) < 0.03
+    assert abs(vc - truth_speed) < 3 * vsd
+    assert vsd > m["mean_speed_sd_m_s"]
     assert "raw" in m["raw_and_corrected"] and "corrected" in m["raw_and_corrected"]
     keys = list(m)
     assert keys.index("path_length_m") < keys.index("path_length_corrected_m") < keys.index("mean_speed_m_s")
