@@ -635,8 +635,8 @@ def _norm_bias_eb(norm_measured, var_per_axis, *, n_iter=300) -> np.ndarray:
     (their noncentral χ are nearly the same), and the fully converged maximum-likelihood
     G moves the pauses' mass off 0 and is lower still (82 % of the excess on a test
     mixture, against 87 % here and 86 % for the plug-in). With the true G the posterior
-    mean is exact (within 0.1 %). On the synthetic sessions this estimate is 87-109 % of
-    the measured excess (plug-in 81-98 %), docs/uncertainty.md §6.
+    mean is exact (within 0.1 %). On synthetic sessions this estimate is 76-108 % of the
+    measured excess (seeds 0-3: 87-109 %, where the plug-in gives 81-98 %), docs/uncertainty.md §6.
 
     Parameters
     ----------
@@ -783,10 +783,10 @@ def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2,
 
 
 #: Relative SD of the noise-bias estimate (:func:`metric_noise_bias`), added to the corrected
-#: metrics' SDs. Measured: on 24 synthetic sessions (seeds 0-7 at 0.2, 0.5 and 1 px, 20 s) the
-#: estimate was 87-109 % of the excess measured against the same-filter truth, and 85-87 % on
-#: a path made of 0.6 s pauses and 0.8 s moves (Monte Carlo); 0.15 covers the worst of these
-#: at 1σ (docs/uncertainty.md §6).
+#: metrics' SDs. Measured (bench/metric_bias.py): on 24 synthetic sessions (seeds 0-7 at 0.2, 0.5
+#: and 1 px, 20 s) the estimate was 76-108 % of the excess over the truth, and 85-87 % on a path of
+#: 0.6 s pauses and 0.8 s moves (Monte Carlo); with 0.15, (corrected − truth)/SD has RMS 0.72
+#: and maximum 1.75 over the 24 (docs/uncertainty.md §6).
 NOISE_BIAS_RELATIVE_SD = 0.15
 
 _CORRECTED = (("path_length_m", "path_length_sd_m", "path_length_noise_bias_m",

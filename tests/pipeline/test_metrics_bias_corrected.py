@@ -6,13 +6,14 @@ tip of ``truth/joints.csv`` over the frames where the pipeline's tip is valid):
 =======  ==============  ==============================  ===========  ==============
 noise    raw path        corrected path, per seed        within 3 %   max |z| (SD)
 =======  ==============  ==============================  ===========  ==============
-0.2 px   +7.8 … +13.5 %  −0.3 … +2.8 %                   8 of 8       0.5
-0.5 px   +21 … +37 %     −1.5 … +6.4 %                   6 of 8       1.4
-1 px     +48 … +81 %     −5.2 … +13.1 %                  4 of 8       1.7
+0.2 px   +7.8 … +13.5 %  −0.3 … +2.8 %                   8 of 8       1.68
+0.5 px   +21 … +37 %     −1.5 … +6.4 %                   5 of 8       1.38
+1 px     +48 … +81 %     −5.2 … +13.1 %                  4 of 8       1.30
 =======  ==============  ==============================  ===========  ==============
 
-(z = (corrected − truth) / path_length_corrected_sd_m, RMS 0.70 over the 24; the raw path's
-own SD is 4-6 % at 1 px, so 3 % cannot hold for every seed there.) This test runs seed 0:
+(bench/metric_bias.py; z = (corrected − truth) / path_length_corrected_sd_m, RMS 0.72 over
+path and speed; the raw path's own SD is 4-6 % at 1 px, so 3 % cannot hold for every seed
+there.) This test runs seed 0:
 0.2 px +0.7 %, 0.5 px +0.8 %, 1 px +2.1 % (raw +7.8, +21.5, +48.3 %). Seen failing first: the plug-in estimate of
 commit 2d61f4f left seed 0 at 1 px 4.5 % above the same-filter truth (bias 0.436 m of an
 excess of 0.481 m). docs/uncertainty.md §6.
