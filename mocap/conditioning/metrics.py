@@ -631,10 +631,13 @@ def _norm_bias_eb(norm_measured, var_per_axis, *, n_iter=300) -> np.ndarray:
     from uniform weights), and each sample's excess is its posterior mean
     ``σ E[b(λ) | z]`` with ``b(λ) = E‖λe + Z‖ − λ``. Samples with z > 30 take the plug-in.
 
-    The EM is stopped early on purpose: the likelihood hardly tells λ = 0 from λ ≈ 0.4
-    (their noncentral χ are nearly the same), and the fully converged maximum-likelihood
-    G moves the pauses' mass off 0 and is lower still (82 % of the excess on a test
-    mixture, against 87 % here and 86 % for the plug-in). With the true G the posterior
+    The EM is stopped early, and that is a choice: the likelihood hardly tells λ = 0 from
+    λ ≈ 0.4 (their noncentral χ are nearly the same), so how much of G sits at 0, and with it
+    the excess, is barely determined by the data. On a test mixture (half at λ = 0) 300 EM
+    steps give 87 % of the excess, 20 000 give 91 %, a quasi-Newton maximum of the same
+    likelihood 82 % (the plug-in 86 %); on 12 synthetic sessions 100, 300 and 1000 steps give
+    0.93, 0.98 and 1.02 of the measured excess on average. :data:`NOISE_BIAS_RELATIVE_SD`
+    covers that spread. With the true G the posterior
     mean is exact (within 0.1 %). On synthetic sessions this estimate is 76-108 % of the
     measured excess (seeds 0-3: 87-109 %, where the plug-in gives 81-98 %), docs/uncertainty.md §6.
 
