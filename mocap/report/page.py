@@ -382,7 +382,7 @@ def _section_metrics(o: _Outputs) -> str:
 
     def label(k):
         name, unit = _metric_label(k)
-        if corrected and k in ("path_length_m", "mean_speed_m_s"):
+        if k in ("path_length_m", "mean_speed_m_s"):
             name += " (raw, noise included)"
         elif "_corrected" in k:
             name = name.replace(" corrected", " (bias-corrected)")
@@ -395,6 +395,9 @@ def _section_metrics(o: _Outputs) -> str:
                 "bias-corrected, the raw value minus the expected excess the noise adds (noise bias), with an SD "
                 "that includes the correction's own uncertainty (docs/uncertainty.md §6). Compare trials with "
                 "the corrected values.")
+    elif "path_length_m" in m or "mean_speed_m_s" in m:
+        ref += (" Path length and mean speed are raw, as measured: the noise lengthens them, and no "
+                "bias-corrected values were computed (they need the uncertainty, docs/uncertainty.md §6).")
     head = ("metric", "unit", str(m.get("signal", "value")), *(f"marker {n}" for n in per))
     return (f"<section id='metrics'><h2>Skill metrics</h2><p>From metrics.json{sig}.{ref}</p>"
             + _table(head, rows) + "</section>")

@@ -368,3 +368,20 @@ def test_page_renders_in_headless_chromium(full_report, tmp_path):
     img = mpimg.imread(shot)
     assert img.shape[:2] == (3000, 1400)
     assert n_colours(img) > 100, "the screenshot is (nearly) one colour"
+
+
+def test_metrics_section_says_which_values_are_raw_and_which_corrected(tmp_path):
+    from mocap.report.data import _Outputs
+    from mocap.report.page import _section_metrics
+
+    raw = {"format": "mocap.metrics/1", "signal": "tip (RCM stage)", "path_length_m": 1.2, "mean_speed_m_s": 0.06}
+    page = _section_metrics(_Outputs(trial_dir=tmp_path, out=tmp_path, metrics=raw))
+    assert "<td>path length (raw, noise included)</td><td>m</td><td>1.2</td>" in page
+    assert "no bias-corrected values were computed" in page
+    both = {**raw, "raw_and_corrected": "…", "path_length_noise_bias_m": 0.2, "path_length_corrected_m": 1.0,
+            "path_length_corrected_sd_m": 0.03}
+    page = _section_metrics(_Outputs(trial_dir=tmp_path, out=tmp_path, metrics=both))
+    assert "<td>path length (bias-corrected)</td><td>m</td><td>1</td>" in page
+    assert "<td>path length (bias-corrected) sd</td><td>m</td><td>0.03</td>" in page
+    assert "<td>path length noise bias</td><td>m</td><td>0.2</td>" in page
+    assert "Compare trials with the corrected values" in page and "raw and corrected" not in page
