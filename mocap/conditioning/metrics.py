@@ -697,7 +697,8 @@ def _edge_gains(n, sos, noise_kernel, cache) -> tuple:
     matrix ``H = sosfiltfilt(I)`` of the segment; a step's variance is ``Σ_j (H[k+1, j] −
     H[k, j])²`` and a velocity sample's ``Σ_j (DH)[k, j]²`` (D the central differences,
     one-sided at the ends). The gains are these over the interior kernel's values
-    (``Σ (Δh)²`` and ``Σ (Dh)²``): 1 far from the ends.
+    (``Σ (Δh)²`` and ``Σ (Dh)²``): 1 far from the ends, and 1 throughout a segment too short
+    for ``sosfiltfilt`` (the low-pass's ``short_segments = "keep"`` leaves it unfiltered).
 
     Returns
     -------
@@ -706,11 +707,16 @@ def _edge_gains(n, sos, noise_kernel, cache) -> tuple:
     """
     from scipy import signal
 
+    from mocap.conditioning.filters import filtfilt_padlen
+
     if n in cache:
         return cache[n]
     h = np.asarray(noise_kernel, dtype=float)
     half = max(500, 4 * len(h))                 # the ends do not see each other beyond this
     m = min(n, 2 * half)
+    if m <= filtfilt_padlen(np.atleast_2d(sos)):  # too short to filter (kept unfiltered): no edge gains
+        cache[n] = (np.ones(n - 1), np.ones(n))
+        return cache[n]
     H = signal.sosfiltfilt(np.atleast_2d(sos), np.eye(m), axis=0)
     step = np.sum(np.diff(H, axis=0) ** 2, axis=1) / np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2)
     hv = np.gradient(np.concatenate([np.zeros(2), h, np.zeros(2)]))

@@ -124,3 +124,21 @@ def test_corrected_metrics_subtract_the_bias_and_add_its_uncertainty():
     assert np.isnan(nan["path_length_corrected_m"]) and np.isnan(nan["path_length_corrected_sd_m"])
     with pytest.raises(MocapValueError):
         corrected_metrics(m, relative_bias_sd=-0.1)
+
+
+def test_noise_bias_with_edge_gains_handles_segments_too_short_to_filter():
+    """A 10-sample segment (short_segments = "keep" leaves it unfiltered) beside a long one."""
+    from mocap.conditioning.metrics import _edge_gains, metric_noise_bias
+
+    sos = butterworth_sos(rate_hz=RATE, cutoff_hz=5.0, order=4)
+    h = composite_kernels(rate_hz=RATE, sos=sos)["position"]
+    p = _path(600)
+    p[10:20] = np.nan                                              # segments of 10 and 580 samples
+    cov = np.broadcast_to(np.eye(3) * 1e-8, (600, 3, 3))
+    out = metric_noise_bias(p, rate_hz=RATE, noise_cov_m2=cov, velocity_noise_cov_m2_s2=cov * 1e3,
+                            noise_kernel=h, sos=sos)
+    assert np.isfinite(out["path_length_noise_bias_m"]) and out["path_length_noise_bias_m"] > 0
+    step, vel = _edge_gains(10, sos, h, {})
+    assert np.all(step == 1) and np.all(vel == 1)
+    step, vel = _edge_gains(580, sos, h, {})
+    assert step[0] > 2 and step[-1] > 2 and abs(step[290] - 1) < 0.05   # odd padding: noisier ends, interior 1
