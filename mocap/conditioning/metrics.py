@@ -717,10 +717,13 @@ def _edge_gains(n, sos, noise_kernel, cache) -> tuple:
     if m <= filtfilt_padlen(np.atleast_2d(sos)):  # too short to filter (kept unfiltered): no edge gains
         cache[n] = (np.ones(n - 1), np.ones(n))
         return cache[n]
-    H = signal.sosfiltfilt(np.atleast_2d(sos), np.eye(m), axis=0)
-    step = np.sum(np.diff(H, axis=0) ** 2, axis=1) / np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2)
-    hv = np.gradient(np.concatenate([np.zeros(2), h, np.zeros(2)]))
-    vel = np.sum(np.gradient(H, axis=0) ** 2, axis=1) / np.sum(hv * hv)
+    if ("m", m) not in cache:                  # every segment longer than 2 half shares this one
+        H = signal.sosfiltfilt(np.atleast_2d(sos), np.eye(m), axis=0)
+        hv = np.gradient(np.concatenate([np.zeros(2), h, np.zeros(2)]))
+        cache["m", m] = (np.sum(np.diff(H, axis=0) ** 2, axis=1)
+                         / np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2),
+                         np.sum(np.gradient(H, axis=0) ** 2, axis=1) / np.sum(hv * hv))
+    step, vel = cache["m", m]
     if m < n:
         step = np.concatenate([step[:half], np.ones(n - 1 - 2 * half + 1), step[-(half - 1):]])
         vel = np.concatenate([vel[:half], np.ones(n - 2 * half), vel[-half:]])
