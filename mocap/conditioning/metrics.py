@@ -602,37 +602,248 @@ def _norm_bias(norm_measured, var_per_axis) -> np.ndarray:
     return np.where(np.isfinite(norm_measured), bias, np.nan)
 
 
-def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2, noise_kernel, status=None) -> dict:
+#: λ grid of the empirical-Bayes bias estimate (:func:`_norm_bias_eb`): fine where the bias
+#: changes fast (λ < 6), coarser up to 40, beyond the largest normalised norm binned (30).
+_EB_GRID = np.concatenate([np.linspace(0.0, 6.0, 61), np.linspace(6.5, 40.0, 68)])
+_EB_BIN = 0.05          # width of the bins of z = ‖x‖/σ the mixing distribution is fitted to
+_EB_ZMAX = 30.0         # above: the plug-in (its bias there is under 0.5 % of an already small excess)
+
+
+def _chi3_excess(lam) -> np.ndarray:
+    """``E‖μ + Z‖ − ‖μ‖`` for Z ~ N(0, I₃), λ = ‖μ‖ (dimensionless; 2√(2/π) at 0)."""
+    from scipy.special import erf
+
+    lam = np.asarray(lam, dtype=float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = np.sqrt(2 / np.pi) * np.exp(-0.5 * lam**2) + (lam + 1 / lam) * erf(lam / np.sqrt(2))
+    return np.where(lam == 0, 2 * np.sqrt(2 / np.pi), m) - lam
+
+
+def _norm_bias_eb(norm_measured, var_per_axis, *, n_iter=300) -> np.ndarray:
+    """``E‖μ + n‖ − ‖μ‖`` per sample by empirical Bayes over the samples' λ = ‖μ‖/σ.
+
+    The plug-in (:func:`_norm_bias` at ``‖μ‖ ≈ √max(‖x‖² − 3σ², 0)``) is 21 % low where
+    the tip stands still (λ = 0, where most of the excess is made) and up to 50 % high at
+    λ = 1-3; no function of one sample's ‖x‖ can be right at λ = 0 (‖μ‖ has no unbiased
+    estimator). A trial has thousands of samples from one distribution G of λ, so G is
+    estimated from all of them (a mixture of noncentral χ with 3 degrees of freedom over
+    the grid :data:`_EB_GRID`, z = ‖x‖/σ binned in steps of 0.05, ``n_iter`` EM steps
+    from uniform weights), and each sample's excess is its posterior mean
+    ``σ E[b(λ) | z]`` with ``b(λ) = E‖λe + Z‖ − λ``. Samples with z > 30 take the plug-in.
+
+    The EM is stopped early, and that is a choice: the likelihood hardly tells λ = 0 from
+    λ ≈ 0.4 (their noncentral χ are nearly the same), so how much of G sits at 0, and with it
+    the excess, is barely determined by the data. On a test mixture (half at λ = 0) 300 EM
+    steps give 87 % of the excess, 20 000 give 91 %, a quasi-Newton maximum of the same
+    likelihood 82 % (the plug-in 86 %); on 12 synthetic sessions 100, 300 and 1000 steps give
+    0.93, 0.98 and 1.02 of the measured excess on average. :data:`NOISE_BIAS_RELATIVE_SD`
+    covers that spread. With the true G the posterior
+    mean is exact (within 0.1 %). On synthetic sessions this estimate is 76-108 % of the
+    measured excess (seeds 0-3: 87-109 %, where the plug-in gives 81-98 %), docs/uncertainty.md §6.
+
+    Parameters
+    ----------
+    norm_measured : array_like, shape (N,)
+        ‖x‖ of each sample (NaN = skip).
+    var_per_axis : array_like, shape (N,)
+        σ² of each sample's isotropic noise, per axis.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        The expected excess of each sample, in the unit of ``norm_measured``; NaN where it is.
+    """
+    from scipy import stats
+
+    x = np.asarray(norm_measured, dtype=float)
+    var = np.asarray(var_per_axis, dtype=float)
+    out = _norm_bias(x, var)                                   # the plug-in: for z > 30 and σ = 0
+    sigma = np.sqrt(np.maximum(var, 0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = x / sigma
+    use = np.isfinite(z) & (sigma > 0) & (z <= _EB_ZMAX)
+    if use.sum() < 20:
+        return out
+    edges = np.arange(0.0, _EB_ZMAX + _EB_BIN, _EB_BIN)
+    zc = 0.5 * (edges[1:] + edges[:-1])
+    counts = np.histogram(z[use], bins=edges)[0].astype(float)
+    lam = _EB_GRID[None]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore", under="ignore"):
+        like = np.where(lam > 0, 2 * zc[:, None] * stats.ncx2.pdf(zc[:, None] ** 2, 3, lam**2),
+                        2 * zc[:, None] * stats.chi2.pdf(zc[:, None] ** 2, 3))
+    like = np.nan_to_num(like)
+    w = np.full(len(_EB_GRID), 1.0 / len(_EB_GRID))           # EM from uniform weights, stopped early:
+    keep = counts > 0                                          # see the docstring
+    L, c = like[keep], counts[keep] / counts.sum()
+    for _ in range(n_iter):
+        post = L * w
+        post /= np.maximum(post.sum(axis=1, keepdims=True), 1e-300)
+        w = c @ post
+    post = like * w
+    post /= np.maximum(post.sum(axis=1, keepdims=True), 1e-300)
+    b_bin = post @ _chi3_excess(_EB_GRID)                      # E[b(λ) | z], per bin
+    b_z = np.interp(z[use], zc, b_bin)
+    out = out.copy()
+    out[use] = sigma[use] * b_z
+    return out
+
+
+def _edge_gains(n, sos, noise_kernel, cache) -> tuple:
+    """Noise-variance gains of a step and of a velocity sample near the ends of one segment.
+
+    ``sosfiltfilt`` pads a segment with its odd extension, so within about a kernel width of
+    the segment's ends the filtered noise is not the interior kernel's: its steps and its
+    central differences are several times noisier. For white unit input the filter is the
+    matrix ``H = sosfiltfilt(I)`` of the segment; a step's variance is ``Σ_j (H[k+1, j] −
+    H[k, j])²`` and a velocity sample's ``Σ_j (DH)[k, j]²`` (D the central differences,
+    one-sided at the ends). The gains are these over the interior kernel's values
+    (``Σ (Δh)²`` and ``Σ (Dh)²``): 1 far from the ends, and 1 throughout a segment too short
+    for ``sosfiltfilt`` (the low-pass's ``short_segments = "keep"`` leaves it unfiltered).
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        Shapes (n − 1,) for the steps and (n,) for the velocity, dimensionless.
+    """
+    from scipy import signal
+
+    from mocap.conditioning.filters import filtfilt_padlen
+
+    if n in cache:
+        return cache[n]
+    h = np.asarray(noise_kernel, dtype=float)
+    half = max(500, 4 * len(h))                 # the ends do not see each other beyond this
+    m = min(n, 2 * half)
+    if m <= filtfilt_padlen(np.atleast_2d(sos)):  # too short to filter (kept unfiltered): no edge gains
+        cache[n] = (np.ones(n - 1), np.ones(n))
+        return cache[n]
+    if ("m", m) not in cache:                  # every segment longer than 2 half shares this one
+        H = signal.sosfiltfilt(np.atleast_2d(sos), np.eye(m), axis=0)
+        hv = np.gradient(np.concatenate([np.zeros(2), h, np.zeros(2)]))
+        cache["m", m] = (np.sum(np.diff(H, axis=0) ** 2, axis=1)
+                         / np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2),
+                         np.sum(np.gradient(H, axis=0) ** 2, axis=1) / np.sum(hv * hv))
+    step, vel = cache["m", m]
+    if m < n:
+        step = np.concatenate([step[:half], np.ones(n - 1 - 2 * half + 1), step[-(half - 1):]])
+        vel = np.concatenate([vel[:half], np.ones(n - 2 * half), vel[-half:]])
+    cache[n] = (step, vel)
+    return cache[n]
+
+
+def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2, noise_kernel, status=None,
+                      sos=None) -> dict:
     """Expected excess of the path length and the mean speed caused by the tip's noise.
 
     Noise adds length: ``E‖s + η‖ > ‖s‖`` for every step s, and the more so the slower the
     tip, so the measured path length and mean speed exceed the true ones on average. This is
     second order and is not in the first-order SDs (:func:`metric_standard_deviations`).
-    Per sample, as isotropic noise of the same trace (:func:`_norm_bias`): the speed's noise
+    Per sample, as isotropic noise of the same trace (:func:`_norm_bias_eb`): the speed's noise
     is the tip velocity's covariance; a step's noise ``η_k = n_{k+1} - n_k`` has the filtered
-    position covariance times ``Σ_j (h_{j+1} - h_j)² / Σ_j h_j²``. On synthetic sessions
-    (0.5 px, 5 Hz, tip 0.25 m beyond the distal marker) this accounts for 75-85 % of the
-    measured excess (docs/uncertainty.md).
+    position covariance times ``Σ_j (h_{j+1} - h_j)² / Σ_j h_j²``. With ``sos`` (the low-pass
+    applied segment by segment with ``sosfiltfilt``), both are raised near the ends of every
+    valid segment by the filter's edge gains (:func:`_edge_gains`): the interior kernel
+    underestimates the noise there 3-10 fold. Per sample, the excess is the empirical-Bayes
+    estimate of :func:`_norm_bias_eb` (docs/uncertainty.md §6).
+
+    Parameters
+    ----------
+    tip_m : array_like, shape (T, 3)
+        Filtered tip, metres; NaN = missing.
+    rate_hz : float
+    noise_cov_m2 : array_like, shape (T, 3, 3)
+        Noise covariance of the filtered tip, m².
+    velocity_noise_cov_m2_s2 : array_like, shape (T, 3, 3)
+        Noise covariance of the tip velocity, m²/s².
+    noise_kernel : array_like, shape (L,)
+        Impulse response of the low-pass (odd length, centred).
+    status : array_like of int, shape (T,), optional
+    sos : array_like, shape (n_sections, 6), optional
+        The low-pass's second-order sections; None = no edge gains.
 
     Returns
     -------
     dict
         ``path_length_noise_bias_m``, ``mean_speed_noise_bias_m_s`` (subtract them for a
-        noise-corrected value).
+        noise-corrected value, :func:`corrected_metrics`).
     """
     rate = check_rate(rate_hz)
     p = _as_2d(tip_m, "tip_m").copy()
     if status is not None:
         p[np.asarray(status).ravel() == MISSING] = np.nan
-    p[~_valid_rows(p)] = np.nan
+    valid = _valid_rows(p)
+    p[~valid] = np.nan
     h = np.asarray(noise_kernel, dtype=float)
     step_gain = np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2) / np.sum(h * h)
     tr_p = np.trace(np.asarray(noise_cov_m2, dtype=float), axis1=-2, axis2=-1)
+    tr_v = np.trace(np.asarray(velocity_noise_cov_m2_s2, dtype=float), axis1=-2, axis2=-1).copy()
+    step_var = 0.5 * (tr_p[1:] + tr_p[:-1]) * step_gain / 3.0
+    if sos is not None:
+        cache = {}
+        for s, e in valid_segments(valid):
+            if e - s >= 2:
+                g_step, g_vel = _edge_gains(e - s, sos, h, cache)
+                step_var[s:e - 1] *= g_step
+                tr_v[s:e] *= g_vel
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    pl_bias = float(np.nansum(_norm_bias(step, 0.5 * (tr_p[1:] + tr_p[:-1]) * step_gain / 3.0)))
+    pl_bias = float(np.nansum(_norm_bias_eb(step, step_var)))
     spd = np.linalg.norm(_segment_gradient(p, rate), axis=1)
-    tr_v = np.trace(np.asarray(velocity_noise_cov_m2_s2, dtype=float), axis1=-2, axis2=-1)
-    sp_bias = _norm_bias(spd, tr_v / 3.0)
+    sp_bias = _norm_bias_eb(spd, tr_v / 3.0)
     ok = np.isfinite(sp_bias)
     return {"path_length_noise_bias_m": pl_bias,
             "mean_speed_noise_bias_m_s": float(np.mean(sp_bias[ok])) if ok.any() else float("nan")}
+
+
+#: Relative SD of the noise-bias estimate (:func:`metric_noise_bias`), added to the corrected
+#: metrics' SDs. Measured (bench/metric_bias.py): on 24 synthetic sessions (seeds 0-7 at 0.2, 0.5
+#: and 1 px, 20 s) the estimate was 76-108 % of the excess over the truth, and 85-87 % on a path of
+#: 0.6 s pauses and 0.8 s moves (Monte Carlo); with 0.15, (corrected − truth)/SD has RMS 0.72
+#: and maximum 1.75 over the 24 (docs/uncertainty.md §6).
+NOISE_BIAS_RELATIVE_SD = 0.15
+
+_CORRECTED = (("path_length_m", "path_length_sd_m", "path_length_noise_bias_m",
+               "path_length_corrected_m", "path_length_corrected_sd_m"),
+              ("mean_speed_m_s", "mean_speed_sd_m_s", "mean_speed_noise_bias_m_s",
+               "mean_speed_corrected_m_s", "mean_speed_corrected_sd_m_s"))
+
+
+def corrected_metrics(metrics: dict, *, relative_bias_sd: float = NOISE_BIAS_RELATIVE_SD) -> dict:
+    """Path length and mean speed with the noise's expected excess subtracted, with their SDs.
+
+    ``corrected = max(raw − bias, 0)`` and ``sd_corrected = √(sd_raw² + (r · bias)²)``: the
+    raw metric's first-order SD (noise and calibration, :func:`metric_standard_deviations`)
+    and the correction's own uncertainty, ``r`` times the bias (:data:`NOISE_BIAS_RELATIVE_SD`,
+    measured on synthetic sessions, docs/uncertainty.md §6).
+    The raw metrics keep their meaning; these are added beside them.
+
+    Parameters
+    ----------
+    metrics : dict
+        Holds ``path_length_m``, ``path_length_sd_m``, ``path_length_noise_bias_m`` and the
+        same three of ``mean_speed`` (m/s); a metric whose three entries are not all there is
+        left out.
+    relative_bias_sd : float
+        ``r`` above (dimensionless).
+
+    Returns
+    -------
+    dict
+        ``path_length_corrected_m``, ``path_length_corrected_sd_m`` (m),
+        ``mean_speed_corrected_m_s``, ``mean_speed_corrected_sd_m_s`` (m/s).
+
+    Examples
+    --------
+    >>> c = corrected_metrics({"path_length_m": 1.2, "path_length_sd_m": 0.02, "path_length_noise_bias_m": 0.2})
+    >>> round(c["path_length_corrected_m"], 3), round(c["path_length_corrected_sd_m"], 4)
+    (1.0, 0.0361)
+    """
+    if not relative_bias_sd >= 0:
+        raise MocapValueError(f"relative_bias_sd must be >= 0, got {relative_bias_sd!r}")
+    out = {}
+    for raw_key, sd_key, bias_key, key, key_sd in _CORRECTED:
+        if not all(k in metrics for k in (raw_key, sd_key, bias_key)):
+            continue
+        raw, sd, bias = (float(metrics[k]) for k in (raw_key, sd_key, bias_key))
+        out[key] = max(raw - bias, 0.0) if np.isfinite(raw - bias) else math.nan
+        out[key_sd] = math.hypot(sd, relative_bias_sd * bias)
+    return out
