@@ -327,7 +327,19 @@ def _run_interruptibly(spec, trials, *, jobs, force, quiet, cluster=None):
                       f"{', '.join(str(p) for p in swept)}", file=sys.stderr)
             return _run_with_progress(spec, trials, jobs=jobs, force=force, quiet=quiet, cluster=cluster)
     except KeyboardInterrupt as exc:
-        _interrupted(exc, "unfinished trials were not published; their previous outputs in out/ were kept")
+        _interrupted(exc, _unfinished(getattr(exc, "finished", None), len(trials)))
+
+
+def _unfinished(finished, total) -> str:
+    """What an interrupt of a batch left: how many trials finished, the others' outputs kept."""
+    if finished is None:
+        return "unfinished trials were not published; their previous outputs in out/ were kept"
+    n, rest = len(finished), total - len(finished)
+    of = f"{n} of {total} trial{'s' if total != 1 else ''} finished"
+    if rest == 0:
+        return f"{of}; nothing was left unpublished"
+    return (f"{of}; {'the other' if n else 'the'} {rest} {'was' if rest == 1 else 'were'} not published, "
+            f"{'its' if rest == 1 else 'their'} previous outputs in out/ were kept")
 
 
 def _cluster_target(scheduler, cluster, jobs):

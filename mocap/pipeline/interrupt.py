@@ -1,4 +1,4 @@
-"""Interrupts (Ctrl-C, ``kill``) that leave nothing behind.
+"""Interrupts (Ctrl-C, ``kill``) that stop at once and leave nothing behind.
 
 Python turns SIGINT into ``KeyboardInterrupt`` but lets SIGTERM end the process at once,
 so no ``finally`` runs and a staging folder stays in ``out/`` forever. Inside
@@ -6,6 +6,18 @@ so no ``finally`` runs and a staging folder stays in ``out/`` forever. Inside
 so the same clean-up paths run for both; :func:`signals_deferred` holds both signals
 back while files are being moved into ``out/``, so an interrupt never publishes half a
 trial.
+
+An exception raised by a signal handler is lost when the signal lands in a weakref
+callback or a ``__del__`` method: Python prints ``Exception ignored in ...`` and carries
+on as if nothing had happened. So the handlers also record the signal: the hook of
+unraisable exceptions drops a lost :class:`Interrupted` silently, and :func:`check`
+raises it again (the runner calls it between stages and while it waits for its workers).
+
+Worker processes of a pool (:func:`init_worker`) ignore SIGINT: Ctrl-C signals the whole
+process group, and the parent alone decides how a batch stops. It sends each worker
+SIGTERM (:func:`stop_workers`): a busy worker interrupts its trial, which removes its
+staging folder, and runs no other; an idle one waits for the pool's shutdown. A worker
+still running after :data:`STOP_GRACE_S` is killed and its staging folder swept.
 """
 
 from __future__ import annotations
@@ -13,12 +25,21 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
+import time
 
 #: Exit status of a command stopped by an interrupt (128 + SIGINT, the shell's convention).
 EXIT_INTERRUPTED = 130
 
+#: Longest wait (s) for the workers of a pool to end after they were sent SIGTERM; those
+#: still running are then killed (the staging folders they leave are swept).
+STOP_GRACE_S = 1.0
+
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+#: The signal that came in (main thread's handler or a worker's), None before any.
+_signalled = None
 
 
 class Interrupted(KeyboardInterrupt):
@@ -30,6 +51,8 @@ class Interrupted(KeyboardInterrupt):
 
 
 def _raise(signum, frame):
+    global _signalled
+    _signalled = signum
     raise Interrupted(signum)
 
 
@@ -38,27 +61,75 @@ def signal_name(exc: BaseException) -> str:
     return signal.Signals(exc.signum).name if isinstance(exc, Interrupted) else "SIGINT"
 
 
+def check() -> None:
+    """Raise :class:`Interrupted` if a signal came in (inside :func:`signals_raise`, or in a
+    pool worker) whose exception was lost in a weakref callback or a ``__del__`` method."""
+    if _signalled is not None:
+        raise Interrupted(_signalled)
+
+
+def _quiet_unraisable(previous):
+    """A ``sys.unraisablehook`` that drops a lost :class:`Interrupted` (:func:`check` raises
+    it again) and hands anything else to ``previous``."""
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, Interrupted):
+            return
+        previous(unraisable)
+    return hook
+
+
 @contextlib.contextmanager
 def signals_raise():
     """Within the block, SIGINT and SIGTERM raise :class:`Interrupted`; handlers restored after.
 
     Signal handlers belong to the main thread: elsewhere the block changes nothing.
     """
+    global _signalled
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    _signalled = None
     old = {s: signal.signal(s, _raise) for s in _SIGNALS}
+    old_hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_unraisable(old_hook)
     try:
         yield
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
+        sys.unraisablehook = old_hook
+        _signalled = None
 
 
 @contextlib.contextmanager
 def signals_deferred():
     """Hold SIGINT and SIGTERM back during the block; a signal that came in is delivered
-    (and raises) as soon as the block ends."""
+    (and raises) as soon as the block ends.
+
+    The signals are held by a recording handler rather than by the thread's signal mask:
+    a signal the mask holds back from the main thread may reach another thread of the
+    process, and Python would still run its handler in the main thread.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list = []
+    old = {s: signal.signal(s, lambda signum, frame: held.append(signum)) for s in _SIGNALS}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        if held:                       # delivered to the handler it would have met
+            signal.raise_signal(held[0])
+
+
+@contextlib.contextmanager
+def blocked_in_children():
+    """Block SIGINT and SIGTERM in this thread during the block, so that the processes it
+    starts begin with them blocked (a signal mask survives ``fork`` and ``exec``): a Ctrl-C
+    before a pool worker has set its handlers (:func:`init_worker`, which unblocks them)
+    then cannot print a traceback from it."""
     if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "pthread_sigmask"):
         yield
         return
@@ -72,52 +143,75 @@ def signals_deferred():
 # ---------------------------------------------------------------- worker processes
 
 _busy = False
-_cleaning_up = False
+_raised = False
 
 
 def _worker_signal(signum, frame):
-    # A busy worker cleans up its trial through the exception; an idle one just leaves
-    # (raising while it waits for work would print a traceback from the pool's loop). A
-    # second signal (Ctrl-C reaches the whole group, then the parent's SIGTERM) must not
-    # cut the first one's clean-up short, or the staging folder stays behind.
-    global _cleaning_up
-    if _cleaning_up:
-        return
-    if _busy:
-        _cleaning_up = True
+    # SIGTERM, from the parent's stop_workers (or a user's kill). A busy worker interrupts
+    # its trial, once: a second signal must not cut the first one's clean-up short. An idle
+    # one remembers it and runs no further trial (call_interruptibly); the pool's shutdown
+    # ends it (exiting here would break the pool and make it kill the busy workers).
+    global _signalled, _raised
+    _signalled = signum
+    if _busy and not _raised:
+        _raised = True
         raise Interrupted(signum)
-    os._exit(EXIT_INTERRUPTED)
 
 
 def init_worker() -> None:
-    """``ProcessPoolExecutor`` initializer: signals interrupt the trial being run."""
-    for s in _SIGNALS:
-        signal.signal(s, _worker_signal)
+    """``ProcessPoolExecutor`` initializer: SIGINT is ignored (the parent decides), SIGTERM
+    interrupts the trial being run; the signals blocked by :func:`blocked_in_children` are
+    unblocked."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _worker_signal)
+    sys.unraisablehook = _quiet_unraisable(sys.unraisablehook)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
 
 
 def call_interruptibly(func, *args, **kwargs):
-    """Run ``func`` in a worker so that a signal raises :class:`Interrupted` inside it."""
+    """Run ``func`` in a pool worker so that SIGTERM raises :class:`Interrupted` inside it.
+
+    Returns what ``func`` returns; None when the worker was interrupted before or during
+    the call, unless ``func`` had published its outputs when the signal came (its result
+    then rides on the exception as ``published``, and is returned).
+    """
     global _busy
-    _busy = True
+    if _signalled is not None:
+        return None
     try:
-        return func(*args, **kwargs)
-    finally:
-        _busy = False
+        try:
+            _busy = True
+            return func(*args, **kwargs)
+        finally:
+            _busy = False
+    except KeyboardInterrupt as exc:
+        return getattr(exc, "published", None)
 
 
-def stop_workers(pool) -> None:
-    """Cancel a process pool's queued work and interrupt its running workers (each cleans
-    up its own staging folder), then wait for them."""
+def stop_workers(pool, grace_s: float = STOP_GRACE_S) -> None:
+    """Cancel a process pool's queued work, interrupt its running workers (each removes its
+    own staging folder), kill those still running after ``grace_s`` seconds, and wait
+    until the pool and its processes are gone."""
+    from multiprocessing.connection import wait
+
     procs = list((getattr(pool, "_processes", None) or {}).values())   # no public API for the workers
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in procs:
         with contextlib.suppress(ProcessLookupError, OSError, ValueError):
             os.kill(proc.pid, signal.SIGTERM)
+    # Wait on the processes' sentinels, not join(): the pool's own thread reaps them too.
+    running = {proc.sentinel: proc for proc in procs}
+    deadline = time.monotonic() + grace_s
+    while running and time.monotonic() < deadline:
+        with contextlib.suppress(OSError, ValueError):
+            for ended in wait(list(running), timeout=max(0.0, deadline - time.monotonic())):
+                running.pop(ended, None)
+    for proc in running.values():                 # stuck in a long computation
+        with contextlib.suppress(Exception):
+            proc.kill()
     with contextlib.suppress(Exception):
         pool.shutdown(wait=True)
     for proc in procs:              # gone and reaped before the caller sweeps their folders
         with contextlib.suppress(Exception):
-            proc.join(timeout=30)
-            if proc.is_alive():
-                proc.kill()
-                proc.join(timeout=5)
+            proc.join(timeout=5)

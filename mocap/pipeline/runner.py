@@ -275,9 +275,11 @@ def _figures_ahead(steps):
 def _run_steps(steps, state, used: list) -> None:
     """Run the steps in order on ``state``, recording each one's parameters and times in
     ``used``, and telling the figure process (if any) what has run."""
+    from mocap.pipeline.interrupt import check
     from mocap.pipeline.registry import STEPS
 
     for name, params, sources in steps:
+        check()     # a signal whose exception was lost (in a weakref callback) still stops the trial
         t_step, cpu_step = time.perf_counter(), time.process_time()
         try:
             STEPS[name](state, **params)
@@ -319,6 +321,7 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
     trial_dir = Path(trial_dir)
     t0 = time.perf_counter()
     caught: list = []
+    published = None
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -362,11 +365,15 @@ def run_trial(pipeline, trial_dir, *, force: bool = False) -> TrialResult:
         write_json_atomic(staging / "quality.json", quality)
         from mocap.pipeline.interrupt import signals_deferred
 
+        result = TrialResult(str(trial_dir), "ok", "", key_figures(quality), messages, time.perf_counter() - t0)
         with signals_deferred():        # all of the trial's new outputs, or none of them
             _publish(staging, cfg.folder / "out")
-        return TrialResult(str(trial_dir), "ok", "", key_figures(quality), messages, time.perf_counter() - t0)
-    except KeyboardInterrupt:   # Ctrl-C, or SIGTERM inside signals_raise: leave nothing behind
+            published = result
+        return result
+    except KeyboardInterrupt as exc:   # Ctrl-C, or SIGTERM inside signals_raise: leave nothing behind
         _discard(trial_dir)
+        if published is not None:      # the signal came during the publication: the trial is done
+            exc.published = published
         raise
     except MocapValueError as exc:
         _discard(trial_dir)
@@ -444,10 +451,18 @@ def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on
     Returns
     -------
     list of TrialResult, in the order of ``trial_dirs``.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        On an interrupt (:mod:`mocap.pipeline.interrupt`), once the workers are stopped and
+        the staging folders removed; its attribute ``finished`` lists the TrialResults of
+        the trials that came to an end (their outputs are this run's), in the given order.
     """
     if not isinstance(pipeline, Pipeline):
         pipeline = load_pipeline(pipeline)
     trial_dirs = [Path(t) for t in trial_dirs]
+    late: dict = {}     # trials found finished while a pool was being stopped
     if cluster is not None:
         from mocap.pipeline.cluster import run_on_dask
 
@@ -455,35 +470,71 @@ def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on
     elif jobs <= 1 or len(trial_dirs) <= 1:
         completed = ((t, run_trial(pipeline, t, force=force)) for t in trial_dirs)
     else:
-        completed = _run_in_pool(pipeline, trial_dirs, jobs=jobs, force=force)
+        completed = _run_in_pool(pipeline, trial_dirs, jobs=jobs, force=force, late=late)
     results: dict = {}
     try:
         for t, r in completed:
             results[t] = r
             if on_result:
                 on_result(r)
+    except KeyboardInterrupt as exc:
+        getattr(completed, "close", lambda: None)()     # stops the pool's workers, fills `late`
+        done = getattr(exc, "published", None)          # this process's trial, published as the signal came
+        if done is not None:
+            late[Path(done.trial)] = done
+        results.update((t, r) for t, r in late.items() if t not in results)
+        exc.finished = [results[t] for t in trial_dirs if t in results]
+        raise
     finally:  # an interrupt: stop the executor now (cancels what has not started)
         getattr(completed, "close", lambda: None)()
     return [results[t] for t in trial_dirs]
 
 
-def _run_in_pool(pipeline, trial_dirs, *, jobs, force):
-    """(trial, TrialResult) pairs, as each trial finishes in a pool of ``jobs`` processes."""
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+def _run_in_pool(pipeline, trial_dirs, *, jobs, force, late=None):
+    """(trial, TrialResult) pairs, as each trial finishes in a pool of ``jobs`` processes.
 
-    from mocap.pipeline.interrupt import call_interruptibly, init_worker, stop_workers
+    On an interrupt (or when the generator is closed) the workers are stopped
+    (:func:`~mocap.pipeline.interrupt.stop_workers`), the staging folders they leave are
+    swept, and the trials that had finished but were not yet yielded go into ``late``.
+    """
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+    from mocap.pipeline.interrupt import (blocked_in_children, call_interruptibly, check, init_worker,
+                                          signals_deferred, stop_workers)
+
+    yielded = set()
     with ProcessPoolExecutor(max_workers=jobs, initializer=init_worker) as pool:
+        futures = {}
         try:
-            futures = {pool.submit(call_interruptibly, run_trial, pipeline, t, force=force): t for t in trial_dirs}
-            for fut in as_completed(futures):
-                t = futures[fut]
-                try:
-                    r = fut.result()
-                except Exception as exc:  # a worker that died (memory, signal)
-                    r = TrialResult(str(t), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
-                yield t, r
+            with signals_deferred(), blocked_in_children():   # the workers start with the signals blocked
+                futures = {pool.submit(call_interruptibly, run_trial, pipeline, t, force=force): t for t in trial_dirs}
+            pending = set(futures)
+            while pending:
+                # A short timeout: a signal whose exception was lost still stops the batch.
+                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                check()
+                for fut in done:
+                    t = futures[fut]
+                    r = _pool_result(fut, t)
+                    yielded.add(t)
+                    yield t, r
         except BaseException:     # an interrupt (or the generator closed): queued trials never start,
             stop_workers(pool)    # running ones clean up their staging folders, and what a worker
             sweep_stale_staging(trial_dirs)   # stopped too early to clean up is swept here
+            for fut, t in futures.items():
+                if late is not None and t not in yielded and fut.done() and not fut.cancelled() \
+                        and fut.exception() is None and fut.result() is not None:
+                    late[t] = fut.result()      # finished, or published as the signal came
             raise
+
+
+def _pool_result(fut, trial) -> TrialResult | None:
+    """The TrialResult of a finished future; a worker that died (memory, a signal) or was
+    stopped before or during the trial gives a failed result naming that."""
+    try:
+        r = fut.result()
+    except BaseException as exc:  # noqa: BLE001 - a worker that died (memory, signal)
+        return TrialResult(str(trial), "failed", f"worker process failed: {type(exc).__name__}: {exc}")
+    if r is None:                 # its worker was sent SIGTERM (not by this process)
+        return TrialResult(str(trial), "failed", "worker process interrupted (SIGTERM) before the trial finished")
+    return r
