@@ -2,7 +2,8 @@
 
 Exit status: 0 success; 1 a batch in which some trial failed; 2 bad input or
 configuration (one line on stderr naming the file, row and field; warnings one line each
-before it); 130 interrupted (SIGINT or SIGTERM; one line; previous outputs kept).
+before it); 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM (one line; previous
+outputs kept).
 See docs/errors.md.
 """
 
@@ -72,11 +73,11 @@ def _guarded(func):
 
 
 def _interrupted(exc, what):
-    """One line for an interrupt, then exit status 130."""
-    from mocap.pipeline.interrupt import EXIT_INTERRUPTED, signal_name
+    """One line for an interrupt, then exit status 130 (SIGINT) or 143 (SIGTERM)."""
+    from mocap.pipeline.interrupt import exit_status, signal_name
 
     print(f"interrupted ({signal_name(exc)}): {what}", file=sys.stderr)
-    raise typer.Exit(EXIT_INTERRUPTED) from None
+    raise typer.Exit(exit_status(exc)) from None
 
 
 @app.command()
@@ -315,7 +316,8 @@ def one_blas_thread_per_process():
 
 
 def _run_interruptibly(spec, trials, *, jobs, force, quiet, cluster=None):
-    """Sweep staging folders of dead runs (one line), then run; an interrupt is one line, exit 130."""
+    """Sweep staging folders of dead runs (one line), then run; an interrupt is one line
+    saying how many trials finished, exit 130 (SIGINT) or 143 (SIGTERM)."""
     from mocap.pipeline.interrupt import signals_raise
     from mocap.pipeline.runner import sweep_stale_staging
 

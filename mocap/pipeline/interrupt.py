@@ -12,6 +12,9 @@ callback or a ``__del__`` method: Python prints ``Exception ignored in ...`` and
 on as if nothing had happened. So the handlers also record the signal: the hook of
 unraisable exceptions drops a lost :class:`Interrupted` silently, and :func:`check`
 raises it again (the runner calls it between stages and while it waits for its workers).
+One signal raises one exception: a second one that comes while the first one's exception
+is on its way up (a second Ctrl-C during the clean-up) is dropped, so that the clean-up
+finishes. A command stopped by a signal exits with 128 + its number (:func:`exit_status`).
 
 Worker processes of a pool (:func:`init_worker`) ignore SIGINT: Ctrl-C signals the whole
 process group, and the parent alone decides how a batch stops. It sends each worker
@@ -29,7 +32,8 @@ import sys
 import threading
 import time
 
-#: Exit status of a command stopped by an interrupt (128 + SIGINT, the shell's convention).
+#: Exit status of a command stopped by Ctrl-C (128 + SIGINT, the shell's convention);
+#: SIGTERM gives 143 (:func:`exit_status`).
 EXIT_INTERRUPTED = 130
 
 #: Longest wait (s) for the workers of a pool to end after they were sent SIGTERM; those
@@ -50,9 +54,19 @@ class Interrupted(KeyboardInterrupt):
         super().__init__(signal.Signals(signum).name)
 
 
+#: True while the exception of a signal is on its way up (set by the handler of
+#: :func:`signals_raise`, cleared when the exception was lost and at the block's end).
+_in_flight = False
+
+
 def _raise(signum, frame):
-    global _signalled
-    _signalled = signum
+    # One exception per interrupt: a second Ctrl-C (or Ctrl-C then ``kill``) while the first
+    # one's clean-up runs (stopping the workers, removing staging folders) must not cut it
+    # short, or worker processes and staging folders would stay behind.
+    global _signalled, _in_flight
+    if _in_flight:
+        return
+    _signalled, _in_flight = signum, True
     raise Interrupted(signum)
 
 
@@ -61,10 +75,19 @@ def signal_name(exc: BaseException) -> str:
     return signal.Signals(exc.signum).name if isinstance(exc, Interrupted) else "SIGINT"
 
 
+def exit_status(exc: BaseException) -> int:
+    """The exit status of a command stopped by ``exc``: 128 + the signal's number, the
+    shell's convention (130 for SIGINT, 143 for SIGTERM)."""
+    return 128 + int(exc.signum if isinstance(exc, Interrupted) else signal.SIGINT)
+
+
 def check() -> None:
     """Raise :class:`Interrupted` if a signal came in (inside :func:`signals_raise`, or in a
-    pool worker) whose exception was lost in a weakref callback or a ``__del__`` method."""
+    pool worker) whose exception was lost in a weakref callback or a ``__del__`` method,
+    or caught by code that did not pass it on."""
+    global _in_flight
     if _signalled is not None:
+        _in_flight = True
         raise Interrupted(_signalled)
 
 
@@ -72,7 +95,9 @@ def _quiet_unraisable(previous):
     """A ``sys.unraisablehook`` that drops a lost :class:`Interrupted` (:func:`check` raises
     it again) and hands anything else to ``previous``."""
     def hook(unraisable):
+        global _in_flight
         if isinstance(unraisable.exc_value, Interrupted):
+            _in_flight = False          # lost: the next signal raises again
             return
         previous(unraisable)
     return hook
@@ -84,11 +109,11 @@ def signals_raise():
 
     Signal handlers belong to the main thread: elsewhere the block changes nothing.
     """
-    global _signalled
+    global _signalled, _in_flight
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    _signalled = None
+    _signalled, _in_flight = None, False
     old = {s: signal.signal(s, _raise) for s in _SIGNALS}
     old_hook = sys.unraisablehook
     sys.unraisablehook = _quiet_unraisable(old_hook)
@@ -98,7 +123,7 @@ def signals_raise():
         for s, handler in old.items():
             signal.signal(s, handler)
         sys.unraisablehook = old_hook
-        _signalled = None
+        _signalled, _in_flight = None, False
 
 
 @contextlib.contextmanager

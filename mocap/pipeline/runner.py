@@ -471,12 +471,15 @@ def run_pipeline(pipeline, trial_dirs, *, jobs: int = 1, force: bool = False, on
         completed = ((t, run_trial(pipeline, t, force=force)) for t in trial_dirs)
     else:
         completed = _run_in_pool(pipeline, trial_dirs, jobs=jobs, force=force, late=late)
+    from mocap.pipeline.interrupt import check
+
     results: dict = {}
     try:
         for t, r in completed:
             results[t] = r
             if on_result:
                 on_result(r)
+        check()     # a signal whose exception was lost after the last trial still ends the run as interrupted
     except KeyboardInterrupt as exc:
         getattr(completed, "close", lambda: None)()     # stops the pool's workers, fills `late`
         done = getattr(exc, "published", None)          # this process's trial, published as the signal came
