@@ -337,10 +337,14 @@ def _unfinished(finished, total) -> str:
     if finished is None:
         return "unfinished trials were not published; their previous outputs in out/ were kept"
     n, rest = len(finished), total - len(finished)
+    if total == 1 and rest == 1:
+        return "the trial was not published; its previous outputs in out/ were kept"
     of = f"{n} of {total} trial{'s' if total != 1 else ''} finished"
     if rest == 0:
         return f"{of}; nothing was left unpublished"
-    return (f"{of}; {'the other' if n else 'the'} {rest} {'was' if rest == 1 else 'were'} not published, "
+    if n == 0:
+        return f"{of}; their previous outputs in out/ were kept"
+    return (f"{of}; the other {rest} {'was' if rest == 1 else 'were'} not published, "
             f"{'its' if rest == 1 else 'their'} previous outputs in out/ were kept")
 
 

@@ -1,7 +1,7 @@
 """Bad input and faults through the CLI (issue 13): nothing silently wrong, nothing left behind.
 
 Every refusal is one line on stderr naming the file and the row or key, exit status 2;
-an interrupt is exit 130 with one line; a rerun gives byte-identical files.
+an interrupt is exit 130 (SIGINT) or 143 (SIGTERM) with one line; a rerun gives byte-identical files.
 """
 
 import json
@@ -418,7 +418,7 @@ def test_interrupt_leaves_nothing_behind_and_keeps_outputs(copy_trial, mini, tmp
     else:
         proc.send_signal(signum)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, (out, err)
+    assert proc.returncode == 128 + signum, (out, err)     # 130 for SIGINT, 143 for SIGTERM
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith(f"interrupted ({signal.Signals(signum).name})"), err
     assert "previous outputs" in lines[0] and "kept" in lines[0]

@@ -28,8 +28,7 @@ from pathlib import Path
 import pytest
 from helpers import make_calibrated_session, mocap_argv
 
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(os.name != "posix", reason="signals, process groups and pseudo-terminals of POSIX")]
+posix_only = pytest.mark.skipif(os.name != "posix", reason="signals, process groups and pseudo-terminals of POSIX")
 
 REPO = Path(__file__).resolve().parents[2]
 PIPELINE = REPO / "pipelines" / "joint-inputs.toml"
@@ -172,6 +171,8 @@ def _interrupt(trials, signum, *, to_group, after, times=1):
     return seconds, proc.returncode, err.decode(errors="replace"), shown.decode(errors="replace"), left
 
 
+@pytest.mark.slow
+@posix_only
 @pytest.mark.parametrize("signum, to_group, after, times", [
     (signal.SIGINT, True, "staging", 1),       # Ctrl-C in a terminal: the whole process group
     (signal.SIGTERM, False, "staging", 1),     # kill PID: the main process only
@@ -216,3 +217,65 @@ def test_interrupt_of_jobs_2_stops_at_once_and_keeps_previous_outputs(session_wi
                    {k: v for k, v in before[t].items() if k.endswith(".csv")}
         else:                 # untouched: every file byte for byte
             assert after_files == before[t], t.name
+
+
+# ------------------------------------------------------------------ the mechanism, in this process
+
+@posix_only
+def test_exit_status_is_128_plus_the_signal():
+    from mocap.pipeline.interrupt import Interrupted, exit_status
+
+    assert exit_status(Interrupted(signal.SIGINT)) == 130
+    assert exit_status(Interrupted(signal.SIGTERM)) == 143
+    assert exit_status(KeyboardInterrupt()) == 130          # Python's own Ctrl-C
+
+
+@posix_only
+def test_a_second_signal_during_the_clean_up_does_not_cut_it_short():
+    from mocap.pipeline.interrupt import Interrupted, signals_raise
+
+    cleaned = False
+    with pytest.raises(Interrupted) as caught:
+        with signals_raise():
+            try:
+                signal.raise_signal(signal.SIGTERM)
+            finally:                                      # the clean-up, hit by a second Ctrl-C
+                signal.raise_signal(signal.SIGINT)
+                cleaned = True
+    assert cleaned and caught.value.signum == signal.SIGTERM     # the first signal is the one reported
+    with pytest.raises(Interrupted):                       # a new block: the next signal raises again
+        with signals_raise():
+            signal.raise_signal(signal.SIGINT)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+class _SignalInDel:
+    """An object whose ``__del__`` receives a signal: the handler's exception is lost there
+    (what a weakref callback of concurrent.futures did in the issue: "Exception ignored in")."""
+
+    def __init__(self, signum):
+        self.signum = signum
+
+    def __del__(self):
+        signal.raise_signal(self.signum)
+
+
+@posix_only
+def test_a_signal_lost_in_a_del_method_is_silent_and_raised_again(capfd):
+    from mocap.pipeline.interrupt import Interrupted, check, signals_raise
+
+    with signals_raise():
+        obj = _SignalInDel(signal.SIGTERM)
+        del obj                                            # the Interrupted raised in __del__ is lost
+        with pytest.raises(Interrupted) as caught:
+            check()                                        # ... and raised again here
+        assert caught.value.signum == signal.SIGTERM
+    check()                                                # outside the block: nothing pending
+    assert "Exception ignored" not in capfd.readouterr().err
+
+    with signals_raise():                                  # once lost, the next signal raises at once
+        obj = _SignalInDel(signal.SIGINT)
+        del obj
+        with pytest.raises(Interrupted) as caught:
+            signal.raise_signal(signal.SIGTERM)
+        assert caught.value.signum == signal.SIGTERM
