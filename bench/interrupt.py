@@ -1,6 +1,7 @@
 """How fast an interrupt stops ``mocap run --jobs 2``, and how much it prints (issue 24).
 
-Run from the repository root: ``.venv/bin/python bench/interrupt.py [--trials 6] [--reps 3]``.
+Run from the repository root: ``.venv/bin/python bench/interrupt.py [--trials 6] [--reps 3]``
+(about 1 min on two cores; each kind of signal's median is printed).
 
 Writes a synthetic session, runs the pipeline once over it (the "previous outputs"), then,
 for SIGINT sent to the process group (what Ctrl-C in a terminal does) and for one SIGTERM
@@ -8,8 +9,10 @@ sent to the main process (``kill PID``), starts ``mocap run PIPELINE TRIALS --fo
 with its progress bar on a pseudo-terminal, waits until the first trial has published its
 outputs, sends the signal and measures the time until the command has exited. Each line
 gives that time, the exit status, the number of stderr lines, whether stderr holds a
-traceback or "Exception ignored", the trials finished / kept, and staging folders left.
-Target: every stop within 2 s, one stderr line, nothing left behind.
+traceback or "Exception ignored" (there or on the terminal), the trials finished / kept, and
+staging folders left.
+Target: every stop within 2 s, one stderr line, nothing left behind. The behaviour (not the
+speed) is tested by tests/pipeline/test_interrupt.py.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import os
 import pty
 import select
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -53,12 +57,13 @@ def one_run(pipeline, trials, signum, jobs, to_group):
     os.close(slave)
     t_start = time.monotonic()
     sent = None
+    shown = bytearray()        # what reached the terminal (rich's live display sends sys.stderr there)
     try:
         while proc.poll() is None:
             ready, _, _ = select.select([master], [], [], 0.02)
             if ready:
                 try:
-                    os.read(master, 65536)          # drain the terminal
+                    shown.extend(os.read(master, 65536))    # drain the terminal
                 except OSError:
                     pass
             if sent is None and any(_stamp(t) != before[t][0] for t in trials):
@@ -79,8 +84,9 @@ def one_run(pipeline, trials, signum, jobs, to_group):
     kept = [t for t in trials if (t / "out" / "quality.json").read_bytes() == before[t][1]]
     staging = [p for t in trials for p in (t / "out").glob(".staging-*")]
     lines = [ln for ln in err.splitlines() if ln.strip()]
+    term = shown.decode(errors="replace")
     return {"seconds": None if sent is None else t_end - sent, "status": proc.returncode, "lines": len(lines),
-            "traceback": "Traceback" in err, "ignored": "Exception ignored" in err,
+            "traceback": "Traceback" in err + term, "ignored": "Exception ignored" in err + term,
             "finished": len(finished), "kept": len(kept), "staging": len(staging),
             "first": lines[0] if lines else "", "stderr": err}
 
@@ -103,21 +109,26 @@ def main():
         trials = sorted(root.glob("trial_*"))
         t0 = time.monotonic()
         subprocess.run(_mocap("run", args.pipeline, *trials, "--jobs", args.jobs, "--quiet"), check=True, cwd=ROOT,
-                       env=_env(), stdout=subprocess.DEVNULL)
+                       env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         print(f"{len(trials)} trials of {args.duration:g} s, first run {time.monotonic() - t0:.1f} s "
               f"(--jobs {args.jobs}); pipeline {Path(args.pipeline).name}")
         worst = 0.0
         for name, signum, to_group in (("SIGINT to the group", signal.SIGINT, True),
                                        ("SIGTERM to the pid", signal.SIGTERM, False)):
+            times = []
             for rep in range(args.reps):
                 r = one_run(args.pipeline, trials, signum, args.jobs, to_group)
                 secs = "never sent" if r["seconds"] is None else f"{r['seconds']:5.2f} s"
                 worst = max(worst, r["seconds"] or 0.0)
+                if r["seconds"] is not None:
+                    times.append(r["seconds"])
                 print(f"  {name} #{rep + 1}: stopped in {secs}, exit {r['status']}, {r['lines']} stderr line(s)"
                       f"{', Traceback' if r['traceback'] else ''}{', Exception ignored' if r['ignored'] else ''}; "
                       f"{r['finished']} finished, {r['kept']} kept, {r['staging']} staging left", flush=True)
                 if args.show or r["lines"] != 1:
                     print("    " + "\n    ".join(r["stderr"].splitlines()[:12]))
+            if times:
+                print(f"  {name}: median {statistics.median(times):.2f} s over {len(times)} run(s)", flush=True)
         print(f"  slowest stop: {worst:.2f} s (target <= 2 s)")
 
 
