@@ -42,7 +42,7 @@ def _guarded(func):
         old = warnings.showwarning
         warnings.showwarning = _warn_line
         try:
-            with warnings.catch_warnings(), signals_raise():
+            with warnings.catch_warnings(), signals_raise(final=True):
                 warnings.simplefilter("default")
                 warnings.showwarning = _warn_line
                 return func(*args, **kwargs)
@@ -322,7 +322,7 @@ def _run_interruptibly(spec, trials, *, jobs, force, quiet, cluster=None):
     from mocap.pipeline.runner import sweep_stale_staging
 
     try:
-        with signals_raise():
+        with signals_raise(final=True):
             swept = sweep_stale_staging(trials)
             if swept:
                 print(f"note: removed {len(swept)} staging folder(s) left by interrupted runs: "

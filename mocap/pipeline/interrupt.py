@@ -104,10 +104,18 @@ def _quiet_unraisable(previous):
 
 
 @contextlib.contextmanager
-def signals_raise():
+def signals_raise(final: bool = False):
     """Within the block, SIGINT and SIGTERM raise :class:`Interrupted`; handlers restored after.
 
     Signal handlers belong to the main thread: elsewhere the block changes nothing.
+
+    Parameters
+    ----------
+    final : bool
+        The block is the whole of a command, which ends when an interrupt leaves it: the
+        signals are then ignored instead of restored, so that a second Ctrl-C cannot cut
+        the command's one line and its exit short (Python's own handler would print a
+        traceback, or end the process by SIGINT, status -2).
     """
     global _signalled, _in_flight
     if threading.current_thread() is not threading.main_thread():
@@ -117,11 +125,15 @@ def signals_raise():
     old = {s: signal.signal(s, _raise) for s in _SIGNALS}
     old_hook = sys.unraisablehook
     sys.unraisablehook = _quiet_unraisable(old_hook)
+    interrupted = False
     try:
         yield
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
     finally:
         for s, handler in old.items():
-            signal.signal(s, handler)
+            signal.signal(s, signal.SIG_IGN if final and interrupted else handler)
         sys.unraisablehook = old_hook
         _signalled, _in_flight = None, False
 

@@ -100,7 +100,7 @@ def _group_members(pgid: int) -> list:
 
 def _interrupt(trials, signum, *, to_group, after, times=1):
     """Run ``mocap run --jobs 2 --force`` over ``trials``, send ``signum`` (``times`` times,
-    0.05 s apart) once the run is ``after`` "staging" (a staging folder has a file) or
+    0.03 s apart: over the whole of the stop) once the run is ``after`` "staging" (a staging folder has a file) or
     "published" (a trial's quality.json was replaced), and wait for its end.
 
     Returns (seconds from the first signal to the exit, exit status, stderr, terminal output,
@@ -150,7 +150,7 @@ def _interrupt(trials, signum, *, to_group, after, times=1):
         sent = time.monotonic()
         for i in range(times):
             if i:
-                time.sleep(0.05)
+                time.sleep(0.03)
             try:
                 os.killpg(proc.pid, signum) if to_group else os.kill(proc.pid, signum)
             except ProcessLookupError:    # already gone (after the first signal)
@@ -176,9 +176,9 @@ def _interrupt(trials, signum, *, to_group, after, times=1):
 @pytest.mark.parametrize("signum, to_group, after, times", [
     (signal.SIGINT, True, "staging", 1),       # Ctrl-C in a terminal: the whole process group
     (signal.SIGTERM, False, "staging", 1),     # kill PID: the main process only
-    (signal.SIGINT, True, "published", 2),     # Ctrl-C twice, with a trial published and others to run
+    (signal.SIGINT, True, "published", 8),     # Ctrl-C again and again, with a trial published and others to run
     (signal.SIGTERM, False, "published", 1),
-], ids=["sigint", "sigterm", "sigint-twice-mid-batch", "sigterm-mid-batch"])
+], ids=["sigint", "sigterm", "sigint-repeated-mid-batch", "sigterm-mid-batch"])
 def test_interrupt_of_jobs_2_stops_at_once_and_keeps_previous_outputs(session_with_outputs, tmp_path,
                                                                        signum, to_group, after, times):
     root = tmp_path / "session"
@@ -247,6 +247,29 @@ def test_a_second_signal_during_the_clean_up_does_not_cut_it_short():
         with signals_raise():
             signal.raise_signal(signal.SIGINT)
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+@posix_only
+def test_a_command_left_by_an_interrupt_ignores_further_signals():
+    """``signals_raise(final=True)`` (the CLI's): after the interrupt, while the command
+    prints its line and exits, a second Ctrl-C or a ``kill`` changes nothing; left without
+    an interrupt, the block restores the handlers."""
+    from mocap.pipeline.interrupt import Interrupted, signals_raise
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with signals_raise(final=True):
+            pass
+        assert {s: signal.getsignal(s) for s in saved} == saved
+        with pytest.raises(Interrupted):
+            with signals_raise(final=True):
+                signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGINT)              # neither raises nor ends this process
+        signal.raise_signal(signal.SIGTERM)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
 
 
 class _SignalInDel:
