@@ -299,10 +299,14 @@ class FiguresAhead:
 def report_inputs(state) -> tuple[dict, dict]:
     """``(quality, preloaded)`` as the report stage passes them to
     :func:`mocap.report.write_report` at this point of the run."""
+    from .verdict import trial_verdict
+
     quality = {"rate_hz": state.rate_hz, **state.quality, "warnings": state.warning_messages(),
                "skipped": dict(state.skipped)}
+    # the verdict on the stages so far (the report's first line; quality.json's is on all of them)
+    quality["verdict"], quality["verdict_reasons"] = trial_verdict(quality)
     # What this run wrote and still holds need not be read back (40 MB of kinematics.csv
-    # for a 10-minute trial); a file of an earlier run is read as usual.
+    # for a 10-minute trial); a file of an earlier run is never read (write_report readable=).
     written = set(state.outputs)
     preloaded = {name: obj for name, obj in (("kinematics.csv", state.kinematics), ("markers3d.csv", state.markers3d))
                  if obj is not None and state.cfg.out / name in written}
@@ -322,6 +326,6 @@ def _outputs_for(names, state):
     files = set(TABLE_FILES.values())
     keep = {TABLE_FILES[f] for f in fields}
     preloaded = {k: v for k, v in preloaded.items() if k in keep or (k not in files and "residuals" in names)}
-    outputs = _load(state.cfg.folder, state.cfg.out, preloaded, fields=fields)
+    outputs = _load(state.cfg.folder, state.cfg.out, preloaded, fields=fields, readable=state.read_from_out)
     outputs.quality = to_jsonable(quality)
     return outputs
