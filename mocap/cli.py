@@ -344,7 +344,13 @@ def _run_interruptibly(spec, trials, *, jobs, force, quiet, cluster=None):
                       f"{', '.join(str(p) for p in swept)}", file=sys.stderr)
             return _run_with_progress(spec, trials, jobs=jobs, force=force, quiet=quiet, cluster=cluster)
     except KeyboardInterrupt as exc:
-        _interrupted(exc, _unfinished(getattr(exc, "finished", None), len(trials)))
+        what = _unfinished(getattr(exc, "finished", None), len(trials))
+        if cluster is not None:
+            from mocap.pipeline.cluster import local_workers
+
+            if local_workers(cluster) is None:    # a running cluster: its started tasks go on (docs/cluster.md)
+                what += "; trials already running on the cluster's workers will still publish theirs"
+        _interrupted(exc, what)
 
 
 def _unfinished(finished, total) -> str:
