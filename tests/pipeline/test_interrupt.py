@@ -302,3 +302,45 @@ def test_a_signal_lost_in_a_del_method_is_silent_and_raised_again(capfd):
         with pytest.raises(Interrupted) as caught:
             signal.raise_signal(signal.SIGTERM)
         assert caught.value.signum == signal.SIGTERM
+
+
+def _stuck(started: Path, seconds: float):
+    """A trial stuck in a long computation that no signal reaches (as in a C routine)."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+    started.touch()
+    time.sleep(seconds)
+    return "finished"
+
+
+def _sleeping(started: Path, seconds: float):
+    started.touch()
+    time.sleep(seconds)          # interruptible: SIGTERM raises in it
+    return "finished"
+
+
+@posix_only
+def test_stop_workers_interrupts_the_busy_and_kills_the_stuck_after_the_grace(tmp_path):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from mocap.pipeline.interrupt import call_interruptibly, init_worker, stop_workers
+
+    pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("fork"),
+                               initializer=init_worker)
+    marks = [tmp_path / "stuck", tmp_path / "sleeping", tmp_path / "queued"]
+    futures = [pool.submit(call_interruptibly, _stuck, marks[0], 60.0),
+               pool.submit(call_interruptibly, _sleeping, marks[1], 60.0),
+               pool.submit(call_interruptibly, _sleeping, marks[2], 60.0)]
+    deadline = time.monotonic() + 120
+    while not (marks[0].exists() and marks[1].exists()):
+        assert time.monotonic() < deadline, "the workers did not start"
+        time.sleep(0.01)
+    procs = list(pool._processes.values())
+    t0 = time.monotonic()
+    stop_workers(pool, grace_s=0.5)
+    seconds = time.monotonic() - t0
+    assert not any(p.is_alive() for p in procs)
+    assert 0.45 < seconds < 30, seconds           # waited out the grace for the stuck one, then killed it
+    assert futures[1].result(timeout=0) is None   # interrupted: no result, no traceback
+    assert not marks[2].exists()                  # the queued call never ran
+    assert futures[0].done() and futures[0].exception(timeout=0) is not None    # killed: the pool is broken
