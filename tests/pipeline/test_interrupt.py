@@ -10,8 +10,9 @@ published its outputs (the progress bar has counted it, other trials still to ru
 
 These tests check behaviour: the exit status, the single line, nothing left behind (files
 and processes). Their time bound (:data:`STOP_BOUND_S`) is generous, for a loaded machine;
-the stop takes well under the 2 s target here (0.2-0.6 s), and ``bench/interrupt.py``
-measures it. Before issue 24 a Ctrl-C took about 12 s and one ``kill`` about 25 s.
+the stop takes well under the 2 s target here (0.1-0.6 s), and ``bench/interrupt.py``
+measures it. Before issue 24 (bench/interrupt.py on that revision) a Ctrl-C took 15-22 s and
+one ``kill`` 8-20 s, the batch running on meanwhile, and ``kill`` exited 130.
 """
 
 from __future__ import annotations
