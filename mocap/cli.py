@@ -2,7 +2,9 @@
 
 Exit status: 0 success; 1 a batch in which some trial failed; 2 bad input or
 configuration (one line on stderr naming the file, row and field; warnings one line each
-before it); 130 interrupted (SIGINT or SIGTERM; one line; previous outputs kept).
+before it); 3 ``mocap run --strict`` with a trial whose verdict is doubtful (and none
+failed); 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM (one line; previous outputs
+kept).
 See docs/errors.md.
 """
 
@@ -41,7 +43,7 @@ def _guarded(func):
         old = warnings.showwarning
         warnings.showwarning = _warn_line
         try:
-            with warnings.catch_warnings(), signals_raise():
+            with warnings.catch_warnings(), signals_raise(final=True):
                 warnings.simplefilter("default")
                 warnings.showwarning = _warn_line
                 return func(*args, **kwargs)
@@ -72,11 +74,11 @@ def _guarded(func):
 
 
 def _interrupted(exc, what):
-    """One line for an interrupt, then exit status 130."""
-    from mocap.pipeline.interrupt import EXIT_INTERRUPTED, signal_name
+    """One line for an interrupt, then exit status 130 (SIGINT) or 143 (SIGTERM)."""
+    from mocap.pipeline.interrupt import exit_status, signal_name
 
     print(f"interrupted ({signal_name(exc)}): {what}", file=sys.stderr)
-    raise typer.Exit(EXIT_INTERRUPTED) from None
+    raise typer.Exit(exit_status(exc)) from None
 
 
 @app.command()
@@ -271,6 +273,8 @@ def run(
                                             "must see the trial folders at the same paths (docs/cluster.md)."),
     cluster: Optional[str] = typer.Option(None, "--cluster", help="local:N starts a Dask cluster of N worker "
                                           "processes on this machine (for Dask's dashboard)."),
+    strict: bool = typer.Option(False, "--strict", help="Exit with status 3 when a trial's verdict is doubtful "
+                                "(its reasons in quality.json verdict_reasons; docs/errors.md)."),
 ):
     """Run the stages of a pipeline file over one or many trials."""
     if jobs > 1:
@@ -305,6 +309,15 @@ def run(
         for r in failed:
             print(f"error: {r.reason if r.trial in r.reason else r.trial + ': ' + r.reason}", file=sys.stderr)
         raise typer.Exit(1)
+    doubtful = [r for r in results if r.verdict == "doubtful"]
+    if strict and doubtful:
+        for r in doubtful:
+            print(f"doubtful: {r.trial}: {'; '.join(r.verdict_reasons)}", file=sys.stderr)
+        raise typer.Exit(EXIT_DOUBTFUL)
+
+
+#: ``mocap run --strict``: some trial's verdict is doubtful (docs/errors.md).
+EXIT_DOUBTFUL = 3
 
 
 def one_blas_thread_per_process():
@@ -318,19 +331,42 @@ def one_blas_thread_per_process():
 
 
 def _run_interruptibly(spec, trials, *, jobs, force, quiet, cluster=None):
-    """Sweep staging folders of dead runs (one line), then run; an interrupt is one line, exit 130."""
+    """Sweep staging folders of dead runs (one line), then run; an interrupt is one line
+    saying how many trials finished, exit 130 (SIGINT) or 143 (SIGTERM)."""
     from mocap.pipeline.interrupt import signals_raise
     from mocap.pipeline.runner import sweep_stale_staging
 
     try:
-        with signals_raise():
+        with signals_raise(final=True):
             swept = sweep_stale_staging(trials)
             if swept:
                 print(f"note: removed {len(swept)} staging folder(s) left by interrupted runs: "
                       f"{', '.join(str(p) for p in swept)}", file=sys.stderr)
             return _run_with_progress(spec, trials, jobs=jobs, force=force, quiet=quiet, cluster=cluster)
     except KeyboardInterrupt as exc:
-        _interrupted(exc, "unfinished trials were not published; their previous outputs in out/ were kept")
+        what = _unfinished(getattr(exc, "finished", None), len(trials))
+        if cluster is not None:
+            from mocap.pipeline.cluster import local_workers
+
+            if local_workers(cluster) is None:    # a running cluster: its started tasks go on (docs/cluster.md)
+                what += "; trials already running on the cluster's workers will still publish theirs"
+        _interrupted(exc, what)
+
+
+def _unfinished(finished, total) -> str:
+    """What an interrupt of a batch left: how many trials finished, the others' outputs kept."""
+    if finished is None:
+        return "unfinished trials were not published; their previous outputs in out/ were kept"
+    n, rest = len(finished), total - len(finished)
+    if total == 1 and rest == 1:
+        return "the trial was not published; its previous outputs in out/ were kept"
+    of = f"{n} of {total} trial{'s' if total != 1 else ''} finished"
+    if rest == 0:
+        return f"{of}; nothing was left unpublished"
+    if n == 0:
+        return f"{of}; their previous outputs in out/ were kept"
+    return (f"{of}; the other {rest} {'was' if rest == 1 else 'were'} not published, "
+            f"{'its' if rest == 1 else 'their'} previous outputs in out/ were kept")
 
 
 def _cluster_target(scheduler, cluster, jobs):
@@ -375,16 +411,16 @@ def _print_results(results):
     from rich.table import Table
 
     table = Table(show_edge=False, pad_edge=False, box=None)
-    for col in ("trial", "status", "reason"):
-        table.add_column(col)
+    for col in ("trial", "status", "verdict", "n_warnings", "reason"):
+        table.add_column(col, justify="right" if col == "n_warnings" else "left")
     keys = []
     for r in results:
         keys += [k for k in r.figures if k not in keys]
     for k in keys:
         table.add_column(k, justify="right")
     for r in results:
-        reason = r.reason if len(r.reason) <= 60 else r.reason[:57] + "..."
-        table.add_row(r.trial, r.status, reason, *[_fmt(r.figures.get(k)) for k in keys])
+        reason = r.first_reason if len(r.first_reason) <= 60 else r.first_reason[:57] + "..."
+        table.add_row(r.trial, r.status, r.verdict, str(r.n_warnings), reason, *[_fmt(r.figures.get(k)) for k in keys])
     Console(width=200).print(table)
 
 
@@ -397,7 +433,8 @@ def _write_batch_table(path, results):
 
     rows = []
     for r in results:
-        row = {"trial": r.trial, "status": r.status, "reason": r.reason, **r.figures}
+        row = {"trial": r.trial, "status": r.status, "verdict": r.verdict, "n_warnings": r.n_warnings,
+               "reason": r.first_reason, **r.figures}
         m = Path(r.trial) / "out" / "metrics.json"
         if m.is_file():
             try:

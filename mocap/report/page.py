@@ -373,13 +373,31 @@ def _section_metrics(o: _Outputs) -> str:
         why = _skipped_stages(o.quality or {}).get("metrics")
         return (f"<section id='metrics'><h2>Skill metrics</h2><p>Not computed: {html.escape(why)}.</p></section>"
                 if why else "")
-    keys = [k for k, v in m.items() if k not in ("format", "trial", "definitions", "signal")
-            and not isinstance(v, (dict, list))]
-    per = {str(n): _d(v) for n, v in _d(m.get("markers")).items()}
-    rows = [(*_metric_label(k), _g(m[k], 4) if _num(m[k]) else _f(m[k]),
-             *(_g(v.get(k), 4) if _num(v.get(k)) else _f(v.get(k)) for v in per.values())) for k in keys]
     sig = f" of the {html.escape(str(m['signal']))}" if m.get("signal") else ""
     ref = f" Definitions: {html.escape(str(m['definitions']))}." if m.get("definitions") else ""
+    keys = [k for k, v in m.items() if k not in ("format", "trial", "definitions", "signal", "raw_and_corrected")
+            and not isinstance(v, (dict, list))]
+    per = {str(n): _d(v) for n, v in _d(m.get("markers")).items()}
+    corrected = "path_length_corrected_m" in m
+
+    def label(k):
+        name, unit = _metric_label(k)
+        if k in ("path_length_m", "mean_speed_m_s"):
+            name += " (raw, noise included)"
+        elif "_corrected" in k:
+            name = name.replace(" corrected", " (bias-corrected)")
+        return name, unit
+
+    rows = [(*label(k), _g(m[k], 4) if _num(m[k]) else _f(m[k]),
+             *(_g(v.get(k), 4) if _num(v.get(k)) else _f(v.get(k)) for v in per.values())) for k in keys]
+    if corrected:
+        ref += (" Path length and mean speed are given twice: raw, as measured (noise lengthens them), and "
+                "bias-corrected, the raw value minus the expected excess the noise adds (noise bias), with an SD "
+                "that includes the correction's own uncertainty (docs/uncertainty.md §6). Compare trials with "
+                "the corrected values.")
+    elif "path_length_m" in m or "mean_speed_m_s" in m:
+        ref += (" Path length and mean speed are raw, as measured: the noise lengthens them, and no "
+                "bias-corrected values were computed (they need the uncertainty, docs/uncertainty.md §6).")
     head = ("metric", "unit", str(m.get("signal", "value")), *(f"marker {n}" for n in per))
     return (f"<section id='metrics'><h2>Skill metrics</h2><p>From metrics.json{sig}.{ref}</p>"
             + _table(head, rows) + "</section>")
@@ -411,6 +429,8 @@ td:first-child,th:first-child{text-align:left}table.kv td:last-child,table.kv th
 .warn{color:#a40000}figure{margin:1.5em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:.92em;color:#444}nav a{margin-right:.8em}pre{background:#f7f7f7;padding:.6em;overflow:auto;
 font-size:.8em}
+.verdict{font-size:1.1em;padding:.3em .6em;border-left:6px solid #999}.verdict p{margin:.2em 0}
+.verdict-ok{border-color:#2ca02c}.verdict-doubtful{border-color:#d62728;background:#fff3f3}
 """
 
 
@@ -456,10 +476,28 @@ def _page(o: _Outputs, figures, skipped, notes) -> str:
             "<meta name='viewport' content='width=device-width, initial-scale=1'>"
             f"<title>mocap report: {html.escape(name)}</title><style>{_CSS}</style>"
             f"<script>{_SCRIPT}</script></head>\n<body>"
-            f"<h1>Trial report: {html.escape(name)}</h1>"
+            f"{_verdict_line(o.quality)}<h1>Trial report: {html.escape(name)}</h1>"
             f"<p>Written by mocap {html.escape(__version__)} from the files in <code>{html.escape(name)}/out/</code>. "
             "Data are SI (m, s, rad); the tables show small lengths in mm where the header says so.</p>"
             f"<nav>{nav}</nav>\n" + "\n".join(s for s in sections if s) + raw + "\n</body></html>\n")
+
+
+def _verdict_line(q) -> str:
+    """The page's first line: the trial's verdict (quality.json ``verdict``) and its reasons."""
+    q = _d(q)
+    verdict = q.get("verdict")
+    if verdict not in ("ok", "doubtful", "failed"):
+        text = ("no quality.json" if not q else
+                "not recorded (quality.json of an earlier mocap version: run the pipeline again)")
+        return f"<p id='verdict' class='verdict'>Verdict: {html.escape(text)}</p>"
+    reasons = [str(r) for r in q.get("verdict_reasons") or []]
+    if not reasons:
+        return ("<p id='verdict' class='verdict verdict-ok'>Verdict: <b>ok</b> (no rule of docs/formats.md "
+                "\"The verdict\" broken)</p>")
+    items = "".join(f"<li>{html.escape(r)}</li>" for r in reasons)
+    return (f"<div id='verdict' class='verdict verdict-{html.escape(verdict)}'><p>Verdict: <b>{html.escape(verdict)}"
+            f"</b>: {html.escape(reasons[0])}" + (f" (and {len(reasons) - 1} more)" if len(reasons) > 1 else "")
+            + f"</p><ul id='verdict-reasons'>{items}</ul></div>")
 
 
 def _png_size(png: bytes) -> tuple[int, int]:
