@@ -192,7 +192,7 @@ def read_c3d(path) -> C3DPoints:
         raise InputFileError(path, "the parameter section holds no parameters (no POINT:LABELS, POINT:UNITS, "
                                    "...); the 3D points cannot be named")
     if "POINT" not in params:
-        raise InputFileError(path, "no POINT parameter group: not a C3D file with 3D points")
+        raise InputFileError(path, "no POINT parameter group: no 3D points in the file (analog-only C3D?)")
     point = params["POINT"]
     if lay["data_start"] < 2 and _scalar(point.get("DATA_START")):  # header word 9 left 0
         lay = dict(lay, data_start=int(_scalar(point["DATA_START"])) % 65536)
