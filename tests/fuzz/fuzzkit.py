@@ -153,7 +153,8 @@ def mutated(draw, seed: bytes, *, binary: bool = False):
             spans = [m.span() for m in pattern.finditer(bytes(data))]
             if not spans:
                 continue
-            a, b = draw(st.sampled_from(spans[:2000]))
+            # header words (the first ones) as often as any other
+            a, b = draw(st.one_of(st.sampled_from(spans[:40]), st.sampled_from(spans[:2000])))
             if binary:        # keep the length, so that offsets stay right
                 new = draw(st.sampled_from(WORDS + HUGE)).ljust(b - a, b" ")[: b - a]
             elif op == "huge":
