@@ -90,6 +90,8 @@ def read_calibration_data(path, *, camera_names=None) -> dict:
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
+        except UnicodeDecodeError:
+            raise InputFileError(path, "not a text (UTF-8) JSON file") from None
         except json.JSONDecodeError as exc:
             raise InputFileError(path, f"not valid JSON ({exc.msg})", row=exc.lineno) from None
         if not isinstance(data, dict):
@@ -111,19 +113,23 @@ def read_dltdv_coefficients(path) -> np.ndarray:
     """
     path = check_input_file(path)
     rows = []
-    with open(path, encoding="utf-8") as fh:
-        for i, line in enumerate(fh, start=1):
-            if not line.strip():
-                continue
-            cells = [c.strip() for c in line.strip().split(",")]
-            try:
-                rows.append([float(c) for c in cells])
-            except ValueError:
-                bad = next(c for c in cells if not _is_float(c))
-                raise InputFileError(path, f"'{bad}' is not a number (expected 11 rows of DLT coefficients, "
-                                           "one column per camera)", row=i) from None
-            if len(rows[-1]) != len(rows[0]):
-                raise InputFileError(path, f"{len(rows[-1])} values, expected {len(rows[0])} like row 1", row=i)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            lines = list(fh)
+    except UnicodeDecodeError:
+        raise InputFileError(path, "not a text (UTF-8) CSV file of DLT coefficients") from None
+    for i, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        cells = [c.strip() for c in line.strip().split(",")]
+        try:
+            rows.append([float(c) for c in cells])
+        except ValueError:
+            bad = next(c for c in cells if not _is_float(c))
+            raise InputFileError(path, f"'{bad}' is not a number (expected 11 rows of DLT coefficients, "
+                                       "one column per camera)", row=i) from None
+        if len(rows[-1]) != len(rows[0]):
+            raise InputFileError(path, f"{len(rows[-1])} values, expected {len(rows[0])} like row 1", row=i)
     if len(rows) != 11:
         raise InputFileError(path, f"{len(rows)} rows, expected 11 (L1..L11, one column per camera)")
     arr = np.array(rows).T

@@ -98,10 +98,11 @@ class Mutant:
         return f"Mutant({self.name!r}, {len(self.data)} bytes, ops={self.ops})"
 
 
-def mutants(named_seeds, *, binary: bool = False):
+@st.composite
+def mutants(draw, named_seeds, *, binary: bool = False):
     """A seed of ``named_seeds`` ((name, bytes) pairs), mutated (:func:`mutated`)."""
-    return st.sampled_from(named_seeds).flatmap(
-        lambda s: mutated(s[1], binary=binary).map(lambda r: Mutant(s[0], *r)))
+    name, seed = named_seeds[draw(st.integers(0, len(named_seeds) - 1))]
+    return Mutant(name, *draw(mutated(seed, binary=binary)))
 
 
 @st.composite
@@ -115,14 +116,14 @@ def mutated(draw, seed: bytes, *, binary: bool = False):
     done = []
     ops = ["truncate", "bytes", "bitflip", "delete", "repeat", "insert", "word", "huge"]
     ops += ["int16", "float32", "int16", "float32"] if binary else ["lines", "lines"]
-    for _ in range(draw(st.integers(1, 3), label="n_mutations")):
-        op = draw(st.sampled_from(ops), label="op")
+    for _ in range(draw(st.integers(1, 3))):
+        op = draw(st.sampled_from(ops))
         n = len(data)
         if n == 0:
             data = bytearray(draw(st.sampled_from(WORDS)))
             done.append(f"empty file -> {bytes(data)!r}")
             continue
-        pos = draw(_position(seed, n, binary), label="at")
+        pos = draw(_position(seed, n, binary))
         if op == "truncate":
             del data[pos:]
             done.append(f"truncated at {pos}")
@@ -150,7 +151,8 @@ def mutated(draw, seed: bytes, *, binary: bool = False):
             done.append(f"inserted {new!r} at {pos}")
         elif op in ("word", "huge"):
             pattern = _NUMBER if op == "huge" else _TOKEN
-            spans = [m.span() for m in pattern.finditer(bytes(data))]
+            # (binary files: the header and parameter section, in the first blocks)
+            spans = [m.span() for m in pattern.finditer(bytes(data[:65536] if binary else data))]
             if not spans:
                 continue
             # header words (the first ones) as often as any other
@@ -187,7 +189,7 @@ def mutated(draw, seed: bytes, *, binary: bool = False):
             else:
                 v = draw(st.one_of(st.sampled_from(FLOAT32), st.floats(width=32)))
                 raw = struct.pack("<f", v)
-            big = draw(st.booleans(), label="big_endian")
+            big = draw(st.booleans())
             if big:
                 raw = raw[::-1]
             data[pos:pos + len(raw)] = raw
