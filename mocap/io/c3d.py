@@ -366,16 +366,24 @@ def _parameter_value(buf: bytes, at: int, lay: dict, end: int):
         return None
     raw = buf[start:start + nbytes]
     if ptype == -1:
-        text = raw.decode("latin-1")
         if len(dims) <= 1:
-            return [text]
+            return [_decode_text(raw)]
         w = dims[0]
-        return [text[i:i + w] for i in range(0, len(text), w)] if w else []
+        return [_decode_text(raw[i:i + w]) for i in range(0, len(raw), w)] if w else []
     if ptype == 1:
         return np.frombuffer(raw, dtype=np.uint8).copy()
     if ptype == 2:
         return np.frombuffer(raw, dtype=lay["endian"] + "i2").astype(np.int64)
     return _floats(raw, lay["processor"])
+
+
+def _decode_text(raw: bytes) -> str:
+    """A character parameter's entry: UTF-8 (what ezc3d, and so :func:`write_c3d`, writes)
+    when it decodes as UTF-8, else Latin-1 (older files; every byte is a character)."""
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")
 
 
 def _param(group, name, default=None):

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..core.errors import InputFileError
 from .atomic import atomic_write, write_json_atomic, write_text_atomic
-from .tables import check_input_file, first_duplicate, read_csv_checked
+from .tables import _csv_field, check_input_file, first_duplicate, read_csv_checked
 
 OBJECT_HEADER = "marker,x_m,y_m,z_m"
 
@@ -60,7 +60,9 @@ def read_object(path):
 
 
 def write_object(path, names, points) -> None:
-    lines = [OBJECT_HEADER] + [f"{n},{p[0]:.9g},{p[1]:.9g},{p[2]:.9g}" for n, p in zip(names, np.asarray(points))]
+    # a name holding a comma or a quote is quoted, as the csv module does
+    lines = [OBJECT_HEADER] + [f"{_csv_field(str(n))},{p[0]:.9g},{p[1]:.9g},{p[2]:.9g}"
+                               for n, p in zip(names, np.asarray(points))]
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 

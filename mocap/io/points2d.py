@@ -105,6 +105,9 @@ def read_xypts(path, *, image_height_px: float | None = None, marker_names=None)
         if not m:
             raise InputFileError(path, "expected DLTdv columns named like 'pt1_cam1_X'", field=col)
         parsed.append((int(m.group(1)), int(m.group(2)), m.group(3).upper()))
+        if parsed[-1][0] < 1 or parsed[-1][1] < 1:
+            raise InputFileError(path, "points and cameras are numbered from 1 (pt1_cam1_X)", field=col)
+    _check_numbering(path, parsed)
     df = read_csv_checked(path, required=header, numeric=header)
     n_pt = max(p for p, _, _ in parsed)
     n_cam = max(c for _, c, _ in parsed)
@@ -127,6 +130,21 @@ def read_xypts(path, *, image_height_px: float | None = None, marker_names=None)
     if image_height_px is not None:
         uv[..., 1] = float(image_height_px) - uv[..., 1]
     return Observations2D(tuple(f"cam{c}" for c in range(1, n_cam + 1)), tuple(names), np.arange(T), uv)
+
+
+def _check_numbering(path, parsed) -> None:
+    """Every point of every camera up to the highest numbers must have a column: a number
+    far beyond the columns (``pt99999999_cam1_X``, a typo) is refused here, naming the first
+    column missing, before an array of that many points is allocated."""
+    have = {(p, c) for p, c, _ in parsed}
+    n_pt, n_cam = max(p for p, _ in have), max(c for _, c in have)
+    if n_pt * n_cam <= len(have):
+        return
+    for c in range(1, n_cam + 1):                  # at most len(have) + 1 steps to the first gap
+        for p in range(1, n_pt + 1):
+            if (p, c) not in have:
+                raise InputFileError(path, "missing column (every point needs X and Y for every camera)",
+                                     field=f"pt{p}_cam{c}_X")
 
 
 def write_points2d(obs: Observations2D, path) -> None:

@@ -216,6 +216,11 @@ def check_input_file(path) -> Path:
     return path
 
 
+#: Cells pandas reads as missing by default (its documented list), and ours.
+_NA_CELLS = ["", "#N/A", "#N/A N/A", "#NA", "-1.#IND", "-1.#QNAN", "-NaN", "-nan", "1.#IND", "1.#QNAN", "<NA>", "N/A",
+             "NA", "NULL", "NaN", "None", "n/a", "nan", "null"]
+
+
 def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optional=(), allow_empty_numeric=True,
                      header=None, categorical=False):
     """Read a CSV with a header and check its columns and values.
@@ -247,17 +252,23 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     path = check_input_file(path)
     dtypes = {c: "category" if categorical else str for c in text}
     data = path.read_bytes()
+    # skipinitialspace only acts on spaces: a file without any parses the same without it, a
+    # third faster
+    options = dict(dtype=dtypes, skipinitialspace=b" " in data, keep_default_na=True,
+                   na_values=["", "NaN", "nan", "NA"])
     try:
-        # skipinitialspace only acts on spaces: a file without any parses the same without
-        # it, a third faster
-        df = pd.read_csv(io.BytesIO(data), dtype=dtypes, skipinitialspace=b" " in data, keep_default_na=True,
-                         na_values=["", "NaN", "nan", "NA"])
+        df = pd.read_csv(io.BytesIO(data), **options)
     except pd.errors.EmptyDataError:
         raise InputFileError(path, "empty file") from None
     except pd.errors.ParserError as exc:
         raise InputFileError(path, f"not a valid CSV table ({str(exc).strip().splitlines()[-1]})") from None
     except UnicodeDecodeError:
         raise InputFileError(path, "not a text CSV file") from None
+    if any(str(c).strip() in text and df[c].isna().any() for c in df.columns):
+        # a name that pandas reads as missing ("NA", "None", "null") is a name: the text
+        # columns read again as written (an empty cell is then "", refused below)
+        others = {c: _NA_CELLS for c in df.columns if str(c).strip() not in text}
+        df = pd.read_csv(io.BytesIO(data), **{**options, "keep_default_na": False, "na_values": others})
     df.columns = [str(c).strip() for c in df.columns]
     for col in required:
         if col not in df.columns:
