@@ -233,10 +233,10 @@ class CameraSet:
         data = read_calibration_data(path, camera_names=camera_names)
         try:
             cams = cls.from_dict(data)
-        except MocapValueError as exc:
+            if image_height_px is not None and data.get("format") == "dltdv":
+                cams = CameraSet(cams.names, flip_image_origin(cams.dlt, image_height_px), cams.info)
+        except MocapValueError as exc:   # the cameras, as converted, are the file's
             raise InputFileError(path, str(exc).removeprefix("calibration: ")) from None
-        if image_height_px is not None and data.get("format") == "dltdv":
-            cams = CameraSet(cams.names, flip_image_origin(cams.dlt, image_height_px), cams.info)
         return cams
 
     @classmethod

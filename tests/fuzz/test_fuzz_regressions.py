@@ -139,3 +139,14 @@ def test_c3d_latin1_label(tmp_path):
     at = data.index(b"M1", 512)
     path.write_bytes(data[:at] + "é".encode("latin-1") + data[at + 1:])   # "é1", one byte
     assert read_c3d(path).markers3d.markers == ("é1",)
+
+
+def test_dltdv_coefficients_degenerate_after_origin_flip(tmp_path):
+    """test_dltdv_coefficients (profile deep): L9 of camera 1 changed from 0 to 99999999; with
+    ``image_height_px`` the converted camera is degenerate, and ``CameraSet.load`` raised the
+    camera's MocapValueError without naming the file."""
+    from mocap.camera.cameraset import CameraSet
+
+    path = tmp_path / "coefs.csv"
+    path.write_bytes(b"400,400\n0,0\n160,160\n420,220\n0,0\n400,400\n120,120\n240,240\n99999999,0\n0,0\n0.5,0.5\n")
+    _refused(lambda p: CameraSet.load(p, image_height_px=480.0), path, "describe no camera")
