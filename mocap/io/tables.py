@@ -264,11 +264,15 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
         raise InputFileError(path, f"not a valid CSV table ({str(exc).strip().splitlines()[-1]})") from None
     except UnicodeDecodeError:
         raise InputFileError(path, "not a text CSV file") from None
-    if any(str(c).strip() in text and df[c].isna().any() for c in df.columns):
-        # a name that pandas reads as missing ("NA", "None", "null") is a name: the text
-        # columns read again as written (an empty cell is then "", refused below)
+    if not all(_as_written(df[c]) for c in df.columns if str(c).strip() in text):
+        # names pandas did not keep as written ("NA", "None", "null" read as missing, "01" as
+        # the category 1): the text columns read again as plain text (an empty cell is then
+        # "", refused below)
         others = {c: _NA_CELLS for c in df.columns if str(c).strip() not in text}
-        df = pd.read_csv(io.BytesIO(data), **{**options, "keep_default_na": False, "na_values": others})
+        df = pd.read_csv(io.BytesIO(data), **{**options, "dtype": {c: str for c in text}, "keep_default_na": False,
+                                              "na_values": others})
+        if categorical:
+            df = df.astype({c: "category" for c in df.columns if str(c).strip() in text})
     df.columns = [str(c).strip() for c in df.columns]
     for col in required:
         if col not in df.columns:
@@ -285,6 +289,16 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     for col in [c for c in text if c in present]:
         df[col] = _stripped_names(df[col], path, col)
     return df
+
+
+def _as_written(s) -> bool:
+    """Whether a text column holds its cells as written: no cell read as missing, and the
+    categories (when categorical) text, not numbers that pandas inferred."""
+    import pandas as pd
+
+    if s.isna().any():
+        return False
+    return not isinstance(s.dtype, pd.CategoricalDtype) or pd.api.types.is_string_dtype(s.cat.categories)
 
 
 def _stripped_names(s, path, col):

@@ -150,3 +150,19 @@ def test_dltdv_coefficients_degenerate_after_origin_flip(tmp_path):
     path = tmp_path / "coefs.csv"
     path.write_bytes(b"400,400\n0,0\n160,160\n420,220\n0,0\n400,400\n120,120\n240,240\n99999999,0\n0,0\n0.5,0.5\n")
     _refused(lambda p: CameraSet.load(p, image_height_px=480.0), path, "describe no camera")
+
+
+@pytest.mark.parametrize("name", ["00", "01", "1.50", "1e5", "-3"])
+def test_names_that_look_like_numbers_round_trip(tmp_path, name):
+    """test_points2d_round_trip (profile deep): a marker named ``00`` came back as ``0`` (the
+    categorical columns of points2d.csv had their categories inferred as numbers), so
+    cameras named ``01``, ``02`` would not have matched their calibration."""
+    import numpy as np
+
+    from mocap.core.types import Observations2D
+    from mocap.io.points2d import read_points2d, write_points2d
+
+    obs = Observations2D((name, "02"), (name,), np.array([0]), np.ones((2, 1, 1, 2)))
+    write_points2d(obs, tmp_path / "points2d.csv")
+    back = read_points2d(tmp_path / "points2d.csv")
+    assert back.cameras == (name, "02") and back.markers == (name,)

@@ -47,7 +47,7 @@ def markers3d_tables(draw, *, max_frames=12, names_strategy=None, coords=None):
     T, M = draw(st.integers(1, max_frames)), len(mk)
     rate = draw(RATES)
     f0 = draw(st.integers(0, 5000))
-    coords = coords or st.floats(-10.0, 10.0, allow_nan=False)
+    coords = st.floats(-10.0, 10.0, allow_nan=False) if coords is None else coords
     pts = np.array(draw(st.lists(coords, min_size=T * M * 3, max_size=T * M * 3)), float).reshape(T, M, 3)
     gap = np.array(draw(st.lists(st.booleans(), min_size=T * M, max_size=T * M))).reshape(T, M)
     pts[gap] = np.nan
