@@ -37,7 +37,7 @@ TIME_LIMIT_S = 2.0
 _COMMON = dict(deadline=timedelta(seconds=TIME_LIMIT_S), print_blob=True,
                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                       HealthCheck.data_too_large])
-settings.register_profile("ci", max_examples=60, derandomize=True, database=None, **_COMMON)
+settings.register_profile("ci", max_examples=80, derandomize=True, database=None, **_COMMON)
 settings.register_profile("deep", max_examples=3000, derandomize=False, **_COMMON)
 PROFILE = os.environ.get("MOCAP_FUZZ_PROFILE", "ci")
 #: Decorator: the fuzz tests' settings (the chosen profile; other tests are not affected).
