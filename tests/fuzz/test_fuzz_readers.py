@@ -183,3 +183,18 @@ def test_every_seed_reads(tmp_path, group):
         path = folder / name
         path.write_bytes(data)
         assert readers[group](path) is not None, name
+
+
+def test_corpus_is_small_and_documented():
+    """Every seed file of tests/data/fuzz_corpus/ is under 50 kB and named in its README.md
+    (which says where it comes from), and every file the README names is there."""
+    import re
+
+    from fuzzkit import CORPUS
+
+    files = {p.name for p in CORPUS.iterdir() if p.is_file() and p.name not in ("README.md", "make_corpus.py")}
+    readme = (CORPUS / "README.md").read_text(encoding="utf-8")
+    listed = set(re.findall(r"^\| `([^`]+)` \|", readme, flags=re.M))
+    assert files == listed, (files - listed, listed - files)
+    for name in files:
+        assert (CORPUS / name).stat().st_size < 50_000, name
