@@ -149,8 +149,9 @@ def load_pipeline(name_or_path) -> Pipeline:
         if not isinstance(st, dict) or "stage" not in st:
             raise InputFileError(path, "each [[stages]] table needs a 'stage' name", field=where)
         name = st["stage"]
-        if name not in STEPS:
-            raise InputFileError(path, f"unknown stage {name!r}{did_you_mean(name, STEPS)}; known: {', '.join(STEPS)}",
+        if not isinstance(name, str) or name not in STEPS:   # (a list is no name, and unhashable)
+            hint = did_you_mean(name, STEPS) if isinstance(name, str) else ""
+            raise InputFileError(path, f"unknown stage {name!r}{hint}; known: {', '.join(STEPS)}",
                                  field=f"{where}.stage")
         params = {k: v for k, v in st.items() if k != "stage"}
         allowed = _keyword_parameters(STEPS[name])

@@ -166,3 +166,13 @@ def test_names_that_look_like_numbers_round_trip(tmp_path, name):
     write_points2d(obs, tmp_path / "points2d.csv")
     back = read_points2d(tmp_path / "points2d.csv")
     assert back.cameras == (name, "02") and back.markers == (name,)
+
+
+def test_pipeline_stage_name_not_a_string(tmp_path):
+    """Found by reading load_pipeline while writing the fuzzer (its mutations do not turn a
+    TOML string into a list): ``stage = ["fill"]`` raised TypeError (unhashable type: 'list')."""
+    from mocap.pipeline.runner import load_pipeline
+
+    path = tmp_path / "p.toml"
+    path.write_text('[[stages]]\nstage = ["fill"]\n')
+    _refused(load_pipeline, path, "unknown stage ['fill']")
