@@ -216,7 +216,7 @@ def read_trc(path) -> TRCMarkers:
     try:
         rate = float(head["DataRate"])
         n_markers = int(float(head["NumMarkers"]))
-    except ValueError:
+    except (ValueError, OverflowError):          # OverflowError: NumMarkers "inf"
         raise InputFileError(path, "DataRate and NumMarkers must be numbers", row=3) from None
     if not (np.isfinite(rate) and rate > 0):
         raise InputFileError(path, f"DataRate must be positive, got {head['DataRate']}", row=3, field="DataRate")
@@ -263,12 +263,21 @@ def read_trc(path) -> TRCMarkers:
     pts[~np.isfinite(pts).all(axis=2)] = np.nan
 
     n_frames_hdr = head.get("NumFrames", "")
-    if n_frames_hdr and n_frames_hdr.replace(".", "", 1).isdigit() and int(float(n_frames_hdr)) != T:
+    if _whole_number(n_frames_hdr) not in (None, T):
         warnings.warn(f"{path}: header NumFrames is {n_frames_hdr} but the file has {T} data rows; "
                       "the rows are used", MocapWarning, stacklevel=2)
     m3d = Markers3D(frames=frames, time_s=time, markers=tuple(names), points_m=pts,
                     residual_px=np.full((T, n_markers), np.nan), n_cameras=np.full((T, n_markers), -1, np.int64))
     return TRCMarkers(markers3d=m3d, rate_hz=rate, units=units, header=head)
+
+
+def _whole_number(text: str) -> int | None:
+    """A header count written as a number (``652``, ``652.0``), else None (empty, ``²``, ``inf``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return int(value) if math.isfinite(value) else None
 
 
 def _to_float_grid(path, grid: np.ndarray, row_numbers, fields) -> np.ndarray:

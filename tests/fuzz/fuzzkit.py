@@ -22,6 +22,7 @@ import warnings
 from datetime import timedelta
 from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
@@ -62,9 +63,17 @@ def real(*relative: str) -> list[Path]:
     return [REAL_DATA / r for r in relative if (REAL_DATA / r).is_file()]
 
 
-def seeds(paths) -> list[tuple[str, bytes]]:
-    """(name, bytes) of each seed file, read once at collection."""
-    return [(p.name, p.read_bytes()) for p in paths]
+class Seeds(list):
+    """(name, bytes) of each seed file, read once at collection; its repr is the names (the
+    strategies' reprs hold it: not megabytes of bytes)."""
+
+    def __repr__(self):
+        return f"Seeds({[name for name, _ in self]})"
+
+
+def seeds(paths) -> Seeds:
+    """The seed files ``paths``, read."""
+    return Seeds((p.name, p.read_bytes()) for p in paths)
 
 
 # --------------------------------------------------------------------------------------
@@ -228,3 +237,46 @@ def check_reader(read, path: Path, *, names=None):
         assert any(n in msg for n in names), f"{type(exc).__name__} does not name the file {names}: {msg!r}"
         assert "\n" not in msg.strip(), f"not one line: {msg!r}"
     return result
+
+
+# --------------------------------------------------------------------------------------
+# the guard (an autouse fixture: the fuzz test modules import it; a conftest.py here would
+# shadow tests/conftest.py for the modules that import from it)
+# --------------------------------------------------------------------------------------
+#: Address space a fuzz test may add to what the process already holds.
+EXTRA_BYTES = 3 * 2**30
+
+
+def _vm_size() -> int | None:
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmSize:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+@pytest.fixture(autouse=True)
+def memory_cap():
+    """A reader that takes a huge count at its word fails with a MemoryError instead of
+    filling the machine's memory: the address space is capped while a fuzz test runs (Linux)."""
+    try:
+        import resource
+    except ImportError:          # not a Unix
+        yield
+        return
+    size = _vm_size()
+    if size is None:
+        yield
+        return
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    cap = size + EXTRA_BYTES
+    if hard != resource.RLIM_INFINITY:
+        cap = min(cap, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))

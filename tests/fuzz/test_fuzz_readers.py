@@ -14,6 +14,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import given
 
+from fuzzkit import memory_cap  # noqa: F401  (autouse fixture)
 from fuzzkit import FUZZ, REPO, check_reader, corpus, mutants, real, seeds
 
 POINTS2D = seeds(corpus("points2d.csv"))

@@ -7,6 +7,7 @@ the code before its fix (the commit that added it says so).
 from __future__ import annotations
 
 import pytest
+from fuzzkit import memory_cap  # noqa: F401  (autouse fixture)
 
 from mocap.core.errors import InputFileError
 
@@ -176,3 +177,53 @@ def test_pipeline_stage_name_not_a_string(tmp_path):
     path = tmp_path / "p.toml"
     path.write_text('[[stages]]\nstage = ["fill"]\n')
     _refused(load_pipeline, path, "unknown stage ['fill']")
+
+
+def _trc_with_header_values(tmp_path, **values):
+    """The corpus TRC with some of line 3's header values replaced."""
+    from fuzzkit import CORPUS
+
+    lines = (CORPUS / "markers3d.trc").read_text(encoding="utf-8").split("\n")
+    keys, vals = lines[1].split("\t"), lines[2].split("\t")
+    for k, v in values.items():
+        vals[keys.index(k)] = v
+    lines[2] = "\t".join(vals)
+    path = tmp_path / "markers3d.trc"
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
+
+
+def test_trc_num_markers_inf(tmp_path):
+    """test_markers3d_trc (profile deep): NumMarkers ``3`` changed to ``inf`` raised
+    OverflowError (cannot convert float infinity to integer) from read_trc."""
+    from mocap.io.opensim import read_trc
+
+    _refused(read_trc, _trc_with_header_values(tmp_path, NumMarkers="inf"), "NumMarkers must be numbers")
+
+
+def test_trc_num_frames_not_a_number(tmp_path):
+    """Found by reading read_trc beside the finding above: a NumFrames of ``²`` (a digit to
+    str.isdigit, not to float) raised ValueError; ``inf`` would have raised OverflowError.
+    NumFrames is only compared with the rows, so the file reads (without the warning)."""
+    import warnings
+
+    from mocap.io.opensim import read_trc
+
+    for value in ("²", "inf", "1e999"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            trc = read_trc(_trc_with_header_values(tmp_path, NumFrames=value))
+        assert trc.markers3d.points_m.shape[:2] == (12, 3)
+
+
+def test_memory_cap_is_on():
+    """The guard of fuzzkit.memory_cap is active in these modules (Linux): the 53.6 GiB of the
+    xypts finding above fail as a MemoryError, not by filling the machine."""
+    resource = pytest.importorskip("resource")
+    import numpy as np
+
+    if not open("/proc/self/status").read().count("VmSize"):
+        pytest.skip("no /proc/self/status")
+    assert resource.getrlimit(resource.RLIMIT_AS)[0] != resource.RLIM_INFINITY
+    with pytest.raises(MemoryError):
+        np.full((99999999, 12, 3, 2), np.nan)

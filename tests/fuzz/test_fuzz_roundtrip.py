@@ -13,6 +13,7 @@ import numpy as np
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
+from fuzzkit import memory_cap  # noqa: F401  (autouse fixture)
 from fuzzkit import ROUND_TRIP
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "io"))
