@@ -18,6 +18,7 @@ MODULES = [
     "mocap.conditioning.gaps",
     "mocap.conditioning.metrics",
     "mocap.core.hints",
+    "mocap.core.types",
     "mocap.core.timegrid",
     "mocap.pipeline.verdict",
     "mocap.robot.tool",

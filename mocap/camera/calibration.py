@@ -17,6 +17,7 @@ import numpy as np
 from mocap.camera.cameraset import CameraSet
 from mocap.camera.dlt import DLTSolution, decompose_dlt, solve_dlt
 from mocap.core.errors import MocapValueError
+from mocap.core.types import short_repr
 
 
 #: Largest control-object extent (m) taken as a lab volume; beyond, the file's unit is
@@ -56,7 +57,7 @@ def check_camera_distances(object_points, centers_m, camera_names) -> None:
                               "not in metres (millimetres?); convert them, or name the columns x_mm,y_mm,z_mm")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class CalibrationResult:
     """Calibrated cameras and their quality figures.
 
@@ -74,6 +75,8 @@ class CalibrationResult:
     leave_one_out_rms_m : float or None
         None when no control point can be left out (a camera would drop below 6).
     """
+
+    __repr__ = short_repr          # class, shapes, names: not the data
 
     cameras: CameraSet
     solutions: tuple

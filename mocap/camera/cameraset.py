@@ -20,12 +20,13 @@ import numpy as np
 from mocap.camera.dlt import camera_center, decompose_dlt, flip_image_origin, project, projection_from_dlt
 from mocap.camera.distortion import BrownCamera
 from mocap.core.errors import InputFileError, MocapValueError
+from mocap.core.types import Observations2D, names_text
 from mocap.camera.triangulate import Triangulation, triangulate_dlt
 
 CALIBRATION_FORMAT = "mocap.calibration/1"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class CameraSet:
     """Named DLT cameras.
 
@@ -51,6 +52,17 @@ class CameraSet:
     array([[320., 240.],
            [120., 240.]])
     >>> np.round(cams.triangulate(uv).points_m, 9) + 0.0         # back to metres
+    array([[0.  , 0.  , 0.  ],
+           [0.1 , 0.05, 0.2 ]])
+    >>> cams
+    CameraSet(cameras 2: 'left', 'right', model dlt, dlt (2, 11))
+
+    Observations carry their cameras' names, and are matched to the calibration by them
+    (a plain array is taken in the order of :attr:`names`):
+
+    >>> from mocap.core.types import Observations2D
+    >>> obs = Observations2D(("right", "left"), ("T1", "T2"), np.arange(1), uv[::-1, None])
+    >>> np.round(cams.triangulate(obs).points_m[0], 9) + 0.0     # (T, M, 3) whatever the order
     array([[0.  , 0.  , 0.  ],
            [0.1 , 0.05, 0.2 ]])
     """
@@ -110,6 +122,11 @@ class CameraSet:
     def __len__(self) -> int:
         return len(self.names)
 
+    def __repr__(self) -> str:
+        models = self.models
+        kinds = f"model {models[0]}" if len(set(models)) == 1 else f"models {', '.join(models)}"
+        return f"CameraSet(cameras {names_text(self.names)}, {kinds}, dlt {tuple(self.dlt.shape)})"
+
     # ---------------------------------------------------------------- geometry
     def project(self, points) -> np.ndarray:
         """Pixels of 3D points in every camera.
@@ -148,15 +165,58 @@ class CameraSet:
                 out[c] = lens.distort_pixels(out[c])
         return out
 
-    def triangulate(self, uv, **options) -> Triangulation:
-        """Triangulate observations ``uv`` of shape (C, ..., 2); see :func:`mocap.triangulate.triangulate_dlt`.
+    def triangulate(self, uv, *, cameras=None, **options) -> Triangulation:
+        """Triangulate observations; the options are those of :func:`mocap.camera.triangulate.triangulate_dlt`.
 
+        Parameters
+        ----------
+        uv : Observations2D or array_like, shape (C, ..., 2)
+            Pixels (NaN where not seen). An :class:`~mocap.core.types.Observations2D` is
+            matched to these cameras **by name**: its cameras may come in any order, and
+            may be fewer (a calibrated camera with no observation sees nothing); one it has
+            that is not calibrated is refused in one line. A plain array is **positional**:
+            ``uv[c]`` must be camera ``names[c]``, and nothing can check it (cameras in
+            the wrong order give large residuals, not an error); pass ``cameras`` to have
+            it matched by name too.
+        cameras : sequence of str, optional
+            The camera of each row of a plain array ``uv``.
+        **options
+            ``weighting``, ``reject_outliers``, ``gross_error_px`` ... of
+            :func:`~mocap.camera.triangulate.triangulate_dlt`.
+
+        Returns
+        -------
+        Triangulation
+            Points ``(..., 3)`` m (``(T, M, 3)`` for an Observations2D); its camera axis
+            (``used``, ``camera_residual_px``) is this set's, in the order of :attr:`names`.
+
+        Raises
+        ------
+        MocapValueError
+            Observations of a camera this set does not have, or ``uv`` that is no array of
+            pixels of these cameras.
+
+        Notes
+        -----
         Brown cameras: the observations are undistorted to the ideal pinhole first, and
         the residuals are then measured against the observed (distorted) pixels.
         """
+        if isinstance(uv, Observations2D):
+            if cameras is not None:
+                raise MocapValueError("triangulate: an Observations2D names its cameras; pass cameras= with a "
+                                      "plain array only")
+            obs = self._aligned(uv.cameras, uv.uv)
+        else:
+            try:
+                obs = np.asarray(uv, dtype=float)
+            except (TypeError, ValueError):
+                raise MocapValueError(f"triangulate: expected an Observations2D or an array (C, ..., 2) of pixels "
+                                      f"of the cameras {', '.join(map(repr, self.names))}, got "
+                                      f"{type(uv).__name__}") from None
+            if cameras is not None:
+                obs = self._aligned(tuple(str(c) for c in cameras), obs)
         if not self.has_distortion:
-            return triangulate_dlt(self.dlt, uv, **options)
-        obs = np.asarray(uv, dtype=float)
+            return triangulate_dlt(self.dlt, obs, **options)
         tri = triangulate_dlt(self.dlt, self.undistort(obs), **options)
         with np.errstate(invalid="ignore", divide="ignore"):
             cam_err = np.linalg.norm(obs - self.project(tri.points_m), axis=-1)          # (C, ...)
@@ -164,6 +224,28 @@ class CameraSet:
             resid = np.sqrt(sq.sum(axis=0) / tri.n_cameras)
         resid = np.where(tri.n_cameras >= 2, resid, np.nan)
         return replace(tri, camera_residual_px=cam_err, residual_px=resid)
+
+    def _aligned(self, names, uv) -> np.ndarray:
+        """Observations ``uv`` (len(names), ..., 2) rearranged to this set's cameras (NaN for the unseen)."""
+        uv = np.asarray(uv, dtype=float)
+        if uv.ndim < 2 or uv.shape[0] != len(names) or uv.shape[-1] != 2:
+            raise MocapValueError(f"triangulate: observations must be (C, ..., 2) with C = {len(names)} cameras "
+                                  f"({', '.join(map(repr, names))}), got shape {uv.shape}")
+        if len(set(names)) != len(names):
+            raise MocapValueError(f"triangulate: camera names listed twice in {list(names)}")
+        unknown = [c for c in names if c not in self.names]
+        if unknown:
+            from mocap.core.hints import closest
+
+            spare = [n for n in self.names if n not in names] or list(self.names)
+            near = next((n for n in spare if n.lower() == unknown[0].lower()), None) or closest(unknown[0], spare)
+            hint = f" (did you mean {near!r}?)" if near else ""
+            raise MocapValueError(f"triangulate: the observations' camera(s) {', '.join(map(repr, unknown))} are not "
+                                  f"in the calibration, which has {', '.join(map(repr, self.names))}{hint}; rename "
+                                  "them, or leave them out with obs.camera_subset([...])")
+        out = np.full((len(self.names),) + uv.shape[1:], np.nan)
+        out[[self.names.index(c) for c in names]] = uv
+        return out
 
     def residuals(self, points, uv) -> np.ndarray:
         """Reprojection residuals (observed - projected), shape (C, ..., 2), pixels."""

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocap.core.errors import MocapValueError
+from mocap.core.types import short_repr
 
 #: Rayleigh median / sigma: median of |e| for a 2D isotropic Gaussian residual e.
 _RAYLEIGH_MEDIAN = np.sqrt(2.0 * np.log(2.0))
@@ -73,7 +74,7 @@ def gross_error_threshold(rms_px: float) -> float:
     return max(GROSS_ERROR_FLOOR_PX, GROSS_ERROR_FACTOR * float(rms_px))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Triangulation:
     """Triangulated points and their quality figures.
 
@@ -99,6 +100,8 @@ class Triangulation:
     gross_error_px : float or None
         The gross-error threshold applied.
     """
+
+    __repr__ = short_repr          # class, shapes, names: not the data
 
     points_m: np.ndarray
     residual_px: np.ndarray

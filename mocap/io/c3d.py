@@ -70,6 +70,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputFileError, MocapValueError, MocapWarning
+from ..core.types import short_repr
 from ..core.timegrid import time_grid
 from ..core.vocabulary import FILLED, MEASURED, MISSING
 from .markers3d import Markers3D
@@ -95,7 +96,7 @@ N_CAMERA_BITS = 7
 _MODEL_OUTPUT_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class C3DPoints:
     """3D points of a C3D file, in the pipeline's conventions plus what the file carried.
 
@@ -127,6 +128,8 @@ class C3DPoints:
     skipped : tuple of str
         POINT labels left out because ``POINT:ANGLES/FORCES/...`` list them as model outputs.
     """
+
+    __repr__ = short_repr          # class, shapes, names: not the data
 
     markers3d: Markers3D
     rate_hz: float

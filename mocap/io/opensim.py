@@ -64,6 +64,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputFileError, MocapValueError, MocapWarning
+from ..core.types import short_repr
 from .atomic import atomic_write
 from .markers3d import Markers3D
 from .numtext import format_cells, integer_cells, join_cells
@@ -79,7 +80,7 @@ _TRC_KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "Orig
 # --------------------------------------------------------------------------------------
 # TRC
 # --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class TRCMarkers:
     """A TRC file read back.
 
@@ -95,6 +96,8 @@ class TRCMarkers:
     header : dict
         The eight header fields as strings.
     """
+
+    __repr__ = short_repr          # class, shapes, names: not the data
 
     markers3d: Markers3D
     rate_hz: float
@@ -303,7 +306,7 @@ def _check_names(names, what: str) -> None:
 # --------------------------------------------------------------------------------------
 # MOT / STO
 # --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class OpenSimTable:
     """A MOT/STO file read back.
 
@@ -321,10 +324,16 @@ class OpenSimTable:
         Every ``key=value`` header line, values as strings.
     """
 
+    __repr__ = short_repr          # class, shapes, names: not the data
+
     data: object
     in_degrees: bool
     name: str
     metadata: dict
+
+    def to_dataframe(self):
+        """:attr:`data`, copied (the typed readers' common table view, docs/api.md)."""
+        return self.data.copy()
 
 
 _ANGLE_SUFFIXES = (("_rad_s2", "_deg_s2"), ("_rad_s", "_deg_s"), ("_rad", ""))

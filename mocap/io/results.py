@@ -6,16 +6,21 @@ tipforce``) and the batch table of ``mocap run --table``. ``markers3d.csv`` and
 ``kinematics.csv`` have their own modules (:mod:`~mocap.io.markers3d`,
 :mod:`~mocap.io.kinematics`).
 
-Every reader returns a :class:`pandas.DataFrame` with one row per frame: ``frame`` as
-integers, every column whose name ends in an SI unit (``_m``, ``_rad``, ``_s``, ``_n``,
-``_nm``, ``_v``, ``_a`` ...) as floats (empty cells NaN), other columns (``status``,
-``saturated`` flags) as pandas reads them. Problems raise
-:class:`~mocap.core.errors.InputFileError` naming the file, row and column.
+Every named reader returns a typed table, :class:`~mocap.core.types.Joints` for
+``joints.csv`` and :class:`~mocap.core.types.ResultTable` for the others, whose
+``.to_dataframe()`` is the table with one row per frame: ``frame`` as integers, every
+column whose name ends in an SI unit (``_m``, ``_rad``, ``_s``, ``_n``, ``_nm``, ``_v``,
+``_a`` ...) as floats (empty cells NaN), other columns (``status``, ``saturated`` flags) as
+pandas reads them; ``table["col"]`` and ``table.columns`` work on the typed table as on
+that DataFrame. Until round 3 the readers returned the DataFrame itself; it stays
+available as ``.to_dataframe()`` and from :func:`read_result_table` (docs/api.md). Problems
+raise :class:`~mocap.core.errors.InputFileError` naming the file, row and column.
 """
 
 from __future__ import annotations
 
 from mocap.core.errors import InputFileError
+from mocap.core.types import Joints, ResultTable
 from mocap.core.vocabulary import JOINT_COLUMNS, XYZ
 
 from .tables import check_input_file, read_csv_checked
@@ -51,7 +56,8 @@ def read_result_table(path, *, required=("time_s",)):
     Returns
     -------
     pandas.DataFrame
-        One row per frame, the file's columns in its order.
+        One row per frame, the file's columns in its order. The untyped reader of any
+        table (the named readers below wrap its result in a typed table).
 
     Raises
     ------
@@ -72,13 +78,16 @@ def read_joints(path):
 
     Returns
     -------
-    pandas.DataFrame
-        ``time_s``; ``phi1_rad, phi2_rad, s3_m`` and their ``_s`` / ``_s2`` rates (rad/s,
-        m/s, rad/s², m/s²); ``tip_x_m`` ...; ``rcm_miss_m``; ``status`` and
-        ``derivative_status`` (names of :data:`mocap.core.vocabulary.STATUS_NAMES`) when present.
+    Joints
+        ``.phi1_rad`` ..., ``.q`` (T, 3), ``.dq``, ``.ddq``, ``.tip_m`` (T, 3),
+        ``.rcm_miss_m``, ``.status`` (codes) as arrays; ``.to_dataframe()`` (what this
+        reader returned until round 3): ``time_s``; ``phi1_rad, phi2_rad, s3_m`` and their
+        ``_s`` / ``_s2`` rates (rad/s, m/s, rad/s², m/s²); ``tip_x_m`` ...; ``rcm_miss_m``;
+        ``status`` and ``derivative_status`` (names of
+        :data:`mocap.core.vocabulary.STATUS_NAMES`) when present.
     """
-    return read_csv_checked(path, required=["time_s", *JOINT_COLUMNS], numeric=JOINTS_NUMERIC,
-                            optional=["status", "derivative_status"])
+    return Joints(read_csv_checked(path, required=["time_s", *JOINT_COLUMNS], numeric=JOINTS_NUMERIC,
+                                   optional=["status", "derivative_status"]), str(path))
 
 
 def read_sar_joints(path):
@@ -86,10 +95,10 @@ def read_sar_joints(path):
 
     Returns
     -------
-    pandas.DataFrame
-        See :func:`read_result_table`.
+    ResultTable
+        Its ``.to_dataframe()``: see :func:`read_result_table`.
     """
-    return read_result_table(path)
+    return ResultTable(read_result_table(path), str(path))
 
 
 def read_sar_forces(path):
@@ -97,10 +106,10 @@ def read_sar_forces(path):
 
     Returns
     -------
-    pandas.DataFrame
-        See :func:`read_result_table`.
+    ResultTable
+        Its ``.to_dataframe()``: see :func:`read_result_table`.
     """
-    return read_result_table(path)
+    return ResultTable(read_result_table(path), str(path))
 
 
 def read_torques(path):
@@ -108,10 +117,10 @@ def read_torques(path):
 
     Returns
     -------
-    pandas.DataFrame
+    ResultTable
         ``frame, time_s`` and the full and gravity-only loads per joint.
     """
-    return read_result_table(path)
+    return ResultTable(read_result_table(path), str(path))
 
 
 def read_motors(path):
@@ -120,10 +129,10 @@ def read_motors(path):
 
     Returns
     -------
-    pandas.DataFrame
-        See :func:`read_result_table`.
+    ResultTable
+        Its ``.to_dataframe()``: see :func:`read_result_table`.
     """
-    return read_result_table(path)
+    return ResultTable(read_result_table(path), str(path))
 
 
 def read_tip_forces(path):
@@ -131,12 +140,12 @@ def read_tip_forces(path):
 
     Returns
     -------
-    pandas.DataFrame
+    ResultTable
         ``frame`` / ``time_s`` when the input had them; ``fdx_n, fdy_n, fdz_n`` (force on the
         tip, N, frame 0), ``fbx_n ...`` (support reaction, N), ``valid`` (1 = solved),
         ``reason`` and ``noise_gain``.
     """
-    return read_result_table(path, required=[f"fd{a}_n" for a in XYZ])
+    return ResultTable(read_result_table(path, required=[f"fd{a}_n" for a in XYZ]), str(path))
 
 
 def read_batch_table(path):
@@ -144,10 +153,11 @@ def read_batch_table(path):
 
     Returns
     -------
-    pandas.DataFrame
+    ResultTable
         ``trial``, ``status`` (ok, failed, up-to-date), ``reason``, then the key figures and
         the numeric skill metrics of each trial.
     """
     path = check_input_file(path)
     numeric = [c for c in _header(path) if c.endswith(UNIT_SUFFIXES)]
-    return read_csv_checked(path, required=["trial", "status"], numeric=numeric, text=["trial", "status"])
+    return ResultTable(read_csv_checked(path, required=["trial", "status"], numeric=numeric, text=["trial", "status"]),
+                       str(path))

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.types import SarSamples
 from .tables import read_csv_checked
 
 SAMPLE_COLUMNS = ("ax_m", "ay_m", "az_m", "bx_m", "by_m", "bz_m", "fx_n", "fy_n", "fz_n")
@@ -22,17 +23,17 @@ def read_sar_samples(path):
 
     Returns
     -------
-    A, B, F_A : ndarray, shape (n, 3)
-        Metres and newtons, frame 0.
-    extra : pandas.DataFrame
-        The ``frame`` / ``time_s`` columns when present (else empty).
+    SarSamples
+        A tuple ``(A_m, B_m, F_A_n, extra)``: A, B (m) and F_A (N), shape (n, 3), frame 0;
+        ``extra``, a DataFrame of the ``frame`` / ``time_s`` columns when present (else
+        empty).
     """
     df = read_csv_checked(Path(path), required=list(SAMPLE_COLUMNS), numeric=list(SAMPLE_COLUMNS) + ["time_s"],
                           integer=["frame"], allow_empty_numeric=False, header=",".join(SAMPLE_COLUMNS))
     A = df[list(SAMPLE_COLUMNS[0:3])].to_numpy(float)
     B = df[list(SAMPLE_COLUMNS[3:6])].to_numpy(float)
     F = df[list(SAMPLE_COLUMNS[6:9])].to_numpy(float)
-    return A, B, F, df[[c for c in ("frame", "time_s") if c in df.columns]]
+    return SarSamples(A, B, F, df[[c for c in ("frame", "time_s") if c in df.columns]])
 
 
 def vector_columns(prefix: str, unit: str, values) -> dict:

@@ -167,7 +167,7 @@ def metrics_from_outputs(trial_dir):
     k = read_kinematics(kin)
     tip = st = None
     if (cfg.out / "joints.csv").is_file():
-        j = read_joints(cfg.out / "joints.csv")
+        j = read_joints(cfg.out / "joints.csv").to_dataframe()
         tip = j[["tip_x_m", "tip_y_m", "tip_z_m"]].to_numpy(float)
         st = j["status"].map({n: i for i, n in enumerate(STATUS_NAMES)}).fillna(2).to_numpy(int)
     q = cfg.out / "quality.json"

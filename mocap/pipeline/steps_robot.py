@@ -637,7 +637,7 @@ def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, sim
             raise MocapValueError("dynamics: robot 'sar' needs the sar stage first (out/sar_joints.csv)")
         from mocap.io.results import read_sar_joints
 
-        table, R = read_sar_joints(path), None
+        table, R = read_sar_joints(path).to_dataframe(), None
         stick = recorded_stick(state.quality.get("sar"))
     else:
         stick = None

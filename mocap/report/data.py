@@ -136,18 +136,20 @@ def _load(trial_dir, staged=None, preloaded=None, fields=None, readable=None) ->
     o.quality = _read_json(out / "quality.json")
     o.triangulation = _read_json(out / "triangulation.json")
     o.metrics = _read_json(out / "metrics.json")
+    from mocap.core.types import ResultTable
     from mocap.io.kinematics import read_kinematics
     from mocap.io.markers3d import read_markers3d
     from mocap.io.results import read_joints, read_motors, read_sar_forces, read_torques
 
+    tables = {"joints": read_joints, "torques": read_torques, "motors": read_motors, "sar_forces": read_sar_forces}
     readers = {"kinematics": read_kinematics, "markers3d": lambda p: read_markers3d(p, rate_hz=o.rate_hz),
-               "joints": read_joints, "torques": read_torques, "motors": read_motors,
-               "sar_forces": read_sar_forces}
+               **{k: (lambda p, read=read: read(p).to_dataframe()) for k, read in tables.items()}}
     for attr, name in TABLE_FILES.items():
         if attr not in wanted:
             continue
-        if name in preloaded:
-            setattr(o, attr, preloaded[name])
+        if name in preloaded:          # a typed table of mocap.io.results is used as its DataFrame
+            held = preloaded[name]
+            setattr(o, attr, held.to_dataframe() if isinstance(held, ResultTable) else held)
         elif (out / name).is_file():
             setattr(o, attr, readers[attr](out / name))
     return o

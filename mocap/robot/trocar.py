@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocap.core.errors import MocapValueError, MocapWarning
+from mocap.core.types import short_repr
 
 from ._common import (
     _EYE3,
@@ -30,7 +31,7 @@ from .trocar_windows import TrocarDrift, estimate_trocar_windows  # noqa: F401  
 
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class TrocarEstimate:
     """Trocar (pivot) point fitted to shaft lines (§g).
 
@@ -68,6 +69,8 @@ class TrocarEstimate:
         RMS over the used frames of the distance from ``point_m`` to each frame's
         measured shaft line (what :func:`inverse_kinematics` reports as ``miss_m``).
     """
+
+    __repr__ = short_repr          # class, shapes, names: not the data
 
     point_m: np.ndarray
     closest_point_m: np.ndarray
