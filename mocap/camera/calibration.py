@@ -1,6 +1,6 @@
 """Calibrate a set of cameras from a calibration object (default: the 1 m cube).
 
-Per camera, :func:`mocap.dlt.solve_dlt`; then the quality figures a user checks before
+Per camera, :func:`mocap.camera.dlt.solve_dlt`; then the quality figures a user checks before
 trusting the calibration: reprojection RMS and per-point residuals (px), the control
 points rebuilt from all cameras (m), and a leave-one-out error (each control point
 rebuilt by cameras calibrated without it, m), which is what a new point in the volume
@@ -135,7 +135,7 @@ def calibrate_cameras(
     camera_names, marker_names : sequence of str
         Lengths C and M.
     method : {"hartley", "lstsq"}
-        See :func:`mocap.dlt.solve_dlt`.
+        See :func:`mocap.camera.dlt.solve_dlt`.
     refine : bool
         Nonlinear refinement of each camera (reprojection error); the figures before
         refinement are kept (``refined_from_rms_px``, ``unrefined_reconstruction_rms_m``).

@@ -164,7 +164,7 @@ def lowpass_butterworth(
         no more than ``padlen`` samples (sosfiltfilt cannot pad it); ``min_segment_s``
         can raise that threshold.
     short_segments : {"error", "keep", "drop"}, default "error"
-        What to do with short segments: raise :class:`~mocap.errors.MocapValueError`
+        What to do with short segments: raise :class:`~mocap.core.errors.MocapValueError`
         (naming the channel, the segment and its length against the length needed),
         keep them unfiltered, or set them to NaN.
 

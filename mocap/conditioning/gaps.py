@@ -73,7 +73,7 @@ def fill_gaps_lagrange(x, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None
     x : array_like, shape (T, M, 3), (T, K) or (T,)
         Positions (metres, or any unit: the fill is linear in ``x``), time along axis 0;
         NaN = missing. For ``(T, M, 3)`` a marker-frame with any NaN coordinate is
-        treated as missing (with a :class:`~mocap.errors.MocapWarning`).
+        treated as missing (with a :class:`~mocap.core.errors.MocapWarning`).
     rate_hz : float
         Sampling rate (Hz).
     max_gap_s : float, default 0.2

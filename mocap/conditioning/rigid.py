@@ -55,7 +55,7 @@ def rigid_distance(xa, xb) -> RigidDistance:
     Returns
     -------
     RigidDistance
-        With NaN statistics and ``n_frames = 0`` (and a :class:`~mocap.errors.MocapWarning`)
+        With NaN statistics and ``n_frames = 0`` (and a :class:`~mocap.core.errors.MocapWarning`)
         when the markers are never valid together.
     """
     a = _as_signal(xa, "xa")

@@ -106,7 +106,7 @@ def write_mat(path, tables: dict, *, units: dict | None = None, time_column: str
     Parameters
     ----------
     path : path-like
-    tables : dict of str -> pandas.DataFrame or array_like
+    tables : dict of str -> pandas.DataFrame, typed table (``.to_dataframe()``) or array_like
         Variable name -> data. A DataFrame becomes a struct (``t`` from ``time_column`` if
         present, one field per other column, ``columns`` with the original names); an array
         is stored as it is.
@@ -137,6 +137,8 @@ def write_mat(path, tables: dict, *, units: dict | None = None, time_column: str
         if name == "units":
             raise MocapValueError("'units' is reserved for the units struct; rename the table")
         given = units.get(name, {})
+        if hasattr(data, "to_dataframe"):       # a typed table (read_joints ...): its DataFrame
+            data = data.to_dataframe()
         if isinstance(data, pd.DataFrame):
             per_table = given if isinstance(given, dict) else {}
             flat = {k: v for k, v in units.items() if isinstance(v, str) and k not in tables}
@@ -174,7 +176,7 @@ def write_simulink_mat(path, table, *, columns=("phi1_rad", "phi2_rad", "s3_m"),
     Parameters
     ----------
     path : path-like
-    table : pandas.DataFrame
+    table : pandas.DataFrame or typed table (:func:`~mocap.io.results.read_joints`)
         E.g. ``joints.csv``: ``time_s`` and the joint columns.
     columns : sequence of str
         Joint columns, in the order of ``signals.values``.

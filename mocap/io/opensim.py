@@ -364,7 +364,7 @@ def write_mot(path, table, *, in_degrees: bool = True, name: str | None = None, 
     ----------
     path : path-like
         ``.mot`` or ``.sto``.
-    table : pandas.DataFrame
+    table : pandas.DataFrame or typed table (``.to_dataframe()``)
         A ``time_s`` column (seconds) and SI columns named with their unit
         (``phi1_rad``, ``s3_m``, ``phi1_rad_s`` ...), e.g. ``joints.csv``.
     in_degrees : bool
@@ -386,6 +386,8 @@ def write_mot(path, table, *, in_degrees: bool = True, name: str | None = None, 
     """
     import pandas as pd
 
+    if hasattr(table, "to_dataframe"):          # a typed table (read_joints ...): its DataFrame
+        table = table.to_dataframe()
     df = table if isinstance(table, pd.DataFrame) else pd.DataFrame(table)
     if "time_s" not in df.columns:
         raise MocapValueError(f"the table needs a 'time_s' column, found {list(df.columns)}")

@@ -31,8 +31,8 @@ The TOML file is the single place a user edits (format ``mocap.robot/1``; the sh
                              on a passive link: the SAR's B; needs exactly two passive joints)
 
 The URDF supplies only the kinematic structure; the TOML's masses, COMs, inertias and joint
-limits replace the URDF's when :func:`mocap.dynamics.build_robot` makes the Pinocchio model.
-Every problem is an :class:`~mocap.errors.InputFileError` naming the file and the key
+limits replace the URDF's when :func:`mocap.robot.dynamics.build_robot` makes the Pinocchio model.
+Every problem is an :class:`~mocap.core.errors.InputFileError` naming the file and the key
 (e.g. ``field='links.shaft.mass_kg'``).
 """
 

@@ -5,7 +5,7 @@ Reading
     ``.mkv``, ``.mp4``, ...), a folder of images (``.png``/``.tif``/``.bmp``/``.jpg``/``.pgm``
     files sorted by the numbers in their names; 16-bit PNG/TIFF kept as ``uint16``) or one
     image, and yields grey frames. Problems (missing file, nothing OpenCV can decode, a video
-    shorter than its header says) are :class:`~mocap.errors.InputFileError` naming the file.
+    shorter than its header says) are :class:`~mocap.core.errors.InputFileError` naming the file.
     :func:`check_videos` refuses cameras whose videos differ in frame count or rate, naming
     every file involved.
 Writing

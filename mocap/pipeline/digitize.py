@@ -6,7 +6,7 @@
    cameras must be in the calibration (``calibration``, default ``../calib/calibration.json``).
    Videos of different lengths or frame rates are refused, naming the files; a rate
    different from ``rate_hz`` is warned about (frame numbers are video frames).
-2. Per camera, in one decoding pass: :func:`mocap.detect.detect_blobs` on every frame (with
+2. Per camera, in one decoding pass: :func:`mocap.video.detect.detect_blobs` on every frame (with
    the optional ``roi`` and ``mask`` image), and with ``reflection_mask = true`` a
    static-reflection mask (pixels bright in 90 % of ~30 frames spread over the video): blobs
    whose centroid lies on it are dropped. It is off by default because a tool that rests
@@ -14,7 +14,7 @@
    other camera confirms (a static reflection is one); turn it on when a reflection sits
    where the markers pass. Cameras are processed in parallel threads (OpenCV decodes and
    thresholds without holding the GIL).
-3. :func:`mocap.tracking.link_tracks` per camera, :func:`mocap.tracking.label_across_cameras`
+3. :func:`mocap.video.tracking.link_tracks` per camera, :func:`mocap.video.tracking.label_across_cameras`
    across cameras (markers = ``[tool] markers``, proximal first; ordering rule: farther from
    ``[rcm] trocar_m`` when it is a point, else higher along +z; optional
    ``[tool] marker_spacing_m`` check and ``[video.seed]`` clicks).
@@ -46,7 +46,7 @@ override them)::
 
 :func:`digitize_calibration` digitises the calibration object (8 bright markers on the cube
 corners by default) from a short video or one image per camera: frames are averaged, blobs
-detected, and labelled by :func:`mocap.tracking.label_control_points` from an initial
+detected, and labelled by :func:`mocap.video.tracking.label_control_points` from an initial
 calibration, from seeded points, or by trying every labelling (a seed of one point breaks
 the cube's symmetry); it writes ``calib/points2d.csv`` for ``mocap calibrate``.
 """
@@ -289,15 +289,15 @@ def digitize_trial(
         Where to write the 2D points (default ``trial_dir/points2d.csv``); False = do not
         write any file.
     threshold, min_area_px, max_area_px, min_roundness
-        Detection options (:func:`mocap.detect.detect_blobs`), overriding ``[video]``.
+        Detection options (:func:`mocap.video.detect.detect_blobs`), overriding ``[video]``.
     max_jump_px : float, optional
-        Tracking gate (:func:`mocap.tracking.link_tracks`).
+        Tracking gate (:func:`mocap.video.tracking.link_tracks`).
     max_residual_px : float, optional
-        Labelling gate (:func:`mocap.tracking.label_across_cameras`).
+        Labelling gate (:func:`mocap.video.tracking.label_across_cameras`).
     reflection_mask : bool, optional
         Mask static reflections (default false; see the module notes).
     seed_labels : optional
-        Clicks, as :func:`mocap.tracking.label_across_cameras` takes them (rows
+        Clicks, as :func:`mocap.video.tracking.label_across_cameras` takes them (rows
         ``(frame, camera, marker, u, v)`` or a dict for frame 0); default ``[video.seed]``.
     marker_spacing_m : float, optional
         Known T1-T2 distance for the check; default ``[tool] marker_spacing_m`` if present.
@@ -692,7 +692,7 @@ def digitize_calibration(
     initial_calibration : CameraSet or path-like, optional
         A previous calibration: its projections label the blobs (no seed needed).
     threshold, min_area_px, max_area_px, min_roundness
-        Detection options (:func:`mocap.detect.detect_blobs`) on the averaged frame.
+        Detection options (:func:`mocap.video.detect.detect_blobs`) on the averaged frame.
     up : array_like, shape (3,)
         The object's vertical axis (the cube's +z).
     n_average : int

@@ -298,7 +298,7 @@ def _warn_implausible_residuals(tri, cameras, points_path, calibration) -> None:
 
 
 def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
-                      write=True, out_dir=None, whole_trial=False, gross_error_px=None, uncertainty=False,
+                      write=True, out_dir=None, whole_trial=False, gross_error_px=None, uncertainty=True,
                       pixel_sd_px="trial", held=None):
     """Triangulate a trial's 2D observations and write ``out/markers3d.csv``.
 
@@ -310,9 +310,12 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     ``float("inf")`` keeps every observation). Each drop is named in one warning line and
     listed in ``triangulation.json`` (``gross_errors``).
 
-    With ``uncertainty`` the markers carry their covariance (docs/uncertainty.md) and the
-    file its ``x_sd_m, y_sd_m, z_sd_m`` columns; ``pixel_sd_px`` is "trial" (the trial's
-    own reprojection residuals), "calibration" (calibration.json's) or a number.
+    With ``uncertainty`` (the default, as in the pipeline's triangulate stage; it was off
+    until round 3) the markers carry their covariance (docs/uncertainty.md) and the file its
+    ``x_sd_m, y_sd_m, z_sd_m`` columns; ``uncertainty=False`` writes the round-1 file.
+    ``pixel_sd_px`` is "trial" (the trial's own reprojection residuals), "calibration"
+    (calibration.json's) or a number. Every default is the triangulate stage's
+    (docs/api.md, "Defaults").
 
     ``held``, a dict, receives the 2D observations read, by file name (``TrialState.tables``).
 

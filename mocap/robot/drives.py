@@ -42,7 +42,7 @@ of the sampled ``(q, q')`` (C¹, exact at samples, consistent derivative); ``a_r
 decoupled load ``τ_joint`` are interpolated **linearly**.
 
 Simulation: by default (``method="servo"``) as a digital drive runs, a discrete PID at a
-fixed servo rate with the motor discretised exactly between updates (:mod:`mocap.servo`,
+fixed servo rate with the motor discretised exactly between updates (:mod:`mocap.robot.servo`,
 docs/dynamics.md). Continuous references (§h.4): :func:`scipy.integrate.solve_ivp`, ``RK45``
 (Dormand-Prince 5(4), as MATLAB/Simulink ode45), ``Radau``/``BDF``/``LSODA`` for the mildly
 stiff case (``L_a/R`` ≪ ``R J_m/k²``); ``max_step`` defaults to the sample period. Start: holding
@@ -348,7 +348,7 @@ class _DriveBank:
             raise MocapValueError("no drives to simulate: at least one actuated joint is needed")
         for j, d in enumerate(drives):
             if not isinstance(d, Drive):
-                raise MocapValueError(f"drives[{j}] must be a mocap.drives.Drive, got {type(d).__name__}")
+                raise MocapValueError(f"drives[{j}] must be a mocap.core.robots.Drive, got {type(d).__name__}")
         f = lambda get: np.array([float(get(d)) for d in drives])  # noqa: E731
         self.drives = tuple(drives)
         n = self.n = len(drives)
@@ -480,7 +480,7 @@ def simulate_drives(
         power through the gear, ``(k i - b ω - J_m ω') ω``, which needs the acceleration.
     method : str, keyword-only
         ``"servo"`` (default): a discrete PID at ``servo_rate_hz`` with the motor discretised
-        exactly between updates (:mod:`mocap.servo`; decoupled mode). Continuous references:
+        exactly between updates (:mod:`mocap.robot.servo`; decoupled mode). Continuous references:
         ``"RK45"`` (Dormand-Prince) or a stiff method ``"Radau"``, ``"BDF"``, ``"LSODA"``
         (also ``"RK23"``, ``"DOP853"``).
     rtol : float, keyword-only
@@ -493,7 +493,7 @@ def simulate_drives(
     anti_windup : bool, keyword-only
         Clamping anti-windup on (default) or off (for comparison only).
     servo_rate_hz : float, optional, keyword-only
-        Servo rate for ``method="servo"``; default :func:`mocap.servo.default_servo_rate`
+        Servo rate for ``method="servo"``; default :func:`mocap.robot.servo.default_servo_rate`
         (1 kHz for the shipped motors). Rounded up so that every sample time is a tick.
 
     Returns
@@ -649,7 +649,7 @@ def check_servo_mode(mode, method) -> None:
 
 
 def _simulate_servo(setup: _Setup, servo_rate_hz) -> DriveResult:
-    """Decoupled drives at servo rate (:mod:`mocap.servo`), joint by joint (they are independent)."""
+    """Decoupled drives at servo rate (:mod:`mocap.robot.servo`), joint by joint (they are independent)."""
     from mocap.robot import servo
 
     bank, t = setup.bank, setup.t

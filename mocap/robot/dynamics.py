@@ -310,7 +310,7 @@ def build_robot(config: RobotConfig) -> RobotModel:
     import pinocchio as pin
 
     if not isinstance(config, RobotConfig):
-        raise MocapValueError(f"config must be a mocap.dynamics.RobotConfig, got {type(config).__name__}")
+        raise MocapValueError(f"config must be a mocap.RobotConfig, got {type(config).__name__}")
     try:
         model = pin.buildModelFromXML(config.urdf_xml)
     except Exception as exc:  # pinocchio raises ValueError/RuntimeError with the parser's text
@@ -514,7 +514,7 @@ def simulate_robot_drives(robot: RobotModel, time_s, q, v, a, *, tau=None, mode:
         solve ``(M_aa + armature) q_a'' = τ_a - h_a - M_ap a_p`` (plus the support reaction,
         solved together with them so that the passive joints stay unloaded).
     method, rtol, atol_scale, max_step_s, anti_windup, servo_rate_hz : keyword-only
-        See :func:`mocap.drives.simulate_drives`.
+        See :func:`mocap.robot.drives.simulate_drives`.
     support_distance_m : array_like, shape (T,), optional, keyword-only
         ``|AB|`` per sample; required when the robot has a support.
 
@@ -725,7 +725,7 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
         Raise when the trajectory leaves the joint limits (default True).
     servo_rate_hz : float, optional, keyword-only
         Servo rate of ``method="servo"`` (default ``config.simulation.servo_rate_hz``, else
-        :func:`mocap.servo.default_servo_rate`).
+        :func:`mocap.robot.servo.default_servo_rate`).
     reference : {"samples", "smoothed"}, keyword-only
         "samples" uses the table's q, q', q'' as they are; "smoothed" refits them with
         :func:`smoothed_reference` (local cubic, ``reference_window_s``) so that the load and

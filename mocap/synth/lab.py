@@ -25,7 +25,7 @@ endoscopic tool that pivots through a trocar:
   frame 0 every camera sees every marker (so "order of first appearance" is cam1, cam2, ...;
   with ``edge_windows`` the last marker is hidden at frame 0, the first one still seen).
 
-Everything is pure: functions return arrays and frozen dataclasses; :mod:`mocap.io.session`
+Everything is pure: functions return arrays and frozen dataclasses; :mod:`mocap.synth.session`
 writes them. All random numbers come from ``numpy.random.default_rng(seed)`` through spawned
 streams (cameras, calibration noise, then per trial: tool, pixel noise, random occlusions,
 windows), so e.g. changing ``duration_s`` does not change the cameras, and trial 1 is the same

@@ -233,11 +233,11 @@ def _render_videos(session, root: Path, written: list, *, codec: str, marker_rad
 def write_session(session, session_dir, *, overwrite: bool = False, video: bool = False,
                   video_codec: str = "FFV1", marker_radius_m: float = 0.006, cube_radius_m: float = 0.015,
                   progress=None) -> list[Path]:
-    """Write a :class:`mocap.synth.SyntheticSession` to ``session_dir`` (docs/formats.md layout).
+    """Write a :class:`mocap.synth.lab.SyntheticSession` to ``session_dir`` (docs/formats.md layout).
 
     Parameters
     ----------
-    session : mocap.synth.SyntheticSession
+    session : mocap.synth.lab.SyntheticSession
     session_dir : path-like
         Created if missing. An existing non-empty folder is refused unless ``overwrite``;
         with ``overwrite`` the session's files are replaced and other files are left alone.

@@ -16,7 +16,7 @@ area, so each value approximates the light collected by the pixel. The profile i
 symmetric and smooth (its spectrum falls like ``exp(-2π²σ² f²)``), so the intensity centroid of
 the sampled disc equals ``c_m`` to well below 1e-3 px for ``blur_sigma_px >= 0.7`` when the
 disc does not touch the image border; ``uint8`` rounding leaves < 0.005 px, and the noise sets
-the real error of a detector (with the defaults, :func:`mocap.detect.detect_blobs` is within
+the real error of a detector (with the defaults, :func:`mocap.video.detect.detect_blobs` is within
 0.01-0.02 px median, < 0.05 px worst case). Values are rounded (half up) and clipped to
 ``[0, 255]`` (a peak above 255 saturates, flat-topped but still symmetric).
 """

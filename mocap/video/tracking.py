@@ -42,7 +42,7 @@ Pure (arrays in, arrays out). Two stages:
        keeps it. Each labelled marker is re-triangulated with outlier rejection
        (``max_residual_px``): observations the rejection drops are removed and counted.
        The median distance between the first two markers is compared with
-       ``marker_spacing_m`` (a :class:`~mocap.errors.MocapWarning` when off by more than
+       ``marker_spacing_m`` (a :class:`~mocap.core.errors.MocapWarning` when off by more than
        ``spacing_tol_m``).
 
 Documented behaviour: a frame with no blobs leaves the markers missing in that camera (NaN);
