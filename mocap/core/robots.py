@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import MocapValueError
+from .types import short_repr
 
 #: Methods accepted by :func:`mocap.robot.drives.simulate_drives`: the discrete servo
 #: (default) and the continuous references (scipy ``solve_ivp`` names).
@@ -378,7 +379,7 @@ class SimulationSettings:
             raise MocapValueError(f"servo_rate_hz must be a finite number > 0, got {self.servo_rate_hz!r}")
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class RobotConfig:
     """A robot: URDF text plus the configuration values that override it.
 
@@ -403,6 +404,8 @@ class RobotConfig:
         The TOML file it came from (for messages).
     urdf_path : path or None
     """
+
+    __repr__ = short_repr          # class, names, shapes: not the URDF's text
 
     name: str
     urdf_xml: str

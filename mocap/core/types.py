@@ -19,6 +19,7 @@ name), and the tabular ones have ``.to_dataframe()``, the table of their file's 
 from __future__ import annotations
 
 import dataclasses
+import os
 import warnings
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -59,6 +60,15 @@ def _field_text(name: str, value) -> str | None:
     """One field of a short repr: an array by its shape, names by count and first names."""
     if value is None:
         return None
+    if isinstance(value, os.PathLike):
+        return f"{name}={os.fspath(value)!r}"
+    if isinstance(value, str) and len(value) > 80:                     # a URDF, a file's text
+        return f"{name} <text of {len(value)} characters>"
+    if isinstance(value, (tuple, list)) and value and all(dataclasses.is_dataclass(v) for v in value):
+        labels = [getattr(v, "name", None) for v in value]
+        if all(isinstance(n, str) for n in labels):
+            return f"{name} {names_text(labels)}"
+        return f"{name} <{len(value)} x {type(value[0]).__name__}>"
     if isinstance(value, np.ndarray):
         if name == "frames" and value.ndim == 1 and value.size and np.issubdtype(value.dtype, np.integer):
             return f"frames {value.size}: {int(value[0])}..{int(value[-1])}"

@@ -46,7 +46,7 @@ FPS_RTOL = 1e-3
 
 
 def _capture(path):
-    """An FFmpeg capture decoding on one thread: :mod:`mocap.digitize` runs one camera per
+    """An FFmpeg capture decoding on one thread: :mod:`mocap.pipeline.digitize` runs one camera per
     thread, and FFmpeg's own frame threads cost more than they give on small or raw frames
     (raw 8-bit 1280 x 1024: 0.4 ms a frame on one thread, 2.7 ms with the default threads)."""
     import cv2
