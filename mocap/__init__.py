@@ -33,8 +33,9 @@ Readers and writers (:mod:`mocap.io`)
     read_c3d, write_c3d, read_trc, write_trc, read_mot, write_mot, write_mat,
     write_simulink_mat, read_trial, read_calibration_data
 Types and errors (:mod:`mocap.core`)
-    Observations2D, Markers3D, Kinematics, JointTrajectory, MEASURED, FILLED, MISSING,
-    STATUS_NAMES, MocapValueError, InputFileError, MocapWarning
+    Observations2D, Markers3D, Kinematics, JointTrajectory, Joints, ResultTable, SarSamples
+    (what the readers return, docs/api.md), MEASURED, FILLED, MISSING, STATUS_NAMES,
+    MocapValueError, InputFileError, MocapWarning
 Sessions, pipeline and report
     make_session, write_session (:mod:`mocap.synth`), run_trial, run_pipeline,
     digitize_trial (:mod:`mocap.pipeline`), write_report (:mod:`mocap.report`)
@@ -142,6 +143,9 @@ _API = {
     "Markers3D": "mocap.core.types",
     "Kinematics": "mocap.core.types",
     "JointTrajectory": "mocap.core.types",
+    "Joints": "mocap.core.types",
+    "ResultTable": "mocap.core.types",
+    "SarSamples": "mocap.core.types",
     "MEASURED": "mocap.core.vocabulary",
     "FILLED": "mocap.core.vocabulary",
     "MISSING": "mocap.core.vocabulary",
