@@ -451,7 +451,8 @@ class _DataFrameAccess:
 
 @dataclass(frozen=True, eq=False, repr=False)
 class ResultTable(_DataFrameAccess):
-    """A per-frame table of a trial's ``out/`` folder (``torques.csv``, ``motors.csv`` ...).
+    """A table of a trial's ``out/`` folder (``torques.csv``, ``motors.csv`` ..., one row per
+    frame) or of a batch (``mocap run --table``, one row per trial).
 
     Attributes
     ----------
