@@ -438,8 +438,8 @@ class _DataFrameAccess:
         return self._frame().columns
 
     def __getattr__(self, name):
-        if name.startswith("_"):        # copy, pickle, numpy and IPython probes: never the table's
-            raise AttributeError(name)
+        if name.startswith("_") or name in ("table", "path"):   # copy, pickle, numpy and IPython
+            raise AttributeError(name)                           # probes; fields not yet set
         frame = self._frame()
         if name not in frame.columns and not hasattr(type(frame), name):
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
