@@ -338,7 +338,7 @@ def test_to_dataframe_is_the_table_the_writer_writes(tmp_path, kind):
     df = obj.to_dataframe()
     assert list(df.columns) == list(on_disk.columns) and len(df) == len(on_disk)
     for c in df.columns:
-        if on_disk[c].dtype == object:
+        if not pd.api.types.is_numeric_dtype(on_disk[c]):
             assert df[c].astype(str).tolist() == on_disk[c].astype(str).tolist(), c
         else:
             np.testing.assert_allclose(df[c].to_numpy(float), on_disk[c].to_numpy(float), atol=1e-4,
