@@ -139,6 +139,24 @@ def test_reprs_are_short_and_show_shapes_and_names_not_data(obj):
             assert repr(getattr(obj, names)[0]) in r
 
 
+def test_calibration_and_trocar_reprs_are_short():
+    cams = _cameras()
+    P = np.random.default_rng(1).uniform(-0.3, 0.3, size=(20, 3))
+    result = mocap.calibrate_cameras(P, cams.project(P), camera_names=cams.names,
+                                     marker_names=[f"p{i}" for i in range(20)])
+    rng = np.random.default_rng(2)
+    u = rng.normal(size=(400, 3)) * [0.4, 0.4, 0.0] + [0.0, 0.0, 1.0]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    pivot = np.array([0.1, -0.2, 0.5])
+    markers = np.stack([pivot - 0.3 * u, pivot - 0.1 * u], axis=1)     # (T, 2, 3): two shaft markers
+    trocar = mocap.estimate_trocar(markers)
+    for obj in (result, trocar):
+        r = repr(obj)
+        assert r.startswith(type(obj).__name__ + "(") and len(r) < 700 and "array(" not in r, r
+    assert "cameras=CameraSet(cameras 3: 'cam1'" in repr(result) and "marker_names 20: 'p0'" in repr(result)
+    np.testing.assert_allclose(trocar.point_m, pivot, atol=1e-6)
+
+
 def test_camera_set_repr():
     assert repr(_cameras()) == "CameraSet(cameras 3: 'cam1', 'cam2', 'cam3', model dlt, dlt (3, 11))"
 
