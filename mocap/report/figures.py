@@ -69,6 +69,11 @@ def _place(fig, *, left=0.8, right=0.15, top=0.5, bottom=0.55, wgap=0.0, hgap=0.
     w, h = fig.get_size_inches()
     gs = fig.axes[0].get_subplotspec().get_gridspec()
     rows, cols = gs.get_geometry()
+    # Margins that leave the axes no room (a legend of a hundred markers) grow the figure.
+    needed = top + bottom + rows * MIN_AXES_IN + (rows - 1) * hgap
+    if h < needed:
+        fig.set_size_inches(w, needed)
+        h = needed
     flat = [ax for ax in fig.axes if ax.name != "3d" and ax.get_subplotspec() is not None]
     first = [ax for ax in flat if ax.get_subplotspec().is_first_col()]
     others = [ax for ax in flat if not ax.get_subplotspec().is_first_col()]
@@ -108,6 +113,10 @@ def _y_tick_width(axes) -> float:
 
 #: Height of one row of a legend below the axes (inches, "small" font).
 LEGEND_ROW_IN = 0.28
+#: Markers named in a legend; beyond it the last entry counts the others.
+LEGEND_MAX_MARKERS = 24
+#: The least height of an axes, inches: below it :func:`_place` makes the figure taller.
+MIN_AXES_IN = 0.8
 
 
 #: zlib level of the PNG files: 2 with RGB pixels gives the size that level 6 (Pillow's
@@ -289,7 +298,10 @@ def _legend(fig, markers, *, filled, missing, extra=()):
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    handles = [Line2D([], [], color=_color(m), lw=1.2, label=name) for m, name in enumerate(markers)]
+    shown = markers if len(markers) <= LEGEND_MAX_MARKERS else markers[:LEGEND_MAX_MARKERS - 1]
+    handles = [Line2D([], [], color=_color(m), lw=1.2, label=name) for m, name in enumerate(shown)]
+    if len(shown) < len(markers):       # a full-body marker set: a legend of 180 names says nothing
+        handles.append(Line2D([], [], ls="none", label=f"and {len(markers) - len(shown)} more markers"))
     if filled:
         handles.append(Line2D([], [], ls="none", marker="x", ms=5, mew=1.2, color=FILLED_COLOR, label="filled"))
     if missing:
