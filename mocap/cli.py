@@ -5,7 +5,12 @@ configuration (one line on stderr naming the file, row and field; warnings one l
 before it); 3 ``mocap run --strict`` with a trial whose verdict is doubtful (and none
 failed); 130 interrupted by SIGINT (Ctrl-C), 143 by SIGTERM (one line; previous outputs
 kept).
-See docs/errors.md.
+See docs/errors.md; every command and option: docs/cli.md (tests/test_cli_docs.py
+compares it with this module).
+
+Help texts are printed as written (``rich_markup_mode=None``: no rich markup, so
+``[video]`` stays), on/off options are ``--x/--no-x`` pairs, and options that cannot go
+together are refused before any input is read.
 """
 
 from __future__ import annotations
@@ -23,8 +28,80 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
     help="Multi-camera DLT capture of surgical tools: calibration, triangulation, kinematics, RCM joint inputs.",
 )
+
+
+def _print_version(value: bool):
+    """``mocap --version``: the package version, before any command (nothing heavy imported)."""
+    if value:
+        from mocap import __version__
+
+        print(f"mocap {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="Print the package version and exit."),
+):
+    """Multi-camera DLT capture of surgical tools: calibration, triangulation, kinematics, RCM joint inputs."""
+
+
+#: Words a user may type after an on/off option (``--force true``): on/off options take no value.
+_BOOLEAN_WORDS = frozenset({"true", "false", "yes", "no", "on", "off", "1", "0", "y", "n", "t", "f"})
+
+
+def _refuse_flag_values(ctx, values, what: str) -> None:
+    """Refuse a positional value spelt like a boolean that names no existing file or folder
+    (``mocap run P T --force true`` gives the trial folders T and ``true``): one line naming
+    the on/off option given, before any work."""
+    from mocap.core.errors import OptionError
+
+    for v in values:
+        if str(v).lower() in _BOOLEAN_WORDS and not Path(v).exists():
+            given = [p.opts[0] for p in ctx.command.params
+                     if getattr(p, "is_flag", False) and p.secondary_opts and p.name != "version"
+                     and ctx.get_parameter_source(p.name).name == "COMMANDLINE"]
+            if not given:         # no on/off option given: an ordinary missing folder, said later
+                continue
+            flag = given[0] if len(given) == 1 else " or ".join(given)
+            raise OptionError(f"{what} {str(v)!r}: no such file or folder; on/off options take no value: "
+                              f"write {given[0]} (or --no-{given[0][2:]}), not {flag} {v}")
+
+
+def _progress_console():
+    """The rich console a live progress display goes to: stderr when it is a terminal,
+    else stdout when that is one, else None (no live display: logs get lines instead)."""
+    from rich.console import Console
+
+    for stream, on_stderr in ((sys.stderr, True), (sys.stdout, False)):
+        if _isatty(stream):
+            return Console(stderr=on_stderr)
+    return None
+
+
+def _progress_bar(*columns):
+    """A transient rich progress bar on :func:`_progress_console`, disabled (nothing printed,
+    not even a blank line) when neither stream is a terminal."""
+    from rich.progress import Progress
+
+    console = _progress_console()
+    return Progress(*columns, transient=True, console=console, disable=console is None, **_redirects(console))
+
+
+def _redirects(console):
+    """What a live display on ``console`` captures: on stderr, not a piped stdout (it must go
+    on to its pipe); on stdout, also stderr (printed above the bar), as rich does by default."""
+    if console is None or not console.stderr:
+        return {}
+    return {"redirect_stdout": _isatty(sys.stdout)}
+
+
+def _isatty(stream) -> bool:
+    return bool(getattr(stream, "isatty", lambda: False)())
 
 
 def _warn_line(message, category, filename, lineno, file=None, line=None):
@@ -84,29 +161,41 @@ def _interrupted(exc, what):
 @app.command()
 @_guarded
 def synth(
+    ctx: typer.Context,
     session_dir: Path = typer.Argument(..., help="Folder to create the synthetic session in."),
     seed: int = typer.Option(0, help="Random seed (same seed, same session)."),
     duration: float = typer.Option(20.0, "--duration", help="Trial duration, s."),
-    pixel_noise: float = typer.Option(0.5, "--pixel-noise", help="SD of the digitising noise, px."),
+    pixel_noise: float = typer.Option(0.5, "--pixel-noise", help="SD of the digitising noise added to the "
+                                      "points2d.csv files, px (not to the --video videos: they are rendered "
+                                      "from the noise-free centres)."),
     gap_rate: float = typer.Option(0.03, "--gap-rate", help="Share of samples occluded per camera and marker."),
     distortion: float = typer.Option(0.0, "--distortion", help="Radial lens distortion k1 (0: none)."),
     trials: int = typer.Option(1, "--trials", help="Number of trials."),
     calib_frames: int = typer.Option(1, "--calib-frames", help="Frames of the static cube digitised (each with "
                                      "its own noise), averaged by mocap calibrate."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing non-empty folder."),
-    video: bool = typer.Option(False, "--video", help="Also render the cube and the trials as videos (mocap digitize)."),
-    video_codec: str = typer.Option("FFV1", "--video-codec", help="FFV1 (lossless) or MJPG (small, ~0.02 px worse)."),
+    overwrite: bool = typer.Option(False, "--overwrite/--no-overwrite", help="Replace an existing non-empty folder."),
+    video: bool = typer.Option(False, "--video/--no-video", help="Also render the cube and the trials as videos "
+                               "(for mocap digitize)."),
+    video_codec: str = typer.Option("FFV1", "--video-codec", help="With --video: FFV1 (lossless) or MJPG (small, "
+                                    "~0.02 px worse)."),
 ):
     """Write a deterministic synthetic lab session (truth in SESSION_DIR/truth/)."""
+    from mocap.core.errors import OptionError
+
+    if video and len(video_codec) != 4:
+        raise OptionError(f"--video-codec: expected a four-character code such as FFV1 or MJPG, got {video_codec!r}")
+    if video and ctx.get_parameter_source("pixel_noise").name != "DEFAULT":
+        print(f"warning: --pixel-noise {pixel_noise:g} applies to the points2d.csv files only; the --video videos "
+              "are rendered from the noise-free marker centres, so a points2d.csv that mocap digitize finds in "
+              "them does not carry it",
+              file=sys.stderr)
     from mocap.synth.session import write_session
     from mocap.synth.lab import make_session
 
     session = make_session(seed=seed, duration_s=duration, pixel_noise_px=pixel_noise, gap_rate=gap_rate,
                            distortion_k1=distortion, n_trials=trials, calib_frames=calib_frames)
     if video:
-        from rich.progress import Progress
-
-        with Progress(transient=True) as bar:
+        with _progress_bar() as bar:
             task = bar.add_task("rendering videos", total=trials * len(session.cameras.names))
             write_session(session, session_dir, overwrite=overwrite, video=True, video_codec=video_codec,
                           progress=lambda: bar.advance(task))
@@ -124,7 +213,7 @@ def calibrate(
     points: Optional[Path] = typer.Option(None, "--points", help="Digitised control points (default CALIB_DIR/points2d.csv)."),
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="Default CALIB_DIR/calibration.json."),
     method: str = typer.Option("hartley", help="hartley (normalised SVD) or lstsq (plain 2n x 11, as DLTdv/vailá)."),
-    refine: bool = typer.Option(False, "--refine", help="Nonlinear refinement of the reprojection error."),
+    refine: bool = typer.Option(False, "--refine/--no-refine", help="Nonlinear refinement of the reprojection error."),
     loo: bool = typer.Option(True, "--loo/--no-loo", help="Leave-one-out error."),
     image_height: Optional[float] = typer.Option(None, "--image-height", help="xypts.csv with a lower-left origin: "
                                                  "image height, px."),
@@ -138,20 +227,33 @@ def calibrate(
                                    "comma-separated from k1,k2,p1,p2,k3."),
 ):
     """Calibrate every camera (11-parameter DLT) and write calibration.json; --wand refines them with the tool."""
-    from mocap.core.errors import MocapValueError
-    from mocap.pipeline.steps_camera import calibrate_folder
+    from mocap.core.errors import OptionError
 
+    # Options that cannot go together: refused before any file is read (docs/errors.md).
     if method not in ("hartley", "lstsq"):
-        raise MocapValueError(f"--method: expected 'hartley' or 'lstsq', got {method!r}")
+        raise OptionError(f"--method: expected 'hartley' or 'lstsq', got {method!r}")
     if model not in ("dlt", "brown"):
-        raise MocapValueError(f"--model: expected 'dlt' or 'brown', got {model!r}")
+        raise OptionError(f"--model: expected 'dlt' or 'brown', got {model!r}")
+    if model != "dlt" and not wand:
+        raise OptionError("--model brown needs --wand TRIAL_DIR (the cube alone cannot fix lens distortion)")
+    terms = tuple(t.strip() for t in distortion.split(",") if t.strip())
+    if model == "brown" and terms and dltdv_out is not None:
+        raise OptionError(f"--dltdv-out: DLTdv/Argus coefficients cannot represent lens distortion, which --model "
+                          f"brown estimates ({','.join(terms)}); drop --dltdv-out, or calibrate with --model dlt to "
+                          "export DLT coefficients")
+    if model == "brown":
+        from mocap.camera.distortion import DISTORTION_NAMES
+
+        if any(t not in DISTORTION_NAMES for t in terms) or len(set(terms)) != len(terms):
+            raise OptionError(f"--distortion-terms: expected distinct names from {','.join(DISTORTION_NAMES)}, "
+                              f"got {distortion!r}")
     if wand:
         return _calibrate_with_wand(calib_dir, wand, model=model, object_path=object_file, points_path=points,
                                     output=output, method=method, leave_one_out=loo, image_height_px=image_height,
                                     dltdv_out=dltdv_out, max_frames=wand_frames, refine=refine,
-                                    distortion_terms=tuple(t.strip() for t in distortion.split(",") if t.strip()))
-    if model != "dlt":
-        raise MocapValueError("--model brown needs --wand TRIAL_DIR (the cube alone cannot fix lens distortion)")
+                                    distortion_terms=terms)
+    from mocap.pipeline.steps_camera import calibrate_folder
+
     result, out, obj = calibrate_folder(calib_dir, object_path=object_file, points_path=points, output=output,
                                         method=method, refine=refine, leave_one_out=loo,
                                         image_height_px=image_height, dltdv_out=dltdv_out)
@@ -203,7 +305,7 @@ def _calibrate_with_wand(calib_dir, wand_dirs, **options):
 def triangulate(
     trial_dir: Path = typer.Argument(..., help="Trial folder (trial.toml, points2d.csv or xypts.csv)."),
     weighting: str = typer.Option("depth", help="depth (re-weight rows by 1/D, ~reprojection LS) or none."),
-    reject_outliers: bool = typer.Option(False, "--reject-outliers", help="Drop a camera whose residual is an outlier."),
+    reject_outliers: bool = typer.Option(False, "--reject-outliers/--no-reject-outliers", help="Drop a camera whose residual is an outlier."),
     outlier_px: Optional[float] = typer.Option(None, "--outlier-px", help="Outlier threshold, px (default 4 sigma)."),
     gross_px: Optional[float] = typer.Option(None, "--gross-error-px", help="Drop observations with a larger "
                                              "reprojection error, px (default: 20 x the calibration's RMS, at least "
@@ -261,11 +363,12 @@ def _record_standalone(trial_dir, command, options, files, **kw):
 
 @app.command()
 def run(
+    ctx: typer.Context,
     pipeline: Path = typer.Argument(..., help="Pipeline file (pipelines/*.toml) or a shipped pipeline's name."),
     trials: list[Path] = typer.Argument(..., help="Trial folders."),
     jobs: int = typer.Option(1, "--jobs", "-j", help="Worker processes."),
-    force: bool = typer.Option(False, "--force", help="Re-run trials whose outputs are up to date."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    force: bool = typer.Option(False, "--force/--no-force", help="Re-run trials whose outputs are up to date."),
+    quiet: bool = typer.Option(False, "--quiet/--no-quiet", "-q", help="No progress display (no bar, no progress lines)."),
     table: Optional[Path] = typer.Option(None, "--table", help="Also write the batch table (status, key figures, "
                                          "skill metrics per trial) as CSV."),
     scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Run the trials on a running Dask cluster: "
@@ -273,7 +376,7 @@ def run(
                                             "must see the trial folders at the same paths (docs/cluster.md)."),
     cluster: Optional[str] = typer.Option(None, "--cluster", help="local:N starts a Dask cluster of N worker "
                                           "processes on this machine (for Dask's dashboard)."),
-    strict: bool = typer.Option(False, "--strict", help="Exit with status 3 when a trial's verdict is doubtful "
+    strict: bool = typer.Option(False, "--strict/--no-strict", help="Exit with status 3 when a trial's verdict is doubtful "
                                 "(its reasons in quality.json verdict_reasons; docs/errors.md)."),
 ):
     """Run the stages of a pipeline file over one or many trials."""
@@ -283,9 +386,11 @@ def run(
     from mocap.pipeline.runner import load_pipeline
 
     try:
-        target = _cluster_target(scheduler, cluster, jobs)
+        _refuse_flag_values(ctx, [pipeline], "pipeline")
+        _refuse_flag_values(ctx, trials, "trial folder")
         if table is not None and not Path(table).resolve().parent.is_dir():
             raise MocapValueError(f"--table: folder {Path(table).parent} does not exist")
+        target = _cluster_target(scheduler, cluster, jobs)     # may contact a scheduler: after the cheap checks
         spec = load_pipeline(pipeline)
         results = _run_interruptibly(spec, trials, jobs=jobs, force=force, quiet=quiet, cluster=target)
     except MocapValueError as exc:
@@ -388,19 +493,31 @@ def _cluster_target(scheduler, cluster, jobs):
 
 
 def _run_with_progress(spec, trials, *, jobs, force, quiet, cluster=None):
+    """Run with a progress display for a batch: a live bar on a terminal (stderr, else stdout),
+    else one line per finished trial on stderr (``trial: status, seconds (k/n)``), for logs."""
     from mocap.pipeline.runner import run_pipeline
 
-    stderr = sys.stderr  # the real one: rich's live display redirects sys.stderr to stdout
+    stderr = sys.stderr  # the real one: rich's live display redirects sys.stderr to its console
 
     def note(message):
         print(f"note: {message}", file=stderr)
 
     if quiet or len(trials) == 1:
         return run_pipeline(spec, trials, jobs=jobs, force=force, cluster=cluster, on_note=note)
+    console = _progress_console()
+    if console is None:         # a log file or a pipe: lines, as the trials finish
+        done = []
+
+        def line(r):
+            done.append(r)
+            status = r.status + (" (doubtful)" if r.verdict == "doubtful" else "")
+            print(f"{r.trial}: {status}, {r.seconds:.1f} s ({len(done)}/{len(trials)})", file=stderr, flush=True)
+
+        return run_pipeline(spec, trials, jobs=jobs, force=force, cluster=cluster, on_note=note, on_result=line)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  transient=True) as bar:
+                  transient=True, console=console, **_redirects(console)) as bar:
         task = bar.add_task(spec.name, total=len(trials))
         return run_pipeline(spec, trials, jobs=jobs, force=force, cluster=cluster, on_note=note,
                             on_result=lambda r: bar.update(task, advance=1, description=f"{spec.name}: {r.trial}"))
@@ -421,7 +538,7 @@ def _print_results(results):
     for r in results:
         reason = r.first_reason if len(r.first_reason) <= 60 else r.first_reason[:57] + "..."
         table.add_row(r.trial, r.status, r.verdict, str(r.n_warnings), reason, *[_fmt(r.figures.get(k)) for k in keys])
-    Console(width=200).print(table)
+    Console(width=200, markup=False).print(table)   # a reason or trial name with [brackets] kept as written
 
 
 def _write_batch_table(path, results):
@@ -458,8 +575,10 @@ def dynamics(
     trial_dir: Path = typer.Argument(..., help="Trial folder with out/joints.csv (from the joint-inputs pipeline)."),
     robot: str = typer.Option("rcm", help="rcm, sar (needs out/sar_joints.csv) or a robot TOML file."),
     mode: Optional[str] = typer.Option(None, help="decoupled (load from inverse dynamics) or coupled; default: the robot file's."),
-    method: Optional[str] = typer.Option(None, help="servo (discrete PID at the servo rate, the default) or a continuous "
-                                         "solve_ivp method: RK45 (Dormand-Prince), LSODA, Radau, BDF."),
+    method: Optional[str] = typer.Option(None, help="servo (discrete PID at the servo rate; the shipped robots' "
+                                         "default) or a continuous solve_ivp method, which the coupled mode needs: RK45 "
+                                         "(Dormand-Prince 5(4)), RK23 (Bogacki-Shampine 3(2)), DOP853 (Dormand-Prince 8), "
+                                         "Radau, BDF, LSODA; default: the robot file's."),
     simulate: bool = typer.Option(True, "--simulate/--no-simulate", help="Drive simulation (else inverse dynamics only)."),
     gaps: str = typer.Option("bridge", help="bridge interior gaps with a cubic spline, or error."),
     servo_rate: Optional[float] = typer.Option(None, help="Servo rate, Hz (method servo; default 1 kHz, docs/dynamics.md)."),
@@ -469,18 +588,35 @@ def dynamics(
     import json
 
     from mocap.core.errors import InputFileError, MocapValueError, OptionError
+    from mocap.core.robots import METHODS, MODES
+
+    # The options first, those of the robot configuration included: refused before any data
+    # is read, so that no warning about the data comes before the error (docs/errors.md).
+    if mode is not None and mode not in MODES:
+        raise OptionError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    if method is not None and method not in METHODS:
+        raise OptionError(f"--method: expected one of {', '.join(METHODS)}, got {method!r}")
+    if gaps not in ("bridge", "error"):
+        raise OptionError(f"--gaps: expected 'bridge' or 'error', got {gaps!r}")
+    from mocap.io.robot import load_robot_config
+    from mocap.pipeline.steps_robot import _resolve_robot
+    from mocap.robot.drives import check_servo_mode
+    from mocap.robot.dynamics import REFERENCES
+
+    if reference not in REFERENCES:
+        raise OptionError(f"--reference: expected one of {', '.join(REFERENCES)}, got {reference!r}")
+    trial_dir = Path(trial_dir)
+    sim = load_robot_config(_resolve_robot(robot, trial_dir)).simulation
+    try:
+        check_servo_mode(sim.mode if mode is None else mode, sim.method if method is None else method)
+    except OptionError as exc:
+        given = " ".join(f"--{k} {v}" for k, v in (("mode", mode), ("method", method)) if v is not None)
+        default = "" if method is not None else f" with --method (robot {robot}'s default method is '{sim.method}')"
+        raise OptionError(f"{given or '--robot ' + str(robot)}: {exc}{default}") from None
     from mocap.io.atomic import write_json_atomic
     from mocap.io.results import read_result_table
     from mocap.pipeline.steps_robot import dynamics_of_joints, recorded_stick
-    from mocap.robot.dynamics import METHODS, MODES
 
-    if mode is not None and mode not in MODES:
-        raise MocapValueError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
-    if method is not None and method not in METHODS:
-        raise MocapValueError(f"--method: expected one of {', '.join(METHODS)}, got {method!r}")
-    if gaps not in ("bridge", "error"):
-        raise MocapValueError(f"--gaps: expected 'bridge' or 'error', got {gaps!r}")
-    trial_dir = Path(trial_dir)
     src = trial_dir / "out" / ("sar_joints.csv" if robot == "sar" else "joints.csv")
     table = read_result_table(src)
     R, stick = None, None
@@ -535,17 +671,25 @@ def dynamics(
 def digitize(
     folder: Path = typer.Argument(..., help="Trial folder (videos in trial.toml [video]) or, with --calibration, "
                                   "the calib/ folder (one video or image per camera in calib/video/)."),
-    calibration: bool = typer.Option(False, "--calibration", help="Digitise the calibration object instead of a trial."),
+    calibration: bool = typer.Option(False, "--calibration/--no-calibration", help="Digitise the calibration object instead of a trial."),
     seed: Optional[Path] = typer.Option(None, "--seed", help="Calibration: JSON {camera: {point: [u, v]}} of "
                                         "clicked points (default calib/video/seed.json when present)."),
-    overlay: bool = typer.Option(True, "--overlay/--no-overlay", help="Write overlay videos / images for checking."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing points2d.csv (refused without it: "
+    overlay: Optional[bool] = typer.Option(None, "--overlay/--no-overlay", help="Draw the detections for checking: "
+                                           "out/overlay/<camera>.avi for a trial (default: trial.toml [video] "
+                                           "overlay, true), CALIB_DIR/overlay/<camera>.png with --calibration "
+                                           "(default: on)."),
+    overwrite: bool = typer.Option(False, "--overwrite/--no-overwrite", help="Replace an existing points2d.csv (refused without it: "
                                    "it is the input of the pipeline / of mocap calibrate)."),
 ):
     """Find the reflective markers in the videos and write points2d.csv."""
+    if seed is not None and not calibration:
+        from mocap.core.errors import OptionError
+
+        raise OptionError("--seed: a file of clicked cube points, for --calibration only (a trial's clicks go in "
+                          "trial.toml [video.seed])")
     import json
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
 
     from mocap.pipeline.digitize import digitize_calibration, digitize_trial, refuse_existing_points, sightings_summary
     from mocap.core.errors import InputFileError
@@ -555,7 +699,7 @@ def digitize(
     if not overwrite:
         refuse_existing_points(out)          # before the progress bar: one line, exit 2
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    with Progress(*columns, transient=True) as bar:
+    with _progress_bar(*columns) as bar:
         task = bar.add_task(f"digitising {folder}", total=None)
 
         def progress(done, total):
@@ -571,7 +715,7 @@ def digitize(
                     raise InputFileError(seed_path, "file not found") from None
                 except ValueError as exc:
                     raise InputFileError(seed_path, f"not valid JSON ({exc})") from None
-            obs = digitize_calibration(folder, seed=clicks, overlay=overlay, progress=progress, overwrite=overwrite)
+            obs = digitize_calibration(folder, seed=clicks, overlay=overlay is not False, progress=progress, overwrite=overwrite)
             found = sightings_summary(obs.seen)
         else:
             obs, rep = digitize_trial(folder, overlay=overlay, progress=progress, overwrite=overwrite,
@@ -597,10 +741,12 @@ def digitize(
 @app.command()
 @_guarded
 def report(
+    ctx: typer.Context,
     trial_dirs: list[Path] = typer.Argument(..., help="Processed trial folder(s)."),
-    html_only: bool = typer.Option(False, "--html-only", help="Only report.html (figures embedded), no PNG files."),
+    html_only: bool = typer.Option(False, "--html-only/--no-html-only", help="Only report.html (figures embedded), no PNG files."),
 ):
     """Figures (PNG), one self-contained HTML page and out/metrics.json for each trial."""
+    _refuse_flag_values(ctx, trial_dirs, "trial folder")
     from mocap.report import write_report
     from mocap.pipeline.steps_output import metrics_from_outputs
 
@@ -619,7 +765,7 @@ def report(
                  if earlier else ""))
 
 
-sar_app = typer.Typer(no_args_is_help=True, help="Surgical assistance robot: inertial identification and tip force.")
+sar_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Surgical assistance robot: inertial identification and tip force.")
 app.add_typer(sar_app, name="sar")
 
 
