@@ -64,12 +64,17 @@ def _refuse_flag_values(ctx, values, what: str) -> None:
         if str(v).lower() in _BOOLEAN_WORDS and not Path(v).exists():
             given = [p.opts[0] for p in ctx.command.params
                      if getattr(p, "is_flag", False) and p.secondary_opts and p.name != "version"
-                     and ctx.get_parameter_source(p.name).name == "COMMANDLINE"]
+                     and _given(ctx, p.name)]
             if not given:         # no on/off option given: an ordinary missing folder, said later
                 continue
             flag = given[0] if len(given) == 1 else " or ".join(given)
             raise OptionError(f"{what} {str(v)!r}: no such file or folder; on/off options take no value: "
                               f"write {given[0]} (or --no-{given[0][2:]}), not {flag} {v}")
+
+
+def _given(ctx, name: str) -> bool:
+    """Whether the option ``name`` was typed on the command line (not left at its default)."""
+    return getattr(ctx.get_parameter_source(name), "name", None) == "COMMANDLINE"
 
 
 def _progress_console():
@@ -184,7 +189,7 @@ def synth(
 
     if video and len(video_codec) != 4:
         raise OptionError(f"--video-codec: expected a four-character code such as FFV1 or MJPG, got {video_codec!r}")
-    if video and ctx.get_parameter_source("pixel_noise").name != "DEFAULT":
+    if video and _given(ctx, "pixel_noise"):
         print(f"warning: --pixel-noise {pixel_noise:g} applies to the points2d.csv files only; the --video videos "
               "are rendered from the noise-free marker centres, so a points2d.csv that mocap digitize finds in "
               "them does not carry it",
