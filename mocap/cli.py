@@ -679,7 +679,8 @@ def digitize(
     calibration: bool = typer.Option(False, "--calibration/--no-calibration", help="Digitise the calibration object instead of a trial."),
     seed: Optional[Path] = typer.Option(None, "--seed", help="Calibration: JSON {camera: {point: [u, v]}} of "
                                         "clicked points (default calib/video/seed.json when present)."),
-    overlay: Optional[bool] = typer.Option(None, "--overlay/--no-overlay", help="Draw the detections for checking: "
+    overlay: Optional[bool] = typer.Option(None, "--overlay/--no-overlay", show_default=False,
+                                           help="Draw the detections for checking: "
                                            "out/overlay/<camera>.avi for a trial (default: trial.toml [video] "
                                            "overlay, true), CALIB_DIR/overlay/<camera>.png with --calibration "
                                            "(default: on)."),
