@@ -516,7 +516,7 @@ def _run_with_progress(spec, trials, *, jobs, force, quiet, cluster=None):
         def line(r):
             done.append(r)
             status = r.status + (" (doubtful)" if r.verdict == "doubtful" else "")
-            print(f"{r.trial}: {status}, {r.seconds:.1f} s ({len(done)}/{len(trials)})", file=stderr, flush=True)
+            print(f"{r.trial}: {status}, {r.seconds:.2f} s ({len(done)}/{len(trials)})", file=stderr, flush=True)
 
         return run_pipeline(spec, trials, jobs=jobs, force=force, cluster=cluster, on_note=note, on_result=line)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn

@@ -310,7 +310,7 @@ def test_batch_prints_one_progress_line_per_trial_when_not_a_terminal(small_sess
     p = subprocess.run(mocap_argv("run", pipeline, *trials, "--force"), capture_output=True, text=True, env=env,
                        timeout=300, stdin=subprocess.DEVNULL)
     assert p.returncode == 0, p.stdout + p.stderr
-    progress = [ln for ln in p.stderr.splitlines() if re.fullmatch(r".+: \S+.*, \d+\.\d s \(\d+/2\)", ln)]
+    progress = [ln for ln in p.stderr.splitlines() if re.fullmatch(r".+: \S+.*, \d+\.\d\d s \(\d+/2\)", ln)]
     print(p.stderr)
     assert len(progress) == 2, p.stderr
     for k, trial in enumerate(sorted(progress, key=lambda ln: ln[-4:])):
