@@ -312,8 +312,12 @@ def test_check_docs_finds_a_section_without_its_block(run_all, tmp_path):
     problems = run_all.check_docs(tmp_path)
     assert any(p.startswith("README.md section 'Batch': no bench block") for p in problems), problems
     assert any("block 'digitize.nokey' names no step" in p for p in problems), problems
-    strict = run_all.check_docs(ROOT, strict=True)            # the README's blocks wait for a `make bench` run
-    assert any("not yet written by `make bench`" in p for p in strict)
+    # --strict: a block still holding the placeholder of a step `make bench` has not written
+    placeholder = "<!-- bench: batch -->\n_Not yet re-measured by `make bench` (step `batch`)._\n<!-- /bench -->\n"
+    (tmp_path / "README.md").write_text(readme.replace(block, placeholder))
+    strict = run_all.check_docs(tmp_path, strict=True)
+    assert any("block 'batch' not yet written by `make bench`" in p for p in strict), strict
+    assert not any("not yet written" in p for p in run_all.check_docs(tmp_path))    # only with --strict
 
 
 def test_latest_full_record_skips_quick_and_partial_runs(run_all, tmp_path):
