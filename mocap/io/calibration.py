@@ -9,7 +9,7 @@ import numpy as np
 
 from ..core.errors import InputFileError
 from .atomic import atomic_write, write_json_atomic, write_text_atomic
-from .tables import check_input_file, first_duplicate, read_csv_checked
+from .tables import check_input_file, csv_header, first_duplicate, read_csv_checked
 
 OBJECT_HEADER = "marker,x_m,y_m,z_m"
 
@@ -25,11 +25,9 @@ OBJECT_UNITS = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
 
 def _declared_unit(path) -> str:
     """The unit named by the object file's columns (``x_mm,y_mm,z_mm``), default metres."""
-    import pandas as pd
-
     try:
-        cols = [str(c).strip() for c in pd.read_csv(check_input_file(path), nrows=0, encoding="utf-8-sig").columns]
-    except (ValueError, UnicodeDecodeError, pd.errors.ParserError):
+        cols = csv_header(path)
+    except (InputFileError, UnicodeDecodeError):
         return "m"                                  # read_csv_checked says what is wrong
     for unit in OBJECT_UNITS:
         if all(f"{a}_{unit}" in cols for a in "xyz"):
@@ -105,25 +103,36 @@ def read_calibration_data(path, *, camera_names=None) -> dict:
 def read_dltdv_coefficients(path) -> np.ndarray:
     """DLTdv/Argus coefficients: 11 rows, one column per camera, no header.
 
+    Read in the file's CSV dialect (``;`` or tabs between the columns, decimal commas:
+    :mod:`mocap.io.csvdialect`).
+
     Returns
     -------
     ndarray, shape (C, 11)
     """
+    import pandas as pd
+
+    from .csvdialect import read_csv_frame
+
     path = check_input_file(path)
-    rows = []
-    with open(path, encoding="utf-8") as fh:
-        for i, line in enumerate(fh, start=1):
-            if not line.strip():
-                continue
-            cells = [c.strip() for c in line.strip().split(",")]
-            try:
-                rows.append([float(c) for c in cells])
-            except ValueError:
-                bad = next(c for c in cells if not _is_float(c))
-                raise InputFileError(path, f"'{bad}' is not a number (expected 11 rows of DLT coefficients, "
-                                           "one column per camera)", row=i) from None
-            if len(rows[-1]) != len(rows[0]):
-                raise InputFileError(path, f"{len(rows[-1])} values, expected {len(rows[0])} like row 1", row=i)
+    df, dialect = read_csv_frame(path, path.read_bytes(), header=False, dtype=str, keep_default_na=False,
+                                 skip_blank_lines=False)
+    rows, width = [], None
+    for i, values in enumerate(df.itertuples(index=False, name=None), start=1):
+        cells = ["" if pd.isna(v) else str(v).strip() for v in values]
+        while cells and cells[-1] == "":            # a short row, or Excel's trailing ;;;
+            cells.pop()
+        if not cells:                               # a blank line
+            continue
+        width = len(cells) if width is None else width
+        if len(cells) != width:
+            raise InputFileError(path, f"{len(cells)} values, expected {width} like row 1", row=i)
+        numbers = [_float_cell(c, dialect.decimal) for c in cells]
+        if None in numbers:
+            bad = cells[numbers.index(None)]
+            raise InputFileError(path, f"'{bad}' is not a number (expected 11 rows of DLT coefficients, "
+                                       "one column per camera)", row=i)
+        rows.append(numbers)
     if len(rows) != 11:
         raise InputFileError(path, f"{len(rows)} rows, expected 11 (L1..L11, one column per camera)")
     arr = np.array(rows).T
@@ -140,9 +149,13 @@ def write_dltdv_coefficients(path, dlt) -> None:
             fh.write(",".join(f"{x:.12g}" for x in row) + "\n")
 
 
-def _is_float(s):
+def _float_cell(cell: str, decimal: str = ".") -> float | None:
+    """The number in a cell (a decimal comma read in a decimal-comma file), None if none."""
+    if decimal == ",":
+        if "." in cell:                 # a decimal point among decimal commas: ambiguous
+            return None
+        cell = cell.replace(",", ".")
     try:
-        float(s)
-        return True
+        return float(cell)
     except ValueError:
-        return False
+        return None

@@ -17,17 +17,15 @@ import numpy as np
 from ..core.errors import InputFileError, MocapValueError
 from ..core.types import Observations2D, observations_from_codes
 from .atomic import atomic_write
-from .tables import check_frame_jumps, check_input_file, first_duplicate, read_csv_checked
+from .tables import check_frame_jumps, csv_header, first_duplicate, read_csv_checked
 
 LONG_HEADER = "frame,camera,marker,u_px,v_px"
 _XYPTS = re.compile(r"^pt(\d+)_cam(\d+)_([XY])$", re.IGNORECASE)
 
 
 def sniff_header(path) -> list[str]:
-    path = check_input_file(path)
-    with open(path, newline="", encoding="utf-8", errors="replace") as fh:
-        first = fh.readline()
-    return [c.strip() for c in first.strip().split(",")]
+    """The column names of a 2D file, in its own CSV dialect (:func:`~mocap.io.tables.csv_header`)."""
+    return csv_header(path)
 
 
 def read_points2d(path, *, image_height_px: float | None = None, marker_names=None,

@@ -15,10 +15,9 @@ integers, every column whose name ends in an SI unit (``_m``, ``_rad``, ``_s``, 
 
 from __future__ import annotations
 
-from mocap.core.errors import InputFileError
 from mocap.core.vocabulary import JOINT_COLUMNS, XYZ
 
-from .tables import check_input_file, read_csv_checked
+from .tables import check_input_file, csv_header, read_csv_checked
 
 #: Column-name endings that mark a number in an SI unit (formats.md: the unit is in the name).
 UNIT_SUFFIXES = ("_m", "_rad", "_s", "_s2", "_s3", "_n", "_nm", "_v", "_a", "_w", "_hz", "_px", "_kg")
@@ -29,14 +28,8 @@ JOINTS_NUMERIC = (["time_s"] + [c + s for c in JOINT_COLUMNS for s in ("", "_s",
 
 
 def _header(path) -> list:
-    import pandas as pd
-
-    try:
-        return [str(c).strip() for c in pd.read_csv(path, nrows=0).columns]
-    except pd.errors.EmptyDataError:
-        raise InputFileError(path, "empty file") from None
-    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
-        raise InputFileError(path, f"not a readable CSV table ({exc})") from None
+    """The table's column names, in its own CSV dialect (:func:`~mocap.io.tables.csv_header`)."""
+    return csv_header(path)
 
 
 def read_result_table(path, *, required=("time_s",)):

@@ -5,13 +5,12 @@ Rows are numbered as lines of the file: the header is row 1, the first data row 
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
 from ..core.errors import InputFileError
-from ..core.hints import misspelt_hint
+from ..core.hints import column_hint
 from ..core.timegrid import GRID_JITTER, time_grid
 
 
@@ -216,6 +215,15 @@ def check_input_file(path) -> Path:
     return path
 
 
+def csv_header(path) -> list[str]:
+    """The column names of a CSV input, from its first lines, in the file's own dialect
+    (separator, byte-order mark: :mod:`mocap.io.csvdialect`); stripped, without the empty
+    names of Excel's trailing ``;;;``."""
+    from .csvdialect import header_names
+
+    return header_names(check_input_file(path))[0]
+
+
 def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optional=(), allow_empty_numeric=True,
                      header=None, categorical=False):
     """Read a CSV with a header and check its columns and values.
@@ -244,33 +252,30 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     """
     import pandas as pd
 
+    from .csvdialect import read_csv_frame
+
     path = check_input_file(path)
     dtypes = {c: "category" if categorical else str for c in text}
     data = path.read_bytes()
-    try:
-        # skipinitialspace only acts on spaces: a file without any parses the same without
-        # it, a third faster
-        df = pd.read_csv(io.BytesIO(data), dtype=dtypes, skipinitialspace=b" " in data, keep_default_na=True,
-                         na_values=["", "NaN", "nan", "NA"])
-    except pd.errors.EmptyDataError:
-        raise InputFileError(path, "empty file") from None
-    except pd.errors.ParserError as exc:
-        raise InputFileError(path, f"not a valid CSV table ({str(exc).strip().splitlines()[-1]})") from None
-    except UnicodeDecodeError:
-        raise InputFileError(path, "not a text CSV file") from None
-    df.columns = [str(c).strip() for c in df.columns]
-    for col in required:
-        if col not in df.columns:
-            hint = misspelt_hint(col, df.columns, [*required, *numeric, *integer, *text, *optional])
-            expected = header or ",".join(required)
-            raise InputFileError(path, f"missing column; expected header '{expected}'{hint}", field=col)
+    # the dialect (separator, decimal mark, byte-order mark) is the file's own: csvdialect;
+    # skipinitialspace only acts on spaces: a file without any parses the same without it,
+    # a third faster
+    df, dialect = read_csv_frame(path, data, dtype=dtypes, skipinitialspace=b" " in data, keep_default_na=True,
+                                 na_values=["", "NaN", "nan", "NA"])
+    expected_names = [*required, *numeric, *integer, *text, *optional]
+    missing = [c for c in required if c not in df.columns]
+    if missing:
+        col = missing[0]
+        hint = column_hint(col, df.columns, expected_names, missing=missing)
+        expected = header or ",".join(required)
+        raise InputFileError(path, f"missing column; expected header '{expected}'{hint}", field=col)
     if df.empty:
         raise InputFileError(path, f"no data rows after the header '{','.join(df.columns)}'")
     present = set(df.columns)
     for col in [c for c in numeric if c in present]:
-        df[col] = _to_float(df[col], path, col, allow_empty=allow_empty_numeric)
+        df[col] = _to_float(df[col], path, col, allow_empty=allow_empty_numeric, decimal=dialect.decimal)
     for col in [c for c in integer if c in present]:
-        df[col] = _to_int(df[col], path, col)
+        df[col] = _to_int(df[col], path, col, decimal=dialect.decimal)
     for col in [c for c in text if c in present]:
         df[col] = _stripped_names(df[col], path, col)
     return df
@@ -298,17 +303,34 @@ def _stripped_names(s, path, col):
                      name=s.name)
 
 
-def _to_float(s, path, col, *, allow_empty):
+def _to_float(s, path, col, *, allow_empty, decimal="."):
     import pandas as pd
+
+    from .csvdialect import POINT_NUMBER, number_hint
 
     if s.dtype.kind in "fiu":
         out = s.astype(float)
     else:
-        out = pd.to_numeric(s, errors="coerce")
+        if decimal == ",":
+            # a decimal-comma file whose column pandas could not read as numbers: a cell with
+            # a decimal point among decimal commas is ambiguous (1.234 or 1234?), refused
+            # (pandas may have parsed some chunks of a long column as numbers: only text is
+            # a cell as written)
+            is_text = np.fromiter((isinstance(v, str) for v in s.to_numpy(object)), bool, len(s))
+            cells = s.astype(str).str.strip()
+            dotted = is_text & cells.str.fullmatch(POINT_NUMBER.pattern).to_numpy(bool, na_value=False)
+            if dotted.any():
+                i = int(np.flatnonzero(dotted)[0])
+                raise InputFileError(path, f"'{s.iloc[i]}' is not a number{number_hint(s.iloc[i], decimal)}",
+                                     row=i + 2, field=col)
+            out = pd.to_numeric(s.where(~is_text, cells.str.replace(",", ".", regex=False)), errors="coerce")
+        else:
+            out = pd.to_numeric(s, errors="coerce")
         bad = out.isna() & s.notna()
         if bad.any():
             i = int(np.flatnonzero(bad.to_numpy())[0])
-            raise InputFileError(path, f"'{s.iloc[i]}' is not a number", row=i + 2, field=col)
+            raise InputFileError(path, f"'{s.iloc[i]}' is not a number{number_hint(s.iloc[i], decimal)}",
+                                 row=i + 2, field=col)
     if not allow_empty and out.isna().any():
         i = int(np.flatnonzero(out.isna().to_numpy())[0])
         raise InputFileError(path, "empty value, expected a number", row=i + 2, field=col)
@@ -318,8 +340,8 @@ def _to_float(s, path, col, *, allow_empty):
     return out
 
 
-def _to_int(s, path, col):
-    f = _to_float(s, path, col, allow_empty=False)
+def _to_int(s, path, col, *, decimal="."):
+    f = _to_float(s, path, col, allow_empty=False, decimal=decimal)
     arr = f.to_numpy()
     frac = arr != np.round(arr)
     if frac.any():

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from mocap.core.errors import InputFileError, MocapValueError, MocapWarning
+from mocap.core.hints import did_you_mean
 from mocap.io.trial import MARKERS3D_FILES, POINTS2D_FILES
 
 from .state import TrialState
@@ -44,7 +45,8 @@ def _calibration_inputs(calib_dir, object_path, points_path, image_height_px, *,
     obs = read_points2d(points_path, image_height_px=image_height_px, marker_names=marker_names)
     unknown = [m for m in obs.markers if m not in names]
     if unknown:
-        raise InputFileError(points_path, f"marker {unknown[0]!r} is not in the object file {object_path} "
+        raise InputFileError(points_path, f"marker {unknown[0]!r} is not in the object file {object_path}"
+                                          f"{did_you_mean(unknown[0], names)} "
                                           f"(it has {', '.join(names)})", field="marker")
     # One view per camera: average repeated frames of a static calibration.
     uv = np.nanmean(obs.uv, axis=1) if obs.uv.shape[1] > 1 else obs.uv[:, 0]
@@ -124,7 +126,8 @@ def read_wand_trial(trial_dir, camera_names):
                         require_frame=points_path.name == "points2d.csv")
     extra = [c for c in obs.cameras if c not in camera_names]
     if extra:
-        raise InputFileError(points_path, f"wand trial {name}: camera {extra[0]!r} is not in the calibration "
+        raise InputFileError(points_path, f"wand trial {name}: camera {extra[0]!r} is not in the calibration"
+                                          f"{did_you_mean(extra[0], camera_names)} "
                                           f"(it has {', '.join(camera_names)})", field="camera")
     absent = [c for c in camera_names if c not in obs.cameras]
     if absent:
@@ -188,7 +191,8 @@ def load_trial_cameras(cfg, obs_cameras, *, points_path):
     cams = CameraSet.for_trial(cfg)
     missing = [c for c in obs_cameras if c not in cams.names]
     if missing:
-        raise InputFileError(points_path, f"camera {missing[0]!r} is not in the calibration {cfg.calibration} "
+        raise InputFileError(points_path, f"camera {missing[0]!r} is not in the calibration {cfg.calibration}"
+                                          f"{did_you_mean(missing[0], cams.names)} "
                                           f"(it has {', '.join(cams.names)})", field="camera")
     return cams.subset(obs_cameras)
 
