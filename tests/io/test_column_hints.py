@@ -31,7 +31,9 @@ def test_hint_names_the_stray_column_and_no_expected_one(tmp_path, reader, heade
         read(_write(tmp_path / name, header, row))
     msg = str(exc.value)
     assert f"field '{missing}'" in msg
-    assert f"(found '{offered}': misspelt?)" in msg
+    hint = (f"(found '{offered}': did you mean '{missing}'? column names are case-sensitive)"
+            if offered.lower() == missing else f"(found '{offered}': misspelt?)")
+    assert hint in msg
     for present in coordinates:
         if present != missing:
             assert f"found '{present}'" not in msg
