@@ -99,6 +99,19 @@ def _sample_lines(data: bytes) -> list[str]:
     return lines[:_SAMPLE_LINES]
 
 
+def _rows(lines, sep: str) -> list[list[str]]:
+    """The cells of text lines as the csv module splits them (quotes removed); a line it
+    cannot split (a NUL byte, a cell beyond its size limit: not a table) is split at
+    ``sep`` as it stands, for the sniffing and the messages only."""
+    rows = []
+    for line in lines:
+        try:
+            rows.append(next(csv.reader([line], delimiter=sep), []))
+        except csv.Error:
+            rows.append(line.split(sep))
+    return rows
+
+
 def sniff(data: bytes, *, header: bool = True) -> CsvDialect:
     """The separator and decimal mark of CSV bytes (UTF-8, no byte-order mark).
 
@@ -133,7 +146,7 @@ def sniff(data: bytes, *, header: bool = True) -> CsvDialect:
         if bare[0].count(sep) == 0:
             sep = ","
     n_comma = n_point = 0
-    for row in csv.reader(lines[1:] if header else lines, delimiter=sep):
+    for row in _rows(lines[1:] if header else lines, sep):
         for cell in row:
             cell = cell.strip()
             if COMMA_NUMBER.fullmatch(cell):
@@ -145,14 +158,14 @@ def sniff(data: bytes, *, header: bool = True) -> CsvDialect:
 
 def number_hint(value, decimal: str) -> str:
     """A note for a cell that is not a number, when it is one in another notation:
-    ``" (a decimal comma, in a file whose numbers have decimal points ...)"``; ``""``
+    ``" (a decimal comma, in a file read with decimal points ...)"``; ``""``
     otherwise."""
     v = str(value).strip().strip('"').strip()
     if decimal == "." and COMMA_NUMBER.fullmatch(v) and not _GROUPED_NUMBER.fullmatch(v):
-        return (" (a decimal comma, in a file whose other numbers have decimal points: write "
+        return (" (a decimal comma, in a file read with decimal points: write "
                 f"{v.replace(',', '.')}, one decimal mark throughout)")
     if decimal == "," and POINT_NUMBER.fullmatch(v) and not _GROUPED_NUMBER.fullmatch(v):
-        return (" (a decimal point, in a file whose other numbers have decimal commas: one decimal mark "
+        return (" (a decimal point, in a file read with decimal commas: one decimal mark "
                 "throughout, or it is ambiguous: 1.234 could be 1234)")
     if _GROUPED_NUMBER.fullmatch(v):
         return " (thousands separators are not read: write the number without them)"
@@ -184,7 +197,7 @@ def field_count_error(path, data: bytes, dialect: CsvDialect, row: int, saw: int
     text += f" (the file is {dialect.describe()})"
     line = _line(data, row)
     if dialect.sep == ",":
-        cells = [c.strip() for c in next(csv.reader([line]), [])]
+        cells = [c.strip() for c in _rows([line], ",")[0]]
         pair = next((f"{a},{b}" for a, b in zip(cells, cells[1:]) if a.lstrip("+-").isdigit() and b.isdigit()), None)
         if pair is not None:
             return InputFileError(path, text + f": decimal commas in a comma-separated file? ('{pair}' reads as two "
@@ -283,7 +296,7 @@ def _header_cells(data: bytes, dialect: CsvDialect) -> list[str]:
     lines = _sample_lines(data)
     if not lines:
         return []
-    return [c.strip() for c in next(csv.reader([lines[0]], delimiter=dialect.sep), [])]
+    return [c.strip() for c in _rows(lines[:1], dialect.sep)[0]]
 
 
 def read_head(path, limit: int = _SAMPLE_BYTES) -> bytes:

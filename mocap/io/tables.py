@@ -250,8 +250,6 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     -------
     pandas.DataFrame
     """
-    import pandas as pd
-
     from .csvdialect import read_csv_frame
 
     path = check_input_file(path)
