@@ -115,9 +115,10 @@ def _rows(lines, sep: str) -> list[list[str]]:
 def sniff(data: bytes, *, header: bool = True) -> CsvDialect:
     """The separator and decimal mark of CSV bytes (UTF-8, no byte-order mark).
 
-    The separator is the first of ``; <tab> ,`` that splits every sampled line (outside
-    quotes) into the same number of cells, at least two; when none does (a malformed row,
-    or a single column) it is the one the first line has most of, ``,`` for none. The
+    The separator is the one of ``; <tab> ,`` in the first line that splits the most sampled
+    lines (outside quotes) into as many cells as the first line, ``;`` before tab before
+    ``,`` between equals (``1,5;2,5`` is two cells of decimal commas); ``,`` when the first
+    line has none (one column). The
     decimal mark is ``,`` when more sampled cells are numbers with a decimal comma
     (``649,696484``; quoted in a comma-separated file) than with a decimal point.
 
@@ -135,16 +136,10 @@ def sniff(data: bytes, *, header: bool = True) -> CsvDialect:
     if not lines:
         return CsvDialect()
     bare = [_QUOTED.sub('""', ln) for ln in lines]
-    sep = None
-    for s in SEPARATORS:
-        counts = {ln.count(s) for ln in bare}
-        if len(counts) == 1 and counts.pop() > 0:
-            sep = s
-            break
-    if sep is None:
-        sep = max(SEPARATORS, key=lambda s: (bare[0].count(s), s == ","))
-        if bare[0].count(sep) == 0:
-            sep = ","
+    # the separator the first line has that splits the most lines like it (SEPARATORS'
+    # order between equals); none in the first line: one column, ","
+    score = {s: sum(ln.count(s) == bare[0].count(s) for ln in bare) for s in SEPARATORS if bare[0].count(s)}
+    sep = max(score, key=lambda s: (score[s], -SEPARATORS.index(s))) if score else ","
     n_comma = n_point = 0
     for row in _rows(lines[1:] if header else lines, sep):
         for cell in row:
@@ -203,7 +198,7 @@ def field_count_error(path, data: bytes, dialect: CsvDialect, row: int, saw: int
             return InputFileError(path, text + f": decimal commas in a comma-separated file? ('{pair}' reads as two "
                                                "values) Quote such numbers, separate the columns by ';' or write "
                                                "decimal points", row=row)
-    if line.rstrip().endswith(dialect.sep):
+    if line.rstrip("\r\n").endswith(dialect.sep):
         return InputFileError(path, text + ": the row ends with empty cells the header does not have", row=row)
     return InputFileError(path, text, row=row)
 

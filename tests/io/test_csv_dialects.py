@@ -374,3 +374,12 @@ def test_every_csv_reader_of_mocap_io_goes_through_the_dialect_helper():
             if re.search(r"read_csv\(|csv\.reader\(|csv\.DictReader\(", code):
                 offenders.append(f"{path.name}:{i}: {line.strip()}")
     assert not offenders, offenders
+
+
+def test_an_all_numeric_file_with_unquoted_decimal_commas_is_not_read_shifted(tmp_path):
+    """On main this xypts.csv was read without an error, every row's first cells taken for
+    an index: cam1 got (320, 5) for (649.5, 100.25). Seen failing first."""
+    p = tmp_path / "xypts.csv"
+    p.write_text("pt1_cam1_X,pt1_cam1_Y,pt1_cam2_X,pt1_cam2_Y\n649,5,100,25,320,5,240,75\n650,5,101,25,321,5,241,75\n")
+    msg = _error(p)
+    assert "row 2" in msg and "8 values, expected 4" in msg and "'649,5' reads as two values" in msg
