@@ -20,6 +20,8 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mocap.core.errors import InputFileError
 from mocap.core.hints import column_hint, did_you_mean
@@ -383,3 +385,27 @@ def test_an_all_numeric_file_with_unquoted_decimal_commas_is_not_read_shifted(tm
     p.write_text("pt1_cam1_X,pt1_cam1_Y,pt1_cam2_X,pt1_cam2_Y\n649,5,100,25,320,5,240,75\n650,5,101,25,321,5,241,75\n")
     msg = _error(p)
     assert "row 2" in msg and "8 values, expected 4" in msg and "'649,5' reads as two values" in msg
+
+
+# ----------------------------------------------------------------- random tables
+
+
+_NUMBER = st.floats(min_value=-1e7, max_value=1e7, allow_nan=False, allow_infinity=False).map(repr)
+
+
+@settings(max_examples=40, deadline=None, derandomize=True, database=None)
+@given(u=st.lists(st.one_of(_NUMBER, st.just("")), min_size=1, max_size=12), data=st.data(),
+       dialect=st.sampled_from(sorted(DIALECTS)))
+def test_random_points2d_tables_read_alike_in_every_dialect(tmp_path_factory, u, data, dialect):
+    v = [("" if x == "" else data.draw(_NUMBER)) for x in u]          # both empty or both given
+    rows = [f"{i // 2},cam{i % 2 + 1},T1,{a},{b}" for i, (a, b) in enumerate(zip(u, v))]
+    text = "frame,camera,marker,u_px,v_px\n" + "\n".join(rows) + "\n"
+    d = tmp_path_factory.mktemp("random")
+    (d / "a").mkdir()
+    (d / "b").mkdir()
+    (d / "a" / "points2d.csv").write_text(text)
+    (d / "b" / "points2d.csv").write_bytes(rewrite(text, **DIALECTS[dialect]))
+    normal = read_points2d(d / "a" / "points2d.csv")
+    assert_same(normal, read_points2d(d / "b" / "points2d.csv"))
+    given_u = [float(x) for x in u if x != ""]
+    assert sorted(normal.uv[..., 0][np.isfinite(normal.uv[..., 0])].tolist()) == sorted(given_u)
