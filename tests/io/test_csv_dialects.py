@@ -409,3 +409,32 @@ def test_random_points2d_tables_read_alike_in_every_dialect(tmp_path_factory, u,
     assert_same(normal, read_points2d(d / "b" / "points2d.csv"))
     given_u = [float(x) for x in u if x != ""]
     assert sorted(normal.uv[..., 0][np.isfinite(normal.uv[..., 0])].tolist()) == sorted(given_u)
+
+
+# ----------------------------------------------------------------- end to end
+
+
+def test_mocap_calibrate_on_a_calibration_folder_saved_by_european_excel(copy_trial):
+    """The issue's case: the calibration folder's CSV files saved by European Excel (';',
+    decimal commas, BOM, CRLF, ;;; padding) calibrate to the same cameras, exit 0."""
+    from helpers import invoke
+
+    from mocap.camera.cameraset import CameraSet
+
+    calib = copy_trial().parent / "calib"
+    run = invoke(["calibrate", calib])
+    assert run.exit_code == 0, run.output
+    reference = CameraSet.load(calib / "calibration.json")
+    rewritten = []
+    for name in ("object.csv", "points2d.csv"):
+        path = calib / name
+        if path.is_file():
+            path.write_bytes(rewrite(path.read_text(), sep=";", decimal=",", bom=True, crlf=True, excel_pad=3))
+            rewritten.append(name)
+    assert "points2d.csv" in rewritten
+    (calib / "calibration.json").unlink()
+    run = invoke(["calibrate", calib])
+    assert run.exit_code == 0, run.output
+    again = CameraSet.load(calib / "calibration.json")
+    assert again.names == reference.names
+    np.testing.assert_array_equal(again.dlt, reference.dlt)
