@@ -1,6 +1,6 @@
 """Calibrate a set of cameras from a calibration object (default: the 1 m cube).
 
-Per camera, :func:`mocap.dlt.solve_dlt`; then the quality figures a user checks before
+Per camera, :func:`mocap.camera.dlt.solve_dlt`; then the quality figures a user checks before
 trusting the calibration: reprojection RMS and per-point residuals (px), the control
 points rebuilt from all cameras (m), and a leave-one-out error (each control point
 rebuilt by cameras calibrated without it, m), which is what a new point in the volume
@@ -17,6 +17,7 @@ import numpy as np
 from mocap.camera.cameraset import CameraSet
 from mocap.camera.dlt import DLTSolution, decompose_dlt, solve_dlt
 from mocap.core.errors import MocapValueError
+from mocap.core.types import short_repr
 
 
 #: Largest control-object extent (m) taken as a lab volume; beyond, the file's unit is
@@ -56,7 +57,7 @@ def check_camera_distances(object_points, centers_m, camera_names) -> None:
                               "not in metres (millimetres?); convert them, or name the columns x_mm,y_mm,z_mm")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class CalibrationResult:
     """Calibrated cameras and their quality figures.
 
@@ -74,6 +75,8 @@ class CalibrationResult:
     leave_one_out_rms_m : float or None
         None when no control point can be left out (a camera would drop below 6).
     """
+
+    __repr__ = short_repr          # class, shapes, names: not the data
 
     cameras: CameraSet
     solutions: tuple
@@ -132,7 +135,7 @@ def calibrate_cameras(
     camera_names, marker_names : sequence of str
         Lengths C and M.
     method : {"hartley", "lstsq"}
-        See :func:`mocap.dlt.solve_dlt`.
+        See :func:`mocap.camera.dlt.solve_dlt`.
     refine : bool
         Nonlinear refinement of each camera (reprojection error); the figures before
         refinement are kept (``refined_from_rms_px``, ``unrefined_reconstruction_rms_m``).

@@ -5,7 +5,7 @@ Reading
     ``.mkv``, ``.mp4``, ...), a folder of images (``.png``/``.tif``/``.bmp``/``.jpg``/``.pgm``
     files sorted by the numbers in their names; 16-bit PNG/TIFF kept as ``uint16``) or one
     image, and yields grey frames. Problems (missing file, nothing OpenCV can decode, a video
-    shorter than its header says) are :class:`~mocap.errors.InputFileError` naming the file.
+    shorter than its header says) are :class:`~mocap.core.errors.InputFileError` naming the file.
     :func:`check_videos` refuses cameras whose videos differ in frame count or rate, naming
     every file involved.
 Writing
@@ -46,7 +46,7 @@ FPS_RTOL = 1e-3
 
 
 def _capture(path):
-    """An FFmpeg capture decoding on one thread: :mod:`mocap.digitize` runs one camera per
+    """An FFmpeg capture decoding on one thread: :mod:`mocap.pipeline.digitize` runs one camera per
     thread, and FFmpeg's own frame threads cost more than they give on small or raw frames
     (raw 8-bit 1280 x 1024: 0.4 ms a frame on one thread, 2.7 ms with the default threads)."""
     import cv2

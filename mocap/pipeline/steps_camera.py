@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from mocap.core.errors import InputFileError, MocapValueError, MocapWarning
+from mocap.core.hints import did_you_mean
 from mocap.io.trial import MARKERS3D_FILES, POINTS2D_FILES
 
 from .state import TrialState
@@ -44,7 +45,8 @@ def _calibration_inputs(calib_dir, object_path, points_path, image_height_px, *,
     obs = read_points2d(points_path, image_height_px=image_height_px, marker_names=marker_names)
     unknown = [m for m in obs.markers if m not in names]
     if unknown:
-        raise InputFileError(points_path, f"marker {unknown[0]!r} is not in the object file {object_path} "
+        raise InputFileError(points_path, f"marker {unknown[0]!r} is not in the object file {object_path}"
+                                          f"{did_you_mean(unknown[0], names)} "
                                           f"(it has {', '.join(names)})", field="marker")
     # One view per camera: average repeated frames of a static calibration.
     uv = np.nanmean(obs.uv, axis=1) if obs.uv.shape[1] > 1 else obs.uv[:, 0]
@@ -124,7 +126,8 @@ def read_wand_trial(trial_dir, camera_names):
                         require_frame=points_path.name == "points2d.csv")
     extra = [c for c in obs.cameras if c not in camera_names]
     if extra:
-        raise InputFileError(points_path, f"wand trial {name}: camera {extra[0]!r} is not in the calibration "
+        raise InputFileError(points_path, f"wand trial {name}: camera {extra[0]!r} is not in the calibration"
+                                          f"{did_you_mean(extra[0], camera_names)} "
                                           f"(it has {', '.join(camera_names)})", field="camera")
     absent = [c for c in camera_names if c not in obs.cameras]
     if absent:
@@ -188,7 +191,8 @@ def load_trial_cameras(cfg, obs_cameras, *, points_path):
     cams = CameraSet.for_trial(cfg)
     missing = [c for c in obs_cameras if c not in cams.names]
     if missing:
-        raise InputFileError(points_path, f"camera {missing[0]!r} is not in the calibration {cfg.calibration} "
+        raise InputFileError(points_path, f"camera {missing[0]!r} is not in the calibration {cfg.calibration}"
+                                          f"{did_you_mean(missing[0], cams.names)} "
                                           f"(it has {', '.join(cams.names)})", field="camera")
     return cams.subset(obs_cameras)
 
@@ -298,7 +302,7 @@ def _warn_implausible_residuals(tri, cameras, points_path, calibration) -> None:
 
 
 def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, outlier_threshold_px=None,
-                      write=True, out_dir=None, whole_trial=False, gross_error_px=None, uncertainty=False,
+                      write=True, out_dir=None, whole_trial=False, gross_error_px=None, uncertainty=True,
                       pixel_sd_px="trial", held=None):
     """Triangulate a trial's 2D observations and write ``out/markers3d.csv``.
 
@@ -310,9 +314,12 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     ``float("inf")`` keeps every observation). Each drop is named in one warning line and
     listed in ``triangulation.json`` (``gross_errors``).
 
-    With ``uncertainty`` the markers carry their covariance (docs/uncertainty.md) and the
-    file its ``x_sd_m, y_sd_m, z_sd_m`` columns; ``pixel_sd_px`` is "trial" (the trial's
-    own reprojection residuals), "calibration" (calibration.json's) or a number.
+    With ``uncertainty`` (the default, as in the pipeline's triangulate stage; it was off
+    until round 3) the markers carry their covariance (docs/uncertainty.md) and the file its
+    ``x_sd_m, y_sd_m, z_sd_m`` columns; ``uncertainty=False`` writes the round-1 file.
+    ``pixel_sd_px`` is "trial" (the trial's own reprojection residuals), "calibration"
+    (calibration.json's) or a number. Every default is the triangulate stage's
+    (docs/api.md, "Defaults").
 
     ``held``, a dict, receives the 2D observations read, by file name (``TrialState.tables``).
 
