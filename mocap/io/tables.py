@@ -224,6 +224,11 @@ def csv_header(path) -> list[str]:
     return header_names(check_input_file(path))[0]
 
 
+#: Cells pandas reads as missing by default (its documented list), and ours.
+_NA_CELLS = ["", "#N/A", "#N/A N/A", "#NA", "-1.#IND", "-1.#QNAN", "-NaN", "-nan", "1.#IND", "1.#QNAN", "<NA>", "N/A",
+             "NA", "NULL", "NaN", "None", "n/a", "nan", "null"]
+
+
 def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optional=(), allow_empty_numeric=True,
                      header=None, categorical=False):
     """Read a CSV with a header and check its columns and values.
@@ -260,6 +265,15 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     # a third faster
     df, dialect = read_csv_frame(path, data, dtype=dtypes, skipinitialspace=b" " in data, keep_default_na=True,
                                  na_values=["", "NaN", "nan", "NA"])
+    if not all(_as_written(df[c]) for c in df.columns if c in text):
+        # names pandas did not keep as written ("NA", "None", "null" read as missing, "01" as
+        # the category 1): the text columns read again as plain text (an empty cell is then
+        # "", refused below)
+        others = {c: _NA_CELLS for c in df.columns if c not in text}
+        df, dialect = read_csv_frame(path, data, dtype={c: str for c in text}, skipinitialspace=b" " in data,
+                                     keep_default_na=False, na_values=others)
+        if categorical:
+            df = df.astype({c: "category" for c in df.columns if c in text})
     expected_names = [*required, *numeric, *integer, *text, *optional]
     missing = [c for c in required if c not in df.columns]
     if missing:
@@ -277,6 +291,16 @@ def read_csv_checked(path, *, required, numeric=(), integer=(), text=(), optiona
     for col in [c for c in text if c in present]:
         df[col] = _stripped_names(df[col], path, col)
     return df
+
+
+def _as_written(s) -> bool:
+    """Whether a text column holds its cells as written: no cell read as missing, and the
+    categories (when categorical) text, not numbers that pandas inferred."""
+    import pandas as pd
+
+    if s.isna().any():
+        return False
+    return not isinstance(s.dtype, pd.CategoricalDtype) or pd.api.types.is_string_dtype(s.cat.categories)
 
 
 def _stripped_names(s, path, col):
