@@ -193,10 +193,10 @@ def step_parameters(pipeline: Pipeline, cfg) -> list:
 
 def _fingerprint(pipeline: Pipeline, cfg, steps=()) -> str:
     """Hash of everything a trial's outputs depend on (contents, or size and mtime):
-    the pipeline, trial.toml, the calibration, the marker data (``out/markers3d.csv`` too
+    the pipeline, trial.toml and the session.toml it inherits, the calibration, the marker data (``out/markers3d.csv`` too
     when a pipeline without a triangulate stage reads it), robot files and videos."""
     h = hashlib.sha256(pipeline.digest.encode())
-    files = [cfg.folder / "trial.toml", cfg.calibration]
+    files = [*cfg.setup_files, cfg.calibration]
     files += [cfg.folder / n for n in (*POINTS2D_FILES, *MARKERS3D_FILES)]
     for _, params, _ in steps:
         robot = params.get("robot")

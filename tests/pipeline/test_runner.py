@@ -227,6 +227,26 @@ def test_up_to_date_and_force(copy_trial):
     assert run_trial(spec, trial).status == "ok"
 
 
+def test_session_toml_is_an_input_of_the_fingerprint(copy_trial, tmp_path):
+    """Editing, removing or adding the session.toml a trial inherits makes it stale."""
+    trial = copy_trial()
+    session = trial.parent / "session.toml"
+    assert session.is_file()
+    pipeline = tmp_path / "triangulate.toml"
+    pipeline.write_text('name = "triangulate"\n[[stages]]\nstage = "triangulate"\n')
+    spec = load_pipeline(pipeline)
+    assert run_trial(spec, trial).status == "ok"
+    assert run_trial(spec, trial).status == "up-to-date"
+    text = session.read_text()
+    session.write_text(text + "\n# the robot was moved\n")
+    assert run_trial(spec, trial).status == "ok"
+    session.unlink()
+    assert run_trial(spec, trial).status == "ok"
+    assert run_trial(spec, trial).status == "up-to-date"
+    session.write_text(text)
+    assert run_trial(spec, trial).status == "ok"
+
+
 @pytest.mark.slow
 def test_batch_isolates_failures(copy_trial):
     good1 = copy_trial("trial_01")
