@@ -157,8 +157,12 @@ def signals_deferred():
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
-        if held:                       # delivered to the handler it would have met
-            signal.raise_signal(held[0])
+        # Delivered to the handler it would have met. A signal that handler ignores (SIGINT in
+        # a pool worker, which the parent stops) must not hide one that came with it (the
+        # parent's SIGTERM after the group's Ctrl-C).
+        live = [s for s in held if old[s] != signal.SIG_IGN]
+        if live:
+            signal.raise_signal(live[0])
 
 
 @contextlib.contextmanager

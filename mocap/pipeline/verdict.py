@@ -102,13 +102,18 @@ def _camera_outliers(values: dict, ratio: float, floor: float):
     return out
 
 
+def _times(v: float, others: float) -> str:
+    """'12 x' (how many times the others' figure), or 'far above' when theirs is 0."""
+    return f"{v / others:.0f} x" if others > 0 else "far above"
+
+
 def _camera_rules(q) -> list:
     reasons = []
     tri = _d(q.get("triangulation"))
     cams = {c: _d(v) for c, v in _d(tri.get("cameras")).items()}
     for c, v, others in _camera_outliers({c: v.get("median_px") for c, v in cams.items()},
                                          CAMERA_MEDIAN_RATIO, CAMERA_MEDIAN_FLOOR_PX):
-        reasons.append(f"{c}: median reprojection residual {v:.2f} px, {v / others:.0f} x the other cameras' "
+        reasons.append(f"{c}: median reprojection residual {v:.2f} px, {_times(v, others)} the other cameras' "
                        f"({others:.2f} px): a wrong calibration or wrong marker labels of {c}")
     shares = {}
     for c, v in cams.items():
@@ -124,7 +129,7 @@ def _camera_rules(q) -> list:
                                f"marker labels")
     cal = _d(_d(q.get("calibration")).get("rms_px"))
     for c, v, others in _camera_outliers(cal, CALIBRATION_RMS_RATIO, CALIBRATION_RMS_FLOOR_PX):
-        reasons.append(f"{c}: calibration RMS {v:.2f} px, {v / others:.0f} x the other cameras' ({others:.2f} px): "
+        reasons.append(f"{c}: calibration RMS {v:.2f} px, {_times(v, others)} the other cameras' ({others:.2f} px): "
                        f"check {c}'s control-point labels")
     return reasons
 

@@ -251,6 +251,26 @@ def test_a_second_signal_during_the_clean_up_does_not_cut_it_short():
 
 
 @posix_only
+def test_a_held_signal_that_is_ignored_does_not_hide_the_next():
+    """A pool worker ignores SIGINT; the group's Ctrl-C and then the parent's SIGTERM both
+    arrive while it publishes (signals_deferred): the SIGTERM must still be delivered."""
+    from mocap.pipeline.interrupt import signals_deferred
+
+    got = []
+    old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    old_term = signal.signal(signal.SIGTERM, lambda signum, frame: got.append(signum))
+    try:
+        with signals_deferred():
+            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(signal.SIGTERM)
+            assert got == []                                # held during the block
+        assert got == [signal.SIGTERM]
+    finally:
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+
+
+@posix_only
 def test_a_command_left_by_an_interrupt_ignores_further_signals():
     """``signals_raise(final=True)`` (the CLI's): after the interrupt, while the command
     prints its line and exits, a second Ctrl-C or a ``kill`` changes nothing; left without

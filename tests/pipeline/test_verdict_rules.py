@@ -100,3 +100,12 @@ def test_an_older_quality_json_gets_the_verdict_of_its_figures():
     assert _recorded_verdict({"triangulation": {"reconstructed_share": 0.2}})[0] == "doubtful"
     assert _recorded_verdict({"verdict": "ok", "verdict_reasons": [],
                               "triangulation": {"reconstructed_share": 0.2}}) == ("ok", [])
+
+
+def test_a_camera_above_others_at_zero_is_doubtful_not_a_crash():
+    """The others' figure 0.0 (a hand-written calibration.json) once raised ZeroDivisionError
+    in the reason's wording, failing a trial whose outputs were computed."""
+    verdict, reasons = trial_verdict({"calibration": {"rms_px": {"cam1": 0.0, "cam2": 0.0, "cam3": 1.5}}})
+    assert verdict == "doubtful" and "cam3" in reasons[0] and "far above" in reasons[0]
+    verdict, reasons = trial_verdict(_cams([4.0, 0.0, 0.0, 0.0]))
+    assert verdict == "doubtful" and "cam1" in reasons[0] and "far above" in reasons[0]
