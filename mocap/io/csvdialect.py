@@ -120,7 +120,8 @@ def sniff(data: bytes, *, header: bool = True) -> CsvDialect:
     ``,`` between equals (``1,5;2,5`` is two cells of decimal commas); ``,`` when the first
     line has none (one column). The
     decimal mark is ``,`` when more sampled cells are numbers with a decimal comma
-    (``649,696484``; quoted in a comma-separated file) than with a decimal point.
+    (``649,696484``; quoted in a comma-separated file) than with a decimal point, and, in a
+    comma-separated file, when no cell has a decimal point.
 
     Parameters
     ----------
@@ -148,7 +149,10 @@ def sniff(data: bytes, *, header: bool = True) -> CsvDialect:
                 n_comma += 1
             elif POINT_NUMBER.fullmatch(cell):
                 n_point += 1
-    return CsvDialect(sep=sep, decimal="," if n_comma > n_point else ".")
+    # Between commas a decimal comma can only be quoted; beside unquoted decimal points a
+    # quoted "1,024" is a thousands separator (refused by number_hint), not 1.024.
+    decimal = "," if n_comma > n_point and not (sep == "," and n_point) else "."
+    return CsvDialect(sep=sep, decimal=decimal)
 
 
 def number_hint(value, decimal: str) -> str:

@@ -438,3 +438,15 @@ def test_mocap_calibrate_on_a_calibration_folder_saved_by_european_excel(copy_tr
     again = CameraSet.load(calib / "calibration.json")
     assert again.names == reference.names
     np.testing.assert_array_equal(again.dlt, reference.dlt)
+
+
+def test_quoted_thousands_beside_decimal_points_are_refused_not_read_as_decimals(tmp_path):
+    """'"1,024"' in a comma file whose other numbers have decimal points is a thousands
+    separator: it was read as 1.024 (two comma cells outvoted one point cell)."""
+    from mocap.core.errors import MocapValueError
+    from mocap.io.points2d import read_points2d_long
+
+    f = tmp_path / "points2d.csv"
+    f.write_text('frame,camera,marker,u_px,v_px\n0,cam1,T1,"1,024",100\n1,cam1,T1,"1,025",700.5\n')
+    with pytest.raises(MocapValueError, match="thousands"):
+        read_points2d_long(f)
