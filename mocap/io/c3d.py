@@ -484,6 +484,11 @@ def _check_size(path: Path, lay: dict, n: int) -> None:
         raise InputFileError(path, f"truncated or corrupt C3D: the header announces {n} frames "
                                    f"({need} bytes) but the file has {lay['size']} bytes "
                                    f"({have} complete frames)")
+    if lay["size"] - need >= 512:      # more than the last block's padding: frames not announced
+        have = (lay["size"] - (lay["data_start"] - 1) * 512) // (stride * word)
+        warnings.warn(f"{path}: the data block has room for {have} frames (its last block's padding "
+                      f"included) but the header and POINT:FRAMES announce {n}: the first {n} are read (a "
+                      "frame count beyond 65535 that the file could not state?)", MocapWarning, stacklevel=3)
 
 
 def _data_block(path: Path, lay: dict, T: int) -> np.ndarray:

@@ -220,3 +220,23 @@ def test_every_cut_through_the_parameter_section_is_a_one_line_refusal(tmp_path,
         with pytest.raises(InputFileError) as exc:
             read_c3d(cut)
         assert "\n" not in str(exc.value) and str(cut) in str(exc.value)
+
+
+def test_frames_beyond_the_announced_count_are_said(tmp_path):
+    """70,000 frames, the header's last frame clamped at 65535 and POINT:FRAMES wrapped: the
+    frames read are the announced ones, and one warning says the data block holds more."""
+    import warnings
+
+    T = 70_000
+    xyz = np.zeros((T, 1, 3)) + np.arange(T)[:, None, None] * 1e-3
+    path = build_c3d(tmp_path / "long.c3d", scale=-0.1, xyz=xyz)
+    data = bytearray(path.read_bytes())
+    data[8:10] = np.uint16(65535).tobytes()         # header word 5: the last frame (Intel order)
+    path.write_bytes(bytes(data))
+    with pytest.warns(MocapWarning, match=r"room for 700\d\d frames .* announce 65535"):
+        points = read_c3d(path)
+    assert points.markers3d.points_m.shape[0] == 65535
+    short = build_c3d(tmp_path / "short.c3d", scale=-0.1, xyz=xyz[:100])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MocapWarning)
+        read_c3d(short)                              # padding of the last block: no warning
