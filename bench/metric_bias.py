@@ -17,10 +17,8 @@ bias estimate over the excess measured (raw − truth); then a summary per noise
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -30,29 +28,13 @@ sys.path[:] = [p for p in sys.path if Path(p).resolve() != ROOT / "bench"]  # ke
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from helpers import CONDITIONING_STAGES, make_calibrated_session, pipeline_toml  # noqa: E402
+from helpers import run_bias_session  # noqa: E402
 from mocap.conditioning.metrics import path_length, skill_metrics  # noqa: E402
-from mocap.pipeline.runner import load_pipeline, run_trial  # noqa: E402
-
-TIP = ["tip_x_m", "tip_y_m", "tip_z_m"]
-
 
 def session_result(root: Path, *, seed: int, px: float, duration_s: float) -> dict:
-    import pandas as pd
-
-    make_calibrated_session(root, seed=seed, duration_s=duration_s, pixel_noise_px=px, tremor_scale=0.0)
-    pipe = root / "p.toml"
-    pipe.write_text(pipeline_toml("bias", *CONDITIONING_STAGES, ("rcm", {"robot": ""}),
-                                  ("export", {"formats": ["csv"]}), "metrics"))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        r = run_trial(load_pipeline(pipe), root / "trial_01", force=True)
+    r, m, truth = run_bias_session(root, seed=seed, px=px, duration_s=duration_s)
     if r.status != "ok":
         raise SystemExit(f"pipeline failed (seed {seed}, {px} px): {r.reason}")
-    out = root / "trial_01" / "out"
-    m = json.loads((out / "metrics.json").read_text())
-    ok = np.isfinite(pd.read_csv(out / "joints.csv")[TIP].to_numpy()).all(axis=1)
-    truth = np.where(ok[:, None], pd.read_csv(root / "truth" / "joints.csv")[TIP].to_numpy(), np.nan)
     rate = 100.0                                  # make_session's default
     res = {"seed": seed, "px": px}
     for name, tv in (("path_length", path_length(truth)),

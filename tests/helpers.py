@@ -239,3 +239,32 @@ def mocap_argv(*args):
     import sys
 
     return [sys.executable, "-m", "mocap.cli", *map(str, args)]
+
+
+def run_bias_session(root, *, seed, px, duration_s=20.0):
+    """A calibrated synthetic session (tremor off) through triangulate -> ... -> rcm -> metrics:
+    (TrialResult, metrics.json as a dict, the true tip (T, 3) m, NaN where the pipeline's tip
+    is not valid). Shared by tests/pipeline/test_metrics_bias_corrected.py and bench/metric_bias.py."""
+    import json
+    import warnings
+    from pathlib import Path
+
+    import pandas as pd
+
+    from mocap.pipeline.runner import load_pipeline, run_trial
+
+    root = Path(root)
+    make_calibrated_session(root, seed=seed, duration_s=duration_s, pixel_noise_px=px, tremor_scale=0.0)
+    pipe = root / "p.toml"
+    pipe.write_text(pipeline_toml("bias", *CONDITIONING_STAGES, ("rcm", {"robot": ""}),
+                                  ("export", {"formats": ["csv"]}), "metrics"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = run_trial(load_pipeline(pipe), root / "trial_01", force=True)
+    if result.status != "ok":
+        return result, None, None
+    out = root / "trial_01" / "out"
+    tip = ["tip_x_m", "tip_y_m", "tip_z_m"]
+    ok = np.isfinite(pd.read_csv(out / "joints.csv")[tip].to_numpy()).all(axis=1)
+    truth = np.where(ok[:, None], pd.read_csv(root / "truth" / "joints.csv")[tip].to_numpy(), np.nan)
+    return result, json.loads((out / "metrics.json").read_text()), truth

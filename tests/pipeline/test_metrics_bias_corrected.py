@@ -19,33 +19,17 @@ commit 2d61f4f left seed 0 at 1 px 4.5 % above the same-filter truth (bias 0.436
 excess of 0.481 m). docs/uncertainty.md §6.
 """
 
-import json
-import warnings
 
 import numpy as np
-import pandas as pd
 import pytest
 
-from helpers import CONDITIONING_STAGES, make_calibrated_session, pipeline_toml
+from helpers import run_bias_session
 from mocap.conditioning.metrics import path_length, skill_metrics
-from mocap.pipeline.runner import load_pipeline, run_trial
 
 
 def _run(tmp_path, px):
-    root = tmp_path / f"s{px}"
-    make_calibrated_session(root, seed=0, duration_s=20.0, pixel_noise_px=px, tremor_scale=0.0)
-    pipe = root / "p.toml"
-    pipe.write_text(pipeline_toml("bias", *CONDITIONING_STAGES, ("rcm", {"robot": ""}),
-                                  ("export", {"formats": ["csv"]}), "metrics"))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        r = run_trial(load_pipeline(pipe), root / "trial_01", force=True)
+    r, m, truth = run_bias_session(tmp_path / f"s{px}", seed=0, px=px)
     assert r.status == "ok", r.reason
-    out = root / "trial_01" / "out"
-    m = json.loads((out / "metrics.json").read_text())
-    tip = ["tip_x_m", "tip_y_m", "tip_z_m"]
-    ok = np.isfinite(pd.read_csv(out / "joints.csv")[tip].to_numpy()).all(axis=1)
-    truth = np.where(ok[:, None], pd.read_csv(root / "truth" / "joints.csv")[tip].to_numpy(), np.nan)
     speed = skill_metrics(np.arange(len(truth)) / 100.0, truth, rate_hz=100.0)["mean_speed_m_s"]
     return m, path_length(truth), speed
 
