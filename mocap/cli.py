@@ -183,10 +183,17 @@ def synth(
                                "(for mocap digitize)."),
     video_codec: str = typer.Option("FFV1", "--video-codec", help="With --video: FFV1 (lossless) or MJPG (small, "
                                     "~0.02 px worse)."),
+    calibration: str = typer.Option("cube", "--calibration", help="cube (object.csv + points2d.csv) or wand (a wand "
+                                    "waved through the volume, axis points and calib.toml; no object.csv)."),
+    wand_frames: int = typer.Option(500, "--wand-frames", help="With --calibration wand: wand frames."),
 ):
     """Write a deterministic synthetic lab session (truth in SESSION_DIR/truth/)."""
     from mocap.core.errors import OptionError
 
+    if calibration not in ("cube", "wand"):
+        raise OptionError(f"--calibration: expected 'cube' or 'wand', got {calibration!r}")
+    if calibration == "wand" and video:
+        raise OptionError("--calibration wand: the wand is not rendered; drop --video")
     if video and len(video_codec) != 4:
         raise OptionError(f"--video-codec: expected a four-character code such as FFV1 or MJPG, got {video_codec!r}")
     if video and _given(ctx, "pixel_noise"):
@@ -204,9 +211,15 @@ def synth(
             task = bar.add_task("rendering videos", total=trials * len(session.cameras.names))
             write_session(session, session_dir, overwrite=overwrite, video=True, video_codec=video_codec,
                           progress=lambda: bar.advance(task))
+    elif calibration == "wand":
+        from mocap.synth.wand import make_wand_calibration
+
+        wand = make_wand_calibration(session.cameras, seed=seed, n_frames=wand_frames, pixel_noise_px=pixel_noise)
+        write_session(session, session_dir, overwrite=overwrite, wand=wand)
     else:
         write_session(session, session_dir, overwrite=overwrite)
-    print(f"synthetic session written to {session_dir} (seed {seed}, {trials} trial(s) of {duration:g} s)")
+    print(f"synthetic session written to {session_dir} (seed {seed}, {trials} trial(s) of {duration:g} s"
+          + (f", wand-only calibration of {wand_frames} frames)" if calibration == "wand" else ")"))
 
 
 @app.command()
@@ -239,7 +252,10 @@ def calibrate(
         raise OptionError(f"--method: expected 'hartley' or 'lstsq', got {method!r}")
     if model not in ("dlt", "brown"):
         raise OptionError(f"--model: expected 'dlt' or 'brown', got {model!r}")
-    if model != "dlt" and not wand:
+    from mocap.io.wand import is_wand_folder
+
+    wand_only = not wand and object_file is None and points is None and is_wand_folder(calib_dir)
+    if model != "dlt" and not wand and not wand_only:
         raise OptionError("--model brown needs --wand TRIAL_DIR (the cube alone cannot fix lens distortion)")
     terms = tuple(t.strip() for t in distortion.split(",") if t.strip())
     if model == "brown" and terms and dltdv_out is not None:
@@ -252,6 +268,10 @@ def calibrate(
         if any(t not in DISTORTION_NAMES for t in terms) or len(set(terms)) != len(terms):
             raise OptionError(f"--distortion-terms: expected distinct names from {','.join(DISTORTION_NAMES)}, "
                               f"got {distortion!r}")
+    if wand_only:
+        return _calibrate_wand_only(calib_dir, model=model, output=output, dltdv_out=dltdv_out,
+                                    max_frames=2000 if wand_frames == 400 else wand_frames,
+                                    distortion_terms=terms)
     if wand:
         return _calibrate_with_wand(calib_dir, wand, model=model, object_path=object_file, points_path=points,
                                     output=output, method=method, leave_one_out=loo, image_height_px=image_height,
@@ -275,6 +295,31 @@ def calibrate(
     if result.leave_one_out_rms_m is not None:
         line += f", leave-one-out {result.leave_one_out_rms_m * 1e3:.2f} mm RMS"
     print(line)
+    print(f"wrote {out}")
+
+
+def _calibrate_wand_only(calib_dir, **options):
+    import warnings
+
+    from mocap.pipeline.steps_camera import wand_only_calibrate_folder
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result, data, out, wf = wand_only_calibrate_folder(calib_dir, **options)
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    w = data["wand_only"]
+    print(f"wand only: {wf.wand_path.name}, {len(wf.cameras)} cameras, wand {wf.length_m * 1e3:.1f} mm, model "
+          f"{result.model}, {w['n_frames_adjusted']} of {w['n_frames_usable']} usable frames adjusted, "
+          f"{w['n_frames_dropped']} dropped as outliers")
+    for c, cam in enumerate(data["cameras"]):
+        f = cam["intrinsics"]["focal_px"]
+        rms = "n/a" if cam["rms_px"] is None else f"{cam['rms_px']:.3f}"
+        print(f"  {cam['name']}: reprojection {rms} px RMS over {cam['n_points']} points, focal "
+              f"{f[0] if isinstance(f, list) else f:.1f} px")
+    print(f"wand score {data['wand_score']:.3f} (pixel noise {w['sigma_px']:.3f} px predicts "
+          f"{w['wand_score_predicted']:.3f}); wand length bias {data['wand_length_bias_m'] * 1e3:+.3f} mm")
+    print(f"lab frame: {'axis points ' + data['frame']['axes'] if data['frame']['source'] == 'axis points' else 'camera 1'}")
     print(f"wrote {out}")
 
 

@@ -71,7 +71,8 @@ class WandOnlyResult:
     length_bias_m : float
         Mean of ``lengths_m`` minus ``length_m``.
     sigma_px : float
-        Robust per-axis pixel noise of the adjustment.
+        Per-axis pixel noise of the adjustment: the inlier residuals' sum of squares over
+        their degrees of freedom (observation components minus fitted parameters).
     rms_px : ndarray, shape (C,)
         Reprojection RMS per camera (wand ends and background points kept), ``sqrt(mean(du² + dv²))``.
     n_observations : ndarray of int, shape (C,)
@@ -595,7 +596,12 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
         raise MocapValueError("the calibrated cameras rebuild fewer than two wand frames")
     mean = float(np.mean(lengths[ok]))
     sd = float(np.std(lengths[ok]))
-    pred_sd = predicted_length_sd(cams, X[ok], uv[:, ok], sigma)
+    # Pixel noise for the prediction: the inliers' residual sum of squares over its degrees of
+    # freedom (unbiased for Gaussian noise; the median-based sigma of the robust loss reads
+    # a few percent low once thousands of frame parameters are fitted).
+    r_in = res[e < OUTLIER_SIGMAS * max(sigma, 1e-6)]
+    sigma_ls = float(np.sqrt(np.sum(r_in**2) / max(r_in.size - len(free), 1)))
+    pred_sd = predicted_length_sd(cams, X[ok], uv[:, ok], sigma_ls)
     rms = _camera_rms(prob.w_cam if not prob.B else np.concatenate([prob.w_cam, prob.b_cam]), res, C,
                       keep=e < OUTLIER_SIGMAS * max(sigma, 1e-6))
     n_obs = np.bincount(np.concatenate([prob.w_cam, prob.b_cam]) if prob.B else prob.w_cam, minlength=C)
@@ -621,7 +627,7 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
     return WandOnlyResult(
         cameras=cams, initial=initial, model=model, distortion_terms=terms, length_m=float(length_m),
         lengths_m=lengths, wand_score=100.0 * sd / mean, wand_score_predicted=100.0 * pred_sd / float(length_m),
-        length_bias_m=mean - float(length_m), sigma_px=float(sigma), rms_px=rms, n_observations=n_obs,
+        length_bias_m=mean - float(length_m), sigma_px=sigma_ls, rms_px=rms, n_observations=n_obs,
         frames_used=np.sort(pick), dropped_frames=np.nonzero(dropped)[0], n_frames_usable=int(usable.sum()),
         n_background=0 if bg is None else int(bg.shape[1]),
         n_background_dropped=0 if bg is None else int((~bg_keep).sum()), frame=frame,
@@ -660,3 +666,74 @@ def _reframed(cams, Rl, origin):
         T4[:3, :3], T4[:3, 3] = Rl, origin
         out.append(dlt_from_projection((P @ T4)[None])[0])
     return CameraSet(cams.names, np.array(out), cams.info)
+
+
+# ------------------------------------------------------------------ calibration.json
+
+def wand_only_dict(result: WandOnlyResult, *, frames=None, files=None) -> dict:
+    """The ``calibration.json`` body of a wand-only calibration.
+
+    Parameters
+    ----------
+    result : WandOnlyResult
+    frames : ndarray of int, shape (T,), optional
+        The wand file's frame numbers (default ``0 .. T-1``), for ``dropped_frames``.
+    files : dict, optional
+        Input files named in ``wand_only.files``.
+
+    Returns
+    -------
+    dict
+        Per camera ``model``, the parameters, ``rms_px`` (= ``wand_rms_px``, the reprojection
+        RMS of its wand and background observations), ``n_points`` (its observations),
+        ``intrinsics``; top level ``model``, ``method`` ``"wand only"``, ``wand_score``,
+        ``wand_length_bias_m`` and the ``wand_only`` and ``frame`` tables (docs/formats.md).
+    """
+    from mocap.camera.bundle import decompose_geometry
+
+    cams = result.cameras
+    T = len(result.lengths_m)
+    frames = np.arange(T) if frames is None else np.asarray(frames)
+    infos = []
+    for c, name in enumerate(cams.names):
+        rms = result.rms_px[c]
+        infos.append({
+            "model": cams.models[c],
+            "rms_px": None if not np.isfinite(rms) else float(rms),
+            "wand_rms_px": None if not np.isfinite(rms) else float(rms),
+            "n_points": int(result.n_observations[c]),
+            "center_m": [float(v) for v in cams.centers()[c]],
+            "intrinsics": decompose_geometry(cams, c),
+        })
+    body = CameraSet(cams.names, cams.dlt, tuple(infos), cams.lenses)
+    ex = result.extra
+    extra = {
+        "model": result.model,
+        "method": "wand only",
+        "wand_score": float(result.wand_score),
+        "wand_length_bias_m": float(result.length_bias_m),
+        "wand_only": {
+            "length_m": result.length_m,
+            "wand_score": float(result.wand_score),
+            "wand_score_predicted": float(result.wand_score_predicted),
+            "length_mean_m": ex["length_mean_m"],
+            "length_sd_m": ex["length_sd_m"],
+            "length_sd_predicted_m": ex["length_sd_predicted_m"],
+            "length_bias_m": float(result.length_bias_m),
+            "sigma_px": float(result.sigma_px),
+            "loss": ex["loss"],
+            "intrinsics": ex["intrinsics"],
+            "distortion_terms": list(result.distortion_terms),
+            "focal_start_px": ex["focal_start_px"],
+            "n_frames_usable": int(result.n_frames_usable),
+            "n_frames_adjusted": int(len(result.frames_used)),
+            "n_frames_scored": int(ex["n_frames_kept"]),
+            "n_frames_dropped": int(len(result.dropped_frames)),
+            "dropped_frames": [int(frames[i]) for i in result.dropped_frames],
+            "n_background": int(result.n_background),
+            "n_background_dropped": int(result.n_background_dropped),
+            "files": dict(files or {}),
+        },
+        "frame": dict(result.frame),
+    }
+    return body.to_dict(**extra)

@@ -556,3 +556,54 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
     cal = {"file": str(cfg.calibration), **summary.pop("calibration_quality", {})}
     state.quality["calibration"] = cal
     state.quality["triangulation"] = summary
+
+
+def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_out=None, max_frames=2000,
+                               distortion_terms=("k1",), loss="soft_l1"):
+    """Calibrate a folder without ``object.csv`` from its wand (docs/calibration.md, wand alone).
+
+    Returns
+    -------
+    result : mocap.camera.wand_init.WandOnlyResult
+    data : dict
+        The ``calibration.json`` written.
+    output : Path
+    folder : mocap.io.wand.WandFolder
+    """
+    from mocap.camera.wand_init import parse_axes, wand_only_calibrate, wand_only_dict
+    from mocap.io.calibration import write_calibration_json, write_dltdv_coefficients
+    from mocap.io.wand import read_profile_minimal, read_wand_folder
+
+    wf = read_wand_folder(calib_dir)
+    axes = None
+    if wf.axes is not None:
+        try:
+            axes = parse_axes(wf.axes)
+        except MocapValueError as exc:
+            raise InputFileError(wf.config_path, str(exc), field="frame.axes") from None
+        if wf.axis_uv_px is not None and wf.axis_uv_px.shape[1] != len(axes) + 1:
+            raise InputFileError(wf.axis_path, f"{wf.axis_uv_px.shape[1]} axis points for axes {wf.axes!r} "
+                                               f"({len(axes) + 1} expected: the origin first)")
+    profile = None
+    if wf.profile_path is not None:
+        profile = read_profile_minimal(wf.profile_path, len(wf.cameras), image_height_px=wf.image_height_px)
+    try:
+        result = wand_only_calibrate(
+            wf.uv_px, wf.image_size_px, wf.length_m, camera_names=wf.cameras, background_uv=wf.background_uv_px,
+            axis_uv=wf.axis_uv_px, axes=axes, profile=profile, intrinsics=wf.intrinsics, model=model,
+            distortion_terms=distortion_terms, loss=loss, max_frames=max_frames)
+    except MocapValueError as exc:
+        raise InputFileError(wf.wand_path, str(exc)) from None
+    output = Path(output) if output else Path(calib_dir) / "calibration.json"
+    files = {"wand": wf.wand_path.name, "config": wf.config_path.name}
+    if wf.axis_path is not None:
+        files["axis"] = wf.axis_path.name
+    if wf.background_uv_px is not None:
+        files["background"] = "background_xypts.csv"
+    if wf.profile_path is not None:
+        files["camera_profile"] = str(wf.profile_path)
+    data = wand_only_dict(result, frames=wf.frames, files=files)
+    write_calibration_json(output, data)
+    if dltdv_out:
+        write_dltdv_coefficients(dltdv_out, result.cameras.dltdv_coefficients(image_height_px=wf.image_height_px))
+    return result, data, output, wf

@@ -232,7 +232,7 @@ def _render_videos(session, root: Path, written: list, *, codec: str, marker_rad
 
 def write_session(session, session_dir, *, overwrite: bool = False, video: bool = False,
                   video_codec: str = "FFV1", marker_radius_m: float = 0.006, cube_radius_m: float = 0.015,
-                  progress=None) -> list[Path]:
+                  progress=None, wand=None) -> list[Path]:
     """Write a :class:`mocap.synth.lab.SyntheticSession` to ``session_dir`` (docs/formats.md layout).
 
     Parameters
@@ -256,6 +256,10 @@ def write_session(session, session_dir, *, overwrite: bool = False, video: bool 
     holds one image per camera and ``seed.json`` (P1 as a user would click it), each trial a
     ``video/<camera>.avi`` named in its ``[video]`` table, and ``truth/points2d.csv`` the
     noise-free centres. ``video_codec`` "FFV1" is lossless; "MJPG" is ~30x smaller.
+
+    With ``wand`` (:class:`mocap.synth.wand.SyntheticWand`), ``calib/`` is a wand-only
+    calibration folder (``wand_xypts.csv``, ``axis_xypts.csv``, ``calib.toml``, no
+    ``object.csv``) and ``truth/wand.json`` its truth.
     """
     root = Path(session_dir)
     if root.exists() and not root.is_dir():
@@ -271,15 +275,20 @@ def write_session(session, session_dir, *, overwrite: bool = False, video: bool 
     written.append(root / "session.toml")
 
     # Calibration.
+    if wand is not None:
+        from .wand import write_wand_calibration
+
+        written += write_wand_calibration(wand, root / "calib", truth_dir=root / "truth")
     obj = pd.DataFrame({"marker": list(session.object_names)})
     for i, axis in enumerate("xyz"):
         obj[f"{axis}_m"] = session.object_points_m[:, i]
-    _write_csv(root / "calib" / "object.csv", obj, "%.9g", written)
     uv = session.calib_uv_frames_px if session.calib_uv_frames_px is not None else session.calib_uv_px[:, None]
     C, K, N = uv.shape[:3]
-    calib = _long_points(np.ones((C, K, N), dtype=bool), uv, cams.names, session.object_names, np.arange(K),
-                         with_visible=False)
-    _write_csv(root / "calib" / "points2d.csv", calib, PIXEL_FORMAT, written)
+    if wand is None:
+        _write_csv(root / "calib" / "object.csv", obj, "%.9g", written)
+        calib = _long_points(np.ones((C, K, N), dtype=bool), uv, cams.names, session.object_names, np.arange(K),
+                             with_visible=False)
+        _write_csv(root / "calib" / "points2d.csv", calib, PIXEL_FORMAT, written)
 
     videos = {}
     if video:
