@@ -451,7 +451,7 @@ def _free_mask(prob, model, intrinsics, n_terms):
 def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, background_uv=None,
                         axis_uv=None, axes=None, profile=None, intrinsics: str = "refine", model: str = "brown",
                         distortion_terms=("k1",), loss: str = "soft_l1", max_frames: int = 2000,
-                        focal_guess=None) -> WandOnlyResult:
+                        focal_guess=None, origin_m=None) -> WandOnlyResult:
     """Calibrate every camera from wand observations alone.
 
     Parameters
@@ -485,6 +485,9 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
         Wand frames in the adjustment (well spread) ; the wand score uses every kept frame.
     focal_guess : float, optional
         Multiple of the image width to start the focal length from without a profile.
+    origin_m : array_like, shape (3,), optional
+        Lab coordinates of the origin axis point (default ``(0, 0, 0)``): the frame is shifted
+        so that the point sits there (an L-frame placed away from the lab's origin).
 
     Returns
     -------
@@ -596,6 +599,10 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
         raise MocapValueError("the calibrated cameras rebuild fewer than two wand frames")
     mean = float(np.mean(lengths[ok]))
     sd = float(np.std(lengths[ok]))
+    all_X = cams.triangulate(np.where(usable[None, :, None, None], uv, np.nan)).points_m
+    all_L = np.linalg.norm(all_X[:, 1] - all_X[:, 0], axis=-1)
+    all_L = all_L[np.isfinite(all_L)]
+    score_all = float(100.0 * np.std(all_L) / np.mean(all_L))
     # Pixel noise for the prediction: the inliers' residual sum of squares over its degrees of
     # freedom (unbiased for Gaussian noise; the median-based sigma of the robust loss reads
     # a few percent low once thousands of frame parameters are fitted).
@@ -617,9 +624,15 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
             raise MocapValueError(f"axis points: {len(P)} points for axes origin,{','.join(axes)} "
                                   f"({len(axes) + 1} expected)")
         Rl, o = axis_frame(P, axes)
+        shift = np.zeros(3) if origin_m is None else np.asarray(origin_m, dtype=float)
+        if shift.shape != (3,) or not np.isfinite(shift).all():
+            raise MocapValueError(f"origin_m: expected three finite coordinates, got {origin_m!r}")
+        # X_old = Rl (X_lab - shift) + o.
+        o = o - Rl @ shift
         cams = _reframed(cams, Rl, o)
         frame = {"source": "axis points", "axes": ",".join(("origin",) + tuple(axes)),
-                 "origin_m": [float(v) for v in o], "rotation": Rl.tolist()}
+                 "origin_m": [float(v) for v in shift], "rotation": Rl.tolist(),
+                 "origin_in_camera1_frame_m": [float(v) for v in P[0]]}
     else:
         warnings.warn("no axis points: the lab frame is camera 1's (origin at its optical centre, z along its "
                       "optical axis, y down its image); add axis_xypts.csv and [frame] axes to set it",
@@ -632,7 +645,7 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
         n_background=0 if bg is None else int(bg.shape[1]),
         n_background_dropped=0 if bg is None else int((~bg_keep).sum()), frame=frame,
         extra={"loss": loss, "intrinsics": intrinsics, "length_mean_m": mean, "length_sd_m": sd,
-               "length_sd_predicted_m": pred_sd, "n_frames_kept": int(ok.sum()), "nfev": int(sol.nfev),
+               "length_sd_predicted_m": pred_sd, "n_frames_kept": int(ok.sum()), "wand_score_all_frames": score_all, "nfev": int(sol.nfev),
                "focal_start_px": [float(v) for v in K[:, 0, 0]]},
     )
 
@@ -716,6 +729,7 @@ def wand_only_dict(result: WandOnlyResult, *, frames=None, files=None) -> dict:
             "length_m": result.length_m,
             "wand_score": float(result.wand_score),
             "wand_score_predicted": float(result.wand_score_predicted),
+            "wand_score_all_frames": ex["wand_score_all_frames"],
             "length_mean_m": ex["length_mean_m"],
             "length_sd_m": ex["length_sd_m"],
             "length_sd_predicted_m": ex["length_sd_predicted_m"],

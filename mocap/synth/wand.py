@@ -4,8 +4,10 @@
 (midpoint uniform in the capture box, direction uniform on the sphere), projects both ends
 (distortion included), adds Gaussian pixel noise, and hides an end where it falls outside an
 image or at random (``dropout``). The lab frame's axis points are an L-frame on the floor:
-the origin ``(0, 0, 0)``, a point on +x and a point on +y (``axes = "origin,+x,+y"``), each
-digitised once with the same pixel noise. :func:`write_wand_calibration` writes them as a
+its corner at ``(0.5, 0.5, 0)`` below the volume's centre (``[frame] origin_m``), a point
+0.4 m along +x and one along +y (``axes = "origin,+x,+y"``), each
+digitised in ``axis_frames`` frames of the static L-frame with the same pixel noise (the
+reader averages them). :func:`write_wand_calibration` writes them as a
 calibration folder in the wand-only layout of docs/formats.md (``wand_xypts.csv``,
 ``axis_xypts.csv``, ``calib.toml``; no ``object.csv``). Random numbers come from
 ``numpy.random.default_rng([seed, WAND_STREAM])``: the session's own streams are untouched.
@@ -23,9 +25,9 @@ from mocap.core.errors import MocapValueError
 #: Second entropy word of the wand's random stream (the session uses ``seed`` alone).
 WAND_STREAM = 25
 #: Capture box the wand's midpoint is drawn in (lab frame, metres): low and high corners.
-WAND_BOX_M = ((0.1, 0.1, 0.15), (0.9, 0.9, 1.0))
+WAND_BOX_M = ((0.0, 0.0, 0.1), (1.0, 1.0, 1.2))
 #: The L-frame's points (origin, +x, +y), metres, and their axes.
-AXIS_POINTS_M = ((0.0, 0.0, 0.0), (0.6, 0.0, 0.0), (0.0, 0.6, 0.0))
+AXIS_POINTS_M = ((0.5, 0.5, 0.0), (0.9, 0.5, 0.0), (0.5, 0.9, 0.0))
 AXIS_NAMES = "origin,+x,+y"
 
 
@@ -41,7 +43,8 @@ class SyntheticWand:
     uv_px : ndarray, shape (C, T, 2, 2)
         Noisy pixels, NaN where hidden.
     axis_points_m : ndarray, shape (K, 3)
-    axis_uv_px : ndarray, shape (C, K, 2)
+    axis_uv_px : ndarray, shape (C, F, K, 2)
+        F digitised frames of the K axis points.
     axes : str
     pixel_noise_px : float
     image_size_px : (int, int)
@@ -58,7 +61,8 @@ class SyntheticWand:
 
 
 def make_wand_calibration(cameras, *, seed: int = 0, n_frames: int = 500, length_m: float = 0.5,
-                          pixel_noise_px: float = 0.5, dropout: float = 0.05, box_m=WAND_BOX_M) -> SyntheticWand:
+                          pixel_noise_px: float = 0.5, dropout: float = 0.05, box_m=WAND_BOX_M,
+                          axis_frames: int = 20) -> SyntheticWand:
     """Wand frames and axis points for the true ``cameras`` (:class:`mocap.synth.lab.SyntheticCameras`).
 
     Parameters
@@ -74,6 +78,8 @@ def make_wand_calibration(cameras, *, seed: int = 0, n_frames: int = 500, length
         Share of ends hidden at random per camera (0 <= dropout < 0.5).
     box_m : ((3,), (3,))
         Low and high corners of the midpoints' box.
+    axis_frames : int
+        Frames of the static L-frame digitised, each with its own noise.
 
     Returns
     -------
@@ -99,7 +105,10 @@ def make_wand_calibration(cameras, *, seed: int = 0, n_frames: int = 500, length
     hidden = ~inside | (drop_rng.random(inside.shape) < dropout)
     uv[hidden] = np.nan
     axis_X = np.array(AXIS_POINTS_M, dtype=float)
-    axis_uv = cameras.project(axis_X) + axis_rng.normal(size=(cameras.n_cameras, len(axis_X), 2)) * pixel_noise_px
+    if int(axis_frames) != axis_frames or axis_frames < 1:
+        raise MocapValueError(f"axis_frames: expected a positive integer, got {axis_frames}")
+    axis_uv = cameras.project(axis_X)[:, None] + axis_rng.normal(
+        size=(cameras.n_cameras, int(axis_frames), len(axis_X), 2)) * pixel_noise_px
     return SyntheticWand(length_m=float(length_m), ends_m=ends, uv_px=uv, axis_points_m=axis_X, axis_uv_px=axis_uv,
                          axes=AXIS_NAMES, pixel_noise_px=float(pixel_noise_px), image_size_px=(int(w), int(h)))
 
@@ -126,7 +135,8 @@ def calib_toml(wand: SyntheticWand) -> str:
             "\n[cameras]\n"
             f"image_size_px = [{w}, {h}]\n"
             "\n[frame]\n"
-            f'axes = "{wand.axes}"\n')
+            f'axes = "{wand.axes}"\n'
+            f"origin_m = [{', '.join(repr(float(v)) for v in wand.axis_points_m[0])}]\n")
 
 
 def write_wand_calibration(wand: SyntheticWand, calib_dir, *, truth_dir=None) -> list:
@@ -145,7 +155,7 @@ def write_wand_calibration(wand: SyntheticWand, calib_dir, *, truth_dir=None) ->
     calib.mkdir(parents=True, exist_ok=True)
     written = []
     for name, df in (("wand_xypts.csv", xypts_frame(wand.uv_px)),
-                     ("axis_xypts.csv", xypts_frame(wand.axis_uv_px[:, None]))):
+                     ("axis_xypts.csv", xypts_frame(wand.axis_uv_px))):
         with atomic_write(calib / name) as f:
             df.to_csv(f, index=False, float_format="%.6f", na_rep="NaN")
         written.append(calib / name)
