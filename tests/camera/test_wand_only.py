@@ -1,0 +1,318 @@
+"""Calibration from a wand alone (mocap.camera.wand_init): synthetic truth and real easyWand projects.
+
+Real data: two easyWand 5.6 projects of a bat wind-tunnel study (biol-jsh/DLC-DLTdv-workflow on
+GitHub, ``windtunnelCalibration{1,2}/extrinsicCalib_20230228_easyWandData.mat``: 4 cameras,
+2560 x 1600 px, a 0.2896 m wand, background and z-axis points, the lab's camera profile and
+easyWand's own wand score). The repository has no licence file, so the files are not copied here:
+the test reads them by path from a local mirror of that repository (a bare git directory, e.g. the
+``fetch`` tool's ``/work/.mirror/biol-jsh+DLC-DLTdv-workflow/repo``, or the folder named by
+``MOCAP_EASYWAND_MIRROR``), or from ``shared/data/real/easywand-bat-windtunnel/`` holding the two
+``.mat`` files. A fresh CI machine has neither, and the test is skipped saying so.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mocap.camera.cameraset import CameraSet
+from mocap.camera.distortion import BrownCamera
+from mocap.camera.wand_init import (_reframed, axis_frame, parse_axes, reframe, triangulate_normalized,
+                                    wand_only_calibrate)
+from mocap.core.errors import MocapValueError, MocapWarning
+from mocap.synth import make_session
+from mocap.synth.wand import make_wand_calibration
+
+from conftest import REAL_DATA
+
+
+def true_cameras(s):
+    c = s.cameras
+    return CameraSet.from_models(c.names, [BrownCamera(c.K[i], [c.k1, c.k2, 0, 0, 0], c.R[i], c.t_m[i])
+                                           for i in range(c.n_cameras)])
+
+
+def marker_errors_m(cams, trial):
+    """Trial markers' 3D RMS error (raw, and after the best similarity onto the truth), metres."""
+    X = cams.triangulate(trial.uv_px).points_m.reshape(-1, 3)
+    Y = trial.tool.positions_m[:, :2].reshape(-1, 3)
+    ok = np.isfinite(X).all(axis=1)
+    X, Y = X[ok], Y[ok]
+    raw = np.sqrt(np.mean(np.sum((X - Y) ** 2, axis=1)))
+    mx, my = X.mean(axis=0), Y.mean(axis=0)
+    U, S, Vt = np.linalg.svd((Y - my).T @ (X - mx))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    s = np.trace(np.diag(S) @ D) / np.sum((X - mx) ** 2)
+    Z = s * (X - mx) @ (U @ D @ Vt).T + my
+    return raw, np.sqrt(np.mean(np.sum((Z - Y) ** 2, axis=1)))
+
+
+def truth_on_axis_points(s, w):
+    """The true cameras placed in the lab frame their own triangulation of the axis pixels defines."""
+    tc = true_cameras(s)
+    uv = w.axis_uv_px.mean(axis=1)
+    P = tc.triangulate(uv[:, :, None]).points_m[:, 0]
+    Rl, o = axis_frame(P, parse_axes(w.axes))
+    return _reframed(tc, Rl, o - Rl @ w.axis_points_m[0])
+
+
+def calibrate(s, w, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapWarning)
+        return wand_only_calibrate(w.uv_px, [w.image_size_px] * s.cameras.n_cameras, w.length_m,
+                                   axis_uv=w.axis_uv_px.mean(axis=1), axes=parse_axes(w.axes),
+                                   origin_m=w.axis_points_m[0], **kw)
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    s = make_session(seed=1, duration_s=6.0)
+    w = make_wand_calibration(s.cameras, seed=1, n_frames=500)
+    return s, w, calibrate(s, w, model="brown")
+
+
+# ------------------------------------------------------------------ frame helpers
+
+def test_parse_axes_forms_and_refusals():
+    assert parse_axes("origin,+z") == ("+z",)
+    assert parse_axes(" Origin , +X, -y ") == ("+x", "-y")
+    for bad in ("+z", "origin", "origin,+x,+x", "origin,+x,-x", "origin,up", "origin,+x,+y,+z"):
+        with pytest.raises(MocapValueError):
+            parse_axes(bad)
+
+
+def test_axis_frame_recovers_a_known_rotation_and_origin():
+    from scipy.spatial.transform import Rotation
+
+    Rl = Rotation.from_rotvec([0.3, -0.5, 0.9]).as_matrix()     # lab axes (columns) in the old frame
+    o = np.array([0.2, -1.0, 3.0])
+    lab = np.array([[0, 0, 0], [0.7, 0, 0], [0, -0.4, 0]], dtype=float)   # origin, +x, -y in lab coordinates
+    old = lab @ Rl.T + o
+    R, origin = axis_frame(old, ("+x", "-y"))
+    assert np.allclose(R, Rl, atol=1e-12) and np.allclose(origin, o, atol=1e-12)
+    # One axis (+z): z exact, x from the given direction orthogonalised, right-handed.
+    R1, _ = axis_frame(np.array([o, o + 2.0 * Rl[:, 2]]), ("+z",), camera_x=Rl[:, 0] + 0.3 * Rl[:, 2])
+    assert np.allclose(R1, Rl, atol=1e-12)
+    assert np.isclose(np.linalg.det(R1), 1.0)
+
+
+def test_reframe_keeps_the_pixels_of_a_physical_point():
+    rng = np.random.default_rng(3)
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.random(2, random_state=4).as_matrix()
+    t = rng.normal(size=(2, 3)) + [0, 0, 5]
+    Rl = Rotation.random(random_state=5).as_matrix()
+    o = rng.normal(size=3)
+    Xnew = rng.normal(size=(10, 3))
+    Xold = Xnew @ Rl.T + o
+    R2, t2 = reframe(R, t, Rl, o)
+    assert np.allclose(np.einsum("cij,nj->cni", R, Xold) + t[:, None], np.einsum("cij,nj->cni", R2, Xnew) + t2[:, None])
+
+
+def test_linear_triangulation_is_exact_on_noise_free_views():
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec([[0, 0, 0], [0, 0.4, 0], [0.1, -0.5, 0.05]]).as_matrix()
+    t = np.array([[0, 0, 4.0], [-1.5, 0, 4.2], [1.8, 0.2, 4.1]])
+    X = np.random.default_rng(0).uniform(-0.5, 0.5, (50, 3))
+    Xc = np.einsum("cij,nj->cni", R, X) + t[:, None]
+    xy = Xc[..., :2] / Xc[..., 2:3]
+    xy[2, :10] = np.nan                               # camera 3 misses some points
+    got = triangulate_normalized(xy, R, t, np.array([True, True, True]))
+    assert np.allclose(got, X, atol=1e-9)
+    only_one = triangulate_normalized(xy, R, t, np.array([True, False, False]))
+    assert np.isnan(only_one).all()
+
+
+# ------------------------------------------------------------------ synthetic wand session
+
+def test_wand_only_brown_matches_the_true_cameras_up_to_a_similarity(synthetic):
+    s, w, r = synthetic
+    trial = s.trials[0]
+    _, shape_w = marker_errors_m(r.cameras, trial)
+    _, shape_t = marker_errors_m(true_cameras(s), trial)
+    # The relative geometry: after the best similarity the wand cameras rebuild the markers as
+    # well as the true ones (the trial's own pixel noise, 0.5 px, dominates both).
+    assert shape_w <= 1.02 * shape_t
+    # Camera centres in the lab frame within 3 cm of the truth 4-4.5 m away (the depth of a camera
+    # trades against its focal length; measured 0.4-1.5 cm).
+    assert np.max(np.linalg.norm(r.cameras.centers() - s.cameras.center_m, axis=1)) < 0.03
+    assert len(r.dropped_frames) == 0
+
+
+@pytest.mark.slow
+def test_wand_only_brown_within_5_percent_of_the_true_cameras_on_the_axis_points():
+    """Issue 25's criterion: 3D RMS of the trial markers within 1.05 x the true cameras placed in the
+    lab by the same axis points. Met with 2000 wand frames; at 500 frames the wand cameras' own error
+    at the axis points (0.2-0.5 mm) makes the ratio 0.95-1.2 (bench/calibrate.py prints both)."""
+    s = make_session(seed=2, duration_s=6.0)
+    w = make_wand_calibration(s.cameras, seed=2, n_frames=2000)
+    r = calibrate(s, w, model="brown")
+    raw_w, _ = marker_errors_m(r.cameras, s.trials[0])
+    raw_t, _ = marker_errors_m(truth_on_axis_points(s, w), s.trials[0])
+    assert raw_w <= 1.05 * raw_t
+
+
+def test_wand_score_equals_what_the_pixel_noise_predicts(synthetic):
+    """Predicted: first-order propagation of the true 0.5 px noise through the triangulation of each
+    frame's two ends with the true cameras (bundle.predicted_length_sd, written independently of the
+    adjustment); the observed SD of 497 frames has a 3.2 % standard error."""
+    from mocap.camera.bundle import predicted_length_sd
+
+    s, w, r = synthetic
+    tc = true_cameras(s)
+    ok = np.isfinite(r.lengths_m)
+    X = tc.triangulate(np.where(ok[None, :, None, None], w.uv_px, np.nan)).points_m[ok]
+    predicted = 100.0 * predicted_length_sd(tc, X, w.uv_px[:, ok], w.pixel_noise_px) / w.length_m
+    assert r.wand_score == pytest.approx(predicted, rel=0.10)
+    assert r.wand_score_predicted == pytest.approx(predicted, rel=0.06)      # from the fitted noise
+    assert r.sigma_px == pytest.approx(w.pixel_noise_px, rel=0.05)
+    # The mean length: unbiased within 4 standard errors.
+    se = r.extra["length_sd_m"] / np.sqrt(ok.sum())
+    assert abs(r.length_bias_m) < 4 * se
+
+
+def test_outlier_frames_are_dropped_and_counted():
+    s = make_session(seed=3, duration_s=2.0)
+    w = make_wand_calibration(s.cameras, seed=3, n_frames=300)
+    uv = w.uv_px.copy()
+    bad = np.array([10, 50, 120, 200, 260])
+    uv[1, bad, 0] += 40.0                                # a mis-clicked end in camera 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapWarning)
+        r = wand_only_calibrate(uv, [w.image_size_px] * 4, w.length_m, model="brown")
+    seen = np.isfinite(uv[1, bad, 0]).all(axis=-1)
+    assert set(bad[seen]) <= set(r.dropped_frames.tolist())
+    assert len(r.dropped_frames) <= seen.sum() + 3
+    assert np.isnan(r.lengths_m[bad[seen]]).all()
+    assert r.wand_score < 0.4                           # the clean frames' score (~0.25 at 0.5 px)
+
+
+def test_without_axis_points_the_frame_is_camera_1s_with_a_warning():
+    s = make_session(seed=4, duration_s=2.0)
+    w = make_wand_calibration(s.cameras, seed=4, n_frames=200)
+    with pytest.warns(MocapWarning, match="camera 1"):
+        r = wand_only_calibrate(w.uv_px, [w.image_size_px] * 4, w.length_m, model="dlt")
+    lens = BrownCamera.from_dlt(r.cameras.dlt[0])
+    assert np.allclose(lens.R, np.eye(3), atol=1e-6)
+    # Camera 1's optical centre on its z axis, in front of the origin.
+    c = r.cameras.centers()[0]
+    assert abs(c[0]) < 1e-6 and abs(c[1]) < 1e-6 and c[2] < -1.0
+    assert r.frame["source"] == "camera 1"
+    # Distances between cameras are the truth's (the frame is rigid, the scale metric).
+    d_true = np.linalg.norm(s.cameras.center_m[:, None] - s.cameras.center_m[None], axis=-1)
+    d = np.linalg.norm(r.cameras.centers()[:, None] - r.cameras.centers()[None], axis=-1)
+    assert np.allclose(d, d_true, rtol=0.005)         # 0.2 % measured with 200 frames
+
+
+def test_profile_held_fixed_keeps_the_intrinsics():
+    s = make_session(seed=5, duration_s=2.0, distortion_k1=-0.1)
+    w = make_wand_calibration(s.cameras, seed=5, n_frames=300)
+    c = s.cameras
+    profile = [(c.K[i], np.array([c.k1, 0, 0, 0, 0])) for i in range(4)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapWarning)
+        r = wand_only_calibrate(w.uv_px, [w.image_size_px] * 4, w.length_m, model="brown", profile=profile,
+                                intrinsics="fixed", distortion_terms=())
+    for i, lens in enumerate(r.cameras.lenses):
+        assert np.array_equal(lens.K, c.K[i]) and lens.dist[0] == c.k1
+    assert r.wand_score < 0.4
+    with pytest.raises(MocapValueError, match="brown"):
+        wand_only_calibrate(w.uv_px, [w.image_size_px] * 4, w.length_m, model="dlt", profile=profile)
+
+
+def test_too_few_frames_refused():
+    s = make_session(seed=6, duration_s=2.0)
+    w = make_wand_calibration(s.cameras, seed=6, n_frames=20)
+    uv = w.uv_px.copy()
+    uv[:, 5:] = np.nan
+    with pytest.raises(MocapValueError, match="frames"):
+        wand_only_calibrate(uv, [w.image_size_px] * 4, w.length_m)
+
+
+@pytest.mark.slow
+def test_four_cameras_500_frames_calibrate_within_30_s():
+    import time
+
+    s = make_session(seed=7, duration_s=2.0)
+    w = make_wand_calibration(s.cameras, seed=7, n_frames=500)
+    t0 = time.perf_counter()
+    calibrate(s, w, model="brown")
+    assert time.perf_counter() - t0 < 30.0
+
+
+# ------------------------------------------------------------------ real easyWand projects
+
+EASYWAND_FILES = ("windtunnelCalibration1/extrinsicCalib_20230228_easyWandData.mat",
+                  "windtunnelCalibration2/extrinsicCalib_20230228_easyWandData.mat")
+
+
+def _easywand_file(rel, tmp_path) -> Path:
+    """One project's .mat by path (shared data folder, or the blob of a local mirror), else skip."""
+    local = REAL_DATA / "easywand-bat-windtunnel" / Path(rel).name
+    if local.is_file():
+        return local
+    mirror = Path(os.environ.get("MOCAP_EASYWAND_MIRROR", "/work/.mirror/biol-jsh+DLC-DLTdv-workflow/repo"))
+    if not mirror.is_dir():
+        pytest.skip(f"real easyWand projects absent: no {local} and no mirror of biol-jsh/DLC-DLTdv-workflow at "
+                    f"{mirror} (set MOCAP_EASYWAND_MIRROR to a clone's git directory)")
+    out = tmp_path / Path(rel).name
+    try:
+        blob = subprocess.run(["git", "--git-dir", str(mirror), "show", f"HEAD:{rel}"], capture_output=True,
+                              check=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        pytest.skip(f"real easyWand project {rel} not readable from {mirror}: {exc}")
+    out.write_bytes(blob)
+    return out
+
+
+def easywand_project(path):
+    """Observations (upper-left pixels), the lab's profile as easyWand started from it, and its score."""
+    import scipy.io as sio
+
+    d = sio.loadmat(path, squeeze_me=True, struct_as_record=False)["easyWandData"]
+    C = int(d.nCams)
+    H = d.imageHeight.astype(float)
+    W = d.imageWidth.astype(float)
+
+    def flip(a, n_pts):
+        # DLTdv/easyWand rows: pt1 (cam1 X Y, cam2 X Y, ...), pt2 (...); y up from the lower-left.
+        a = np.asarray(a, dtype=float).reshape(len(a), n_pts, C, 2).transpose(2, 0, 1, 3).copy()
+        a[..., 1] = H[:, None, None] - a[..., 1]
+        return a
+
+    uv = flip(d.wandPts, 2)                                      # (C, T, 2, 2)
+    bg = flip(d.backgroundPts, 1)[:, :, 0]
+    ax = flip(d.axisPts, 1)[:, :, 0]
+    pp = d.principalPoints.astype(float).reshape(-1, 2)
+    nl = np.asarray(d.nlin, dtype=float).reshape(-1, 5)           # k1 k2 t1 t2 k3 per camera
+    # The profile easyWand started from (estFocalLengths, pp_est = the profile's), its distortion,
+    # in upper-left pixels: the principal point flipped with the pixels, t1 with the y axis.
+    f0 = d.estFocalLengths.astype(float)
+    profile = [(np.array([[f0[c], 0, pp[c, 0]], [0, f0[c], H[c] - pp[c, 1]], [0, 0, 1]]),
+                np.array([nl[c, 0], nl[c, 1], -nl[c, 2], nl[c, 3], nl[c, 4]])) for c in range(C)]
+    sizes = [(int(W[c]), int(H[c])) for c in range(C)]
+    return uv, bg, ax, profile, sizes, float(d.wandLen), float(d.wandScore)
+
+
+@pytest.mark.parametrize("rel", EASYWAND_FILES)
+def test_real_easywand_project_wand_score_within_5_percent_of_easywands(rel, tmp_path):
+    path = _easywand_file(rel, tmp_path)
+    uv, bg, ax, profile, sizes, length, score = easywand_project(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapWarning)
+        r = wand_only_calibrate(uv, sizes, length, background_uv=bg, axis_uv=ax, axes=("+z",), profile=profile,
+                                intrinsics="refine", model="brown", distortion_terms=())
+    assert r.wand_score <= 1.05 * score
+    # Not a degenerate fit: the wand's mean length is its given length within 1 %, the residuals a
+    # few pixels at most (easyWand's own DLT residuals are 1.1-2.2 px on these projects).
+    assert abs(r.length_bias_m) < 0.01 * length
+    assert np.all(r.rms_px < 3.0)
+    # Over every frame, the dropped ones included, still no worse than 1.25 x easyWand's.
+    assert r.extra["wand_score_all_frames"] <= 1.25 * score
