@@ -1,7 +1,8 @@
 """Wand bundle adjustment: refinement time and the accuracy table.
 
 Run from the repository root:
-``.venv/bin/python bench/calibrate.py [--seeds 1,2,3] [--calib-frames 1,10] [--no-timing]``.
+``.venv/bin/python bench/calibrate.py [--seeds 1,2,3] [--calib-frames 1,10] [--no-timing]
+[--wand-only 500,2000] [--no-cube]``.
 
 * Timing: a 60 s, 100 Hz synthetic trial (4 cameras x 2 markers); the wand refinement with
   each model (wall and CPU seconds), against the cube-only calibration with its leave-one-out
@@ -20,6 +21,11 @@ Run from the repository root:
   error of the true cameras registered on this session's own noisy cube pixels (the ML
   similarity), with the Brown refinement's error as a ratio to it: how close the wand comes
   to a perfect relative geometry placed in the lab by the same corners.
+* Wand only (no cube, ``mocap.synth.wand``): the time of a 4-camera x 500-frame wand-only Brown
+  calibration against the cube-only calibration in the same run (target <= 30 s), and per seed
+  the tool markers' error against the true cameras placed in the lab by the same axis points
+  (target <= 1.05), the shape ratio, and the wand score against the score the 0.5 px pixel noise
+  predicts through the true cameras (``predicted_length_sd``).
 """
 
 from __future__ import annotations
@@ -172,16 +178,84 @@ def accuracy(seeds, calib_frames=1):
     return rows
 
 
+def _wand_only(s, w, **kw):
+    from mocap.camera.wand_init import parse_axes, wand_only_calibrate
+
+    return wand_only_calibrate(w.uv_px, [w.image_size_px] * s.cameras.n_cameras, w.length_m,
+                               axis_uv=w.axis_uv_px.mean(axis=1), axes=parse_axes(w.axes),
+                               origin_m=w.axis_points_m[0], **kw)
+
+
+def truth_on_axis_points(s, w):
+    """The true cameras placed in the lab by their own triangulation of the axis pixels (the same
+    rigid frame the wand-only calibration takes from them; the true cameras' scale is exact)."""
+    from mocap.camera.wand_init import _reframed, axis_frame, parse_axes
+
+    tc = true_cameras(s)
+    P = tc.triangulate(w.axis_uv_px.mean(axis=1)[:, :, None]).points_m[:, 0]
+    Rl, o = axis_frame(P, parse_axes(w.axes))
+    return _reframed(tc, Rl, o - Rl @ w.axis_points_m[0])
+
+
+def wand_only_timing(n_frames=500):
+    """Four cameras x ``n_frames`` wand frames, wand-only Brown calibration, against the cube-only
+    calibration (leave-one-out) of the same session in the same run; target <= 30 s."""
+    from mocap.synth.wand import make_wand_calibration
+
+    s = make_session(seed=1, duration_s=2.0)
+    w = make_wand_calibration(s.cameras, seed=1, n_frames=n_frames)
+    _, bw, bc = timed(lambda: cube(s, loo=True))
+    res, ww, wc = timed(lambda: _wand_only(s, w, model="brown"))
+    print(f"\nwand only: 4 cameras x {n_frames} wand frames, Brown (k1), {res.extra['nfev']} evaluations: "
+          f"{ww:.2f} s wall, {wc:.2f} s CPU; baseline cube-only DLT with leave-one-out {bw:.3f} s wall, "
+          f"{bc:.3f} s CPU ({ww / bw:.0f} x baseline wall, {wc / bc:.0f} x CPU); target <= 30 s: "
+          f"{'met' if ww <= 30 else 'MISSED'}")
+
+
+def wand_only_accuracy(seeds, n_frames=500, k1=0.0):
+    """Wand-only Brown calibration against the true cameras registered on the same axis points."""
+    from mocap.camera.bundle import predicted_length_sd
+    from mocap.synth.wand import make_wand_calibration
+
+    print(f"\nwand only, {n_frames} wand frames, k1 {k1:+.1f}: tool markers 3D RMS error, mm, raw / shape; "
+          "ratio raw to the true cameras on the axis points (target <= 1.05); wand score, and what the "
+          "0.5 px noise predicts through the true cameras")
+    print(f"{'seed':>4} | {'wand brown':>13} | {'true on axes':>13} | ratio | shape ratio | score | predicted | "
+          "ratio | dropped | s wall")
+    for seed in seeds:
+        s = make_session(seed=seed, duration_s=10.0, distortion_k1=k1)
+        w = make_wand_calibration(s.cameras, seed=seed, n_frames=n_frames)
+        res, ww, _ = timed(lambda: _wand_only(s, w, model="brown"))
+        trial = s.trials[0]
+        ew, et = errors_mm(res.cameras, trial), errors_mm(truth_on_axis_points(s, w), trial)
+        tc = true_cameras(s)
+        ok = np.isfinite(res.lengths_m)
+        X = tc.triangulate(np.where(ok[None, :, None, None], w.uv_px, np.nan)).points_m[ok]
+        pred = 100.0 * predicted_length_sd(tc, X, w.uv_px[:, ok], w.pixel_noise_px) / w.length_m
+        print(f"{seed:>4} | {ew[0]:6.3f}/{ew[1]:6.3f} | {et[0]:6.3f}/{et[1]:6.3f} | {ew[0] / et[0]:.3f} | "
+              f"{ew[1] / et[1]:.3f} | {res.wand_score:.4f} | {pred:.4f} | {res.wand_score / pred:.3f} | "
+              f"{len(res.dropped_frames)} | {ww:.1f}", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1", help="comma-separated session seeds (default 1)")
     ap.add_argument("--calib-frames", default="1", help="comma-separated numbers of digitised cube frames "
                     "(default 1)")
     ap.add_argument("--no-timing", action="store_true")
+    ap.add_argument("--wand-only", default="500", help="comma-separated wand frame counts of the wand-only "
+                    "accuracy table (default 500; '' to leave it out)")
+    ap.add_argument("--no-cube", action="store_true", help="leave out the cube + tool tables")
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     if not args.no_timing:
-        timing()
+        if not args.no_cube:
+            timing()
+        wand_only_timing()
+    for n in [int(x) for x in args.wand_only.split(",") if x.strip()]:
+        wand_only_accuracy([int(x) for x in args.seeds.split(",")], n)
+    if args.no_cube:
+        return
     for k in args.calib_frames.split(","):
         accuracy([int(x) for x in args.seeds.split(",")], int(k))
 
