@@ -316,3 +316,101 @@ def test_real_easywand_project_wand_score_within_5_percent_of_easywands(rel, tmp
     assert np.all(r.rms_px < 3.0)
     # Over every frame, the dropped ones included, still no worse than 1.25 x easyWand's.
     assert r.extra["wand_score_all_frames"] <= 1.25 * score
+
+
+# ------------------------------------------------------------------ the folder, end to end
+
+@pytest.mark.slow
+def test_cli_synth_wand_session_calibrates_and_triangulates(tmp_path):
+    import json
+
+    from helpers import invoke
+
+    root = tmp_path / "s"
+    res = invoke(["synth", root, "--calibration", "wand", "--wand-frames", 300, "--duration", 2, "--seed", 3])
+    assert res.exit_code == 0, res.output
+    calib = root / "calib"
+    assert not (calib / "object.csv").exists() and (calib / "wand_xypts.csv").is_file()
+    res = invoke(["calibrate", calib, "--model", "brown"])
+    assert res.exit_code == 0, res.output
+    assert "wand score" in res.stdout
+    body = json.loads((calib / "calibration.json").read_text())
+    assert body["method"] == "wand only" and body["frame"]["source"] == "axis points"
+    w = body["wand_only"]
+    assert body["wand_score"] == w["wand_score"] and 0.1 < w["wand_score"] < 0.5
+    assert w["n_frames_dropped"] == len(w["dropped_frames"]) == 0
+    assert w["files"]["wand"] == "wand_xypts.csv" and w["files"]["axis"] == "axis_xypts.csv"
+    for cam in body["cameras"]:
+        assert cam["model"] == "brown" and 0.3 < cam["rms_px"] < 1.0 and cam["n_points"] > 300
+    # The trial's markers, triangulated with the file's cameras, land on the truth within a few mm.
+    cams = CameraSet.load(calib / "calibration.json")
+    s = make_session(seed=3, duration_s=2.0)
+    raw, _ = marker_errors_m(cams, s.trials[0])
+    assert raw < 0.004
+
+
+def _folder(tmp_path, toml, *, n=60):
+    s = make_session(seed=8, duration_s=1.0)
+    w = make_wand_calibration(s.cameras, seed=8, n_frames=n)
+    from mocap.synth.wand import write_wand_calibration
+
+    write_wand_calibration(w, tmp_path)
+    (tmp_path / "calib.toml").write_text(toml)
+    return tmp_path
+
+
+@pytest.mark.parametrize("toml, field", [
+    ("[cameras]\nimage_size_px = [1280, 1024]\n", "wand.length_m"),
+    ("[wand]\nlength_m = -1\n[cameras]\nimage_size_px = [1280, 1024]\n", "wand.length_m"),
+    ("[wand]\nlength_m = 0.5\n", "cameras.image_size_px"),
+    ("[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [[1280, 1024]]\n", "cameras.image_size_px"),
+    ("[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [1280, 1024]\nintrinsics = \"fixed\"\n",
+     "cameras.intrinsics"),
+    ("[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [1280, 1024]\n", "frame.axes"),
+])
+def test_bad_calib_toml_is_one_line_naming_the_field(tmp_path, toml, field):
+    from mocap.core.errors import InputFileError
+    from mocap.io.wand import read_wand_folder
+
+    folder = _folder(tmp_path, toml)
+    with pytest.raises(InputFileError) as exc:
+        read_wand_folder(folder)
+    assert exc.value.field == field and "\n" not in str(exc.value)
+
+
+def test_reader_averages_axis_frames_and_flips_lower_left_pixels(tmp_path):
+    from mocap.io.wand import is_wand_folder, read_wand_folder
+
+    folder = _folder(tmp_path, "[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [1280, 1024]\n"
+                               "[frame]\naxes = \"origin,+x,+y\"\n")
+    assert is_wand_folder(folder)
+    wf = read_wand_folder(folder)
+    s = make_session(seed=8, duration_s=1.0)
+    w = make_wand_calibration(s.cameras, seed=8, n_frames=60)
+    assert np.allclose(wf.axis_uv_px, w.axis_uv_px.mean(axis=1), atol=1e-5)
+    assert np.allclose(wf.uv_px, w.uv_px, atol=1e-5, equal_nan=True)
+    (folder / "calib.toml").write_text("[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [1280, 1024]\n"
+                                       "[frame]\naxes = \"origin,+x,+y\"\n[dltdv]\nimage_height_px = 1024\n")
+    flipped = read_wand_folder(folder)
+    assert np.allclose(flipped.uv_px[..., 1], 1024 - w.uv_px[..., 1], atol=1e-5, equal_nan=True)
+    (folder / "object.csv").write_text("marker,x_m,y_m,z_m\n")
+    assert not is_wand_folder(folder)
+
+
+def test_profile_reader_lines_and_lower_left_flip(tmp_path):
+    from mocap.core.errors import InputFileError
+    from mocap.io.wand import read_profile_minimal
+
+    p = tmp_path / "profile.txt"
+    p.write_text("1 1700 2560 1600 1290 880 1 -0.15 0.12 0.001 0.002 0\n2 1750 2560 1600 1300 790 1\n")
+    (K1, d1), (K2, d2) = read_profile_minimal(p, 2)
+    assert K1[0, 0] == 1700 and K1[0, 2] == 1290 and K1[1, 2] == 880 and np.allclose(d1, [-0.15, 0.12, 0.001, 0.002, 0])
+    assert not d2.any() and K2[1, 1] == 1750
+    (K1f, d1f), _ = read_profile_minimal(p, 2, image_height_px=1600)
+    assert K1f[1, 2] == 1600 - 880 and d1f[2] == -0.001 and d1f[3] == 0.002
+    with pytest.raises(InputFileError, match="camera 3"):
+        read_profile_minimal(p, 3)
+    p.write_text("1 1700 2560 1600 1290\n")
+    with pytest.raises(InputFileError) as exc:
+        read_profile_minimal(p, 1)
+    assert exc.value.row == 1
