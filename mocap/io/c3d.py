@@ -203,7 +203,7 @@ def read_c3d(path) -> C3DPoints:
         raise InputFileError(path, "no 3D points in the file (POINT:USED = 0; analog-only C3D?)",
                              field="POINT:USED")
     scale = _point_scale(path, point, lay)
-    T = _frame_count(path, point, lay)
+    T = _frame_count(path, params, point, lay)
     lay = _settle_layout(path, params, point, lay, T)
     M = int(lay["n_points"])
     if M == 0:
@@ -456,16 +456,42 @@ def _settle_layout(path: Path, params, point, lay: dict, T: int) -> dict:
     return lay
 
 
-def _frame_count(path: Path, point, lay) -> int:
-    """Frames announced (header first..last, or POINT:FRAMES beyond 65535)."""
+def _two_word_count(value) -> int | None:
+    """A frame number stored as two 16-bit words, low word first (TRIAL:ACTUAL_*_FIELD)."""
+    if value is None or isinstance(value, list):
+        return None
+    words = np.asarray(value).ravel()
+    if words.size != 2:
+        return None
+    low, high = (int(w) % 65536 for w in words)
+    return low + 65536 * high
+
+
+def _frame_count(path: Path, params, point, lay) -> int:
+    """Frames announced: the header's first..last, or, where the header cannot state more
+    than 65535 frames, ``TRIAL:ACTUAL_START_FIELD``..``ACTUAL_END_FIELD`` (two 16-bit words
+    each, as Vicon and the ``c3d`` package write them), ``POINT:LONG_FRAMES`` (a float) or
+    ``POINT:FRAMES``, the first of these that says more."""
     first, last = int(lay["first"]), int(lay["last"])
     n = last - first + 1 if last >= first >= 1 else 0
+    trial = params.get("TRIAL", {})
+    start, end = _two_word_count(trial.get("ACTUAL_START_FIELD")), _two_word_count(trial.get("ACTUAL_END_FIELD"))
+    if end is not None and end > 65535 and end >= last:
+        n = end - (start if start is not None and 1 <= start <= end else 1) + 1
+        return _checked_frame_count(path, lay, n)
+    long_frames = _scalar(point.get("LONG_FRAMES"))
+    if long_frames is not None and long_frames > max(n, 65535) and float(long_frames).is_integer():
+        return _checked_frame_count(path, lay, int(long_frames))
     pf = _scalar(point.get("FRAMES"))
     if pf is not None:
         pf = int(pf) % 65536 if isinstance(point.get("FRAMES"), np.ndarray) and point["FRAMES"].dtype.kind == "i" \
             else int(pf)
         if pf > n and (last == 65535 or n == 0 or pf > 65535):
             n = pf
+    return _checked_frame_count(path, lay, n)
+
+
+def _checked_frame_count(path: Path, lay, n: int) -> int:
     if n <= 0:
         raise InputFileError(path, "the file has 3D points but no frames", field="POINT:FRAMES")
     if lay["data_start"] < 2 or (lay["data_start"] - 1) * 512 <= lay["param_start"]:
@@ -770,6 +796,8 @@ def write_c3d(path, markers3d: Markers3D, *, rate_hz, status=None, camera_masks=
     c["parameters"]["POINT"]["LABELS"]["value"] = labels
     c["parameters"]["POINT"]["SCALE"]["value"] = [-scale]
     c["header"]["points"]["first_frame"] = int(first_frame)
+    if T > 65535:
+        _add_long_frame_count(c, int(first_frame), T)
     data = np.ones((4, M, T))
     data[:3] = xyz.transpose(2, 1, 0)
     c["data"]["points"] = data
@@ -778,6 +806,22 @@ def write_c3d(path, markers3d: Markers3D, *, rate_hz, status=None, camera_masks=
     c["data"]["meta_points"] = {"residuals": np.where(missing, -1.0, 0.0).T[None].copy(),
                                 "camera_masks": np.zeros((N_CAMERA_BITS, M, T), dtype=bool)}
     _write_via_temp(c, path, -scale, words)
+
+
+def _add_long_frame_count(c, first_frame: int, T: int) -> None:
+    """State a count beyond 65535 frames where readers look for it (c3d.org, "Maintaining C3D
+    frame count compatibility"): ``TRIAL:ACTUAL_START_FIELD`` / ``ACTUAL_END_FIELD`` (1-based
+    frame numbers, two 16-bit words each, low first) and ``POINT:LONG_FRAMES`` (a float). The
+    header's 16-bit range and ``POINT:FRAMES`` cannot hold it."""
+    def words(n):
+        low = n % 65536
+        return np.array([low - 65536 if low > 32767 else low, n // 65536])  # stored as int16
+
+    for name, frame in (("ACTUAL_START_FIELD", first_frame + 1), ("ACTUAL_END_FIELD", first_frame + T)):
+        c.add_parameter("TRIAL", name, [0, 0])
+        param = c["parameters"]["TRIAL"][name]
+        param["type"], param["value"] = 2, words(frame)  # ezc3d stores integer lists as floats
+    c.add_parameter("POINT", "LONG_FRAMES", [float(T)])
 
 
 def write_c3d_points(path, points: C3DPoints) -> None:

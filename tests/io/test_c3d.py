@@ -451,3 +451,52 @@ def test_dec_floats():
     # -> exponent 138: words 0x4540, 0x4000; both little-endian on disk
     raw = bytes([0x80, 0x40, 0x00, 0x00, 0x40, 0x45, 0x00, 0x40])
     assert dec_to_float(np.frombuffer(raw, np.uint8)).tolist() == [1.0, 769.0]
+
+
+def test_more_than_65535_frames_are_stated_where_readers_look_and_read_back_whole(tmp_path):
+    """A 70,000-frame trial (11.7 min at 100 Hz): the header's 16-bit range cannot hold it,
+    so TRIAL:ACTUAL_START_FIELD/END_FIELD and POINT:LONG_FRAMES say it. The ``c3d`` package
+    reads every frame (it reads TRIAL:ACTUAL_END_FIELD), and so does read_c3d; ezc3d (which
+    trusts the header) reads the first 65535, equal to the written ones."""
+    T = 70_000
+    t = np.arange(T)
+    xyz = np.stack([t * 1e-5, np.sin(t * 1e-3), np.full(T, 0.25)], axis=1)[:, None, :]
+    m = Markers3D(t, t / 100.0, ("T1",), xyz, np.zeros((T, 1)), np.full((T, 1), 2))
+    path = tmp_path / "long.c3d"
+    write_c3d(path, m, rate_hz=100.0, units="mm")
+
+    pts, reader = c3d_package(path)
+    assert reader.frame_count == T and pts.shape[0] == T
+    np.testing.assert_allclose(pts[:, 0, :3] / 1000.0, xyz[:, 0], atol=1e-6)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MocapWarning)     # nothing unannounced, nothing assumed
+        ours = read_c3d(path)
+    assert ours.markers3d.points_m.shape == (T, 1, 3)
+    np.testing.assert_allclose(ours.markers3d.points_m, xyz, atol=1e-6)
+
+    c = raw(path)
+    n = c["pts"].shape[0]
+    assert n >= 65535
+    np.testing.assert_allclose(c["pts"][:65535, 0] / 1000.0, xyz[:65535, 0], atol=1e-6)
+
+
+def test_a_long_file_written_by_the_c3d_package_is_read_whole_from_trial_actual_end_field(tmp_path):
+    """The ``c3d`` package states 70,000 frames in TRIAL:ACTUAL_END_FIELD and POINT:LONG_FRAMES
+    (its header says 65535): read_c3d reads all of them, without a warning."""
+    c3d = client_module("c3d", "pip install c3d, or make install")
+    T = 70_000
+    x = np.arange(T, dtype=np.float32)
+    writer = c3d.Writer(point_rate=100.0, point_units="mm")
+    empty = np.zeros((0, 0), dtype=np.float32)
+    frames = [(np.array([[v, 2.0, 3.0, 0.0, 0.0]], dtype=np.float32), empty) for v in x]
+    writer.add_frames(frames)
+    writer.set_point_labels(["T1"])
+    path = tmp_path / "c3d_package_long.c3d"
+    with open(path, "wb") as fh:
+        writer.write(fh)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MocapWarning)
+        ours = read_c3d(path)
+    assert ours.markers3d.points_m.shape == (T, 1, 3)
+    np.testing.assert_allclose(ours.markers3d.points_m[:, 0, 0], x.astype(float) / 1000.0, rtol=0, atol=1e-12)
