@@ -53,9 +53,75 @@ def distort_normalized(xy, dist) -> np.ndarray:
     return np.stack([xd, yd], axis=-1)
 
 
+def radial_fold(dist) -> tuple:
+    """Where the radial distortion stops growing: the lens's range.
+
+    ``r_d(r) = r (1 + k1 r² + k2 r⁴ + k3 r⁶)`` increases from 0 until its derivative
+    ``1 + 3 k1 r² + 5 k2 r⁴ + 7 k3 r⁶`` first vanishes, at the fold radius ``r_fold``; no ideal
+    point on the lens's own side of the fold is distorted beyond ``r_d(r_fold)``.
+
+    Parameters
+    ----------
+    dist : array_like, shape (5,)
+        ``k1, k2, p1, p2, k3``.
+
+    Returns
+    -------
+    r_fold, rd_max : float
+        Ideal and distorted radius of the fold (normalised coordinates); ``inf, inf`` when
+        the radius grows without bound.
+    """
+    d = np.zeros(5)
+    given = np.asarray(dist, dtype=float).ravel()
+    d[: given.size] = given
+    k1, k2, k3 = d[0], d[1], d[4]
+    coeffs = np.trim_zeros(np.array([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0]), "f")
+    roots = np.roots(coeffs) if coeffs.size > 1 else np.array([])
+    real = roots[(np.abs(roots.imag) <= 1e-12 * np.maximum(1.0, np.abs(roots.real))) & (roots.real > 0)].real
+    if real.size == 0:
+        return np.inf, np.inf
+    s = float(real.min())
+    return float(np.sqrt(s)), float(np.sqrt(s) * (1.0 + s * (k1 + s * (k2 + s * k3))))
+
+
+def _radial_inverse(rd, d, r_hi, tol, iterations):
+    """Solve ``r (1 + k1 r² + k2 r⁴ + k3 r⁶) = rd`` for r in [0, r_hi] (safeguarded Newton, vectorised)."""
+    k1, k2, k3 = d[0], d[1], d[4]
+
+    def h(r):
+        s = r * r
+        return r * (1.0 + s * (k1 + s * (k2 + s * k3))) - rd, 1.0 + s * (3.0 * k1 + s * (5.0 * k2 + s * 7.0 * k3))
+
+    lo = np.zeros_like(rd)
+    hi = np.full_like(rd, r_hi)
+    if not np.isfinite(r_hi):                       # no fold: grow the bracket until it holds the root
+        hi = np.maximum(rd, 1.0)
+        for _ in range(200):
+            short = h(hi)[0] < 0
+            if not short.any():
+                break
+            hi = np.where(short, 2.0 * hi, hi)
+    r = np.clip(rd, lo, hi)
+    for _ in range(max(int(iterations), 1) * 4):
+        val, der = h(r)
+        lo = np.where(val < 0, r, lo)
+        hi = np.where(val > 0, r, hi)
+        if np.all(np.abs(val) <= tol):
+            break
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = r - val / der
+        bad = ~np.isfinite(step) | (step <= lo) | (step >= hi)
+        r = np.where(bad, 0.5 * (lo + hi), step)
+    return r
+
+
 def undistort_normalized(xy_d, dist, *, camera_matrix=None, iterations: int = 50,
-                         tolerance: float = 1e-10) -> np.ndarray:
-    """Invert :func:`distort_normalized` with :func:`cv2.undistortPoints` (iterated to convergence).
+                         tolerance: float = 1e-10, warn: bool = True) -> np.ndarray:
+    """Invert :func:`distort_normalized` to a stated tolerance, or say why not.
+
+    The radial part is inverted first on the lens's own branch (below the fold radius of
+    :func:`radial_fold`, safeguarded Newton), then the full map, tangential terms included,
+    by Newton's method until ``|distort(x) - x_d| <= tolerance`` in both coordinates.
 
     Parameters
     ----------
@@ -63,33 +129,105 @@ def undistort_normalized(xy_d, dist, *, camera_matrix=None, iterations: int = 50
         Distorted normalised coordinates, or pixels when ``camera_matrix`` is given;
         NaN rows stay NaN.
     dist : array_like, shape (5,)
+        ``k1, k2, p1, p2, k3``.
     camera_matrix : array_like, shape (3, 3), optional
         ``K``: then ``xy_d`` are observed pixels and the result is the ideal pinhole's
-        pixels (``undistortPoints`` with ``P = K``).
-    iterations, tolerance
-        OpenCV's termination criteria (its default stops after 5 iterations, too few
-        for strong distortion); the tolerance is in the units of ``xy_d``.
+        pixels (as ``cv2.undistortPoints`` with ``P = K``).
+    iterations : int
+        Most Newton steps of the full map (it converges in a few from the radial start).
+    tolerance : float
+        Largest residual ``|distort(x) - x_d|`` accepted, in the units of ``xy_d``
+        (pixels when ``camera_matrix`` is given).
+    warn : bool
+        Warn (:class:`~mocap.core.errors.MocapWarning`) with the count of the points made NaN.
 
     Returns
     -------
     ndarray, shape (..., 2)
+        NaN where the input is NaN, where the point lies beyond the range the lens can
+        produce (its distorted radius above the fold's, :func:`radial_fold`: no ideal point
+        on the lens's side of the fold goes there), and where Newton's method did not reach
+        the tolerance.
     """
-    import cv2
-
     xy_d = np.asarray(xy_d, dtype=float)
     out = np.full(xy_d.shape, np.nan)
     flat, res = xy_d.reshape(-1, 2), out.reshape(-1, 2)
     ok = np.isfinite(flat).all(axis=1)
-    d = np.asarray(dist, dtype=float)
+    d = np.zeros(5)
+    given = np.asarray(dist, dtype=float).ravel()
+    d[: given.size] = given
     if not ok.any():
         return out
     if not np.any(d):
         res[ok] = flat[ok]
         return out
-    K = np.eye(3) if camera_matrix is None else np.asarray(camera_matrix, dtype=float)
-    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iterations), float(tolerance))
-    pts = np.ascontiguousarray(flat[ok].reshape(-1, 1, 2))
-    res[ok] = cv2.undistortPoints(pts, K, d, None, None, K, criteria).reshape(-1, 2)
+    pts = flat[ok]
+    tol = float(tolerance)
+    if camera_matrix is not None:
+        K = np.asarray(camera_matrix, dtype=float)
+        Kinv = np.linalg.inv(K)
+        pts = pts @ Kinv[:2, :2].T + Kinv[:2, 2]
+        tol = tol / max(abs(K[0, 0]), abs(K[1, 1]))
+    k1, k2, p1, p2, k3 = d
+    r_fold, rd_max = radial_fold(d)
+    rd = np.hypot(pts[:, 0], pts[:, 1])
+    outside = rd > rd_max
+    r = _radial_inverse(np.where(outside, 0.0, rd), d, r_fold, 0.1 * tol, iterations)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(rd > 0, r / rd, 1.0)
+    xy = pts * scale[:, None]
+    converged = np.zeros(len(pts), dtype=bool)
+    active = ~outside
+    for _ in range(max(int(iterations), 1) + 1):
+        x, y = xy[active, 0], xy[active, 1]
+        r2 = x * x + y * y
+        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        fx = x * rad + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - pts[active, 0]
+        fy = y * rad + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - pts[active, 1]
+        done = (np.abs(fx) <= tol) & (np.abs(fy) <= tol)
+        idx = np.flatnonzero(active)
+        converged[idx[done]] = True
+        active[idx[done]] = False
+        keep = ~done
+        if not keep.any():
+            break
+        x, y, rad, drad, fx, fy = x[keep], y[keep], rad[keep], drad[keep], fx[keep], fy[keep]
+        a = rad + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
+        b = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
+        c = rad + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
+        det = a * c - b * b
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dx = (c * fx - b * fy) / det
+            dy = (a * fy - b * fx) / det
+        xy[idx[keep], 0] = x - dx
+        xy[idx[keep], 1] = y - dy
+        lost = ~np.isfinite(xy[idx[keep]]).all(axis=1)
+        active[idx[keep][lost]] = False
+    # a solution beyond the fold is on the other branch: not the lens's point
+    beyond = converged & (np.hypot(xy[:, 0], xy[:, 1]) > r_fold)
+    outside |= beyond
+    converged &= ~beyond
+    failed = ~converged & ~outside
+    xy[~converged] = np.nan
+    if camera_matrix is not None:
+        xy = xy @ K[:2, :2].T + K[:2, 2]
+    res[ok] = xy
+    if warn and (outside.any() or failed.any()):
+        import warnings
+
+        from mocap.core.errors import MocapWarning
+
+        n = len(pts)
+        parts = []
+        if outside.any():
+            parts.append(f"{int(outside.sum())} of {n} points lie beyond the range the lens can produce "
+                         f"(distorted radius above {rd_max:.4g}, where r (1 + k1 r² + k2 r⁴ + k3 r⁶) stops growing)")
+        if failed.any():
+            parts.append(f"{int(failed.sum())} of {n} points did not converge to {tolerance:g} in {iterations} "
+                         "Newton steps")
+        warnings.warn("undistortion: " + "; ".join(parts) + ": returned as NaN (check the distortion coefficients "
+                      "and the image size they were estimated on)", MocapWarning, stacklevel=2)
     return out
 
 

@@ -331,7 +331,10 @@ def make_cameras(
             )
     # Distortion must stay monotonic over the image (r(1 + k1 r² + k2 r⁴) increasing).
     if distortion_k1 != 0.0 or distortion_k2 != 0.0:
-        rmax2 = max(((w / K[c, 0, 0]) ** 2 + (h / K[c, 1, 1]) ** 2) for c in range(n_cameras))
+        # the largest radius on the image: a corner, from the principal point (not the full width)
+        corners = np.array([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0], [w - 1.0, h - 1.0]])
+        rmax2 = max(float(np.max(((corners[:, 0] - K[c, 0, 2]) / K[c, 0, 0]) ** 2
+                                 + ((corners[:, 1] - K[c, 1, 2]) / K[c, 1, 1]) ** 2)) for c in range(n_cameras))
         r2 = np.linspace(0.0, rmax2, 200)
         if np.any(1.0 + 3.0 * distortion_k1 * r2 + 5.0 * distortion_k2 * r2**2 <= 0.0):
             raise MocapValueError(
