@@ -222,7 +222,13 @@ def calibrate(
     loo: bool = typer.Option(True, "--loo/--no-loo", help="Leave-one-out error."),
     image_height: Optional[float] = typer.Option(None, "--image-height", help="xypts.csv with a lower-left origin: "
                                                  "image height, px."),
-    dltdv_out: Optional[Path] = typer.Option(None, "--dltdv-out", help="Also write DLTdv/Argus coefficients (11 x C CSV)."),
+    dltdv_out: Optional[Path] = typer.Option(None, "--dltdv-out", help="Also write DLTdv/Argus coefficients (11 x C CSV) "
+                                             "of the undistorted cameras, and with lens distortion the easyWand/DLTdv8 "
+                                             "camera profile beside them (F's stem + _profile.txt)."),
+    image_size: Optional[str] = typer.Option(None, "--image-size", help="W,H: the images' size in pixels, stated by "
+                                             "the camera profile --dltdv-out writes for a Brown calibration."),
+    camera_profile: Optional[Path] = typer.Option(None, "--camera-profile", help="easyWand/DLTdv8 camera profile: "
+                                                  "undistort the control points with it, then DLT (as DLTdv8)."),
     wand: Optional[List[Path]] = typer.Option(None, "--wand", help="Trial folder whose tool markers refine every camera "
                                               "by bundle adjustment (repeatable)."),
     model: str = typer.Option("dlt", "--model", help="With --wand: dlt (11 parameters) or brown (pinhole with "
@@ -242,10 +248,21 @@ def calibrate(
     if model != "dlt" and not wand:
         raise OptionError("--model brown needs --wand TRIAL_DIR (the cube alone cannot fix lens distortion)")
     terms = tuple(t.strip() for t in distortion.split(",") if t.strip())
-    if model == "brown" and terms and dltdv_out is not None:
-        raise OptionError(f"--dltdv-out: DLTdv/Argus coefficients cannot represent lens distortion, which --model "
-                          f"brown estimates ({','.join(terms)}); drop --dltdv-out, or calibrate with --model dlt to "
-                          "export DLT coefficients")
+    size = None
+    if image_size is not None:
+        try:
+            size = tuple(float(v) for v in image_size.replace("x", ",").split(","))
+        except ValueError:
+            size = ()
+        if len(size) != 2 or not all(v > 0 for v in size):
+            raise OptionError(f"--image-size: expected W,H in pixels (e.g. 1920,1080), got {image_size!r}")
+    if model == "brown" and terms and dltdv_out is not None and size is None:
+        raise OptionError(f"--dltdv-out with --model brown: the lens distortion it estimates ({','.join(terms)}) "
+                          "goes into a camera profile beside the coefficients, and a profile states the image "
+                          "size: give --image-size W,H")
+    if camera_profile is not None and wand:
+        raise OptionError("--camera-profile with --wand: the wand adjustment estimates the lenses itself; "
+                          "give one of them")
     if model == "brown":
         from mocap.camera.distortion import DISTORTION_NAMES
 
@@ -256,12 +273,13 @@ def calibrate(
         return _calibrate_with_wand(calib_dir, wand, model=model, object_path=object_file, points_path=points,
                                     output=output, method=method, leave_one_out=loo, image_height_px=image_height,
                                     dltdv_out=dltdv_out, max_frames=wand_frames, refine=refine,
-                                    distortion_terms=terms)
+                                    distortion_terms=terms, image_size_px=size)
     from mocap.pipeline.steps_camera import calibrate_folder
 
     result, out, obj = calibrate_folder(calib_dir, object_path=object_file, points_path=points, output=output,
                                         method=method, refine=refine, leave_one_out=loo,
-                                        image_height_px=image_height, dltdv_out=dltdv_out)
+                                        image_height_px=image_height, dltdv_out=dltdv_out,
+                                        camera_profile=camera_profile, image_size_px=size)
     print(f"object: {obj} ({len(result.marker_names)} control points), method {method}"
           + (", refined" if refine else ""))
     for name, sol, info in zip(result.cameras.names, result.solutions, result.cameras.info):
@@ -276,6 +294,16 @@ def calibrate(
         line += f", leave-one-out {result.leave_one_out_rms_m * 1e3:.2f} mm RMS"
     print(line)
     print(f"wrote {out}")
+    _print_dltdv_out(result.cameras, dltdv_out)
+
+
+def _print_dltdv_out(cams, dltdv_out):
+    if dltdv_out is None:
+        return
+    from mocap.pipeline.steps_camera import needs_profile, profile_path_for
+
+    extra = f" and camera profile {profile_path_for(dltdv_out)}" if needs_profile(cams) else ""
+    print(f"wrote DLTdv/Argus coefficients {dltdv_out}{extra}")
 
 
 def _calibrate_with_wand(calib_dir, wand_dirs, **options):
@@ -303,6 +331,7 @@ def _calibrate_with_wand(calib_dir, wand_dirs, **options):
     if bundle.extra.get("rejected"):
         print("wand refinement rejected: calibration.json holds the cube-only DLT (see the warning)")
     print(f"wrote {out}")
+    _print_dltdv_out(bundle.cameras, options.get("dltdv_out"))
 
 
 @app.command()

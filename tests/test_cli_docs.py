@@ -337,7 +337,7 @@ def test_brown_with_dltdv_out_is_refused_before_the_adjustment(small_session, tm
     seconds = time.perf_counter() - t
     print(f"refused in {seconds:.3f} s")
     line = _error_line(r)
-    assert "--dltdv-out" in line and "--model brown" in line and "lens distortion" in line
+    assert "--dltdv-out" in line and "--model brown" in line and "--image-size" in line
     assert seconds < 0.5
     assert not out.exists() and not coefs.exists()
     assert {p: p.stat().st_mtime_ns for p in calib.rglob("*")} == before

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from mocap.camera.dlt import camera_center, decompose_dlt, flip_image_origin, project, projection_from_dlt
-from mocap.camera.distortion import BrownCamera
+from mocap.camera.distortion import BrownCamera, ProfileLens
 from mocap.core.errors import InputFileError, MocapValueError
 from mocap.core.types import Observations2D, names_text
 from mocap.camera.triangulate import Triangulation, triangulate_dlt
@@ -37,9 +37,11 @@ class CameraSet:
     info : tuple of dict, length C
         Per-camera quality figures from calibration (``rms_px``, ``n_points``,
         ``residuals_px`` ...), carried through ``to_dict`` / ``from_dict``.
-    lenses : tuple of (BrownCamera or None), length C
+    lenses : tuple of (BrownCamera, ProfileLens or None), length C
         The Brown model of each camera, None for a DLT camera (default: all DLT). A
-        camera's ``dlt`` row is then replaced by its pinhole's DLT.
+        Brown camera's ``dlt`` row is then replaced by its pinhole's DLT. A
+        :class:`ProfileLens` (a DLTdv8 / easyWand camera profile) keeps the camera's DLT,
+        made for undistorted pixels, and only undistorts the observations.
 
     Examples
     --------
@@ -74,12 +76,14 @@ class CameraSet:
 
     def __post_init__(self):
         lenses = tuple(self.lenses) if self.lenses else (None,) * len(self.names)
-        if len(lenses) != len(self.names) or any(x is not None and not isinstance(x, BrownCamera) for x in lenses):
-            raise MocapValueError(f"a camera set needs one BrownCamera or None per camera, got {len(lenses)}")
+        if len(lenses) != len(self.names) or any(x is not None and not isinstance(x, (BrownCamera, ProfileLens))
+                                                 for x in lenses):
+            raise MocapValueError(f"a camera set needs one BrownCamera, ProfileLens or None per camera, got "
+                                  f"{len(lenses)}")
         dlt = np.array(self.dlt, dtype=float)
         if any(x is not None for x in lenses) and dlt.shape == (len(lenses), 11):
             for c, lens in enumerate(lenses):
-                if lens is not None:
+                if isinstance(lens, BrownCamera):
                     dlt[c] = lens.pinhole_dlt()
         if dlt.ndim != 2 or dlt.shape[1] != 11:
             raise MocapValueError(f"a camera set needs (C, 11) DLT parameters, got shape {dlt.shape}")
@@ -111,8 +115,8 @@ class CameraSet:
 
     @property
     def models(self) -> tuple:
-        """``"dlt"`` or ``"brown"`` per camera."""
-        return tuple("dlt" if x is None else "brown" for x in self.lenses)
+        """``"dlt"`` or ``"brown"`` per camera (a DLT camera with a lens profile is ``"dlt"``)."""
+        return tuple("brown" if isinstance(x, BrownCamera) else "dlt" for x in self.lenses)
 
     @property
     def has_distortion(self) -> bool:
@@ -142,7 +146,9 @@ class CameraSet:
         """
         uv = project(self.dlt, points)
         for c, lens in enumerate(self.lenses):
-            if lens is not None and lens.has_distortion:
+            if isinstance(lens, ProfileLens):
+                uv[c] = lens.distort_pixels(uv[c])
+            elif lens is not None and lens.has_distortion:
                 uv[c] = lens.project(points)
         return uv
 
@@ -278,13 +284,15 @@ class CameraSet:
         cams = []
         for name, L, info, lens in zip(self.names, self.dlt, self.info, self.lenses):
             cam = {"name": name}
-            if lens is not None:
+            if isinstance(lens, BrownCamera):
                 cam.update(lens.to_dict())
-            elif "model" in info:
+            elif "model" in info or lens is not None:
                 cam["model"] = "dlt"
             cam["dlt"] = [float(x) for x in L]
+            if isinstance(lens, ProfileLens):
+                cam["lens_profile"] = lens.to_dict()
             cam.update({k: v for k, v in info.items() if k not in ("name", "dlt", "model", "K", "distortion", "R",
-                                                                    "t_m")})
+                                                                    "t_m", "lens_profile")})
             cam.setdefault("center_m", [float(x) for x in camera_center(L)])
             cams.append(cam)
         out = {"format": CALIBRATION_FORMAT}
@@ -329,14 +337,82 @@ class CameraSet:
         when ``[dltdv] image_height_px`` is given, is converted from the lower-left pixel
         origin like the trial's ``xypts.csv`` (coefficients computed from lower-left pixels
         are lower-left too). ``calibration.json`` is mocap's own, upper-left, and is read as is.
+
+        ``[dltdv] camera_profile`` (an easyWand / DLTdv8 profile, :mod:`mocap.io.camera_profile`)
+        gives each camera a :class:`ProfileLens`, line *n* for the calibration's *n*-th camera:
+        the observed pixels are undistorted with it before the DLT, as DLTdv8 does.
         """
-        return cls.load(cfg.calibration, camera_names=cfg.dltdv_cameras, image_height_px=cfg.image_height_px)
+        cams = cls.load(cfg.calibration, camera_names=cfg.dltdv_cameras, image_height_px=cfg.image_height_px)
+        profile = getattr(cfg, "camera_profile", None)
+        if profile is None:
+            return cams
+        from mocap.io.camera_profile import read_camera_profile
+
+        profiles = read_camera_profile(profile)
+        try:
+            return cams.with_profiles([(p.camera_matrix(), p.distortion()) for p in profiles])
+        except MocapValueError as exc:
+            raise InputFileError(profile, f"{exc} (calibration {cfg.calibration})") from None
 
     def save(self, path, **extra) -> None:
         """Write ``calibration.json`` atomically (``extra``: top-level quality figures)."""
         from mocap.io.calibration import write_calibration_json
 
         write_calibration_json(path, self.to_dict(**extra))
+
+    def with_profiles(self, lenses) -> "CameraSet":
+        """These DLT cameras with a lens profile each (DLTdv8's undistort-then-DLT).
+
+        Parameters
+        ----------
+        lenses : sequence of (K (3, 3), dist (5,)) or ProfileLens, one per camera, in order
+
+        Raises
+        ------
+        MocapValueError
+            A count that differs from the cameras', or a camera that already models its
+            lens (Brown): its observations would be undistorted twice.
+        """
+        lenses = list(lenses)
+        if len(lenses) != len(self.names):
+            raise MocapValueError(f"{len(lenses)} camera profile(s) for {len(self.names)} cameras "
+                                  f"({', '.join(self.names)}): one line per camera, in the calibration's order")
+        brown = [n for n, x in zip(self.names, self.lenses) if isinstance(x, BrownCamera)]
+        if brown:
+            raise MocapValueError(f"camera {brown[0]!r} already models its lens (model 'brown'); a camera profile "
+                                  "would undistort its pixels twice: use DLT coefficients with a profile, or the "
+                                  "Brown calibration alone")
+        made = tuple(x if isinstance(x, ProfileLens) else ProfileLens(*x) for x in lenses)
+        return CameraSet(self.names, self.dlt, self.info, made)
+
+    def dltdv_export(self, *, image_height_px: float | None = None) -> tuple:
+        """DLT coefficients of the undistorted cameras and the lens each needs, for DLTdv8 / easyWand.
+
+        A Brown camera gives its pinhole's DLT ``K [R | t]`` and its ``K`` and distortion; a
+        DLT camera with a lens profile its DLT and the profile; a plain DLT camera its DLT
+        and the ``K`` of its decomposition (skew dropped) with no distortion.
+
+        Parameters
+        ----------
+        image_height_px : float, optional
+            Convert the coefficients to a lower-left pixel origin (the lenses stay upper-left,
+            in the image's own pixels).
+
+        Returns
+        -------
+        dlt : ndarray, shape (C, 11)
+        lenses : list of (K (3, 3), dist (5,))
+        """
+        lenses = []
+        for L, lens in zip(self.dlt, self.lenses):
+            if lens is None:
+                K = decompose_dlt(L).K.copy()
+                K[0, 1] = 0.0
+                lenses.append((K, np.zeros(5)))
+            else:
+                lenses.append((np.array(lens.K), np.array(lens.dist)))
+        dlt = self.dlt if image_height_px is None else flip_image_origin(self.dlt, image_height_px)
+        return dlt, lenses
 
     def dltdv_coefficients(self, *, image_height_px: float | None = None) -> np.ndarray:
         """DLT parameters (C, 11), converted to a lower-left pixel origin when ``image_height_px`` is given.
@@ -348,9 +424,9 @@ class CameraSet:
         """
         bent = [n for n, lens in zip(self.names, self.lenses) if lens is not None and lens.has_distortion]
         if bent:
-            raise MocapValueError(f"camera {bent[0]!r} has lens distortion (model 'brown'), which DLTdv/Argus "
-                                  "coefficients cannot represent; calibrate with --model dlt to export DLT "
-                                  "coefficients")
+            raise MocapValueError(f"camera {bent[0]!r} has lens distortion, which DLTdv/Argus coefficients alone "
+                                  "cannot represent; export them with a camera profile (dltdv_export), or "
+                                  "calibrate with --model dlt")
         return self.dlt if image_height_px is None else flip_image_origin(self.dlt, image_height_px)
 
     @classmethod
@@ -378,7 +454,9 @@ class CameraSet:
                 infos.append({k: v for k, v in cam.items() if k not in ("name", "dlt", "model", "K", "distortion",
                                                                           "R", "t_m")})
                 continue
-            lenses.append(None)
+            lenses.append(ProfileLens.from_dict(cam["lens_profile"], where=f"calibration: field 'cameras[{i}]"
+                                                                            ".lens_profile'")
+                          if isinstance(cam, dict) and "lens_profile" in cam else None)
             if not isinstance(cam, dict) or "name" not in cam or "dlt" not in cam:
                 raise MocapValueError(f"calibration: field 'cameras[{i}]' needs 'name' and 'dlt'")
             dlt = cam["dlt"]
@@ -389,6 +467,6 @@ class CameraSet:
             except (TypeError, ValueError):
                 raise MocapValueError(f"calibration: field 'cameras[{i}].dlt' must be a list of 11 numbers") from None
             names.append(str(cam["name"]))
-            info = {k: v for k, v in cam.items() if k not in ("name", "dlt")}
+            info = {k: v for k, v in cam.items() if k not in ("name", "dlt", "lens_profile")}
             infos.append(info)
         return cls(tuple(names), np.array(dlts), tuple(infos), tuple(lenses))

@@ -353,3 +353,82 @@ class BrownCamera:
             raise MocapValueError(f"{where}: K, distortion, R and t_m must be numbers ({exc})") from None
         except MocapValueError as exc:
             raise MocapValueError(f"{where}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class ProfileLens:
+    """A lens stated apart from its camera: a camera profile (easyWand, DLTdv8, Argus).
+
+    DLTdv8 undistorts the observed pixels with the profile's ``K`` and distortion, then
+    triangulates them with DLT coefficients computed for undistorted pixels. Here the
+    camera's DLT stays as given (it need not be ``K [R | t]`` of this ``K``); the lens
+    only maps observed pixels to the undistorted ones and back.
+
+    Attributes
+    ----------
+    K : ndarray, shape (3, 3)
+        The profile's camera matrix, pixels.
+    dist : ndarray, shape (5,)
+        ``k1, k2, p1, p2, k3``.
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+
+    def __post_init__(self):
+        K = np.array(self.K, dtype=float)
+        dist = np.zeros(5)
+        d = np.asarray(self.dist, dtype=float).ravel()
+        if K.shape != (3, 3) or d.size not in (4, 5):
+            raise MocapValueError("a lens profile needs K (3 x 3) and 4 or 5 distortion coefficients")
+        dist[: d.size] = d
+        if not (np.isfinite(K).all() and np.isfinite(dist).all()) or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise MocapValueError("a lens profile's K and distortion must be finite, with positive focal lengths")
+        for name, value in (("K", K), ("dist", dist)):
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.dist != 0.0))
+
+    def undistort_pixels(self, uv) -> np.ndarray:
+        """Observed pixels (..., 2) -> undistorted pixels (the ones the DLT was made for)."""
+        if not self.has_distortion:
+            return np.array(uv, dtype=float)
+        return undistort_normalized(uv, self.dist, camera_matrix=self.K, tolerance=1e-9)
+
+    def distort_pixels(self, uv_ideal) -> np.ndarray:
+        """Inverse of :meth:`undistort_pixels`."""
+        if not self.has_distortion:
+            return np.array(uv_ideal, dtype=float)
+        K = self.K
+        uv = np.asarray(uv_ideal, dtype=float)
+        x = (uv[..., 0] - K[0, 2] - K[0, 1] * (uv[..., 1] - K[1, 2]) / K[1, 1]) / K[0, 0]
+        y = (uv[..., 1] - K[1, 2]) / K[1, 1]
+        xd = distort_normalized(np.stack([x, y], axis=-1), self.dist)
+        return np.stack([K[0, 0] * xd[..., 0] + K[0, 1] * xd[..., 1] + K[0, 2], K[1, 1] * xd[..., 1] + K[1, 2]],
+                        axis=-1)
+
+    def to_dict(self) -> dict:
+        """``K`` and named ``distortion``, for calibration.json's ``lens_profile``."""
+        return {"K": self.K.tolist(), "distortion": {n: float(v) for n, v in zip(DISTORTION_NAMES, self.dist)}}
+
+    @classmethod
+    def from_dict(cls, lens: dict, *, where: str = "lens_profile") -> "ProfileLens":
+        """Inverse of :meth:`to_dict`; MocapValueError naming the bad field."""
+        if not isinstance(lens, dict) or "K" not in lens or "distortion" not in lens:
+            raise MocapValueError(f"{where}: needs fields 'K' and 'distortion'")
+        dist = lens["distortion"]
+        if isinstance(dist, dict):
+            unknown = [k for k in dist if k not in DISTORTION_NAMES]
+            if unknown:
+                raise MocapValueError(f"{where}.distortion: unknown coefficient {unknown[0]!r}, expected "
+                                      f"{', '.join(DISTORTION_NAMES)}")
+            dist = [dist.get(n, 0.0) for n in DISTORTION_NAMES]
+        try:
+            return cls(np.array(lens["K"], dtype=float), np.array(dist, dtype=float))
+        except MocapValueError as exc:
+            raise MocapValueError(f"{where}: {exc}") from None
+        except (TypeError, ValueError) as exc:
+            raise MocapValueError(f"{where}: K and distortion must be numbers ({exc})") from None

@@ -40,7 +40,7 @@ TRIAL_SCHEMA = {
     # the keys that override step parameters have the kinds of those parameters
     "gaps": {"max_gap_s": STEP_PARAMETERS["fill"]["max_gap_s"]},
     "lowpass": {"cutoff_hz": STEP_PARAMETERS["lowpass"]["cutoff_hz"], "order": STEP_PARAMETERS["lowpass"]["order"]},
-    "dltdv": {"markers": "names", "cameras": "names", "image_height_px": "positive"},
+    "dltdv": {"markers": "names", "cameras": "names", "image_height_px": "positive", "camera_profile": "str"},
     "video": {"files": "table", "threshold": "any", "min_area_px": "any", "max_area_px": "any",
               "min_roundness": "any", "max_jump_px": "any", "max_residual_px": "any",
               "reflection_mask": "bool", "overlay": "any", "roi": "table", "mask": "table", "seed": "table"},
@@ -76,6 +76,8 @@ class TrialConfig:
     dltdv_markers: tuple | None = None
     dltdv_cameras: tuple | None = None
     image_height_px: float | None = None
+    #: easyWand / DLTdv8 camera profile (``[dltdv] camera_profile``): raw pixels are undistorted with it.
+    camera_profile: Path | None = None
     raw: dict = field(default_factory=dict)
     out_dir: Path | None = None
     #: RCM axes (columns, calibration frame) stated by trial.toml or session.toml, else None.
@@ -88,8 +90,9 @@ class TrialConfig:
 
     @property
     def setup_files(self) -> tuple:
-        """The settings files the trial reads: trial.toml and, when present, session.toml."""
-        return (self.folder / TRIAL_FILE,) + ((self.session_file,) if self.session_file else ())
+        """The settings files the trial reads: trial.toml, and session.toml and the camera profile when present."""
+        return ((self.folder / TRIAL_FILE,) + ((self.session_file,) if self.session_file else ())
+                + ((self.camera_profile,) if self.camera_profile else ()))
 
     def setting_path(self, source: str | None) -> Path:
         """The file a setting of ``source`` ("trial" or "session") was read from."""
@@ -169,6 +172,8 @@ def read_trial(folder) -> TrialConfig:
         dltdv_markers=_get(dltdv, "markers", "names", path, None, "dltdv"),
         dltdv_cameras=_get(dltdv, "cameras", "names", path, None, "dltdv"),
         image_height_px=_get(dltdv, "image_height_px", "positive", path, None, "dltdv"),
+        camera_profile=(None if "camera_profile" not in dltdv else
+                        Path(os.path.normpath(folder / _get(dltdv, "camera_profile", "str", path, None, "dltdv")))),
         raw=raw,
         frame_rotation=None if frame is None else tuple(tuple(float(v) for v in row) for row in frame),
         frame_from=frame_from,

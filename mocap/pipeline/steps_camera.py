@@ -76,8 +76,15 @@ def _object_file_entry(object_path, output):
 
 
 def calibrate_folder(calib_dir, *, object_path=None, points_path=None, output=None, method="hartley",
-                     refine=False, leave_one_out=True, image_height_px=None, dltdv_out=None):
+                     refine=False, leave_one_out=True, image_height_px=None, dltdv_out=None, camera_profile=None,
+                     image_size_px=None):
     """Calibrate the cameras of ``calib_dir`` and write ``calibration.json``.
+
+    With ``camera_profile`` (an easyWand / DLTdv8 profile, line *n* for the *n*-th camera of
+    the points file) the control points are undistorted with it first, the DLT is computed
+    from the undistorted pixels (as DLTdv8's calibration does), and each camera of
+    ``calibration.json`` keeps the profile as its ``lens_profile``, so trials triangulate
+    their raw pixels. The reprojection figures are then in undistorted pixels.
 
     Returns
     -------
@@ -87,20 +94,105 @@ def calibrate_folder(calib_dir, *, object_path=None, points_path=None, output=No
         The control-point file used (the shipped 1 m cube when the folder has none).
     """
     from mocap.camera.calibration import calibrate_cameras
-    from mocap.io.calibration import write_calibration_json, write_dltdv_coefficients
+    from mocap.io.calibration import write_calibration_json
 
     calib_dir, object_path, names, xyz, full, cameras = _calibration_inputs(calib_dir, object_path, points_path,
                                                                            image_height_px)
+    lenses = sizes = None
+    if camera_profile is not None:
+        from mocap.io.camera_profile import read_camera_profile
+
+        profiles = read_camera_profile(camera_profile)
+        if len(profiles) != len(cameras):
+            raise InputFileError(camera_profile, f"{len(profiles)} camera(s) in the profile, {len(cameras)} in "
+                                                 f"the control points ({', '.join(cameras)}): one line per camera, "
+                                                 "in the points file's order")
+        from mocap.camera.distortion import ProfileLens
+
+        lenses = [ProfileLens(p.camera_matrix(), p.distortion()) for p in profiles]
+        sizes = [p.image_size_px for p in profiles]
+        full = np.stack([lens.undistort_pixels(full[c]) for c, lens in enumerate(lenses)])
     try:
         result = calibrate_cameras(xyz, full, camera_names=cameras, marker_names=names, method=method,
                                    refine=refine, leave_one_out=leave_one_out, check_scale=True)
     except MocapValueError as exc:
         raise InputFileError(object_path, str(exc)) from None
+    if lenses is not None:
+        from dataclasses import replace
+
+        cams = result.cameras.with_profiles(lenses)
+        infos = tuple({**info, "image_size_px": [float(v) for v in size]} for info, size in zip(cams.info, sizes))
+        result = replace(result, cameras=type(cams)(cams.names, cams.dlt, infos, cams.lenses))
+    if dltdv_out and needs_profile(result.cameras):
+        _image_sizes(image_size_px, result.cameras)          # refused before anything is written
     output = Path(output) if output else calib_dir / "calibration.json"
     write_calibration_json(output, result.to_dict(object_file=_object_file_entry(object_path, output)))
     if dltdv_out:
-        write_dltdv_coefficients(dltdv_out, result.cameras.dltdv_coefficients(image_height_px=image_height_px))
+        export_dltdv(result.cameras, dltdv_out, image_height_px=image_height_px, image_size_px=image_size_px)
     return result, output, object_path
+
+
+def profile_path_for(dltdv_out) -> Path:
+    """Where ``--dltdv-out F`` writes the camera profile: ``F``'s stem + ``_profile.txt`` beside it."""
+    dltdv_out = Path(dltdv_out)
+    return dltdv_out.with_name(dltdv_out.stem + "_profile.txt")
+
+
+def needs_profile(cams) -> bool:
+    """True when DLT coefficients alone would not be the cameras: some lens distorts."""
+    return any(lens is not None and lens.has_distortion for lens in cams.lenses)
+
+
+def export_dltdv(cams, dltdv_out, *, image_height_px=None, image_size_px=None):
+    """Write DLTdv / Argus coefficients and, when a lens distorts, the easyWand / DLTdv8 camera profile.
+
+    The coefficients are those of the undistorted cameras (:meth:`CameraSet.dltdv_export`);
+    the profile (:func:`profile_path_for`) gives each camera's ``K`` and distortion, so
+    DLTdv8 / easyWand undistort the raw pixels with it and triangulate with the coefficients.
+
+    Parameters
+    ----------
+    cams : CameraSet
+    dltdv_out : path-like
+    image_height_px : float, optional
+        Write the coefficients lower-left (the profile stays in the image's upper-left pixels).
+    image_size_px : (W, H) or sequence of (W, H) per camera, optional
+        The images' size, which a profile states; needed when a profile is written.
+
+    Returns
+    -------
+    Path or None
+        The profile written, None when the cameras have no distortion (coefficients only).
+    """
+    from mocap.io.calibration import write_dltdv_coefficients
+    from mocap.io.camera_profile import profile_from_camera, write_camera_profile
+
+    dlt, lenses = cams.dltdv_export(image_height_px=image_height_px)
+    profile = None
+    if needs_profile(cams):
+        sizes = _image_sizes(image_size_px, cams)
+        profile = profile_path_for(dltdv_out)
+        write_camera_profile(profile, [profile_from_camera(K, d, size, camera=c + 1)
+                                       for c, ((K, d), size) in enumerate(zip(lenses, sizes))])
+    write_dltdv_coefficients(dltdv_out, dlt)
+    return profile
+
+
+def _image_sizes(image_size_px, cams):
+    """One (W, H) per camera from ``image_size_px`` (one pair, or one per camera)."""
+    if image_size_px is None:
+        sizes = [tuple(info.get("image_size_px", ())) for info in cams.info]
+        if all(len(s) == 2 for s in sizes):
+            return sizes
+        raise MocapValueError("--dltdv-out: the cameras have lens distortion, so a camera profile is written "
+                              "beside the coefficients, and a profile states the image size: give "
+                              "--image-size W,H (pixels)")
+    arr = np.asarray(image_size_px, dtype=float)
+    if arr.shape == (2,):
+        return [tuple(arr)] * len(cams.names)
+    if arr.shape == (len(cams.names), 2):
+        return [tuple(a) for a in arr]
+    raise MocapValueError(f"image size: expected (W, H) or one (W, H) per camera, got shape {arr.shape}")
 
 
 def read_wand_trial(trial_dir, camera_names):
@@ -147,7 +239,8 @@ def read_wand_trial(trial_dir, camera_names):
 
 def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None, points_path=None, output=None,
                           method="hartley", refine=False, leave_one_out=True, image_height_px=None,
-                          dltdv_out=None, max_frames=400, distortion_terms=("k1",), loss="soft_l1"):
+                          dltdv_out=None, max_frames=400, distortion_terms=("k1",), loss="soft_l1",
+                          image_size_px=None):
     """Cube calibration refined by bundle adjustment on the tool markers of ``wand_dirs``.
 
     Returns
@@ -161,7 +254,7 @@ def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None
     """
     from mocap.camera.bundle import bundle_adjust, wand_calibration_dict
     from mocap.camera.calibration import calibrate_cameras
-    from mocap.io.calibration import write_calibration_json, write_dltdv_coefficients
+    from mocap.io.calibration import write_calibration_json
 
     calib_dir, object_path, names, xyz, full, cameras, n_frames = _calibration_inputs(
         calib_dir, object_path, points_path, image_height_px, counts=True)
@@ -176,11 +269,11 @@ def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None
                            object_frames=n_frames)
     output = Path(output) if output else calib_dir / "calibration.json"
     data = wand_calibration_dict(bundle, cube, xyz, full, object_file=_object_file_entry(object_path, output))
-    if dltdv_out:
-        coefficients = bundle.cameras.dltdv_coefficients(image_height_px=image_height_px)
+    if dltdv_out and needs_profile(bundle.cameras):
+        _image_sizes(image_size_px, bundle.cameras)          # refused before anything is written
     write_calibration_json(output, data)
     if dltdv_out:
-        write_dltdv_coefficients(dltdv_out, coefficients)
+        export_dltdv(bundle.cameras, dltdv_out, image_height_px=image_height_px, image_size_px=image_size_px)
     return cube, bundle, data, output, object_path
 
 

@@ -68,9 +68,28 @@ def test_wand_calibration_file_summary_and_triangulation(session_dir, tmp_path, 
         m3 = pd.read_csv(trial / "out" / "markers3d.csv")
         assert m3["x_m"].notna().mean() > 0.9
         if model == "brown":
+            # a Brown calibration exports coefficients of the undistorted cameras plus a camera profile,
+            # which states the image size: refused without it, before any work
             _bad(["calibrate", calib, "--wand", trial, "--model", "brown", "--wand-frames", "60", "--no-loo",
-                  "-o", tmp_path / "b.json", "--dltdv-out", tmp_path / "c.csv"], "lens distortion", "--model dlt")
+                  "-o", tmp_path / "b.json", "--dltdv-out", tmp_path / "c.csv"], "--image-size", "camera profile")
             assert not (tmp_path / "b.json").exists()
+            # the round trip mocap -> coefficients + profile -> mocap gives the same 3D (issue 25 item 2)
+            r = _run(["calibrate", calib, "--wand", trial, "--model", "brown", "--wand-frames", "60", "--no-loo",
+                      "-o", tmp_path / "b.json", "--dltdv-out", tmp_path / "c.csv", "--image-size", "1280,1024"])
+            assert r.exit_code == 0, r.stdout + r.stderr
+            assert "c_profile.txt" in r.stdout
+            assert all(len(ln.split()) == 12 for ln in (tmp_path / "c_profile.txt").read_text().splitlines())
+            toml.write_text(text.replace('calibration = "../calib/calibration.json"', f'calibration = "{tmp_path / "b.json"}"'))
+            assert _run(["triangulate", trial]).exit_code == 0
+            direct = pd.read_csv(trial / "out" / "markers3d.csv")
+            toml.write_text(text.replace('calibration = "../calib/calibration.json"',
+                                         f'calibration = "{tmp_path / "c.csv"}"')
+                            + f'\n[dltdv]\ncamera_profile = "{tmp_path / "c_profile.txt"}"\n')
+            t = _run(["triangulate", trial])
+            assert t.exit_code == 0, t.stdout + t.stderr
+            back = pd.read_csv(trial / "out" / "markers3d.csv")
+            cols = ["x_m", "y_m", "z_m"]
+            assert np.nanmax(np.abs(back[cols].to_numpy() - direct[cols].to_numpy())) < 1e-6
     finally:
         toml.write_text(text)
 
