@@ -317,6 +317,12 @@ def _calibrate_with_wand(calib_dir, wand_dirs, **options):
         print(f"  {name}: control points {bundle.cube_rms_before_px[c]:.3f} -> {bundle.cube_rms_after_px[c]:.3f}, "
               f"wand {bundle.wand_rms_before_px[c]:.3f} -> {bundle.wand_rms_after_px[c]:.3f}")
     print(f"  pixel noise {bundle.sigma_px:.3f} px, {bundle.n_outliers} wand observations beyond 5 sigma")
+    test = bundle.extra.get("distortion_test")
+    if test:
+        for name, t in test["terms"].items():
+            what = "kept" if t["kept"] else "left out (the data do not determine it)"
+            print(f"  distortion {name}: {what}, Wald chi-square {t['chi2']:.1f} for {t['dof']} cameras, "
+                  f"p = {t['p_value']:.2g} (kept below {test['p_threshold']:g})")
     for w in bundle.wands:
         how = "estimated" if w.distance_estimated else "given"
         print(f"  wand {w.name}: distance {w.distance_m * 1e3:.2f} mm ({how}), length SD "

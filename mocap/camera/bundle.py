@@ -45,6 +45,10 @@ DISTANCE_TOLERANCE = 0.03
 #: Below this upper-tail probability of the control points' chi-square, the refined DLT
 #: cannot explain the cube and the wand together (a distorted lens): keep the cube-only DLT.
 CUBE_CHECK_P = 1e-3
+#: A distortion term is kept when the joint Wald test of its estimates in every camera
+#: (:func:`distortion_significance`) rejects "zero in all cameras" below this probability;
+#: else the data do not determine it, and the adjustment is redone without it.
+DISTORTION_P = 1e-3
 #: Rayleigh median / sigma (median of |e| for a 2D isotropic Gaussian residual).
 _RAYLEIGH_MEDIAN = np.sqrt(2.0 * np.log(2.0))
 
@@ -491,7 +495,8 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
                   parametrization: str = "free", distortion_terms=("k1",), loss: str = "soft_l1",
                   max_frames: int = 400, min_frames: int = MIN_WAND_FRAMES,
                   distance_tolerance: float = DISTANCE_TOLERANCE, leave_one_out: bool = False,
-                  object_frames=None, keep_cube_if_inconsistent: bool = True) -> BundleResult:
+                  object_frames=None, keep_cube_if_inconsistent: bool = True,
+                  distortion_test: bool = True) -> BundleResult:
     """Refine every camera from the calibration object and the tool markers of wand trials.
 
     Parameters
@@ -532,6 +537,11 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
         11-parameter model cannot fit the cube at the image edges and the wand in the
         middle at once), return the initial cameras, with a :class:`MocapWarning` that
         says to use ``model="brown"``; ``extra["rejected"]`` holds the reason.
+    distortion_test : bool
+        ``model="brown"`` only: test each estimated distortion term
+        (:func:`distortion_significance`); terms the data do not determine (joint Wald
+        test p >= :data:`DISTORTION_P`) are left out and the adjustment redone without them. ``extra["distortion_test"]`` reports the test, and
+        ``extra["distortion_terms"]`` the terms kept.
 
     Returns
     -------
@@ -573,9 +583,23 @@ def bundle_adjust(cameras: CameraSet, object_points, object_uv, wands, *, model:
     if loss != "linear" and 3.0 * sigma < 0.5 * max(3.0 * _sigma(r0), 0.5):
         sol = _solve(prob, sol.x, loss=loss, f_scale=max(3.0 * sigma, 0.1))
         sigma = _sigma(sol.fun, p0.size)
+    test = None
+    if model == "brown" and terms and distortion_test:
+        test = distortion_significance(prob, sol, sigma)
+        kept = tuple(t for t in terms if test["terms"][t]["kept"])
+        if kept != terms:
+            out = bundle_adjust(cameras, object_points, object_uv, wands, model=model,
+                                parametrization=parametrization, distortion_terms=kept, loss=loss,
+                                max_frames=max_frames, min_frames=min_frames, distance_tolerance=distance_tolerance,
+                                leave_one_out=leave_one_out, object_frames=object_frames,
+                                keep_cube_if_inconsistent=keep_cube_if_inconsistent, distortion_test=False)
+            out.extra["distortion_test"] = test
+            return out
     refined = prob.cameras(sol.x)
     result = _report(prob, p0, sol, sigma, cameras, refined, preps, frames, wands, model, parametrization, loss)
     result.extra["distortion_terms"] = list(terms)
+    if test is not None:
+        result.extra["distortion_test"] = test
     check = result.extra["cube_check"] = cube_consistency(prob, sol, sigma)
     if model == "dlt" and keep_cube_if_inconsistent and check["p_value"] < CUBE_CHECK_P:
         return _keep_initial(result, Xo, uvo, check)
@@ -635,6 +659,57 @@ def cube_consistency(prob, sol, sigma) -> dict:
     dof = n - h
     p = float(chi2.sf(stat, dof)) if np.isfinite(dof) and dof > 0 else float("nan")
     return {"chi2": stat, "dof": float(dof), "p_value": p, "n": int(n)}
+
+
+def distortion_significance(prob, sol, sigma, *, p_threshold: float = DISTORTION_P) -> dict:
+    """Are the estimated distortion terms determined by the data? (Wald test per term.)
+
+    The covariance of the camera parameters is the Gauss-Newton one at the solution,
+    ``sigma² (JᵀJ)⁻¹`` (the lab frame fixed by the cube), with ``sigma`` the robust pixel
+    noise of the residuals. For each term, its estimates ``e`` in the C cameras and their
+    C × C covariance ``S`` give ``W = eᵀ S⁻¹ e``, which follows ``χ²(C)`` if the lenses have
+    no such term. The term is kept when the upper-tail probability is below
+    ``p_threshold``. Without distortion in the data an estimate is noise; fitted anyway, it
+    trades against the corners at the image edges and misplaces the lab frame.
+
+    Returns
+    -------
+    dict
+        ``p_threshold``, ``dropped`` (names) and ``terms``: per name ``estimate``, ``se`` and
+        ``z`` (= estimate / se, one per camera, in camera order), ``chi2``, ``dof``,
+        ``p_value`` and ``kept``.
+    """
+    from scipy import sparse
+    from scipy.sparse.linalg import splu
+    from scipy.stats import chi2 as chi2_dist
+
+    J = sparse.csr_matrix(sol.jac)
+    cam, _, _ = prob.split(sol.x)
+    C = prob.C
+    every = [c * prob.nc + 10 + k for k in range(len(prob.terms)) for c in range(C)]
+    E = np.zeros((J.shape[1], len(every)))
+    E[every, np.arange(len(every))] = 1.0
+    try:
+        cov = sigma**2 * splu((J.T @ J).tocsc()).solve(E)[every]      # (K C, K C)
+    except RuntimeError:                                  # singular: nothing can be said, keep the terms
+        cov = np.full((len(every), len(every)), np.nan)
+    out = {}
+    for k, t in enumerate(prob.terms):
+        est = cam[:, 10 + k]
+        S = cov[k * C:(k + 1) * C, k * C:(k + 1) * C]
+        se = np.sqrt(np.maximum(np.diag(S), 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = est / se
+        try:
+            W = float(est @ np.linalg.solve(0.5 * (S + S.T), est))
+        except np.linalg.LinAlgError:
+            W = float("nan")
+        p = float(chi2_dist.sf(W, C)) if np.isfinite(W) else float("nan")
+        kept = bool(not np.isfinite(p) or p < p_threshold)
+        out[t] = {"estimate": [float(v) for v in est], "se": [_num(v) for v in se], "z": [_num(v) for v in z],
+                  "chi2": _num(W), "dof": C, "p_value": _num(p), "kept": kept}
+    return {"p_threshold": float(p_threshold), "dropped": [t for t in prob.terms if not out[t]["kept"]],
+            "terms": out}
 
 
 def _leave_one_out(prob, x, object_points, object_uv, *, loss, f_scale, max_nfev=6):
@@ -743,6 +818,7 @@ def wand_calibration_dict(result: BundleResult, cube, object_points, object_uv, 
         "wand": {
             "parametrization": result.parametrization,
             "distortion_terms": result.extra.get("distortion_terms", []),
+            "distortion_test": result.extra.get("distortion_test"),
             "loss": result.extra["loss"],
             "n_frames": result.extra["n_frames"],
             "n_observations": result.extra["n_observations"],
