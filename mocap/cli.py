@@ -236,6 +236,8 @@ def calibrate(
     wand_frames: int = typer.Option(400, "--wand-frames", help="With --wand: frames in the adjustment (well spread)."),
     distortion: str = typer.Option("k1", "--distortion-terms", help="With --model brown: coefficients to estimate, "
                                    "comma-separated from k1,k2,p1,p2,k3."),
+    distortion_test: bool = typer.Option(True, "--distortion-test/--no-distortion-test", help="With --model brown: "
+                                         "leave out the terms the data do not determine (Wald test per term)."),
 ):
     """Calibrate every camera (11-parameter DLT) and write calibration.json; --wand refines them with the tool."""
     from mocap.core.errors import OptionError
@@ -273,7 +275,7 @@ def calibrate(
         return _calibrate_with_wand(calib_dir, wand, model=model, object_path=object_file, points_path=points,
                                     output=output, method=method, leave_one_out=loo, image_height_px=image_height,
                                     dltdv_out=dltdv_out, max_frames=wand_frames, refine=refine,
-                                    distortion_terms=terms, image_size_px=size)
+                                    distortion_terms=terms, image_size_px=size, distortion_test=distortion_test)
     from mocap.pipeline.steps_camera import calibrate_folder
 
     result, out, obj = calibrate_folder(calib_dir, object_path=object_file, points_path=points, output=output,

@@ -240,7 +240,7 @@ def read_wand_trial(trial_dir, camera_names):
 def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None, points_path=None, output=None,
                           method="hartley", refine=False, leave_one_out=True, image_height_px=None,
                           dltdv_out=None, max_frames=400, distortion_terms=("k1",), loss="soft_l1",
-                          image_size_px=None):
+                          image_size_px=None, distortion_test=True):
     """Cube calibration refined by bundle adjustment on the tool markers of ``wand_dirs``.
 
     Returns
@@ -266,7 +266,7 @@ def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None
         raise InputFileError(object_path, str(exc)) from None
     bundle = bundle_adjust(cube.cameras, xyz, full, wands, model=model, max_frames=max_frames,
                            distortion_terms=distortion_terms, loss=loss, leave_one_out=leave_one_out,
-                           object_frames=n_frames)
+                           object_frames=n_frames, distortion_test=distortion_test)
     output = Path(output) if output else calib_dir / "calibration.json"
     data = wand_calibration_dict(bundle, cube, xyz, full, object_file=_object_file_entry(object_path, output))
     if dltdv_out and needs_profile(bundle.cameras):
