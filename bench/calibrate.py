@@ -19,7 +19,13 @@ Run from the repository root:
   digitised cube frames (``--calib-frames``, averaged as ``mocap calibrate`` does); and the
   error of the true cameras registered on this session's own noisy cube pixels (the ML
   similarity), with the Brown refinement's error as a ratio to it: how close the wand comes
-  to a perfect relative geometry placed in the lab by the same corners.
+  to a perfect relative geometry placed in the lab by the same corners; and the same with a
+  3D projective map (15 dof) in place of the similarity, the reference for the DLT.
+* Criterion (issue 15, decided in issue 25): per session, the wand DLT within 1.05 x the true
+  cameras registered by the projective map, the wand Brown within 1.05 x them registered by
+  the similarity, each not worse than the cube-only DLT beyond the draw-to-draw spread (the
+  SD over the seeds of one distortion level of the cube-only error / true cameras' error),
+  and with ten or more cube frames within 1.05 x the raw true cameras; counted per model.
 """
 
 from __future__ import annotations
@@ -107,6 +113,63 @@ def registered_true_cameras_error_mm(s, trial):
     return 1e3 * np.sqrt(np.mean(np.sum((lab[ok] - truth[ok]) ** 2, axis=1)))
 
 
+def _projective(p, X):
+    """The 3D projective map with ``H = [[p0..p3], [p4..p7], [p8..p11], [p12, p13, p14, 1]]`` (15 dof)."""
+    H = np.append(p, 1.0).reshape(4, 4) + np.diag([1.0, 1.0, 1.0, 0.0])
+    Xh = np.column_stack([X, np.ones(len(X))]) @ H.T
+    return Xh[:, :3] / Xh[:, 3:4]
+
+
+def registered_true_cameras_projective_error_mm(s, trial):
+    """As :func:`registered_true_cameras_error_mm` with a 3D projective map (15 dof) in place of
+    the similarity: the true cameras registered on the noisy cube pixels the way an uncalibrated
+    11-parameter DLT set can be (a DLT camera set is defined up to a projective map of space)."""
+    from scipy.optimize import least_squares
+
+    cams, X = true_cameras(s), s.object_points_m
+    p = least_squares(lambda p: (cams.project(_projective(p, X)) - s.calib_uv_px).ravel(), np.zeros(15)).x
+    H = np.append(p, 1.0).reshape(4, 4) + np.diag([1.0, 1.0, 1.0, 0.0])
+    Y = cams.triangulate(trial.uv_px).points_m.reshape(-1, 3)
+    Yh = np.column_stack([Y, np.ones(len(Y))]) @ np.linalg.inv(H).T
+    lab = Yh[:, :3] / Yh[:, 3:4]
+    truth = trial.tool.positions_m[:, :2].reshape(-1, 3)
+    ok = np.isfinite(lab).all(axis=1)
+    return 1e3 * np.sqrt(np.mean(np.sum((lab[ok] - truth[ok]) ** 2, axis=1)))
+
+
+def criterion(rows, calib_frames):
+    """Issue 15's criterion, as decided in issue 25, on the rows of one accuracy table.
+
+    Per session: (a) the wand DLT within 1.05 x the true cameras registered on the same cube
+    pixels by a projective map, the wand Brown within 1.05 x them registered by a similarity;
+    (b) each wand model not worse than the cube-only DLT beyond the draw-to-draw spread of the
+    bench (the SD over the sessions of one distortion level of the cube-only error as a ratio
+    to the true cameras'); (c) with ten or more cube frames, within 1.05 x the raw true cameras.
+    """
+    print(f"\ncriterion ({calib_frames} cube frame(s)): ratio / bound, 'ok' or 'MISSED'")
+    verdict = {"dlt": [], "brown": []}
+    for level in LEVELS:
+        lv = [r for r in rows if r["level"] == level]
+        spread = float(np.std([r["cube"] / r["true"] for r in lv], ddof=1)) if len(lv) > 1 else 0.0
+        for r in lv:
+            cells = []
+            for model, reg in (("dlt", r["reg_proj"]), ("brown", r["reg_sim"])):
+                a = r[model] / reg
+                b = (r[model] - r["cube"]) / r["true"]
+                ok = a <= 1.05 and b <= spread
+                text = f"{model}: {a:.3f}/1.05 reg, {b:+.3f}/{spread:.3f} vs cube"
+                if calib_frames >= 10:
+                    c = r[model] / r["true"]
+                    ok = ok and c <= 1.05
+                    text += f", {c:.3f}/1.05 true"
+                verdict[model].append(ok)
+                cells.append(text + (" ok" if ok else " MISSED"))
+            print(f"{r['seed']:>4} {level:>7} | " + " | ".join(cells))
+    for model, v in verdict.items():
+        print(f"  wand {model}: criterion met on {sum(v)} of {len(v)} sessions")
+    return verdict
+
+
 def cube(s, loo=False):
     return calibrate_cameras(s.object_points_m, s.calib_uv_px, camera_names=s.cameras.names,
                              marker_names=s.object_names, leave_one_out=loo)
@@ -138,7 +201,8 @@ def timing():
 def accuracy(seeds, calib_frames=1):
     head = (f"{'seed':>4} {'distortion':>10} | {'cube DLT':>13} | {'wand DLT':>14} | {'wand brown':>13} | "
             f"{'true':>13} | ratios to true: cube, wand DLT, wand brown | lab frame mm: brown, CRB | "
-            "length SD / predicted: DLT, brown | DLT cube check p | registered true mm, brown / it")
+            "length SD / predicted: DLT, brown | DLT cube check p | registered true mm, brown / it | "
+            "true registered by a projective map mm, wand DLT / it | brown terms kept (Wald test)")
     print(f"\naccuracy ({calib_frames} digitised cube frame(s)): tool markers 3D RMS error, mm, raw / shape "
           "(after the best similarity)")
     print(head)
@@ -158,17 +222,22 @@ def accuracy(seeds, calib_frames=1):
                 w = res.wands[0]
                 sd.append(w.length_sd_after_m / w.length_sd_predicted_m)
                 p_dlt = res.extra["cube_check"]["p_value"] if model == "dlt" else p_dlt
+                terms = res.extra.get("distortion_terms", []) if model == "brown" else None
             e.append(errors_mm(true_cameras(s), trial))
             t = e[-1][0]
             reg = registered_true_cameras_error_mm(s, trial)
+            reg_p = registered_true_cameras_projective_error_mm(s, trial)
             cells = [f"{r:6.3f}/{sh:6.3f}" for r, sh in e]
             cells[1] += flags[0]
             frame = np.sqrt(max(e[2][0] ** 2 - e[2][1] ** 2, 0.0))
             print(f"{seed:>4} {level + f' {k1:+.1f}':>10} | {' | '.join(cells)} | "
                   f"{e[0][0] / t:.3f}, {e[1][0] / t:.3f}{flags[0]}, {e[2][0] / t:.3f} | "
                   f"{frame:.3f}, {frame_bound_mm(s, 0.5, calib_frames):.3f} | {sd[0]:.3f}, {sd[1]:.3f} | {p_dlt:.2g} | "
-                  f"{reg:.3f}, {e[2][0] / reg:.3f}", flush=True)
-            rows.append(e)
+                  f"{reg:.3f}, {e[2][0] / reg:.3f} | projective {reg_p:.3f}, wand DLT / it {e[1][0] / reg_p:.3f} | "
+                  f"brown terms {','.join(terms) or '-'}", flush=True)
+            rows.append({"seed": seed, "level": level, "cube": e[0][0], "dlt": e[1][0], "brown": e[2][0],
+                         "true": t, "reg_sim": reg, "reg_proj": reg_p, "brown_terms": terms})
+    criterion(rows, calib_frames)
     return rows
 
 
