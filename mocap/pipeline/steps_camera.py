@@ -139,12 +139,13 @@ def profile_path_for(dltdv_out) -> Path:
 
 
 def needs_profile(cams) -> bool:
-    """True when DLT coefficients alone would not be the cameras: some lens distorts."""
-    return any(lens is not None and lens.has_distortion for lens in cams.lenses)
+    """True when the cameras carry a lens model (Brown, or a lens profile): the export writes a profile
+    (with the distortion the lens has, zero when the distortion test left every term out)."""
+    return any(lens is not None for lens in cams.lenses)
 
 
 def export_dltdv(cams, dltdv_out, *, image_height_px=None, image_size_px=None):
-    """Write DLTdv / Argus coefficients and, when a lens distorts, the easyWand / DLTdv8 camera profile.
+    """Write DLTdv / Argus coefficients and, for cameras with a lens model, the easyWand / DLTdv8 camera profile.
 
     The coefficients are those of the undistorted cameras (:meth:`CameraSet.dltdv_export`);
     the profile (:func:`profile_path_for`) gives each camera's ``K`` and distortion, so
@@ -162,7 +163,7 @@ def export_dltdv(cams, dltdv_out, *, image_height_px=None, image_size_px=None):
     Returns
     -------
     Path or None
-        The profile written, None when the cameras have no distortion (coefficients only).
+        The profile written, None for plain DLT cameras (coefficients only).
     """
     from mocap.io.calibration import write_dltdv_coefficients
     from mocap.io.camera_profile import profile_from_camera, write_camera_profile
@@ -184,7 +185,7 @@ def _image_sizes(image_size_px, cams):
         sizes = [tuple(info.get("image_size_px", ())) for info in cams.info]
         if all(len(s) == 2 for s in sizes):
             return sizes
-        raise MocapValueError("--dltdv-out: the cameras have lens distortion, so a camera profile is written "
+        raise MocapValueError("--dltdv-out: the cameras have a lens model, so a camera profile is written "
                               "beside the coefficients, and a profile states the image size: give "
                               "--image-size W,H (pixels)")
     arr = np.asarray(image_size_px, dtype=float)
