@@ -48,7 +48,8 @@ override them)::
 corners by default) from a short video or one image per camera: frames are averaged, blobs
 detected, and labelled by :func:`mocap.video.tracking.label_control_points` from an initial
 calibration, from seeded points, or by trying every labelling (a seed of one point breaks
-the cube's symmetry); it writes ``calib/points2d.csv`` for ``mocap calibrate``.
+the cube's symmetry); the labelled markers are then found again in every frame, and it
+writes one row per frame and point to ``calib/points2d.csv`` for ``mocap calibrate``.
 """
 
 from __future__ import annotations
@@ -656,6 +657,37 @@ def _average_frames(reader, n_average):
     return (acc / len(frames)).astype(np.float32), frames[0].dtype
 
 
+def _follow_control_points(reader, ref_uv, *, detect, gate_px=None):
+    """The labelled control points ``ref_uv`` (M, 2) found again in every frame of ``reader``.
+
+    The object is static: in each frame, each labelled point takes the nearest blob centroid
+    within ``gate_px`` (default half the smallest distance between two labelled points,
+    at most 10 px, at least 1.5 px), or NaN when none is that close.
+
+    Returns
+    -------
+    ndarray, shape (T, M, 2)
+    """
+    ref = np.asarray(ref_uv, dtype=float)
+    known = np.isfinite(ref).all(axis=1)
+    if gate_px is None:
+        pts = ref[known]
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.diag(np.full(len(pts), np.inf))
+        gate_px = float(np.clip(0.5 * d.min(), 1.5, 10.0)) if len(pts) > 1 else 10.0
+    out = []
+    for frame in reader.frames():
+        cents = np.asarray(detect(frame).centroids, dtype=float).reshape(-1, 2)
+        uv = np.full(ref.shape, np.nan)
+        if len(cents) and known.any():
+            d = np.linalg.norm(ref[known][:, None] - cents[None], axis=-1)          # (M_known, B)
+            j = np.argmin(d, axis=1)
+            near = d[np.arange(len(j)), j] <= gate_px
+            rows = np.flatnonzero(known)[near]
+            uv[rows] = cents[j[near]]
+        out.append(uv)
+    return np.array(out).reshape(-1, *ref.shape)
+
+
 def digitize_calibration(
     calib_dir,
     *,
@@ -673,8 +705,14 @@ def digitize_calibration(
     overlay: bool = True,
     progress=None,
     overwrite: bool = False,
+    every_frame: bool = True,
 ) -> Observations2D:
     """Digitise the calibration object's markers, one video or image per camera.
+
+    The markers are labelled once, on the average of ``n_average`` frames (low noise), and
+    then, with ``every_frame``, found again in every frame of the video (the nearest blob to
+    each labelled point), so ``points2d.csv`` holds one row per frame: ``mocap calibrate``
+    averages them, and the wand refinement weights each mean by √(frames seen).
 
     Parameters
     ----------
@@ -696,7 +734,7 @@ def digitize_calibration(
     up : array_like, shape (3,)
         The object's vertical axis (the cube's +z).
     n_average : int
-        Frames averaged (spread over the video) to lower the noise; the object must not move.
+        Frames averaged (spread over the video) for the labelling; the object must not move.
     output : path-like or False, optional
         Default ``calib_dir/points2d.csv``; False = no files.
     overlay : bool
@@ -706,11 +744,16 @@ def digitize_calibration(
     overwrite : bool
         Replace an existing ``points2d.csv`` (the input of ``mocap calibrate``); without it
         an existing file is refused before any image is read.
+    every_frame : bool
+        Detect the labelled markers in every frame (default); False: one row, the averaged
+        frame's points (frame 0), as before.
 
     Returns
     -------
     Observations2D
-        Frame 0, cameras in ``files`` order, markers in object order; NaN for points not found.
+        Frames 0 … T−1 (T the longest video; one frame for images or without
+        ``every_frame``), cameras in ``files`` order, markers in object order; NaN for points
+        not found.
 
     Raises
     ------
@@ -761,26 +804,38 @@ def digitize_calibration(
         if c not in files:
             raise MocapValueError(f"seed for camera {c!r}, which has no calibration video (cameras: {list(files)})")
     cams = list(files)
-    uv = np.full((len(cams), 1, len(X), 2), np.nan)
+    per_camera = []
     overlays = {}
+
+    def detect(frame):
+        return detect_blobs(frame, threshold=threshold, min_area_px=min_area_px, max_area_px=max_area_px,
+                            min_roundness=min_roundness)
+
     for ci, c in enumerate(cams):
         reader = open_video(files[c], label=c)
         img, dtype = _average_frames(reader, n_average)
-        blobs = detect_blobs(img, threshold=threshold, min_area_px=min_area_px, max_area_px=max_area_px,
-                             min_roundness=min_roundness)
+        blobs = detect(img)
         try:
-            uv[ci, 0] = label_control_points(
+            ref = label_control_points(
                 blobs.centroids, X, names=names_pts, seed=seed.get(c), up=up,
                 initial_dlt=init.dlt[init.names.index(c)] if init is not None else None)
         except MocapValueError as exc:
             raise MocapValueError(f"calibration camera {c} ({files[c]}): {exc}") from None
+        if every_frame and reader.n_frames > 1:
+            per_camera.append(_follow_control_points(reader, ref, detect=detect))
+        else:
+            per_camera.append(np.asarray(ref, dtype=float)[None])
         if overlay:
             shown = np.clip(img, 0, 255).astype(np.uint8) if dtype == np.uint8 else img
-            overlays[c] = draw_overlay(shown, points=uv[ci, 0], names=names_pts, detections=blobs.centroids,
+            overlays[c] = draw_overlay(shown, points=ref, names=names_pts, detections=blobs.centroids,
                                        text=f"{c}  calibration")
         if progress is not None:
             progress(ci + 1, len(cams))
-    obs = Observations2D(tuple(cams), tuple(names_pts), np.array([0]), uv)
+    T = max(len(a) for a in per_camera)
+    uv = np.full((len(cams), T, len(X), 2), np.nan)
+    for ci, a in enumerate(per_camera):
+        uv[ci, :len(a)] = a
+    obs = Observations2D(tuple(cams), tuple(names_pts), np.arange(T), uv)
     if output is not False:
         write_points2d(obs, calib_dir / "points2d.csv" if output is None else Path(output))
         if overlay:
