@@ -274,7 +274,7 @@ def calibrate(
             size = ()
         if len(size) != 2 or not all(v > 0 for v in size):
             raise OptionError(f"--image-size: expected W,H in pixels (e.g. 1920,1080), got {image_size!r}")
-    if model == "brown" and terms and dltdv_out is not None and size is None:
+    if model == "brown" and terms and dltdv_out is not None and size is None and not wand_only:
         raise OptionError(f"--dltdv-out with --model brown: the lens distortion it estimates ({','.join(terms)}) "
                           "goes into a camera profile beside the coefficients, and a profile states the image "
                           "size: give --image-size W,H")
@@ -288,9 +288,12 @@ def calibrate(
             raise OptionError(f"--distortion-terms: expected distinct names from {','.join(DISTORTION_NAMES)}, "
                               f"got {distortion!r}")
     if wand_only:
+        if camera_profile is not None:
+            raise OptionError("--camera-profile on a wand-only folder: name the profile in its calib.toml "
+                              "([cameras] camera_profile = \"FILE\"), where it starts the intrinsics")
         return _calibrate_wand_only(calib_dir, model=model, output=output, dltdv_out=dltdv_out,
                                     max_frames=2000 if wand_frames == 400 else wand_frames,
-                                    distortion_terms=terms)
+                                    distortion_terms=terms, image_size_px=size)
     if wand:
         return _calibrate_with_wand(calib_dir, wand, model=model, object_path=object_file, points_path=points,
                                     output=output, method=method, leave_one_out=loo, image_height_px=image_height,
@@ -351,6 +354,7 @@ def _calibrate_wand_only(calib_dir, **options):
           f"{w['wand_score_predicted']:.3f}); wand length bias {data['wand_length_bias_m'] * 1e3:+.3f} mm")
     print(f"lab frame: {'axis points ' + data['frame']['axes'] if data['frame']['source'] == 'axis points' else 'camera 1'}")
     print(f"wrote {out}")
+    _print_dltdv_out(result.cameras, options.get("dltdv_out"))
 
 
 def _calibrate_with_wand(calib_dir, wand_dirs, **options):

@@ -683,7 +683,7 @@ def _reframed(cams, Rl, origin):
 
 # ------------------------------------------------------------------ calibration.json
 
-def wand_only_dict(result: WandOnlyResult, *, frames=None, files=None) -> dict:
+def wand_only_dict(result: WandOnlyResult, *, frames=None, files=None, image_size_px=None) -> dict:
     """The ``calibration.json`` body of a wand-only calibration.
 
     Parameters
@@ -693,6 +693,9 @@ def wand_only_dict(result: WandOnlyResult, *, frames=None, files=None) -> dict:
         The wand file's frame numbers (default ``0 .. T-1``), for ``dropped_frames``.
     files : dict, optional
         Input files named in ``wand_only.files``.
+    image_size_px : sequence of (W, H), optional
+        Each camera's image size, kept as its ``image_size_px`` (a DLTdv8 export's profile
+        states it).
 
     Returns
     -------
@@ -718,6 +721,8 @@ def wand_only_dict(result: WandOnlyResult, *, frames=None, files=None) -> dict:
             "center_m": [float(v) for v in cams.centers()[c]],
             "intrinsics": decompose_geometry(cams, c),
         })
+        if image_size_px is not None:
+            infos[-1]["image_size_px"] = [float(v) for v in image_size_px[c]]
     body = CameraSet(cams.names, cams.dlt, tuple(infos), cams.lenses)
     ex = result.extra
     extra = {

@@ -4,7 +4,8 @@ docs/formats.md ("Wand-only calibration folder") describes the files:
 
 * ``calib.toml``: ``[wand] length_m`` (required), ``markers`` (the two markers of a
   ``points2d.csv``); ``[cameras] image_size_px`` (one ``[W, H]`` or one per camera),
-  ``camera_profile`` and ``intrinsics`` (``"refine"`` / ``"fixed"``); ``[frame] axes``;
+  ``camera_profile`` (read by :mod:`mocap.io.camera_profile`; it also gives the image sizes)
+  and ``intrinsics`` (``"refine"`` / ``"fixed"``); ``[frame] axes``;
   ``[dltdv] image_height_px`` (xypts files with the lower-left pixel origin).
 * ``wand_xypts.csv`` (DLTdv/Argus layout, ``pt1`` and ``pt2`` the wand's ends) or
   ``points2d.csv`` (long layout, the two ``[wand] markers``, default the first two).
@@ -47,9 +48,13 @@ class WandFolder:
     image_size_px : list of (int, int)
         One per camera.
     profile_path : Path or None
+    profiles : tuple of mocap.io.camera_profile.CameraProfile or None
+        The lab's camera profile, one per camera (upper-left pixels, as the images are).
     intrinsics : str
     axes : str or None
         ``[frame] axes`` text.
+    origin_m : ndarray, shape (3,)
+        ``[frame] origin_m``: the origin point's lab coordinates, metres (default zeros).
     background_uv_px : ndarray, shape (C, B, 2) or None
     axis_uv_px : ndarray, shape (C, K, 2) or None
     axis_path : Path or None
@@ -65,8 +70,10 @@ class WandFolder:
     frames: np.ndarray
     image_size_px: list
     profile_path: Path | None
+    profiles: tuple | None
     intrinsics: str
     axes: str | None
+    origin_m: np.ndarray
     background_uv_px: np.ndarray | None
     axis_uv_px: np.ndarray | None
     axis_path: Path | None
@@ -95,8 +102,9 @@ def _number(path, table, key, value, *, positive=True):
 def _image_sizes(path, value, n_cameras):
     field = "cameras.image_size_px"
     if value is None:
-        raise InputFileError(path, "missing: the image size [W, H] of the cameras (one pair, or one per camera) "
-                                   "starts the intrinsics", field=field)
+        raise InputFileError(path, "missing: the image size [W, H] of the cameras (one pair, or one per camera; "
+                                   "or a [cameras] camera_profile, which states it) starts the intrinsics",
+                             field=field)
     arr = value if isinstance(value, list) else None
     if arr and len(arr) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in arr):
         pairs = [arr] * n_cameras
@@ -128,7 +136,7 @@ def read_wand_folder(folder) -> WandFolder:
     cfg_path = folder / CALIB_TOML
     if not cfg_path.is_file():
         raise InputFileError(cfg_path, "missing: a wand-only calibration needs calib.toml with [wand] length_m and "
-                                       "[cameras] image_size_px")
+                                       "[cameras] image_size_px (or camera_profile)")
     cfg = read_toml(cfg_path)
     for table in ("wand", "cameras", "frame", "dltdv"):
         if table in cfg and not isinstance(cfg[table], dict):
@@ -162,25 +170,30 @@ def read_wand_folder(folder) -> WandFolder:
         uv = obs.uv[:, :, [obs.markers.index(m) for m in names]]
     C = len(obs.cameras)
     cams_t = cfg.get("cameras", {})
-    sizes = _image_sizes(cfg_path, cams_t.get("image_size_px"), C)
     intr = cams_t.get("intrinsics", "refine")
     if intr not in INTRINSICS:
         raise InputFileError(cfg_path, f"expected 'refine' or 'fixed', got {intr!r}", field="cameras.intrinsics")
-    prof = cams_t.get("camera_profile")
-    prof_path = None
-    if prof is not None:
-        if not isinstance(prof, str):
-            raise InputFileError(cfg_path, f"expected a file name, got {prof!r}", field="cameras.camera_profile")
-        prof_path = Path(prof) if Path(prof).is_absolute() else folder / prof
-        if not prof_path.is_file():
-            raise InputFileError(prof_path, "camera profile not found (named by [cameras] camera_profile in "
-                                            f"{cfg_path})")
-    elif intr == "fixed":
+    prof_path, profiles = _profiles(cfg_path, folder, cams_t.get("camera_profile"), obs.cameras)
+    if profiles is None and intr == "fixed":
         raise InputFileError(cfg_path, "intrinsics = \"fixed\" needs [cameras] camera_profile (the intrinsics to "
                                        "hold)", field="cameras.intrinsics")
+    if cams_t.get("image_size_px") is None and profiles is not None:
+        sizes = [(int(p.width_px), int(p.height_px)) for p in profiles]
+    else:
+        sizes = _image_sizes(cfg_path, cams_t.get("image_size_px"), C)
+        for c, p in enumerate(profiles or ()):
+            if (int(p.width_px), int(p.height_px)) != sizes[c]:
+                raise InputFileError(cfg_path, f"camera {c + 1}: image size {list(sizes[c])}, its profile "
+                                               f"{prof_path.name} says {[int(p.width_px), int(p.height_px)]}",
+                                     field="cameras.image_size_px")
     axes = cfg.get("frame", {}).get("axes")
     if axes is not None and not isinstance(axes, str):
         raise InputFileError(cfg_path, f"expected text such as \"origin,+z\", got {axes!r}", field="frame.axes")
+    origin = cfg.get("frame", {}).get("origin_m", [0.0, 0.0, 0.0])
+    if not (isinstance(origin, list) and len(origin) == 3 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in origin)):
+        raise InputFileError(cfg_path, f"expected the origin point's lab coordinates [x, y, z] in metres, got "
+                                       f"{origin!r}", field="frame.origin_m")
     bg = None
     bg_path = folder / BACKGROUND_FILE
     if bg_path.is_file():
@@ -208,43 +221,24 @@ def read_wand_folder(folder) -> WandFolder:
         ax_path = None
     return WandFolder(folder=folder, config_path=cfg_path, wand_path=wand_path, length_m=length,
                       cameras=tuple(obs.cameras), uv_px=uv, frames=np.asarray(obs.frames), image_size_px=sizes,
-                      profile_path=prof_path, intrinsics=intr, axes=axes, background_uv_px=bg, axis_uv_px=ax,
+                      profile_path=prof_path, profiles=profiles, intrinsics=intr, axes=axes,
+                      origin_m=np.asarray(origin, dtype=float), background_uv_px=bg, axis_uv_px=ax,
                       axis_path=ax_path, image_height_px=height)
 
 
-def read_profile_minimal(path, n_cameras: int, *, image_height_px=None):
-    """The easyWand / DLTdv8 camera profile as (K, dist) per camera (private stop-gap reader).
+def _profiles(cfg_path, folder, name, cameras):
+    """``[cameras] camera_profile``: its path and one :class:`CameraProfile` per camera, or (None, None)."""
+    if name is None:
+        return None, None
+    from .camera_profile import read_camera_profile
 
-    One line per camera: ``cam f width height ppx ppy AR k1 k2 t1 t2 k3`` (the distortion
-    terms optional, 0 when absent); ``fy = f · AR``; ``t1, t2`` are OpenCV's ``p1, p2``.
-    With ``image_height_px`` (lower-left pixel origin), ``ppy`` becomes ``H - ppy`` and the
-    tangential terms change sign with the flipped y axis (``p1 -> -p1``).
-    """
-    path = Path(path)
-    rows = {}
-    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
-        text = line.strip().replace(",", " ").replace("\t", " ")
-        if not text or text.startswith(("#", "%")):
-            continue
-        try:
-            vals = [float(v) for v in text.split()]
-        except ValueError:
-            raise InputFileError(path, "expected numbers 'cam f width height ppx ppy AR k1 k2 t1 t2 k3'",
-                                 row=i) from None
-        if len(vals) not in (7, 12):
-            raise InputFileError(path, f"expected 7 or 12 numbers (cam f width height ppx ppy AR [k1 k2 t1 t2 k3]), "
-                                       f"got {len(vals)}", row=i)
-        rows[int(vals[0])] = (vals, i)
-    out = []
-    for c in range(1, n_cameras + 1):
-        if c not in rows:
-            raise InputFileError(path, f"no line for camera {c} ({n_cameras} cameras in the wand file)")
-        v, _ = rows[c]
-        f, ppx, ppy, ar = v[1], v[4], v[5], v[6]
-        k1, k2, t1, t2, k3 = (v[7:12] if len(v) == 12 else [0.0] * 5)
-        if image_height_px is not None:
-            ppy = float(image_height_px) - ppy
-            t1 = -t1
-        K = np.array([[f, 0.0, ppx], [0.0, f * ar, ppy], [0.0, 0.0, 1.0]])
-        out.append((K, np.array([k1, k2, t1, t2, k3], dtype=float)))
-    return out
+    if not isinstance(name, str):
+        raise InputFileError(cfg_path, f"expected a file name, got {name!r}", field="cameras.camera_profile")
+    path = Path(name) if Path(name).is_absolute() else folder / name
+    if not path.is_file():
+        raise InputFileError(path, f"camera profile not found (named by [cameras] camera_profile in {cfg_path})")
+    profiles = read_camera_profile(path)
+    if len(profiles) != len(cameras):
+        raise InputFileError(path, f"{len(profiles)} camera(s) in the profile, {len(cameras)} in the wand file "
+                                   f"({', '.join(cameras)}): one line per camera, in the wand file's order")
+    return path, profiles

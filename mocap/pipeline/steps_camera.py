@@ -653,8 +653,11 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
 
 
 def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_out=None, max_frames=2000,
-                               distortion_terms=("k1",), loss="soft_l1"):
+                               distortion_terms=("k1",), loss="soft_l1", image_size_px=None):
     """Calibrate a folder without ``object.csv`` from its wand (docs/calibration.md, wand alone).
+
+    ``image_size_px`` (one (W, H), or one per camera) overrides calib.toml's image sizes in the
+    camera profile ``dltdv_out`` writes beside the coefficients.
 
     Returns
     -------
@@ -665,8 +668,8 @@ def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_o
     folder : mocap.io.wand.WandFolder
     """
     from mocap.camera.wand_init import parse_axes, wand_only_calibrate, wand_only_dict
-    from mocap.io.calibration import write_calibration_json, write_dltdv_coefficients
-    from mocap.io.wand import read_profile_minimal, read_wand_folder
+    from mocap.io.calibration import write_calibration_json
+    from mocap.io.wand import read_wand_folder
 
     wf = read_wand_folder(calib_dir)
     axes = None
@@ -678,14 +681,15 @@ def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_o
         if wf.axis_uv_px is not None and wf.axis_uv_px.shape[1] != len(axes) + 1:
             raise InputFileError(wf.axis_path, f"{wf.axis_uv_px.shape[1]} axis points for axes {wf.axes!r} "
                                                f"({len(axes) + 1} expected: the origin first)")
-    profile = None
-    if wf.profile_path is not None:
-        profile = read_profile_minimal(wf.profile_path, len(wf.cameras), image_height_px=wf.image_height_px)
+    # The profile is in the images' upper-left pixels (docs/formats.md, camera profiles), as the
+    # observations are after the [dltdv] image_height_px conversion: no flip here.
+    profile = None if wf.profiles is None else [(p.camera_matrix(), p.distortion()) for p in wf.profiles]
     try:
         result = wand_only_calibrate(
             wf.uv_px, wf.image_size_px, wf.length_m, camera_names=wf.cameras, background_uv=wf.background_uv_px,
             axis_uv=wf.axis_uv_px, axes=axes, profile=profile, intrinsics=wf.intrinsics, model=model,
-            distortion_terms=distortion_terms, loss=loss, max_frames=max_frames)
+            distortion_terms=distortion_terms, loss=loss, max_frames=max_frames,
+            origin_m=wf.origin_m)
     except MocapValueError as exc:
         raise InputFileError(wf.wand_path, str(exc)) from None
     output = Path(output) if output else Path(calib_dir) / "calibration.json"
@@ -696,8 +700,9 @@ def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_o
         files["background"] = "background_xypts.csv"
     if wf.profile_path is not None:
         files["camera_profile"] = str(wf.profile_path)
-    data = wand_only_dict(result, frames=wf.frames, files=files)
+    data = wand_only_dict(result, frames=wf.frames, files=files, image_size_px=wf.image_size_px)
     write_calibration_json(output, data)
     if dltdv_out:
-        write_dltdv_coefficients(dltdv_out, result.cameras.dltdv_coefficients(image_height_px=wf.image_height_px))
+        export_dltdv(result.cameras, dltdv_out, image_height_px=wf.image_height_px,
+                     image_size_px=wf.image_size_px if image_size_px is None else image_size_px)
     return result, data, output, wf

@@ -331,9 +331,9 @@ def test_cli_synth_wand_session_calibrates_and_triangulates(tmp_path):
     assert res.exit_code == 0, res.output
     calib = root / "calib"
     assert not (calib / "object.csv").exists() and (calib / "wand_xypts.csv").is_file()
-    res = invoke(["calibrate", calib, "--model", "brown"])
+    res = invoke(["calibrate", calib, "--model", "brown", "--dltdv-out", tmp_path / "coefs.csv"])
     assert res.exit_code == 0, res.output
-    assert "wand score" in res.stdout
+    assert "wand score" in res.stdout and "coefs_profile.txt" in res.stdout
     body = json.loads((calib / "calibration.json").read_text())
     assert body["method"] == "wand only" and body["frame"]["source"] == "axis points"
     w = body["wand_only"]
@@ -347,6 +347,22 @@ def test_cli_synth_wand_session_calibrates_and_triangulates(tmp_path):
     s = make_session(seed=3, duration_s=2.0)
     raw, _ = marker_errors_m(cams, s.trials[0])
     assert raw < 0.004
+    # The DLTdv8 export (undistorted cameras' coefficients + profile) gives the same 3D.
+    from mocap.camera.distortion import ProfileLens
+    from mocap.io.calibration import read_dltdv_coefficients
+    from mocap.io.camera_profile import read_camera_profile
+
+    profiles = read_camera_profile(tmp_path / "coefs_profile.txt")
+    assert [p.image_size_px for p in profiles] == [tuple(c["image_size_px"]) for c in body["cameras"]]
+    assert profiles[0].image_size_px == (1280.0, 1024.0)
+    dlt = read_dltdv_coefficients(tmp_path / "coefs.csv")
+    exported = CameraSet(cams.names, dlt).with_profiles(
+        [ProfileLens(p.camera_matrix(), p.distortion()) for p in profiles])
+    uv = s.trials[0].uv_px
+    a = cams.triangulate(uv).points_m
+    b = exported.triangulate(uv).points_m
+    ok = np.isfinite(a).all(axis=-1)
+    assert ok.mean() > 0.5 and np.nanmax(np.abs(a - b)[ok]) < 1e-6
 
 
 def _folder(tmp_path, toml, *, n=60):
@@ -367,6 +383,8 @@ def _folder(tmp_path, toml, *, n=60):
     ("[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [1280, 1024]\nintrinsics = \"fixed\"\n",
      "cameras.intrinsics"),
     ("[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [1280, 1024]\n", "frame.axes"),
+    ("[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [1280, 1024]\n[frame]\naxes = \"origin,+x,+y\"\n"
+     "origin_m = [0.5, 0.5]\n", "frame.origin_m"),
 ])
 def test_bad_calib_toml_is_one_line_naming_the_field(tmp_path, toml, field):
     from mocap.core.errors import InputFileError
@@ -397,20 +415,35 @@ def test_reader_averages_axis_frames_and_flips_lower_left_pixels(tmp_path):
     assert not is_wand_folder(folder)
 
 
-def test_profile_reader_lines_and_lower_left_flip(tmp_path):
+def test_folder_profile_read_by_camera_profile_gives_sizes_and_is_not_flipped(tmp_path):
     from mocap.core.errors import InputFileError
-    from mocap.io.wand import read_profile_minimal
+    from mocap.io.wand import read_wand_folder
 
-    p = tmp_path / "profile.txt"
-    p.write_text("1 1700 2560 1600 1290 880 1 -0.15 0.12 0.001 0.002 0\n2 1750 2560 1600 1300 790 1\n")
-    (K1, d1), (K2, d2) = read_profile_minimal(p, 2)
-    assert K1[0, 0] == 1700 and K1[0, 2] == 1290 and K1[1, 2] == 880 and np.allclose(d1, [-0.15, 0.12, 0.001, 0.002, 0])
-    assert not d2.any() and K2[1, 1] == 1750
-    (K1f, d1f), _ = read_profile_minimal(p, 2, image_height_px=1600)
-    assert K1f[1, 2] == 1600 - 880 and d1f[2] == -0.001 and d1f[3] == 0.002
-    with pytest.raises(InputFileError, match="camera 3"):
-        read_profile_minimal(p, 3)
-    p.write_text("1 1700 2560 1600 1290\n")
+    folder = _folder(tmp_path, "[wand]\nlength_m = 0.5\n[cameras]\ncamera_profile = \"lab.txt\"\n"
+                               "[frame]\naxes = \"origin,+x,+y\"\n")
+    lines = [f"{c} {1700 + 10 * c} 1280 1024 {640 + c} {512 - c} 1 -0.15 0.12 0.001 0.002 0" for c in range(1, 5)]
+    (folder / "lab.txt").write_text("\n".join(lines) + "\n")
+    wf = read_wand_folder(folder)
+    assert wf.image_size_px == [(1280, 1024)] * 4 and len(wf.profiles) == 4
+    K = wf.profiles[1].camera_matrix()
+    assert K[0, 0] == 1720 and K[0, 2] == 642 and K[1, 2] == 510
+    # Lower-left xypts: the pixels are flipped, the profile (upper-left, as the images are) is not.
+    (folder / "calib.toml").write_text("[wand]\nlength_m = 0.5\n[cameras]\ncamera_profile = \"lab.txt\"\n"
+                                       "[frame]\naxes = \"origin,+x,+y\"\n[dltdv]\nimage_height_px = 1024\n")
+    flipped = read_wand_folder(folder)
+    assert flipped.profiles[1].camera_matrix()[1, 2] == 510 and flipped.profiles[0].t1 == 0.001
+    # A size that contradicts the profile, and a profile with the wrong number of cameras, are refused.
+    (folder / "calib.toml").write_text("[wand]\nlength_m = 0.5\n[cameras]\ncamera_profile = \"lab.txt\"\n"
+                                       "image_size_px = [1920, 1080]\n[frame]\naxes = \"origin,+x,+y\"\n")
     with pytest.raises(InputFileError) as exc:
-        read_profile_minimal(p, 1)
+        read_wand_folder(folder)
+    assert exc.value.field == "cameras.image_size_px" and "lab.txt" in str(exc.value)
+    (folder / "calib.toml").write_text("[wand]\nlength_m = 0.5\n[cameras]\ncamera_profile = \"lab.txt\"\n"
+                                       "[frame]\naxes = \"origin,+x,+y\"\n")
+    (folder / "lab.txt").write_text("\n".join(lines[:3]) + "\n")
+    with pytest.raises(InputFileError, match="3 camera"):
+        read_wand_folder(folder)
+    (folder / "lab.txt").write_text("1 1700 1280 1024 640\n")
+    with pytest.raises(InputFileError) as exc:
+        read_wand_folder(folder)
     assert exc.value.row == 1
