@@ -634,8 +634,9 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
                  "origin_m": [float(v) for v in shift], "rotation": Rl.tolist(),
                  "origin_in_camera1_frame_m": [float(v) for v in P[0]]}
     else:
-        warnings.warn("no axis points: the lab frame is camera 1's (origin at its optical centre, z along its "
-                      "optical axis, y down its image); add axis_xypts.csv and [frame] axes to set it",
+        warnings.warn("no axis points: the lab frame is camera 1's axes (z along its optical axis, y down its "
+                      "image), the origin on its optical axis at the wand's median depth; add axis_xypts.csv and "
+                      "[frame] axes to set it",
                       MocapWarning, stacklevel=2)
     return WandOnlyResult(
         cameras=cams, initial=initial, model=model, distortion_terms=terms, length_m=float(length_m),
