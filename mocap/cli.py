@@ -293,7 +293,7 @@ def calibrate(
                               "([cameras] camera_profile = \"FILE\"), where it starts the intrinsics")
         return _calibrate_wand_only(calib_dir, model=model, output=output, dltdv_out=dltdv_out,
                                     max_frames=2000 if wand_frames == 400 else wand_frames,
-                                    distortion_terms=terms, image_size_px=size)
+                                    distortion_terms=terms, image_size_px=size, distortion_test=distortion_test)
     if wand:
         return _calibrate_with_wand(calib_dir, wand, model=model, object_path=object_file, points_path=points,
                                     output=output, method=method, leave_one_out=loo, image_height_px=image_height,
@@ -350,6 +350,11 @@ def _calibrate_wand_only(calib_dir, **options):
         rms = "n/a" if cam["rms_px"] is None else f"{cam['rms_px']:.3f}"
         print(f"  {cam['name']}: reprojection {rms} px RMS over {cam['n_points']} points, focal "
               f"{f[0] if isinstance(f, list) else f:.1f} px")
+    test = w.get("distortion_test")
+    for name, t in (test or {}).get("terms", {}).items():
+        what = "kept" if t["kept"] else "left out (the data do not determine it)"
+        print(f"  distortion {name}: {what}, Wald chi-square {t['chi2']:.1f} for {t['dof']} cameras, "
+              f"p = {t['p_value']:.2g} (kept below {test['p_threshold']:g})")
     print(f"wand score {data['wand_score']:.3f} (pixel noise {w['sigma_px']:.3f} px predicts "
           f"{w['wand_score_predicted']:.3f}); wand length bias {data['wand_length_bias_m'] * 1e3:+.3f} mm")
     print(f"lab frame: {'axis points ' + data['frame']['axes'] if data['frame']['source'] == 'axis points' else 'camera 1'}")

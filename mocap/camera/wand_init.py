@@ -451,7 +451,7 @@ def _free_mask(prob, model, intrinsics, n_terms):
 def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, background_uv=None,
                         axis_uv=None, axes=None, profile=None, intrinsics: str = "refine", model: str = "brown",
                         distortion_terms=("k1",), loss: str = "soft_l1", max_frames: int = 2000,
-                        focal_guess=None, origin_m=None) -> WandOnlyResult:
+                        focal_guess=None, origin_m=None, distortion_test: bool = True) -> WandOnlyResult:
     """Calibrate every camera from wand observations alone.
 
     Parameters
@@ -488,6 +488,11 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
     origin_m : array_like, shape (3,), optional
         Lab coordinates of the origin axis point (default ``(0, 0, 0)``): the frame is shifted
         so that the point sits there (an L-frame placed away from the lab's origin).
+    distortion_test : bool
+        Brown model, refined intrinsics: test each asked-for term the profile does not have
+        (joint Wald test over the cameras, :func:`distortion_test`) and, when some are not
+        determined, redo the calibration without them. ``extra["distortion_test"]`` reports
+        it (None when not run).
 
     Returns
     -------
@@ -528,7 +533,7 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
     if model == "dlt" and np.any(dist):
         raise MocapValueError("the camera profile has lens distortion, which the 11-parameter DLT cannot carry; "
                               "use --model brown")
-    terms = ()
+    terms, prof_terms = (), []
     if model == "brown":
         prof_terms = [n for i, n in enumerate(DISTORTION_NAMES) if np.any(dist[:, i] != 0)]
         terms = tuple(n for n in DISTORTION_NAMES if n in set(distortion_terms) | set(prof_terms))
@@ -589,6 +594,18 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
         keep &= ~dropped
         if bg is not None and bad_b.any():
             bg_keep[idx_b[np.unique(prob.b_pt[bad_b])]] = False
+    test = None
+    tested = tuple(t for t in terms if t not in prof_terms) if model == "brown" else ()
+    if distortion_test and intrinsics == "refine" and tested:
+        test = distortion_test_of(masked, sol, sigma, prob, free, terms, tested)
+        if test["dropped"]:
+            redo = wand_only_calibrate(
+                wand_uv, image_size_px, length_m, camera_names=camera_names, background_uv=background_uv,
+                axis_uv=axis_uv, axes=axes, profile=profile, intrinsics=intrinsics, model=model,
+                distortion_terms=tuple(t for t in distortion_terms if t not in test["dropped"]), loss=loss,
+                max_frames=max_frames, focal_guess=focal_guess, origin_m=origin_m, distortion_test=False)
+            redo.extra["distortion_test"] = test
+            return redo
     # Figures over every kept frame (the adjustment may have used a spread subset).
     lengths = np.full(T, np.nan)
     tri = cams.triangulate(np.where(keep[None, :, None, None], uv, np.nan))
@@ -647,8 +664,60 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
         n_background_dropped=0 if bg is None else int((~bg_keep).sum()), frame=frame,
         extra={"loss": loss, "intrinsics": intrinsics, "length_mean_m": mean, "length_sd_m": sd,
                "length_sd_predicted_m": pred_sd, "n_frames_kept": int(ok.sum()), "wand_score_all_frames": score_all, "nfev": int(sol.nfev),
-               "focal_start_px": [float(v) for v in K[:, 0, 0]]},
+               "focal_start_px": [float(v) for v in K[:, 0, 0]], "distortion_test": test},
     )
+
+
+def distortion_test_of(masked, sol, sigma, prob, free, terms, tested, *, p_threshold=None) -> dict:
+    """Joint Wald test per distortion term over the cameras (as :func:`mocap.camera.bundle.distortion_significance`).
+
+    The covariance of the free parameters is ``sigma² (JᵀJ)⁻¹`` at the solution (the gauge:
+    camera 1's pose held, the scale by the wand's length). For a term, its estimates ``e`` in
+    the C cameras and their covariance ``S`` give ``W = eᵀ S⁻¹ e``, ``χ²(C)`` if the lenses
+    have no such term; kept when its upper-tail probability is below ``p_threshold``
+    (default :data:`mocap.camera.bundle.DISTORTION_P`).
+
+    Returns
+    -------
+    dict
+        ``p_threshold``, ``dropped`` and ``terms`` (per name ``estimate``, ``se``, ``z``,
+        ``chi2``, ``dof``, ``p_value``, ``kept``), as the cube + wand test reports.
+    """
+    from scipy import sparse
+    from scipy.sparse.linalg import splu
+    from scipy.stats import chi2 as chi2_dist
+
+    from mocap.camera.bundle import DISTORTION_P, _num
+
+    p_threshold = DISTORTION_P if p_threshold is None else float(p_threshold)
+    C, nc = prob.C, prob.nc
+    x = masked.full(sol.x)
+    cam, _, _ = prob.split(x)
+    J = sparse.csr_matrix(sol.jac)
+    where = {int(j): i for i, j in enumerate(free)}
+    idx = [where[c * nc + 10 + terms.index(t)] for t in tested for c in range(C)]
+    E = np.zeros((J.shape[1], len(idx)))
+    E[idx, np.arange(len(idx))] = 1.0
+    try:
+        cov = sigma**2 * splu((J.T @ J).tocsc()).solve(E)[idx]
+    except RuntimeError:                                  # singular: nothing can be said, keep the terms
+        cov = np.full((len(idx), len(idx)), np.nan)
+    out = {}
+    for k, t in enumerate(tested):
+        est = cam[:, 10 + terms.index(t)]
+        S = cov[k * C:(k + 1) * C, k * C:(k + 1) * C]
+        se = np.sqrt(np.maximum(np.diag(S), 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = est / se
+        try:
+            W = float(est @ np.linalg.solve(0.5 * (S + S.T), est))
+        except np.linalg.LinAlgError:
+            W = float("nan")
+        p = float(chi2_dist.sf(W, C)) if np.isfinite(W) else float("nan")
+        kept = bool(not np.isfinite(p) or p < p_threshold)
+        out[t] = {"estimate": [float(v) for v in est], "se": [_num(v) for v in se], "z": [_num(v) for v in z],
+                  "chi2": _num(W), "dof": C, "p_value": _num(p), "kept": kept}
+    return {"p_threshold": p_threshold, "dropped": [t for t in tested if not out[t]["kept"]], "terms": out}
 
 
 def _kd(cams):
@@ -744,6 +813,7 @@ def wand_only_dict(result: WandOnlyResult, *, frames=None, files=None, image_siz
             "loss": ex["loss"],
             "intrinsics": ex["intrinsics"],
             "distortion_terms": list(result.distortion_terms),
+            "distortion_test": ex.get("distortion_test"),
             "focal_start_px": ex["focal_start_px"],
             "n_frames_usable": int(result.n_frames_usable),
             "n_frames_adjusted": int(len(result.frames_used)),

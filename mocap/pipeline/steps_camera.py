@@ -653,11 +653,12 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
 
 
 def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_out=None, max_frames=2000,
-                               distortion_terms=("k1",), loss="soft_l1", image_size_px=None):
+                               distortion_terms=("k1",), loss="soft_l1", image_size_px=None, distortion_test=True):
     """Calibrate a folder without ``object.csv`` from its wand (docs/calibration.md, wand alone).
 
     ``image_size_px`` (one (W, H), or one per camera) overrides calib.toml's image sizes in the
-    camera profile ``dltdv_out`` writes beside the coefficients.
+    camera profile ``dltdv_out`` writes beside the coefficients. ``distortion_test``: leave out
+    the asked-for distortion terms the data do not determine (Wald test, ``--model brown``).
 
     Returns
     -------
@@ -689,7 +690,7 @@ def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_o
             wf.uv_px, wf.image_size_px, wf.length_m, camera_names=wf.cameras, background_uv=wf.background_uv_px,
             axis_uv=wf.axis_uv_px, axes=axes, profile=profile, intrinsics=wf.intrinsics, model=model,
             distortion_terms=distortion_terms, loss=loss, max_frames=max_frames,
-            origin_m=wf.origin_m)
+            origin_m=wf.origin_m, distortion_test=distortion_test)
     except MocapValueError as exc:
         raise InputFileError(wf.wand_path, str(exc)) from None
     output = Path(output) if output else Path(calib_dir) / "calibration.json"

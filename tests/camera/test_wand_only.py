@@ -227,6 +227,24 @@ def test_profile_held_fixed_keeps_the_intrinsics():
         wand_only_calibrate(w.uv_px, [w.image_size_px] * 4, w.length_m, model="dlt", profile=profile)
 
 
+@pytest.mark.parametrize("k1, kept", [(0.0, False), (-0.1, True)])
+def test_distortion_term_kept_only_when_the_lens_has_it(k1, kept):
+    s = make_session(seed=4, duration_s=2.0, distortion_k1=k1)
+    w = make_wand_calibration(s.cameras, seed=4, n_frames=300)
+    r = calibrate(s, w, model="brown")
+    test = r.extra["distortion_test"]
+    assert test["terms"]["k1"]["kept"] is kept and test["terms"]["k1"]["dof"] == 4
+    assert r.distortion_terms == (("k1",) if kept else ())
+    if kept:
+        # The estimate is the lens's, within 5 standard errors in every camera.
+        t = test["terms"]["k1"]
+        assert np.all(np.abs(np.array(t["estimate"]) - k1) < 5 * np.array(t["se"]))
+    else:
+        assert test["dropped"] == ["k1"] and all(lens.dist[0] == 0 for lens in r.cameras.lenses)
+    untested = calibrate(s, w, model="brown", distortion_test=False)
+    assert untested.distortion_terms == ("k1",) and untested.extra["distortion_test"] is None
+
+
 def test_too_few_frames_refused():
     s = make_session(seed=6, duration_s=2.0)
     w = make_wand_calibration(s.cameras, seed=6, n_frames=20)
