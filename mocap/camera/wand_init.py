@@ -17,7 +17,9 @@ add correspondences. The steps:
    the cameras, each wand frame (midpoint and direction, the length held at ``L``) and each
    background point, under a robust loss; camera 1's pose is held (the gauge), intrinsics
    refined or held as asked. Frames with an observation beyond :data:`OUTLIER_SIGMAS` σ are
-   dropped (counted, listed) and the adjustment is repeated.
+   dropped (counted, listed) and the adjustment is repeated. Brown distortion terms asked
+   for (and not in the profile) that the data do not determine (:func:`distortion_test_of`)
+   are left out and the calibration redone without them.
 6. **Lab frame** from axis points (:func:`axis_frame`), else camera 1's frame.
 
 The figures: the wand score (100 × SD / mean of the wand length triangulated frame by frame
