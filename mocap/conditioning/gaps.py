@@ -7,6 +7,7 @@ side; longer gaps stay missing and split the trajectory into segments.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.polynomial import legendre
@@ -139,8 +140,8 @@ def fill_gaps_lagrange(x, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None
     >>> status                                    # 0 = MEASURED, 1 = FILLED
     array([0, 0, 0, 1, 0, 0, 0], dtype=int8)
     """
-    filled, status, _ = _fill_gaps(x, None, rate_hz=rate_hz, max_gap_s=max_gap_s, order=order,
-                                   neighbours=neighbours)
+    filled, status, _, _ = _fill_gaps(x, None, rate_hz=rate_hz, max_gap_s=max_gap_s, order=order,
+                                      neighbours=neighbours)
     return filled, status
 
 
@@ -167,6 +168,45 @@ def fill_gaps_with_covariance(x, covariance, *, rate_hz, max_gap_s=0.2, order=No
         As for :func:`fill_gaps_lagrange`.
     covariance : ndarray, shape (T, M, 3, 3)
         The input's where measured, the prediction covariance where filled, NaN elsewhere.
+    """
+    return fill_gaps_with_weights(x, covariance, rate_hz=rate_hz, max_gap_s=max_gap_s, order=order,
+                                  neighbours=neighbours)[:3]
+
+
+@dataclass(frozen=True)
+class FillWeights:
+    """The fill as a linear map: filled sample ``f`` is ``Σ_n weights[f, n] x[neighbour_frames[f, n]]``.
+
+    Attributes
+    ----------
+    frame : ndarray of int, shape (F,)
+        Frame of each filled sample.
+    channel : ndarray of int, shape (F,)
+        Its marker (channel) index.
+    neighbour_frames : ndarray of int, shape (F, 2n)
+        Frames (same channel) of the measured samples its polynomial used.
+    weights : ndarray, shape (F, 2n)
+        The hat row ``w = v(τ)ᵀ (VᵀV)⁻¹ Vᵀ`` of the fit (0 for unused slots); they sum to 1.
+    """
+
+    frame: np.ndarray
+    channel: np.ndarray
+    neighbour_frames: np.ndarray
+    weights: np.ndarray
+
+
+def fill_gaps_with_weights(x, covariance, *, rate_hz, max_gap_s=0.2, order=None, neighbours=None):
+    """:func:`fill_gaps_with_covariance`, plus the fill's weights (:class:`FillWeights`).
+
+    The weights let the covariance of filled samples with each other and with their
+    measured neighbours be carried on through the low-pass and the differences
+    (:func:`~mocap.conditioning.uncertainty.propagate_covariance_exact`).
+
+    Returns
+    -------
+    filled, status, covariance
+        As for :func:`fill_gaps_with_covariance`.
+    weights : FillWeights
     """
     cov = np.asarray(covariance, dtype=float)
     arr = np.asarray(x, dtype=float)
@@ -195,6 +235,8 @@ def _fill_gaps(x, cov, *, rate_hz, max_gap_s, order, neighbours):
     out3[~valid] = np.nan  # partly-NaN marker-frames become all-NaN
     status = np.where(valid, MEASURED, MISSING).astype(np.int8)
     cov_out = None
+    weights = FillWeights(np.empty(0, int), np.empty(0, int), np.empty((0, 2 * neighbours), int),
+                          np.empty((0, 2 * neighbours)))
     if cov is not None:
         cov_out = np.where(valid[:, :, None, None], cov, np.nan)
 
@@ -246,14 +288,15 @@ def _fill_gaps(x, cov, *, rate_hz, max_gap_s, order, neighbours):
         out3.reshape(T * C, D)[t_fill * C + ch_g[gap_of]] = vals
         status[t_fill, ch_g[gap_of]] = FILLED
         if cov_out is not None:
-            cov_out[t_fill, ch_g[gap_of]] = _prediction_covariance(A, Vt, Vf, gap_of, cov_out[t_nb, ch_g[:, None]],
-                                                                   used)
+            pred, w = _prediction_covariance(A, Vt, Vf, gap_of, cov_out[t_nb, ch_g[:, None]], used)
+            cov_out[t_fill, ch_g[gap_of]] = pred
+            weights = FillWeights(t_fill, ch_g[gap_of], t_nb[gap_of], w)
 
-    return out3.reshape(arr.shape), status.reshape(_status_shape(arr)), cov_out
+    return out3.reshape(arr.shape), status.reshape(_status_shape(arr)), cov_out, weights
 
 
 def _prediction_covariance(A, Vt, Vf, gap_of, cov_nb, used):
-    """Σ_i w_i² Cov_i for every filled sample: (F, 3, 3).
+    """Σ_i w_i² Cov_i for every filled sample, (F, 3, 3), and the weights w, (F, 2n).
 
     ``w = v(τ)ᵀ A⁻¹ Vᵀ`` is the hat row of the gap's polynomial fit (A, Vt per gap, Vf the
     basis at the filled samples); unused neighbours have zero columns in V, hence w = 0.
@@ -261,7 +304,7 @@ def _prediction_covariance(A, Vt, Vf, gap_of, cov_nb, used):
     hat = np.linalg.solve(A, Vt)                                    # (G, p, 2n)
     w = np.einsum("fp,fpn->fn", Vf, hat[gap_of])                    # (F, 2n)
     cov_nb = np.where(used[:, :, None, None], np.nan_to_num(cov_nb), 0.0)   # (G, 2n, 3, 3)
-    return np.einsum("fn,fnij->fij", w * w, cov_nb[gap_of])
+    return np.einsum("fn,fnij->fij", w * w, cov_nb[gap_of]), w
 
 
 def fill_gaps_linear(x, *, rate_hz, max_gap_s=0.2):

@@ -173,3 +173,214 @@ def sd_from_covariance(covariance) -> np.ndarray:
     d = np.diagonal(c, axis1=-2, axis2=-1)
     with np.errstate(invalid="ignore"):
         return np.sqrt(np.where(d >= 0, d, np.nan))
+
+
+# --------------------------------------------------------------------------------------
+# exact rows at segment ends and around filled gaps
+# --------------------------------------------------------------------------------------
+def segment_operators(length, *, rate_hz, sos=None) -> dict:
+    """The exact linear maps of one segment: ``y = A x`` for position, velocity, acceleration, jerk.
+
+    The unit impulses ``np.eye(length)`` go through the very call the low-pass makes on a
+    segment (``sosfiltfilt`` with odd padding of :func:`~mocap.conditioning.filtfilt_padlen`
+    samples) and then through :func:`~mocap.conditioning.central_differences`, so the odd
+    extension at both ends and the one-sided loss of the differences are in the rows.
+
+    Parameters
+    ----------
+    length : int
+        Segment length L (samples).
+    rate_hz : float
+        Sampling rate (Hz).
+    sos : array_like, shape (n_sections, 6), optional
+        The low-pass; None = no filter (as also for a segment of at most ``padlen``
+        samples, which the low-pass keeps unfiltered or drops).
+
+    Returns
+    -------
+    dict of str -> ndarray, shape (L, L)
+        ``A[t, i]`` = response at sample t to a unit impulse at sample i (units 1, 1/s,
+        1/s², 1/s³); rows where a derivative is undefined are 0.
+    """
+    from scipy import signal
+
+    from .filters import filtfilt_padlen
+
+    L = int(length)
+    eye = np.eye(L)
+    if sos is not None and L > filtfilt_padlen(sos):
+        sos = np.atleast_2d(sos)
+        F = signal.sosfiltfilt(sos, eye, axis=0, padtype="odd", padlen=filtfilt_padlen(sos))
+    else:
+        F = eye
+    v, a, j = central_differences(F, rate_hz=rate_hz)
+    return {k: np.nan_to_num(x) for k, x in zip(KERNEL_NAMES, (F, v, a, j))}
+
+
+def _runs(mask):
+    """Start and stop (exclusive) of the runs of True in a 1-D boolean array."""
+    d = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+
+
+def _merge(intervals):
+    """Union of half-open integer intervals, as a sorted list of disjoint ones."""
+    out = []
+    for a, b in sorted(intervals):
+        if out and a <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], b)
+        else:
+            out.append([a, b])
+    return out
+
+
+def propagate_covariance_exact(covariance, kernels, *, rate_hz, sos=None, segments=None, fill=None,
+                               fill_model_cov=None, defined=None) -> dict:
+    """:func:`propagate_covariance` with the exact operator where the interior kernel is not it.
+
+    The low-pass and the differences are linear in the samples, ends included, and the fill
+    is linear in the measured samples it uses. So every output is ``y_t = Σ_i G_ti m_i``
+    over the *measured* samples m, with ``G = D ∘ filtfilt ∘ W`` (W: identity on measured
+    samples, the fill's hat rows on filled ones), and ``Cov(y_t) = Σ_i G_ti² Σ_i`` (+ the
+    fill's model error, ``Σ_f A_tf² Q_f``). Away from segment ends and from filled samples
+    ``G_t`` is the interior kernel and the FFT convolution of :func:`propagate_covariance`
+    is exact; within a kernel half-width H of a segment end or of a filled sample, the
+    actual rows are used instead, in local blocks:
+
+    * **Segment ends**: rows from :func:`segment_operators` of a block of 4H samples (for
+      the first and the last H rows of a longer segment the odd padding and the filter's
+      start-up reach no further than that), or of the whole segment when it is shorter.
+    * **Filled gaps**: the rows ``A_t`` (kernel or edge rows) times W, so that the filled
+      samples' covariance with each other and with their measured neighbours is carried.
+
+    Parameters
+    ----------
+    covariance : array_like, shape (T, M, 3, 3)
+        Covariance of each measured sample (m²), independent between samples; at filled
+        samples the fill's prediction covariance (used only where the exact rows replace
+        it); NaN = missing.
+    kernels : dict of str -> ndarray, shape (2H + 1,)
+        The interior kernels, :func:`composite_kernels` (names among :data:`KERNEL_NAMES`).
+    rate_hz : float
+        Sampling rate (Hz).
+    sos : array_like, shape (n_sections, 6), optional
+        The low-pass the kernels were made with; None = no filter.
+    segments : array_like of bool, shape (T, M), optional
+        Where the low-pass's input is finite (measured or filled): its segments are the runs.
+        Default: where the covariance is finite.
+    fill : FillWeights, optional
+        The fill's weights (:func:`~mocap.conditioning.fill_gaps_with_weights`).
+    fill_model_cov : array_like, shape (F, 3, 3), optional
+        The fill's own model error per filled sample (m²), independent between samples.
+    defined : dict of str -> ndarray of bool, shape (T, M), optional
+        As for :func:`propagate_covariance`.
+
+    Returns
+    -------
+    dict of str -> ndarray, shape (T, M, 3, 3)
+    """
+    cov = np.asarray(covariance, dtype=float)
+    out = propagate_covariance(cov, kernels, defined=defined)
+    if not out:
+        return out
+    T, M = cov.shape[:2]
+    names = list(kernels)
+    H = max((len(np.asarray(kernels[k])) - 1) // 2 for k in names)
+    kern = {}
+    for k in names:                                     # all centred on H
+        h = np.asarray(kernels[k], dtype=float)
+        pad = H - (len(h) - 1) // 2
+        kern[k] = np.pad(h, pad)
+    seg_mask = np.isfinite(cov).all(axis=(-1, -2)) if segments is None else np.asarray(segments, dtype=bool)
+    Lb = 4 * H
+    ops = {}
+
+    def operators(L):
+        if L not in ops:
+            full = segment_operators(L, rate_hz=rate_hz, sos=sos)
+            ops[L] = {k: full[k] for k in names}
+        return ops[L]
+
+    if fill is not None and len(fill.frame):
+        f_frame, f_chan = np.asarray(fill.frame), np.asarray(fill.channel)
+        f_nb, f_w = np.asarray(fill.neighbour_frames), np.asarray(fill.weights, dtype=float)
+        q = None if fill_model_cov is None else np.asarray(fill_model_cov, dtype=float)
+    else:
+        f_frame = f_chan = np.empty(0, dtype=int)
+    base = np.nan_to_num(np.where(np.isfinite(cov).all(axis=(-1, -2))[..., None, None], cov, 0.0))
+    for m in range(M):
+        on_m = np.flatnonzero(f_chan == m)
+        fr_m = f_frame[on_m]
+        starts, stops = _runs(seg_mask[:, m])
+        for s, e in zip(starts, stops):
+            L = int(e - s)
+            in_seg = (fr_m >= s) & (fr_m < e)
+            fidx = on_m[in_seg]                         # filled samples of this segment (rows of fill)
+            ffr = f_frame[fidx] - s
+            if L <= Lb:
+                clusters = [[0, L]]
+            else:
+                zones = [(0, H), (L - H, L)]
+                if fidx.size:
+                    gs, ge = _runs(np.isin(np.arange(L), ffr))
+                    zones += [(max(0, a - H), min(L, b + H)) for a, b in zip(gs, ge)]
+                clusters = _merge(zones)
+            for r0, r1 in clusters:
+                c0, c1 = max(0, r0 - H), min(L, r1 + H)
+                here = (ffr >= c0) & (ffr < c1)
+                fsel = fidx[here]
+                if fsel.size:
+                    nb = f_nb[fsel] - s
+                    c0 = min(c0, int(nb.min()))
+                    c1 = max(c1, int(nb.max()) + 1)
+                    c0, c1 = max(c0, 0), min(c1, L)
+                rows = np.arange(r0, r1)
+                cols = np.arange(c0, c1)
+                blocks = _operator_rows(rows, cols, L, H, Lb, kern, operators)
+                Sig = base[s + c0:s + c1, m].reshape(c1 - c0, 9)
+                if fsel.size:
+                    fc = f_frame[fsel] - s - c0
+                    nbl = f_nb[fsel] - s - c0
+                    ok = (nbl >= 0) & (nbl < c1 - c0)
+                    Wm = np.zeros((fsel.size, c1 - c0))
+                    np.add.at(Wm, (np.repeat(np.arange(fsel.size), nbl.shape[1]), np.clip(nbl, 0, c1 - c0 - 1).ravel()),
+                              np.where(ok, f_w[fsel], 0.0).ravel())
+                for name, A in blocks.items():
+                    if fsel.size:
+                        Af = A[:, fc]
+                        G = A.copy()
+                        G[:, fc] = 0.0
+                        G += Af @ Wm
+                        res = (G * G) @ Sig
+                        if q is not None:
+                            res += (Af * Af) @ q[fsel].reshape(-1, 9)
+                    else:
+                        res = (A * A) @ Sig
+                    res = res.reshape(-1, 3, 3)
+                    tgt = out[name][s + r0:s + r1, m]
+                    out[name][s + r0:s + r1, m] = np.where(np.isfinite(tgt), res, np.nan)
+    return out
+
+
+def _operator_rows(rows, cols, L, H, Lb, kern, operators) -> dict:
+    """Rows ``rows`` (segment-local) of each operator, over columns ``cols``, in a segment of L samples."""
+    if L <= Lb:
+        full = operators(L)
+        return {k: A[np.ix_(rows, cols)] for k, A in full.items()}
+    d = rows[:, None] - cols[None, :] + H
+    inside = (d >= 0) & (d <= 2 * H)
+    dc = np.clip(d, 0, 2 * H)
+    out = {k: np.where(inside, h[dc], 0.0) for k, h in kern.items()}
+    head, tail = rows < H, rows >= L - H
+    if head.any() or tail.any():
+        edge = operators(Lb)
+        for k in out:
+            if head.any():
+                cm = cols < Lb
+                out[k][np.ix_(head, cm)] = edge[k][np.ix_(rows[head], cols[cm])]
+                out[k][np.ix_(head, ~cm)] = 0.0
+            if tail.any():
+                cm = cols >= L - Lb
+                out[k][np.ix_(tail, cm)] = edge[k][np.ix_(rows[tail] - (L - Lb), cols[cm] - (L - Lb))]
+                out[k][np.ix_(tail, ~cm)] = 0.0
+    return out
