@@ -41,6 +41,8 @@ from helpers import make_calibrated_session  # noqa: E402
 from uncertainty_harness import (  # noqa: E402
     simulated_trocar_session,
     trial_coverage,
+    trial_coverage_by_class,
+    write_class_coverage_pipeline,
     write_coverage_pipeline,
 )
 
@@ -80,6 +82,36 @@ def coverage_table(seeds, duration_s, work: Path):
     return totals
 
 
+#: Synthetic sessions of the per-class table: more deliberate windows than the default session,
+#: short ones (0.05-0.15 s, filled) and long ones (0.3-0.6 s, left missing: segment ends).
+CLASS_SESSION = dict(n_short_windows=6, n_long_windows=3, edge_windows=True)
+
+
+def class_table(seeds, duration_s, work: Path, *, torques=False):
+    """Coverage per class of sample (filled, near a fill, near a segment end, interior), pooled."""
+    from mocap.conditioning.uncertainty import SAMPLE_CLASSES
+
+    totals: dict = {}
+    for seed in seeds:
+        root = work / f"cls{seed}"
+        session = make_calibrated_session(root, seed=1000 + seed, duration_s=duration_s, **CLASS_SESSION)
+        _run(write_class_coverage_pipeline(root / "p.toml", torques=torques), root / "trial_01")
+        res = trial_coverage_by_class(root / "trial_01", session.trials[0])
+        for q, by in res.items():
+            for c, (h, n) in by.items():
+                tot = totals.setdefault(q, {}).setdefault(c, [0, 0])
+                tot[0] += h
+                tot[1] += n
+    print(f"\nCoverage of ±1.96σ per class of sample, {len(seeds)} sessions of {duration_s:g} s "
+          f"({CLASS_SESSION}, fill max_gap_s 0.15 s)")
+    print(f"{'':>24}" + "".join(f"{c:>18}" for c in SAMPLE_CLASSES))
+    for q, by in totals.items():
+        cells = "".join(f"{100 * by[c][0] / by[c][1]:8.1f}% of {by[c][1]:6d}" if by[c][1] else f"{'-':>18}"
+                        for c in SAMPLE_CLASSES)
+        print(f"{q:>24}{cells}")
+    return totals
+
+
 def trocar_table(n_sessions):
     rng = np.random.default_rng(2026)
     inside = {"model": 0, "sandwich": 0}
@@ -113,6 +145,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=40)
     ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--class-seeds", type=int, default=32, help="sessions of the per-class coverage table")
+    ap.add_argument("--torques", action="store_true", help="also run the RCM dynamics and cover the torques")
     ap.add_argument("--trocar-sessions", type=int, default=300)
     ap.add_argument("--cost-duration", type=float, default=600.0)
     args = ap.parse_args(argv)
@@ -120,6 +154,8 @@ def main(argv=None):
         work = Path(tmp)
         if args.seeds:
             coverage_table(range(args.seeds), args.duration, work)
+        if args.class_seeds:
+            class_table(range(args.class_seeds), args.duration, work, torques=args.torques)
         if args.trocar_sessions:
             trocar_table(args.trocar_sessions)
         if args.cost_duration:

@@ -95,3 +95,118 @@ def simulated_trocar_session(rng, *, n_frames=150, noise_sd_m=(0.8e-3, 0.8e-3, 2
     cov = np.diag(np.asarray(noise_sd_m) ** 2)
     M = C + d[..., None] * u[:, None, :] + rng.normal(size=(n_frames, 2, 3)) * np.asarray(noise_sd_m)
     return M, np.broadcast_to(cov, M.shape + (3,)).copy(), C
+
+
+#: Quantities of :func:`trial_coverage_by_class`.
+CLASS_QUANTITIES = ("position", "velocity", "phi1", "phi2", "s3")
+
+
+def write_class_coverage_pipeline(path, *, max_gap_s=0.15, torques=False) -> Path:
+    """The coverage pipeline with the fill's ``max_gap_s`` (the synthetic short windows are
+    0.05-0.15 s, so gaps reach ``max_gap_s``; the long windows stay missing and leave segment
+    ends); ``torques`` adds the RCM dynamics without the drive simulation."""
+    path = Path(path)
+    stages = ["triangulate", ("fill", {"max_gap_s": max_gap_s}), *CONDITIONING_STAGES[2:], ("rcm", {"robot": ""}),
+              ("export", {"formats": ["csv"]})]
+    if torques:
+        stages.append(("dynamics", {"robot": "rcm", "simulate": False}))
+    path.write_text(pipeline_toml("uncertainty-class-coverage", *stages), encoding="utf-8")
+    return path
+
+
+def trial_coverage_by_class(trial_dir, trial, *, cutoff_hz=5.0) -> dict:
+    """``{quantity: {class: (hits, n)}}`` of ±1.96σ against the truth, per class of sample.
+
+    Classes: :func:`mocap.conditioning.uncertainty.sample_classes` of the kinematics' status
+    (a joint takes the first class that applies to either marker). The truth is the true
+    markers, missing where the data is missing, through the same low-pass on the same
+    segments and the same differences (so the fill's own error counts, and the filter's edge
+    treatment is the same on both sides); a joint's truth is that through the IK with the
+    true trocar and the run's RCM frame. When ``torques.csv`` has ``<name>_sd_<unit>``
+    columns, the torques are covered too (:func:`torque_truth`).
+    """
+    import pandas as pd
+
+    from mocap.conditioning import MISSING, central_differences, lowpass_butterworth
+    from mocap.conditioning.uncertainty import coverage_by_class, sample_classes
+    from mocap.io.kinematics import read_kinematics
+    from mocap.robot import inverse_kinematics
+
+    out = Path(trial_dir) / "out"
+    k = read_kinematics(out / "kinematics.csv")
+    quality = json.loads((out / "quality.json").read_text())
+    tool = trial.tool
+    rate = trial.rate_hz
+    t = trial.time_s if hasattr(trial, "time_s") else tool.time_s
+    idx = [k.markers.index(m) for m in tool.tool_markers]
+    status = k.status[:, idx]
+    truth = tool.motion.marker_jets(t, tremor=True)[..., 0][:, :len(tool.tool_markers)]       # (T, 2, 3)
+    truth = np.where((status != MISSING)[..., None], truth, np.nan)
+    lp = quality["lowpass"]
+    truth_f = lowpass_butterworth(truth, rate_hz=rate, cutoff_hz=lp["cutoff_hz"], order=lp["order_per_pass"],
+                                  dual_pass_correction=lp["dual_pass_correction"], short_segments="drop")
+    truth_v, _, _ = central_differences(truth_f, rate_hz=rate)
+    cls = sample_classes(status, rate_hz=rate, cutoff_hz=cutoff_hz)                       # (T, 2)
+    res = {"position": coverage_by_class(k.position_m[:, idx], k.position_sd_m[:, idx], truth_f, cls[..., None]),
+           "velocity": coverage_by_class(k.velocity_m_s[:, idx], k.velocity_sd_m_s[:, idx], truth_v,
+                                         cls[..., None])}
+    j = pd.read_csv(out / "joints.csv")
+    R = np.asarray(quality["rcm"]["frame_rotation"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ik = inverse_kinematics(truth_f, trocar_m=tool.trocar_m, R_lab_rcm=R, tip_offset_m=tool.tip_offset_m)
+    jcls = np.where((cls >= 0).all(axis=1), cls.min(axis=1), -1)
+    dphi1 = np.angle(np.exp(1j * (j["phi1_rad"].to_numpy() - ik.phi1_rad)))
+    res["phi1"] = coverage_by_class(dphi1, j["phi1_sd_rad"].to_numpy(), np.zeros_like(dphi1), jcls)
+    res["phi2"] = coverage_by_class(j["phi2_rad"].to_numpy(), j["phi2_sd_rad"].to_numpy(), ik.phi2_rad, jcls)
+    res["s3"] = coverage_by_class(j["s3_m"].to_numpy(), j["s3_sd_m"].to_numpy(), ik.s3_m, jcls)
+    torques = out / "torques.csv"
+    if torques.is_file():
+        tq = pd.read_csv(torques)
+        sd_cols = [c for c in tq.columns if "_sd_" in c]
+        if sd_cols:
+            truth_tau = torque_truth(ik, R, rate, frames=tq["frame"].to_numpy() if "frame" in tq else None)
+            for c in sd_cols:
+                name = c.replace("_sd_", "_")
+                if name in tq and name in truth_tau:
+                    res[name] = coverage_by_class(tq[name].to_numpy(), tq[c].to_numpy(), truth_tau[name],
+                                                  _frame_classes(jcls, tq))
+    return res
+
+
+def _frame_classes(jcls, table):
+    """The joint classes at the frames of ``table`` (all frames when it has no ``frame`` column)."""
+    if "frame" not in table:
+        return jcls[:len(table)]
+    f = table["frame"].to_numpy().astype(int)
+    return np.where((f >= 0) & (f < len(jcls)), jcls[np.clip(f, 0, len(jcls) - 1)], -1)
+
+
+def torque_truth(ik, R_lab_rcm, rate_hz, *, frames=None, gravity_lab_m_s2=(0.0, 0.0, -9.81)) -> dict:
+    """Inverse dynamics of the shipped RCM robot along the true joints (the IK of the filtered
+    true markers), their rates by the same central differences: ``{torques.csv column: (T,)}``."""
+    from mocap.conditioning import central_differences
+    from mocap.io.robot import load_robot_config
+    from mocap.robot.dynamics import JointSamples, build_robot, joint_loads
+
+    config = load_robot_config("rcm")
+    q = np.stack([ik.phi1_rad, ik.phi2_rad, ik.s3_m], axis=1)
+    q[:, 0] = np.unwrap(q[:, 0])
+    v, a, _ = central_differences(q, rate_hz=rate_hz)
+    ok = np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1) & np.isfinite(a).all(axis=1)
+    T = len(q)
+    robot = build_robot(config)
+    g = np.asarray(R_lab_rcm).T @ np.asarray(gravity_lab_m_s2, dtype=float)
+    if hasattr(robot, "set_gravity"):
+        robot.set_gravity(g)
+    s = JointSamples(frame=np.arange(T)[ok], time_s=np.arange(T)[ok] / rate_hz, q=q[ok], v=v[ok], a=a[ok])
+    tau, tau_g, _ = joint_loads(robot, s)
+    out = {}
+    for c, jnt in enumerate(config.joints):
+        u = jnt.force_unit
+        prefix = "tau" if u == "nm" else "f"
+        for key, arr in ((f"{prefix}_{jnt.name}_{u}", tau), (f"{prefix}_{jnt.name}_gravity_{u}", tau_g)):
+            full = np.full(T, np.nan)
+            full[ok] = arr[:, c]
+            out[key] = full if frames is None else full[np.clip(frames.astype(int), 0, T - 1)]
+    return out

@@ -43,9 +43,17 @@ from .gaps import (
     fill_gaps_lagrange,
     fill_gaps_linear,
     fill_gaps_with_covariance,
+    fill_gaps_with_weights,
 )
 from .rigid import RigidDistance, rigid_distance
-from .uncertainty import carry_nearest, composite_kernels, propagate_covariance, sd_from_covariance
+from .uncertainty import (
+    carry_nearest,
+    composite_kernels,
+    propagate_covariance,
+    propagate_covariance_exact,
+    sd_from_covariance,
+    segment_operators,
+)
 
 __all__ = [
     "MEASURED", "FILLED", "MISSING", "STATUS_NAMES",
@@ -55,4 +63,5 @@ __all__ = [
     "butterworth_sos", "dual_pass_cutoff", "filtfilt_padlen", "lowpass_butterworth", "winter_residual_cutoff",
     "central_differences", "derivative_status", "rigid_distance",
     "fill_gaps_with_covariance", "carry_nearest", "composite_kernels", "propagate_covariance", "sd_from_covariance",
+    "fill_gaps_with_weights", "propagate_covariance_exact", "segment_operators",
 ]

@@ -384,3 +384,102 @@ def _operator_rows(rows, cols, L, H, Lb, kern, operators) -> dict:
                 out[k][np.ix_(tail, cm)] = edge[k][np.ix_(rows[tail] - (L - Lb), cols[cm] - (L - Lb))]
                 out[k][np.ix_(tail, ~cm)] = 0.0
     return out
+
+
+# --------------------------------------------------------------------------------------
+# classes of samples, for coverage checks
+# --------------------------------------------------------------------------------------
+#: Sample classes of :func:`sample_classes`, in order of precedence (a sample takes the first that applies).
+SAMPLE_CLASSES = ("filled", "near_fill", "edge", "interior")
+
+#: Samples on each side of a filled sample that count as "near_fill".
+NEAR_FILL_SAMPLES = 20
+
+#: Edge zone in units of ``rate / cutoff`` samples (60 samples at 100 Hz and 5 Hz).
+EDGE_ZONE_PERIODS = 3.0
+
+
+def sample_classes(status, *, rate_hz, cutoff_hz, near_fill=NEAR_FILL_SAMPLES,
+                   edge_periods=EDGE_ZONE_PERIODS) -> np.ndarray:
+    """Class of every sample for per-class coverage: index into :data:`SAMPLE_CLASSES`, -1 = missing.
+
+    Each sample gets the first class that applies: 0 ``filled`` (its status is FILLED);
+    1 ``near_fill`` (within ``near_fill`` samples of a filled sample of the same channel);
+    2 ``edge`` (within ``edge_periods · rate_hz / cutoff_hz`` samples of the first or last
+    sample of its segment, a segment being a run of non-missing samples); 3 ``interior``.
+
+    Parameters
+    ----------
+    status : array_like of int, shape (T,) or (T, M)
+        MEASURED / FILLED / MISSING codes (time along axis 0).
+    rate_hz, cutoff_hz : float
+        Sampling rate and low-pass cut-off (Hz); ``cutoff_hz=None`` = no filter (edge zone
+        of ``edge_periods`` samples).
+    near_fill : int
+        Half-width of the ``near_fill`` zone (samples).
+    edge_periods : float
+        Edge zone, in periods of the cut-off.
+
+    Returns
+    -------
+    ndarray of int8, shape of ``status``
+
+    Notes
+    -----
+    For a quantity made from several channels (a joint from two markers) take the minimum
+    over the channels where all are non-missing: the first class that applies to any.
+    """
+    from mocap.core.vocabulary import FILLED, MISSING
+
+    s = np.asarray(status)
+    flat = s.reshape(s.shape[0], -1)
+    T = flat.shape[0]
+    rate = check_rate(rate_hz)
+    edge = int(np.ceil(edge_periods * (rate / float(cutoff_hz) if cutoff_hz else 1.0) - 1e-9))
+    t = np.arange(T)[:, None]
+
+    def distance_to(mask):
+        """Samples to the nearest True of each column (T + 1 where none)."""
+        big = 2 * T + 1
+        last = np.maximum.accumulate(np.where(mask, t, -big), axis=0)
+        nxt = np.minimum.accumulate(np.where(mask, t, big)[::-1], axis=0)[::-1]
+        return np.minimum(t - last, nxt - t)
+
+    present = flat != MISSING
+    filled = flat == FILLED
+    # segment ends: present samples whose neighbour (or the trial's end) is missing
+    before = np.vstack([np.zeros((1, flat.shape[1]), bool), present[:-1]])
+    after = np.vstack([present[1:], np.zeros((1, flat.shape[1]), bool)])
+    ends = present & (~before | ~after)
+    out = np.full(flat.shape, 3, dtype=np.int8)
+    out[distance_to(ends) < edge] = 2
+    out[distance_to(filled) <= int(near_fill)] = 1
+    out[filled] = 0
+    out[~present] = -1
+    return out.reshape(s.shape)
+
+
+def coverage_by_class(value, sd, truth, classes, *, k=1.96) -> dict:
+    """Share of samples with ``|value - truth| <= k sd``, per class of :func:`sample_classes`.
+
+    Parameters
+    ----------
+    value, sd, truth : array_like, same shape (T, ...)
+        Estimate, its standard deviation and the truth (same unit); NaN = not counted.
+    classes : array_like of int, shape (T, ...) broadcastable to ``value``
+        Class indices (:data:`SAMPLE_CLASSES`; -1 = not counted).
+    k : float
+        Coverage factor (1.96: 95 % for a normal error).
+
+    Returns
+    -------
+    dict of str -> (int, int)
+        ``{class name: (hits, n)}`` for every class in :data:`SAMPLE_CLASSES`.
+    """
+    v, s, tr = (np.asarray(a, dtype=float) for a in (value, sd, truth))
+    c = np.broadcast_to(np.asarray(classes), v.shape)
+    ok = np.isfinite(v) & np.isfinite(s) & np.isfinite(tr)
+    with np.errstate(invalid="ignore"):
+        hit = np.abs(v - tr) <= k * s
+    return {name: (int(np.sum(hit & ok & (c == i))), int(np.sum(ok & (c == i))))
+            for i, name in enumerate(SAMPLE_CLASSES)}

@@ -32,6 +32,7 @@ class TrialState:
     kinematics: object = None        # mocap.io.kinematics.Kinematics
     joints: dict | None = None
     cov_m2: np.ndarray | None = None          # (T, M, 3, 3) per-sample covariance after filling
+    fill_weights: object = None               # mocap.conditioning.gaps.FillWeights of that fill
     kinematics_cov: dict | None = None        # position/velocity/acceleration/jerk (T, M, 3, 3)
     position_kernel: np.ndarray | None = None  # the low-pass's impulse response (its noise correlation)
     position_sos: np.ndarray | None = None     # the low-pass's second-order sections (None: no filter)

@@ -145,17 +145,18 @@ def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path,
 
 def fill_with_covariance(state: TrialState, filled_kw: dict):
     """Gap filling with the prediction covariance; returns (filled, status) and sets state.cov_m2."""
-    from mocap.conditioning import fill_gaps_with_covariance
+    from mocap.conditioning import fill_gaps_with_weights
 
     m = state.markers3d
-    filled, status, cov = fill_gaps_with_covariance(m.points_m, m.covariance_m2, **filled_kw)
+    filled, status, cov, weights = fill_gaps_with_weights(m.points_m, m.covariance_m2, **filled_kw)
     state.cov_m2 = cov
+    state.fill_weights = weights
     return filled, status
 
 
 def kinematics_covariances(state: TrialState, v_status, a_status, j_status):
     """Propagate state.cov_m2 through the low-pass and the differences; None when off."""
-    from mocap.conditioning import MISSING, butterworth_sos, composite_kernels, propagate_covariance
+    from mocap.conditioning import MISSING, butterworth_sos, composite_kernels, propagate_covariance_exact
 
     if state.cov_m2 is None:
         return None
@@ -168,7 +169,11 @@ def kinematics_covariances(state: TrialState, v_status, a_status, j_status):
     position = state.filtered_m if state.filtered_m is not None else state.filled_m
     defined = {"position": np.isfinite(position).all(axis=-1), "velocity": v_status != MISSING,
                "acceleration": a_status != MISSING, "jerk": j_status != MISSING}
-    covs = propagate_covariance(state.cov_m2, kernels, defined=defined)
+    # the exact rows within a kernel half-width of a segment end or a filled sample, the
+    # filled samples' covariance with their neighbours carried through the fill's weights
+    segments = np.isfinite(state.filled_m).all(axis=-1)
+    covs = propagate_covariance_exact(state.cov_m2, kernels, rate_hz=state.rate_hz, sos=sos, segments=segments,
+                                      fill=state.fill_weights, defined=defined)
     state.kinematics_cov = covs
     state.position_kernel = kernels["position"]
     state.position_sos = sos
