@@ -136,3 +136,136 @@ def test_propagated_variances_stay_non_negative_over_a_wide_dynamic_range():
     assert np.isfinite(sd).all() and (sd >= 0).all()
     np.testing.assert_allclose(sd[100, 0], 0.1 * np.hanning(41)[20])        # the centre weight, exactly
     assert propagate_covariance(cov, {}) == {}
+
+
+# --------------------------------------------------------------------------------------
+# exact rows at segment ends and across filled gaps (issue 26)
+# --------------------------------------------------------------------------------------
+def _fill_matrix(nan_mask, T):
+    """The fill as a T × T matrix, by filling unit impulses (the fill is linear in the samples)."""
+    W = np.empty((T, T))
+    for i in range(T):
+        e = np.zeros(T)
+        e[i] = 1.0
+        e[nan_mask] = np.nan
+        W[:, i] = np.nan_to_num(fill_gaps_lagrange(e, rate_hz=RATE, max_gap_s=0.2)[0])
+    W[:, nan_mask] = 0.0                                 # missing samples are no input
+    return W
+
+
+def _series_with_gaps(T, gaps, seed=3):
+    from mocap.conditioning import fill_gaps_with_weights
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) / RATE
+    x = np.stack([np.sin(t), np.cos(2 * t), t], axis=1)[:, None] + rng.normal(size=(T, 1, 3)) * 1e-3
+    nan = np.zeros(T, bool)
+    for a, b in gaps:
+        nan[a:b] = True
+    x[nan] = np.nan
+    sd = 1e-3 * (1 + 0.5 * np.sin(t / 3))
+    cov = _diag_cov(np.repeat(sd[:, None, None] ** 2, 3, axis=2))
+    filled, status, fcov, weights = fill_gaps_with_weights(x, cov, rate_hz=RATE, max_gap_s=0.2)
+    return nan, sd, filled, status, fcov, weights
+
+
+@pytest.mark.parametrize("T, gaps", [(300, [(120, 135)]),                   # shorter than the edge block
+                                     (1200, [(300, 315), (600, 660), (900, 903)])])  # long segments, a split
+def test_exact_propagation_matches_the_full_operator_at_ends_and_across_filled_gaps(T, gaps):
+    """Var(y) = diag(G diag(σ²) Gᵀ), G = D · filtfilt · fill, each built here as a T × T matrix."""
+    from mocap.conditioning import filtfilt_padlen, propagate_covariance_exact
+
+    sos = butterworth_sos(rate_hz=RATE, cutoff_hz=5.0, order=4)
+    nan, sd, filled, status, fcov, weights = _series_with_gaps(T, gaps)
+    segments = np.isfinite(filled).all(axis=-1)
+    out = propagate_covariance_exact(fcov, composite_kernels(rate_hz=RATE, sos=sos), rate_hz=RATE, sos=sos,
+                                     segments=segments, fill=weights)
+    W = _fill_matrix(nan, T)
+    present = segments[:, 0]
+    edges = np.flatnonzero(np.diff(np.r_[0, present.astype(int), 0]))
+    checked = {"edge": 0, "filled": 0}
+    for s, e in zip(edges[::2], edges[1::2]):
+        A = signal.sosfiltfilt(sos, np.eye(e - s), axis=0, padtype="odd", padlen=filtfilt_padlen(sos))
+        for name, Op in zip(("position", "velocity", "acceleration", "jerk"),
+                            (A,) + central_differences(A, rate_hz=RATE)):
+            G = np.nan_to_num(Op) @ W[s:e]
+            exact = (G**2) @ sd**2
+            got = out[name][s:e, 0, 0, 0]
+            ok = np.isfinite(got)
+            assert ok.sum() >= (e - s) - 4
+            np.testing.assert_allclose(got[ok], exact[ok], rtol=1e-6)
+            near_end = np.zeros(e - s, bool)
+            near_end[:20] = near_end[-20:] = True
+            checked["edge"] += int((ok & near_end).sum())
+            checked["filled"] += int((ok & (status[s:e, 0] == FILLED)).sum())
+    assert checked["edge"] > 0 and checked["filled"] > 0
+
+
+def test_interior_kernel_alone_was_wrong_at_ends_and_in_filled_gaps():
+    """What the exact rows correct: the FFT kernel alone misses the odd padding and the fill's correlations."""
+    from mocap.conditioning import propagate_covariance_exact
+
+    sos = butterworth_sos(rate_hz=RATE, cutoff_hz=5.0, order=4)
+    nan, sd, filled, status, fcov, weights = _series_with_gaps(1200, [(300, 315), (600, 660)])
+    k = composite_kernels(rate_hz=RATE, sos=sos)
+    exact = propagate_covariance_exact(fcov, k, rate_hz=RATE, sos=sos, segments=np.isfinite(filled).all(axis=-1),
+                                       fill=weights)
+    naive = propagate_covariance(fcov, k)
+    ratio = np.sqrt(exact["velocity"][:, 0, 0, 0] / naive["velocity"][:, 0, 0, 0])
+    assert np.nanmax(ratio[1:10]) > 2.0                       # next to the trial's start
+    assert np.nanmax(ratio[661:670]) > 2.0                    # next to the long gap
+    pos = np.sqrt(exact["position"][300:315, 0, 0, 0] / naive["position"][300:315, 0, 0, 0])
+    assert pos.min() > 1.5                                     # inside the filled gap
+    np.testing.assert_allclose(ratio[400:520], 1.0, rtol=1e-4)  # interior: the kernel is the operator (trimmed at 1e-6)
+
+
+def test_exact_propagation_matches_monte_carlo_through_the_pipeline_functions():
+    """Fill, low-pass and differences applied to 4000 noisy copies: sample variances against the SDs."""
+    from mocap.conditioning import fill_gaps_with_weights, lowpass_butterworth, propagate_covariance_exact
+
+    rng = np.random.default_rng(11)
+    T, n = 400, 4000
+    sos = butterworth_sos(rate_hz=RATE, cutoff_hz=5.0, order=4)
+    sd = 1e-3
+    nan = np.zeros(T, bool)
+    nan[150:165] = True
+    x = rng.normal(size=(T, n, 3)) * sd
+    x[nan] = np.nan
+    cov = _diag_cov(np.full((T, n, 3), sd**2))
+    filled, _, fcov, weights = fill_gaps_with_weights(x[:, :1], cov[:, :1], rate_hz=RATE)
+    out = propagate_covariance_exact(fcov, composite_kernels(rate_hz=RATE, sos=sos), rate_hz=RATE, sos=sos,
+                                     segments=np.isfinite(filled).all(axis=-1), fill=weights)
+    xf, _ = fill_gaps_lagrange(x, rate_hz=RATE)
+    y = lowpass_butterworth(xf, rate_hz=RATE, cutoff_hz=5.0, order=4)
+    v = central_differences(y, rate_hz=RATE)[0]
+    for arr, name in ((y, "position"), (v, "velocity")):
+        for t in (1, 3, 8, 150, 157, 170, 398):
+            mc = np.var(arr[t, :, 0])
+            assert out[name][t, 0, 0, 0] == pytest.approx(mc, rel=0.1), (name, t)   # 4000 draws: 2.2 % SE
+
+
+def test_fill_weights_reproduce_the_filled_values():
+    nan, sd, filled, status, fcov, w = _series_with_gaps(300, [(120, 135), (200, 203)])
+    np.testing.assert_allclose(w.weights.sum(axis=1), 1.0, atol=1e-12)     # a constant is filled exactly
+    rebuilt = np.einsum("fn,fnd->fd", w.weights, filled[w.neighbour_frames, 0])
+    np.testing.assert_allclose(rebuilt, filled[w.frame, 0], atol=1e-12)
+    assert (status[w.frame, 0] == FILLED).all() and set(w.frame) == set(np.flatnonzero(nan))
+
+
+def test_sample_classes_take_the_first_that_applies():
+    from mocap.conditioning.uncertainty import SAMPLE_CLASSES, coverage_by_class, sample_classes
+
+    T = 400
+    st = np.zeros((T, 2), np.int8)
+    st[200:205, 0] = FILLED
+    st[300:340, 1] = 2                                     # missing: two segments
+    c = sample_classes(st, rate_hz=100.0, cutoff_hz=5.0)
+    assert SAMPLE_CLASSES == ("filled", "near_fill", "edge", "interior")
+    assert (c[200:205, 0] == 0).all()
+    assert (c[180:200, 0] == 1).all() and (c[205:225, 0] == 1).all() and c[179, 0] == 3 and c[225, 0] == 3
+    assert (c[:60, 0] == 2).all() and c[60, 0] == 3 and (c[T - 60:, 0] == 2).all() and c[T - 61, 0] == 3
+    assert (c[240:300, 1] == 2).all() and c[239, 1] == 3 and (c[340:, 1] == 2).all()
+    assert (c[300:340, 1] == -1).all()
+    cov = coverage_by_class(np.zeros(T), np.ones(T), np.where(np.arange(T) < 100, 3.0, 0.5), c[:, 0])
+    assert cov["edge"] == (60, 120)                        # the first 60 are off by 3σ
+    assert cov["interior"] == (T - 120 - 45 - 40, T - 120 - 45) and cov["filled"] == (5, 5)
