@@ -88,3 +88,35 @@ def test_a_trial_too_short_for_the_trocar_blocks_still_runs(tmp_path):
     assert any("pixel noise only" in w for w in q["warnings"])
     cov = np.asarray(q["rcm"]["trocar_cov_m2"])
     assert cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+@pytest.mark.slow
+def test_coverage_holds_in_each_class_of_sample(tmp_path):
+    """Filled samples, their neighbours and segment ends are covered like interior ones.
+
+    Eight 20 s sessions with six filled windows and three long ones (segment ends) each.
+    Velocity and the angles: their error is mostly the pixel noise, redrawn every few
+    tenths of a second, so eight sessions pin the share to a few percent (the propagation by
+    the interior kernel alone gave velocity 81 % / 88 % / 89 % on filled / next to a fill /
+    at segment ends, and φ1 77 % on filled samples, on 32 sessions).
+    """
+    from uncertainty_harness import trial_coverage_by_class, write_class_coverage_pipeline
+
+    totals = {}
+    for seed in range(8):
+        root = tmp_path / f"c{seed}"
+        session = make_calibrated_session(root, seed=1000 + seed, duration_s=20.0, n_short_windows=6,
+                                          n_long_windows=3, edge_windows=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = run_trial(load_pipeline(write_class_coverage_pipeline(root / "p.toml")), root / "trial_01",
+                          force=True)
+        assert r.status == "ok", r.reason
+        for q, by in trial_coverage_by_class(root / "trial_01", session.trials[0]).items():
+            for c, (hit, n) in by.items():
+                h0, n0 = totals.get((q, c), (0, 0))
+                totals[(q, c)] = (h0 + hit, n0 + n)
+    for q in ("velocity", "phi1", "phi2"):
+        for c in ("filled", "near_fill", "edge", "interior"):
+            hit, n = totals[(q, c)]
+            assert n > 300 and 0.90 <= hit / n <= 0.985, (q, c, hit / n, n)
