@@ -4,7 +4,9 @@ Run from the repository root:
 
     .venv/bin/python bench/pipeline.py [--minutes 10] [--session DIR] [--methods servo,RK45]
 
-``--methods servo,servo-nounc`` compares the default with the uncertainty switched off.
+``--methods servo,servo-nounc`` compares the default with the uncertainty switched off and
+prints the ratio with / without (wall and CPU, whole pipeline, same process; issue 26's
+target is <= 1.35; add ``--warm`` so that neither run pays the first imports).
 
 Makes a synthetic session with one trial of the given length at 100 Hz (``mocap synth DIR
 --duration 600 --trials 1``, then ``mocap calibrate``), unless ``--session`` names one
@@ -178,6 +180,13 @@ def main():
             tot = {m: sum(results[m][idx].values()) for m in methods}
             print(f"{'whole pipeline':18s}" + "".join(f"{tot[m]:14.2f}" for m in methods)
                   + "".join(f"{tot[m] / tot[first]:14.1f}" for m in methods[1:]))
+        for m in methods:                       # what the uncertainty costs: with / without, same process
+            if f"{m}-nounc" in results:
+                w_on, w_off = results[m][2], results[f"{m}-nounc"][2]
+                c_on, c_off = sum(results[m][4].values()), sum(results[f"{m}-nounc"][4].values())
+                print(f"uncertainty ({m}): whole pipeline with / without uncertainty = {w_on / w_off:.3f} wall "
+                      f"({w_on:.2f} / {w_off:.2f} s), {c_on / c_off:.3f} CPU ({c_on:.2f} / {c_off:.2f} s); "
+                      "target <= 1.35")
         print("figure worker (a second process drawing the report's figures during the run), CPU s: "
               + ", ".join(f"{m} {WORKER_CPU.get(m, 0.0):.2f}" for m in methods))
         for m in methods:
