@@ -688,7 +688,7 @@ def _norm_bias_eb(norm_measured, var_per_axis, *, n_iter=300) -> np.ndarray:
     return out
 
 
-def _edge_gains(n, sos, noise_kernel, cache) -> tuple:
+def _edge_gains(n, sos, noise_kernel, cache, *, with_position=False) -> tuple:
     """Noise-variance gains of a step and of a velocity sample near the ends of one segment.
 
     ``sosfiltfilt`` pads a segment with its odd extension, so within about a kernel width of
@@ -703,8 +703,15 @@ def _edge_gains(n, sos, noise_kernel, cache) -> tuple:
     Returns
     -------
     (ndarray, ndarray)
-        Shapes (n − 1,) for the steps and (n,) for the velocity, dimensionless.
+        Shapes (n − 1,) for the steps and (n,) for the velocity, dimensionless; with
+        ``with_position`` a third, (n,): a filtered position's gain ``Σ_j H[k, j]² / Σ h²``.
     """
+    out = _edge_gains3(n, sos, noise_kernel, cache)
+    return out if with_position else out[:2]
+
+
+def _edge_gains3(n, sos, noise_kernel, cache) -> tuple:
+    """The three gains of :func:`_edge_gains` (steps, velocity, position)."""
     from scipy import signal
 
     from mocap.conditioning.filters import filtfilt_padlen
@@ -715,24 +722,26 @@ def _edge_gains(n, sos, noise_kernel, cache) -> tuple:
     half = max(500, 4 * len(h))                 # the ends do not see each other beyond this
     m = min(n, 2 * half)
     if m <= filtfilt_padlen(np.atleast_2d(sos)):  # too short to filter (kept unfiltered): no edge gains
-        cache[n] = (np.ones(n - 1), np.ones(n))
+        cache[n] = (np.ones(n - 1), np.ones(n), np.ones(n))
         return cache[n]
     if ("m", m) not in cache:                  # every segment longer than 2 half shares this one
         H = signal.sosfiltfilt(np.atleast_2d(sos), np.eye(m), axis=0)
         hv = np.gradient(np.concatenate([np.zeros(2), h, np.zeros(2)]))
         cache["m", m] = (np.sum(np.diff(H, axis=0) ** 2, axis=1)
                          / np.sum(np.diff(np.concatenate([[0.0], h, [0.0]])) ** 2),
-                         np.sum(np.gradient(H, axis=0) ** 2, axis=1) / np.sum(hv * hv))
-    step, vel = cache["m", m]
+                         np.sum(np.gradient(H, axis=0) ** 2, axis=1) / np.sum(hv * hv),
+                         np.sum(H * H, axis=1) / np.sum(h * h))
+    step, vel, pos = cache["m", m]
     if m < n:
         step = np.concatenate([step[:half], np.ones(n - 1 - 2 * half + 1), step[-(half - 1):]])
         vel = np.concatenate([vel[:half], np.ones(n - 2 * half), vel[-half:]])
-    cache[n] = (step, vel)
+        pos = np.concatenate([pos[:half], np.ones(n - 2 * half), pos[-half:]])
+    cache[n] = (step, vel, pos)
     return cache[n]
 
 
 def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2, noise_kernel, status=None,
-                      sos=None) -> dict:
+                      sos=None, exact_edges=False) -> dict:
     """Expected excess of the path length and the mean speed caused by the tip's noise.
 
     Noise adds length: ``E‖s + η‖ > ‖s‖`` for every step s, and the more so the slower the
@@ -760,6 +769,10 @@ def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2,
     status : array_like of int, shape (T,), optional
     sos : array_like, shape (n_sections, 6), optional
         The low-pass's second-order sections; None = no edge gains.
+    exact_edges : bool, default False
+        The covariances already hold the segment ends' exact variances
+        (:func:`~mocap.conditioning.uncertainty.propagate_covariance_exact`): the velocity
+        then takes no edge gain, and a step the ratio of its gain to the position's.
 
     Returns
     -------
@@ -782,9 +795,18 @@ def metric_noise_bias(tip_m, *, rate_hz, noise_cov_m2, velocity_noise_cov_m2_s2,
         cache = {}
         for s, e in valid_segments(valid):
             if e - s >= 2:
-                g_step, g_vel = _edge_gains(e - s, sos, h, cache)
-                step_var[s:e - 1] *= g_step
-                tr_v[s:e] *= g_vel
+                g_step, g_vel, g_pos = _edge_gains(e - s, sos, h, cache, with_position=True)
+                if exact_edges:             # the position's own gain is in tr_p already
+                    step_var[s:e - 1] *= g_step / (0.5 * (g_pos[1:] + g_pos[:-1]))
+                    # the speed's one-sided end samples have no central-difference variance:
+                    # their neighbour's, times the ratio of the one-sided to the central gain
+                    if e - s >= 3:
+                        for end, nxt in ((s, s + 1), (e - 1, e - 2)):
+                            if not np.isfinite(tr_v[end]):
+                                tr_v[end] = tr_v[nxt] * g_vel[end - s] / g_vel[nxt - s]
+                else:
+                    step_var[s:e - 1] *= g_step
+                    tr_v[s:e] *= g_vel
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)
     pl_bias = float(np.nansum(_norm_bias_eb(step, step_var)))
     spd = np.linalg.norm(_segment_gradient(p, rate), axis=1)

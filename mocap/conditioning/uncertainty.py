@@ -200,7 +200,7 @@ def segment_operators(length, *, rate_hz, sos=None) -> dict:
     -------
     dict of str -> ndarray, shape (L, L)
         ``A[t, i]`` = response at sample t to a unit impulse at sample i (units 1, 1/s,
-        1/s², 1/s³); rows where a derivative is undefined are 0.
+        1/s², 1/s³); NaN rows where a derivative is undefined (its stencil leaves the segment).
     """
     from scipy import signal
 
@@ -214,7 +214,7 @@ def segment_operators(length, *, rate_hz, sos=None) -> dict:
     else:
         F = eye
     v, a, j = central_differences(F, rate_hz=rate_hz)
-    return {k: np.nan_to_num(x) for k, x in zip(KERNEL_NAMES, (F, v, a, j))}
+    return dict(zip(KERNEL_NAMES, (F, v, a, j)))
 
 
 def _runs(mask):

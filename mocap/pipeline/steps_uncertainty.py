@@ -379,7 +379,8 @@ def metric_sds(state: TrialState, tip_status, metrics) -> dict:
                                      calibration_sensitivity=j.get("tip_calibration_sensitivity"))
     out.update(metric_noise_bias(j["tip_m"], rate_hz=state.rate_hz, noise_cov_m2=j["tip_noise_cov_m2"],
                                  velocity_noise_cov_m2_s2=j["tip_velocity_noise_cov_m2_s2"],
-                                 noise_kernel=state.position_kernel, status=tip_status, sos=state.position_sos))
+                                 noise_kernel=state.position_kernel, status=tip_status, sos=state.position_sos,
+                                 exact_edges=True))
     out.update(corrected_metrics({**out, **metrics}))
     return out
 

@@ -142,3 +142,31 @@ def test_noise_bias_with_edge_gains_handles_segments_too_short_to_filter():
     assert np.all(step == 1) and np.all(vel == 1)
     step, vel = _edge_gains(580, sos, h, {})
     assert step[0] > 2 and step[-1] > 2 and abs(step[290] - 1) < 0.05   # odd padding: noisier ends, interior 1
+
+
+def test_noise_bias_from_exact_edge_covariances_counts_the_edges_once():
+    """Given the exact edge variances (propagate_covariance_exact), ``exact_edges=True`` gives
+    what the interior kernel's variances with the edge gains gave (the gains are not applied twice)."""
+    from mocap.conditioning import propagate_covariance, propagate_covariance_exact
+    from mocap.conditioning.metrics import metric_noise_bias
+
+    sos = butterworth_sos(rate_hz=RATE, cutoff_hz=5.0, order=4)
+    k = composite_kernels(rate_hz=RATE, sos=sos)
+    T = 1500
+    p = _path(T)
+    p[700:760] = np.nan                                            # two segments, four ends
+    cov = np.full((T, 1, 3, 3), np.nan)
+    cov[np.isfinite(p).all(axis=1), 0] = np.eye(3) * 1e-8
+    seg = np.isfinite(cov).all(axis=(-1, -2))
+    exact = propagate_covariance_exact(cov, k, rate_hz=RATE, sos=sos, segments=seg)
+    naive = propagate_covariance(cov, k)
+    kw = dict(rate_hz=RATE, noise_kernel=k["position"], sos=sos)
+    old = metric_noise_bias(p, noise_cov_m2=naive["position"][:, 0], velocity_noise_cov_m2_s2=naive["velocity"][:, 0],
+                            **kw)
+    new = metric_noise_bias(p, noise_cov_m2=exact["position"][:, 0], velocity_noise_cov_m2_s2=exact["velocity"][:, 0],
+                            exact_edges=True, **kw)
+    twice = metric_noise_bias(p, noise_cov_m2=exact["position"][:, 0],
+                              velocity_noise_cov_m2_s2=exact["velocity"][:, 0], **kw)
+    for key in ("path_length_noise_bias_m", "mean_speed_noise_bias_m_s"):
+        assert new[key] == pytest.approx(old[key], rel=0.03), key
+    assert twice["mean_speed_noise_bias_m_s"] > 1.02 * old["mean_speed_noise_bias_m_s"]
