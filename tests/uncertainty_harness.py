@@ -165,7 +165,8 @@ def trial_coverage_by_class(trial_dir, trial, *, cutoff_hz=5.0) -> dict:
         tq = pd.read_csv(torques)
         sd_cols = [c for c in tq.columns if "_sd_" in c]
         if sd_cols:
-            truth_tau = torque_truth(ik, R, rate, frames=tq["frame"].to_numpy() if "frame" in tq else None)
+            truth_tau = torque_truth(ik, R, rate, frames=tq["frame"].to_numpy() if "frame" in tq else None,
+                                     missing=(status == MISSING).any(axis=1))
             for c in sd_cols:
                 name = c.replace("_sd_", "_")
                 if name in tq and name in truth_tau:
@@ -182,31 +183,43 @@ def _frame_classes(jcls, table):
     return np.where((f >= 0) & (f < len(jcls)), jcls[np.clip(f, 0, len(jcls) - 1)], -1)
 
 
-def torque_truth(ik, R_lab_rcm, rate_hz, *, frames=None, gravity_lab_m_s2=(0.0, 0.0, -9.81)) -> dict:
-    """Inverse dynamics of the shipped RCM robot along the true joints (the IK of the filtered
-    true markers), their rates by the same central differences: ``{torques.csv column: (T,)}``."""
+def torque_truth(ik, R_lab_rcm, rate_hz, *, frames=None, missing=None, gravity_lab_m_s2=(0.0, 0.0, -9.81)) -> dict:
+    """The shipped RCM robot's loads along the true joints: ``{torques.csv column: (n,)}``.
+
+    The IK of the filtered true markers, missing where the data is (``missing``, (T,)), its
+    rates by the same central differences as the rcm stage, the same gap bridging and inverse
+    dynamics as the dynamics stage (``simulate=False``), gravity in the run's RCM frame; at
+    ``frames`` (default every frame kept).
+    """
+    import pandas as pd
+
     from mocap.conditioning import central_differences
     from mocap.io.robot import load_robot_config
-    from mocap.robot.dynamics import JointSamples, build_robot, joint_loads
+    from mocap.pipeline.steps_robot import prepare_joint_inputs
+    from mocap.robot.dynamics import run_dynamics
 
-    config = load_robot_config("rcm")
+    cfg = load_robot_config("rcm")
     q = np.stack([ik.phi1_rad, ik.phi2_rad, ik.s3_m], axis=1)
-    q[:, 0] = np.unwrap(q[:, 0])
-    v, a, _ = central_differences(q, rate_hz=rate_hz)
-    ok = np.isfinite(q).all(axis=1) & np.isfinite(v).all(axis=1) & np.isfinite(a).all(axis=1)
+    if missing is not None:
+        q[np.asarray(missing, bool)] = np.nan
+    dq, ddq, _ = central_differences(q, rate_hz=rate_hz)
     T = len(q)
-    robot = build_robot(config)
-    g = np.asarray(R_lab_rcm).T @ np.asarray(gravity_lab_m_s2, dtype=float)
-    if hasattr(robot, "set_gravity"):
-        robot.set_gravity(g)
-    s = JointSamples(frame=np.arange(T)[ok], time_s=np.arange(T)[ok] / rate_hz, q=q[ok], v=v[ok], a=a[ok])
-    tau, tau_g, _ = joint_loads(robot, s)
+    cols = {"frame": np.arange(T), "time_s": np.arange(T) / rate_hz}
+    for c, (name, unit) in enumerate((("phi1", "rad"), ("phi2", "rad"), ("s3", "m"))):
+        cols[f"{name}_{unit}"], cols[f"{name}_{unit}_s"], cols[f"{name}_{unit}_s2"] = q[:, c], dq[:, c], ddq[:, c]
+    df, _ = prepare_joint_inputs(pd.DataFrame(cols), [j.position_column for j in cfg.joints], gaps="bridge")
+    g = np.asarray(R_lab_rcm, float).T @ np.asarray(gravity_lab_m_s2, float)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torques = run_dynamics(df, cfg, gravity_m_s2=g, simulate=False)[0]
+    fr = df["frame"].to_numpy().astype(int)
+    want = fr if frames is None else np.asarray(frames).astype(int)
+    pos = np.searchsorted(fr, want)
+    found = (pos < len(fr)) & (fr[np.clip(pos, 0, len(fr) - 1)] == want)
     out = {}
-    for c, jnt in enumerate(config.joints):
-        u = jnt.force_unit
-        prefix = "tau" if u == "nm" else "f"
-        for key, arr in ((f"{prefix}_{jnt.name}_{u}", tau), (f"{prefix}_{jnt.name}_gravity_{u}", tau_g)):
-            full = np.full(T, np.nan)
-            full[ok] = arr[:, c]
-            out[key] = full if frames is None else full[np.clip(frames.astype(int), 0, T - 1)]
+    for c in torques.columns:
+        if c in ("frame", "time_s") or not np.issubdtype(torques[c].dtype, np.number):
+            continue
+        v = torques[c].to_numpy(float)
+        out[c] = np.where(found, v[np.clip(pos, 0, len(fr) - 1)], np.nan)
     return out
