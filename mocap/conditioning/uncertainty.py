@@ -314,52 +314,49 @@ def propagate_covariance_exact(covariance, kernels, *, rate_hz, sos=None, segmen
         starts, stops = _runs(seg_mask[:, m])
         for s, e in zip(starts, stops):
             L = int(e - s)
-            in_seg = (fr_m >= s) & (fr_m < e)
-            fidx = on_m[in_seg]                         # filled samples of this segment (rows of fill)
-            ffr = f_frame[fidx] - s
+            fidx = on_m[(fr_m >= s) & (fr_m < e)]       # filled samples of this segment (rows of fill)
+            Sig = base[s:e, m].reshape(L, 9)            # at filled samples: the prediction covariance
+            # 1. rows whose filter row is not the kernel: whole rows (the segment, or its ends)
             if L <= Lb:
-                clusters = [[0, L]]
+                blocks = [(np.arange(L), np.arange(L))]
             else:
-                zones = [(0, H), (L - H, L)]
-                if fidx.size:
-                    gs, ge = _runs(np.isin(np.arange(L), ffr))
-                    zones += [(max(0, a - H), min(L, b + H)) for a, b in zip(gs, ge)]
-                clusters = _merge(zones)
-            for r0, r1 in clusters:
-                c0, c1 = max(0, r0 - H), min(L, r1 + H)
-                here = (ffr >= c0) & (ffr < c1)
+                blocks = [(np.arange(H), np.arange(2 * H)), (np.arange(L - H, L), np.arange(L - 2 * H, L))]
+            for rows, cols in blocks:
+                for name, A in _operator_rows(rows, cols, L, H, Lb, kern, operators).items():
+                    _put(out[name], s + rows, m, (A * A) @ Sig[cols])
+            if not fidx.size:
+                continue
+            # 2. rows within H of a filled sample: replace each filled column by its weights on
+            # the measured neighbours, Cov += -A_F² Σ̃_F + Σ_N (2 A_N C_N + C_N²) Σ_N with C = A_F W
+            ffr = f_frame[fidx] - s
+            gs, ge = _runs(np.isin(np.arange(L), ffr))
+            for r0, r1 in _merge([(max(0, a - H), min(L, b + H)) for a, b in zip(gs, ge)]):
+                here = (ffr >= r0 - H) & (ffr < r1 + H)
                 fsel = fidx[here]
-                if fsel.size:
-                    nb = f_nb[fsel] - s
-                    c0 = min(c0, int(nb.min()))
-                    c1 = max(c1, int(nb.max()) + 1)
-                    c0, c1 = max(c0, 0), min(c1, L)
+                fc = f_frame[fsel] - s
+                nb = f_nb[fsel] - s
+                ok = (nb >= 0) & (nb < L) & (f_w[fsel] != 0)
+                ncol = np.unique(nb[ok])
+                W = np.zeros((fsel.size, ncol.size))
+                np.add.at(W, (np.broadcast_to(np.arange(fsel.size)[:, None], nb.shape)[ok],
+                              np.searchsorted(ncol, nb[ok])), f_w[fsel][ok])
                 rows = np.arange(r0, r1)
-                cols = np.arange(c0, c1)
-                blocks = _operator_rows(rows, cols, L, H, Lb, kern, operators)
-                Sig = base[s + c0:s + c1, m].reshape(c1 - c0, 9)
-                if fsel.size:
-                    fc = f_frame[fsel] - s - c0
-                    nbl = f_nb[fsel] - s - c0
-                    ok = (nbl >= 0) & (nbl < c1 - c0)
-                    Wm = np.zeros((fsel.size, c1 - c0))
-                    np.add.at(Wm, (np.repeat(np.arange(fsel.size), nbl.shape[1]), np.clip(nbl, 0, c1 - c0 - 1).ravel()),
-                              np.where(ok, f_w[fsel], 0.0).ravel())
-                for name, A in blocks.items():
-                    if fsel.size:
-                        Af = A[:, fc]
-                        G = A.copy()
-                        G[:, fc] = 0.0
-                        G += Af @ Wm
-                        res = (G * G) @ Sig
-                        if q is not None:
-                            res += (Af * Af) @ q[fsel].reshape(-1, 9)
-                    else:
-                        res = (A * A) @ Sig
-                    res = res.reshape(-1, 3, 3)
+                cols = np.concatenate([fc, ncol])
+                for name, A in _operator_rows(rows, cols, L, H, Lb, kern, operators).items():
+                    AF, AN = A[:, :fc.size], A[:, fc.size:]
+                    C = AF @ W
+                    corr = (2.0 * AN * C + C * C) @ Sig[ncol] - (AF * AF) @ Sig[fc]
+                    if q is not None:
+                        corr += (AF * AF) @ q[fsel].reshape(-1, 9)
                     tgt = out[name][s + r0:s + r1, m]
-                    out[name][s + r0:s + r1, m] = np.where(np.isfinite(tgt), res, np.nan)
+                    out[name][s + r0:s + r1, m] = tgt + corr.reshape(-1, 3, 3)
     return out
+
+
+def _put(target, frames, m, values):
+    """``target[frames, m] = values`` (n, 9) where the target is defined (finite)."""
+    old = target[frames, m]
+    target[frames, m] = np.where(np.isfinite(old), values.reshape(-1, 3, 3), np.nan)
 
 
 def _operator_rows(rows, cols, L, H, Lb, kern, operators) -> dict:
