@@ -719,7 +719,9 @@ def _edge_gains3(n, sos, noise_kernel, cache) -> tuple:
     if n in cache:
         return cache[n]
     h = np.asarray(noise_kernel, dtype=float)
-    half = max(500, 4 * len(h))                 # the ends do not see each other beyond this
+    # the ends do not see each other beyond this: 2 kernel lengths (a kernel is trimmed where
+    # |h| < 1e-6 of its peak) give the same gains as 4 to 1e-12, at a quarter of the m x m work
+    half = max(250, 2 * len(h))
     m = min(n, 2 * half)
     if m <= filtfilt_padlen(np.atleast_2d(sos)):  # too short to filter (kept unfiltered): no edge gains
         cache[n] = (np.ones(n - 1), np.ones(n), np.ones(n))
