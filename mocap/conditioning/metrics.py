@@ -21,6 +21,7 @@ derivatives amplifies measurement noise.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -653,8 +654,6 @@ def _norm_bias_eb(norm_measured, var_per_axis, *, n_iter=300) -> np.ndarray:
     ndarray, shape (N,)
         The expected excess of each sample, in the unit of ``norm_measured``; NaN where it is.
     """
-    from scipy import stats
-
     x = np.asarray(norm_measured, dtype=float)
     var = np.asarray(var_per_axis, dtype=float)
     out = _norm_bias(x, var)                                   # the plug-in: for z > 30 and σ = 0
@@ -664,14 +663,8 @@ def _norm_bias_eb(norm_measured, var_per_axis, *, n_iter=300) -> np.ndarray:
     use = np.isfinite(z) & (sigma > 0) & (z <= _EB_ZMAX)
     if use.sum() < 20:
         return out
-    edges = np.arange(0.0, _EB_ZMAX + _EB_BIN, _EB_BIN)
-    zc = 0.5 * (edges[1:] + edges[:-1])
+    edges, zc, like = _eb_likelihood()
     counts = np.histogram(z[use], bins=edges)[0].astype(float)
-    lam = _EB_GRID[None]
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore", under="ignore"):
-        like = np.where(lam > 0, 2 * zc[:, None] * stats.ncx2.pdf(zc[:, None] ** 2, 3, lam**2),
-                        2 * zc[:, None] * stats.chi2.pdf(zc[:, None] ** 2, 3))
-    like = np.nan_to_num(like)
     w = np.full(len(_EB_GRID), 1.0 / len(_EB_GRID))           # EM from uniform weights, stopped early:
     keep = counts > 0                                          # see the docstring
     L, c = like[keep], counts[keep] / counts.sum()
@@ -687,6 +680,27 @@ def _norm_bias_eb(norm_measured, var_per_axis, *, n_iter=300) -> np.ndarray:
     out[use] = sigma[use] * b_z
     return out
 
+
+@functools.lru_cache(maxsize=1)
+def _eb_likelihood() -> tuple:
+    """Bin edges (B + 1,) and centres (B,) of z and the likelihood (B, len(_EB_GRID)) of each
+    bin centre under each λ of the grid: the density of ‖λe + Z‖ (Z ~ N(0, I₃)) at z.
+
+    The same for every call (the grids are fixed), and its noncentral χ² densities are most
+    of :func:`_norm_bias_eb`'s cost, so it is made once per process (read-only arrays).
+    """
+    from scipy import stats
+
+    edges = np.arange(0.0, _EB_ZMAX + _EB_BIN, _EB_BIN)
+    zc = 0.5 * (edges[1:] + edges[:-1])
+    lam = _EB_GRID[None]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore", under="ignore"):
+        like = np.where(lam > 0, 2 * zc[:, None] * stats.ncx2.pdf(zc[:, None] ** 2, 3, lam**2),
+                        2 * zc[:, None] * stats.chi2.pdf(zc[:, None] ** 2, 3))
+    like = np.nan_to_num(like)
+    for a in (edges, zc, like):
+        a.setflags(write=False)
+    return edges, zc, like
 
 def _edge_gains(n, sos, noise_kernel, cache, *, with_position=False) -> tuple:
     """Noise-variance gains of a step and of a velocity sample near the ends of one segment.
