@@ -184,9 +184,12 @@ def main():
             if f"{m}-nounc" in results:
                 w_on, w_off = results[m][2], results[f"{m}-nounc"][2]
                 c_on, c_off = sum(results[m][4].values()), sum(results[f"{m}-nounc"][4].values())
+                # the report's figures are drawn by the worker or, when it is late, by the report
+                # stage itself: only the sum of both is the same work from run to run
+                k_on, k_off = c_on + WORKER_CPU.get(m, 0.0), c_off + WORKER_CPU.get(f"{m}-nounc", 0.0)
                 print(f"uncertainty ({m}): whole pipeline with / without uncertainty = {w_on / w_off:.3f} wall "
-                      f"({w_on:.2f} / {w_off:.2f} s), {c_on / c_off:.3f} CPU ({c_on:.2f} / {c_off:.2f} s); "
-                      "target <= 1.35")
+                      f"({w_on:.2f} / {w_off:.2f} s), {c_on / c_off:.3f} CPU ({c_on:.2f} / {c_off:.2f} s), "
+                      f"{k_on / k_off:.3f} CPU with the figure worker ({k_on:.2f} / {k_off:.2f} s); target <= 1.35")
         print("figure worker (a second process drawing the report's figures during the run), CPU s: "
               + ", ".join(f"{m} {WORKER_CPU.get(m, 0.0):.2f}" for m in methods))
         for m in methods:
