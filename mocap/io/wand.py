@@ -29,6 +29,9 @@ WAND_FILES = ("wand_xypts.csv", "points2d.csv")
 BACKGROUND_FILE = "background_xypts.csv"
 AXIS_FILE = "axis_xypts.csv"
 INTRINSICS = ("refine", "fixed")
+#: The tables of calib.toml and their keys (docs/formats.md); anything else is refused.
+CALIB_KEYS = {"wand": ("length_m", "markers"), "cameras": ("image_size_px", "camera_profile", "intrinsics"),
+              "frame": ("axes", "origin_m"), "dltdv": ("image_height_px",)}
 
 
 @dataclass(frozen=True)
@@ -138,9 +141,15 @@ def read_wand_folder(folder) -> WandFolder:
         raise InputFileError(cfg_path, "missing: a wand-only calibration needs calib.toml with [wand] length_m and "
                                        "[cameras] image_size_px (or camera_profile)")
     cfg = read_toml(cfg_path)
-    for table in ("wand", "cameras", "frame", "dltdv"):
-        if table in cfg and not isinstance(cfg[table], dict):
+    for table, value in cfg.items():
+        if table not in CALIB_KEYS:
+            raise InputFileError(cfg_path, f"unknown table [{table}] (expected {', '.join(CALIB_KEYS)})", field=table)
+        if not isinstance(value, dict):
             raise InputFileError(cfg_path, "expected a table", field=table)
+        for key in value:
+            if key not in CALIB_KEYS[table]:
+                raise InputFileError(cfg_path, f"unknown key (expected one of {', '.join(CALIB_KEYS[table])})",
+                                     field=f"{table}.{key}")
     wand = cfg.get("wand", {})
     if "length_m" not in wand:
         raise InputFileError(cfg_path, "missing: the wand's length (distance between its two markers), metres",

@@ -403,6 +403,9 @@ def _folder(tmp_path, toml, *, n=60):
     ("[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [1280, 1024]\n", "frame.axes"),
     ("[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [1280, 1024]\n[frame]\naxes = \"origin,+x,+y\"\n"
      "origin_m = [0.5, 0.5]\n", "frame.origin_m"),
+    ("[wand]\nlength_m = 0.5\n[cameras]\nimage_size_px = [1280, 1024]\ncamera_profle = \"p.txt\"\n",
+     "cameras.camera_profle"),
+    ("[wand]\nlength_m = 0.5\n[camera]\nimage_size_px = [1280, 1024]\n", "camera"),
 ])
 def test_bad_calib_toml_is_one_line_naming_the_field(tmp_path, toml, field):
     from mocap.core.errors import InputFileError
