@@ -275,7 +275,9 @@ def wand_only_timing(n_frames=500):
     w = make_wand_calibration(s.cameras, seed=1, n_frames=n_frames)
     _, bw, bc = timed(lambda: cube(s, loo=True))
     res, ww, wc = timed(lambda: _wand_only(s, w, model="brown"))
-    print(f"\nwand only: 4 cameras x {n_frames} wand frames, Brown (k1), {res.extra['nfev']} evaluations: "
+    kept = ",".join(res.distortion_terms) or "none"
+    print(f"\nwand only: 4 cameras x {n_frames} wand frames, Brown (k1 asked, kept: {kept}; the distortion test "
+          f"and any redo included), {res.extra['nfev']} evaluations: "
           f"{ww:.2f} s wall, {wc:.2f} s CPU; baseline cube-only DLT with leave-one-out {bw:.3f} s wall, "
           f"{bc:.3f} s CPU ({ww / bw:.0f} x baseline wall, {wc / bc:.0f} x CPU); target <= 30 s: "
           f"{'met' if ww <= 30 else 'MISSED'}")
@@ -290,7 +292,7 @@ def wand_only_accuracy(seeds, n_frames=500, k1=0.0):
           "ratio raw to the true cameras on the axis points (target <= 1.05); wand score, and what the "
           "0.5 px noise predicts through the true cameras")
     print(f"{'seed':>4} | {'wand brown':>13} | {'true on axes':>13} | ratio | shape ratio | score | predicted | "
-          "ratio | dropped | s wall")
+          "ratio | dropped | terms | s wall")
     for seed in seeds:
         s = make_session(seed=seed, duration_s=10.0, distortion_k1=k1)
         w = make_wand_calibration(s.cameras, seed=seed, n_frames=n_frames)
@@ -303,7 +305,7 @@ def wand_only_accuracy(seeds, n_frames=500, k1=0.0):
         pred = 100.0 * predicted_length_sd(tc, X, w.uv_px[:, ok], w.pixel_noise_px) / w.length_m
         print(f"{seed:>4} | {ew[0]:6.3f}/{ew[1]:6.3f} | {et[0]:6.3f}/{et[1]:6.3f} | {ew[0] / et[0]:.3f} | "
               f"{ew[1] / et[1]:.3f} | {res.wand_score:.4f} | {pred:.4f} | {res.wand_score / pred:.3f} | "
-              f"{len(res.dropped_frames)} | {ww:.1f}", flush=True)
+              f"{len(res.dropped_frames)} | {','.join(res.distortion_terms) or '-':>5} | {ww:.1f}", flush=True)
 
 
 def main():
