@@ -185,7 +185,7 @@ def synth(
                                     "~0.02 px worse)."),
     calibration: str = typer.Option("cube", "--calibration", help="cube (object.csv + points2d.csv) or wand (a wand "
                                     "waved through the volume, axis points and calib.toml; no object.csv)."),
-    wand_frames: int = typer.Option(500, "--wand-frames", help="With --calibration wand: wand frames."),
+    wand_frames: int = typer.Option(2000, "--wand-frames", help="With --calibration wand: wand frames (20 s at 100 Hz)."),
 ):
     """Write a deterministic synthetic lab session (truth in SESSION_DIR/truth/)."""
     from mocap.core.errors import OptionError

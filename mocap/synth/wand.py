@@ -60,7 +60,7 @@ class SyntheticWand:
     image_size_px: tuple
 
 
-def make_wand_calibration(cameras, *, seed: int = 0, n_frames: int = 500, length_m: float = 0.5,
+def make_wand_calibration(cameras, *, seed: int = 0, n_frames: int = 2000, length_m: float = 0.5,
                           pixel_noise_px: float = 0.5, dropout: float = 0.05, box_m=WAND_BOX_M,
                           axis_frames: int = 20) -> SyntheticWand:
     """Wand frames and axis points for the true ``cameras`` (:class:`mocap.synth.lab.SyntheticCameras`).
