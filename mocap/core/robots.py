@@ -455,3 +455,26 @@ class RobotConfig:
         return replace(self, gravity_m_s2=np.asarray(gravity_m_s2, dtype=float))
 
 
+
+
+@dataclass(frozen=True)
+class DriveCandidate:
+    """One drive of a motor catalogue (MOTORS.toml, docs/study.md): a gear and a motor
+    with their ratings, offered for one joint.
+
+    Attributes
+    ----------
+    name : str
+        As the catalogue names it.
+    mass_kg : float
+        Mass of motor and gear (kg), > 0: the study names the lightest that passes.
+    drive : Drive
+        Gear ratio and efficiency, motor constants and ratings (motor side); its PID is unused.
+    """
+
+    name: str
+    mass_kg: float
+    drive: Drive
+
+    def __post_init__(self):
+        _require(self.mass_kg, "mass_kg", positive=True)
