@@ -19,11 +19,12 @@ ALLOWED = {
     "robot": {"core"},
     "video": {"core", "camera"},
     "synth": {"core", "camera", "video", "io"},
+    "study": {"core", "robot"},        # robot only for the workspace volume (eq 5)
     "report": {"core", "camera", "conditioning", "robot", "io"},
-    "pipeline": {"core", "camera", "conditioning", "robot", "video", "synth", "report", "io"},
-    "cli": {"core", "camera", "conditioning", "robot", "video", "synth", "report", "io", "pipeline"},
+    "pipeline": {"core", "camera", "conditioning", "robot", "video", "synth", "report", "io", "study"},
+    "cli": {"core", "camera", "conditioning", "robot", "video", "synth", "report", "io", "pipeline", "study"},
 }
-STAGES = ("camera", "conditioning", "robot", "video")
+STAGES = ("camera", "conditioning", "robot", "video", "study")
 
 
 def _layer(path: Path) -> str:
