@@ -771,6 +771,46 @@ def report(
                  if earlier else ""))
 
 
+@app.command()
+@_guarded
+def study(
+    ctx: typer.Context,
+    trial_dirs: list[Path] = typer.Argument(..., help="Processed trial folders (their out/ from mocap run)."),
+    out: Path = typer.Option(..., "--out", help="Study folder: study.json, study.csv, report.html (and cache/)."),
+    robot: Optional[str] = typer.Option(None, "--robot", help="rcm, sar or a robot TOML file: joints, limits, "
+                                        "ratings; default: the robot of the first trial's dynamics."),
+    motors: Optional[Path] = typer.Option(None, "--motors", help="MOTORS.toml: candidate drives per joint "
+                                          "(format mocap.motors/1) to size against the study."),
+    group_by: Optional[str] = typer.Option(None, "--group-by", help="A key of trial.toml's [study] table "
+                                           "(e.g. surgeon): the study per value too."),
+    include_doubtful: bool = typer.Option(False, "--include-doubtful/--no-include-doubtful",
+                                          help="Aggregate trials whose verdict is doubtful too (default: listed, "
+                                          "left out)."),
+    window: float = typer.Option(30.0, "--window", help="Sliding window of the thermal RMS checks, s."),
+):
+    """Joint envelopes and drive sizing across processed trials: study.json, study.csv, report.html."""
+    _refuse_flag_values(ctx, trial_dirs, "trial folder")
+    from mocap.pipeline.study import run_study
+
+    def told(trial, error):
+        if error is not None:
+            print(f"error: {error}", file=sys.stderr)
+
+    res = run_study(trial_dirs, out, robot=robot, motors=motors, group_by=group_by,
+                    include_doubtful=include_doubtful, window_s=window, on_trial=told)
+    for w in res.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    for e in res.excluded:
+        why = e["reasons"][0] if e["reasons"] else ""
+        print(f"left out: {e['trial']} (verdict {e['verdict']}{': ' + why if why else ''}; --include-doubtful "
+              "takes it)")
+    for j, name in res.lightest.items():
+        print(f"{j}: lightest passing candidate: {name or 'none'}")
+    print(f"study of {len(res.included)} trial(s): wrote " + ", ".join(str(p) for p in res.files.values()))
+    if res.unreadable:
+        raise typer.Exit(1)
+
+
 sar_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Surgical assistance robot: inertial identification and tip force.")
 app.add_typer(sar_app, name="sar")
 

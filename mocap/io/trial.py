@@ -33,7 +33,7 @@ MARKERS3D_FILES = ("markers3d.csv", "markers3d.c3d", "markers3d.trc")
 TRIAL_SCHEMA = {
     "": {"rate_hz": "positive", "calibration": "str", "tool": "table", "rcm": "table", "gaps": "table",
          "lowpass": "table", "video": "table", "dltdv": "table", "sar": "table", "dynamics": "table",
-         "metrics": "table"},
+         "metrics": "table", "study": "table"},
     # the tip lies beyond the distal marker, along the shaft away from the proximal one
     "tool": {"markers": "names", "tip_offset_m": "non-negative", "marker_spacing_m": "positive"},
     "rcm": {"trocar_m": "any", "frame_rotation": "matrix3"},
@@ -137,6 +137,7 @@ def read_trial(folder) -> TrialConfig:
     if path.is_file():
         raw = read_toml(path)
     check_trial_keys(raw, path)
+    _check_study(raw, path)
     session_path = folder.parent / SESSION_FILE
     session = read_session(session_path) if session_path.is_file() else {}
     tool = _get(raw, "tool", "table", path, {})
@@ -175,6 +176,18 @@ def read_trial(folder) -> TrialConfig:
         trocar_from=trocar_from,
         session_file=session_path if session_path.is_file() else None,
     )
+
+
+def _check_study(raw: dict, path) -> None:
+    """``[study]``: free keys naming the trial's place in a study (``surgeon = "A"``), each a string.
+
+    Read by ``mocap study --group-by KEY`` only; the pipeline ignores them, so they are not
+    part of the run's fingerprint (docs/formats.md).
+    """
+    table = _get(raw, "study", "table", path, {})
+    for key, value in table.items():
+        if not isinstance(value, str):
+            raise InputFileError(path, f"expected a string (e.g. {key} = \"A\"), got {value!r}", field=f"study.{key}")
 
 
 def _check_trocar(trocar, path) -> None:

@@ -193,7 +193,7 @@ def step_parameters(pipeline: Pipeline, cfg) -> list:
 
 def _fingerprint(pipeline: Pipeline, cfg, steps=()) -> str:
     """Hash of everything a trial's outputs depend on (contents, or size and mtime):
-    the pipeline, trial.toml and the session.toml it inherits, the calibration, the marker data (``out/markers3d.csv`` too
+    the pipeline, trial.toml (its settings, less the ``[study]`` labels) and the session.toml it inherits, the calibration, the marker data (``out/markers3d.csv`` too
     when a pipeline without a triangulate stage reads it), robot files and videos."""
     h = hashlib.sha256(pipeline.digest.encode())
     files = [*cfg.setup_files, cfg.calibration]
@@ -204,9 +204,15 @@ def _fingerprint(pipeline: Pipeline, cfg, steps=()) -> str:
             p = Path(robot)
             files.append(p if p.is_absolute() or p.is_file() else cfg.folder / p)
     h.update(json.dumps([[n, p] for n, p, _ in steps], sort_keys=True, default=str).encode())
+    trial_toml = cfg.folder / "trial.toml"
     for f in files:
         f = Path(f)
-        if f.is_file():
+        if f == trial_toml:
+            # trial.toml by what it says, less its [study] table: the study's labels
+            # (surgeon = "A") change no output, so adding or editing them leaves the trial up to date
+            settings = {k: v for k, v in cfg.raw.items() if k != "study"}
+            h.update(f"trial.toml:{json.dumps(settings, sort_keys=True, default=str)};".encode())
+        elif f.is_file():
             st = f.stat()
             h.update(f"{f.name}:{st.st_size}:{st.st_mtime_ns};".encode())
     if not any(name == "triangulate" for name, _ in pipeline.stages):

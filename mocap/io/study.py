@@ -1,0 +1,205 @@
+"""What ``mocap study`` reads of a processed trial: its record and its measured samples.
+
+A trial's record comes from ``out/quality.json`` (the verdict, the robot file, the RCM
+frame) and ``trial.toml`` (the ``[study]`` keys). Its samples are the measured rows of the
+joint table (``joints.csv``, or ``sar_joints.csv`` for a robot whose joints are the SAR's)
+and of ``torques.csv``, only the columns the study needs, and are kept in a binary cache
+(:func:`save_samples`, :func:`load_samples`) so that later passes and later studies of the
+same trials need not parse the CSV files again.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import InputFileError
+from ..core.vocabulary import sd_column
+from .atomic import atomic_path
+from .tables import check_input_file, csv_header
+
+#: The joint tables a study reads positions from, in the order tried.
+JOINT_TABLES = ("joints.csv", "sar_joints.csv")
+#: Files of out/ a study needs.
+NEEDED = ("quality.json", "torques.csv")
+#: Version of the sample cache's layout (a cache of another version is read again from the CSVs).
+CACHE_VERSION = 1
+
+
+def read_trial_record(trial_dir) -> dict:
+    """The facts of a processed trial that a study needs.
+
+    Parameters
+    ----------
+    trial_dir : path-like
+        A trial folder holding ``out/`` (``mocap run``'s outputs).
+
+    Returns
+    -------
+    dict
+        ``folder`` (Path), ``verdict`` (``ok``, ``doubtful``), ``verdict_reasons`` (list),
+        ``rate_hz``, ``robot`` (the robot name of its dynamics) and ``robot_config`` (the
+        robot file it used, or None), ``frame_rotation`` (3 × 3 or None), ``frame_source``
+        and ``study`` (trial.toml's ``[study]`` keys, string -> string).
+
+    Raises
+    ------
+    InputFileError
+        No trial folder, no ``out/``, no quality.json, or a quality.json without a verdict
+        or without dynamics; a bad trial.toml.
+    """
+    from .trial import read_trial
+
+    folder = Path(trial_dir)
+    if not folder.is_dir():
+        raise InputFileError(folder, "trial folder not found")
+    out = folder / "out"
+    if not out.is_dir():
+        raise InputFileError(folder, "no out/ folder: run `mocap run` on the trial first")
+    q = out / "quality.json"
+    if not q.is_file():
+        raise InputFileError(q, "not found: the trial has no completed run (`mocap run`)")
+    try:
+        body = json.loads(q.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise InputFileError(q, f"not readable JSON ({exc})") from None
+    if not isinstance(body, dict) or body.get("verdict") not in ("ok", "doubtful"):
+        raise InputFileError(q, f"expected a verdict 'ok' or 'doubtful', got {body.get('verdict')!r}",
+                             field="verdict")
+    dyn = body.get("dynamics")
+    if not isinstance(dyn, dict):
+        raise InputFileError(q, "no dynamics section: the trial's pipeline has no dynamics stage "
+                                "(pipelines/joint-inputs.toml has one)", field="dynamics")
+    rcm = body.get("rcm") if isinstance(body.get("rcm"), dict) else {}
+    cfg = read_trial(folder)
+    return {"folder": folder, "verdict": body["verdict"], "verdict_reasons": list(body.get("verdict_reasons") or []),
+            "rate_hz": float(body.get("rate_hz") or cfg.rate_hz), "robot": dyn.get("robot"),
+            "robot_config": dyn.get("robot_config"), "frame_rotation": rcm.get("frame_rotation"),
+            "frame_source": rcm.get("frame_source"), "study": dict(cfg.raw.get("study", {}))}
+
+
+def _read_columns(path, columns, optional):
+    """The columns of a CSV (optional ones when present) as a DataFrame, numbers as floats."""
+    from .csvdialect import read_csv_frame
+    from .tables import _to_float
+
+    header = csv_header(path)
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise InputFileError(path, f"missing column; the study needs {', '.join(columns)}", field=missing[0])
+    use = list(columns) + [c for c in optional if c in header]
+    df, dialect = read_csv_frame(path, path.read_bytes(), usecols=use, dtype={"status": str},
+                                 keep_default_na=True, na_values=["", "NaN", "nan", "NA"])
+    if df.empty:
+        raise InputFileError(path, "no data rows after the header")
+    for c in use:
+        if c != "status":
+            df[c] = _to_float(df[c], path, c, allow_empty=True, decimal=dialect.decimal)
+    return df
+
+
+def read_trial_samples(out_dir, joints) -> dict:
+    """The measured samples of a trial's joint table and torques.csv, for a study.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        The trial's ``out/``.
+    joints : sequence of mocap.core.robots.JointParams
+        The robot's joints: their position, rate and acceleration columns, their load
+        column in torques.csv, and the SD columns beside them when present.
+
+    Returns
+    -------
+    dict of ndarray
+        The flat layout of :mod:`mocap.study.aggregate`: ``kin.frame``, ``kin.time_s`` and
+        ``<joint>.position`` / ``.velocity`` / ``.acceleration`` (``_sd``) over the rows of
+        the joint table whose ``status`` is ``measured``; ``dyn.frame``, ``dyn.time_s``,
+        ``<joint>.load`` (``.load_sd``) and ``<joint>.dyn_velocity`` /
+        ``.dyn_acceleration`` (``_sd``) over the measured rows of torques.csv.
+
+    Raises
+    ------
+    InputFileError
+        A missing file or column (naming them), a cell that is not a number.
+    """
+    out = Path(out_dir)
+    table = None
+    first = joints[0].position_column
+    for name in JOINT_TABLES:
+        p = out / name
+        if p.is_file() and first in csv_header(p):
+            table = p
+            break
+    if table is None:
+        raise InputFileError(out, f"no joint table with column '{first}' ({' or '.join(JOINT_TABLES)})")
+    kin_cols = ["frame", "time_s", "status"]
+    kin_opt = []
+    for j in joints:
+        cols = [j.position_column, j.velocity_column, j.acceleration_column]
+        kin_cols += cols
+        kin_opt += [sd_column(c) for c in cols]
+    kin = _read_columns(table, kin_cols, kin_opt)
+    torques = check_input_file(out / "torques.csv")
+    dyn = _read_columns(torques, ["frame", "time_s", "status"] + [j.torque_column for j in joints],
+                        [sd_column(j.torque_column) for j in joints])
+    kin_frame = kin["frame"].to_numpy(np.int64)
+    km = (kin["status"] == "measured").to_numpy()
+    dm = (dyn["status"] == "measured").to_numpy()
+    dyn_frame = dyn["frame"].to_numpy(np.int64)[dm]
+    order = np.argsort(kin_frame, kind="stable")
+    at = order[np.clip(np.searchsorted(kin_frame[order], dyn_frame), 0, len(order) - 1)]
+    if dyn_frame.size and not np.array_equal(kin_frame[at], dyn_frame):
+        bad = dyn_frame[kin_frame[at] != dyn_frame][0]
+        raise InputFileError(torques, f"frame {bad} is not in {table.name}", field="frame")
+    s = {"kin.frame": kin_frame[km], "kin.time_s": kin["time_s"].to_numpy(float)[km],
+         "dyn.frame": dyn_frame, "dyn.time_s": dyn["time_s"].to_numpy(float)[dm]}
+    for j in joints:
+        for q, col in (("position", j.position_column), ("velocity", j.velocity_column),
+                       ("acceleration", j.acceleration_column)):
+            s[f"{j.name}.{q}"] = kin[col].to_numpy(float)[km]
+            if sd_column(col) in kin:
+                s[f"{j.name}.{q}_sd"] = kin[sd_column(col)].to_numpy(float)[km]
+        for q, col in (("velocity", j.velocity_column), ("acceleration", j.acceleration_column)):
+            s[f"{j.name}.dyn_{q}"] = kin[col].to_numpy(float)[at]
+            if sd_column(col) in kin:
+                s[f"{j.name}.dyn_{q}_sd"] = kin[sd_column(col)].to_numpy(float)[at]
+        s[f"{j.name}.load"] = dyn[j.torque_column].to_numpy(float)[dm]
+        if sd_column(j.torque_column) in dyn:
+            s[f"{j.name}.load_sd"] = dyn[sd_column(j.torque_column)].to_numpy(float)[dm]
+    return s
+
+
+def source_stamp(out_dir) -> str:
+    """Size and modification time of the files a trial's samples come from (the cache key)."""
+    out = Path(out_dir)
+    parts = []
+    for name in (*JOINT_TABLES, "torques.csv"):
+        p = out / name
+        if p.is_file():
+            st = p.stat()
+            parts.append(f"{name}:{st.st_size}:{st.st_mtime_ns}")
+    return ";".join(parts)
+
+
+def save_samples(path, samples: dict, stamp: str) -> None:
+    """Write a trial's samples to a binary cache file (``.npy`` arrays in one ``.npz``), atomically."""
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, __stamp__=np.array(f"{CACHE_VERSION}|{stamp}"), **samples)
+
+
+def load_samples(path, stamp: str):
+    """A trial's cached samples, or None when the cache is absent, unreadable or stale."""
+    p = Path(path)
+    if not p.is_file():
+        return None
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            if str(z["__stamp__"]) != f"{CACHE_VERSION}|{stamp}":
+                return None
+            return {k: z[k] for k in z.files if k != "__stamp__"}
+    except (OSError, ValueError, KeyError):
+        return None
