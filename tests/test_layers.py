@@ -20,7 +20,7 @@ ALLOWED = {
     "video": {"core", "camera"},
     "synth": {"core", "camera", "video", "io"},
     "study": {"core", "robot"},        # robot only for the workspace volume (eq 5)
-    "report": {"core", "camera", "conditioning", "robot", "io"},
+    "report": {"core", "camera", "conditioning", "robot", "io", "study"},
     "pipeline": {"core", "camera", "conditioning", "robot", "video", "synth", "report", "io", "study"},
     "cli": {"core", "camera", "conditioning", "robot", "video", "synth", "report", "io", "pipeline", "study"},
 }

@@ -42,7 +42,7 @@ def _img(data, alt, caption, n) -> str:
 def _cloud_figure(joint, jp, cloud, peaks, candidates, units) -> str:
     from mocap.study.sizing import joint_side_envelope
 
-    fig, ax = _figure(7.5, 4.6)
+    fig, ax = _figure(10.5, 4.6)
     ax = ax[0, 0]
     pts = cloud[joint]
     if pts.shape[0]:
@@ -64,13 +64,14 @@ def _cloud_figure(joint, jp, cloud, peaks, candidates, units) -> str:
                 label=f"{name}: continuous")
         if env["max_speed"] <= 3 * xmax:
             ax.axvline(env["max_speed"], color=color, lw=1, ls=":")
+    conts = [joint_side_envelope(d, np.zeros(1))["continuous"][0] for _, d in drives]
     ax.set_xlim(0, 1.3 * xmax)
-    ax.set_ylim(0, 1.6 * ymax)
+    ax.set_ylim(0, max(1.3 * ymax, min(1.15 * max(conts), 4 * ymax)))
     ax.set_xlabel(f"|{joint} rate| ({units['velocity']})")
     ax.set_ylabel(f"|{joint} load| ({units['load']})")
     ax.set_title(f"{joint}: joint load against rate, every trial")
-    ax.legend(fontsize="x-small", loc="upper right")
-    fig.subplots_adjust(left=0.12, right=0.97, top=0.92, bottom=0.12)
+    ax.legend(fontsize="x-small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    fig.subplots_adjust(left=0.09, right=0.62, top=0.92, bottom=0.12)
     return _png(fig)
 
 
