@@ -147,7 +147,7 @@ def main(argv=None):
             for name, r in runs:
                 print(f"| {n} | {name} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['passes']} | {r['rss_mb']:.0f} | "
                       f"{r['wall_s'] / base['wall_s']:.2f} | {r['rss_mb'] / base['rss_mb']:.2f} |")
-            cache = sum(p.stat().st_size for p in (out / "cache").glob("*.npz")) / 1e9
+            cache = sum(p.stat().st_size for p in (out / "cache").glob("*.bin")) / 1e9
             print(f"|  | cache of {n} trials: {cache:.2f} GB |  |  |  |  |  |  |")
             shutil.rmtree(out, ignore_errors=True)
     finally:

@@ -184,22 +184,61 @@ def source_stamp(out_dir) -> str:
     return ";".join(parts)
 
 
-def save_samples(path, samples: dict, stamp: str) -> None:
-    """Write a trial's samples to a binary cache file (``.npy`` arrays in one ``.npz``), atomically."""
-    with atomic_path(path, suffix=".npz") as tmp:
+_MAGIC = b"MOCAP-STUDY-CACHE\n"
+
+
+def save_samples(path, samples: dict, stamp: str, series: dict | None = None) -> None:
+    """Write a trial's samples (and the series the later passes read) to one cache file, atomically.
+
+    The layout (private to mocap; any other version is read again from the CSVs): a magic
+    line, a JSON header line (version, stamp, each array's part, name, dtype, length and byte
+    offset), then the arrays' bytes, the ``series`` part first and contiguous so that a later
+    pass reads it in one piece.
+    """
+    import json
+
+    entries, blobs, offset = [], [], 0
+    for part, arrays in (("series", series or {}), ("samples", samples)):
+        for name, a in arrays.items():
+            a = np.ascontiguousarray(a)
+            entries.append([part, name, a.dtype.str, int(a.size), offset])
+            blobs.append(a)
+            offset += a.nbytes
+    header = json.dumps({"version": CACHE_VERSION, "stamp": stamp, "arrays": entries}).encode() + b"\n"
+    with atomic_path(path, suffix=".bin") as tmp:
         with open(tmp, "wb") as fh:
-            np.savez(fh, __stamp__=np.array(f"{CACHE_VERSION}|{stamp}"), **samples)
+            fh.write(_MAGIC)
+            fh.write(header)
+            for a in blobs:
+                fh.write(a.tobytes())
 
 
-def load_samples(path, stamp: str):
-    """A trial's cached samples, or None when the cache is absent, unreadable or stale."""
+def load_samples(path, stamp: str, part: str = "samples"):
+    """A trial's cached ``samples`` (or ``series``), or None when the cache is absent, unreadable or stale."""
+    import json
+
     p = Path(path)
-    if not p.is_file():
-        return None
     try:
-        with np.load(p, allow_pickle=False) as z:
-            if str(z["__stamp__"]) != f"{CACHE_VERSION}|{stamp}":
+        with open(p, "rb") as fh:
+            if fh.readline() != _MAGIC:
                 return None
-            return {k: z[k] for k in z.files if k != "__stamp__"}
-    except (OSError, ValueError, KeyError):
+            head = json.loads(fh.readline())
+            if head.get("version") != CACHE_VERSION or head.get("stamp") != stamp:
+                return None
+            base = fh.tell()
+            wanted = [e for e in head["arrays"] if e[0] == part]
+            if not wanted:
+                return {}
+            first = wanted[0][4]
+            end = max(e[4] + e[3] * np.dtype(e[2]).itemsize for e in wanted)
+            fh.seek(base + first)
+            raw = fh.read(end - first)
+            if len(raw) != end - first:
+                return None
+    except (OSError, ValueError, KeyError, TypeError, IndexError):
         return None
+    out = {}
+    for _, name, dtype, n, off in wanted:
+        dt = np.dtype(dtype)
+        out[name] = np.frombuffer(raw, dtype=dt, count=n, offset=off - first)
+    return out

@@ -46,7 +46,7 @@ class StudyRun:
 
 
 def _cache_name(folder: Path) -> str:
-    return hashlib.sha1(str(folder.resolve()).encode()).hexdigest()[:20] + ".npz"
+    return hashlib.sha1(str(folder.resolve()).encode()).hexdigest()[:20] + ".bin"
 
 
 def _choose_robot(robot, records):
@@ -104,6 +104,7 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
     from mocap.io.motors import read_motor_catalogue
     from mocap.io.study import load_samples, read_trial_record, read_trial_samples, save_samples, source_stamp
     from mocap.study import WINDOW_S, Study
+    from mocap.study.aggregate import pass_series
 
     window_s = WINDOW_S if window_s is None else float(window_s)
     if not (math.isfinite(window_s) and window_s > 0):
@@ -139,7 +140,7 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
             samples = load_samples(path, stamp)
             if samples is None:
                 samples = read_trial_samples(r["folder"] / "out", cfg.joints)
-                save_samples(path, samples, stamp)
+                save_samples(path, samples, stamp, pass_series(samples, cfg.joint_names))
         except (MocapValueError, OSError) as exc:
             run.unreadable.append({"trial": name, "error": str(exc)})
             if on_trial:
@@ -161,10 +162,10 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
     while study.needs_pass:
         study.begin_pass()
         for r, path, stamp, group in used:
-            samples = load_samples(path, stamp)
-            if samples is None:          # the cache went away or the trial changed meanwhile
+            series = load_samples(path, stamp, "series")
+            if series is None:          # the cache went away or the trial changed meanwhile
                 raise InputFileError(r["folder"] / "out", "its files changed while the study read them")
-            study.feed_trial(str(r["folder"]), samples, group)
+            study.feed_trial(str(r["folder"]), series, group)
         study.end_pass()
         run.passes += 1
     run.included = [str(r["folder"]) for r, *_ in used]

@@ -178,7 +178,7 @@ def study_page(body: dict, *, clouds: dict, peaks: dict, robot, candidates: dict
         n += 1
         figs.append(_img(_cloud_figure(jp.name, jp, clouds, peaks, candidates.get(jp.name, []),
                                        body["joints"][jp.name]["units"]), f"{jp.name} torque-speed", (
-            f"{jp.name}: every trial's operating points (a uniform subsample of at most 20 000, and each trial's "
+            f"{jp.name}: every trial's operating points (a uniform subsample of at most 8000, and each trial's "
             "extreme points) with the drives' limits seen at the joint: peak torque and the voltage line "
             "(solid, N η τ_peak and N η (k (V − k N q̇)/R − b N q̇)), continuous torque (dashed), max speed "
             "(dotted). The rotor inertia term is not in these lines; the checks include it."), n))

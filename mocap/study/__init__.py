@@ -7,7 +7,7 @@ trial-by-trial accumulation). :mod:`mocap.pipeline.study` glues the trials' file
 
 from .aggregate import QUANTITIES, Study
 from .quantiles import PERCENTILES, ExactQuantiles
-from .sizing import CHECKS, WINDOW_S, check_drive, motor_operating_points, window_rms
+from .sizing import CHECKS, WINDOW_S, check_drive, motor_operating_points, window_rms, window_sums
 
 __all__ = ["CHECKS", "ExactQuantiles", "PERCENTILES", "QUANTITIES", "Study", "WINDOW_S", "check_drive",
-           "motor_operating_points", "window_rms"]
+           "motor_operating_points", "window_rms", "window_sums"]

@@ -24,13 +24,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .quantiles import PERCENTILES, ExactQuantiles
-from .sizing import CHECKS, WINDOW_S, check_drive, motor_operating_points, motor_torque_sd, trial_rms, window_rms
+from .sizing import (CHECKS, WINDOW_S, check_drive, largest_window_rms, motor_operating_points, motor_torque_sd,
+                     trial_rms, window_sums)
 
 #: The quantities of study.json ``joints.<joint>``: the position signed, the others in absolute value.
 QUANTITIES = ("position", "velocity", "acceleration", "load", "power")
 #: Points of the torque–speed cloud kept per joint for the figure (a uniform random subsample
 #: plus each trial's extreme points).
-CLOUD_POINTS = 20000
+CLOUD_POINTS = 8000
 #: Name of the scope of all included trials.
 STUDY = "study"
 
@@ -99,14 +100,16 @@ class _DriveTally:
         self.n = 0
         self.over = {"peak_torque": 0, "continuous_torque": 0, "speed": 0, "voltage": 0}
 
-    def add(self, ops, tau_sd, times, frames, rate_hz, window_s, trial):
+    def add(self, ops, tau_sd, times, windows, rate_hz, trial):
+        """One trial: its operating points (:func:`motor_operating_points`), the SD of τ_m (or
+        None) and ``windows`` = (sum of τ_m² per window, counts, start frames)."""
         r = self.drive.ratings
         tau, omega, volt = np.abs(ops["torque_nm"]), np.abs(ops["speed_rad_s"]), np.abs(ops["voltage_v"])
         self.peak_torque.offer(tau, times, tau_sd, trial)
         self.speed.offer(omega, times, None, trial)
         self.voltage.offer(volt, times, None, trial)
         rms = trial_rms(ops["torque_nm"])
-        wrms, start = window_rms(ops["torque_nm"], frames, rate_hz, window_s)
+        wrms, start = largest_window_rms(*windows)
         if tau.size:
             self.rms.offer(np.array([rms]), None, None, trial)
             if math.isfinite(wrms):
@@ -174,6 +177,16 @@ def joint_series(samples: dict, joint: str):
     if lsd is not None:
         psd = np.abs(vel) * lsd if vsd is None else np.hypot(vel * lsd, load * vsd)
     out["power"] = pick(load * vel, dt, psd, True)
+    return out
+
+
+def pass_series(samples: dict, joints) -> dict:
+    """What the percentiles' later passes read of a trial: ``{"<joint>.<quantity>": values}``,
+    the values of :func:`joint_series` (finite; absolute but for the position)."""
+    out = {}
+    for j in joints:
+        for q, (v, _, _) in joint_series(samples, j).items():
+            out[f"{j}.{q}"] = v
     return out
 
 
@@ -253,7 +266,10 @@ class Study:
             ok = np.isfinite(load) & np.isfinite(vel) & np.isfinite(acc)
             load, vel, acc, fr, tm = load[ok], vel[ok], acc[ok], dframes[ok], dtimes[ok]
             lrms = trial_rms(load)
-            lwin, lstart = window_rms(load, fr, rate_hz, self.window_s)
+            # τ_m = a·load + c·q̈ for every drive: its windowed Σ τ_m² from three sums per joint
+            (s_ll, s_la, s_aa), w_n, w_start = window_sums([load * load, load * acc, acc * acc], fr, rate_hz,
+                                                         self.window_s)
+            lwin, lstart = largest_window_rms(s_ll, w_n, w_start)
             for s in scopes:
                 if load.size:
                     s.load_rms[j.name].offer(np.array([lrms]), None, None, trial)
@@ -279,8 +295,11 @@ class Study:
                     if lsd is not None:
                         a_sd = np.zeros(load.size) if asd is None else np.asarray(asd, dtype=float)[ok]
                         tsd = motor_torque_sd(np.asarray(lsd, dtype=float)[ok], a_sd, drive)
+                    a = 1.0 / (drive.gear_ratio * drive.efficiency)
+                    c = drive.motor.rotor_inertia_kgm2 * drive.gear_ratio
+                    windows = (a * a * s_ll + 2 * a * c * s_la + c * c * s_aa, w_n, w_start)
                     for s in scopes:
-                        rms, wrms = s.tallies[j.name][name].add(ops, tsd, tm, fr, rate_hz, self.window_s, trial)
+                        rms, wrms = s.tallies[j.name][name].add(ops, tsd, tm, windows, rate_hz, trial)
                     if name is None:
                         row.update(motor_peak_torque=float(np.abs(ops["torque_nm"]).max()) if load.size else None,
                                    motor_rms_torque=rms if load.size else None,
@@ -316,15 +335,14 @@ class Study:
         for *_, eq in self._todo:
             eq.begin_pass()
 
-    def feed_trial(self, trial: str, samples: dict, group: str | None = None) -> None:
-        """The same samples of a trial again, in the pass begun."""
+    def feed_trial(self, trial: str, series: dict, group: str | None = None) -> None:
+        """The same trial again, in the pass begun: its :func:`pass_series` (or its samples)."""
         scopes = {STUDY} | ({group} if group is not None else set())
-        cache = {}
+        if "kin.time_s" in series:
+            series = pass_series(series, [j.name for j in self.joints])
         for name, j, q, eq in self._todo:
             if name in scopes:
-                if j not in cache:
-                    cache[j] = joint_series(samples, j)
-                eq.feed(cache[j][q][0])
+                eq.feed(series[f"{j}.{q}"])
 
     def end_pass(self) -> None:
         for *_, eq in self._todo:

@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+from mocap.core.errors import MocapValueError
+
 #: The checks of a drive, in study.json's order: name -> (the figure, the rating compared).
 CHECKS = {
     "peak_torque": ("peak |τ_m| (N·m)", "peak_torque_nm"),
@@ -85,17 +87,17 @@ def trial_rms(values) -> float:
     return float(np.sqrt(np.mean(v * v))) if v.size else math.nan
 
 
-def window_rms(values, frames, rate_hz: float, window_s: float):
-    """Largest RMS of ``values`` over a window of ``window_s`` seconds sliding sample by sample.
+def window_sums(products, frames, rate_hz: float, window_s: float):
+    """Sums of sample values over windows of ``window_s`` seconds sliding frame by frame.
 
     The samples are those given (the measured ones of a trial), placed by their frame
-    numbers on the trial's grid; a window averages the squares of the samples inside it
-    and counts only when at least half its frames are present. A trial shorter than the
-    window is one window, the whole trial.
+    numbers on the trial's grid; a window counts only when at least half its frames hold a
+    sample. A trial shorter than the window is one window, the whole trial.
 
     Parameters
     ----------
-    values : array_like, shape (n,)
+    products : sequence of array_like, shape (n,) each
+        The values to sum (squares, or products of two signals).
     frames : array_like of int, shape (n,)
         Sample indices, increasing.
     rate_hz : float
@@ -105,33 +107,70 @@ def window_rms(values, frames, rate_hz: float, window_s: float):
 
     Returns
     -------
+    sums : list of ndarray, shape (m,)
+        Per product, its sum over each counted window.
+    counts : ndarray, shape (m,)
+        Samples in each counted window.
+    starts : ndarray of int, shape (m,)
+        First frame of each counted window.
+    """
+    f = np.asarray(frames, dtype=np.int64)
+    if f.size == 0:
+        return [np.empty(0) for _ in products], np.empty(0), np.empty(0, dtype=np.int64)
+    if np.any(np.diff(f) <= 0):
+        raise MocapValueError("window_sums: the frames must increase")
+    f0 = int(f[0])
+    span = int(f[-1]) - f0 + 1
+    w = max(1, int(round(window_s * rate_hz)))
+    if w >= span:
+        return ([np.array([np.sum(np.asarray(p, dtype=float))]) for p in products], np.array([float(f.size)]),
+                np.array([f0]))
+    idx = f - f0 + 1
+    cnt = np.zeros(span + 1)
+    cnt[idx] = 1.0                          # one sample per frame
+    cnt = np.cumsum(cnt)
+    c = cnt[w:] - cnt[:-w]
+    ok = c >= 0.5 * w
+    sums = []
+    for p in products:
+        acc = np.zeros(span + 1)
+        acc[idx] = p
+        acc = np.cumsum(acc)
+        sums.append((acc[w:] - acc[:-w])[ok])
+    return sums, c[ok], f0 + np.flatnonzero(ok)
+
+
+def window_rms(values, frames, rate_hz: float, window_s: float):
+    """Largest RMS of ``values`` over a window of ``window_s`` seconds sliding frame by frame
+    (the windows of :func:`window_sums`).
+
+    Parameters
+    ----------
+    values : array_like, shape (n,)
+    frames : array_like of int, shape (n,)
+        Sample indices, increasing.
+    rate_hz, window_s : float
+
+    Returns
+    -------
     rms : float
         NaN when no window counts.
     start_frame : int or None
         First frame of the window that gives it.
     """
     v = np.asarray(values, dtype=float)
-    f = np.asarray(frames, dtype=np.int64)
-    if v.size == 0:
+    (s,), c, starts = window_sums([v * v], frames, rate_hz, window_s)
+    return largest_window_rms(s, c, starts)
+
+
+def largest_window_rms(sum_sq, counts, starts):
+    """``(rms, start_frame)`` of the window with the largest mean square ``sum_sq / counts``;
+    ``(nan, None)`` without windows."""
+    if not len(counts):
         return math.nan, None
-    f0 = int(f[0])
-    span = int(f[-1]) - f0 + 1
-    w = max(1, int(round(window_s * rate_hz)))
-    if w >= span:
-        return trial_rms(v), f0
-    sq = np.zeros(span + 1)
-    cnt = np.zeros(span + 1)
-    np.add.at(sq, f - f0 + 1, v * v)
-    np.add.at(cnt, f - f0 + 1, 1.0)
-    sq, cnt = np.cumsum(sq), np.cumsum(cnt)
-    s = sq[w:] - sq[:-w]
-    c = cnt[w:] - cnt[:-w]
-    ok = c >= 0.5 * w
-    if not ok.any():
-        return math.nan, None
-    ms = np.where(ok, s / np.where(ok, c, 1.0), -np.inf)
+    ms = np.maximum(sum_sq / counts, 0.0)
     k = int(np.argmax(ms))
-    return float(np.sqrt(ms[k])), f0 + k
+    return float(np.sqrt(ms[k])), int(starts[k])
 
 
 def check_drive(figures: dict, ratings) -> dict:

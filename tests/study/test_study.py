@@ -272,7 +272,7 @@ def test_exactly_the_expected_candidates_pass(trials, tmp_path):
     for name, (fails, figs) in expected.items():
         assert got[name]["fails"] == fails and got[name]["pass"] == (not fails), name
         for k, v in figs.items():
-            assert got[name]["figures"][k]["value"] == pytest.approx(v, rel=1e-12), (name, k)
+            assert got[name]["figures"][k]["value"] == pytest.approx(v, rel=1e-9), (name, k)
             rating = got[name]["figures"][k]["rating"]
             assert got[name]["margins"][k] == pytest.approx(1 - v / rating, rel=1e-9)
     assert body["sizing"]["phi1"]["lightest_passing"] == "passes"
@@ -399,6 +399,6 @@ def test_study_values_must_be_strings(tmp_path):
 def test_a_second_study_reads_the_cache_and_gives_the_same_file(trials, tmp_path):
     _run(trials, tmp_path / "s")
     first = (tmp_path / "s" / "study.json").read_text()
-    assert len(list((tmp_path / "s" / "cache").glob("*.npz"))) == 4
+    assert len(list((tmp_path / "s" / "cache").glob("*.bin"))) == 4
     _run(trials, tmp_path / "s")
     assert (tmp_path / "s" / "study.json").read_text() == first
