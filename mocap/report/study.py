@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from .page import _CSS, _g, _table
+from .page import _CSS, _SCRIPT, _g, _table
 
 COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#17becf", "#bcbd22", "#e377c2", "#7f7f7f")
 
@@ -206,7 +206,7 @@ def study_page(body: dict, *, clouds: dict, peaks: dict, robot, candidates: dict
             ["robot (its limits)", _g(ws["volume_robot_m3"])],
             ["share", _g(ws["share_of_robot"])]]) + f"<p>{html.escape(ws['equation'])}.</p></section>")
     return ("<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
-            f"<title>mocap study</title><style>{_CSS}</style></head>\n<body>"
+            f"<title>mocap study</title><style>{_CSS}</style><script>{_SCRIPT}</script></head>\n<body>"
             f"<h1>Study: {body['n_trials']} trial(s), robot {html.escape(body['robot']['name'])}</h1>"
             f"<p>Written by mocap {html.escape(__version__)}. Percentiles over {html.escape(body['percentiles']['of'])}; "
             f"velocity, acceleration, load and power in absolute value. Sliding window: {_g(body['window_s'])} s.</p>"

@@ -402,3 +402,44 @@ def test_a_second_study_reads_the_cache_and_gives_the_same_file(trials, tmp_path
     assert len(list((tmp_path / "s" / "cache").glob("*.bin"))) == 4
     _run(trials, tmp_path / "s")
     assert (tmp_path / "s" / "study.json").read_text() == first
+
+
+@pytest.mark.slow
+def test_the_page_renders_in_headless_chromium(trials, tmp_path):
+    """Every embedded figure decodes in a browser (the page's own script counts them) and the
+    page draws more than a blank screen, as for the trial report."""
+    import subprocess
+
+    import matplotlib.image as mpimg
+    from conftest import client_program
+
+    browser = client_program(("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"),
+                             "Debian: apt-get install chromium")
+    motors = Path(__file__).resolve().parents[2] / "mocap" / "data" / "motors_example.toml"
+    _run(trials, tmp_path / "s", motors=motors, group_by="surgeon")
+    page = tmp_path / "s" / "report.html"
+    n_img = page.read_text().count("<img ")
+    assert n_img == 5                  # three torque–speed clouds, the distributions, the ranges
+
+    def run(*args):
+        cmd = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+               "--disable-background-networking", "--disable-component-update", "--disable-sync",
+               "--disable-dev-shm-usage", f"--user-data-dir={tmp_path / 'profile'}", *args]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=90, check=False)
+
+    dom = run("--run-all-compositor-stages-before-draw", "--virtual-time-budget=10000", "--dump-dom",
+              page.resolve().as_uri())
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    import re
+
+    body = re.search(r"<body[^>]*>", dom.stdout)
+    assert body, dom.stdout[:500]
+    assert f'data-images-total="{n_img}"' in body.group(0)
+    assert f'data-images-loaded="{n_img}"' in body.group(0)
+    shot = tmp_path / "page.png"
+    res = run(f"--screenshot={shot}", "--window-size=1400,3000", "--hide-scrollbars", page.resolve().as_uri())
+    assert res.returncode == 0 and shot.is_file(), res.stderr[-2000:]
+    img = mpimg.imread(shot)
+    assert img.shape[:2] == (3000, 1400)
+    q = np.round(img[..., :3] * 255).astype(np.uint32).reshape(-1, 3)
+    assert np.unique(q[:, 0] << 16 | q[:, 1] << 8 | q[:, 2]).size > 100, "the screenshot is (nearly) one colour"
