@@ -25,7 +25,7 @@ JOINT_TABLES = ("joints.csv", "sar_joints.csv")
 #: Files of out/ a study needs.
 NEEDED = ("quality.json", "torques.csv")
 #: Version of the sample cache's layout (a cache of another version is read again from the CSVs).
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 def read_trial_record(trial_dir) -> dict:
@@ -193,7 +193,7 @@ def save_samples(path, samples: dict, stamp: str, series: dict | None = None) ->
     The layout (private to mocap; any other version is read again from the CSVs): a magic
     line, a JSON header line (version, stamp, each array's part, name, dtype, length and byte
     offset), then the arrays' bytes, the ``series`` part first and contiguous so that a later
-    pass reads it in one piece.
+    pass reads it in one piece. The header is padded so that the arrays start 64-byte aligned.
     """
     import json
 
@@ -204,7 +204,9 @@ def save_samples(path, samples: dict, stamp: str, series: dict | None = None) ->
             entries.append([part, name, a.dtype.str, int(a.size), offset])
             blobs.append(a)
             offset += a.nbytes
-    header = json.dumps({"version": CACHE_VERSION, "stamp": stamp, "arrays": entries}).encode() + b"\n"
+    header = json.dumps({"version": CACHE_VERSION, "stamp": stamp, "arrays": entries}).encode()
+    # pad the header with spaces so that the arrays start on a 64-byte boundary (aligned when mapped)
+    header += b" " * (-(len(_MAGIC) + len(header) + 1) % 64) + b"\n"
     with atomic_path(path, suffix=".bin") as tmp:
         with open(tmp, "wb") as fh:
             fh.write(_MAGIC)
@@ -214,8 +216,14 @@ def save_samples(path, samples: dict, stamp: str, series: dict | None = None) ->
 
 
 def load_samples(path, stamp: str, part: str = "samples"):
-    """A trial's cached ``samples`` (or ``series``), or None when the cache is absent, unreadable or stale."""
+    """A trial's cached ``samples`` (or ``series``), or None when the cache is absent, unreadable or stale.
+
+    The arrays are read-only views of the file mapped into memory (no copy on the heap: the
+    pages go when the last array goes, so a study's memory does not creep with the trials).
+    The cache is replaced by renaming, never rewritten in place, so a mapping stays valid.
+    """
     import json
+    import mmap
 
     p = Path(path)
     try:
@@ -229,16 +237,12 @@ def load_samples(path, stamp: str, part: str = "samples"):
             wanted = [e for e in head["arrays"] if e[0] == part]
             if not wanted:
                 return {}
-            first = wanted[0][4]
             end = max(e[4] + e[3] * np.dtype(e[2]).itemsize for e in wanted)
-            fh.seek(base + first)
-            raw = fh.read(end - first)
-            if len(raw) != end - first:
+            size = fh.seek(0, 2)
+            if base + end > size:
                 return None
+            mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
     except (OSError, ValueError, KeyError, TypeError, IndexError):
         return None
-    out = {}
-    for _, name, dtype, n, off in wanted:
-        dt = np.dtype(dtype)
-        out[name] = np.frombuffer(raw, dtype=dt, count=n, offset=off - first)
-    return out
+    return {name: np.frombuffer(mm, dtype=np.dtype(dtype), count=n, offset=base + off)
+            for _, name, dtype, n, off in wanted}

@@ -162,9 +162,12 @@ def joint_series(samples: dict, joint: str):
     """
     def pick(values, times, sd, absolute):
         values = np.asarray(values, dtype=float)
+        times = np.asarray(times)
+        sd = None if sd is None else np.asarray(sd, dtype=float)
         ok = np.isfinite(values)
-        v = np.abs(values[ok]) if absolute else values[ok]
-        return v, np.asarray(times)[ok], (None if sd is None else np.asarray(sd, dtype=float)[ok])
+        if not ok.all():            # most series are finite throughout: no copies then
+            values, times, sd = values[ok], times[ok], (None if sd is None else sd[ok])
+        return (np.abs(values) if absolute else values), times, sd
 
     kt, dt = samples["kin.time_s"], samples["dyn.time_s"]
     out = {}
@@ -264,7 +267,9 @@ class Study:
             vel = np.asarray(samples[f"{j.name}.dyn_velocity"], dtype=float)
             acc = np.asarray(samples[f"{j.name}.dyn_acceleration"], dtype=float)
             ok = np.isfinite(load) & np.isfinite(vel) & np.isfinite(acc)
-            load, vel, acc, fr, tm = load[ok], vel[ok], acc[ok], dframes[ok], dtimes[ok]
+            fr, tm = dframes, dtimes
+            if not ok.all():
+                load, vel, acc, fr, tm = load[ok], vel[ok], acc[ok], dframes[ok], dtimes[ok]
             lrms = trial_rms(load)
             # τ_m = a·load + c·q̈ for every drive: its windowed Σ τ_m² from three sums per joint
             (s_ll, s_la, s_aa), w_n, w_start = window_sums([load * load, load * acc, acc * acc], fr, rate_hz,
@@ -313,8 +318,14 @@ class Study:
             return
         self.cloud_peaks[joint] += [(speed[np.argmax(speed)], load[np.argmax(speed)]),
                                     (speed[np.argmax(load)], load[np.argmax(load)])]
-        pts = np.column_stack([self._rng.random(speed.size), speed, load])
-        both = np.concatenate([self.cloud[joint], pts])
+        keys = self._rng.random(speed.size)
+        kept = self.cloud[joint]
+        if kept.shape[0] >= CLOUD_POINTS:
+            # a point keyed above the largest key kept can never be among the smallest keys
+            near = keys < kept[:, 0].max()
+            keys, speed, load = keys[near], speed[near], load[near]
+        pts = np.column_stack([keys, speed, load])
+        both = np.concatenate([kept, pts])
         if both.shape[0] > CLOUD_POINTS:
             both = both[np.argpartition(both[:, 0], CLOUD_POINTS)[:CLOUD_POINTS]]
         self.cloud[joint] = both

@@ -443,3 +443,24 @@ def test_the_page_renders_in_headless_chromium(trials, tmp_path):
     assert img.shape[:2] == (3000, 1400)
     q = np.round(img[..., :3] * 255).astype(np.uint32).reshape(-1, 3)
     assert np.unique(q[:, 0] << 16 | q[:, 1] << 8 | q[:, 2]).size > 100, "the screenshot is (nearly) one colour"
+
+
+def test_the_cache_gives_back_the_samples_aligned_and_refuses_a_stale_stamp(tmp_path):
+    from mocap.io.study import load_samples, save_samples
+
+    rng = np.random.default_rng(7)
+    samples = {"kin.frame": np.arange(5, 1005, dtype=np.int64), "phi1.position": rng.standard_normal(1000),
+               "x": np.array([np.nan, -0.0, np.inf])}
+    series = {"phi1.velocity": rng.random(333)}
+    for stamp in ("a", "a-much-longer-stamp-" * 7):        # header lengths that do not fall on a boundary
+        path = tmp_path / f"{len(stamp)}.bin"
+        save_samples(path, samples, stamp, series)
+        for part, want in (("samples", samples), ("series", series)):
+            got = load_samples(path, stamp, part)
+            assert list(got) == list(want)
+            for k, v in want.items():
+                assert got[k].dtype == v.dtype and got[k].flags.aligned
+                np.testing.assert_array_equal(got[k], v)
+        assert load_samples(path, stamp + "x") is None
+    path.write_bytes(path.read_bytes()[:-8])                  # cut short: read again from the CSVs
+    assert load_samples(path, stamp) is None
