@@ -8,8 +8,8 @@ the shipped robots' columns are spelled out beside it.
 
 The fast tests check the page against the column-name builders of mocap/core/vocabulary.py and
 the headers the io writers write from tiny synthetic objects. The slow test writes every file
-(``mocap synth``, ``calibrate``, ``run`` of the sar-forces pipeline with ``--table``, ``dynamics
---robot sar``, ``sar tip-force``, the digitizer's points2d writer) from a 3 s synthetic trial
+(``mocap synth``, ``calibrate``, ``run`` of the sar-forces pipeline with ``--table``, ``study``,
+``dynamics --robot sar``, ``sar tip-force``, the digitizer's points2d writer) from a 3 s synthetic trial
 and compares each file's header with its table, both ways, and the order of the columns.
 """
 
@@ -206,6 +206,10 @@ def written(tmp_path_factory):
     found = {}
     for where, (path, key) in paths.items():
         found.setdefault(key, []).append((where, _header(path)))
+
+    # `mocap study` over the trial (its RCM dynamics, before the SAR's replace them)
+    ok(["study", trial, "--out", root / "study", "--include-doubtful"])
+    found["study.csv"] = [("mocap study", _header(root / "study" / "study.csv"))]
 
     # the SAR robot's dynamics (torques.csv and motors.csv of `mocap dynamics --robot sar`)
     saved = {n: _header(out / n) for n in ("torques.csv", "motors.csv")}

@@ -48,6 +48,25 @@ def order_keys(values) -> np.ndarray:
     return b ^ np.where(b & _SIGN, _ALL, _SIGN)
 
 
+def top_digits(values) -> np.ndarray:
+    """The top 16 bits of :func:`order_keys` of float64 ``values``, from their high half-words only.
+
+    Parameters
+    ----------
+    values : array_like of float, shape (n,)
+
+    Returns
+    -------
+    ndarray of uint16, shape (n,)
+        ``order_keys(values) >> 48``, computed on a quarter of the bytes (the first pass's
+        histogram, and the prefilter of the later passes).
+    """
+    v = np.ascontiguousarray(values, dtype=np.float64)
+    hi = v.view(np.uint16)[3::4] if np.little_endian else v.view(np.uint16)[0::4]
+    # a set sign bit flips every bit, a clear one only the sign bit (as order_keys)
+    return hi ^ (np.uint16(0x8000) | ((hi >> np.uint16(15)) * np.uint16(0x7FFF)))
+
+
 class _Rank:
     """The search for one order statistic: its rank among the keys of ``prefix`` (the
     digits found so far, ``shift`` bits below them unknown), or its value once found."""
@@ -84,10 +103,10 @@ class ExactQuantiles:
     # ------------------------------------------------------------------ first pass
     def add(self, values) -> None:
         """Count a chunk of finite values (shape (n,)) in the first pass."""
-        keys = order_keys(values)
-        if keys.size:
-            self._hist += np.bincount((keys >> np.uint64(_TOP)).astype(np.int64), minlength=_BUCKETS)
-            self.n += int(keys.size)
+        top = top_digits(values)
+        if top.size:
+            self._hist += np.bincount(top, minlength=_BUCKETS)
+            self.n += int(top.size)
 
     def _virtual(self):
         """numpy's linear method: index (n − 1)·q, its floor and the weight."""
@@ -140,19 +159,23 @@ class ExactQuantiles:
         todo = [rk for rk in self._ranks.values() if rk.value is None]
         if not todo or len(values) == 0:
             return
-        keys = order_keys(values)
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        top = top_digits(values)
         seen = {}
         for rk in todo:
             sel = seen.get((rk.prefix, rk.shift))
             if sel is None:
-                sel = np.flatnonzero((keys >> np.uint64(rk.shift)) == np.uint64(rk.prefix))
+                # the top 16 bits first (cheap), the full prefix on those values only
+                sel = np.flatnonzero(top == (rk.prefix >> (_TOP - rk.shift)))
+                if rk.shift < _TOP and sel.size:
+                    sel = sel[(order_keys(values[sel]) >> np.uint64(rk.shift)) == np.uint64(rk.prefix)]
                 seen[(rk.prefix, rk.shift)] = sel
             if not sel.size:
                 continue
             if rk.collected is not None:
-                rk.collected.append(np.asarray(values, dtype=np.float64)[sel])
+                rk.collected.append(values[sel])
             else:
-                digits = (keys[sel] >> np.uint64(rk.shift - _BITS)) & np.uint64(_BUCKETS - 1)
+                digits = (order_keys(values[sel]) >> np.uint64(rk.shift - _BITS)) & np.uint64(_BUCKETS - 1)
                 rk.hist += np.bincount(digits.astype(np.int64), minlength=_BUCKETS)
 
     def end_pass(self) -> None:

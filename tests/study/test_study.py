@@ -464,3 +464,15 @@ def test_the_cache_gives_back_the_samples_aligned_and_refuses_a_stale_stamp(tmp_
         assert load_samples(path, stamp + "x") is None
     path.write_bytes(path.read_bytes()[:-8])                  # cut short: read again from the CSVs
     assert load_samples(path, stamp) is None
+
+
+def test_top_digits_are_the_top_bits_of_the_order_keys():
+    from mocap.study.quantiles import order_keys, top_digits
+
+    rng = np.random.default_rng(11)
+    tiny = np.nextafter(0.0, 1.0)
+    v = np.concatenate([rng.standard_normal(5000) * 10.0 ** rng.uniform(-300, 300, 5000),
+                        [0.0, -0.0, tiny, -tiny, np.finfo(float).max, -np.finfo(float).max, np.inf, -np.inf]])
+    assert np.array_equal(top_digits(v), (order_keys(v) >> np.uint64(48)).astype(np.uint16))
+    order = np.argsort(order_keys(v), kind="stable")
+    assert np.all(np.diff(v[order]) >= 0)               # the keys sort the numbers
