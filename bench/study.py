@@ -18,7 +18,10 @@ copy; every trial is read and parsed on its own). Then, each in a fresh process:
   empty cache: it parses every CSV file, writes the cache and makes the percentile passes
   over it, then writes study.json, study.csv and report.html;
 - **study, warm**: the same again, the cache in place (a second study of the same trials:
-  another catalogue, another grouping).
+  another catalogue, another grouping);
+- **study, warm, traced**: the warm study under ``tracemalloc``, whose peak is the memory
+  Python and numpy hold at once (the resident size adds the interpreter, the libraries and
+  the allocator's slack): the column that must not grow with the trial count.
 
 It prints per trial count the wall and CPU seconds, the peak resident memory (ru_maxrss)
 of each process, and their ratios: the study's time over reading alone, its memory over
@@ -43,9 +46,11 @@ PIPELINE = ROOT / "pipelines" / "joint-inputs.toml"
 MOTORS = ROOT / "mocap" / "data" / "motors_example.toml"
 
 CHILD = r"""
-import json, resource, sys, time
+import json, resource, sys, time, tracemalloc
 sys.path.insert(0, {root!r})
 mode, trials, out = sys.argv[1], json.loads(sys.argv[2]), sys.argv[3]
+if mode == "traced":
+    tracemalloc.start()
 t0, c0 = time.perf_counter(), time.process_time()
 if mode == "read":
     from mocap.io.robot import load_robot_config
@@ -61,8 +66,9 @@ else:
     from mocap.pipeline.study import run_study
     res = run_study(trials, out, motors={motors!r})
     passes = res.passes
+traced = tracemalloc.get_traced_memory()[1] / 2 ** 20 if mode == "traced" else None
 print(json.dumps({{"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "passes": passes,
-                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "traced_mb": traced}}))
 """
 
 
@@ -135,20 +141,22 @@ def main(argv=None):
         trials = make_trials(work, max(counts), a.minutes, a.base_s)
         rows = int(sum(1 for _ in open(Path(trials[0]) / "out" / "joints.csv"))) - 1
         print(f"trials of {a.minutes:g} min ({rows} rows of joints.csv each), made in {time.perf_counter() - t0:.0f} s")
-        print("| trials | run | wall s | CPU s | passes | peak RSS MB | wall / read alone | RSS / read alone |")
-        print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+        print("| trials | run | wall s | CPU s | passes | peak RSS MB | wall / read alone | RSS / read alone "
+              "| Python-held peak MB |")
+        print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for n in counts:
             sel = trials[:n]
             out = work / f"study_{n}"
             shutil.rmtree(out, ignore_errors=True)
             base = child("read", sel, out)
             runs = [("read alone", base), ("study, cold", child("study", sel, out)),
-                    ("study, warm", child("study", sel, out))]
+                    ("study, warm", child("study", sel, out)), ("study, warm, traced", child("traced", sel, out))]
             for name, r in runs:
+                held = "–" if r["traced_mb"] is None else f"{r['traced_mb']:.0f}"
                 print(f"| {n} | {name} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['passes']} | {r['rss_mb']:.0f} | "
-                      f"{r['wall_s'] / base['wall_s']:.2f} | {r['rss_mb'] / base['rss_mb']:.2f} |")
+                      f"{r['wall_s'] / base['wall_s']:.2f} | {r['rss_mb'] / base['rss_mb']:.2f} | {held} |")
             cache = sum(p.stat().st_size for p in (out / "cache").glob("*.bin")) / 1e9
-            print(f"|  | cache of {n} trials: {cache:.2f} GB |  |  |  |  |  |  |")
+            print(f"|  | cache of {n} trials: {cache:.2f} GB |  |  |  |  |  |  |  |")
             shutil.rmtree(out, ignore_errors=True)
     finally:
         if tmp is not None:
