@@ -226,6 +226,7 @@ def _profile_steps(profile):
             Step("batch", [_py("batch.py", "--trials", 4, "--duration", 2, "--runs", "1,2,cluster",
                                "--rounds", 1)], 20),
             Step("calibrate", [_py("calibrate.py", "--seeds", 1, "--calib-frames", 1, "--no-timing")], 8),
+            Step("study", [_py("study.py", "--trials", "2,4", "--minutes", 0.2, "--base-s", 3)], 12),
         ]
     if profile == "long":
         return [
@@ -290,6 +291,11 @@ def _profile_steps(profile):
              "the wand refinement's time and the 48-session accuracy table",
              (readme + "Wand calibration", "docs/calibration.md#Accuracy and choices (measured with "
               "`bench/calibrate.py`)")),
+        Step("study", [_py("study.py", "--trials", "4,16", "--minutes", 1, "--base-s", 4)], 25,
+             "`mocap study` on 4 and 16 trials of 1 minute (what the time budget allows): cold and warm against "
+             "reading the files alone, peak RSS and Python-held memory at both counts (200 ten-minute trials: "
+             "README, run by hand)",
+             (readme + "Study", "docs/study.md#Memory and time")),
     ]
 
 
@@ -791,6 +797,9 @@ def _figures():
                         F("spread", "coverage per seed: range and SD", r"^coverage per seed")),
         "batch": (F("times", "wall time of the trials with --jobs 1, --jobs 2 and the Dask cluster, and their "
                     "ratios in the same run", r"^\s+(--jobs|cluster \(|speed-up|throughput|round done)", every=True),),
+        "study": (F("table", "wall and CPU s, percentile passes, peak RSS and Python-held memory of the study, "
+                    "cold (CSV files parsed) and warm (its cache), against reading the trials' files alone",
+                    r"^\| trials \| run", stop="end"),),
         "calibrate": (F("timing", "the wand refinement's time against the cube-only DLT (baseline) in one run",
                         r"^timing:"),
                       F("accuracy1", "3D RMS error ratios to the true cameras, 1 cube frame", r"^accuracy \("),

@@ -19,9 +19,11 @@ copy; every trial is read and parsed on its own). Then, each in a fresh process:
   over it, then writes study.json, study.csv and report.html;
 - **study, warm**: the same again, the cache in place (a second study of the same trials:
   another catalogue, another grouping);
-- **study, warm, traced**: the warm study under ``tracemalloc``, whose peak is the memory
-  Python and numpy hold at once (the resident size adds the interpreter, the libraries and
-  the allocator's slack): the column that must not grow with the trial count.
+- **study, warm, traced**: the warm study under ``tracemalloc`` and without report.html
+  (whose figures tracemalloc slows the most, and whose memory does not depend on the trials):
+  its peak is the memory Python and numpy hold at once for the aggregation (the resident
+  size adds the interpreter, the libraries and the allocator's slack), the column that must
+  not grow with the trial count once the percentiles' collections reach their cap.
 
 It prints per trial count the wall and CPU seconds, the peak resident memory (ru_maxrss)
 of each process, and their ratios: the study's time over reading alone, its memory over
@@ -64,7 +66,7 @@ if mode == "read":
     passes = 0
 else:
     from mocap.pipeline.study import run_study
-    res = run_study(trials, out, motors={motors!r})
+    res = run_study(trials, out, motors={motors!r}, report=mode != "traced")
     passes = res.passes
 traced = tracemalloc.get_traced_memory()[1] / 2 ** 20 if mode == "traced" else None
 print(json.dumps({{"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0, "passes": passes,
