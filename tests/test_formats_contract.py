@@ -217,6 +217,9 @@ def written(tmp_path_factory):
     for n in ("torques.csv", "motors.csv"):
         assert _header(out / n) != saved[n]
         found[n].append((f"dynamics --robot sar: {n}", _header(out / n)))
+    ok(["study", trial, "--out", root / "study_sar", "--robot", "sar", "--include-doubtful",
+        "--motors", REPO / "mocap" / "data" / "motors_example_sar.toml"])
+    found["study.csv"].append(("mocap study --robot sar", _header(root / "study_sar" / "study.csv")))
 
     # `mocap sar tip-force` on the trial's own SAR poses and sensor forces
     sj, sf = pd.read_csv(out / "sar_joints.csv"), pd.read_csv(out / "sar_forces.csv")
