@@ -25,7 +25,7 @@ JOINT_TABLES = ("joints.csv", "sar_joints.csv")
 #: Files of out/ a study needs.
 NEEDED = ("quality.json", "torques.csv")
 #: Version of the sample cache's layout (a cache of another version is read again from the CSVs).
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 
 
 def read_trial_record(trial_dir) -> dict:

@@ -167,7 +167,9 @@ def joint_series(samples: dict, joint: str):
         ok = np.isfinite(values)
         if not ok.all():            # most series are finite throughout: no copies then
             values, times, sd = values[ok], times[ok], (None if sd is None else sd[ok])
-        return (np.abs(values) if absolute else values), times, sd
+        # -0.0 becomes 0.0 (as np.abs does for the others): np.sort may turn one into the other
+        # (SIMD sorts), and the later passes, which read sorted values, must see the same bits
+        return (np.abs(values) if absolute else values + 0.0), times, sd
 
     kt, dt = samples["kin.time_s"], samples["dyn.time_s"]
     out = {}
@@ -185,11 +187,13 @@ def joint_series(samples: dict, joint: str):
 
 def pass_series(samples: dict, joints) -> dict:
     """What the percentiles' later passes read of a trial: ``{"<joint>.<quantity>": values}``,
-    the values of :func:`joint_series` (finite; absolute but for the position)."""
+    the values of :func:`joint_series` (finite; absolute but for the position), sorted in
+    ascending order (a later pass then reads only the run of each percentile's bucket; the
+    values hold no -0.0, so ``np.sort`` keeps every value's bits)."""
     out = {}
     for j in joints:
         for q, (v, _, _) in joint_series(samples, j).items():
-            out[f"{j}.{q}"] = v
+            out[f"{j}.{q}"] = np.sort(v)
     return out
 
 
@@ -347,13 +351,13 @@ class Study:
             eq.begin_pass()
 
     def feed_trial(self, trial: str, series: dict, group: str | None = None) -> None:
-        """The same trial again, in the pass begun: its :func:`pass_series` (or its samples)."""
+        """The same trial again, in the pass begun: its :func:`pass_series` (sorted; or its samples)."""
         scopes = {STUDY} | ({group} if group is not None else set())
         if "kin.time_s" in series:
             series = pass_series(series, [j.name for j in self.joints])
         for name, j, q, eq in self._todo:
             if name in scopes:
-                eq.feed(series[f"{j}.{q}"])
+                eq.feed_sorted(series[f"{j}.{q}"])
 
     def end_pass(self) -> None:
         for *_, eq in self._todo:

@@ -48,6 +48,12 @@ def order_keys(values) -> np.ndarray:
     return b ^ np.where(b & _SIGN, _ALL, _SIGN)
 
 
+def key_value(key: int) -> float:
+    """The float64 whose :func:`order_keys` key is ``key`` (an int in [0, 2**64)); NaN beyond ±inf."""
+    bits = key ^ (1 << 63) if key >> 63 else key ^ 0xFFFFFFFFFFFFFFFF
+    return float(np.array(bits, dtype=np.uint64).view(np.float64))
+
+
 def top_digits(values) -> np.ndarray:
     """The top 16 bits of :func:`order_keys` of float64 ``values``, from their high half-words only.
 
@@ -176,6 +182,39 @@ class ExactQuantiles:
                 rk.collected.append(values[sel])
             else:
                 digits = (order_keys(values[sel]) >> np.uint64(rk.shift - _BITS)) & np.uint64(_BUCKETS - 1)
+                rk.hist += np.bincount(digits.astype(np.int64), minlength=_BUCKETS)
+
+    def feed_sorted(self, values) -> None:
+        """Like :meth:`feed`, for a chunk sorted in ascending order (``np.sort``).
+
+        Each rank's bucket is a contiguous run of a sorted chunk: two binary searches find it
+        and only that run is read (from a file mapped into memory, only its pages). The run
+        is widened to the equal floats at its ends and then cut by the exact keys, so ``-0.0``
+        and ``0.0`` (equal as floats, apart as keys) fall where :meth:`feed` puts them. The
+        chunk must hold the first pass's values bit for bit: ``np.sort`` may turn ``-0.0``
+        into ``0.0`` (its SIMD paths), ``values[np.argsort(values)]`` does not.
+        """
+        todo = [rk for rk in self._ranks.values() if rk.value is None]
+        if not todo or len(values) == 0:
+            return
+        seen = {}
+        for rk in todo:
+            part = seen.get((rk.prefix, rk.shift))
+            if part is None:
+                lo = key_value(rk.prefix << rk.shift)
+                hi = key_value(((rk.prefix + 1) << rk.shift) - 1)
+                i0 = 0 if math.isnan(lo) else int(np.searchsorted(values, lo, side="left"))
+                i1 = len(values) if math.isnan(hi) else int(np.searchsorted(values, hi, side="right"))
+                part = np.asarray(values[i0:i1], dtype=np.float64)
+                if part.size:
+                    part = part[(order_keys(part) >> np.uint64(rk.shift)) == np.uint64(rk.prefix)]
+                seen[(rk.prefix, rk.shift)] = part
+            if not part.size:
+                continue
+            if rk.collected is not None:
+                rk.collected.append(part)
+            else:
+                digits = (order_keys(part) >> np.uint64(rk.shift - _BITS)) & np.uint64(_BUCKETS - 1)
                 rk.hist += np.bincount(digits.astype(np.int64), minlength=_BUCKETS)
 
     def end_pass(self) -> None:

@@ -306,6 +306,30 @@ def test_exact_quantiles_equal_numpy(cap):
     assert passes >= (2 if cap == 3 else 1)
 
 
+@pytest.mark.parametrize("cap", [3, 64, 1 << 16])
+def test_exact_quantiles_from_sorted_chunks_equal_numpy(cap):
+    """The later passes on sorted chunks (the study's cache) give what the unsorted ones give."""
+    from mocap.study.quantiles import ExactQuantiles
+
+    rng = np.random.default_rng(cap + 1)
+    chunks = [rng.standard_normal(rng.integers(1, 400)) * 10.0 ** rng.uniform(-4, 4) for _ in range(30)]
+    chunks += [np.zeros(50), np.full(9, -0.0), np.concatenate([np.full(5, -0.0), np.zeros(5)]), np.full(20, 1.25),
+               np.array([np.finfo(float).max, -np.finfo(float).max, -1e-300, 5e-324])]
+    levels = (0, 1, 37.5, 50, 95, 99, 100)
+    q = ExactQuantiles(levels, cap=cap)
+    for c in chunks:
+        q.add(c)
+    passes = 0
+    while q.needs_pass:
+        q.begin_pass()
+        for c in chunks[::-1]:
+            q.feed_sorted(c[np.argsort(c, kind="stable")])     # np.sort may drop the sign of -0.0
+        q.end_pass()
+        passes += 1
+    assert q.percentiles() == list(np.percentile(np.concatenate(chunks), levels))
+    assert passes >= (2 if cap == 3 else 1)
+
+
 def test_one_line_per_unreadable_trial_and_the_others_go_on(trials, tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
