@@ -226,7 +226,7 @@ def _profile_steps(profile):
             Step("batch", [_py("batch.py", "--trials", 4, "--duration", 2, "--runs", "1,2,cluster",
                                "--rounds", 1)], 20),
             Step("calibrate", [_py("calibrate.py", "--seeds", 1, "--calib-frames", 1, "--no-timing")], 8),
-            Step("study", [_py("study.py", "--trials", "2,4", "--minutes", 0.2, "--base-s", 3)], 12),
+            Step("study", [_py("study.py", "--trials", "2,4", "--minutes", 0.2, "--base-s", 3)], 20),
         ]
     if profile == "long":
         return [
