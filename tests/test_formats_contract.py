@@ -8,8 +8,8 @@ the shipped robots' columns are spelled out beside it.
 
 The fast tests check the page against the column-name builders of mocap/core/vocabulary.py and
 the headers the io writers write from tiny synthetic objects. The slow test writes every file
-(``mocap synth``, ``calibrate``, ``run`` of the sar-forces pipeline with ``--table``, ``dynamics
---robot sar``, ``sar tip-force``, the digitizer's points2d writer) from a 3 s synthetic trial
+(``mocap synth``, ``calibrate``, ``run`` of the sar-forces pipeline with ``--table``, ``study``,
+``dynamics --robot sar``, ``sar tip-force``, the digitizer's points2d writer) from a 3 s synthetic trial
 and compares each file's header with its table, both ways, and the order of the columns.
 """
 
@@ -207,12 +207,19 @@ def written(tmp_path_factory):
     for where, (path, key) in paths.items():
         found.setdefault(key, []).append((where, _header(path)))
 
+    # `mocap study` over the trial (its RCM dynamics, before the SAR's replace them)
+    ok(["study", trial, "--out", root / "study", "--include-doubtful"])
+    found["study.csv"] = [("mocap study", _header(root / "study" / "study.csv"))]
+
     # the SAR robot's dynamics (torques.csv and motors.csv of `mocap dynamics --robot sar`)
     saved = {n: _header(out / n) for n in ("torques.csv", "motors.csv")}
     ok(["dynamics", trial, "--robot", "sar"])
     for n in ("torques.csv", "motors.csv"):
         assert _header(out / n) != saved[n]
         found[n].append((f"dynamics --robot sar: {n}", _header(out / n)))
+    ok(["study", trial, "--out", root / "study_sar", "--robot", "sar", "--include-doubtful",
+        "--motors", REPO / "mocap" / "data" / "motors_example_sar.toml"])
+    found["study.csv"].append(("mocap study --robot sar", _header(root / "study_sar" / "study.csv")))
 
     # `mocap sar tip-force` on the trial's own SAR poses and sensor forces
     sj, sf = pd.read_csv(out / "sar_joints.csv"), pd.read_csv(out / "sar_forces.csv")
