@@ -576,10 +576,14 @@ def recorded_stick(sar_quality) -> tuple | None:
 
 def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, simulate=True, gaps="bridge",
                        frame_rotation=None, gravity_lab_m_s2=(0.0, 0.0, -9.81), out_dir=None, servo_rate_hz=None,
-                       reference="samples", tables=None, stick=None):
+                       reference="samples", tables=None, stick=None, joint_covariance=None):
     """Inverse dynamics and drive simulation of a joints table; writes torques.csv and
     motors.csv in ``folder/out``. Returns the summary dict. ``stick = (mass_kg, com_m)``
-    replaces the supported link's inertial parameters (:func:`with_stick`)."""
+    replaces the supported link's inertial parameters (:func:`with_stick`).
+
+    ``joint_covariance`` (one row per row of ``table``, see
+    :func:`mocap.robot.dynamics.run_dynamics`) gives the loads their SDs; without it the
+    table's joint SD columns do, when it has them. Bridged frames get none."""
     from mocap.io.robot import load_robot_config
     from mocap.io.tables import write_table
     from mocap.robot.dynamics import run_dynamics
@@ -601,8 +605,12 @@ def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, si
     gravity = None
     if frame_rotation is not None and cfg.base_frame == "rcm":
         gravity = np.asarray(frame_rotation, float).T @ np.asarray(gravity_lab_m_s2, float)
+    if joint_covariance is not None and list(joint_covariance.get("columns", ())) != columns:
+        joint_covariance = None               # another robot's joints: its SD columns, if any
+    joint_covariance = _rows_of(joint_covariance, table, df)
     torques, motors, summary = run_dynamics(df, cfg, mode=mode, method=method, gravity_m_s2=gravity,
-                                            simulate=simulate, servo_rate_hz=servo_rate_hz, reference=reference)
+                                            simulate=simulate, servo_rate_hz=servo_rate_hz, reference=reference,
+                                            joint_covariance=joint_covariance)
     torques["bridged"] = df["bridged"].to_numpy()
     out = Path(out_dir) if out_dir is not None else Path(folder) / "out"
     write_table(out / "torques.csv", torques)
@@ -621,6 +629,18 @@ def dynamics_of_joints(table, folder, *, robot="rcm", mode=None, method=None, si
     return summary, paths
 
 
+def _rows_of(joint_covariance, table, df):
+    """The joints' covariance on the rows the dynamics kept (trimmed ends), NaN on bridged ones."""
+    if joint_covariance is None:
+        return None
+    rows = np.searchsorted(table["frame"].to_numpy(), df["frame"].to_numpy())
+    bridged = df["bridged"].to_numpy(bool)
+    cov = joint_covariance["cov"][rows].copy()
+    cov[bridged] = np.nan
+    sys_sd = joint_covariance.get("systematic_q_sd")
+    return {**joint_covariance, "cov": cov, "systematic_q_sd": None if sys_sd is None else sys_sd[rows]}
+
+
 def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, simulate=True, gaps="bridge",
                   gravity_lab_m_s2=(0.0, 0.0, -9.81), servo_rate_hz=None, reference="samples"):
     """Pinocchio inverse dynamics and DC-motor + PID drives along the trial's joints
@@ -637,16 +657,17 @@ def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, sim
             raise MocapValueError("dynamics: robot 'sar' needs the sar stage first (out/sar_joints.csv)")
         from mocap.io.results import read_sar_joints
 
-        table, R = read_sar_joints(path).to_dataframe(), None
+        table, R, unc = read_sar_joints(path).to_dataframe(), None, None
         stick = recorded_stick(state.quality.get("sar"))
     else:
         stick = None
         table = joints_table(state)
         R = state.joints["R_lab_rcm"]
+        unc = state.joints.get("qva_uncertainty")
     summary, paths = dynamics_of_joints(table, state.cfg.folder, robot=robot, mode=mode, method=method,
                                         simulate=simulate, gaps=gaps, frame_rotation=R,
                                         gravity_lab_m_s2=gravity_lab_m_s2, out_dir=state.cfg.out,
                                         servo_rate_hz=servo_rate_hz, reference=reference, tables=state.tables,
-                                        stick=stick)
+                                        stick=stick, joint_covariance=unc)
     state.outputs += paths
     state.quality["dynamics"] = summary

@@ -224,11 +224,12 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
         out.update({"trocar_cov_m2": trocar_noise + cal_trocar,
                     "trocar_sd_m": np.sqrt(np.diag(trocar_noise + cal_trocar))})
     du, ddu, _ = central_differences(u, rate_hz=state.rate_hz)
-    sd = {}
+    sd, full = {}, {}
     # rates: d/dt of the IK ≈ J(t) times the markers' rate, whose covariance the composite kernel gave
     for suffix, key, grad, values in (("", "position", -u, j["q"]), ("_s", "velocity", -du, j["dq"]),
                                       ("_s2", "acceleration", -ddu, j["ddq"])):
         cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_noise, s3_trocar_gradient=grad)
+        full[key] = cov[:, :3, :3]
         d = np.diagonal(cov, axis1=-2, axis2=-1) + (cal_var if key == "position" else 0.0)
         if key in ("position", "velocity"):                                # the metrics' SDs and noise bias
             j["tip_noise_cov_m2" if key == "position" else "tip_velocity_noise_cov_m2_s2"] = cov[:, 3:, 3:]
@@ -240,9 +241,61 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
             for i, a in enumerate("xyz"):
                 sd[f"tip_{a}_m"] = np.where(np.isfinite(j["tip_m"][:, i]), s[:, 3 + i], np.nan)
     j["sd"] = sd
+    j["qva_uncertainty"] = joint_state_covariance(state, full, cal_var[:, :3], trocar_noise, (-u, -du, -ddu))
     out["joint_sd_median"] = {name: (float(np.nanmedian(v)) if np.isfinite(v).any() else None)
                               for name, v in sd.items()}
     return out
+
+
+def joint_state_covariance(state: TrialState, full, cal_var, trocar_noise, s3_gradients) -> dict:
+    """The joints' covariance of ``(q, q', q'')`` per sample, for the dynamics' SDs.
+
+    Diagonal blocks: the noise covariances of q, q' and q'' across the three joints at one
+    sample (``J Cov(M) Jᵀ`` with the trocar on s3), plus the calibration's variance on q
+    (per joint). Cross blocks: the markers' errors of one sample enter q and q'' through
+    the same sample's neighbours, ``Cov(M_t, M''_t) = Σ_j h0_j h2_j Σ_{t-j}`` (h0, h2 the
+    composite position and acceleration kernels); with Σ locally constant that is
+    ``(c02 / c22) Cov(M''_t)``, ``c_ab = Σ_j h_a,j h_b,j``, so
+    ``Cov(q, q'') = (c02/c22) Cov_noise(q'')``. ``c01`` and ``c12`` vanish (the velocity
+    kernel is odd, the others even), so q' is uncorrelated with q and q'' at one sample
+    except through the trocar, whose one error enters s3, s3' and s3'' as ``-u·δC``,
+    ``-u'·δC``, ``-u''·δC``.
+
+    Returns
+    -------
+    dict
+        ``cov`` (T, 9, 9) in the order (q, q', q'') x (phi1, phi2, s3), ``systematic_q_sd``
+        (T, 3), ``correlations`` (the autocorrelations in time of the q, q' and q'' noise:
+        those of the composite kernels).
+    """
+    from mocap.conditioning import composite_kernels
+    from mocap.robot.load_uncertainty import autocorrelation
+
+    kernels = composite_kernels(rate_hz=state.rate_hz, sos=state.position_sos)
+    h0, h1, h2 = kernels["position"], kernels["velocity"], kernels["acceleration"]
+    T = full["position"].shape[0]
+    cov = np.zeros((T, 9, 9))
+    g = [np.nan_to_num(x) for x in s3_gradients]
+    Sc = np.zeros((3, 3)) if trocar_noise is None else np.asarray(trocar_noise, dtype=float)
+
+    def trocar_term(a, b):
+        out = np.zeros((T, 3, 3))
+        out[:, 2, 2] = np.einsum("ti,ij,tj->t", g[a], Sc, g[b])
+        return out
+
+    keys = ("position", "velocity", "acceleration")
+    for b, key in enumerate(keys):
+        cov[:, 3 * b:3 * b + 3, 3 * b:3 * b + 3] = full[key]
+    cov[:, [0, 1, 2], [0, 1, 2]] += cal_var
+    a_noise = full["acceleration"] - trocar_term(2, 2)
+    qa = float(h0 @ h2) / float(h2 @ h2) * a_noise + trocar_term(0, 2)
+    for (b1, b2), block in (((0, 2), qa), ((0, 1), trocar_term(0, 1)), ((1, 2), trocar_term(1, 2))):
+        cov[:, 3 * b1:3 * b1 + 3, 3 * b2:3 * b2 + 3] = block
+        cov[:, 3 * b2:3 * b2 + 3, 3 * b1:3 * b1 + 3] = np.swapaxes(block, 1, 2)
+    with np.errstate(invalid="ignore"):
+        sys_sd = np.sqrt(np.maximum(np.asarray(cal_var, dtype=float), 0.0))
+    return {"cov": cov, "systematic_q_sd": sys_sd, "columns": ("phi1_rad", "phi2_rad", "s3_m"),
+            "correlations": (autocorrelation(h0), autocorrelation(h1), autocorrelation(h2))}
 
 
 def _trocar_noise(state, idx, X_measured, C):

@@ -701,7 +701,8 @@ def torque_summary(config: RobotConfig, tau, tau_gravity, time_s) -> dict:
 def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method: str | None = None,
                  gravity_m_s2=None, rtol: float | None = None, max_step_s: float | None = None,
                  simulate: bool = True, check_limits: bool = True, servo_rate_hz: float | None = None,
-                 reference: str = "samples", reference_window_s: float = REFERENCE_WINDOW_S):
+                 reference: str = "samples", reference_window_s: float = REFERENCE_WINDOW_S,
+                 joint_covariance=None):
     """Inverse dynamics and drive simulation of a trial's joint trajectories.
 
     Parameters
@@ -732,6 +733,16 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
         the PID's rate term see consistent, noise-free derivatives (equations.md §h.4).
     reference_window_s : float, keyword-only
         Window of the smoothed reference (s).
+    joint_covariance : dict, optional, keyword-only
+        The joints' uncertainty, one row per row of ``joints`` (docs/uncertainty.md,
+        "Dynamics"): ``cov`` (T, 3n, 3n), the covariance of ``(q, q', q'')``; optional
+        ``systematic_q_sd`` (T, n), the part of q's SD constant in time (calibration), and
+        ``correlations``, the autocorrelations of the q, q' and q'' errors in time (three
+        arrays, :func:`mocap.robot.load_uncertainty.autocorrelation`; needed for the RMS
+        SDs). When omitted, the SD columns of ``joints`` (``<joint>_sd_<unit>``, ``_s``,
+        ``_s2``) are used when every joint has them, as independent errors. With either,
+        ``torques`` gets ``_sd`` columns, ``motors`` current and voltage SDs and ``summary``
+        the peak / RMS SDs (robots without a support and ``reference = "samples"`` only).
 
     Returns
     -------
@@ -784,6 +795,9 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
     robot = build_robot(config)
     tau, tau_g, support = joint_loads(robot, s)
     status = _frame_status(joints)
+    unc = None
+    if support is None and reference == "samples":
+        unc = _joint_uncertainty_input(joints, config, joint_covariance)
     cols = {"frame": s.frame, "time_s": s.time_s}
     for c, j in enumerate(config.joints):
         cols[j.torque_column] = tau[:, c]
@@ -792,6 +806,16 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
     if support is not None:
         for names, f in zip((SUPPORT_COLUMNS, SUPPORT_GRAVITY_COLUMNS), support):
             cols.update({name: f[:, i] for i, name in enumerate(names)})
+    if unc is not None:
+        from mocap.core.vocabulary import sd_column
+        from mocap.robot.load_uncertainty import load_standard_deviations
+
+        unc["sd"], unc["sd_gravity"], unc["G"], unc["G_gravity"] = load_standard_deviations(
+            robot, s.q, s.v, s.a, unc["cov"])
+        for c, j in enumerate(config.joints):
+            cols[sd_column(j.torque_column)] = unc["sd"][:, c]
+        for c, j in enumerate(config.joints):
+            cols[sd_column(j.gravity_column)] = unc["sd_gravity"][:, c]
     if status is not None:
         cols["status"] = status
     torques = pd.DataFrame(cols)
@@ -825,16 +849,132 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
             mcols[f"{j.name}_error"] = res.error[:, c]   # docs/formats.md's name, kept for existing scripts
             mcols[f"{j.name}_error_{j.unit}"] = res.error[:, c]
             mcols[f"{j.name}_saturated"] = res.saturated[:, c].astype(np.int8)
+        if unc is not None:
+            unc.update(_drive_sds(config, s, tau, unc, res))
+            for c, j in enumerate(act):
+                mcols[f"{j.name}_voltage_sd_v"] = unc["voltage_sd"][:, c]
+                mcols[f"{j.name}_current_sd_a"] = unc["current_sd"][:, c]
+                mcols[f"{j.name}_torque_sd_nm"] = unc["current_sd"][:, c] * j.drive.motor.torque_constant_nm_a
         if status is not None:
             mcols["status"] = status
         motors = pd.DataFrame(mcols)
         sizing = sizing_summary(res, [j.drive for j in act], [j.name for j in act], units=[j.unit for j in act])
+        if unc is not None:
+            _sizing_sds(sizing, config, res, unc)
         summary.update(sizing)
         summary["solver"] = {"nfev": res.nfev, "njev": res.njev, "nlu": res.nlu,
                              "wall_time_s": res.wall_time_s, "servo_rate_hz": res.servo_rate_hz}
         if sizing["exceeded"]:
             warnings.warn("drive sizing: " + "; ".join(sizing["exceeded"]), MocapWarning, stacklevel=2)
+    if unc is not None:
+        _torque_summary_sds(summary["torques"], config, tau, tau_g, unc)
     return torques, motors, summary
+
+
+def _joint_uncertainty_input(joints, config: RobotConfig, joint_covariance):
+    """The joints' covariance for the loads' SDs: as given, else diagonal from the table's
+    SD columns when every joint has them; None without either."""
+    from mocap.core.vocabulary import sd_column
+    from mocap.robot.load_uncertainty import diagonal_covariance
+
+    n = len(config.joints)
+    if joint_covariance is not None:
+        cov = np.asarray(joint_covariance["cov"], dtype=float)
+        T = len(joints["time_s"])
+        if cov.shape != (T, 3 * n, 3 * n):
+            raise MocapValueError(f"joint_covariance['cov'] must have shape ({T}, {3 * n}, {3 * n}), got {cov.shape}")
+        return {"cov": cov, "systematic_q_sd": joint_covariance.get("systematic_q_sd"),
+                "correlations": joint_covariance.get("correlations"), "source": "covariance"}
+    cols = set(joints.columns) if hasattr(joints, "columns") else set(joints.keys())
+    names = [[sd_column(getattr(j, kind)) for j in config.joints]
+             for kind in ("position_column", "velocity_column", "acceleration_column")]
+    if not all(c in cols for block in names for c in block):
+        return None
+    sds = [np.column_stack([np.asarray(joints[c], dtype=float) for c in block]) for block in names]
+    return {"cov": diagonal_covariance(*sds), "systematic_q_sd": None, "correlations": None,
+            "source": "sd columns"}
+
+
+def _drive_sds(config: RobotConfig, s: JointSamples, tau, unc, res) -> dict:
+    """Current and voltage SDs per actuated joint (T, n_act): the quasi-static drive
+    (:func:`mocap.robot.load_uncertainty.drive_gradients`), NaN where the voltage is clamped."""
+    from mocap.robot.load_uncertainty import drive_gradients, quadratic_variance
+
+    act = [c for c, j in enumerate(config.joints) if j.actuated]
+    gi, gu = drive_gradients(unc["G"], s.v, tau, [config.joints[c].drive for c in act], act)
+    out = {"current_gradient": gi, "voltage_gradient": gu}
+    for key, g in (("current_sd", gi), ("voltage_sd", gu)):
+        with np.errstate(invalid="ignore"):
+            var = quadratic_variance(g, unc["cov"])
+            sd = np.sqrt(np.where(var >= 0, var, np.nan))
+        out[key] = np.where(res.saturated, np.nan, sd)
+    return out
+
+
+def _noise_cov(unc):
+    """Σ_x without its systematic (constant-in-time) part of q."""
+    sys_sd = unc.get("systematic_q_sd")
+    if sys_sd is None:
+        return unc["cov"]
+    cov = unc["cov"].copy()
+    n = sys_sd.shape[1]
+    cov[:, np.arange(n), np.arange(n)] -= np.nan_to_num(sys_sd) ** 2
+    return cov
+
+
+def _figure_sds(values, sd, gradients, unc, noise):
+    from mocap.robot.load_uncertainty import peak_rms_sd
+
+    return peak_rms_sd(values, sd, gradients=gradients, noise_cov=noise, correlations=unc.get("correlations"),
+                       systematic=unc.get("systematic_q_sd"))
+
+
+def _torque_summary_sds(torques: dict, config: RobotConfig, tau, tau_g, unc) -> None:
+    """``peak_sd_<u>``, ``rms_sd_<u>`` and the gravity-only ones into ``summary["torques"]``."""
+    noise = _noise_cov(unc)
+    for c, j in enumerate(config.joints):
+        u = j.force_unit
+        p, r = _figure_sds(tau[:, c], unc["sd"][:, c], unc["G"][:, c], unc, noise)
+        pg, rg = _figure_sds(tau_g[:, c], unc["sd_gravity"][:, c], unc["G_gravity"][:, c], unc, noise)
+        torques[j.name].update({f"peak_sd_{u}": p, f"rms_sd_{u}": r, f"peak_gravity_sd_{u}": pg,
+                                f"rms_gravity_sd_{u}": rg})
+
+
+def _sizing_sds(sizing: dict, config: RobotConfig, res, unc) -> None:
+    """SDs of the drives' peak / RMS figures, and the ratings check with them
+    (``sizing["ratings_check"]``: "phi1: peak motor torque 2.2 ± 0.1 N·m against 2.5 N·m rated")."""
+    noise = _noise_cov(unc)
+    act = config.actuated
+    lines = []
+    for c, j in enumerate(act):
+        rec = sizing["drives"][j.name]
+        k = j.drive.motor.torque_constant_nm_a
+        i = res.current_a[:, c]
+        gi, gu = unc["current_gradient"][:, c], unc["voltage_gradient"][:, c]
+        pi, ri = _figure_sds(i, unc["current_sd"][:, c], gi, unc, noise)
+        pu, _ = _figure_sds(res.voltage_v[:, c], unc["voltage_sd"][:, c], gu, unc, noise)
+        pt, rt = _figure_sds(res.motor_torque_nm[:, c], k * unc["current_sd"][:, c], k * gi, unc, noise)
+        n = len(config.joints)
+        jj = config.joints.index(j)
+        gw = np.zeros_like(gi)
+        gw[:, n + jj] = j.drive.gear_ratio
+        sd_w = np.abs(j.drive.gear_ratio) * np.sqrt(unc["cov"][:, n + jj, n + jj])
+        pw, _ = _figure_sds(res.motor_speed_rad_s[:, c], sd_w, gw, unc, noise)
+        sds = {"peak_voltage_sd_v": pu, "peak_current_sd_a": pi, "rms_current_sd_a": ri,
+               "peak_torque_sd_nm": pt, "rms_torque_sd_nm": rt, "peak_speed_sd_rad_s": pw}
+        rec.update(sds)
+        r = j.drive.ratings
+        checks = [("peak motor torque", rec["peak_torque_nm"], pt, r.peak_torque_nm, "N·m"),
+                  ("RMS motor torque", rec["rms_torque_nm"], rt, r.continuous_torque_nm, "N·m"),
+                  ("peak motor speed", rec["peak_speed_rad_s"], pw, r.max_speed_rad_s, "rad/s")]
+        if r.peak_current_a is not None:
+            checks.append(("peak current", rec["peak_current_a"], pi, r.peak_current_a, "A"))
+        if r.continuous_current_a is not None:
+            checks.append(("RMS current", rec["rms_current_a"], ri, r.continuous_current_a, "A"))
+        for what, value, sd, limit, unit in checks:
+            pm = f" ± {sd:.2g}" if sd is not None else " (SD unknown)"
+            lines.append(f"{j.name}: {what} {value:.3g}{pm} {unit} against {limit:.3g} {unit} rated")
+    sizing["ratings_check"] = lines
 
 
 def _perpendicular_basis(u) -> np.ndarray:

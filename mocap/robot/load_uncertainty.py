@@ -1,0 +1,216 @@
+"""First-order uncertainty of the joint loads, the drives' currents and voltages and their
+peak / RMS figures (docs/uncertainty.md, "Dynamics").
+
+The inputs are the joint trajectories' errors ``δx_t = (δq_t, δq'_t, δq''_t)`` (3n per sample)
+with their covariance ``Σ_x,t`` (3n x 3n). The loads are differentiable in x, and linear in
+the accelerations:
+
+    δτ_t = ∂τ/∂q δq + ∂τ/∂q' δq' + M(q) δq''          (pinocchio.computeRNEADerivatives)
+    δg_t = ∂g/∂q δq                                    (computeGeneralizedGravityDerivatives)
+
+so ``Var τ_t = G_t Σ_x,t G_tᵀ`` with ``G_t = [∂τ/∂q, ∂τ/∂q', M]``. The drive currents and
+voltages follow the quasi-static inverse of the drive (the motor tracking its reference):
+``i = (τ_L + b ω + J_m ω')/k`` with ``ω = N q'``, ``τ_L = τ f / N`` (f the gear's efficiency
+factor in the power's direction, as the simulation blends it) and ``U = R i + k ω``.
+
+Pure numerics: arrays in, arrays out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mocap.core.errors import MocapValueError
+
+
+def load_jacobians(robot, q, v, a):
+    """Jacobians of the full and the gravity-only joint loads along a trajectory.
+
+    Parameters
+    ----------
+    robot : mocap.robot.dynamics.RobotModel
+    q, v, a : array_like, shape (T, n)
+
+    Returns
+    -------
+    G : ndarray, shape (T, n, 3n)
+        ``[∂τ/∂q, ∂τ/∂q', ∂τ/∂q'' = M(q)]`` (N·m or N per rad, m, rad/s ...).
+    G_gravity : ndarray, shape (T, n, 3n)
+        ``[∂g/∂q, 0, 0]``.
+    """
+    import pinocchio as pin
+
+    q, v, a = (np.ascontiguousarray(np.atleast_2d(np.asarray(x, dtype=float))) for x in (q, v, a))
+    T, n = q.shape
+    if n != robot.nv:
+        raise MocapValueError(f"expected {robot.nv} joints, got {n}")
+    G = np.zeros((T, n, 3 * n))
+    Gg = np.zeros((T, n, 3 * n))
+    m, d = robot.model, robot.data
+    rnea_d, grav_d = pin.computeRNEADerivatives, pin.computeGeneralizedGravityDerivatives
+    iu = np.triu_indices(n, 1)
+    for k in range(T):
+        dq, dv, M = rnea_d(m, d, q[k], v[k], a[k])
+        G[k, :, :n] = dq
+        G[k, :, n:2 * n] = dv
+        M = np.array(M)
+        M[iu[1], iu[0]] = M[iu]                       # pinocchio fills the upper triangle
+        G[k, :, 2 * n:] = M
+        Gg[k, :, :n] = grav_d(m, d, q[k])
+    return G, Gg
+
+
+def quadratic_variance(G, cov) -> np.ndarray:
+    """``diag(G Σ Gᵀ)`` per sample: (T, m) from G (T, m, p) and Σ (T, p, p)."""
+    G = np.asarray(G, dtype=float)
+    return np.einsum("tij,tij->ti", G @ np.asarray(cov, dtype=float), G)
+
+
+def drive_gradients(G, v, tau, drives, actuated):
+    """Gradients of the actuated drives' current and voltage w.r.t. ``x = (q, q', q'')``.
+
+    Quasi-static inverse of the drive (the motor follows its reference):
+    ``i = (f τ/N + b N q' + J_m N q'')/k`` and ``U = R i + k N q'``, with
+    ``f = η^(-tanh(P/P0))`` the gear's efficiency factor for the reference power
+    ``P = τ q'`` as in the simulation (held fixed: its own derivative is a step at velocity
+    reversals, where it has no first-order meaning). The armature inductance's ``L di/dt``
+    is left out (``L/R`` is far below the period of what the 5 Hz band leaves).
+
+    Parameters
+    ----------
+    G : ndarray, shape (T, n, 3n)
+        :func:`load_jacobians` (full loads).
+    v, tau : ndarray, shape (T, n)
+        Joint velocities and loads along the reference.
+    drives : sequence of mocap.core.robots.Drive
+        One per actuated joint.
+    actuated : sequence of int
+        Their joint indices.
+
+    Returns
+    -------
+    current, voltage : ndarray, shape (T, n_act, 3n)
+        A / (unit of x) and V / (unit of x).
+    """
+    from mocap.robot.drives import EFFICIENCY_BLEND_W
+
+    T, n, p = G.shape
+    cur = np.zeros((T, len(actuated), p))
+    volt = np.zeros_like(cur)
+    for c, (j, d) in enumerate(zip(actuated, drives)):
+        mo, N = d.motor, float(d.gear_ratio)
+        k = mo.torque_constant_nm_a
+        f = np.exp(-np.log(d.efficiency) * np.tanh(tau[:, j] * v[:, j] / EFFICIENCY_BLEND_W))
+        cur[:, c] = (f / (N * k))[:, None] * G[:, j]
+        cur[:, c, n + j] += mo.viscous_friction_nms_rad * N / k
+        cur[:, c, 2 * n + j] += mo.rotor_inertia_kgm2 * N / k
+        volt[:, c] = mo.resistance_ohm * cur[:, c]
+        volt[:, c, n + j] += k * N
+    return cur, volt
+
+
+def autocorrelation(kernel) -> np.ndarray:
+    """``ρ(τ) = Σ_j h_j h_{j+τ} / Σ_j h_j²`` of a linear filter's impulse response, lags
+    ``-(L-1) .. L-1`` (shape (2L - 1,), ρ(0) = 1): the correlation in time of white noise
+    passed through it."""
+    h = np.asarray(kernel, dtype=float)
+    r = np.correlate(h, h, mode="full")
+    return r / r[len(h) - 1]
+
+
+def peak_rms_sd(values, sd, *, gradients=None, noise_cov=None, correlations=None, systematic=None):
+    """First-order SDs of ``peak = max_t |y_t|`` and ``rms = √(mean y_t²)`` of one signal.
+
+    **Peak**: the SD of y at the sample of the peak. For a unique maximum of a smooth signal
+    the maximum moves to first order as the value at its argument does (the envelope
+    theorem: the shift of the argument changes the value only to second order), so this is
+    the first-order SD of the peak itself. The peak of a noisy signal is biased upwards
+    (second order, not corrected); where two samples compete for the peak the SD is low.
+
+    **RMS**: ``∂rms/∂y_t = y_t / (T rms)``, so ``Var = Σ_t Σ_s w_t w_s Cov(δy_t, δy_s)``.
+    The noise part of ``δy_t = Σ_b g_b,t · δx_b,t`` (blocks b = q, q', q'') is taken
+    correlated in time as each block's filter correlates it, ``Cov(δx_b,t, δx_b,s) =
+    ρ_b(t − s) Σ_bb,t`` (locally stationary), so
+    ``Var_noise = Σ_b Σ_t w_t σ_b,t (ρ_b ⊛ w σ_b)_t`` with ``σ_b,t² = g_b,tᵀ Σ_bb,t g_b,t``
+    (cross-block terms in time left out). A systematic part constant in time (the
+    calibration's error of q, per joint independent) adds ``Σ_i (Σ_t w_t ∂y_t/∂q_i s_i,t)²``.
+    Without ``correlations`` the RMS SD is None (independent samples would understate it).
+
+    Parameters
+    ----------
+    values : ndarray, shape (T,)
+    sd : ndarray, shape (T,)
+        Per-sample SDs (NaN where unknown).
+    gradients : ndarray, shape (T, 3n), optional
+        ``∂y_t/∂x_t``.
+    noise_cov : ndarray, shape (T, 3n, 3n), optional
+        The noise part of Σ_x (without the systematic part).
+    correlations : sequence of 3 ndarrays, optional
+        ρ_b for the blocks q, q', q'' (:func:`autocorrelation`).
+    systematic : ndarray, shape (T, n), optional
+        SDs of the constant-in-time error of q per joint.
+
+    Returns
+    -------
+    peak_sd, rms_sd : float or None
+    """
+    y = np.asarray(values, dtype=float)
+    k = int(np.argmax(np.abs(y)))
+    peak_sd = float(sd[k]) if np.isfinite(sd[k]) else None
+    if gradients is None or noise_cov is None or correlations is None:
+        return peak_sd, None
+    T = y.size
+    rms = float(np.sqrt(np.mean(y * y)))
+    if not rms > 0:
+        return peak_sd, None
+    w = y / (T * rms)
+    n = gradients.shape[1] // 3
+    var = 0.0
+    for b, rho in enumerate(correlations):
+        g = gradients[:, b * n:(b + 1) * n]
+        S = noise_cov[:, b * n:(b + 1) * n, b * n:(b + 1) * n]
+        sb = np.sqrt(np.maximum(np.einsum("ti,tij,tj->t", g, S, g), 0.0))
+        ws = np.nan_to_num(w * sb)
+        rho = np.asarray(rho, dtype=float)
+        half = min(len(rho) // 2, T - 1)
+        rho = rho[len(rho) // 2 - half:len(rho) // 2 + half + 1]
+        var += float(ws @ np.convolve(ws, rho, mode="same"))
+    if systematic is not None:
+        s = np.nan_to_num(np.asarray(systematic, dtype=float))
+        var += float(np.sum((np.nan_to_num(w)[:, None] * gradients[:, :n] * s).sum(axis=0) ** 2))
+    return peak_sd, float(np.sqrt(max(var, 0.0)))
+
+
+def diagonal_covariance(sd_q, sd_v, sd_a) -> np.ndarray:
+    """Σ_x (T, 3n, 3n) from per-sample SDs alone (every error independent of the others)."""
+    s = np.concatenate([np.asarray(x, dtype=float) for x in (sd_q, sd_v, sd_a)], axis=1)
+    T, p = s.shape
+    cov = np.zeros((T, p, p))
+    cov[:, np.arange(p), np.arange(p)] = s * s
+    return cov
+
+
+def load_standard_deviations(robot, q, v, a, cov):
+    """Per-sample SDs of the full and gravity-only loads and their Jacobians.
+
+    Parameters
+    ----------
+    robot : mocap.robot.dynamics.RobotModel
+    q, v, a : ndarray, shape (T, n)
+    cov : ndarray, shape (T, 3n, 3n)
+        Covariance of ``(q, q', q'')`` per sample (NaN where unknown).
+
+    Returns
+    -------
+    sd, sd_gravity : ndarray, shape (T, n)
+        N·m or N; NaN where the covariance is.
+    G, G_gravity : ndarray, shape (T, n, 3n)
+        :func:`load_jacobians`.
+    """
+    G, Gg = load_jacobians(robot, q, v, a)
+    out = []
+    for J in (G, Gg):
+        var = quadratic_variance(J, cov)
+        with np.errstate(invalid="ignore"):
+            out.append(np.sqrt(np.where(var >= 0, var, np.nan)))
+    return out[0], out[1], G, Gg
