@@ -637,8 +637,18 @@ def _rows_of(joint_covariance, table, df):
     bridged = df["bridged"].to_numpy(bool)
     cov = joint_covariance["cov"][rows].copy()
     cov[bridged] = np.nan
-    sys_sd = joint_covariance.get("systematic_q_sd")
-    return {**joint_covariance, "cov": cov, "systematic_q_sd": None if sys_sd is None else sys_sd[rows]}
+    out = {**joint_covariance, "cov": cov}
+    if joint_covariance.get("systematic_q_sd") is not None:
+        out["systematic_q_sd"] = joint_covariance["systematic_q_sd"][rows]
+    if joint_covariance.get("noise") is not None:
+        kernels, white = joint_covariance["noise"]
+        white = white[rows].copy()
+        white[bridged] = np.nan                 # a bridged frame carries no propagated error
+        out["noise"] = (kernels, white)
+    if joint_covariance.get("trocar") is not None:
+        grads, tcov = joint_covariance["trocar"]
+        out["trocar"] = (grads[:, rows], tcov)
+    return out
 
 
 def step_dynamics(state: TrialState, *, robot="rcm", mode=None, method=None, simulate=True, gaps="bridge",

@@ -264,12 +264,14 @@ def joint_state_covariance(state: TrialState, full, cal_var, trocar_noise, s3_gr
     Returns
     -------
     dict
-        ``cov`` (T, 9, 9) in the order (q, q', q'') x (phi1, phi2, s3), ``systematic_q_sd``
-        (T, 3), ``correlations`` (the autocorrelations in time of the q, q' and q'' noise:
-        those of the composite kernels).
+        ``cov`` (T, 9, 9) in the order (q, q', q'') x (phi1, phi2, s3); ``systematic_q_sd``
+        (T, 3), the calibration's part of q's SD (constant in time); ``noise = (kernels,
+        white_cov)``, the composite kernels and ``Cov_noise(q'') / c22`` (T, 3, 3), the
+        per-sample covariance of the white errors they filter; ``trocar = ((−u, −u', −u''),
+        Σ_C)``; ``columns``. For the RMS SDs of the dynamics
+        (:func:`mocap.robot.load_uncertainty.peak_rms_sd`).
     """
     from mocap.conditioning import composite_kernels
-    from mocap.robot.load_uncertainty import autocorrelation
 
     kernels = composite_kernels(rate_hz=state.rate_hz, sos=state.position_sos)
     h0, h1, h2 = kernels["position"], kernels["velocity"], kernels["acceleration"]
@@ -295,7 +297,8 @@ def joint_state_covariance(state: TrialState, full, cal_var, trocar_noise, s3_gr
     with np.errstate(invalid="ignore"):
         sys_sd = np.sqrt(np.maximum(np.asarray(cal_var, dtype=float), 0.0))
     return {"cov": cov, "systematic_q_sd": sys_sd, "columns": ("phi1_rad", "phi2_rad", "s3_m"),
-            "correlations": (autocorrelation(h0), autocorrelation(h1), autocorrelation(h2))}
+            "noise": ((h0, h1, h2), a_noise / float(h2 @ h2)),
+            "trocar": None if trocar_noise is None else (np.stack(g), Sc)}
 
 
 def _trocar_noise(state, idx, X_measured, C):

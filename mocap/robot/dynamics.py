@@ -736,9 +736,11 @@ def run_dynamics(joints, config: RobotConfig, *, mode: str | None = None, method
     joint_covariance : dict, optional, keyword-only
         The joints' uncertainty, one row per row of ``joints`` (docs/uncertainty.md,
         "Dynamics"): ``cov`` (T, 3n, 3n), the covariance of ``(q, q', q'')``; optional
-        ``systematic_q_sd`` (T, n), the part of q's SD constant in time (calibration), and
-        ``correlations``, the autocorrelations of the q, q' and q'' errors in time (three
-        arrays, :func:`mocap.robot.load_uncertainty.autocorrelation`; needed for the RMS
+        ``systematic_q_sd`` (T, n), the part of q's SD constant in time (calibration);
+        ``noise = (kernels, white_cov)``, the composite kernels through which white errors of
+        covariance ``white_cov`` (T, n, n) became those of q, q', q'', and ``trocar =
+        (gradients (3, T, 3), cov (3, 3))`` (:func:`mocap.robot.load_uncertainty.peak_rms_sd`;
+        both needed for the RMS
         SDs). When omitted, the SD columns of ``joints`` (``<joint>_sd_<unit>``, ``_s``,
         ``_s2``) are used when every joint has them, as independent errors. With either,
         ``torques`` gets ``_sd`` columns, ``motors`` current and voltage SDs and ``summary``
@@ -884,14 +886,15 @@ def _joint_uncertainty_input(joints, config: RobotConfig, joint_covariance):
         if cov.shape != (T, 3 * n, 3 * n):
             raise MocapValueError(f"joint_covariance['cov'] must have shape ({T}, {3 * n}, {3 * n}), got {cov.shape}")
         return {"cov": cov, "systematic_q_sd": joint_covariance.get("systematic_q_sd"),
-                "correlations": joint_covariance.get("correlations"), "source": "covariance"}
+                "noise": joint_covariance.get("noise"), "trocar": joint_covariance.get("trocar"),
+                "source": "covariance"}
     cols = set(joints.columns) if hasattr(joints, "columns") else set(joints.keys())
     names = [[sd_column(getattr(j, kind)) for j in config.joints]
              for kind in ("position_column", "velocity_column", "acceleration_column")]
     if not all(c in cols for block in names for c in block):
         return None
     sds = [np.column_stack([np.asarray(joints[c], dtype=float) for c in block]) for block in names]
-    return {"cov": diagonal_covariance(*sds), "systematic_q_sd": None, "correlations": None,
+    return {"cov": diagonal_covariance(*sds), "systematic_q_sd": None, "noise": None, "trocar": None,
             "source": "sd columns"}
 
 
@@ -911,31 +914,19 @@ def _drive_sds(config: RobotConfig, s: JointSamples, tau, unc, res) -> dict:
     return out
 
 
-def _noise_cov(unc):
-    """Σ_x without its systematic (constant-in-time) part of q."""
-    sys_sd = unc.get("systematic_q_sd")
-    if sys_sd is None:
-        return unc["cov"]
-    cov = unc["cov"].copy()
-    n = sys_sd.shape[1]
-    cov[:, np.arange(n), np.arange(n)] -= np.nan_to_num(sys_sd) ** 2
-    return cov
-
-
-def _figure_sds(values, sd, gradients, unc, noise):
+def _figure_sds(values, sd, gradients, unc):
     from mocap.robot.load_uncertainty import peak_rms_sd
 
-    return peak_rms_sd(values, sd, gradients=gradients, noise_cov=noise, correlations=unc.get("correlations"),
-                       systematic=unc.get("systematic_q_sd"))
+    return peak_rms_sd(values, sd, gradients=gradients, noise=unc.get("noise"), systematic=unc.get("systematic_q_sd"),
+                       trocar=unc.get("trocar"))
 
 
 def _torque_summary_sds(torques: dict, config: RobotConfig, tau, tau_g, unc) -> None:
     """``peak_sd_<u>``, ``rms_sd_<u>`` and the gravity-only ones into ``summary["torques"]``."""
-    noise = _noise_cov(unc)
     for c, j in enumerate(config.joints):
         u = j.force_unit
-        p, r = _figure_sds(tau[:, c], unc["sd"][:, c], unc["G"][:, c], unc, noise)
-        pg, rg = _figure_sds(tau_g[:, c], unc["sd_gravity"][:, c], unc["G_gravity"][:, c], unc, noise)
+        p, r = _figure_sds(tau[:, c], unc["sd"][:, c], unc["G"][:, c], unc)
+        pg, rg = _figure_sds(tau_g[:, c], unc["sd_gravity"][:, c], unc["G_gravity"][:, c], unc)
         torques[j.name].update({f"peak_sd_{u}": p, f"rms_sd_{u}": r, f"peak_gravity_sd_{u}": pg,
                                 f"rms_gravity_sd_{u}": rg})
 
@@ -943,7 +934,6 @@ def _torque_summary_sds(torques: dict, config: RobotConfig, tau, tau_g, unc) -> 
 def _sizing_sds(sizing: dict, config: RobotConfig, res, unc) -> None:
     """SDs of the drives' peak / RMS figures, and the ratings check with them
     (``sizing["ratings_check"]``: "phi1: peak motor torque 2.2 ± 0.1 N·m against 2.5 N·m rated")."""
-    noise = _noise_cov(unc)
     act = config.actuated
     lines = []
     for c, j in enumerate(act):
@@ -951,15 +941,15 @@ def _sizing_sds(sizing: dict, config: RobotConfig, res, unc) -> None:
         k = j.drive.motor.torque_constant_nm_a
         i = res.current_a[:, c]
         gi, gu = unc["current_gradient"][:, c], unc["voltage_gradient"][:, c]
-        pi, ri = _figure_sds(i, unc["current_sd"][:, c], gi, unc, noise)
-        pu, _ = _figure_sds(res.voltage_v[:, c], unc["voltage_sd"][:, c], gu, unc, noise)
-        pt, rt = _figure_sds(res.motor_torque_nm[:, c], k * unc["current_sd"][:, c], k * gi, unc, noise)
+        pi, ri = _figure_sds(i, unc["current_sd"][:, c], gi, unc)
+        pu, _ = _figure_sds(res.voltage_v[:, c], unc["voltage_sd"][:, c], gu, unc)
+        pt, rt = _figure_sds(res.motor_torque_nm[:, c], k * unc["current_sd"][:, c], k * gi, unc)
         n = len(config.joints)
         jj = config.joints.index(j)
         gw = np.zeros_like(gi)
         gw[:, n + jj] = j.drive.gear_ratio
         sd_w = np.abs(j.drive.gear_ratio) * np.sqrt(unc["cov"][:, n + jj, n + jj])
-        pw, _ = _figure_sds(res.motor_speed_rad_s[:, c], sd_w, gw, unc, noise)
+        pw, _ = _figure_sds(res.motor_speed_rad_s[:, c], sd_w, gw, unc)
         sds = {"peak_voltage_sd_v": pu, "peak_current_sd_a": pi, "rms_current_sd_a": ri,
                "peak_torque_sd_nm": pt, "rms_torque_sd_nm": rt, "peak_speed_sd_rad_s": pw}
         rec.update(sds)

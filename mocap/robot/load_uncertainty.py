@@ -109,32 +109,25 @@ def drive_gradients(G, v, tau, drives, actuated):
     return cur, volt
 
 
-def autocorrelation(kernel) -> np.ndarray:
-    """``ρ(τ) = Σ_j h_j h_{j+τ} / Σ_j h_j²`` of a linear filter's impulse response, lags
-    ``-(L-1) .. L-1`` (shape (2L - 1,), ρ(0) = 1): the correlation in time of white noise
-    passed through it."""
-    h = np.asarray(kernel, dtype=float)
-    r = np.correlate(h, h, mode="full")
-    return r / r[len(h) - 1]
-
-
-def peak_rms_sd(values, sd, *, gradients=None, noise_cov=None, correlations=None, systematic=None):
+def peak_rms_sd(values, sd, *, gradients=None, noise=None, systematic=None, trocar=None):
     """First-order SDs of ``peak = max_t |y_t|`` and ``rms = √(mean y_t²)`` of one signal.
 
     **Peak**: the SD of y at the sample of the peak. For a unique maximum of a smooth signal
     the maximum moves to first order as the value at its argument does (the envelope
     theorem: the shift of the argument changes the value only to second order), so this is
-    the first-order SD of the peak itself. The peak of a noisy signal is biased upwards
-    (second order, not corrected); where two samples compete for the peak the SD is low.
+    the first-order SD of the peak itself. Where other samples come close to the peak value
+    (within about 2 SD) the maximum over them has a smaller SD and a bias upwards, so the
+    figure is then an upper bound.
 
-    **RMS**: ``∂rms/∂y_t = y_t / (T rms)``, so ``Var = Σ_t Σ_s w_t w_s Cov(δy_t, δy_s)``.
-    The noise part of ``δy_t = Σ_b g_b,t · δx_b,t`` (blocks b = q, q', q'') is taken
-    correlated in time as each block's filter correlates it, ``Cov(δx_b,t, δx_b,s) =
-    ρ_b(t − s) Σ_bb,t`` (locally stationary), so
-    ``Var_noise = Σ_b Σ_t w_t σ_b,t (ρ_b ⊛ w σ_b)_t`` with ``σ_b,t² = g_b,tᵀ Σ_bb,t g_b,t``
-    (cross-block terms in time left out). A systematic part constant in time (the
-    calibration's error of q, per joint independent) adds ``Σ_i (Σ_t w_t ∂y_t/∂q_i s_i,t)²``.
-    Without ``correlations`` the RMS SD is None (independent samples would understate it).
+    **RMS**: ``∂rms/∂y_t = w_t = y_t / (T rms)`` and ``δy_t = Σ_b g_b,t · δx_b,t`` over the
+    blocks b = q, q', q''. The noise of the joints is that of the markers through the
+    composite kernels: ``δx_b = h_b * ε`` with ε white of covariance ``Σ_ε,t`` (per sample,
+    across the joints), so ``δrms = Σ_s ε_sᵀ c_s`` with ``c_s = Σ_b Σ_j h_b,j w_{s+j} g_b,s+j``
+    and ``Var_noise = Σ_s c_sᵀ Σ_ε,s c_s``: the correlations in time within and between
+    q, q' and q'' come with it. Errors constant in time add ``(Σ_t w_t ∂y_t/∂e)² Var(e)``:
+    the calibration's error of q (per joint, taken independent across joints) and the
+    trocar's error (one 3-vector, entering s3, s3', s3'' as ``−u·δC, −u'·δC, −u''·δC``).
+    Without ``noise`` the RMS SD is None (independent samples would understate it).
 
     Parameters
     ----------
@@ -142,22 +135,24 @@ def peak_rms_sd(values, sd, *, gradients=None, noise_cov=None, correlations=None
     sd : ndarray, shape (T,)
         Per-sample SDs (NaN where unknown).
     gradients : ndarray, shape (T, 3n), optional
-        ``∂y_t/∂x_t``.
-    noise_cov : ndarray, shape (T, 3n, 3n), optional
-        The noise part of Σ_x (without the systematic part).
-    correlations : sequence of 3 ndarrays, optional
-        ρ_b for the blocks q, q', q'' (:func:`autocorrelation`).
+        ``∂y_t/∂x_t``, x = (q, q', q'').
+    noise : tuple (kernels, white_cov), optional
+        The three composite kernels (position, velocity, acceleration; centred, odd length)
+        and ``Σ_ε`` (T, n, n).
     systematic : ndarray, shape (T, n), optional
         SDs of the constant-in-time error of q per joint.
+    trocar : tuple (gradients, cov), optional
+        ``∂x_b,s3/∂C`` (3, T, 3) for b = q, q', q'' and the trocar's covariance (3, 3).
 
     Returns
     -------
     peak_sd, rms_sd : float or None
     """
     y = np.asarray(values, dtype=float)
+    sd = np.asarray(sd, dtype=float)
     k = int(np.argmax(np.abs(y)))
     peak_sd = float(sd[k]) if np.isfinite(sd[k]) else None
-    if gradients is None or noise_cov is None or correlations is None:
+    if gradients is None or noise is None:
         return peak_sd, None
     T = y.size
     rms = float(np.sqrt(np.mean(y * y)))
@@ -165,19 +160,23 @@ def peak_rms_sd(values, sd, *, gradients=None, noise_cov=None, correlations=None
         return peak_sd, None
     w = y / (T * rms)
     n = gradients.shape[1] // 3
-    var = 0.0
-    for b, rho in enumerate(correlations):
-        g = gradients[:, b * n:(b + 1) * n]
-        S = noise_cov[:, b * n:(b + 1) * n, b * n:(b + 1) * n]
-        sb = np.sqrt(np.maximum(np.einsum("ti,tij,tj->t", g, S, g), 0.0))
-        ws = np.nan_to_num(w * sb)
-        rho = np.asarray(rho, dtype=float)
-        half = min(len(rho) // 2, T - 1)
-        rho = rho[len(rho) // 2 - half:len(rho) // 2 + half + 1]
-        var += float(ws @ np.convolve(ws, rho, mode="same"))
+    kernels, white = noise
+    c = np.zeros((T, n))
+    for b, h in enumerate(kernels):
+        wg = np.nan_to_num(w[:, None] * gradients[:, b * n:(b + 1) * n])       # (T, n)
+        h = np.asarray(h, dtype=float)
+        half = len(h) // 2
+        for i in range(n):                      # c_s = Σ_j h_j wg_{s+j}: a correlation
+            c[:, i] += np.convolve(wg[:, i], h[::-1], mode="full")[half:half + T]
+    var = float(np.einsum("ti,tij,tj->", c, np.nan_to_num(np.asarray(white, dtype=float)), c))
+    wg_q = np.nan_to_num(w[:, None] * gradients[:, :n])
     if systematic is not None:
-        s = np.nan_to_num(np.asarray(systematic, dtype=float))
-        var += float(np.sum((np.nan_to_num(w)[:, None] * gradients[:, :n] * s).sum(axis=0) ** 2))
+        var += float(np.sum((wg_q * np.nan_to_num(np.asarray(systematic, dtype=float))).sum(axis=0) ** 2))
+    if trocar is not None:
+        tg, tcov = trocar
+        s3 = n - 1
+        d = sum(np.nan_to_num(w * gradients[:, b * n + s3])[:, None] * np.nan_to_num(tg[b]) for b in range(3)).sum(axis=0)
+        var += float(d @ np.asarray(tcov, dtype=float) @ d)
     return peak_sd, float(np.sqrt(max(var, 0.0)))
 
 
