@@ -53,6 +53,56 @@ def distort_normalized(xy, dist) -> np.ndarray:
     return np.stack([xd, yd], axis=-1)
 
 
+def distortion_jacobian(xy, dist) -> np.ndarray:
+    """Jacobian ``∂(x_d, y_d)/∂(x, y)`` of :func:`distort_normalized`, shape (..., 2, 2).
+
+    With ``ρ = 1 + k1 r² + k2 r⁴ + k3 r⁶`` and ``ρ' = dρ/d(r²) = k1 + 2 k2 r² + 3 k3 r⁴``::
+
+        ∂x_d/∂x = ρ + 2x² ρ' + 2 p1 y + 6 p2 x      ∂x_d/∂y = 2xy ρ' + 2 p1 x + 2 p2 y
+        ∂y_d/∂x = 2xy ρ' + 2 p1 x + 2 p2 y          ∂y_d/∂y = ρ + 2y² ρ' + 6 p1 y + 2 p2 x
+    """
+    xy = np.asarray(xy, dtype=float)
+    d = np.asarray(dist, dtype=float)
+    k1, k2, p1, p2, k3 = (d[..., i] for i in range(5))
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    rho = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    drho = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    off = 2.0 * x * y * drho + 2.0 * p1 * x + 2.0 * p2 * y
+    J = np.empty(xy.shape[:-1] + (2, 2))
+    J[..., 0, 0] = rho + 2.0 * x * x * drho + 2.0 * p1 * y + 6.0 * p2 * x
+    J[..., 0, 1] = off
+    J[..., 1, 0] = off
+    J[..., 1, 1] = rho + 2.0 * y * y * drho + 6.0 * p1 * y + 2.0 * p2 * x
+    return J
+
+
+def ideal_pixel_covariance(uv_ideal, K, dist, pixel_sd_px) -> np.ndarray:
+    """Covariance (..., 2, 2) in the ideal pinhole's pixels of observed pixels with noise σ.
+
+    The observed pixel is ``u_obs = K_2 D(K_2⁻¹ (u_ideal − c))`` + c (``K_2 = diag(fx, fy)``,
+    D the distortion), so to first order ``δu_ideal = A⁻¹ δu_obs`` with
+    ``A = K_2 (∂D/∂x) K_2⁻¹`` at the ideal point, and ``Cov = σ² A⁻¹ A⁻ᵀ``.
+
+    Parameters
+    ----------
+    uv_ideal : array_like, shape (..., 2)
+        Pixels of the ideal pinhole (e.g. a triangulated point's reprojection).
+    K : array_like, shape (3, 3)
+    dist : array_like, shape (5,)
+    pixel_sd_px : float or array_like broadcastable to (...)
+        Per-axis SD of the observed pixels.
+    """
+    K = np.asarray(K, dtype=float)
+    uv = np.asarray(uv_ideal, dtype=float)
+    f = np.array([K[0, 0], K[1, 1]])
+    xy = (uv - K[:2, 2]) / f
+    A = distortion_jacobian(xy, dist) * f[:, None] / f[None, :]
+    Ainv = np.linalg.inv(A)
+    sd = np.asarray(pixel_sd_px, dtype=float)[..., None, None]
+    return sd**2 * (Ainv @ np.swapaxes(Ainv, -1, -2))
+
+
 def undistort_normalized(xy_d, dist, *, camera_matrix=None, iterations: int = 50,
                          tolerance: float = 1e-10) -> np.ndarray:
     """Invert :func:`distort_normalized` with :func:`cv2.undistortPoints` (iterated to convergence).

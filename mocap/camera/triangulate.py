@@ -427,7 +427,7 @@ def triangulate_dlt(
     )
 
 
-def triangulation_covariance(dlt, points_m, used, *, pixel_sd_px) -> np.ndarray:
+def triangulation_covariance(dlt, points_m, used, *, pixel_sd_px, lenses=None) -> np.ndarray:
     """First-order covariance of triangulated points from the pixel noise of each camera.
 
     :func:`triangulate_dlt` weights every camera alike (its depth re-weighting only turns
@@ -448,7 +448,15 @@ def triangulation_covariance(dlt, points_m, used, *, pixel_sd_px) -> np.ndarray:
     used : array_like of bool, shape (C, ...)
         Cameras each point was triangulated from (:attr:`Triangulation.used`).
     pixel_sd_px : float or array_like, shape (C,)
-        Per-axis pixel noise SD of each camera (px).
+        Per-axis pixel noise SD of each camera (px), in the observed pixels.
+    lenses : sequence of (K, dist) or None, length C, optional
+        Brown cameras (:class:`~mocap.camera.distortion.BrownCamera`'s ``K`` and ``dist``):
+        the triangulation works on the undistorted pixels, whose noise is the observed
+        noise through the undistortion's Jacobian,
+        ``Σ_c = σ_c² A⁻¹A⁻ᵀ`` at the reprojected pixel
+        (:func:`~mocap.camera.distortion.ideal_pixel_covariance`; it stretches the noise where
+        the lens compresses the image, towards the corners for k1 > 0). The meat is then
+        ``Σ_c w_c² [a_u a_v] Σ_c [a_u a_v]ᵀ``. None (or None for a camera): no distortion.
 
     Returns
     -------
@@ -464,6 +472,10 @@ def triangulation_covariance(dlt, points_m, used, *, pixel_sd_px) -> np.ndarray:
     sd = np.broadcast_to(np.asarray(pixel_sd_px, dtype=float), (C,))
     if not (np.isfinite(sd).all() and (sd > 0).all()):
         raise MocapValueError(f"pixel_sd_px must be positive and finite for every camera, got {sd.tolist()}")
+    lenses = [None] * C if lenses is None else list(lenses)
+    if len(lenses) != C:
+        raise MocapValueError(f"lenses needs one entry per camera ({C}), got {len(lenses)}")
+    bent = any(x is not None and np.any(np.asarray(x[1]) != 0) for x in lenses)
     coef = _normal_coefficients(L)[:, :6]                                  # (4C, 6): the normal matrix only
     P = np.concatenate([L, np.ones((C, 1))], axis=1).reshape(-1, 4)
     N = Xf.shape[1]
@@ -477,7 +489,11 @@ def triangulation_covariance(dlt, points_m, used, *, pixel_sd_px) -> np.ndarray:
             u, v = h[:, 0] / h[:, 2], h[:, 1] / h[:, 2]
             w2 = np.where(mask[:, blk], 1.0 / h[:, 2] ** 2, 0.0)
         u, v = np.where(mask[:, blk], u, 0.0), np.where(mask[:, blk], v, 0.0)
-        normal, meat = (_normal_matrices(coef, w, u, v, iu) for w in (w2, w2 * sd[:, None] ** 2))
+        if bent:
+            normal = _normal_matrices(coef, w2, u, v, iu)
+            meat = _distorted_meat(L, lenses, sd, w2, u, v)
+        else:
+            normal, meat = (_normal_matrices(coef, w, u, v, iu) for w in (w2, w2 * sd[:, None] ** 2))
         ok = mask[:, blk].sum(axis=0) >= 2
         out = np.full_like(normal, np.nan)
         if ok.any():
@@ -487,6 +503,26 @@ def triangulation_covariance(dlt, points_m, used, *, pixel_sd_px) -> np.ndarray:
             out[ok] = inv @ meat[ok] @ inv
         cov[blk] = out
     return cov.reshape(layout + (3, 3))
+
+
+def _distorted_meat(L, lenses, sd, w2, u, v):
+    """(n, 3, 3) ``Σ_c w2_c [a_u a_v] Σ_c [a_u a_v]ᵀ`` with per-observation 2 x 2 pixel covariances."""
+    from .distortion import ideal_pixel_covariance
+
+    C, n = u.shape
+    meat = np.zeros((n, 3, 3))
+    for c in range(C):
+        p1, p2, q = L[c, 0:3], L[c, 4:7], L[c, 8:11]
+        au = p1[None, :] - u[c][:, None] * q[None, :]                      # (n, 3)
+        av = p2[None, :] - v[c][:, None] * q[None, :]
+        B = np.stack([au, av], axis=-1)                                    # (n, 3, 2)
+        lens = lenses[c]
+        if lens is None or not np.any(np.asarray(lens[1]) != 0):
+            S = np.broadcast_to(sd[c] ** 2 * np.eye(2), (n, 2, 2))
+        else:
+            S = ideal_pixel_covariance(np.stack([u[c], v[c]], axis=-1), lens[0], lens[1], sd[c])
+        meat += w2[c][:, None, None] * (B @ S @ np.swapaxes(B, 1, 2))
+    return meat
 
 
 def _normal_matrices(coef, w2, u, v, iu):

@@ -110,8 +110,13 @@ def calibration_covariance_samples(dlt, parameter_covariances, points_m, used) -
     return expand_field(*field).reshape(T, M, 3, 3)
 
 
-def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path, camera_names):
+def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path, camera_names, lenses=None):
     """(covariance (T, M, 3, 3), pixel SD per camera (C,), calibration variance, source).
+
+    ``uv`` are the observed pixels; ``lenses`` the Brown cameras' ``(K, dist)`` (None for
+    a DLT camera): their noise reaches the undistorted pixels the triangulation solves on
+    through the undistortion's Jacobian
+    (:func:`~mocap.camera.triangulate.triangulation_covariance`).
 
     ``pixel_sd_px``: "trial" (default: the jitter of the trial's own 2D tracks,
     :func:`~mocap.camera.triangulate.pixel_sd_from_tracks`), "residuals" (the trial's
@@ -139,7 +144,7 @@ def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path,
                                   f"pixels (or one per camera), got {pixel_sd_px!r}") from None
         source = "given"
     sd = np.where(np.isfinite(sd), sd, np.nanmax(sd) if np.isfinite(sd).any() else 1.0)
-    cov = triangulation_covariance(dlt, tri.points_m, tri.used, pixel_sd_px=sd)
+    cov = triangulation_covariance(dlt, tri.points_m, tri.used, pixel_sd_px=sd, lenses=lenses)
     return cov, sd, source
 
 
