@@ -44,19 +44,19 @@ def load_jacobians(robot, q, v, a):
     T, n = q.shape
     if n != robot.nv:
         raise MocapValueError(f"expected {robot.nv} joints, got {n}")
-    G = np.zeros((T, n, 3 * n))
-    Gg = np.zeros((T, n, 3 * n))
     m, d = robot.model, robot.data
     rnea_d, grav_d = pin.computeRNEADerivatives, pin.computeGeneralizedGravityDerivatives
-    iu = np.triu_indices(n, 1)
+    G = np.empty((T, n, 3 * n))
+    Gq, Gv, Ga = G[:, :, :n], G[:, :, n:2 * n], G[:, :, 2 * n:]
+    for k in range(T):                         # (views into G: one copy per block and frame)
+        Gq[k], Gv[k], Ga[k] = rnea_d(m, d, q[k], v[k], a[k])
+    M = Ga
+    lower = np.tril_indices(n, -1)
+    M[:, lower[0], lower[1]] = M[:, lower[1], lower[0]]              # pinocchio fills M's upper triangle
+    Gg = np.zeros((T, n, 3 * n))
+    Gg_q = Gg[:, :, :n]
     for k in range(T):
-        dq, dv, M = rnea_d(m, d, q[k], v[k], a[k])
-        G[k, :, :n] = dq
-        G[k, :, n:2 * n] = dv
-        M = np.array(M)
-        M[iu[1], iu[0]] = M[iu]                       # pinocchio fills the upper triangle
-        G[k, :, 2 * n:] = M
-        Gg[k, :, :n] = grav_d(m, d, q[k])
+        Gg_q[k] = grav_d(m, d, q[k])
     return G, Gg
 
 
