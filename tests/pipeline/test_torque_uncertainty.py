@@ -82,3 +82,45 @@ def test_torque_sds_cover_the_truth_in_the_interior(runs):
     for q in TORQUE_QUANTITIES:
         assert 0.8 < cov[q]["rms_z"]["interior"] < 1.25, (q, cov[q]["rms_z"])
     assert set(cov["tau_phi1"]) == set(CLASSES) | {"rms_z"}
+
+
+TORQUE_COLUMNS = ("tau_phi1_nm", "tau_phi2_nm", "f_s3_n", "tau_phi1_gravity_nm", "tau_phi2_gravity_nm",
+                  "f_s3_gravity_n")
+
+
+def class_torque_totals(root, seeds):
+    """Pooled ``{(column, class): (hits, n)}`` of the torques' ±1.96σ on the per-class sessions
+    of tests/uncertainty_harness.py (six filled windows, three long ones, the RCM dynamics)."""
+    from mocap.pipeline.runner import load_pipeline, run_trial
+    from uncertainty_harness import trial_coverage_by_class, write_class_coverage_pipeline
+
+    totals = {}
+    for seed in seeds:
+        base = root / f"c{seed}"
+        session = make_calibrated_session(base, seed=1000 + seed, duration_s=20.0, n_short_windows=6,
+                                          n_long_windows=3, edge_windows=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = run_trial(load_pipeline(write_class_coverage_pipeline(base / "p.toml", torques=True)),
+                          base / "trial_01", force=True)
+        assert r.status == "ok", r.reason
+        for q, by in trial_coverage_by_class(base / "trial_01", session.trials[0]).items():
+            for c, (hit, n) in by.items():
+                h0, n0 = totals.get((q, c), (0, 0))
+                totals[(q, c)] = (h0 + hit, n0 + n)
+    return totals
+
+
+@pytest.mark.slow
+def test_torque_sds_cover_the_truth_in_each_class_of_sample(tmp_path):
+    """Filled samples, their neighbours and segment ends are covered like the interior, for
+    all six loads (the sessions of bench/uncertainty.py's per-class table, seeds 1000-1031).
+    32 sessions, because a filled window is 5-15 samples whose errors move together (six
+    windows a session), so eight sessions scatter the filled share by about 3 %. With the
+    interior kernel alone (before the exact rows at segment ends and fills) these sessions
+    give 84-86 % (full loads) and 74-77 % (gravity-only) on filled samples: seen failing."""
+    totals = class_torque_totals(tmp_path, range(32))
+    for q in TORQUE_COLUMNS:
+        for c in ("filled", "near_fill", "edge", "interior"):
+            hit, n = totals[(q, c)]
+            assert n > 1000 and 0.90 <= hit / n <= 0.985, (q, c, hit / n, n)
