@@ -11,8 +11,9 @@ joints.csv -> dynamics (the shipped RCM robot). The truth of a torque is the tru
 through the same filter (same segments) and differences, the true trocar, the run's RCM
 frame and robot, then the same inverse dynamics (tests/torque_harness.py). Printed: the share
 of samples within 1.96 SD of the truth, pooled over the sessions, per torque column and
-class (filled; within 20 samples of a filled one; within 3 x rate / cutoff of a segment end;
-interior), and the RMS of (error / SD) per class.
+class (mocap.conditioning.uncertainty.sample_classes: filled; within 20 samples of a filled
+one; within 3 x rate / cutoff of a segment end; interior), and the RMS of (error / SD) per
+class.
 """
 
 from __future__ import annotations

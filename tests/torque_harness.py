@@ -7,10 +7,9 @@ markers are NaN) and the same differences, the true trocar, the run's RCM frame 
 then the same inverse dynamics. So what is left between the two is what the SD describes:
 pixel noise, the calibration's error, the trocar's error and the fill's own error.
 
-Classes, each sample in the first that applies (issue 26): ``filled`` (a tool marker filled
-at the frame); ``near_filled`` (within 20 samples of one); ``near_edge`` (within
-3 x rate / cutoff samples of a segment end: a frame without joints, or the trial's ends);
-``interior``.
+Classes: :func:`mocap.conditioning.uncertainty.sample_classes` of the tool markers' status
+(filled, near_fill, edge, interior; a frame takes the first class that applies to either
+marker), the same as the per-class table of bench/uncertainty.py.
 """
 
 from __future__ import annotations
@@ -21,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-CLASSES = ("filled", "near_filled", "near_edge", "interior")
+from mocap.conditioning.uncertainty import SAMPLE_CLASSES as CLASSES
+
 TORQUE_QUANTITIES = ("tau_phi1", "tau_phi2", "f_s3", "tau_phi1_gravity", "tau_phi2_gravity", "f_s3_gravity")
-NEAR_FILLED = 20
 
 
 def write_torque_pipeline(path, *, uncertainty=True) -> Path:
@@ -38,33 +37,12 @@ def write_torque_pipeline(path, *, uncertainty=True) -> Path:
     return path
 
 
-def _near(mask, half):
-    from scipy import ndimage
-
-    return ndimage.maximum_filter1d(mask.astype(np.int8), size=2 * half + 1, mode="constant", cval=0) > 0
-
-
-def sample_classes(status, rate_hz, cutoff_hz):
-    """Class index (into :data:`CLASSES`) per frame from the tool markers' status (T, K)."""
-    from mocap.core.vocabulary import FILLED, MISSING
-
-    filled = (status == FILLED).any(axis=1)
-    missing = (status == MISSING).any(axis=1)
-    edge_half = int(round(3 * rate_hz / cutoff_hz))
-    padded = np.concatenate([[True], missing, [True]])           # the trial's ends are segment ends
-    near_edge = _near(padded, edge_half)[1:-1]
-    cls = np.full(status.shape[0], 3)
-    cls[near_edge] = 2
-    cls[_near(filled, NEAR_FILLED)] = 1
-    cls[filled] = 0
-    return cls
-
-
 def true_torques(trial_dir, trial):
     """(truth table {column: (T,)}, torques.csv as a DataFrame, class per torques.csv row)."""
     import pandas as pd
 
     from mocap.conditioning import central_differences, lowpass_butterworth
+    from mocap.conditioning.uncertainty import sample_classes
     from mocap.io.kinematics import read_kinematics
     from mocap.io.robot import load_robot_config
     from mocap.robot import inverse_kinematics
@@ -102,7 +80,8 @@ def true_torques(trial_dir, trial):
     for c, j in enumerate(cfg.joints):
         truth_cols[j.torque_column] = tau[:, c]
         truth_cols[j.gravity_column] = tau_g[:, c]
-    cls = sample_classes(k.status[:, idx], trial.rate_hz, lp["cutoff_hz"])[rows]
+    per_marker = sample_classes(k.status[:, idx], rate_hz=trial.rate_hz, cutoff_hz=lp["cutoff_hz"])
+    cls = np.where((per_marker >= 0).all(axis=1), per_marker.min(axis=1), -1)[rows]
     return truth_cols, torques, cls
 
 
