@@ -635,14 +635,14 @@ def _rows_of(joint_covariance, table, df):
         return None
     rows = np.searchsorted(table["frame"].to_numpy(), df["frame"].to_numpy())
     bridged = df["bridged"].to_numpy(bool)
-    cov = joint_covariance["cov"][rows].copy()
+    cov = joint_covariance["cov"][rows]                 # fancy indexing: already a copy
     cov[bridged] = np.nan
     out = {**joint_covariance, "cov": cov}
     if joint_covariance.get("systematic_q_sd") is not None:
         out["systematic_q_sd"] = joint_covariance["systematic_q_sd"][rows]
     if joint_covariance.get("noise") is not None:
         kernels, white = joint_covariance["noise"]
-        white = white[rows].copy()
+        white = white[rows]
         white[bridged] = np.nan                 # a bridged frame carries no propagated error
         out["noise"] = (kernels, white)
     if joint_covariance.get("trocar") is not None:

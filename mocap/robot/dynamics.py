@@ -914,11 +914,11 @@ def _drive_sds(config: RobotConfig, s: JointSamples, tau, unc, res) -> dict:
     return out
 
 
-def _figure_sds(values, sd, gradients, unc):
+def _figure_sds(values, sd, gradients, unc, *, rms=True):
     from mocap.robot.load_uncertainty import peak_rms_sd
 
     return peak_rms_sd(values, sd, gradients=gradients, noise=unc.get("noise"), systematic=unc.get("systematic_q_sd"),
-                       trocar=unc.get("trocar"))
+                       trocar=unc.get("trocar"), rms=rms)
 
 
 def _torque_summary_sds(torques: dict, config: RobotConfig, tau, tau_g, unc) -> None:
@@ -942,14 +942,14 @@ def _sizing_sds(sizing: dict, config: RobotConfig, res, unc) -> None:
         i = res.current_a[:, c]
         gi, gu = unc["current_gradient"][:, c], unc["voltage_gradient"][:, c]
         pi, ri = _figure_sds(i, unc["current_sd"][:, c], gi, unc)
-        pu, _ = _figure_sds(res.voltage_v[:, c], unc["voltage_sd"][:, c], gu, unc)
+        pu, _ = _figure_sds(res.voltage_v[:, c], unc["voltage_sd"][:, c], gu, unc, rms=False)
         pt, rt = _figure_sds(res.motor_torque_nm[:, c], k * unc["current_sd"][:, c], k * gi, unc)
         n = len(config.joints)
         jj = config.joints.index(j)
         gw = np.zeros_like(gi)
         gw[:, n + jj] = j.drive.gear_ratio
         sd_w = np.abs(j.drive.gear_ratio) * np.sqrt(unc["cov"][:, n + jj, n + jj])
-        pw, _ = _figure_sds(res.motor_speed_rad_s[:, c], sd_w, gw, unc)
+        pw, _ = _figure_sds(res.motor_speed_rad_s[:, c], sd_w, gw, unc, rms=False)
         sds = {"peak_voltage_sd_v": pu, "peak_current_sd_a": pi, "rms_current_sd_a": ri,
                "peak_torque_sd_nm": pt, "rms_torque_sd_nm": rt, "peak_speed_sd_rad_s": pw}
         rec.update(sds)

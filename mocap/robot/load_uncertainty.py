@@ -109,7 +109,7 @@ def drive_gradients(G, v, tau, drives, actuated):
     return cur, volt
 
 
-def peak_rms_sd(values, sd, *, gradients=None, noise=None, systematic=None, trocar=None):
+def peak_rms_sd(values, sd, *, gradients=None, noise=None, systematic=None, trocar=None, rms=True):
     """First-order SDs of ``peak = max_t |y_t|`` and ``rms = √(mean y_t²)`` of one signal.
 
     **Peak**: the SD of y at the sample of the peak. For a unique maximum of a smooth signal
@@ -143,6 +143,8 @@ def peak_rms_sd(values, sd, *, gradients=None, noise=None, systematic=None, troc
         SDs of the constant-in-time error of q per joint.
     trocar : tuple (gradients, cov), optional
         ``∂x_b,s3/∂C`` (3, T, 3) for b = q, q', q'' and the trocar's covariance (3, 3).
+    rms : bool
+        False: the peak's SD only (the RMS SD is returned as None).
 
     Returns
     -------
@@ -152,7 +154,7 @@ def peak_rms_sd(values, sd, *, gradients=None, noise=None, systematic=None, troc
     sd = np.asarray(sd, dtype=float)
     k = int(np.argmax(np.abs(y)))
     peak_sd = float(sd[k]) if np.isfinite(sd[k]) else None
-    if gradients is None or noise is None:
+    if not rms or gradients is None or noise is None:
         return peak_sd, None
     T = y.size
     rms = float(np.sqrt(np.mean(y * y)))
@@ -161,13 +163,8 @@ def peak_rms_sd(values, sd, *, gradients=None, noise=None, systematic=None, troc
     w = y / (T * rms)
     n = gradients.shape[1] // 3
     kernels, white = noise
-    c = np.zeros((T, n))
-    for b, h in enumerate(kernels):
-        wg = np.nan_to_num(w[:, None] * gradients[:, b * n:(b + 1) * n])       # (T, n)
-        h = np.asarray(h, dtype=float)
-        half = len(h) // 2
-        for i in range(n):                      # c_s = Σ_j h_j wg_{s+j}: a correlation
-            c[:, i] += np.convolve(wg[:, i], h[::-1], mode="full")[half:half + T]
+    wg = np.nan_to_num(w[:, None] * gradients)                                  # (T, 3n)
+    c = kernel_correlation(wg.reshape(T, 3, n), kernels)
     var = float(np.einsum("ti,tij,tj->", c, np.nan_to_num(np.asarray(white, dtype=float)), c))
     wg_q = np.nan_to_num(w[:, None] * gradients[:, :n])
     if systematic is not None:
@@ -178,6 +175,35 @@ def peak_rms_sd(values, sd, *, gradients=None, noise=None, systematic=None, troc
         d = sum(np.nan_to_num(w * gradients[:, b * n + s3])[:, None] * np.nan_to_num(tg[b]) for b in range(3)).sum(axis=0)
         var += float(d @ np.asarray(tcov, dtype=float) @ d)
     return peak_sd, float(np.sqrt(max(var, 0.0)))
+
+
+def kernel_correlation(x, kernels) -> np.ndarray:
+    """``c_s = Σ_b Σ_j h_b,j x_b,s+j``: each block correlated with its kernel, summed (T, n).
+
+    The sum over the blocks is taken in the frequency domain, so one inverse FFT serves them
+    all (direct correlation with kernels of a few hundred taps is ten times slower on a long
+    trial).
+
+    Parameters
+    ----------
+    x : ndarray, shape (T, B, n)
+        B blocks of n signals.
+    kernels : sequence of B ndarrays, odd lengths
+        Centred kernels (index len // 2 is lag 0); zero beyond the trial's ends.
+    """
+    from scipy import fft
+
+    T, B, n = x.shape
+    hs = [np.asarray(h, dtype=float) for h in kernels]
+    half = max(len(h) // 2 for h in hs)
+    size = fft.next_fast_len(T + 2 * half, real=True)
+    acc = 0.0
+    for b, h in enumerate(hs):
+        hb = np.zeros(2 * half + 1)
+        hb[half - len(h) // 2:half + len(h) // 2 + 1] = h
+        # correlation = convolution with the reversed kernel; shift by half for lag 0
+        acc = acc + fft.rfft(x[:, b], size, axis=0) * fft.rfft(hb[::-1], size)[:, None]
+    return fft.irfft(acc, size, axis=0)[half:half + T]
 
 
 def diagonal_covariance(sd_q, sd_v, sd_a) -> np.ndarray:

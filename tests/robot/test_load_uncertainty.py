@@ -174,3 +174,20 @@ def test_sd_columns_alone_give_diagonal_sds(setup):
     G, _ = load_jacobians(robot, q, v, a)
     expect = np.sqrt(np.einsum("tip,tp->ti", G**2, sds**2))
     np.testing.assert_allclose(tq[["tau_phi1_sd_nm", "tau_phi2_sd_nm", "f_s3_sd_n"]].to_numpy(), expect, rtol=1e-10)
+
+
+def test_kernel_correlation_is_the_direct_correlation_summed_over_blocks():
+    from mocap.robot.load_uncertainty import kernel_correlation
+
+    rng = np.random.default_rng(7)
+    T, n = 700, 3
+    x = rng.normal(size=(T, 3, n))
+    kernels = [rng.normal(size=61), rng.normal(size=21), rng.normal(size=61)]
+    want = np.zeros((T, n))
+    for b, h in enumerate(kernels):                  # c_s = sum_j h_j x_{s+j}, j = -half..half
+        half = len(h) // 2
+        for s in range(T):
+            for j in range(-half, half + 1):
+                if 0 <= s + j < T:
+                    want[s] += h[j + half] * x[s + j, b]
+    np.testing.assert_allclose(kernel_correlation(x, kernels), want, atol=1e-12 * np.abs(want).max())
