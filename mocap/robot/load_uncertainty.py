@@ -165,14 +165,15 @@ def peak_rms_sd(values, sd, *, gradients=None, noise=None, systematic=None, troc
     kernels, white = noise
     wg = np.nan_to_num(w[:, None] * gradients)                                  # (T, 3n)
     c = kernel_correlation(wg.reshape(T, 3, n), kernels)
-    var = float(np.einsum("ti,tij,tj->", c, np.nan_to_num(np.asarray(white, dtype=float)), c))
-    wg_q = np.nan_to_num(w[:, None] * gradients[:, :n])
+    white = np.nan_to_num(np.asarray(white, dtype=float))
+    var = float(np.einsum("ti,ti->", c, np.einsum("tij,tj->ti", white, c)))     # two operands: no BLAS threads
     if systematic is not None:
-        var += float(np.sum((wg_q * np.nan_to_num(np.asarray(systematic, dtype=float))).sum(axis=0) ** 2))
+        var += float(np.sum(np.einsum("ti,ti->i", wg[:, :n], np.nan_to_num(np.asarray(systematic, dtype=float))) ** 2))
     if trocar is not None:
         tg, tcov = trocar
+        tg = np.nan_to_num(np.asarray(tg, dtype=float))
         s3 = n - 1
-        d = sum(np.nan_to_num(w * gradients[:, b * n + s3])[:, None] * np.nan_to_num(tg[b]) for b in range(3)).sum(axis=0)
+        d = sum(np.einsum("t,tk->k", wg[:, b * n + s3], tg[b]) for b in range(3))
         var += float(d @ np.asarray(tcov, dtype=float) @ d)
     return peak_sd, float(np.sqrt(max(var, 0.0)))
 
@@ -233,9 +234,11 @@ def load_standard_deviations(robot, q, v, a, cov):
         :func:`load_jacobians`.
     """
     G, Gg = load_jacobians(robot, q, v, a)
+    n = G.shape[1]
     out = []
-    for J in (G, Gg):
-        var = quadratic_variance(J, cov)
+    # the gravity-only loads depend on q alone: only the q block of Σ enters
+    for J, S in ((G, cov), (Gg[:, :, :n], cov[:, :n, :n])):
+        var = quadratic_variance(J, S)
         with np.errstate(invalid="ignore"):
             out.append(np.sqrt(np.where(var >= 0, var, np.nan)))
     return out[0], out[1], G, Gg
