@@ -222,6 +222,7 @@ def _profile_steps(profile):
             Step("report", [_py("report.py", "--session", "{session}", "--repeat", 1)], 15),
             Step("uncertainty", [_py("uncertainty.py", "--seeds", 2, "--trocar-sessions", 20,
                                      "--cost-duration", 6)], 10, post=summarise_coverage),
+            Step("uncertainty-torques", [_py("uncertainty_torques.py", "--seeds", 1, "--duration", 5)], 4),
             Step("metric-bias", [_py("metric_bias.py", "--seeds", 1, "--duration", 5)], 10),
             Step("batch", [_py("batch.py", "--trials", 4, "--duration", 2, "--runs", "1,2,cluster",
                                "--rounds", 1)], 20),
@@ -279,6 +280,10 @@ def _profile_steps(profile):
              "triangulation-to-joints chain (10 minutes)",
              (readme + "Uncertainty", "docs/uncertainty.md#How well the intervals hold (coverage)", UNC_COST),
              post=summarise_coverage),
+        Step("uncertainty-torques", [_py("uncertainty_torques.py")], 28,
+             "the torque SDs' coverage per class of sample (filled, near a fill, near a segment end, "
+             "interior) on 32 default sessions of 20 s, and the RMS of error / SD",
+             ("docs/uncertainty.md#How well the intervals hold (coverage)",)),
         Step("metric-bias", [_py("metric_bias.py", "--seeds", 8)], 150,
              "the bias-corrected path length and mean speed against the truth, 8 seeds at 0.2, 0.5 and 1 px",
              ("docs/uncertainty.md#6. Skill metrics: path length and mean speed of the tip",)),
@@ -789,6 +794,10 @@ def _figures():
         "uncertainty": (F("coverage", "pooled coverage, the trocar's ellipsoid, the cost with against without "
                           "in one run", r"^Coverage of|^all |^Trocar inside|^Cost on", every=True),
                         F("spread", "coverage per seed: range and SD", r"^coverage per seed")),
+        "uncertainty-torques": (F("coverage", "share of the torques within 1.96 SD of the truth per class, "
+                                  "pooled over the sessions (samples in brackets)", r"^torque\s+filled", table=True),
+                                F("rms", "RMS of error / SD per class (1 when the SD is right)", r"^torque\s+filled",
+                                  nth=1, table=True)),
         "batch": (F("times", "wall time of the trials with --jobs 1, --jobs 2 and the Dask cluster, and their "
                     "ratios in the same run", r"^\s+(--jobs|cluster \(|speed-up|throughput|round done)", every=True),),
         "calibrate": (F("timing", "the wand refinement's time against the cube-only DLT (baseline) in one run",

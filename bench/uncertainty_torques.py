@@ -69,14 +69,15 @@ def main(argv=None):
         print("per seed, interior share within 1.96 SD (%): " + " ".join(TORQUE_QUANTITIES))
         totals, z2 = coverage(range(args.first_seed, args.first_seed + args.seeds), args.duration, Path(tmp))
     print(f"\nPooled over {args.seeds} sessions of {args.duration:g} s: share within 1.96 SD (samples)")
-    print(f"{'':22s}" + "".join(f"{c:>20s}" for c in CLASSES))
+    print(f"{'torque':22s}" + "".join(f"{c:>20s}" for c in CLASSES))
     for q in TORQUE_QUANTITIES:
         cells = []
         for c in CLASSES:
             h, n = totals[q][c]
-            cells.append(f"{100 * h / n:8.1f}% ({n:6d})" if n else f"{'-':>20s}")
+            cells.append(f"{100 * h / n:.1f}% ({n})" if n else "-")
         print(f"{q:22s}" + "".join(f"{x:>20s}" for x in cells))
     print("\nRMS of error / SD (pooled, sample-weighted)")
+    print(f"{'torque':22s}" + "".join(f"{c:>20s}" for c in CLASSES))
     for q in TORQUE_QUANTITIES:
         cells = []
         for c in CLASSES:
