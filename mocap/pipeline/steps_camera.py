@@ -76,8 +76,15 @@ def _object_file_entry(object_path, output):
 
 
 def calibrate_folder(calib_dir, *, object_path=None, points_path=None, output=None, method="hartley",
-                     refine=False, leave_one_out=True, image_height_px=None, dltdv_out=None):
+                     refine=False, leave_one_out=True, image_height_px=None, dltdv_out=None, camera_profile=None,
+                     image_size_px=None):
     """Calibrate the cameras of ``calib_dir`` and write ``calibration.json``.
+
+    With ``camera_profile`` (an easyWand / DLTdv8 profile, line *n* for the *n*-th camera of
+    the points file) the control points are undistorted with it first, the DLT is computed
+    from the undistorted pixels (as DLTdv8's calibration does), and each camera of
+    ``calibration.json`` keeps the profile as its ``lens_profile``, so trials triangulate
+    their raw pixels. The reprojection figures are then in undistorted pixels.
 
     Returns
     -------
@@ -87,20 +94,106 @@ def calibrate_folder(calib_dir, *, object_path=None, points_path=None, output=No
         The control-point file used (the shipped 1 m cube when the folder has none).
     """
     from mocap.camera.calibration import calibrate_cameras
-    from mocap.io.calibration import write_calibration_json, write_dltdv_coefficients
+    from mocap.io.calibration import write_calibration_json
 
     calib_dir, object_path, names, xyz, full, cameras = _calibration_inputs(calib_dir, object_path, points_path,
                                                                            image_height_px)
+    lenses = sizes = None
+    if camera_profile is not None:
+        from mocap.io.camera_profile import read_camera_profile
+
+        profiles = read_camera_profile(camera_profile)
+        if len(profiles) != len(cameras):
+            raise InputFileError(camera_profile, f"{len(profiles)} camera(s) in the profile, {len(cameras)} in "
+                                                 f"the control points ({', '.join(cameras)}): one line per camera, "
+                                                 "in the points file's order")
+        from mocap.camera.distortion import ProfileLens
+
+        lenses = [ProfileLens(p.camera_matrix(), p.distortion()) for p in profiles]
+        sizes = [p.image_size_px for p in profiles]
+        full = np.stack([lens.undistort_pixels(full[c]) for c, lens in enumerate(lenses)])
     try:
         result = calibrate_cameras(xyz, full, camera_names=cameras, marker_names=names, method=method,
                                    refine=refine, leave_one_out=leave_one_out, check_scale=True)
     except MocapValueError as exc:
         raise InputFileError(object_path, str(exc)) from None
+    if lenses is not None:
+        from dataclasses import replace
+
+        cams = result.cameras.with_profiles(lenses)
+        infos = tuple({**info, "image_size_px": [float(v) for v in size]} for info, size in zip(cams.info, sizes))
+        result = replace(result, cameras=type(cams)(cams.names, cams.dlt, infos, cams.lenses))
+    if dltdv_out and needs_profile(result.cameras):
+        _image_sizes(image_size_px, result.cameras)          # refused before anything is written
     output = Path(output) if output else calib_dir / "calibration.json"
     write_calibration_json(output, result.to_dict(object_file=_object_file_entry(object_path, output)))
     if dltdv_out:
-        write_dltdv_coefficients(dltdv_out, result.cameras.dltdv_coefficients(image_height_px=image_height_px))
+        export_dltdv(result.cameras, dltdv_out, image_height_px=image_height_px, image_size_px=image_size_px)
     return result, output, object_path
+
+
+def profile_path_for(dltdv_out) -> Path:
+    """Where ``--dltdv-out F`` writes the camera profile: ``F``'s stem + ``_profile.txt`` beside it."""
+    dltdv_out = Path(dltdv_out)
+    return dltdv_out.with_name(dltdv_out.stem + "_profile.txt")
+
+
+def needs_profile(cams) -> bool:
+    """True when the cameras carry a lens model (Brown, or a lens profile): the export writes a profile
+    (with the distortion the lens has, zero when the distortion test left every term out)."""
+    return any(lens is not None for lens in cams.lenses)
+
+
+def export_dltdv(cams, dltdv_out, *, image_height_px=None, image_size_px=None):
+    """Write DLTdv / Argus coefficients and, for cameras with a lens model, the easyWand / DLTdv8 camera profile.
+
+    The coefficients are those of the undistorted cameras (:meth:`CameraSet.dltdv_export`);
+    the profile (:func:`profile_path_for`) gives each camera's ``K`` and distortion, so
+    DLTdv8 / easyWand undistort the raw pixels with it and triangulate with the coefficients.
+
+    Parameters
+    ----------
+    cams : CameraSet
+    dltdv_out : path-like
+    image_height_px : float, optional
+        Write the coefficients lower-left (the profile stays in the image's upper-left pixels).
+    image_size_px : (W, H) or sequence of (W, H) per camera, optional
+        The images' size, which a profile states; needed when a profile is written.
+
+    Returns
+    -------
+    Path or None
+        The profile written, None for plain DLT cameras (coefficients only).
+    """
+    from mocap.io.calibration import write_dltdv_coefficients
+    from mocap.io.camera_profile import profile_from_camera, write_camera_profile
+
+    dlt, lenses = cams.dltdv_export(image_height_px=image_height_px)
+    profile = None
+    if needs_profile(cams):
+        sizes = _image_sizes(image_size_px, cams)
+        profile = profile_path_for(dltdv_out)
+        write_camera_profile(profile, [profile_from_camera(K, d, size, camera=c + 1)
+                                       for c, ((K, d), size) in enumerate(zip(lenses, sizes))])
+    write_dltdv_coefficients(dltdv_out, dlt)
+    return profile
+
+
+def _image_sizes(image_size_px, cams):
+    """One (W, H) per camera from ``image_size_px`` (one pair, or one per camera)."""
+    if image_size_px is None:
+        sizes = [tuple(info.get("image_size_px", ())) for info in cams.info]
+        if all(len(s) == 2 for s in sizes):
+            return sizes
+        raise MocapValueError("--dltdv-out: the cameras have a lens model, so a camera profile is written "
+                              "beside the coefficients, and a profile states the image size: give "
+                              "--image-size W,H (pixels)")
+    arr = np.asarray(image_size_px, dtype=float)
+    if arr.shape == (2,):
+        return [tuple(arr)] * len(cams.names)
+    if arr.shape == (len(cams.names), 2):
+        return [tuple(a) for a in arr]
+    raise MocapValueError(f"image size: expected (W, H) or one (W, H) per camera, got shape {arr.shape}")
 
 
 def read_wand_trial(trial_dir, camera_names):
@@ -147,7 +240,8 @@ def read_wand_trial(trial_dir, camera_names):
 
 def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None, points_path=None, output=None,
                           method="hartley", refine=False, leave_one_out=True, image_height_px=None,
-                          dltdv_out=None, max_frames=400, distortion_terms=("k1",), loss="soft_l1"):
+                          dltdv_out=None, max_frames=400, distortion_terms=("k1",), loss="soft_l1",
+                          image_size_px=None, distortion_test=True):
     """Cube calibration refined by bundle adjustment on the tool markers of ``wand_dirs``.
 
     Returns
@@ -161,7 +255,7 @@ def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None
     """
     from mocap.camera.bundle import bundle_adjust, wand_calibration_dict
     from mocap.camera.calibration import calibrate_cameras
-    from mocap.io.calibration import write_calibration_json, write_dltdv_coefficients
+    from mocap.io.calibration import write_calibration_json
 
     calib_dir, object_path, names, xyz, full, cameras, n_frames = _calibration_inputs(
         calib_dir, object_path, points_path, image_height_px, counts=True)
@@ -173,14 +267,14 @@ def wand_calibrate_folder(calib_dir, wand_dirs, *, model="dlt", object_path=None
         raise InputFileError(object_path, str(exc)) from None
     bundle = bundle_adjust(cube.cameras, xyz, full, wands, model=model, max_frames=max_frames,
                            distortion_terms=distortion_terms, loss=loss, leave_one_out=leave_one_out,
-                           object_frames=n_frames)
+                           object_frames=n_frames, distortion_test=distortion_test)
     output = Path(output) if output else calib_dir / "calibration.json"
     data = wand_calibration_dict(bundle, cube, xyz, full, object_file=_object_file_entry(object_path, output))
-    if dltdv_out:
-        coefficients = bundle.cameras.dltdv_coefficients(image_height_px=image_height_px)
+    if dltdv_out and needs_profile(bundle.cameras):
+        _image_sizes(image_size_px, bundle.cameras)          # refused before anything is written
     write_calibration_json(output, data)
     if dltdv_out:
-        write_dltdv_coefficients(dltdv_out, coefficients)
+        export_dltdv(bundle.cameras, dltdv_out, image_height_px=image_height_px, image_size_px=image_size_px)
     return cube, bundle, data, output, object_path
 
 
@@ -557,3 +651,60 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
     cal = {"file": str(cfg.calibration), **summary.pop("calibration_quality", {})}
     state.quality["calibration"] = cal
     state.quality["triangulation"] = summary
+
+
+def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_out=None, max_frames=2000,
+                               distortion_terms=("k1",), loss="soft_l1", image_size_px=None, distortion_test=True):
+    """Calibrate a folder without ``object.csv`` from its wand (docs/calibration.md, wand alone).
+
+    ``image_size_px`` (one (W, H), or one per camera) overrides calib.toml's image sizes in the
+    camera profile ``dltdv_out`` writes beside the coefficients. ``distortion_test``: leave out
+    the asked-for distortion terms the data do not determine (Wald test, ``--model brown``).
+
+    Returns
+    -------
+    result : mocap.camera.wand_init.WandOnlyResult
+    data : dict
+        The ``calibration.json`` written.
+    output : Path
+    folder : mocap.io.wand.WandFolder
+    """
+    from mocap.camera.wand_init import parse_axes, wand_only_calibrate, wand_only_dict
+    from mocap.io.calibration import write_calibration_json
+    from mocap.io.wand import read_wand_folder
+
+    wf = read_wand_folder(calib_dir)
+    axes = None
+    if wf.axes is not None:
+        try:
+            axes = parse_axes(wf.axes)
+        except MocapValueError as exc:
+            raise InputFileError(wf.config_path, str(exc), field="frame.axes") from None
+        if wf.axis_uv_px is not None and wf.axis_uv_px.shape[1] != len(axes) + 1:
+            raise InputFileError(wf.axis_path, f"{wf.axis_uv_px.shape[1]} axis points for axes {wf.axes!r} "
+                                               f"({len(axes) + 1} expected: the origin first)")
+    # The profile is in the images' upper-left pixels (docs/formats.md, camera profiles), as the
+    # observations are after the [dltdv] image_height_px conversion: no flip here.
+    profile = None if wf.profiles is None else [(p.camera_matrix(), p.distortion()) for p in wf.profiles]
+    try:
+        result = wand_only_calibrate(
+            wf.uv_px, wf.image_size_px, wf.length_m, camera_names=wf.cameras, background_uv=wf.background_uv_px,
+            axis_uv=wf.axis_uv_px, axes=axes, profile=profile, intrinsics=wf.intrinsics, model=model,
+            distortion_terms=distortion_terms, loss=loss, max_frames=max_frames,
+            origin_m=wf.origin_m, distortion_test=distortion_test)
+    except MocapValueError as exc:
+        raise InputFileError(wf.wand_path, str(exc)) from None
+    output = Path(output) if output else Path(calib_dir) / "calibration.json"
+    files = {"wand": wf.wand_path.name, "config": wf.config_path.name}
+    if wf.axis_path is not None:
+        files["axis"] = wf.axis_path.name
+    if wf.background_uv_px is not None:
+        files["background"] = "background_xypts.csv"
+    if wf.profile_path is not None:
+        files["camera_profile"] = str(wf.profile_path)
+    data = wand_only_dict(result, frames=wf.frames, files=files, image_size_px=wf.image_size_px)
+    write_calibration_json(output, data)
+    if dltdv_out:
+        export_dltdv(result.cameras, dltdv_out, image_height_px=wf.image_height_px,
+                     image_size_px=wf.image_size_px if image_size_px is None else image_size_px)
+    return result, data, output, wf

@@ -114,3 +114,33 @@ def test_no_distortion_gives_the_pinhole_covariance():
     a = triangulation_covariance(dlt, X, used, pixel_sd_px=0.5)
     b = triangulation_covariance(dlt, X, used, pixel_sd_px=0.5, lenses=[(x.K, x.dist) for x in flat])
     np.testing.assert_allclose(a, b, rtol=1e-12)
+
+
+def test_ideal_pixel_covariance_with_skew_is_the_undistortions_jacobian():
+    """A lens profile's K may carry skew: the covariance of the undistorted pixel is then
+    σ² (∂u_ideal/∂u_obs)(∂u_ideal/∂u_obs)ᵀ, here by central differences of the test's own
+    inverse (Newton on its Brown formula with the full K)."""
+    from mocap.camera.distortion import ideal_pixel_covariance
+
+    K = np.array([[1500.0, 12.0, 640.0], [0.0, 1480.0, 500.0], [0.0, 0.0, 1.0]])
+    Kinv = np.linalg.inv(K)
+
+    def observed(uv_ideal):
+        xy = (Kinv @ np.append(uv_ideal, 1.0))[:2]
+        return (K @ np.append(_brown(xy, DIST), 1.0))[:2]
+
+    def ideal(uv_obs):
+        u = uv_obs.copy()
+        for _ in range(30):                   # Newton on observed(u) = uv_obs, its Jacobian by differences
+            h = 1e-4
+            J = np.column_stack([(observed(u + h * e) - observed(u - h * e)) / (2 * h) for e in np.eye(2)])
+            u = u - np.linalg.solve(J, observed(u) - uv_obs)
+        return u
+
+    sigma = 0.7
+    for uv in ([1100.0, 900.0], [200.0, 120.0], [650.0, 480.0]):
+        uv = np.asarray(uv)
+        obs = observed(uv)
+        h = 1e-3
+        D = np.column_stack([(ideal(obs + h * e) - ideal(obs - h * e)) / (2 * h) for e in np.eye(2)])
+        np.testing.assert_allclose(ideal_pixel_covariance(uv, K, DIST, sigma), sigma**2 * D @ D.T, rtol=1e-5)
