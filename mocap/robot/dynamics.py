@@ -943,7 +943,8 @@ def _sizing_sds(sizing: dict, config: RobotConfig, res, unc) -> None:
         gi, gu = unc["current_gradient"][:, c], unc["voltage_gradient"][:, c]
         pi, ri = _figure_sds(i, unc["current_sd"][:, c], gi, unc)
         pu, _ = _figure_sds(res.voltage_v[:, c], unc["voltage_sd"][:, c], gu, unc, rms=False)
-        pt, rt = _figure_sds(res.motor_torque_nm[:, c], k * unc["current_sd"][:, c], k * gi, unc)
+        # the motor torque is k times the current (DriveResult): same peak sample, RMS scaled by |k|
+        pt, rt = (None if x is None else abs(k) * x for x in (pi, ri))
         n = len(config.joints)
         jj = config.joints.index(j)
         gw = np.zeros_like(gi)
