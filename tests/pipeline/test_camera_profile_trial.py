@@ -181,3 +181,25 @@ def test_profile_mismatch_and_brown_refused(tmp_path):
     brown = CameraSet.from_models(["cam1", "cam2", "cam3"], cams)
     with pytest.raises(ValueError, match="twice"):
         brown.with_profiles([(c.K, c.dist) for c in cams])
+
+
+def test_dltdv8_style_trial_covariance_goes_through_the_profiles_lens(tmp_path):
+    """With a camera profile the observed pixels' noise reaches the undistorted pixels through
+    the profile's undistortion Jacobian (issue 26, item 3): the trial's covariance is that of
+    the Brown formula with the profile's K and distortion, and not the pinhole one."""
+    from mocap.camera.triangulate import triangulation_covariance
+
+    cams = _cameras()
+    uv, _ = _raw_pixels(cams, np.random.default_rng(12))
+    trial = _trial(tmp_path / "t", uv, _coef_text(cams), _profile_text(cams))
+    markers, _ = triangulate_trial(trial, weighting="none", write=False, uncertainty=True, pixel_sd_px=0.5)
+    L = np.array([cam.pinhole_dlt() for cam in cams])
+    used = np.isfinite(uv).all(axis=-1)
+    bent = triangulation_covariance(L, markers.points_m, used, pixel_sd_px=0.5,
+                                    lenses=[(cam.K, cam.dist) for cam in cams])
+    flat = triangulation_covariance(L, markers.points_m, used, pixel_sd_px=0.5)
+    got = markers.covariance_m2
+    ok = np.isfinite(got).all(axis=(-1, -2))
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(got[ok], bent[ok], rtol=1e-6, atol=1e-16)
+    assert np.abs(flat[ok] / bent[ok] - 1).max() > 0.01      # the lens matters here
