@@ -952,7 +952,8 @@ def _sizing_sds(sizing: dict, config: RobotConfig, res, unc) -> None:
         sd_w = np.abs(j.drive.gear_ratio) * np.sqrt(unc["cov"][:, n + jj, n + jj])
         pw, _ = _figure_sds(res.motor_speed_rad_s[:, c], sd_w, gw, unc, rms=False)
         sds = {"peak_voltage_sd_v": pu, "peak_current_sd_a": pi, "rms_current_sd_a": ri,
-               "peak_torque_sd_nm": pt, "rms_torque_sd_nm": rt, "peak_speed_sd_rad_s": pw}
+               "peak_torque_sd_nm": pt, "rms_torque_sd_nm": rt, "peak_speed_sd_rad_s": pw,
+               "peak_power_sd_w": _peak_power_sd(res.voltage_v[:, c], i, gu, gi, unc, c)}
         rec.update(sds)
         r = j.drive.ratings
         checks = [("peak motor torque", rec["peak_torque_nm"], pt, r.peak_torque_nm, "N·m"),
@@ -966,6 +967,17 @@ def _sizing_sds(sizing: dict, config: RobotConfig, res, unc) -> None:
             pm = f" ± {sd:.2g}" if sd is not None else " (SD unknown)"
             lines.append(f"{j.name}: {what} {value:.3g}{pm} {unit} against {limit:.3g} {unit} rated")
     sizing["ratings_check"] = lines
+
+
+def _peak_power_sd(U, i, gu, gi, unc, c):
+    """SD of ``max_t |U_t i_t|``: the power's SD at the peak's sample (as for the other peaks),
+    its gradient ``U ∂i + i ∂U``; None where the drive is clamped there."""
+    k = int(np.argmax(np.abs(U * i)))
+    if not np.isfinite(unc["voltage_sd"][k, c]):
+        return None
+    g = U[k] * gi[k] + i[k] * gu[k]
+    var = float(g @ unc["cov"][k] @ g)
+    return float(np.sqrt(var)) if var >= 0 else None
 
 
 def _perpendicular_basis(u) -> np.ndarray:

@@ -59,7 +59,7 @@ def test_off_writes_no_sd_and_on_changes_no_value(runs):
         assert {k: d_on["drives"][joint][k] for k in rec} == rec
         added = set(d_on["drives"][joint]) - set(rec)
         assert added == {"peak_voltage_sd_v", "peak_current_sd_a", "rms_current_sd_a", "peak_torque_sd_nm",
-                         "rms_torque_sd_nm", "peak_speed_sd_rad_s"}
+                         "rms_torque_sd_nm", "peak_speed_sd_rad_s", "peak_power_sd_w"}
         assert all(d_on["drives"][joint][k] is None or d_on["drives"][joint][k] > 0 for k in added)
 
 

@@ -83,7 +83,8 @@ def monte_carlo(setup):
         for c in mcols:
             draws[c].append(mo[c].to_numpy())
         figs.append([su["torques"]["phi1"]["peak_nm"], su["torques"]["phi1"]["rms_nm"],
-                     su["torques"]["phi1"]["rms_gravity_nm"], su["drives"]["phi1"]["peak_current_a"]])
+                     su["torques"]["phi1"]["rms_gravity_nm"], su["drives"]["phi1"]["peak_current_a"],
+                     su["drives"]["phi1"]["peak_power_w"]])
     noise = (setup["h"], np.broadcast_to(np.diag(SIG**2), (T - 2, 3, 3)))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -121,6 +122,7 @@ def test_peak_and_rms_sds_match_monte_carlo(monte_carlo):
     assert abs(mc[1] / t1["rms_sd_nm"] - 1) < 0.2
     assert abs(mc[2] / t1["rms_gravity_sd_nm"] - 1) < 0.2
     assert abs(mc[3] / su["drives"]["phi1"]["peak_current_sd_a"] - 1) < 0.25
+    assert abs(mc[4] / su["drives"]["phi1"]["peak_power_sd_w"] - 1) < 0.25
     assert any("phi1: peak motor torque" in line and " ± " in line and "rated" in line for line in su["ratings_check"])
 
 
