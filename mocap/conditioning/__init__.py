@@ -13,7 +13,7 @@ Conventions
   coordinates are finite; its coordinates are missing together.
 * Status arrays have the shape of one "channel" per frame: ``(T, M)`` for ``(T, M, 3)``,
   ``(T, K)`` for ``(T, K)``, ``(T,)`` for ``(T,)``; values ``MEASURED``, ``FILLED``,
-  ``MISSING`` of :mod:`mocap.core.vocabulary` (ordered, so combining statuses is a ``max``).
+  ``MISSING`` of :mod:`mocap.core.vocabulary` ``RECONSTRUCTED``; combining statuses takes the worst by ``STATUS_RANK``, :func:`worst_status`.
 
 Every function is pure (no I/O, no printing). Unusable input raises
 :class:`mocap.core.errors.MocapValueError`; doubtful input warns with
@@ -24,7 +24,7 @@ Modules: :mod:`~mocap.conditioning.gaps`, :mod:`~mocap.conditioning.filters`,
 :mod:`~mocap.conditioning.metrics` (skill metrics). Reference: docs/equations.md §i.
 """
 
-from mocap.core.vocabulary import FILLED, MEASURED, MISSING, STATUS_NAMES
+from mocap.core.vocabulary import FILLED, MEASURED, MISSING, RECONSTRUCTED, STATUS_NAMES, worst_status
 
 from ._common import check_rate, find_segments
 from .derivatives import central_differences, derivative_status
@@ -48,7 +48,7 @@ from .rigid import RigidDistance, rigid_distance
 from .uncertainty import carry_nearest, composite_kernels, propagate_covariance, sd_from_covariance
 
 __all__ = [
-    "MEASURED", "FILLED", "MISSING", "STATUS_NAMES",
+    "MEASURED", "FILLED", "MISSING", "RECONSTRUCTED", "STATUS_NAMES", "worst_status",
     "DEFAULT_FILL_ORDER", "DEFAULT_FILL_WINDOW_S", "default_fill_neighbours",
     "ResidualAnalysis", "RigidDistance",
     "fill_gaps_lagrange", "fill_gaps_linear", "find_segments", "check_rate",

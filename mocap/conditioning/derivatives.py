@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from mocap.core.errors import MocapValueError
-from mocap.core.vocabulary import FILLED, MEASURED, MISSING
+from mocap.core.vocabulary import FILLED, MEASURED, MISSING, RECONSTRUCTED, STATUS_RANK
 
 from ._common import _as_signal, check_rate
 
@@ -89,7 +89,8 @@ def derivative_status(status, *, half_width):
 
     Sample ``k`` of the output is :data:`MISSING` if any of ``status[k-h..k+h]`` is
     MISSING or the stencil leaves the array, else :data:`FILLED` if any of them is FILLED,
-    else :data:`MEASURED` (the codes are ordered, so this is a sliding maximum).
+    else :data:`RECONSTRUCTED` if any is RECONSTRUCTED, else :data:`MEASURED` (a sliding
+    maximum of :data:`~mocap.core.vocabulary.STATUS_RANK`).
 
     Parameters
     ----------
@@ -107,22 +108,24 @@ def derivative_status(status, *, half_width):
     if s.ndim < 1 or s.shape[0] == 0:
         raise MocapValueError(f"status must have shape (T, ...) with T >= 1, got shape {s.shape}")
     if not np.issubdtype(s.dtype, np.integer) and not np.array_equal(s, np.round(s)):
-        raise MocapValueError("status must contain integer status codes 0, 1, 2")
+        raise MocapValueError("status must contain integer status codes 0, 1, 2, 3")
     s = s.astype(np.int8)
-    if s.size and (s.min() < MEASURED or s.max() > MISSING):
+    if s.size and (s.min() < MEASURED or s.max() > RECONSTRUCTED):
         raise MocapValueError(
-            f"status codes must be {MEASURED} (measured), {FILLED} (filled) or {MISSING} (missing), "
-            f"found values in [{s.min()}, {s.max()}]"
+            f"status codes must be {MEASURED} (measured), {FILLED} (filled), {MISSING} (missing) or "
+            f"{RECONSTRUCTED} (reconstructed), found values in [{s.min()}, {s.max()}]"
         )
     h = int(half_width)
     if h != half_width or h < 0:
         raise MocapValueError(f"half_width must be a non-negative integer, got {half_width!r}")
     if h == 0:
         return s.copy()
+    rank = np.asarray(STATUS_RANK, dtype=np.int8)
+    r = rank[s]
     # the worst status within +-h samples, outside the trial counting as missing
-    padded = np.concatenate([np.full((h,) + s.shape[1:], MISSING, np.int8), s,
-                             np.full((h,) + s.shape[1:], MISSING, np.int8)])
+    padded = np.concatenate([np.full((h,) + s.shape[1:], rank[MISSING], np.int8), r,
+                             np.full((h,) + s.shape[1:], rank[MISSING], np.int8)])
     out = padded[: s.shape[0]].copy()
     for k in range(1, 2 * h + 1):       # 2h shifted maxima: h is a few samples
         np.maximum(out, padded[k : k + s.shape[0]], out=out)
-    return out
+    return np.argsort(rank).astype(np.int8)[out]

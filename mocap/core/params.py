@@ -61,6 +61,8 @@ STEP_PARAMETERS = {
     "triangulate": {"weighting": _choices("depth", "none"), "reject_outliers": "bool",
                     "outlier_threshold_px": "positive", "gross_error_px": "threshold", "uncertainty": "bool",
                     "pixel_sd_px": "positive|list(positive)|" + _choices("trial", "residuals", "calibration")},
+    "reconstruct": {"enabled": "bool", "markers": "names", "max_residual_sd": "positive", "max_trocar_sd": "positive",
+                    "miss_sd_m": '"measured"|non-negative'},
     "fill": {"max_gap_s": "non-negative", "order": "int", "neighbours": "int", "uncertainty": "bool"},
     "lowpass": {"cutoff_hz": 'positive|"auto"', "order": "int", "dual_pass_correction": "bool",
                 "short_segments": _choices("drop", "keep", "error")},

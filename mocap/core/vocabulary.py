@@ -11,10 +11,40 @@ FILLED = 1
 """Status: the sample was missing in the input and has been filled."""
 MISSING = 2
 """Status: the sample is missing (NaN) in the output."""
-STATUS_NAMES = ("measured", "filled", "missing")
+RECONSTRUCTED = 3
+"""Status: the sample was not triangulated but placed from the tool's pose, fitted to the
+frame's 2D observations and the trocar (the reconstruct stage); never mixed with measured."""
+STATUS_NAMES = ("measured", "filled", "missing", "reconstructed")
 """Names of the status codes, indexed by code (as written in the ``status`` columns)."""
 STATUS_CODES = {name: code for code, name in enumerate(STATUS_NAMES)}
 """Status name -> code."""
+STATUS_RANK = (0, 2, 3, 1)
+"""How bad each status code is (indexed by code): measured < reconstructed < filled < missing.
+
+A value computed from several samples takes the worst of their statuses
+(:func:`worst_status`); the codes themselves are not in that order since ``reconstructed``
+came last."""
+
+
+def worst_status(status, axis=None):
+    """The worst status (by :data:`STATUS_RANK`) along ``axis`` of an array of status codes.
+
+    >>> import numpy as np
+    >>> worst_status(np.array([[0, 3], [3, 1], [2, 3]]), axis=1)
+    array([3, 1, 2], dtype=int8)
+    """
+    import numpy as np
+
+    rank = np.asarray(STATUS_RANK, dtype=np.int8)
+    by_rank = np.argsort(rank).astype(np.int8)          # rank -> code
+    return by_rank[rank[np.asarray(status, dtype=np.intp)].max(axis=axis)]
+
+
+def combine_status(a, b):
+    """Element-wise worst of two status-code arrays (:data:`STATUS_RANK`)."""
+    import numpy as np
+
+    return worst_status(np.stack(np.broadcast_arrays(np.asarray(a), np.asarray(b))), axis=0)
 
 XYZ = ("x", "y", "z")
 """Axis letters of the coordinate columns."""

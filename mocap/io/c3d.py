@@ -72,7 +72,7 @@ import numpy as np
 from ..core.errors import InputFileError, MocapValueError, MocapWarning
 from ..core.types import short_repr
 from ..core.timegrid import time_grid
-from ..core.vocabulary import FILLED, MEASURED, MISSING
+from ..core.vocabulary import FILLED, MEASURED, MISSING, RECONSTRUCTED
 from .markers3d import Markers3D
 from .tables import check_input_file
 
@@ -716,12 +716,12 @@ def write_c3d(path, markers3d: Markers3D, *, rate_hz, status=None, camera_masks=
         st = np.asarray(status)
         if st.shape != (T, M):
             raise MocapValueError(f"status must have shape {(T, M)}, got {st.shape}")
-        if not np.isin(st, (MEASURED, FILLED, MISSING)).all():
-            raise MocapValueError("status codes must be 0 (measured), 1 (filled) or 2 (missing)")
+        if not np.isin(st, (MEASURED, FILLED, MISSING, RECONSTRUCTED)).all():
+            raise MocapValueError("status codes must be 0 (measured), 1 (filled), 2 (missing) or 3 (reconstructed)")
         bad = (st != MISSING) & ~finite
         if bad.any():
             t, m = np.argwhere(bad)[0]
-            raise MocapValueError(f"{int(bad.sum())} sample(s) marked measured/filled have NaN coordinates "
+            raise MocapValueError(f"{int(bad.sum())} sample(s) marked measured/filled/reconstructed have NaN coordinates "
                                   f"(first: frame index {t}, marker '{labels[m]}')")
     missing = st == MISSING
     measured = st == MEASURED

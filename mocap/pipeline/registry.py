@@ -11,10 +11,12 @@ from .steps_conditioning import (
     step_write_kinematics,
 )
 from .steps_output import step_export_markers, step_metrics, step_report
+from .steps_reconstruct import step_reconstruct
 from .steps_robot import step_dynamics, step_export, step_rcm, step_sar
 
 STEPS = {
     "triangulate": step_triangulate,
+    "reconstruct": step_reconstruct,
     "fill": step_fill,
     "lowpass": step_lowpass,
     "derivatives": step_derivatives,

@@ -32,6 +32,10 @@ class TrialState:
     kinematics: object = None        # mocap.io.kinematics.Kinematics
     joints: dict | None = None
     cov_m2: np.ndarray | None = None          # (T, M, 3, 3) per-sample covariance after filling
+    # The reconstruct stage's samples (placed (T, M) bool, points_m, covariance_m2 with them
+    # merged into the triangulated ones): the fill stage takes them as valid samples and gives
+    # them the status RECONSTRUCTED; markers3d stays the triangulated data.
+    reconstruction: dict | None = None
     kinematics_cov: dict | None = None        # position/velocity/acceleration/jerk (T, M, 3, 3)
     position_kernel: np.ndarray | None = None  # the low-pass's impulse response (its noise correlation)
     position_sos: np.ndarray | None = None     # the low-pass's second-order sections (None: no filter)

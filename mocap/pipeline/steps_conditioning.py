@@ -17,8 +17,11 @@ def step_fill(state: TrialState, *, max_gap_s=0.2, order=None, neighbours=None, 
 
     With ``uncertainty`` (and markers that carry a covariance) filled samples get the
     polynomial's prediction covariance; ``false`` drops the uncertainty from here on.
+
+    Samples of the reconstruct stage enter as valid ones with their own covariance (gaps
+    are what is left around them) and keep the status ``reconstructed``.
     """
-    from mocap.conditioning import FILLED, MISSING, fill_gaps_lagrange, find_segments
+    from mocap.conditioning import FILLED, MEASURED, MISSING, RECONSTRUCTED, fill_gaps_lagrange, find_segments
 
     if state.markers3d is None:
         load_markers3d_input(state)
@@ -33,13 +36,24 @@ def step_fill(state: TrialState, *, max_gap_s=0.2, order=None, neighbours=None, 
         raise MocapValueError("no marker has a single 3D sample: nothing to process (fewer than two cameras saw "
                               "every marker, or the 3D file holds no coordinates)")
     kw = dict(rate_hz=state.rate_hz, max_gap_s=max_gap_s, order=order, neighbours=neighbours)
-    if uncertainty and m.covariance_m2 is not None:
-        from .steps_uncertainty import fill_with_covariance
+    rec = state.reconstruction
+    triangulated = m
+    if rec is not None:                  # the fill sees the reconstructed samples as valid ones
+        from dataclasses import replace
 
-        filled, status = fill_with_covariance(state, kw)
-    else:
-        state.cov_m2 = None
-        filled, status = fill_gaps_lagrange(m.points_m, **kw)
+        m = state.markers3d = replace(m, points_m=rec["points_m"], covariance_m2=rec["covariance_m2"])
+    try:
+        if uncertainty and m.covariance_m2 is not None:
+            from .steps_uncertainty import fill_with_covariance
+
+            filled, status = fill_with_covariance(state, kw)
+        else:
+            state.cov_m2 = None
+            filled, status = fill_gaps_lagrange(m.points_m, **kw)
+    finally:
+        state.markers3d = triangulated
+    if rec is not None:
+        status = np.where(rec["placed"] & (status == MEASURED), RECONSTRUCTED, status).astype(status.dtype)
     state.filled_m, state.status = filled, status
     per_marker = {}
     for j, name in enumerate(m.markers):
@@ -53,6 +67,8 @@ def step_fill(state: TrialState, *, max_gap_s=0.2, order=None, neighbours=None, 
             "n_gaps_filled": int(np.sum([np.all(status[a:b, j] == FILLED) for a, b in zip(starts, stops)])),
             "longest_gap_s": float(gap_len.max() / state.rate_hz) if len(gap_len) else 0.0,
         }
+        if rec is not None:
+            per_marker[name]["reconstructed_share"] = float(np.mean(status[:, j] == RECONSTRUCTED))
         if not np.isfinite(m.points_m[:, j]).any():
             warnings.warn(f"marker {name!r} is never seen: all its samples are missing", MocapWarning, stacklevel=2)
     state.quality["gaps"] = {"markers": per_marker}

@@ -106,7 +106,7 @@ def _predicted_miss(state, idx, X, C, miss_m):
     covs = state.kinematics_cov
     if covs is None:
         return None
-    ok = np.isfinite(miss_m) & (state.kinematics.status[:, idx].max(axis=1) != MISSING)
+    ok = np.isfinite(miss_m) & ~(state.kinematics.status[:, idx] == MISSING).any(axis=1)
     if not ok.any():
         return None
     var = line_offset_variance(X[ok], covs["position"][ok][:, idx], C)
@@ -215,10 +215,10 @@ def _check_given_trocar(state, C, miss, max_trocar_miss_m):
 def _rcm_joints(state, idx, ik, C, R) -> dict:
     """Joints, their rates and the tool velocities into state.joints; the IK quality figures."""
     from mocap import robot as rcm
-    from mocap.conditioning import MISSING, central_differences, derivative_status
+    from mocap.conditioning import MISSING, central_differences, derivative_status, worst_status
 
     k = state.kinematics
-    st = k.status[:, idx].max(axis=1)                          # worst status of the tool markers
+    st = worst_status(k.status[:, idx], axis=1)                # worst status of the tool markers
     q = np.stack([ik.phi1_rad, ik.phi2_rad, ik.s3_m], axis=1)   # (T, 3)
     q[st == MISSING] = np.nan
     dq, ddq, _ = central_differences(q, rate_hz=state.rate_hz)
@@ -448,6 +448,7 @@ def step_sar(state: TrialState, *, length_m=None, mass_kg=None, com_m=None, tip_
         if "quasi-static" not in str(w.message):
             warnings.warn(str(w.message), MocapWarning, stacklevel=2)
     from mocap.conditioning import STATUS_NAMES
+    from mocap.core.vocabulary import combine_status
 
     names = np.asarray(STATUS_NAMES, dtype=object)
     base = {"frame": k.frames, "time_s": k.time_s}
@@ -464,7 +465,7 @@ def step_sar(state: TrialState, *, length_m=None, mass_kg=None, com_m=None, tip_
                            **vector_columns("fb_", "n", full(f.support_force_n)),
                            **vector_columns("fd_", "n", full(f.tip_force_n)),
                            "inertial_ratio": ratio, "quasi_static": np.where(known, quasi, np.nan),
-                           "status": names[np.maximum(st, acc_status)]})
+                           "status": names[combine_status(st, acc_status)]})
     out = state.cfg.out
     write_table(out / "sar_joints.csv", joints)
     write_table(out / "sar_forces.csv", forces)

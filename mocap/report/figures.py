@@ -6,7 +6,7 @@ import io
 
 import numpy as np
 
-from mocap.core.vocabulary import FILLED, MISSING, sd_column
+from mocap.core.vocabulary import FILLED, MISSING, RECONSTRUCTED, combine_status, sd_column
 
 from .data import (
     JOINTS,
@@ -447,7 +447,7 @@ def _fig_joints(o: _Outputs):
             if col not in j.columns:
                 ax.text(0.5, 0.5, f"{col} not in joints.csv", transform=ax.transAxes, ha="center", va="center")
                 continue
-            status = st if r == 0 else np.maximum(st, dst)
+            status = st if r == 0 else combine_status(st, dst)
             y = np.where(status == MISSING, np.nan, j[col].to_numpy(float))
             ax.plot(*_thin(t, y), color=_color(c), lw=0.9)
             sd_col = sd_column(col)
