@@ -178,6 +178,10 @@ def main():
             tot = {m: sum(results[m][idx].values()) for m in methods}
             print(f"{'whole pipeline':18s}" + "".join(f"{tot[m]:14.2f}" for m in methods)
                   + "".join(f"{tot[m] / tot[first]:14.1f}" for m in methods[1:]))
+            rec = {m: results[m][idx].get("reconstruct") for m in methods}
+            if rec[first] is not None:       # issue 29: the reconstruct stage's share (goal: <= 15 %)
+                print(f"{'reconstruct share':18s}" + "".join(f"{100 * rec[m] / tot[m]:13.1f}%" if rec[m] is not None
+                                                            else f"{'-':>14s}" for m in methods))
         print("figure worker (a second process drawing the report's figures during the run), CPU s: "
               + ", ".join(f"{m} {WORKER_CPU.get(m, 0.0):.2f}" for m in methods))
         for m in methods:

@@ -98,8 +98,13 @@ def step_reconstruct(state: TrialState, *, enabled=True, markers=None, max_resid
     if spacing is not None:
         offsets = offsets * (float(spacing) / offsets[-1])
         offsets_source = "trial.toml [tool] marker_spacing_m"
+    model = m.calibration_model or {}
+    dlt_cov = model.get("parameter_covariances")
+    if dlt_cov is not None and not np.allclose(model.get("dlt"), cams.dlt):
+        dlt_cov = None
     rec = reconstruct_tool_markers(cams.dlt, uv, X, pixel_sd, offsets, est.point_m, trocar_cov_m2=trocar_cov,
-                                   miss_sd_m=sd_miss, max_residual_sd=max_residual_sd, max_trocar_sd=max_trocar_sd)
+                                   miss_sd_m=sd_miss, max_residual_sd=max_residual_sd, max_trocar_sd=max_trocar_sd,
+                                   dlt_covariances=dlt_cov)
     T, M = m.points_m.shape[:2]
     placed = np.zeros((T, M), bool)
     placed[:, idx] = rec.placed
@@ -109,6 +114,13 @@ def step_reconstruct(state: TrialState, *, enabled=True, markers=None, max_resid
     if m.covariance_m2 is not None:
         cov = np.array(m.covariance_m2, copy=True)
         cov[:, idx] = np.where(rec.placed[..., None, None], rec.covariance_m2, cov[:, idx])
+    if rec.calibration_covariance_m2 is not None and m.calibration_cov_m2 is not None:
+        # the calibration's error as it reaches the placed samples (where triangulation had none)
+        from dataclasses import replace
+
+        cal = np.array(m.calibration_cov_m2, copy=True)
+        cal[:, idx] = np.where(rec.placed[..., None, None], rec.calibration_covariance_m2, cal[:, idx])
+        state.markers3d = m = replace(m, calibration_cov_m2=cal)
     state.reconstruction = {"placed": placed, "points_m": pts, "covariance_m2": cov,
                             "residual_px": rec.residual_px}
     state.quality["reconstruction"] = _quality(rec, names, measured, seen, full, offsets, offsets_source, est, trocar_cov,

@@ -54,6 +54,8 @@ class ToolPoses:
         Distance from the trocar to the fitted line (m).
     n_observations : ndarray of int, shape (F,)
         2D observations used.
+    calibration_covariance_m2 : ndarray, shape (F, K, 3, 3), optional
+        Covariance of ``markers_m`` from the cameras' DLT parameter errors (when given).
     converged : ndarray of bool, shape (F,)
         The last step changed the cost by less than 1e-9 relative and the normal matrix is
         well conditioned.
@@ -71,6 +73,7 @@ class ToolPoses:
     miss_m: np.ndarray
     n_observations: np.ndarray
     converged: np.ndarray
+    calibration_covariance_m2: np.ndarray | None = None
 
     def plausible(self, *, max_residual_sd: float = MAX_RESIDUAL_SD, max_trocar_sd: float = MAX_TROCAR_SD):
         """(F,) bool: converged, every observation and the trocar miss within their limits."""
@@ -144,7 +147,7 @@ def _residuals(L, uv, w, X1, u, off, C, S_inv):
 
 
 def fit_tool_poses(dlt, uv_px, pixel_sd_px, offsets_m, trocar_m, *, trocar_cov_m2=None, miss_sd_m=0.0,
-                   point_init_m, direction_init, n_iter: int = 30) -> ToolPoses:
+                   point_init_m, direction_init, n_iter: int = 30, dlt_covariances=None) -> ToolPoses:
     """Fit the tool's line pose of F frames to their 2D observations and the trocar.
 
     Minimises, per frame, ``Σ_(c,k seen) |uv_ck - π_c(X₁ + d_k u)|² / σ_c² + mᵀ S⁻¹ m`` over
@@ -171,6 +174,10 @@ def fit_tool_poses(dlt, uv_px, pixel_sd_px, offsets_m, trocar_m, *, trocar_cov_m
         Starting pose.
     n_iter : int
         Iterations.
+    dlt_covariances : array_like, shape (C, 11, 11), optional
+        Covariances of the DLT parameters: their error is carried to the markers too
+        (``calibration_covariance_m2``; one error for the whole trial, independent between
+        cameras), through the fit's sensitivity ``δp = -H⁻¹ Jᵀ W (∂π/∂L) δL``.
 
     Returns
     -------
@@ -242,9 +249,32 @@ def fit_tool_poses(dlt, uv_px, pixel_sd_px, offsets_m, trocar_m, *, trocar_cov_m
     rms = np.sqrt(resid2.sum(axis=(1, 2)) / np.maximum(n_obs, 1))
     norm_sd = np.sqrt(np.where(seen, resid2 / sd[None, :, None] ** 2, 0.0)).max(axis=(1, 2))
     X = X1[:, None, :] + off[None, :, None] * u[:, None, :]
+    cal = None
+    if dlt_covariances is not None:
+        cal = _calibration_covariance(L, np.asarray(dlt_covariances, dtype=float), X, proj, w, J, P, G)
     return ToolPoses(point_m=X1, direction=u, markers_m=X, covariance_m2=cov, residual_px=rms,
                      max_residual_sd=norm_sd, trocar_sd=np.sqrt(np.einsum("fi,fi->f", rp, rp)),
-                     miss_m=np.linalg.norm(m, axis=1), n_observations=n_obs, converged=converged & ok)
+                     miss_m=np.linalg.norm(m, axis=1), n_observations=n_obs, converged=converged & ok,
+                     calibration_covariance_m2=cal)
+
+
+def _calibration_covariance(L, SL, X, proj, w, J, P, G):
+    """(F, K, 3, 3) marker covariance from the DLT parameters' errors SL (C, 11, 11)."""
+    F, K = X.shape[:2]
+    Cn = L.shape[0]
+    den = np.einsum("cj,fkj->fck", L[:, 8:11], X) + 1.0                           # (F, C, K)
+    B = np.zeros((F, Cn, K, 2, 11))
+    Xw = X[:, None, :, :] / den[..., None]                                        # (F, C, K, 3)
+    B[..., 0, 0:3] = Xw
+    B[..., 0, 3] = 1.0 / den
+    B[..., 1, 4:7] = Xw
+    B[..., 1, 7] = 1.0 / den
+    B[..., 0, 8:11] = -proj[..., 0:1] * Xw
+    B[..., 1, 8:11] = -proj[..., 1:2] * Xw
+    B *= w[..., None, None]
+    A = -np.einsum("fpq,fckiq,fckil->fcpl", P, J, B)                              # δp = Σ_c A_c δL_c
+    Sp = np.einsum("fcpl,clm,fcqm->fpq", A, SL, A)
+    return np.einsum("fkip,fpq,fkjq->fkij", G, Sp, G)
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -268,6 +298,8 @@ class Reconstruction:
         SDs and in metres.
     n_observations : ndarray of int, shape (T,)
         2D observations used per attempted frame (0 elsewhere).
+    calibration_covariance_m2 : ndarray, shape (T, K, 3, 3), optional
+        The calibration's part of the placed samples' covariance (with ``dlt_covariances``).
     """
 
     __repr__ = short_repr
@@ -281,6 +313,7 @@ class Reconstruction:
     trocar_sd: np.ndarray
     miss_m: np.ndarray
     n_observations: np.ndarray
+    calibration_covariance_m2: np.ndarray | None = None
 
 
 def _interpolate_poses(known, X1, u, frames):
@@ -295,7 +328,8 @@ def _interpolate_poses(known, X1, u, frames):
 
 def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, trocar_m, *, trocar_cov_m2=None,
                              miss_sd_m=0.0, max_residual_sd: float = MAX_RESIDUAL_SD,
-                             max_trocar_sd: float = MAX_TROCAR_SD, n_passes: int = 3) -> Reconstruction:
+                             max_trocar_sd: float = MAX_TROCAR_SD, n_passes: int = 3,
+                             dlt_covariances=None) -> Reconstruction:
     """Place the tool markers that triangulation missed, from the frame's 2D points and the trocar.
 
     Frames that are not fully measured but have at least two 2D observations of the tool's
@@ -317,6 +351,8 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
         As in :func:`fit_tool_poses`.
     max_residual_sd, max_trocar_sd : float
         Plausibility limits (:meth:`ToolPoses.plausible`).
+    dlt_covariances : array_like, shape (C, 11, 11), optional
+        As in :func:`fit_tool_poses`: the reconstruction then has ``calibration_covariance_m2``.
 
     Returns
     -------
@@ -333,6 +369,7 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
     attempted = ~full & (n_obs >= 2)
     out_X = np.full((T, K, 3), np.nan)
     out_cov = np.full((T, K, 3, 3), np.nan)
+    out_cal = np.full((T, K, 3, 3), np.nan)
     res = np.full(T, np.nan)
     tsd = np.full(T, np.nan)
     miss = np.full(T, np.nan)
@@ -365,7 +402,7 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
             ui = np.where(has[:, None], towards, ui)
             Xi = np.where(has[:, None], Xk - off[k_first][:, None] * ui, Xi)
         poses = fit_tool_poses(dlt, uv[:, f], pixel_sd_px, off, C, trocar_cov_m2=trocar_cov_m2,
-                               miss_sd_m=miss_sd_m, point_init_m=Xi, direction_init=ui)
+                               miss_sd_m=miss_sd_m, point_init_m=Xi, direction_init=ui, dlt_covariances=dlt_covariances)
         good = poses.plausible(max_residual_sd=max_residual_sd, max_trocar_sd=max_trocar_sd)
         g = f[good]
         X1[g], u[g] = poses.point_m[good], poses.direction[good]
@@ -373,6 +410,8 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
         ok_frames[g] = True
         # the figures of the last try of each frame
         out_X[f], out_cov[f] = poses.markers_m, poses.covariance_m2
+        if poses.calibration_covariance_m2 is not None:
+            out_cal[f] = poses.calibration_covariance_m2
         res[f], tsd[f], miss[f], nob[f] = poses.residual_px, poses.trocar_sd, poses.miss_m, poses.n_observations
         todo[g] = False
         if not good.any():
@@ -380,7 +419,8 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
     placed = ok_frames[:, None] & ~measured
     out_X = np.where(placed[..., None], out_X, np.nan)
     out_cov = np.where(placed[..., None, None], out_cov, np.nan)
-    return Reconstruction(out_X, out_cov, placed, attempted, attempted & ~ok_frames, res, tsd, miss, nob)
+    out_cal = np.where(placed[..., None, None], out_cal, np.nan) if dlt_covariances is not None else None
+    return Reconstruction(out_X, out_cov, placed, attempted, attempted & ~ok_frames, res, tsd, miss, nob, out_cal)
 
 
 #: Smallest SD (m, per axis) given to the true line's miss of the trocar: what a rigid
