@@ -16,6 +16,7 @@ from mocap.core.vocabulary import (
     JOINT_UNITS,
     MEASURED,
     MISSING,
+    RECONSTRUCTED,
     STATUS_CODES,
 )
 
@@ -258,7 +259,7 @@ def _camera_residuals(o: _Outputs):
 
 def _status_counts(o: _Outputs):
     """Samples per marker by status, of the positions the figures draw (kinematics.csv, else
-    markers3d.csv): ``(markers, {marker: {"frames", "measured", "filled", "missing"}})``,
+    markers3d.csv): ``(markers, {marker: {"frames", "measured", "filled", "missing", "reconstructed"}})``,
     or None. The markers table and the figure captions both count from here, so they agree."""
     src = _positions(o)
     if src is None:
@@ -268,7 +269,8 @@ def _status_counts(o: _Outputs):
     for i, name in enumerate(markers):
         s = np.asarray(st[:, i])
         counts[name] = {"frames": int(s.size), "measured": int(np.sum(s == MEASURED)),
-                        "filled": int(np.sum(s == FILLED)), "missing": int(np.sum(s == MISSING))}
+                        "filled": int(np.sum(s == FILLED)), "missing": int(np.sum(s == MISSING)),
+                        "reconstructed": int(np.sum(s == RECONSTRUCTED))}
     return tuple(markers), counts
 
 

@@ -33,6 +33,7 @@ COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#17becf", "#bc
 
 
 FILLED_COLOR = "#e6007e"
+RECONSTRUCTED_COLOR = "#00a087"   # samples placed from the tool's pose (the reconstruct stage)
 
 
 TIP_COLOR = "#222222"
@@ -261,6 +262,7 @@ def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude
     """
     missing = status == MISSING
     filled = status == FILLED
+    rebuilt = status == RECONSTRUCTED
     v = np.where(missing[..., None], np.nan, values)
     comps = [v[..., 0], v[..., 1], v[..., 2]]
     if magnitude:
@@ -276,11 +278,15 @@ def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude
             f = _thin_marks(filled[:, m] & np.isfinite(comp[:, m]))
             if f.size:
                 ax.plot(t[f], comp[f, m], ls="none", marker="x", ms=3.5, mew=0.9, color=FILLED_COLOR)
+            f = _thin_marks(rebuilt[:, m] & np.isfinite(comp[:, m]))
+            if f.size:
+                ax.plot(t[f], comp[f, m], ls="none", marker="o", ms=3.0, mew=0.8, mfc="none",
+                        color=RECONSTRUCTED_COLOR)
             _shade(ax, t, missing[:, m], c)
         ax.set_ylabel(f"{lab} ({unit})")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
-    rows = _legend(fig, markers, filled=filled.any(), missing=missing.any())
+    rows = _legend(fig, markers, filled=filled.any(), missing=missing.any(), reconstructed=rebuilt.any())
     fig.suptitle(title)
     _place(fig, top=0.4, bottom=0.5 + rows * LEGEND_ROW_IN)
     return fig
@@ -292,7 +298,7 @@ def _axes_legend(ax, **kwargs):
         ax.legend(**kwargs)
 
 
-def _legend(fig, markers, *, filled, missing, extra=()):
+def _legend(fig, markers, *, filled, missing, extra=(), reconstructed=False):
     """One legend below the axes: a line per marker, then the filled / missing keys.
     Returns its number of rows (the figure's bottom margin holds them)."""
     from matplotlib.lines import Line2D
@@ -304,6 +310,9 @@ def _legend(fig, markers, *, filled, missing, extra=()):
         handles.append(Line2D([], [], ls="none", label=f"and {len(markers) - len(shown)} more markers"))
     if filled:
         handles.append(Line2D([], [], ls="none", marker="x", ms=5, mew=1.2, color=FILLED_COLOR, label="filled"))
+    if reconstructed:
+        handles.append(Line2D([], [], ls="none", marker="o", ms=4, mew=1.0, mfc="none", color=RECONSTRUCTED_COLOR,
+                              label="reconstructed (tool pose)"))
     if missing:
         handles.append(Patch(color="0.5", alpha=0.3, lw=0, label="missing (shaded, marker colour)"))
     handles.extend(extra)
@@ -322,7 +331,7 @@ def _fig_position(o: _Outputs):
     fig = _series_figure(t, p, st, markers, labels=("x", "y", "z"), unit="m", magnitude=False, sd=sd,
                          title=f"Marker positions ({what}), calibration frame")
     cap = (f"Marker positions ({what}) against time, calibration frame. Crosses: gap-filled samples; "
-           "shaded: missing samples (gaps too long to fill), where the line is broken." + _BAND_NOTE)
+           "circles: samples reconstructed from the tool's pose and the trocar; shaded: missing samples (gaps too long to fill), where the line is broken." + _BAND_NOTE)
     return fig, cap + _count_caption(o)
 
 
@@ -457,6 +466,11 @@ def _fig_joints(o: _Outputs):
                 ax.plot(t[f], y[f], ls="none", marker="x", ms=3.5, mew=0.9, color=FILLED_COLOR,
                         label=None if "filled" in labelled else "filled")
                 labelled.add("filled")
+            f = _thin_marks((status == RECONSTRUCTED) & np.isfinite(y))
+            if f.size:
+                ax.plot(t[f], y[f], ls="none", marker="o", ms=3.0, mew=0.8, mfc="none", color=RECONSTRUCTED_COLOR,
+                        label=None if "reconstructed" in labelled else "reconstructed")
+                labelled.add("reconstructed")
             if (status == MISSING).any():
                 _shade(ax, t, status == MISSING, "0.5", label=None if "missing" in labelled else "missing (shaded)")
                 labelled.add("missing")

@@ -159,13 +159,20 @@ def _section_markers(o: _Outputs) -> str:
                      _f(g.get("n_gaps")), _f(g.get("n_gaps_filled")), _f(g.get("longest_gap_s"), 2)))
     total = [sum(_d(counts.get(n)).get(k, 0) for n in names) for k in ("filled", "missing")]
     what = "kinematics.csv" if o.kinematics is not None else "markers3d.csv"
+    heads = ["marker", "reconstructed (%)", "median residual (px)", "filled samples", "filled (%)",
+             "missing samples", "missing (%)", "gaps", "gaps filled", "longest gap (s)"]
+    n_pose = sum(_d(counts.get(n)).get("reconstructed", 0) for n in names)
+    pose = ""
+    if n_pose:       # the reconstruct stage's samples: a column only when there are some
+        heads.insert(3, "from the tool's pose")
+        rows = [r[:3] + (_f(_d(counts.get(r[0])).get("reconstructed")),) + r[3:] for r in rows]
+        pose = (f" <span id='n-pose'>{n_pose}</span> samples were placed from the tool's pose and the trocar "
+                "(status reconstructed).")
     return ("<section id='markers'><h2>Markers: reconstruction and gaps</h2>"
             f"<p>Sample counts by status in {what}, the samples the figures draw: <span id='n-filled'>{total[0]}"
-            f"</span> filled and <span id='n-missing'>{total[1]}</span> missing in all. Gaps are those of the 3D "
-            "input before filling.</p>"
-            + _table(("marker", "reconstructed (%)", "median residual (px)", "filled samples", "filled (%)",
-                      "missing samples", "missing (%)", "gaps", "gaps filled", "longest gap (s)"), rows,
-                     cls="markers") + "</section>")
+            f"</span> filled and <span id='n-missing'>{total[1]}</span> missing in all.{pose} Gaps are those of "
+            "the 3D input before filling.</p>"
+            + _table(tuple(heads), rows, cls="markers") + "</section>")
 
 
 def _stage_params(q, stage) -> dict:

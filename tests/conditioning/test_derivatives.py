@@ -78,7 +78,11 @@ def test_derivative_status_examples():
     assert out.tolist() == [X_, X_, F_, F_, F_, X_, X_, X_, X_, X_]
     assert cond.derivative_status(s, half_width=0).tolist() == s.tolist()
     with pytest.raises(MocapValueError, match="status codes"):
-        cond.derivative_status(np.array([0, 3]), half_width=1)
+        cond.derivative_status(np.array([0, 4]), half_width=1)      # 3 is RECONSTRUCTED since issue 29
+    # reconstructed ranks between measured and filled: measured < reconstructed < filled < missing
+    R_ = cond.RECONSTRUCTED
+    s = np.array([M_, M_, R_, M_, M_, F_, R_, M_, M_])
+    assert cond.derivative_status(s, half_width=1).tolist() == [X_, R_, R_, R_, F_, F_, F_, R_, X_]
     with pytest.raises(MocapValueError, match="half_width"):
         cond.derivative_status(s, half_width=-1)
 
