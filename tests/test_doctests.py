@@ -20,6 +20,7 @@ MODULES = [
     "mocap.core.hints",
     "mocap.core.types",
     "mocap.core.timegrid",
+    "mocap.core.vocabulary",
     "mocap.pipeline.verdict",
     "mocap.robot.tool",
     "mocap.robot.rcm",

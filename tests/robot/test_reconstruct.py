@@ -1,0 +1,151 @@
+"""Tool pose from partial views (mocap.robot.reconstruct, equations.md §g.5)."""
+
+import numpy as np
+import pytest
+
+from mocap.camera.dlt import project
+from mocap.robot.reconstruct import (
+    MISS_SD_FLOOR_M,
+    fit_tool_poses,
+    reconstruct_tool_markers,
+    tool_offsets,
+    trocar_miss_scatter,
+)
+from helpers import four_cameras
+
+C_TROCAR = np.array([0.5, 0.5, 0.6])
+OFFSETS = np.array([0.0, 0.15])
+
+
+def _cameras():
+    return four_cameras(target=(0.5, 0.5, 0.7))[0]
+
+
+def _shafts(T, seed):
+    """T pivoting two-marker shafts through C_TROCAR: markers (T, 2, 3), directions (T, 3)."""
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(-0.5, 0.5, (T, 2))
+    u = np.stack([np.sin(th[:, 0]), np.sin(th[:, 1]), -np.ones(T)], axis=1)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)                 # pointing down into the port
+    lam = rng.uniform(0.25, 0.35, T)                              # first marker -> trocar
+    X1 = C_TROCAR[None] - lam[:, None] * u
+    return X1[:, None, :] + OFFSETS[None, :, None] * u[:, None, :], u
+
+
+def test_exact_pose_from_one_camera_per_marker():
+    L = _cameras()
+    X, u = _shafts(40, seed=1)
+    uv = project(L, X)                                            # (C, T, 2, 2), noise-free
+    uv[:, :, 0][[1, 2, 3]] = np.nan                               # T1 only in cam1
+    uv[:, :, 1][[0, 2, 3]] = np.nan                               # T2 only in cam2
+    rng = np.random.default_rng(2)
+    start_u = u + rng.normal(0, 0.05, u.shape)
+    poses = fit_tool_poses(L, uv, np.full(4, 0.5), OFFSETS, C_TROCAR, miss_sd_m=1e-4,
+                           point_init_m=X[:, 0] + rng.normal(0, 0.01, (40, 3)), direction_init=start_u)
+    assert poses.converged.all()
+    np.testing.assert_allclose(poses.markers_m, X, atol=1e-8)
+    assert poses.residual_px.max() < 1e-6 and (poses.n_observations == 2).all()
+    assert poses.plausible().all()
+
+
+def test_covariance_matches_monte_carlo():
+    """One pose observed 4000 times with fresh pixel noise (each marker by one camera): the
+    scatter of the placed markers agrees with the first-order covariance."""
+    L = _cameras()
+    X, u = _shafts(1, seed=3)
+    n = 4000
+    sd = np.array([0.5, 0.7, 0.5, 0.6])
+    uv0 = project(L, np.repeat(X, n, axis=0))                     # (C, n, 2, 2)
+    rng = np.random.default_rng(4)
+    uv = uv0 + rng.normal(0, 1, uv0.shape) * sd[:, None, None, None]
+    uv[:, :, 0][[2, 3]] = np.nan                                  # T1 in cam1 and cam2
+    uv[:, :, 1][[0, 1, 3]] = np.nan                               # T2 in cam3 only
+    poses = fit_tool_poses(L, uv, sd, OFFSETS, C_TROCAR, miss_sd_m=5e-4, point_init_m=np.repeat(X[:, 0], n, 0),
+                           direction_init=np.repeat(u, n, 0))
+    for k in range(2):
+        emp = np.cov(poses.markers_m[:, k].T)
+        pred = poses.covariance_m2[:, k].mean(axis=0)
+        np.testing.assert_allclose(np.sqrt(np.diag(emp)), np.sqrt(np.diag(pred)), rtol=0.08)
+        np.testing.assert_allclose(poses.markers_m[:, k].mean(axis=0), X[0, k],
+                                   atol=4 * np.sqrt(np.diag(pred)).max() / np.sqrt(n))
+
+
+def test_calibration_covariance_matches_monte_carlo():
+    """DLT parameters drawn from their covariance (one draw per frame here): the placed
+    markers' scatter agrees with the calibration part of the covariance."""
+    L = _cameras()
+    X, u = _shafts(1, seed=5)
+    rng = np.random.default_rng(6)
+    # a small DLT covariance: 1e-3 relative on every parameter, random correlations
+    A = rng.normal(0, 1, (4, 11, 11)) * 1e-4 * np.abs(L)[:, :, None]
+    SL = A @ A.transpose(0, 2, 1) / 11
+    n = 600
+    uv_true = project(L, X)                                       # (C, 1, 2, 2), the true cameras
+    pts = []
+    for _ in range(n):
+        Lp = L + np.einsum("cij,cj->ci", np.linalg.cholesky(SL + 1e-30 * np.eye(11)), rng.normal(0, 1, (4, 11)))
+        uv = uv_true.copy()
+        uv[:, :, 0][[2, 3]] = np.nan
+        uv[:, :, 1][[0, 1, 3]] = np.nan
+        p = fit_tool_poses(Lp, uv, np.full(4, 0.5), OFFSETS, C_TROCAR, miss_sd_m=5e-4, point_init_m=X[:, 0],
+                           direction_init=u)
+        pts.append(p.markers_m[0])
+    pts = np.array(pts)
+    uv = uv_true.copy()
+    uv[:, :, 0][[2, 3]] = np.nan
+    uv[:, :, 1][[0, 1, 3]] = np.nan
+    ref = fit_tool_poses(L, uv, np.full(4, 0.5), OFFSETS, C_TROCAR, miss_sd_m=5e-4, point_init_m=X[:, 0],
+                         direction_init=u, dlt_covariances=SL)
+    for k in range(2):
+        emp = np.sqrt(np.diag(np.cov(pts[:, k].T)))
+        pred = np.sqrt(np.diag(ref.calibration_covariance_m2[0, k]))
+        np.testing.assert_allclose(emp, pred, rtol=0.15)
+
+
+def test_reconstruct_places_only_what_is_missing_and_drops_a_gross_error():
+    L = _cameras()
+    X, _ = _shafts(300, seed=7)
+    rng = np.random.default_rng(8)
+    uv = project(L, X) + rng.normal(0, 0.3, (4, 300, 2, 2))
+    hidden = np.zeros((300, 2), bool)
+    uv[:, 100:140, 1] = np.nan                                    # T2 blind: T1 still in 4 cameras
+    hidden[100:140, 1] = True
+    uv[1:, 200:230, 0] = np.nan                                   # T1 in cam1 only, T2 in cam4 only
+    uv[:3, 200:230, 1] = np.nan
+    hidden[200:230] = True
+    uv[0, 215, 0] += 60.0                                         # one gross error there
+    pts = np.where(hidden[..., None], np.nan, X + rng.normal(0, 2e-4, X.shape))
+    rec = reconstruct_tool_markers(L, uv, pts, np.full(4, 0.3), OFFSETS, C_TROCAR, miss_sd_m=3e-4)
+    assert rec.attempted.sum() == 70
+    assert rec.dropped.tolist().count(True) == 1 and rec.dropped[215]
+    expect = hidden.copy()
+    expect[215] = False
+    np.testing.assert_array_equal(rec.placed, expect)
+    e = np.linalg.norm(rec.points_m[rec.placed] - X[rec.placed], axis=-1)
+    assert e.max() < 0.01
+    z = np.abs(rec.points_m - X)[rec.placed] / np.sqrt(np.diagonal(rec.covariance_m2[rec.placed], axis1=-2, axis2=-1))
+    assert z.max() < 5 and 0.9 < np.mean(z < 1.96) <= 1.0
+
+
+def test_nothing_to_do_is_nothing_placed():
+    L = _cameras()
+    X, _ = _shafts(20, seed=9)
+    rec = reconstruct_tool_markers(L, project(L, X), X, np.full(4, 0.5), OFFSETS, C_TROCAR)
+    assert not rec.attempted.any() and not rec.placed.any() and np.isnan(rec.points_m).all()
+
+
+def test_offsets_and_miss_scatter():
+    X, u = _shafts(2000, seed=10)
+    np.testing.assert_allclose(tool_offsets(X), OFFSETS, atol=1e-12)
+    rng = np.random.default_rng(11)
+    sig = 3e-4
+    noisy = X + rng.normal(0, sig, X.shape)
+    cov = np.broadcast_to(sig**2 * np.eye(3), X.shape + (3,))
+    s = trocar_miss_scatter(noisy, cov, C_TROCAR)
+    assert s["observed_rms_m"] == pytest.approx(s["noise_rms_m"], rel=0.05)
+    assert s["sd_m"] == pytest.approx(MISS_SD_FLOOR_M, rel=0.6)
+    # lines that truly miss the trocar by 2 mm per axis (a moving port): recovered
+    shift = rng.normal(0, 2e-3, (2000, 3))
+    shift -= np.einsum("ti,ti->t", shift, u)[:, None] * u     # across the line: 2 mm on each of its two axes
+    s = trocar_miss_scatter(noisy + shift[:, None], cov, C_TROCAR)
+    assert s["sd_m"] == pytest.approx(2e-3, rel=0.1)
