@@ -127,6 +127,7 @@ def figures(session, root: Path) -> dict:
     q_rms_r = np.sqrt(np.mean(eq[jr] ** 2, axis=0))
     q_rms_m = np.sqrt(np.mean(eq[jm] ** 2, axis=0))
     q_cover = np.mean(np.abs(q[jr] - qt[jr]) <= 1.96 * qsd[jr], axis=0)
+    q_cover_m = np.mean(np.abs(q[jm] - qt[jm]) <= 1.96 * qsd[jm], axis=0)
     has_on = np.isfinite(j_on[cols].to_numpy(float)).all(1)
     has_off = np.isfinite(j_off[cols].to_numpy(float)).all(1)
     rq = q_on.get("reconstruction", {})
@@ -137,7 +138,8 @@ def figures(session, root: Path) -> dict:
         "n_reconstructed": int(rec.sum()), "n_dropped": int(rq.get("n_frames_dropped", 0)),
         "raw_rec_mm": 1e3 * raw_r, "raw_meas_mm": 1e3 * raw_m, "filt_rec_mm": 1e3 * fil_r, "filt_meas_mm": 1e3 * fil_m,
         "cover95": cover, "max_z": float(zr.max()) if zr.size else float("nan"),
-        "q_ratio": (q_rms_r / q_rms_m).tolist(), "q_cover95": q_cover.tolist(),
+        "q_ratio": (q_rms_r / q_rms_m).tolist(), "q_cover95": q_cover.tolist(), "q_cover95_meas": q_cover_m.tolist(),
+        "_qz": np.abs(q[jr] - qt[jr]) / qsd[jr],
         "residual_px_rms": (rq.get("residual_px") or {}).get("rms"), "miss_sd_mm": 1e3 * rq.get("miss_sd_m", np.nan),
         "stage_share": times.get("reconstruct", 0.0) / sum(times.values()),
         "_z": zr, "_q": (eq[jr], eq[jm]),
@@ -168,6 +170,10 @@ def report(rows, title):
           f"of the frames with >= 2 observations; 3D error rec/meas raw {raw:.2f}, filtered {filt:.2f}; "
           f"phi1, phi2, s3 RMS rec/meas {', '.join(f'{v:.2f}' for v in qr)}; 95 % coverage {np.mean(z <= 1.96):.3f}, "
           f"max |e|/SD {z.max():.2f}, share over 5 SD {np.mean(z > 5):.4f}")
+    qz = np.concatenate([r["_qz"] for _, r in rows])
+    qm = np.mean([r["q_cover95_meas"] for _, r in rows], axis=0)
+    print(f"        phi1, phi2, s3 95 % coverage on reconstructed frames {', '.join(f'{v:.3f}' for v in np.mean(qz <= 1.96, axis=0))} "
+          f"(measured frames {', '.join(f'{v:.3f}' for v in qm)}); max |e|/SD {', '.join(f'{v:.2f}' for v in qz.max(axis=0))}")
 
 
 def main():

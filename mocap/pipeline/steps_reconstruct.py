@@ -123,6 +123,10 @@ def step_reconstruct(state: TrialState, *, enabled=True, markers=None, max_resid
         state.markers3d = m = replace(m, calibration_cov_m2=cal)
     state.reconstruction = {"placed": placed, "points_m": pts, "covariance_m2": cov,
                             "residual_px": rec.residual_px}
+    if rec.calibration_sensitivity is not None and m.calibration_cov_m2 is not None:
+        # ∂X/∂ξ of the placed samples, for the joints' calibration term (steps_uncertainty)
+        t, k = np.nonzero(rec.placed)
+        state.reconstruction["calibration_sensitivity"] = (t, np.asarray(idx)[k], rec.calibration_sensitivity)
     state.quality["reconstruction"] = _quality(rec, names, measured, seen, full, offsets, offsets_source, est, trocar_cov,
                                                scatter, sd_miss, pixel_sd, obs.cameras, max_residual_sd,
                                                max_trocar_sd, m.frames)

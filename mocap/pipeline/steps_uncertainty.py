@@ -271,6 +271,19 @@ def _trocar_noise(state, idx, X_measured, C):
         weights
 
 
+def _reconstructed_sensitivity(state, idx, n_par):
+    """(frames, positions in ``idx``, ∂X/∂ξ rows) of the reconstructed samples, or None."""
+    rec = state.reconstruction
+    got = None if rec is None else rec.get("calibration_sensitivity")
+    if got is None or got[2].shape[-1] != n_par:
+        return None
+    t, marker, rows = got
+    col = {int(j): kk for kk, j in enumerate(idx)}
+    keep = np.array([int(j) in col for j in marker], dtype=bool)
+    kk = np.array([col[int(j)] for j in marker[keep]], dtype=int)
+    return t[keep], kk, rows[keep]
+
+
 def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
     """The calibration's variance of (q, tip) per frame (T, 6) and covariance of the trocar (3, 3).
 
@@ -289,12 +302,14 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
         return cal, var * np.eye(3)
     model = m.calibration_model
     used = np.moveaxis(m.cameras_used[:, idx], -1, 0)      # (C, T, K)
-    # Filled samples were seen by no camera: give them every camera (the error field is smooth).
+    # Filled samples were seen by no camera: give them every camera (the error field is smooth);
+    # reconstructed ones then take the sensitivity their pose fit gave (equations.md §g.5).
     used = used | ~used.any(axis=0, keepdims=True)
     values, i0, i1, w1 = decimated_field(
         lambda P, U: calibration_sensitivity(model["dlt"], model["parameter_covariances"], P, U), X, used)
     field = (np.nan_to_num(values).astype(np.float32), i0, i1, w1.astype(np.float32))   # half the memory traffic
     n_par = values.shape[-1]
+    placed = _reconstructed_sensitivity(state, idx, n_par)
     a, BB, Finv = (None, None, None) if trocar_weights is None else trocar_weights
     var, s3_row, dC = np.empty((T, 6)), np.empty((T, n_par)), np.zeros((3, n_par))
     tip = np.empty((T, 3, n_par), dtype=np.float32)        # ∂tip/∂ξ, for the metrics' SDs
@@ -302,6 +317,9 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
         blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
         n = blk.stop - blk.start
         S = expand_field(*field, rows=slice(blk.start * K, blk.stop * K)).reshape(n, K, 3, n_par)
+        if placed is not None:                             # reconstructed samples: the pose fit's own
+            sel = (placed[0] >= blk.start) & (placed[0] < blk.stop)
+            S[placed[0][sel] - blk.start, placed[1][sel]] = placed[2][sel]
         Sq = jac[blk] @ S.reshape(n, 3 * K, n_par)         # (n, 6, P)
         var[blk] = np.einsum("tip,tip->ti", Sq, Sq)
         s3_row[blk] = Sq[:, 2]

@@ -56,6 +56,11 @@ class ToolPoses:
         2D observations used.
     calibration_covariance_m2 : ndarray, shape (F, K, 3, 3), optional
         Covariance of ``markers_m`` from the cameras' DLT parameter errors (when given).
+    calibration_sensitivity : ndarray, shape (F, K, 3, 11 C), optional
+        ``∂X_k/∂ξ``: the markers' response to the whitened DLT errors ``δL_c = chol(Σ_Lc) ξ_c``
+        (the basis of :func:`mocap.camera.uncertainty.calibration_sensitivity`), so that
+        ``calibration_covariance_m2 = S Sᵀ`` and the joints can carry the error with its
+        correlation between markers.
     converged : ndarray of bool, shape (F,)
         The last step changed the cost by less than 1e-9 relative and the normal matrix is
         well conditioned.
@@ -74,6 +79,7 @@ class ToolPoses:
     n_observations: np.ndarray
     converged: np.ndarray
     calibration_covariance_m2: np.ndarray | None = None
+    calibration_sensitivity: np.ndarray | None = None
 
     def plausible(self, *, max_residual_sd: float = MAX_RESIDUAL_SD, max_trocar_sd: float = MAX_TROCAR_SD):
         """(F,) bool: converged, every observation and the trocar miss within their limits."""
@@ -249,17 +255,18 @@ def fit_tool_poses(dlt, uv_px, pixel_sd_px, offsets_m, trocar_m, *, trocar_cov_m
     rms = np.sqrt(resid2.sum(axis=(1, 2)) / np.maximum(n_obs, 1))
     norm_sd = np.sqrt(np.where(seen, resid2 / sd[None, :, None] ** 2, 0.0)).max(axis=(1, 2))
     X = X1[:, None, :] + off[None, :, None] * u[:, None, :]
-    cal = None
+    cal = sens = None
     if dlt_covariances is not None:
-        cal = _calibration_covariance(L, np.asarray(dlt_covariances, dtype=float), X, proj, w, J, P, G)
+        sens = _calibration_sensitivity(L, np.asarray(dlt_covariances, dtype=float), X, proj, w, J, P, G)
+        cal = np.einsum("fkip,fkjp->fkij", sens, sens)
     return ToolPoses(point_m=X1, direction=u, markers_m=X, covariance_m2=cov, residual_px=rms,
                      max_residual_sd=norm_sd, trocar_sd=np.sqrt(np.einsum("fi,fi->f", rp, rp)),
                      miss_m=np.linalg.norm(m, axis=1), n_observations=n_obs, converged=converged & ok,
-                     calibration_covariance_m2=cal)
+                     calibration_covariance_m2=cal, calibration_sensitivity=sens)
 
 
-def _calibration_covariance(L, SL, X, proj, w, J, P, G):
-    """(F, K, 3, 3) marker covariance from the DLT parameters' errors SL (C, 11, 11)."""
+def _calibration_sensitivity(L, SL, X, proj, w, J, P, G):
+    """(F, K, 3, 11 C) sensitivity of the markers to the whitened DLT errors (SL: (C, 11, 11))."""
     F, K = X.shape[:2]
     Cn = L.shape[0]
     den = np.einsum("cj,fkj->fck", L[:, 8:11], X) + 1.0                           # (F, C, K)
@@ -273,8 +280,9 @@ def _calibration_covariance(L, SL, X, proj, w, J, P, G):
     B[..., 1, 8:11] = -proj[..., 1:2] * Xw
     B *= w[..., None, None]
     A = -np.einsum("fpq,fckiq,fckil->fcpl", P, J, B)                              # δp = Σ_c A_c δL_c
-    Sp = np.einsum("fcpl,clm,fcqm->fpq", A, SL, A)
-    return np.einsum("fkip,fpq,fkjq->fkij", G, Sp, G)
+    # whitened: δL_c = chol(Σ_Lc) ξ_c, the basis the joints' calibration term uses
+    Aw = np.einsum("fcpl,clm->fpcm", A, np.linalg.cholesky(SL)).reshape(F, 5, Cn * 11)
+    return np.einsum("fkip,fpn->fkin", G, Aw)
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -300,6 +308,9 @@ class Reconstruction:
         2D observations used per attempted frame (0 elsewhere).
     calibration_covariance_m2 : ndarray, shape (T, K, 3, 3), optional
         The calibration's part of the placed samples' covariance (with ``dlt_covariances``).
+    calibration_sensitivity : ndarray of float32, shape (N, 3, 11 C), optional
+        Their ``∂X/∂ξ`` (:class:`ToolPoses`), one row per placed sample in the order of
+        ``np.nonzero(placed)`` (with ``dlt_covariances``).
     """
 
     __repr__ = short_repr
@@ -314,6 +325,7 @@ class Reconstruction:
     miss_m: np.ndarray
     n_observations: np.ndarray
     calibration_covariance_m2: np.ndarray | None = None
+    calibration_sensitivity: np.ndarray | None = None
 
 
 def _interpolate_poses(known, X1, u, frames):
@@ -375,6 +387,8 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
     miss = np.full(T, np.nan)
     nob = np.zeros(T, dtype=int)
     ok_frames = np.zeros(T, bool)
+    slot = np.cumsum(attempted) - 1                                               # row of each attempted frame
+    sens = None
     if not attempted.any() or not full.any():      # nothing to do, or no measured pose to start from
         return Reconstruction(out_X, out_cov, np.zeros((T, K), bool), attempted, attempted.copy(), res, tsd, miss,
                               nob)
@@ -412,6 +426,9 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
         out_X[f], out_cov[f] = poses.markers_m, poses.covariance_m2
         if poses.calibration_covariance_m2 is not None:
             out_cal[f] = poses.calibration_covariance_m2
+            if sens is None:
+                sens = np.full((int(attempted.sum()),) + poses.calibration_sensitivity.shape[1:], np.nan, np.float32)
+            sens[slot[f]] = poses.calibration_sensitivity
         res[f], tsd[f], miss[f], nob[f] = poses.residual_px, poses.trocar_sd, poses.miss_m, poses.n_observations
         todo[g] = False
         if not good.any():
@@ -420,7 +437,11 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
     out_X = np.where(placed[..., None], out_X, np.nan)
     out_cov = np.where(placed[..., None, None], out_cov, np.nan)
     out_cal = np.where(placed[..., None, None], out_cal, np.nan) if dlt_covariances is not None else None
-    return Reconstruction(out_X, out_cov, placed, attempted, attempted & ~ok_frames, res, tsd, miss, nob, out_cal)
+    if sens is not None:
+        t, k = np.nonzero(placed)
+        sens = sens[slot[t], k]
+    return Reconstruction(out_X, out_cov, placed, attempted, attempted & ~ok_frames, res, tsd, miss, nob, out_cal,
+                          sens)
 
 
 #: Smallest SD (m, per axis) given to the true line's miss of the trocar: what a rigid

@@ -102,6 +102,35 @@ def test_calibration_covariance_matches_monte_carlo():
         np.testing.assert_allclose(emp, pred, rtol=0.15)
 
 
+def test_calibration_sensitivity_matches_refits_with_perturbed_cameras():
+    """∂X/∂ξ against central differences: refit with one whitened DLT error ξ_j = ±h at a
+    time (δL_c = chol(Σ_Lc) ξ_c), noise-free views, one camera per marker."""
+    L = _cameras()
+    X, u = _shafts(3, seed=9)
+    rng = np.random.default_rng(10)
+    A = rng.normal(0, 1, (4, 11, 11)) * 1e-4 * np.abs(L)[:, :, None]
+    SL = A @ A.transpose(0, 2, 1) / 11 + 1e-14 * np.eye(11)
+    chol = np.linalg.cholesky(SL)
+    uv = project(L, X)
+    uv[:, :, 0][[1, 2, 3]] = np.nan                               # T1 in cam1 only
+    uv[:, :, 1][[0, 2, 3]] = np.nan                               # T2 in cam2 only
+
+    def fit(Lp, **kw):
+        return fit_tool_poses(Lp, uv, np.full(4, 0.5), OFFSETS, C_TROCAR, miss_sd_m=5e-4, point_init_m=X[:, 0],
+                              direction_init=u, n_iter=60, **kw)
+
+    ref = fit(L, dlt_covariances=SL)
+    S = ref.calibration_sensitivity                               # (3, 2, 3, 44)
+    h = 1e-3
+    for c, j in ((0, 0), (0, 9), (1, 3), (1, 10), (2, 5)):        # cameras 3-4 see nothing: zero columns
+        xi = np.zeros(11)
+        xi[j] = h
+        d = [fit(L + np.eye(4)[c][:, None] * (chol[c] @ (sgn * xi))[None]).markers_m for sgn in (1, -1)]
+        fd = (d[0] - d[1]) / (2 * h)
+        np.testing.assert_allclose(S[..., 11 * c + j], fd, rtol=1e-3, atol=1e-3 * np.abs(fd).max() + 1e-12)
+    np.testing.assert_allclose(S[..., 22:], 0.0, atol=1e-15)
+
+
 def test_reconstruct_places_only_what_is_missing_and_drops_a_gross_error():
     L = _cameras()
     X, _ = _shafts(300, seed=7)
