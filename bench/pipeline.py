@@ -182,6 +182,11 @@ def main():
             if rec[first] is not None:       # issue 29: the reconstruct stage's share (goal: <= 15 %)
                 print(f"{'reconstruct share':18s}" + "".join(f"{100 * rec[m] / tot[m]:13.1f}%" if rec[m] is not None
                                                             else f"{'-':>14s}" for m in methods))
+        rq = results[first][3].get("reconstruction")
+        if rq is not None:                   # what the reconstruct stage had to do on this trial
+            print(f"reconstruct: {rq['n_frames_reconstructed']} of {rq['n_frames_attempted']} partly seen frames "
+                  f"placed ({rq['n_frames_dropped']} dropped), "
+                  + ", ".join(f"{k} {v['n_reconstructed']}" for k, v in rq["markers"].items()) + " samples")
         print("figure worker (a second process drawing the report's figures during the run), CPU s: "
               + ", ".join(f"{m} {WORKER_CPU.get(m, 0.0):.2f}" for m in methods))
         for m in methods:
