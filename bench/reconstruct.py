@@ -191,7 +191,8 @@ def main():
             s = make_trial(root, seed, args.duration)
             rows.append((seed, figures(s, root)))
             shutil.rmtree(root)
-        report(rows, f"long occlusions, fixed trocar ({args.seeds} seeds, {args.duration:g} s at 100 Hz)")
+        if rows:
+            report(rows, f"long occlusions, fixed trocar ({args.seeds} seeds, {args.duration:g} s at 100 Hz)")
         rows = []
         for seed in range(args.moving):
             root = Path(tmp) / f"m{seed}"

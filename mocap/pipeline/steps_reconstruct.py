@@ -111,22 +111,34 @@ def step_reconstruct(state: TrialState, *, enabled=True, markers=None, max_resid
     pts = np.where(placed[..., None], np.nan, m.points_m)
     pts[:, idx] = np.where(rec.placed[..., None], rec.points_m, pts[:, idx])
     cov = None
+    t, k = np.nonzero(rec.placed)
     if m.covariance_m2 is not None:
+        # The pose's covariance has two parts: the pixel noise's, new in every frame, goes where
+        # a measured sample's goes (the fill and the low-pass reduce it); the trocar prior's
+        # (its estimate, the true line's miss) is the same over many frames, so it joins the
+        # calibration's part, which no filter reduces.
+        slow = np.zeros(rec.placed.shape + (3, 3))
+        slow[t, k] = np.einsum("nia,nja->nij", rec.trocar_sensitivity, rec.trocar_sensitivity)
         cov = np.array(m.covariance_m2, copy=True)
-        cov[:, idx] = np.where(rec.placed[..., None, None], rec.covariance_m2, cov[:, idx])
-    if rec.calibration_covariance_m2 is not None and m.calibration_cov_m2 is not None:
-        # the calibration's error as it reaches the placed samples (where triangulation had none)
+        cov[:, idx] = np.where(rec.placed[..., None, None], rec.covariance_m2 - slow, cov[:, idx])
         from dataclasses import replace
 
-        cal = np.array(m.calibration_cov_m2, copy=True)
-        cal[:, idx] = np.where(rec.placed[..., None, None], rec.calibration_covariance_m2, cal[:, idx])
+        if m.calibration_cov_m2 is not None:
+            cal = np.array(m.calibration_cov_m2, copy=True)
+        else:
+            cal = np.broadcast_to(m.calibration_var_m2 * np.eye(3), (T, M, 3, 3)).copy()
+        here = cal[:, idx]
+        if rec.calibration_covariance_m2 is not None:     # the calibration's error as it reaches them
+            here = np.where(rec.placed[..., None, None], rec.calibration_covariance_m2, here)
+        cal[:, idx] = np.where(rec.placed[..., None, None], here + slow, cal[:, idx])
         state.markers3d = m = replace(m, calibration_cov_m2=cal)
     state.reconstruction = {"placed": placed, "points_m": pts, "covariance_m2": cov,
                             "residual_px": rec.residual_px}
-    if rec.calibration_sensitivity is not None and m.calibration_cov_m2 is not None:
-        # ∂X/∂ξ of the placed samples, for the joints' calibration term (steps_uncertainty)
-        t, k = np.nonzero(rec.placed)
-        state.reconstruction["calibration_sensitivity"] = (t, np.asarray(idx)[k], rec.calibration_sensitivity)
+    if cov is not None:
+        # ∂X/∂ε and ∂X/∂ξ of the placed samples, for the joints (steps_uncertainty)
+        state.reconstruction["trocar_sensitivity"] = (t, np.asarray(idx)[k], rec.trocar_sensitivity)
+        if rec.calibration_sensitivity is not None:
+            state.reconstruction["calibration_sensitivity"] = (t, np.asarray(idx)[k], rec.calibration_sensitivity)
     state.quality["reconstruction"] = _quality(rec, names, measured, seen, full, offsets, offsets_source, est, trocar_cov,
                                                scatter, sd_miss, pixel_sd, obs.cameras, max_residual_sd,
                                                max_trocar_sd, m.frames)

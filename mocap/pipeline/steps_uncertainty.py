@@ -220,6 +220,7 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
     trocar_noise, out, weights = (None, {}, None) if estimate is None else _trocar_noise(state, idx, X_measured, C)
     jac = rcm.ik_jacobian(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=state.cfg.tip_offset_m)
     cal_var, cal_trocar = _calibration_joint_covariance(state, idx, X, jac, u, weights)
+    cal_var = cal_var + _reconstructed_trocar_variance(state, idx, jac)
     if trocar_noise is not None:
         out.update({"trocar_cov_m2": trocar_noise + cal_trocar,
                     "trocar_sd_m": np.sqrt(np.diag(trocar_noise + cal_trocar))})
@@ -271,10 +272,10 @@ def _trocar_noise(state, idx, X_measured, C):
         weights
 
 
-def _reconstructed_sensitivity(state, idx, n_par):
+def _reconstructed_sensitivity(state, idx, n_par, key="calibration_sensitivity"):
     """(frames, positions in ``idx``, ∂X/∂ξ rows) of the reconstructed samples, or None."""
     rec = state.reconstruction
-    got = None if rec is None else rec.get("calibration_sensitivity")
+    got = None if rec is None else rec.get(key)
     if got is None or got[2].shape[-1] != n_par:
         return None
     t, marker, rows = got
@@ -282,6 +283,27 @@ def _reconstructed_sensitivity(state, idx, n_par):
     keep = np.array([int(j) in col for j in marker], dtype=bool)
     kk = np.array([col[int(j)] for j in marker[keep]], dtype=int)
     return t[keep], kk, rows[keep]
+
+
+def _reconstructed_trocar_variance(state, idx, jac):
+    """(T, 6) variance of (q, tip) from the trocar prior of the reconstructed samples' poses.
+
+    Like the calibration's, that error is common to neighbouring frames (equations.md §g.5),
+    so it is added after the low-pass, with its correlation between the frame's markers:
+    ``S_q = J ∂M/∂ε``.
+    """
+    T, K = jac.shape[0], jac.shape[2] // 3
+    got = _reconstructed_sensitivity(state, idx, 2, key="trocar_sensitivity")
+    var = np.zeros((T, 6))
+    if got is None or not len(got[0]):
+        return var
+    t, kk, rows = got
+    frames, inv = np.unique(t, return_inverse=True)
+    S = np.zeros((len(frames), K, 3, 2))
+    S[inv, kk] = rows
+    Sq = jac[frames] @ S.reshape(len(frames), 3 * K, 2)             # (n, 6, 2)
+    var[frames] = np.einsum("tie,tie->ti", Sq, Sq)
+    return var
 
 
 def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):

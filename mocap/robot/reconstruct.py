@@ -44,6 +44,12 @@ class ToolPoses:
         Every marker placed on the fitted line (``X₁ + d_k u``).
     covariance_m2 : ndarray, shape (F, K, 3, 3)
         First-order covariance of ``markers_m`` from the pixel noise and the trocar prior.
+    trocar_sensitivity : ndarray, shape (F, K, 3, 2)
+        ``∂X_k/∂ε``: the markers' response to the trocar prior's whitened error ε (2 per
+        frame: the trocar estimate's error and the true line's miss). ``S Sᵀ`` is the
+        prior's part of ``covariance_m2`` (the rest is the pixel noise's); unlike the pixel
+        noise, that part does not change from one frame to the next (a fixed trocar's
+        estimate, a trocar moving slowly with the tissue), so a low-pass does not reduce it.
     residual_px : ndarray, shape (F,)
         RMS reprojection error of the frame's observations at the solution (px).
     max_residual_sd : ndarray, shape (F,)
@@ -78,6 +84,7 @@ class ToolPoses:
     miss_m: np.ndarray
     n_observations: np.ndarray
     converged: np.ndarray
+    trocar_sensitivity: np.ndarray | None = None
     calibration_covariance_m2: np.ndarray | None = None
     calibration_sensitivity: np.ndarray | None = None
 
@@ -250,6 +257,8 @@ def fit_tool_poses(dlt, uv_px, pixel_sd_px, offsets_m, trocar_m, *, trocar_cov_m
     P = np.linalg.inv(Hs)
     P = np.where(ok[:, None, None], P, np.nan)
     cov = np.einsum("fkip,fpq,fkjq->fkij", G, P, G)
+    # δp = -P (Jᵀ r + J_pᵀ r_p): the prior's whitened residual r_p moves the markers by G P J_pᵀ
+    trocar_sens = np.einsum("fkip,fpq,fjq->fkij", G, P, Jp)                       # (F, K, 3, 2)
     n_obs = seen.sum(axis=(1, 2))
     resid2 = np.where(seen, np.sum((uv - proj) ** 2, axis=-1), 0.0)
     rms = np.sqrt(resid2.sum(axis=(1, 2)) / np.maximum(n_obs, 1))
@@ -259,7 +268,8 @@ def fit_tool_poses(dlt, uv_px, pixel_sd_px, offsets_m, trocar_m, *, trocar_cov_m
     if dlt_covariances is not None:
         sens = _calibration_sensitivity(L, np.asarray(dlt_covariances, dtype=float), X, proj, w, J, P, G)
         cal = np.einsum("fkip,fkjp->fkij", sens, sens)
-    return ToolPoses(point_m=X1, direction=u, markers_m=X, covariance_m2=cov, residual_px=rms,
+    return ToolPoses(point_m=X1, direction=u, markers_m=X, covariance_m2=cov, trocar_sensitivity=trocar_sens,
+                     residual_px=rms,
                      max_residual_sd=norm_sd, trocar_sd=np.sqrt(np.einsum("fi,fi->f", rp, rp)),
                      miss_m=np.linalg.norm(m, axis=1), n_observations=n_obs, converged=converged & ok,
                      calibration_covariance_m2=cal, calibration_sensitivity=sens)
@@ -311,6 +321,8 @@ class Reconstruction:
     calibration_sensitivity : ndarray of float32, shape (N, 3, 11 C), optional
         Their ``∂X/∂ξ`` (:class:`ToolPoses`), one row per placed sample in the order of
         ``np.nonzero(placed)`` (with ``dlt_covariances``).
+    trocar_sensitivity : ndarray, shape (N, 3, 2), optional
+        Their ``∂X/∂ε`` (:class:`ToolPoses`), in the same order (None when nothing was placed).
     """
 
     __repr__ = short_repr
@@ -326,6 +338,7 @@ class Reconstruction:
     n_observations: np.ndarray
     calibration_covariance_m2: np.ndarray | None = None
     calibration_sensitivity: np.ndarray | None = None
+    trocar_sensitivity: np.ndarray | None = None
 
 
 def _interpolate_poses(known, X1, u, frames):
@@ -389,6 +402,7 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
     ok_frames = np.zeros(T, bool)
     slot = np.cumsum(attempted) - 1                                               # row of each attempted frame
     sens = None
+    tsens = np.full((int(attempted.sum()), K, 3, 2), np.nan)
     if not attempted.any() or not full.any():      # nothing to do, or no measured pose to start from
         return Reconstruction(out_X, out_cov, np.zeros((T, K), bool), attempted, attempted.copy(), res, tsd, miss,
                               nob)
@@ -424,6 +438,7 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
         ok_frames[g] = True
         # the figures of the last try of each frame
         out_X[f], out_cov[f] = poses.markers_m, poses.covariance_m2
+        tsens[slot[f]] = poses.trocar_sensitivity
         if poses.calibration_covariance_m2 is not None:
             out_cal[f] = poses.calibration_covariance_m2
             if sens is None:
@@ -437,11 +452,11 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
     out_X = np.where(placed[..., None], out_X, np.nan)
     out_cov = np.where(placed[..., None, None], out_cov, np.nan)
     out_cal = np.where(placed[..., None, None], out_cal, np.nan) if dlt_covariances is not None else None
+    t, k = np.nonzero(placed)
     if sens is not None:
-        t, k = np.nonzero(placed)
         sens = sens[slot[t], k]
     return Reconstruction(out_X, out_cov, placed, attempted, attempted & ~ok_frames, res, tsd, miss, nob, out_cal,
-                          sens)
+                          sens, tsens[slot[t], k])
 
 
 #: Smallest SD (m, per axis) given to the true line's miss of the trocar: what a rigid

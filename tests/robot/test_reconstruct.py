@@ -131,6 +131,35 @@ def test_calibration_sensitivity_matches_refits_with_perturbed_cameras():
     np.testing.assert_allclose(S[..., 22:], 0.0, atol=1e-15)
 
 
+def test_trocar_sensitivity_matches_monte_carlo_of_the_miss():
+    """Noise-free views, each marker in one camera; the true line misses the trocar the prior
+    is given by a random 2D offset of SD σ_m across it (a trocar moving with the tissue):
+    the markers' scatter agrees with S Sᵀ of ∂X/∂ε, and S Sᵀ is less than the whole
+    covariance (the pixel noise has the rest)."""
+    L = _cameras()
+    X, u = _shafts(1, seed=11)
+    rng = np.random.default_rng(12)
+    n, sd_miss = 3000, 1e-3
+    a = np.array([1.0, 0.0, 0.0]) - u[0] * u[0, 0]
+    e1 = a / np.linalg.norm(a)
+    e2 = np.cross(u[0], e1)
+    offsets = rng.normal(0, sd_miss, (n, 2)) @ np.stack([e1, e2])  # the true line misses C by this
+    uv = project(L, np.repeat(X, n, axis=0))
+    uv[:, :, 0][[1, 2, 3]] = np.nan
+    uv[:, :, 1][[0, 2, 3]] = np.nan
+    pts = np.array([fit_tool_poses(L, uv[:, i:i + 1], np.full(4, 0.5), OFFSETS, C_TROCAR + offsets[i],
+                                   miss_sd_m=sd_miss, point_init_m=X[:, 0], direction_init=u).markers_m[0]
+                    for i in range(0, n, 10)])
+    ref = fit_tool_poses(L, uv[:, :1], np.full(4, 0.5), OFFSETS, C_TROCAR, miss_sd_m=sd_miss,
+                         point_init_m=X[:, 0], direction_init=u)
+    S = ref.trocar_sensitivity[0]                                 # (2, 3, 2)
+    for k in range(2):
+        pred = S[k] @ S[k].T
+        emp = np.cov(pts[:, k].T)
+        np.testing.assert_allclose(np.sqrt(np.diag(emp)), np.sqrt(np.diag(pred)), rtol=0.12)
+        assert np.all(np.diag(pred) < np.diag(ref.covariance_m2[0, k]))
+
+
 def test_reconstruct_places_only_what_is_missing_and_drops_a_gross_error():
     L = _cameras()
     X, _ = _shafts(300, seed=7)
