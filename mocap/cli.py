@@ -222,7 +222,13 @@ def calibrate(
     loo: bool = typer.Option(True, "--loo/--no-loo", help="Leave-one-out error."),
     image_height: Optional[float] = typer.Option(None, "--image-height", help="xypts.csv with a lower-left origin: "
                                                  "image height, px."),
-    dltdv_out: Optional[Path] = typer.Option(None, "--dltdv-out", help="Also write DLTdv/Argus coefficients (11 x C CSV)."),
+    dltdv_out: Optional[Path] = typer.Option(None, "--dltdv-out", help="Also write DLTdv/Argus coefficients (11 x C CSV) "
+                                             "of the undistorted cameras, and with lens distortion the easyWand/DLTdv8 "
+                                             "camera profile beside them (F's stem + _profile.txt)."),
+    image_size: Optional[str] = typer.Option(None, "--image-size", help="W,H: the images' size in pixels, stated by "
+                                             "the camera profile --dltdv-out writes for a Brown calibration."),
+    camera_profile: Optional[Path] = typer.Option(None, "--camera-profile", help="easyWand/DLTdv8 camera profile: "
+                                                  "undistort the control points with it, then DLT (as DLTdv8)."),
     wand: Optional[List[Path]] = typer.Option(None, "--wand", help="Trial folder whose tool markers refine every camera "
                                               "by bundle adjustment (repeatable)."),
     model: str = typer.Option("dlt", "--model", help="With --wand: dlt (11 parameters) or brown (pinhole with "
@@ -230,6 +236,8 @@ def calibrate(
     wand_frames: int = typer.Option(400, "--wand-frames", help="With --wand: frames in the adjustment (well spread)."),
     distortion: str = typer.Option("k1", "--distortion-terms", help="With --model brown: coefficients to estimate, "
                                    "comma-separated from k1,k2,p1,p2,k3."),
+    distortion_test: bool = typer.Option(True, "--distortion-test/--no-distortion-test", help="With --model brown: "
+                                         "leave out the terms the data do not determine (Wald test per term)."),
 ):
     """Calibrate every camera (11-parameter DLT) and write calibration.json; --wand refines them with the tool."""
     from mocap.core.errors import OptionError
@@ -242,10 +250,21 @@ def calibrate(
     if model != "dlt" and not wand:
         raise OptionError("--model brown needs --wand TRIAL_DIR (the cube alone cannot fix lens distortion)")
     terms = tuple(t.strip() for t in distortion.split(",") if t.strip())
-    if model == "brown" and terms and dltdv_out is not None:
-        raise OptionError(f"--dltdv-out: DLTdv/Argus coefficients cannot represent lens distortion, which --model "
-                          f"brown estimates ({','.join(terms)}); drop --dltdv-out, or calibrate with --model dlt to "
-                          "export DLT coefficients")
+    size = None
+    if image_size is not None:
+        try:
+            size = tuple(float(v) for v in image_size.replace("x", ",").split(","))
+        except ValueError:
+            size = ()
+        if len(size) != 2 or not all(v > 0 for v in size):
+            raise OptionError(f"--image-size: expected W,H in pixels (e.g. 1920,1080), got {image_size!r}")
+    if model == "brown" and terms and dltdv_out is not None and size is None:
+        raise OptionError(f"--dltdv-out with --model brown: the lens distortion it estimates ({','.join(terms)}) "
+                          "goes into a camera profile beside the coefficients, and a profile states the image "
+                          "size: give --image-size W,H")
+    if camera_profile is not None and wand:
+        raise OptionError("--camera-profile with --wand: the wand adjustment estimates the lenses itself; "
+                          "give one of them")
     if model == "brown":
         from mocap.camera.distortion import DISTORTION_NAMES
 
@@ -256,12 +275,13 @@ def calibrate(
         return _calibrate_with_wand(calib_dir, wand, model=model, object_path=object_file, points_path=points,
                                     output=output, method=method, leave_one_out=loo, image_height_px=image_height,
                                     dltdv_out=dltdv_out, max_frames=wand_frames, refine=refine,
-                                    distortion_terms=terms)
+                                    distortion_terms=terms, image_size_px=size, distortion_test=distortion_test)
     from mocap.pipeline.steps_camera import calibrate_folder
 
     result, out, obj = calibrate_folder(calib_dir, object_path=object_file, points_path=points, output=output,
                                         method=method, refine=refine, leave_one_out=loo,
-                                        image_height_px=image_height, dltdv_out=dltdv_out)
+                                        image_height_px=image_height, dltdv_out=dltdv_out,
+                                        camera_profile=camera_profile, image_size_px=size)
     print(f"object: {obj} ({len(result.marker_names)} control points), method {method}"
           + (", refined" if refine else ""))
     for name, sol, info in zip(result.cameras.names, result.solutions, result.cameras.info):
@@ -276,6 +296,16 @@ def calibrate(
         line += f", leave-one-out {result.leave_one_out_rms_m * 1e3:.2f} mm RMS"
     print(line)
     print(f"wrote {out}")
+    _print_dltdv_out(result.cameras, dltdv_out)
+
+
+def _print_dltdv_out(cams, dltdv_out):
+    if dltdv_out is None:
+        return
+    from mocap.pipeline.steps_camera import needs_profile, profile_path_for
+
+    extra = f" and camera profile {profile_path_for(dltdv_out)}" if needs_profile(cams) else ""
+    print(f"wrote DLTdv/Argus coefficients {dltdv_out}{extra}")
 
 
 def _calibrate_with_wand(calib_dir, wand_dirs, **options):
@@ -289,6 +319,12 @@ def _calibrate_with_wand(calib_dir, wand_dirs, **options):
         print(f"  {name}: control points {bundle.cube_rms_before_px[c]:.3f} -> {bundle.cube_rms_after_px[c]:.3f}, "
               f"wand {bundle.wand_rms_before_px[c]:.3f} -> {bundle.wand_rms_after_px[c]:.3f}")
     print(f"  pixel noise {bundle.sigma_px:.3f} px, {bundle.n_outliers} wand observations beyond 5 sigma")
+    test = bundle.extra.get("distortion_test")
+    if test:
+        for name, t in test["terms"].items():
+            what = "kept" if t["kept"] else "left out (the data do not determine it)"
+            print(f"  distortion {name}: {what}, Wald chi-square {t['chi2']:.1f} for {t['dof']} cameras, "
+                  f"p = {t['p_value']:.2g} (kept below {test['p_threshold']:g})")
     for w in bundle.wands:
         how = "estimated" if w.distance_estimated else "given"
         print(f"  wand {w.name}: distance {w.distance_m * 1e3:.2f} mm ({how}), length SD "
@@ -303,6 +339,7 @@ def _calibrate_with_wand(calib_dir, wand_dirs, **options):
     if bundle.extra.get("rejected"):
         print("wand refinement rejected: calibration.json holds the cube-only DLT (see the warning)")
     print(f"wrote {out}")
+    _print_dltdv_out(bundle.cameras, options.get("dltdv_out"))
 
 
 @app.command()

@@ -36,6 +36,7 @@ class TrialState:
     # merged into the triangulated ones): the fill stage takes them as valid samples and gives
     # them the status RECONSTRUCTED; markers3d stays the triangulated data.
     reconstruction: dict | None = None
+    fill_weights: object = None               # mocap.conditioning.gaps.FillWeights of that fill
     kinematics_cov: dict | None = None        # position/velocity/acceleration/jerk (T, M, 3, 3)
     position_kernel: np.ndarray | None = None  # the low-pass's impulse response (its noise correlation)
     position_sos: np.ndarray | None = None     # the low-pass's second-order sections (None: no filter)
