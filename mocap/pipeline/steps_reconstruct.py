@@ -137,6 +137,8 @@ def step_reconstruct(state: TrialState, *, enabled=True, markers=None, max_resid
     if cov is not None:
         # ∂X/∂ε and ∂X/∂ξ of the placed samples, for the joints (steps_uncertainty)
         state.reconstruction["trocar_sensitivity"] = (t, np.asarray(idx)[k], rec.trocar_sensitivity)
+        frames = np.flatnonzero(rec.placed.any(axis=1))
+        state.reconstruction["pixel_cross_m2"] = (frames, np.asarray(idx), rec.pixel_cross_m2[frames])
         if rec.calibration_sensitivity is not None:
             state.reconstruction["calibration_sensitivity"] = (t, np.asarray(idx)[k], rec.calibration_sensitivity)
     state.quality["reconstruction"] = _quality(rec, names, measured, seen, full, offsets, offsets_source, est, trocar_cov,

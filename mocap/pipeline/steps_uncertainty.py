@@ -230,11 +230,14 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
         out.update({"trocar_cov_m2": trocar_noise + cal_trocar,
                     "trocar_sd_m": np.sqrt(np.diag(trocar_noise + cal_trocar))})
     du, ddu, _ = central_differences(u, rate_hz=state.rate_hz)
+    cross = _reconstructed_cross(state, idx, len(X))
     sd = {}
     # rates: d/dt of the IK ≈ J(t) times the markers' rate, whose covariance the composite kernel gave
     for suffix, key, grad, values in (("", "position", -u, j["q"]), ("_s", "velocity", -du, j["dq"]),
                                       ("_s2", "acceleration", -ddu, j["ddq"])):
         cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_noise, s3_trocar_gradient=grad)
+        if cross is not None:
+            cov = cov + _cross_term(jac, cross[key])
         d = np.diagonal(cov, axis1=-2, axis2=-1) + (cal_var if key == "position" else 0.0)
         if key in ("position", "velocity"):                                # the metrics' SDs and noise bias
             j["tip_noise_cov_m2" if key == "position" else "tip_velocity_noise_cov_m2_s2"] = cov[:, 3:, 3:]
@@ -288,6 +291,47 @@ def _reconstructed_sensitivity(state, idx, n_par, key="calibration_sensitivity")
     keep = np.array([int(j) in col for j in marker], dtype=bool)
     kk = np.array([col[int(j)] for j in marker[keep]], dtype=int)
     return t[keep], kk, rows[keep]
+
+
+def _reconstructed_cross(state, idx, T):
+    """Pixel-noise covariance between the markers of reconstructed frames, after the filter.
+
+    A fitted pose moves its markers together, while the markers' own covariances
+    (``kinematics_cov``) are per marker: the off-diagonal blocks ``Σ_kl`` (k ≠ l, from the
+    pose fit) are carried through the same composite kernels, independent between frames,
+    ``Σ_j h_j² Σ_kl(t - j)`` (interior kernels: no segment-end rows). Returns a dict per
+    kernel of (T, K, K, 3, 3), or None.
+    """
+    from scipy.signal import fftconvolve
+
+    from mocap.conditioning import composite_kernels
+
+    rec = state.reconstruction
+    got = None if rec is None else rec.get("pixel_cross_m2")
+    if got is None or not len(got[0]):
+        return None
+    frames, ridx, blocks = got
+    where = {int(j): r for r, j in enumerate(ridx)}
+    K = len(idx)
+    raw = np.zeros((T, K, K, 3, 3))
+    for a, ja in enumerate(idx):
+        for b, jb in enumerate(idx):
+            if a != b and int(ja) in where and int(jb) in where:
+                raw[frames, a, b] = blocks[:, where[int(ja)], where[int(jb)]]
+    kernels = composite_kernels(rate_hz=state.rate_hz, sos=state.position_sos)
+    flat = raw.reshape(T, -1)
+    out = {}
+    for key in ("position", "velocity", "acceleration"):
+        h2 = np.asarray(kernels[key], dtype=float) ** 2
+        out[key] = fftconvolve(flat, h2[:, None], mode="same", axes=0).reshape(raw.shape)
+    return out
+
+
+def _cross_term(jac, cross):
+    """(T, 6, 6) ``Σ_(k≠l) J_k Σ_kl J_lᵀ`` for the cross-covariances (T, K, K, 3, 3)."""
+    T, K = cross.shape[:2]
+    Jk = np.nan_to_num(jac).reshape(T, 6, K, 3)
+    return np.einsum("tika,tklab,tjlb->tij", Jk, cross, Jk)
 
 
 def _reconstructed_trocar_variance(state, idx, jac):

@@ -44,6 +44,10 @@ class ToolPoses:
         Every marker placed on the fitted line (``X₁ + d_k u``).
     covariance_m2 : ndarray, shape (F, K, 3, 3)
         First-order covariance of ``markers_m`` from the pixel noise and the trocar prior.
+    pixel_cross_m2 : ndarray, shape (F, K, K, 3, 3)
+        The pixel noise's part of the covariance between the frame's markers,
+        ``G_k H⁻¹ JᵀWJ H⁻¹ G_lᵀ``: the markers of one fitted pose move together, which the
+        joints (functions of several markers) need.
     trocar_sensitivity : ndarray, shape (F, K, 3, 2)
         ``∂X_k/∂ε``: the markers' response to the trocar prior's whitened error ε (2 per
         frame: the trocar estimate's error and the true line's miss). ``S Sᵀ`` is the
@@ -85,6 +89,7 @@ class ToolPoses:
     n_observations: np.ndarray
     converged: np.ndarray
     trocar_sensitivity: np.ndarray | None = None
+    pixel_cross_m2: np.ndarray | None = None
     calibration_covariance_m2: np.ndarray | None = None
     calibration_sensitivity: np.ndarray | None = None
 
@@ -259,6 +264,8 @@ def fit_tool_poses(dlt, uv_px, pixel_sd_px, offsets_m, trocar_m, *, trocar_cov_m
     cov = np.einsum("fkip,fpq,fkjq->fkij", G, P, G)
     # δp = -P (Jᵀ r + J_pᵀ r_p): the prior's whitened residual r_p moves the markers by G P J_pᵀ
     trocar_sens = np.einsum("fkip,fpq,fjq->fkij", G, P, Jp)                       # (F, K, 3, 2)
+    Pp = P - np.einsum("fpa,fqa->fpq", P @ np.swapaxes(Jp, 1, 2), P @ np.swapaxes(Jp, 1, 2))  # P JᵀWJ P
+    cross = np.einsum("fkip,fpq,fljq->fklij", G, Pp, G)                           # (F, K, K, 3, 3)
     n_obs = seen.sum(axis=(1, 2))
     resid2 = np.where(seen, np.sum((uv - proj) ** 2, axis=-1), 0.0)
     rms = np.sqrt(resid2.sum(axis=(1, 2)) / np.maximum(n_obs, 1))
@@ -269,6 +276,7 @@ def fit_tool_poses(dlt, uv_px, pixel_sd_px, offsets_m, trocar_m, *, trocar_cov_m
         sens = _calibration_sensitivity(L, np.asarray(dlt_covariances, dtype=float), X, proj, w, J, P, G)
         cal = np.einsum("fkip,fkjp->fkij", sens, sens)
     return ToolPoses(point_m=X1, direction=u, markers_m=X, covariance_m2=cov, trocar_sensitivity=trocar_sens,
+                     pixel_cross_m2=cross,
                      residual_px=rms,
                      max_residual_sd=norm_sd, trocar_sd=np.sqrt(np.einsum("fi,fi->f", rp, rp)),
                      miss_m=np.linalg.norm(m, axis=1), n_observations=n_obs, converged=converged & ok,
@@ -323,6 +331,9 @@ class Reconstruction:
         ``np.nonzero(placed)`` (with ``dlt_covariances``).
     trocar_sensitivity : ndarray, shape (N, 3, 2), optional
         Their ``∂X/∂ε`` (:class:`ToolPoses`), in the same order (None when nothing was placed).
+    pixel_cross_m2 : ndarray, shape (T, K, K, 3, 3), optional
+        :class:`ToolPoses` ``pixel_cross_m2`` of the frames with a placed sample (zero
+        elsewhere); a measured marker of such a frame stands for its fitted place.
     """
 
     __repr__ = short_repr
@@ -339,6 +350,7 @@ class Reconstruction:
     calibration_covariance_m2: np.ndarray | None = None
     calibration_sensitivity: np.ndarray | None = None
     trocar_sensitivity: np.ndarray | None = None
+    pixel_cross_m2: np.ndarray | None = None
 
 
 def _interpolate_poses(known, X1, u, frames):
@@ -403,6 +415,7 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
     slot = np.cumsum(attempted) - 1                                               # row of each attempted frame
     sens = None
     tsens = np.full((int(attempted.sum()), K, 3, 2), np.nan)
+    cross = np.zeros((T, K, K, 3, 3))
     if not attempted.any() or not full.any():      # nothing to do, or no measured pose to start from
         return Reconstruction(out_X, out_cov, np.zeros((T, K), bool), attempted, attempted.copy(), res, tsd, miss,
                               nob)
@@ -439,6 +452,7 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
         # the figures of the last try of each frame
         out_X[f], out_cov[f] = poses.markers_m, poses.covariance_m2
         tsens[slot[f]] = poses.trocar_sensitivity
+        cross[f] = poses.pixel_cross_m2
         if poses.calibration_covariance_m2 is not None:
             out_cal[f] = poses.calibration_covariance_m2
             if sens is None:
@@ -455,8 +469,9 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
     t, k = np.nonzero(placed)
     if sens is not None:
         sens = sens[slot[t], k]
+    cross = np.where(placed.any(axis=1)[:, None, None, None, None], np.nan_to_num(cross), 0.0)
     return Reconstruction(out_X, out_cov, placed, attempted, attempted & ~ok_frames, res, tsd, miss, nob, out_cal,
-                          sens, tsens[slot[t], k])
+                          sens, tsens[slot[t], k], cross)
 
 
 #: Smallest SD (m, per axis) given to the true line's miss of the trocar: what a rigid

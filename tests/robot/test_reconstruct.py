@@ -68,6 +68,13 @@ def test_covariance_matches_monte_carlo():
         np.testing.assert_allclose(np.sqrt(np.diag(emp)), np.sqrt(np.diag(pred)), rtol=0.08)
         np.testing.assert_allclose(poses.markers_m[:, k].mean(axis=0), X[0, k],
                                    atol=4 * np.sqrt(np.diag(pred)).max() / np.sqrt(n))
+    # the two markers move together: the 6 x 6 scatter against the pixel part's blocks (the
+    # prior's residual is the same in every draw here, so the scatter is the pixel noise's)
+    emp = np.cov(poses.markers_m.reshape(n, 6).T)
+    pred = poses.pixel_cross_m2.mean(axis=0).transpose(0, 2, 1, 3).reshape(6, 6)
+    scale = np.sqrt(np.outer(np.diag(emp), np.diag(emp)))
+    np.testing.assert_array_less(np.abs(emp - pred), 0.08 * scale)
+    assert np.abs(emp[:3, 3:] / scale[:3, 3:]).max() > 0.5        # strongly correlated: worth carrying
 
 
 def test_calibration_covariance_matches_monte_carlo():
