@@ -287,10 +287,12 @@ def _reconstructed_sensitivity(state, idx, n_par, key="calibration_sensitivity")
     if got is None or got[2].shape[-1] != n_par:
         return None
     t, marker, rows = got
-    col = {int(j): kk for kk, j in enumerate(idx)}
-    keep = np.array([int(j) in col for j in marker], dtype=bool)
-    kk = np.array([col[int(j)] for j in marker[keep]], dtype=int)
-    return t[keep], kk, rows[keep]
+    idx = np.asarray(idx, dtype=int)
+    lut = np.full(max(int(idx.max()), int(marker.max(initial=0))) + 1, -1)
+    lut[idx] = np.arange(len(idx))                         # marker index -> its column in idx
+    kk = lut[marker]
+    keep = kk >= 0
+    return t[keep], kk[keep], rows[keep]
 
 
 def _reconstructed_cross(state, idx, T):
@@ -302,8 +304,6 @@ def _reconstructed_cross(state, idx, T):
     ``Σ_j h_j² Σ_kl(t - j)`` (interior kernels: no segment-end rows). Returns a dict per
     kernel of (T, K, K, 3, 3), or None.
     """
-    from scipy.signal import fftconvolve
-
     from mocap.conditioning import composite_kernels
 
     rec = state.reconstruction
@@ -311,20 +311,38 @@ def _reconstructed_cross(state, idx, T):
     if got is None or not len(got[0]):
         return None
     frames, ridx, blocks = got
-    where = {int(j): r for r, j in enumerate(ridx)}
+    lut = np.full(max(int(np.max(idx)), int(np.max(ridx))) + 1, -1)
+    lut[np.asarray(ridx, dtype=int)] = np.arange(len(ridx))
+    pos = lut[np.asarray(idx, dtype=int)]                  # each rcm marker's place in the fit, -1: none
     K = len(idx)
-    raw = np.zeros((T, K, K, 3, 3))
-    for a, ja in enumerate(idx):
-        for b, jb in enumerate(idx):
-            if a != b and int(ja) in where and int(jb) in where:
-                raw[frames, a, b] = blocks[:, where[int(ja)], where[int(jb)]]
+    raw = np.zeros((len(frames), K, K, 3, 3))
+    for a in range(K):
+        for b in range(K):
+            if a != b and pos[a] >= 0 and pos[b] >= 0:
+                raw[:, a, b] = blocks[:, pos[a], pos[b]]
     kernels = composite_kernels(rate_hz=state.rate_hz, sos=state.position_sos)
-    flat = raw.reshape(T, -1)
     out = {}
     for key in ("position", "velocity", "acceleration"):
-        h2 = np.asarray(kernels[key], dtype=float) ** 2
-        out[key] = fftconvolve(flat, h2[:, None], mode="same", axes=0).reshape(raw.shape)
+        out[key] = _convolve_sparse(frames, raw, np.asarray(kernels[key], dtype=float) ** 2, T)
     return out
+
+
+def _convolve_sparse(frames, values, h2, T):
+    """``y_t = Σ_j h2_j x_(t - j + half)`` for x non-zero at the distinct ``frames`` only."""
+    half = len(h2) // 2
+    if len(frames) * len(h2) > 4 * T:                      # many frames: one FFT over the trial
+        from scipy.signal import fftconvolve
+
+        dense = np.zeros((T,) + values.shape[1:])
+        dense[frames] = values
+        flat = dense.reshape(T, -1)
+        return fftconvolve(flat, h2[:, None], mode="same", axes=0).reshape(dense.shape)
+    acc = np.zeros((T,) + values.shape[1:])
+    for tap, w in enumerate(h2):                           # few frames: one pass per kernel tap
+        t = frames + (tap - half)
+        ok = (t >= 0) & (t < T)
+        acc[t[ok]] += w * values[ok]
+    return acc
 
 
 def _cross_term(jac, cross):

@@ -157,3 +157,21 @@ def test_nothing_to_reconstruct_leaves_every_output_unchanged(tmp_path):
     assert "reconstruction" not in qa and qa == qb
     k = pd.read_csv(with_stage / "kinematics.csv")
     assert {"filled", "missing"} <= set(k.status) and "reconstructed" not in set(k.status)
+
+
+def test_cross_covariance_filter_agrees_with_scipy():
+    """The reconstructed poses' cross-covariances through h² (steps_uncertainty): few frames
+    (one pass per tap) and many (FFT) against scipy's convolution of the dense series."""
+    from scipy.signal import fftconvolve
+
+    from mocap.pipeline.steps_uncertainty import _convolve_sparse
+
+    rng = np.random.default_rng(0)
+    T, h2 = 3000, rng.random(133)
+    for n in (50, 2900):
+        f = np.sort(rng.choice(T, n, replace=False))
+        v = rng.normal(size=(n, 2, 2, 3, 3))
+        dense = np.zeros((T, 2, 2, 3, 3))
+        dense[f] = v
+        ref = fftconvolve(dense.reshape(T, -1), h2[:, None], mode="same", axes=0).reshape(dense.shape)
+        np.testing.assert_allclose(_convolve_sparse(f, v, h2, T), ref, atol=1e-12)
