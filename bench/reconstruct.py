@@ -2,7 +2,7 @@
 
 Run from the repository root:
 
-    .venv/bin/python bench/reconstruct.py [--seeds 8] [--duration 20] [--moving 2]
+    .venv/bin/python bench/reconstruct.py [--seeds 8] [--duration 20] [--moving 8] [--moving-mm 3]
 
 For each seed: a synthetic session (``mocap.synth.make_session``) with
 :func:`mocap.synth.long_occlusions.with_long_occlusions` (one marker blind for 0.3-2 s
@@ -180,7 +180,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=8)
     ap.add_argument("--duration", type=float, default=20.0)
-    ap.add_argument("--moving", type=int, default=2, help="seeds with a moving trocar (0: none)")
+    ap.add_argument("--moving", type=int, default=8, help="seeds with a moving trocar (0: none)")
     ap.add_argument("--moving-mm", type=float, default=3.0)
     args = ap.parse_args()
     t0 = time.perf_counter()

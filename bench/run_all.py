@@ -226,6 +226,7 @@ def _profile_steps(profile):
             Step("batch", [_py("batch.py", "--trials", 4, "--duration", 2, "--runs", "1,2,cluster",
                                "--rounds", 1)], 20),
             Step("calibrate", [_py("calibrate.py", "--seeds", 1, "--calib-frames", 1, "--no-timing")], 8),
+            Step("reconstruct", [_py("reconstruct.py", "--seeds", 1, "--duration", 10, "--moving", 1)], 6),
         ]
     if profile == "long":
         return [
@@ -290,6 +291,11 @@ def _profile_steps(profile):
              "the wand refinement's time and the 48-session accuracy table",
              (readme + "Wand calibration", "docs/calibration.md#Accuracy and choices (measured with "
               "`bench/calibrate.py`)")),
+        Step("reconstruct", [_py("reconstruct.py")], 28,
+             "occluded tool markers over 8 seeds with long occlusions, then 8 with a moving trocar: frames with "
+             "joints with and without the stage (same run), error ratios to measured samples, coverage",
+             (readme + "Reconstruction of occluded tool markers",
+              "docs/equations.md#§g.5 Tool pose from partial views (the reconstruct stage)")),
     ]
 
 
@@ -791,6 +797,9 @@ def _figures():
                         F("spread", "coverage per seed: range and SD", r"^coverage per seed")),
         "batch": (F("times", "wall time of the trials with --jobs 1, --jobs 2 and the Dask cluster, and their "
                     "ratios in the same run", r"^\s+(--jobs|cluster \(|speed-up|throughput|round done)", every=True),),
+        "reconstruct": (F("pooled", "pooled over the seeds: frames with joints without / with the stage, "
+                          "reconstructed over measured errors, 95 % coverage", r"^long occlusions|^pooled:|"
+                          r"^\s+phi1, phi2, s3 95 %", every=True),),
         "calibrate": (F("timing", "the wand refinement's time against the cube-only DLT (baseline) in one run",
                         r"^timing:"),
                       F("accuracy1", "3D RMS error ratios to the true cameras, 1 cube frame", r"^accuracy \("),
