@@ -51,7 +51,10 @@ def step_reconstruct(state: TrialState, *, enabled=True, markers=None, max_resid
                               f"got {miss_sd_m!r}")
     m = state.markers3d
     cfg = state.cfg
-    points_path = cfg.points2d_path() if m is not None else None
+    from mocap.io.trial import POINTS2D_FILES
+
+    has_2d = any((cfg.folder / n).is_file() for n in POINTS2D_FILES)
+    points_path = cfg.points2d_path() if m is not None and has_2d else None
     obs = state.tables.get(points_path.name) if points_path is not None else None
     if m is None or obs is None or "skipped" in state.quality.get("triangulation", {}):
         _skip(state, "needs the trial's 2D observations (a triangulate stage on 2D data)")
