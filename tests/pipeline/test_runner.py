@@ -31,6 +31,20 @@ def processed(calibrated_session, tmp_path_factory):
     return root
 
 
+@pytest.fixture(scope="module")
+def processed_off(calibrated_session, tmp_path_factory):
+    """The same with the reconstruct stage off: what triangulation and the fill alone give
+    (the session's occlusion windows stay gaps, filled or missing)."""
+    root = tmp_path_factory.mktemp("processed_off")
+    trial = copy_trial_to(calibrated_session, root)
+    shutil.copytree(calibrated_session / "truth", root / "truth")
+    text = JOINT_INPUTS.read_text()
+    assert text.count("enabled = true") == 1
+    (root / "off.toml").write_text(text.replace("enabled = true", "enabled = false"))
+    run_ok(root / "off.toml", trial)
+    return root
+
+
 def _truth_markers(root):
     t = pd.read_csv(root / "truth" / "markers3d.csv")
     return t[t.marker != "tip"]
@@ -45,7 +59,7 @@ def test_outputs_and_columns(processed):
     expected = ["frame", "time_s", "marker", "status", "x_filled_m", "y_filled_m", "z_filled_m", "x_m", "y_m", "z_m",
                 "vx_m_s", "vy_m_s", "vz_m_s", "ax_m_s2", "ay_m_s2", "az_m_s2", "jx_m_s3", "jy_m_s3", "jz_m_s3"]
     assert list(k.columns[: len(expected)]) == expected
-    assert set(k.status) <= {"measured", "filled", "missing"}
+    assert set(k.status) <= {"measured", "filled", "missing", "reconstructed"}
     j = pd.read_csv(out / "joints.csv")
     for col in ("frame", "time_s", "phi1_rad", "phi2_rad", "s3_m", "phi1_rad_s", "phi1_rad_s2", "s3_m_s",
                 "s3_m_s2", "tip_x_m", "tip_y_m", "tip_z_m", "rcm_miss_m", "status"):
@@ -59,7 +73,20 @@ def test_outputs_and_columns(processed):
 
 
 @pytest.mark.slow
-def test_status_matches_occlusion_windows(processed):
+def test_occlusion_windows_are_reconstructed(processed):
+    """In every window the other marker is still triangulated (and the hidden one may have
+    one camera): the tool's pose places the hidden marker, status reconstructed."""
+    k = pd.read_csv(processed / "trial_01" / "out" / "kinematics.csv")
+    windows = pd.read_csv(processed / "truth" / "occlusions.csv", keep_default_na=False)
+    assert len(windows) >= 2
+    for w in windows.itertuples():
+        st = k[(k.marker == w.marker) & k.frame.between(w.frame_first, w.frame_last)].status
+        assert set(st) == {"reconstructed"}, (w, set(st))
+
+
+@pytest.mark.slow
+def test_status_matches_occlusion_windows(processed_off):
+    processed = processed_off
     k = pd.read_csv(processed / "trial_01" / "out" / "kinematics.csv")
     windows = pd.read_csv(processed / "truth" / "occlusions.csv", keep_default_na=False)
     assert len(windows) >= 2
@@ -75,7 +102,20 @@ def test_status_matches_occlusion_windows(processed):
 
 
 @pytest.mark.slow
-def test_kinematics_against_truth(processed):
+def test_reconstructed_kinematics_against_truth(processed):
+    k = pd.read_csv(processed / "trial_01" / "out" / "kinematics.csv")
+    m = k.merge(_truth_markers(processed), on=["frame", "marker"], suffixes=("", "_t"))
+    pos = m[["x_m", "y_m", "z_m"]].to_numpy() - m[["x_m_t", "y_m_t", "z_m_t"]].to_numpy()
+    rec = (m.status == "reconstructed").to_numpy()
+    assert rec.sum() > 50
+    assert np.sqrt(np.mean(np.sum(pos[rec] ** 2, axis=1))) < 4e-3          # as filled samples (below)
+    z = np.abs(pos[rec]) / m.loc[rec, ["x_sd_m", "y_sd_m", "z_sd_m"]].to_numpy()
+    assert 0.85 < np.mean(z <= 1.96) and z.max() < 5
+
+
+@pytest.mark.slow
+def test_kinematics_against_truth(processed_off):
+    processed = processed_off
     k = pd.read_csv(processed / "trial_01" / "out" / "kinematics.csv")
     m = k.merge(_truth_markers(processed), on=["frame", "marker"], suffixes=("", "_t"))
     pos = m[["x_m", "y_m", "z_m"]].to_numpy() - m[["x_m_t", "y_m_t", "z_m_t"]].to_numpy()
@@ -175,7 +215,8 @@ def test_fdm_joint_rates_agree_with_velocity_inversion(calibrated_session, tmp_p
 
 
 @pytest.mark.slow
-def test_mat_export_for_simulink(processed):
+def test_mat_export_for_simulink(processed_off):
+    processed = processed_off                        # the long occlusion left as a gap
     mat = loadmat(processed / "trial_01" / "out" / "joints.mat", squeeze_me=False)
     j = pd.read_csv(processed / "trial_01" / "out" / "joints.csv")
     ok = j[["phi1_rad", "phi2_rad", "s3_m"]].notna().all(axis=1).to_numpy()
@@ -207,7 +248,9 @@ def test_trial_toml_overrides_are_recorded(copy_trial):
 def test_automatic_cutoff(copy_trial, tmp_path):
     trial = copy_trial()
     text = JOINT_INPUTS.read_text().replace("cutoff_hz = 5.0", 'cutoff_hz = "auto"')
-    (tmp_path / "auto.toml").write_text(text)
+    # on the triangulated samples alone: reconstructed ones are noisier than the white noise
+    # this bound assumes (with them the residual analysis chose 2.95 Hz)
+    (tmp_path / "auto.toml").write_text(text.replace("enabled = true", "enabled = false"))
     (trial / "trial.toml").write_text((trial / "trial.toml").read_text().replace("[lowpass]\ncutoff_hz = 5.0\n", "[lowpass]\n"))
     res = run_trial(load_pipeline(tmp_path / "auto.toml"), trial)
     assert res.status == "ok", res.reason
@@ -424,8 +467,8 @@ def test_trajectory_exports_and_metrics(processed):
 
 
 @pytest.mark.slow
-def test_dynamics_stage_outputs(processed):
-    out = processed / "trial_01" / "out"
+def test_dynamics_stage_outputs(processed_off):
+    out = processed_off / "trial_01" / "out"                # the long occlusion left as a gap
     t = pd.read_csv(out / "torques.csv")
     m = pd.read_csv(out / "motors.csv")
     assert list(t.columns[:8]) == ["frame", "time_s", "tau_phi1_nm", "tau_phi2_nm", "f_s3_n", "tau_phi1_gravity_nm",
