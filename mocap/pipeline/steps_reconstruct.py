@@ -30,8 +30,8 @@ def step_reconstruct(state: TrialState, *, enabled=True, markers=None, max_resid
     ``enabled = false`` switches the stage off; a trial where no frame needs it is left
     exactly as it was (no quality.json entry either). ``miss_sd_m``: the SD of the true
     line's miss of the trocar, "measured" (the fully seen frames' miss less its predicted
-    noise, at least 0.25 mm) or a number of metres. The stage needs the trial's own 2D data
-    (a trial that starts from 3D data skips it).
+    noise, at least 0.25 mm) or a number of metres. The stage needs the trial's own 2D data:
+    a trial that starts from 3D data is left as it is.
     """
     from mocap.core.vocabulary import RECONSTRUCTED  # noqa: F401  (the status the fill stage gives them)
     from mocap.robot.reconstruct import (
@@ -53,8 +53,9 @@ def step_reconstruct(state: TrialState, *, enabled=True, markers=None, max_resid
     cfg = state.cfg
     from mocap.io.trial import POINTS2D_FILES
 
-    has_2d = any((cfg.folder / n).is_file() for n in POINTS2D_FILES)
-    points_path = cfg.points2d_path() if m is not None and has_2d else None
+    if not any((cfg.folder / n).is_file() for n in POINTS2D_FILES):
+        return                      # 3D input: no 2D points to fit a pose to, the trial is left as it is
+    points_path = cfg.points2d_path() if m is not None else None
     obs = state.tables.get(points_path.name) if points_path is not None else None
     if m is None or obs is None or "skipped" in state.quality.get("triangulation", {}):
         _skip(state, "needs the trial's 2D observations (a triangulate stage on 2D data)")

@@ -377,7 +377,7 @@ def _fig_path3d(o: _Outputs):
     fig = _figure(8, 7)
     ax = fig.add_subplot(projection="3d")
     pts = []
-    filled_labelled = False
+    filled_labelled = rebuilt_labelled = False
     if src is not None:
         _, p, st, markers, what = src
         p = np.where((st == MISSING)[..., None], np.nan, p)
@@ -389,6 +389,12 @@ def _fig_path3d(o: _Outputs):
                 ax.scatter(p[f, m, 0], p[f, m, 1], p[f, m, 2], marker="x", s=12, color=FILLED_COLOR,
                            depthshade=False, label=None if filled_labelled else "filled")
                 filled_labelled = True
+            f = _thin_marks((st[:, m] == RECONSTRUCTED) & np.isfinite(p[:, m]).all(axis=-1))
+            if f.size:
+                ax.scatter(p[f, m, 0], p[f, m, 1], p[f, m, 2], marker="o", s=10, facecolors="none",
+                           edgecolors=RECONSTRUCTED_COLOR, depthshade=False,
+                           label=None if rebuilt_labelled else "reconstructed (tool pose)")
+                rebuilt_labelled = True
         pts.append(p.reshape(-1, 3))
     if tip is not None:
         tp, tst = tip

@@ -76,18 +76,35 @@ def rows(table):
     return [dict(zip(head, r)) for r in body]
 
 
-@pytest.fixture(scope="module")
-def trial(tmp_path_factory):
-    """A 6 s synthetic trial through joint-inputs by `mocap run` (report stage included)."""
+def _run_session(tmp_path_factory, name, pipeline_text=None):
     from helpers import make_calibrated_session
 
-    root = tmp_path_factory.mktemp("truth") / "session"
+    root = tmp_path_factory.mktemp(name) / "session"
     make_calibrated_session(root, seed=5, duration_s=6.0)
+    pipeline = REPO / "pipelines" / "joint-inputs.toml"
+    if pipeline_text is not None:
+        pipeline = root.parent / "pipeline.toml"
+        pipeline.write_text(pipeline_text)
     exe = Path(sys.executable).with_name("mocap")
-    p = subprocess.run([str(exe), "run", str(REPO / "pipelines" / "joint-inputs.toml"), str(root / "trial_01")],
+    p = subprocess.run([str(exe), "run", str(pipeline), str(root / "trial_01")],
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stdout + p.stderr
     return root / "trial_01"
+
+
+@pytest.fixture(scope="module")
+def trial(tmp_path_factory):
+    """A 6 s synthetic trial through joint-inputs by `mocap run` (report stage included)."""
+    return _run_session(tmp_path_factory, "truth")
+
+
+@pytest.fixture(scope="module")
+def trial_off(tmp_path_factory):
+    """The same with the reconstruct stage off: its long occlusion stays a gap (missing
+    samples, frames the dynamics bridges)."""
+    text = (REPO / "pipelines" / "joint-inputs.toml").read_text()
+    assert text.count("enabled = true") == 1
+    return _run_session(tmp_path_factory, "truth_off", text.replace("enabled = true", "enabled = false"))
 
 
 @pytest.fixture(scope="module")
@@ -100,8 +117,19 @@ def quality(trial):
     return json.loads((trial / "out" / "quality.json").read_text())
 
 
+@pytest.fixture(scope="module")
+def page_off(trial_off):
+    return Page((trial_off / "out" / "report" / "report.html").read_text(encoding="utf-8"))
+
+
+@pytest.fixture(scope="module")
+def quality_off(trial_off):
+    return json.loads((trial_off / "out" / "quality.json").read_text())
+
+
 @pytest.mark.slow
-def test_the_page_lists_every_warning_of_quality_json(page, quality):
+def test_the_page_lists_every_warning_of_quality_json(page_off, quality_off):
+    page, quality = page_off, quality_off
     assert quality["warnings"], "the synthetic trial has bridged frames: at least one warning"
     assert page.lists["warning-list"] == quality["warnings"]
     assert page.spans["n-warnings"] == str(len(quality["warnings"]))
@@ -109,22 +137,32 @@ def test_the_page_lists_every_warning_of_quality_json(page, quality):
 
 
 @pytest.mark.slow
-def test_sample_counts_agree_between_table_caption_and_kinematics_csv(trial, page):
+@pytest.mark.parametrize("off", [False, True], ids=["reconstruct", "reconstruct-off"])
+def test_sample_counts_agree_between_table_caption_and_kinematics_csv(off, request):
+    trial = request.getfixturevalue("trial_off" if off else "trial")
+    page = request.getfixturevalue("page_off" if off else "page")
     k = pd.read_csv(trial / "out" / "kinematics.csv")
     per = k.groupby("marker")["status"].value_counts().unstack(fill_value=0)
     table = {r["marker"]: r for r in rows(page.tables["markers"][0])}
     for marker, counts in per.iterrows():
         assert int(table[marker]["filled samples"]) == counts.get("filled", 0)
         assert int(table[marker]["missing samples"]) == counts.get("missing", 0)
+        if not off:
+            assert int(table[marker]["from the tool's pose"]) == counts.get("reconstructed", 0)
     n_filled, n_missing = int((k["status"] == "filled").sum()), int((k["status"] == "missing").sum())
-    assert n_missing > 0
+    n_pose = int((k["status"] == "reconstructed").sum())
+    if off:
+        assert n_missing > 0 and n_pose == 0 and "n-pose" not in page.spans
+    else:
+        assert n_pose > 0 and page.spans["n-pose"] == str(n_pose)
     assert page.spans["n-filled"] == str(n_filled) and page.spans["n-missing"] == str(n_missing)
     caption = next(c for c in page.captions if "(position.png)" in c)
     assert f"{n_filled} filled and {n_missing} missing samples" in caption
 
 
 @pytest.mark.slow
-def test_dynamics_table_against_motors_and_torques_csv(trial, page, quality):
+def test_dynamics_table_against_motors_and_torques_csv(trial_off, page_off, quality_off):
+    trial, page, quality = trial_off, page_off, quality_off          # with frames to bridge
     motors = pd.read_csv(trial / "out" / "motors.csv")
     torques = pd.read_csv(trial / "out" / "torques.csv")
     table = {r["joint"]: r for r in rows(page.tables["drives"][0])}
