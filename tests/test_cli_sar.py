@@ -123,9 +123,13 @@ def test_tip_force_round_trip(tmp_path):
 
 
 @pytest.mark.slow
-def test_sar_stage_on_a_trial(copy_trial):
+def test_sar_stage_on_a_trial(copy_trial, tmp_path):
     trial = copy_trial()
-    res = run_trial(load_pipeline(REPO / "pipelines" / "sar-forces.toml"), trial)
+    # the reconstruct stage off, so that the trial keeps a gap (frames without a pose, below)
+    text = (REPO / "pipelines" / "sar-forces.toml").read_text()
+    assert text.count("enabled = true") == 1
+    (tmp_path / "sar-forces.toml").write_text(text.replace("enabled = true", "enabled = false"))
+    res = run_trial(load_pipeline(tmp_path / "sar-forces.toml"), trial)
     assert res.status == "ok", res.reason
     j = pd.read_csv(trial / "out" / "sar_joints.csv")
     f = pd.read_csv(trial / "out" / "sar_forces.csv")
