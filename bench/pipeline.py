@@ -180,6 +180,15 @@ def main():
             tot = {m: sum(results[m][idx].values()) for m in methods}
             print(f"{'whole pipeline':18s}" + "".join(f"{tot[m]:14.2f}" for m in methods)
                   + "".join(f"{tot[m] / tot[first]:14.1f}" for m in methods[1:]))
+            rec = {m: results[m][idx].get("reconstruct") for m in methods}
+            if rec[first] is not None:       # issue 29: the reconstruct stage's share (goal: <= 15 %)
+                print(f"{'reconstruct share':18s}" + "".join(f"{100 * rec[m] / tot[m]:13.1f}%" if rec[m] is not None
+                                                            else f"{'-':>14s}" for m in methods))
+        rq = results[first][3].get("reconstruction")
+        if rq is not None:                   # what the reconstruct stage had to do on this trial
+            print(f"reconstruct: {rq['n_frames_reconstructed']} of {rq['n_frames_attempted']} partly seen frames "
+                  f"placed ({rq['n_frames_dropped']} dropped), "
+                  + ", ".join(f"{k} {v['n_reconstructed']}" for k, v in rq["markers"].items()) + " samples")
         for m in methods:                       # what the uncertainty costs: with / without, same process
             if f"{m}-nounc" in results:
                 w_on, w_off = results[m][2], results[f"{m}-nounc"][2]

@@ -228,6 +228,7 @@ def _profile_steps(profile):
                                "--rounds", 1)], 20),
             Step("calibrate", [_py("calibrate.py", "--seeds", 1, "--calib-frames", 1, "--no-timing")], 8),
             Step("study", [_py("study.py", "--trials", "2,4", "--minutes", 0.2, "--base-s", 3)], 20),
+            Step("reconstruct", [_py("reconstruct.py", "--seeds", 1, "--duration", 10, "--moving", 1)], 6),
         ]
     if profile == "long":
         return [
@@ -301,6 +302,11 @@ def _profile_steps(profile):
              "reading the files alone, peak RSS and Python-held memory at both counts (200 ten-minute trials: "
              "README, run by hand)",
              (readme + "Study", "docs/study.md#Memory and time")),
+        Step("reconstruct", [_py("reconstruct.py")], 28,
+             "occluded tool markers over 8 seeds with long occlusions, then 8 with a moving trocar: frames with "
+             "joints with and without the stage (same run), error ratios to measured samples, coverage",
+             (readme + "Reconstruction of occluded tool markers",
+              "docs/equations.md#§g.5 Tool pose from partial views (the reconstruct stage)")),
     ]
 
 
@@ -809,6 +815,9 @@ def _figures():
         "study": (F("table", "wall and CPU s, percentile passes, peak RSS and Python-held memory of the study, "
                     "cold (CSV files parsed) and warm (its cache), against reading the trials' files alone",
                     r"^\| trials \| run", stop="end"),),
+        "reconstruct": (F("pooled", "pooled over the seeds: frames with joints without / with the stage, "
+                          "reconstructed over measured errors, 95 % coverage", r"^long occlusions|^pooled:|"
+                          r"^\s+phi1, phi2, s3 95 %", every=True),),
         "calibrate": (F("timing", "the wand refinement's time against the cube-only DLT (baseline) in one run",
                         r"^timing:"),
                       F("accuracy1", "3D RMS error ratios to the true cameras, 1 cube frame", r"^accuracy \("),

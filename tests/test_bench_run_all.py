@@ -294,8 +294,8 @@ def test_the_repository_documents_agree_with_the_steps(run_all):
 
 
 def test_full_profile_fits_the_time_budget(run_all):
-    """`make bench` is meant to take at most 25 minutes on an idle 2-core machine (the steps' estimates)."""
-    assert sum(s.estimate_s for s in run_all.profile_steps("full")) <= 25 * 60
+    """`make bench` is meant to take at most 30 minutes on an idle 2-core machine (the steps' estimates)."""
+    assert sum(s.estimate_s for s in run_all.profile_steps("full")) <= 30 * 60
     assert run_all.main(["--quick", "--list"]) == 0
 
 

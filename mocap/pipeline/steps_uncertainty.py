@@ -230,15 +230,19 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
     trocar_noise, out, weights = (None, {}, None) if estimate is None else _trocar_noise(state, idx, X_measured, C)
     jac = rcm.ik_jacobian(X, trocar_m=C, R_lab_rcm=R, tip_offset_m=state.cfg.tip_offset_m)
     cal_var, cal_trocar = _calibration_joint_covariance(state, idx, X, jac, u, weights)
+    cal_var = cal_var + _reconstructed_trocar_variance(state, idx, jac)
     if trocar_noise is not None:
         out.update({"trocar_cov_m2": trocar_noise + cal_trocar,
                     "trocar_sd_m": np.sqrt(np.diag(trocar_noise + cal_trocar))})
     du, ddu, _ = central_differences(u, rate_hz=state.rate_hz)
+    cross = _reconstructed_cross(state, idx, len(X))
     sd, full = {}, {}
     # rates: d/dt of the IK ≈ J(t) times the markers' rate, whose covariance the composite kernel gave
     for suffix, key, grad, values in (("", "position", -u, j["q"]), ("_s", "velocity", -du, j["dq"]),
                                       ("_s2", "acceleration", -ddu, j["ddq"])):
         cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_noise, s3_trocar_gradient=grad)
+        if cross is not None:
+            cov = cov + _cross_term(jac, cross[key])
         full[key] = cov[:, :3, :3]
         d = np.diagonal(cov, axis1=-2, axis2=-1) + (cal_var if key == "position" else 0.0)
         if key in ("position", "velocity"):                                # the metrics' SDs and noise bias
@@ -337,6 +341,99 @@ def _trocar_noise(state, idx, X_measured, C):
         weights
 
 
+def _reconstructed_sensitivity(state, idx, n_par, key="calibration_sensitivity"):
+    """(frames, positions in ``idx``, ∂X/∂ξ rows) of the reconstructed samples, or None."""
+    rec = state.reconstruction
+    got = None if rec is None else rec.get(key)
+    if got is None or got[2].shape[-1] != n_par:
+        return None
+    t, marker, rows = got
+    idx = np.asarray(idx, dtype=int)
+    lut = np.full(max(int(idx.max()), int(marker.max(initial=0))) + 1, -1)
+    lut[idx] = np.arange(len(idx))                         # marker index -> its column in idx
+    kk = lut[marker]
+    keep = kk >= 0
+    return t[keep], kk[keep], rows[keep]
+
+
+def _reconstructed_cross(state, idx, T):
+    """Pixel-noise covariance between the markers of reconstructed frames, after the filter.
+
+    A fitted pose moves its markers together, while the markers' own covariances
+    (``kinematics_cov``) are per marker: the off-diagonal blocks ``Σ_kl`` (k ≠ l, from the
+    pose fit) are carried through the same composite kernels, independent between frames,
+    ``Σ_j h_j² Σ_kl(t - j)`` (interior kernels: no segment-end rows). Returns a dict per
+    kernel of (T, K, K, 3, 3), or None.
+    """
+    from mocap.conditioning import composite_kernels
+
+    rec = state.reconstruction
+    got = None if rec is None else rec.get("pixel_cross_m2")
+    if got is None or not len(got[0]):
+        return None
+    frames, ridx, blocks = got
+    lut = np.full(max(int(np.max(idx)), int(np.max(ridx))) + 1, -1)
+    lut[np.asarray(ridx, dtype=int)] = np.arange(len(ridx))
+    pos = lut[np.asarray(idx, dtype=int)]                  # each rcm marker's place in the fit, -1: none
+    K = len(idx)
+    raw = np.zeros((len(frames), K, K, 3, 3))
+    for a in range(K):
+        for b in range(K):
+            if a != b and pos[a] >= 0 and pos[b] >= 0:
+                raw[:, a, b] = blocks[:, pos[a], pos[b]]
+    kernels = composite_kernels(rate_hz=state.rate_hz, sos=state.position_sos)
+    out = {}
+    for key in ("position", "velocity", "acceleration"):
+        out[key] = _convolve_sparse(frames, raw, np.asarray(kernels[key], dtype=float) ** 2, T)
+    return out
+
+
+def _convolve_sparse(frames, values, h2, T):
+    """``y_t = Σ_j h2_j x_(t - j + half)`` for x non-zero at the distinct ``frames`` only."""
+    half = len(h2) // 2
+    if len(frames) * len(h2) > 4 * T:                      # many frames: one FFT over the trial
+        from scipy.signal import fftconvolve
+
+        dense = np.zeros((T,) + values.shape[1:])
+        dense[frames] = values
+        flat = dense.reshape(T, -1)
+        return fftconvolve(flat, h2[:, None], mode="same", axes=0).reshape(dense.shape)
+    acc = np.zeros((T,) + values.shape[1:])
+    for tap, w in enumerate(h2):                           # few frames: one pass per kernel tap
+        t = frames + (tap - half)
+        ok = (t >= 0) & (t < T)
+        acc[t[ok]] += w * values[ok]
+    return acc
+
+
+def _cross_term(jac, cross):
+    """(T, 6, 6) ``Σ_(k≠l) J_k Σ_kl J_lᵀ`` for the cross-covariances (T, K, K, 3, 3)."""
+    T, K = cross.shape[:2]
+    Jk = np.nan_to_num(jac).reshape(T, 6, K, 3)
+    return np.einsum("tika,tklab,tjlb->tij", Jk, cross, Jk)
+
+
+def _reconstructed_trocar_variance(state, idx, jac):
+    """(T, 6) variance of (q, tip) from the trocar prior of the reconstructed samples' poses.
+
+    Like the calibration's, that error is common to neighbouring frames (equations.md §g.5),
+    so it is added after the low-pass, with its correlation between the frame's markers:
+    ``S_q = J ∂M/∂ε``.
+    """
+    T, K = jac.shape[0], jac.shape[2] // 3
+    got = _reconstructed_sensitivity(state, idx, 2, key="trocar_sensitivity")
+    var = np.zeros((T, 6))
+    if got is None or not len(got[0]):
+        return var
+    t, kk, rows = got
+    frames, inv = np.unique(t, return_inverse=True)
+    S = np.zeros((len(frames), K, 3, 2))
+    S[inv, kk] = rows
+    Sq = jac[frames] @ S.reshape(len(frames), 3 * K, 2)             # (n, 6, 2)
+    var[frames] = np.einsum("tie,tie->ti", Sq, Sq)
+    return var
+
+
 def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
     """The calibration's variance of (q, tip) per frame (T, 6) and covariance of the trocar (3, 3).
 
@@ -355,12 +452,14 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
         return cal, var * np.eye(3)
     model = m.calibration_model
     used = np.moveaxis(m.cameras_used[:, idx], -1, 0)      # (C, T, K)
-    # Filled samples were seen by no camera: give them every camera (the error field is smooth).
+    # Filled samples were seen by no camera: give them every camera (the error field is smooth);
+    # reconstructed ones then take the sensitivity their pose fit gave (equations.md §g.5).
     used = used | ~used.any(axis=0, keepdims=True)
     values, i0, i1, w1 = decimated_field(
         lambda P, U: calibration_sensitivity(model["dlt"], model["parameter_covariances"], P, U), X, used)
     field = (np.nan_to_num(values).astype(np.float32), i0, i1, w1.astype(np.float32))   # half the memory traffic
     n_par = values.shape[-1]
+    placed = _reconstructed_sensitivity(state, idx, n_par)
     a, BB, Finv = (None, None, None) if trocar_weights is None else trocar_weights
     var, s3_row, dC = np.empty((T, 6)), np.empty((T, n_par)), np.zeros((3, n_par))
     tip = np.empty((T, 3, n_par), dtype=np.float32)        # ∂tip/∂ξ, for the metrics' SDs
@@ -368,6 +467,9 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
         blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
         n = blk.stop - blk.start
         S = expand_field(*field, rows=slice(blk.start * K, blk.stop * K)).reshape(n, K, 3, n_par)
+        if placed is not None:                             # reconstructed samples: the pose fit's own
+            sel = (placed[0] >= blk.start) & (placed[0] < blk.stop)
+            S[placed[0][sel] - blk.start, placed[1][sel]] = placed[2][sel]
         Sq = jac[blk] @ S.reshape(n, 3 * K, n_par)         # (n, 6, P)
         var[blk] = np.einsum("tip,tip->ti", Sq, Sq)
         s3_row[blk] = Sq[:, 2]

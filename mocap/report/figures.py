@@ -6,7 +6,7 @@ import io
 
 import numpy as np
 
-from mocap.core.vocabulary import FILLED, MISSING, sd_column
+from mocap.core.vocabulary import FILLED, MISSING, RECONSTRUCTED, combine_status, sd_column
 
 from .data import (
     JOINTS,
@@ -33,6 +33,7 @@ COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#17becf", "#bc
 
 
 FILLED_COLOR = "#e6007e"
+RECONSTRUCTED_COLOR = "#00a087"   # samples placed from the tool's pose (the reconstruct stage)
 
 
 TIP_COLOR = "#222222"
@@ -261,6 +262,7 @@ def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude
     """
     missing = status == MISSING
     filled = status == FILLED
+    rebuilt = status == RECONSTRUCTED
     v = np.where(missing[..., None], np.nan, values)
     comps = [v[..., 0], v[..., 1], v[..., 2]]
     if magnitude:
@@ -276,11 +278,15 @@ def _series_figure(t, values, status, markers, *, labels, unit, title, magnitude
             f = _thin_marks(filled[:, m] & np.isfinite(comp[:, m]))
             if f.size:
                 ax.plot(t[f], comp[f, m], ls="none", marker="x", ms=3.5, mew=0.9, color=FILLED_COLOR)
+            f = _thin_marks(rebuilt[:, m] & np.isfinite(comp[:, m]))
+            if f.size:
+                ax.plot(t[f], comp[f, m], ls="none", marker="o", ms=3.0, mew=0.8, mfc="none",
+                        color=RECONSTRUCTED_COLOR)
             _shade(ax, t, missing[:, m], c)
         ax.set_ylabel(f"{lab} ({unit})")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time (s)")
-    rows = _legend(fig, markers, filled=filled.any(), missing=missing.any())
+    rows = _legend(fig, markers, filled=filled.any(), missing=missing.any(), reconstructed=rebuilt.any())
     fig.suptitle(title)
     _place(fig, top=0.4, bottom=0.5 + rows * LEGEND_ROW_IN)
     return fig
@@ -292,7 +298,7 @@ def _axes_legend(ax, **kwargs):
         ax.legend(**kwargs)
 
 
-def _legend(fig, markers, *, filled, missing, extra=()):
+def _legend(fig, markers, *, filled, missing, extra=(), reconstructed=False):
     """One legend below the axes: a line per marker, then the filled / missing keys.
     Returns its number of rows (the figure's bottom margin holds them)."""
     from matplotlib.lines import Line2D
@@ -304,6 +310,9 @@ def _legend(fig, markers, *, filled, missing, extra=()):
         handles.append(Line2D([], [], ls="none", label=f"and {len(markers) - len(shown)} more markers"))
     if filled:
         handles.append(Line2D([], [], ls="none", marker="x", ms=5, mew=1.2, color=FILLED_COLOR, label="filled"))
+    if reconstructed:
+        handles.append(Line2D([], [], ls="none", marker="o", ms=4, mew=1.0, mfc="none", color=RECONSTRUCTED_COLOR,
+                              label="reconstructed (tool pose)"))
     if missing:
         handles.append(Patch(color="0.5", alpha=0.3, lw=0, label="missing (shaded, marker colour)"))
     handles.extend(extra)
@@ -322,7 +331,7 @@ def _fig_position(o: _Outputs):
     fig = _series_figure(t, p, st, markers, labels=("x", "y", "z"), unit="m", magnitude=False, sd=sd,
                          title=f"Marker positions ({what}), calibration frame")
     cap = (f"Marker positions ({what}) against time, calibration frame. Crosses: gap-filled samples; "
-           "shaded: missing samples (gaps too long to fill), where the line is broken." + _BAND_NOTE)
+           "circles: samples reconstructed from the tool's pose and the trocar; shaded: missing samples (gaps too long to fill), where the line is broken." + _BAND_NOTE)
     return fig, cap + _count_caption(o)
 
 
@@ -368,7 +377,7 @@ def _fig_path3d(o: _Outputs):
     fig = _figure(8, 7)
     ax = fig.add_subplot(projection="3d")
     pts = []
-    filled_labelled = False
+    filled_labelled = rebuilt_labelled = False
     if src is not None:
         _, p, st, markers, what = src
         p = np.where((st == MISSING)[..., None], np.nan, p)
@@ -380,6 +389,12 @@ def _fig_path3d(o: _Outputs):
                 ax.scatter(p[f, m, 0], p[f, m, 1], p[f, m, 2], marker="x", s=12, color=FILLED_COLOR,
                            depthshade=False, label=None if filled_labelled else "filled")
                 filled_labelled = True
+            f = _thin_marks((st[:, m] == RECONSTRUCTED) & np.isfinite(p[:, m]).all(axis=-1))
+            if f.size:
+                ax.scatter(p[f, m, 0], p[f, m, 1], p[f, m, 2], marker="o", s=10, facecolors="none",
+                           edgecolors=RECONSTRUCTED_COLOR, depthshade=False,
+                           label=None if rebuilt_labelled else "reconstructed (tool pose)")
+                rebuilt_labelled = True
         pts.append(p.reshape(-1, 3))
     if tip is not None:
         tp, tst = tip
@@ -447,7 +462,7 @@ def _fig_joints(o: _Outputs):
             if col not in j.columns:
                 ax.text(0.5, 0.5, f"{col} not in joints.csv", transform=ax.transAxes, ha="center", va="center")
                 continue
-            status = st if r == 0 else np.maximum(st, dst)
+            status = st if r == 0 else combine_status(st, dst)
             y = np.where(status == MISSING, np.nan, j[col].to_numpy(float))
             ax.plot(*_thin(t, y), color=_color(c), lw=0.9)
             sd_col = sd_column(col)
@@ -457,6 +472,11 @@ def _fig_joints(o: _Outputs):
                 ax.plot(t[f], y[f], ls="none", marker="x", ms=3.5, mew=0.9, color=FILLED_COLOR,
                         label=None if "filled" in labelled else "filled")
                 labelled.add("filled")
+            f = _thin_marks((status == RECONSTRUCTED) & np.isfinite(y))
+            if f.size:
+                ax.plot(t[f], y[f], ls="none", marker="o", ms=3.0, mew=0.8, mfc="none", color=RECONSTRUCTED_COLOR,
+                        label=None if "reconstructed" in labelled else "reconstructed")
+                labelled.add("reconstructed")
             if (status == MISSING).any():
                 _shade(ax, t, status == MISSING, "0.5", label=None if "missing" in labelled else "missing (shaded)")
                 labelled.add("missing")
