@@ -242,7 +242,8 @@ def joint_uncertainty(state: TrialState, idx, X_measured, estimate) -> dict:
                                       ("_s2", "acceleration", -ddu, j["ddq"])):
         cov = rcm.joint_covariance(jac, covs[key][:, idx], trocar_covariance=trocar_noise, s3_trocar_gradient=grad)
         if cross is not None:
-            cov = cov + _cross_term(jac, cross[key])
+            rows, term = _cross_term(jac, cross[key])
+            cov[rows] += term
         full[key] = cov[:, :3, :3]
         d = np.diagonal(cov, axis1=-2, axis2=-1) + (cal_var if key == "position" else 0.0)
         if key in ("position", "velocity"):                                # the metrics' SDs and noise bias
@@ -407,10 +408,16 @@ def _convolve_sparse(frames, values, h2, T):
 
 
 def _cross_term(jac, cross):
-    """(T, 6, 6) ``Σ_(k≠l) J_k Σ_kl J_lᵀ`` for the cross-covariances (T, K, K, 3, 3)."""
+    """``Σ_(k≠l) J_k Σ_kl J_lᵀ`` for the cross-covariances (T, K, K, 3, 3): the frames where
+    they are non-zero (n,) and the term there (n, 6, 6), zero elsewhere.
+
+    Only the frames within a kernel's length of a reconstructed one carry a cross term
+    (a few hundred of 60,000 on a long trial): the einsum over the whole trial cost the rcm
+    stage about 1 s of CPU."""
     T, K = cross.shape[:2]
-    Jk = np.nan_to_num(jac).reshape(T, 6, K, 3)
-    return np.einsum("tika,tklab,tjlb->tij", Jk, cross, Jk)
+    rows = np.flatnonzero(cross.reshape(T, -1).any(axis=1))
+    Jk = np.nan_to_num(jac[rows]).reshape(len(rows), 6, K, 3)
+    return rows, np.einsum("tika,tklab,tjlb->tij", Jk, cross[rows], Jk)
 
 
 def _reconstructed_trocar_variance(state, idx, jac):
