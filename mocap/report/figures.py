@@ -595,8 +595,9 @@ def _fig_dynamics(o: _Outputs):
     tq = o.torques
     if tq is None:
         return None, "no torques.csv (this trial's pipeline has no dynamics stage)"
+    # the load columns: tau_<joint>_nm, f_<joint>_n (not the gravity-only ones, nor the _sd columns)
     joints = [c[4:-3] if c.startswith("tau_") else c[2:-2] for c in tq.columns
-              if (c.startswith("tau_") or c.startswith("f_")) and "_gravity" not in c]
+              if (c.startswith("tau_") or c.startswith("f_")) and "_gravity" not in c and "_sd_" not in c]
     if not joints:
         return None, "torques.csv has no joint columns"
     t = tq["time_s"].to_numpy(float)
@@ -610,6 +611,9 @@ def _fig_dynamics(o: _Outputs):
         unit = "N·m" if col.endswith("_nm") else "N"
         ax = axes[0, c]
         ax.plot(*_thin(t, tq[col]), color=_color(c), lw=0.9, label="full")
+        sd_col = col.replace("_nm", "_sd_nm") if col.endswith("_nm") else col[:-2] + "_sd_n"
+        _band(ax, t, tq[col].to_numpy(float), tq[sd_col].to_numpy(float) if sd_col in tq.columns else None,
+              _color(c))
         if grav in tq.columns:
             ax.plot(*_thin(t, tq[grav]), color="0.4", lw=0.8, ls="--", label="gravity only")
         if "bridged" in tq.columns:
@@ -626,6 +630,9 @@ def _fig_dynamics(o: _Outputs):
         for r, (qty, label) in enumerate((("voltage_v", "voltage (V)"), ("current_a", "current (A)")), start=1):
             ax = axes[r, c]
             ax.plot(*_thin(tm, mo[f"{j}_{qty}"]), color=_color(c), lw=0.8)
+            sd_col = f"{j}_{qty.replace('_', '_sd_')}"                  # phi1_voltage_sd_v, phi1_current_sd_a
+            _band(ax, tm, mo[f"{j}_{qty}"].to_numpy(float),
+                  mo[sd_col].to_numpy(float) if sd_col in mo.columns else None, _color(c))
             rating = (drives.get(j) or {}).get("voltage_rating_v") if qty == "voltage_v" else None
             if rating:
                 for sgn in (1, -1):
@@ -646,7 +653,8 @@ def _fig_dynamics(o: _Outputs):
                  "each motor's voltage and current; the dotted lines are the voltage rating and red shading "
                  "marks the samples where the PID output is clamped"
                  + (f" (samples clamped, {counts})" if counts else "") + "."
-                 + (f" Grey shading: {br[0]} frames bridged across gaps." if br and br[0] else ""))
+                 + (f" Grey shading: {br[0]} frames bridged across gaps." if br and br[0] else "")
+                 + (_BAND_NOTE if any("_sd_" in c for c in tq.columns) else ""))
 
 
 def _fig_sar(o: _Outputs):
