@@ -636,16 +636,23 @@ def _rows_of(joint_covariance, table, df):
         return None
     rows = np.searchsorted(table["frame"].to_numpy(), df["frame"].to_numpy())
     bridged = df["bridged"].to_numpy(bool)
-    cov = joint_covariance["cov"][rows]                 # fancy indexing: already a copy
-    cov[bridged] = np.nan
-    out = {**joint_covariance, "cov": cov}
+    if rows.size and rows[-1] - rows[0] == rows.size - 1:   # a run of rows (only the ends trimmed): views
+        rows = slice(int(rows[0]), int(rows[-1]) + 1)
+
+    def taken(x):
+        """x's kept rows, NaN on the bridged ones (a copy only where it must differ from x)."""
+        x = x[rows]
+        if bridged.any():
+            x = x.copy() if isinstance(rows, slice) else x
+            x[bridged] = np.nan                 # a bridged frame carries no propagated error
+        return x
+
+    out = {**joint_covariance, "cov": taken(joint_covariance["cov"])}
     if joint_covariance.get("systematic_q_sd") is not None:
         out["systematic_q_sd"] = joint_covariance["systematic_q_sd"][rows]
     if joint_covariance.get("noise") is not None:
         kernels, white = joint_covariance["noise"]
-        white = white[rows]
-        white[bridged] = np.nan                 # a bridged frame carries no propagated error
-        out["noise"] = (kernels, white)
+        out["noise"] = (kernels, taken(white))
     if joint_covariance.get("trocar") is not None:
         grads, tcov = joint_covariance["trocar"]
         out["trocar"] = (grads[:, rows], tcov)

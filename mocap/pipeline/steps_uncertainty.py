@@ -296,19 +296,24 @@ def joint_state_covariance(state: TrialState, full, cal_var, trocar_noise, s3_gr
     Sc = np.zeros((3, 3)) if trocar_noise is None else np.asarray(trocar_noise, dtype=float)
 
     def trocar_term(a, b):
-        out = np.zeros((T, 3, 3))
-        out[:, 2, 2] = np.einsum("ti,ij,tj->t", g[a], Sc, g[b])
-        return out
+        """(T,) the trocar's covariance between s3 of blocks a and b (its only non-zero entry)."""
+        return np.einsum("ti,ij,tj->t", g[a], Sc, g[b])
 
     keys = ("position", "velocity", "acceleration")
     for b, key in enumerate(keys):
         cov[:, 3 * b:3 * b + 3, 3 * b:3 * b + 3] = full[key]
-    cov[:, [0, 1, 2], [0, 1, 2]] += cal_var
-    a_noise = full["acceleration"] - trocar_term(2, 2)
-    qa = float(h0 @ h2) / float(h2 @ h2) * a_noise + trocar_term(0, 2)
-    for (b1, b2), block in (((0, 2), qa), ((0, 1), trocar_term(0, 1)), ((1, 2), trocar_term(1, 2))):
-        cov[:, 3 * b1:3 * b1 + 3, 3 * b2:3 * b2 + 3] = block
-        cov[:, 3 * b2:3 * b2 + 3, 3 * b1:3 * b1 + 3] = np.swapaxes(block, 1, 2)
+    for i in range(3):
+        cov[:, i, i] += cal_var[:, i]
+    # the trocar terms touch s3 alone: entries (2, 2) of the 3 x 3 blocks, written as such
+    # (no (T, 3, 3) arrays of zeros)
+    a_noise = full["acceleration"].copy()
+    a_noise[:, 2, 2] -= trocar_term(2, 2)
+    qa = float(h0 @ h2) / float(h2 @ h2) * a_noise
+    qa[:, 2, 2] += trocar_term(0, 2)
+    cov[:, 0:3, 6:9] = qa
+    cov[:, 6:9, 0:3] = np.swapaxes(qa, 1, 2)
+    for b1, b2 in ((0, 1), (1, 2)):
+        cov[:, 3 * b1 + 2, 3 * b2 + 2] = cov[:, 3 * b2 + 2, 3 * b1 + 2] = trocar_term(b1, b2)
     with np.errstate(invalid="ignore"):
         sys_sd = np.sqrt(np.maximum(np.asarray(cal_var, dtype=float), 0.0))
     return {"cov": cov, "systematic_q_sd": sys_sd, "columns": ("phi1_rad", "phi2_rad", "s3_m"),
