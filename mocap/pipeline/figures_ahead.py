@@ -329,10 +329,10 @@ def _outputs_for(names, state):
     outputs = _load(state.cfg.folder, state.cfg.out, preloaded, fields=fields, readable=state.read_from_out)
     outputs.quality = to_jsonable(quality)
     m = outputs.markers3d
-    if m is not None and outputs.kinematics is not None and hasattr(m, "covariance_m2"):
-        # The figures take the markers' SDs from the kinematics when there are any
-        # (report.figures._fig_position): the (T, M, 3, 3) covariances of the triangulation
-        # and of the calibration (17 MB on a 10-minute trial) need not travel.
+    if m is not None and hasattr(m, "covariance_m2") and ("position" not in names or outputs.kinematics is not None):
+        # Only the position figure reads the markers' SDs from markers3d, and only without
+        # kinematics (report.figures._fig_position): else the (T, M, 3, 3) covariances of the
+        # triangulation and of the calibration (17 MB on a 10-minute trial) need not travel.
         import dataclasses
 
         light = dataclasses.replace(m, covariance_m2=None, calibration_cov_m2=None)

@@ -18,6 +18,8 @@ Pure numerics: arrays in, arrays out.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from mocap.core.errors import MocapValueError
@@ -200,11 +202,23 @@ def kernel_correlation(x, kernels) -> np.ndarray:
     size = fft.next_fast_len(T + 2 * half, real=True)
     acc = 0.0
     for b, h in enumerate(hs):
-        hb = np.zeros(2 * half + 1)
-        hb[half - len(h) // 2:half + len(h) // 2 + 1] = h
-        # correlation = convolution with the reversed kernel; shift by half for lag 0
-        acc = acc + fft.rfft(x[:, b], size, axis=0) * fft.rfft(hb[::-1], size)[:, None]
+        acc = acc + fft.rfft(x[:, b], size, axis=0) * _reversed_kernel_spectrum(h.tobytes(), half, size)[:, None]
     return fft.irfft(acc, size, axis=0)[half:half + T]
+
+
+@functools.lru_cache(maxsize=16)
+def _reversed_kernel_spectrum(kernel: bytes, half: int, size: int) -> np.ndarray:
+    """rfft (size) of a centred kernel (float64 bytes) padded to ``2 half + 1`` taps and
+    reversed (correlation = convolution with the reversed kernel; shift by half for lag 0).
+    The same few kernels serve every figure of a trial: made once (read-only)."""
+    from scipy import fft
+
+    h = np.frombuffer(kernel, dtype=float)
+    hb = np.zeros(2 * half + 1)
+    hb[half - len(h) // 2:half + len(h) // 2 + 1] = h
+    spec = fft.rfft(hb[::-1], size)
+    spec.setflags(write=False)
+    return spec
 
 
 def diagonal_covariance(sd_q, sd_v, sd_a) -> np.ndarray:
