@@ -67,7 +67,8 @@ class WandOnlyResult:
     lengths_m : ndarray, shape (T,)
         Wand length triangulated per frame with the final cameras (NaN where not rebuilt or dropped).
     wand_score : float
-        ``100 × SD / mean`` of ``lengths_m`` over the kept frames (percent).
+        ``100 × SD / mean`` of ``lengths_m`` over the kept frames (percent; the sample SD,
+        N - 1, as easyWand's MATLAB ``std``).
     wand_score_predicted : float
         ``100 × predicted SD / L`` from the fitted pixel noise.
     length_bias_m : float
@@ -616,12 +617,13 @@ def wand_only_calibrate(wand_uv, image_size_px, length_m, *, camera_names=None, 
     ok = np.isfinite(lengths)
     if ok.sum() < 2:
         raise MocapValueError("the calibrated cameras rebuild fewer than two wand frames")
+    # easyWand's score: MATLAB's std, the sample SD (N - 1), over the mean.
     mean = float(np.mean(lengths[ok]))
-    sd = float(np.std(lengths[ok]))
+    sd = float(np.std(lengths[ok], ddof=1))
     all_X = cams.triangulate(np.where(usable[None, :, None, None], uv, np.nan)).points_m
     all_L = np.linalg.norm(all_X[:, 1] - all_X[:, 0], axis=-1)
     all_L = all_L[np.isfinite(all_L)]
-    score_all = float(100.0 * np.std(all_L) / np.mean(all_L))
+    score_all = float(100.0 * np.std(all_L, ddof=1) / np.mean(all_L))
     # Pixel noise for the prediction: the inliers' residual sum of squares over its degrees of
     # freedom (unbiased for Gaussian noise; the median-based sigma of the robust loss reads
     # a few percent low once thousands of frame parameters are fitted).

@@ -226,6 +226,7 @@ def read_wand_folder(folder) -> WandFolder:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             ax = np.nanmean(a.uv, axis=1) if len(a.markers) > 1 else a.uv[:, :, 0]
+        _check_axis_seen(ax_path, ax, by_columns=len(a.markers) > 1)
     else:
         ax_path = None
     return WandFolder(folder=folder, config_path=cfg_path, wand_path=wand_path, length_m=length,
@@ -233,6 +234,18 @@ def read_wand_folder(folder) -> WandFolder:
                       profile_path=prof_path, profiles=profiles, intrinsics=intr, axes=axes,
                       origin_m=np.asarray(origin, dtype=float), background_uv_px=bg, axis_uv_px=ax,
                       axis_path=ax_path, image_height_px=height)
+
+
+def _check_axis_seen(path, ax, *, by_columns):
+    """Every axis point (C, K, 2) needs two or more cameras to be rebuilt: else name it."""
+    n_seen = np.isfinite(ax).all(axis=-1).sum(axis=0)
+    for k in np.flatnonzero(n_seen < 2):
+        what = "the origin" if k == 0 else f"axis point {k}"
+        if by_columns:
+            raise InputFileError(path, f"{what} (pt{k + 1}) is seen by {int(n_seen[k])} camera(s), two or more "
+                                       "needed to rebuild it", field=f"pt{k + 1}_cam1_X")
+        raise InputFileError(path, f"{what} (pt1 of this row) is seen by {int(n_seen[k])} camera(s), two or more "
+                                   "needed to rebuild it", row=int(k) + 2)
 
 
 def _profiles(cfg_path, folder, name, cameras):

@@ -692,7 +692,9 @@ def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_o
             distortion_terms=distortion_terms, loss=loss, max_frames=max_frames,
             origin_m=wf.origin_m, distortion_test=distortion_test)
     except MocapValueError as exc:
-        raise InputFileError(wf.wand_path, str(exc)) from None
+        # the lab frame's points fail in their own file, not in the wand's
+        where = wf.axis_path if wf.axis_path is not None and str(exc).startswith("axis points") else wf.wand_path
+        raise InputFileError(where, str(exc)) from None
     output = Path(output) if output else Path(calib_dir) / "calibration.json"
     files = {"wand": wf.wand_path.name, "config": wf.config_path.name}
     if wf.axis_path is not None:

@@ -1,0 +1,61 @@
+"""Review of issue 25's wand-only calibration: the wand score's definition, and errors naming the right file."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from mocap.camera.wand_init import parse_axes, wand_only_calibrate
+from mocap.core.errors import InputFileError, MocapWarning
+from mocap.synth import make_session
+from mocap.synth.wand import make_wand_calibration, write_wand_calibration
+
+
+@pytest.fixture(scope="module")
+def small():
+    s = make_session(seed=4, duration_s=1.0)
+    w = make_wand_calibration(s.cameras, seed=4, n_frames=60)
+    return s, w
+
+
+def test_wand_score_is_easywands_sample_sd_over_mean(small):
+    """easyWand: ``std(wandLen)/mean(wandLen)*100`` with MATLAB's std, the sample SD (N - 1)."""
+    s, w = small
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapWarning)
+        r = wand_only_calibrate(w.uv_px, [w.image_size_px] * s.cameras.n_cameras, w.length_m,
+                                axis_uv=w.axis_uv_px.mean(axis=1), axes=parse_axes(w.axes), model="dlt",
+                                distortion_terms=())
+    L = r.lengths_m[np.isfinite(r.lengths_m)]
+    n = len(L)
+    sample_sd = np.sqrt(np.sum((L - L.sum() / n) ** 2) / (n - 1))
+    assert n >= 40
+    assert r.wand_score == pytest.approx(100.0 * sample_sd / L.mean(), rel=1e-12)
+    assert r.extra["length_sd_m"] == pytest.approx(sample_sd, rel=1e-12)
+    if not len(r.dropped_frames):
+        assert r.extra["wand_score_all_frames"] == pytest.approx(r.wand_score, rel=1e-12)
+
+
+def test_axis_point_seen_by_one_camera_names_the_axis_file(small, tmp_path):
+    from mocap.pipeline.steps_camera import wand_only_calibrate_folder
+
+    _, w = small
+    write_wand_calibration(w, tmp_path)
+    ax = tmp_path / "axis_xypts.csv"
+    lines = ax.read_text().splitlines()
+    header = lines[0].split(",")
+    keep = {"pt2_cam1_X", "pt2_cam1_Y"}                 # the +x point seen by camera 1 only
+    rows = []
+    for line in lines[1:]:
+        cells = line.split(",")
+        rows.append(",".join("NaN" if h.startswith("pt2_") and h not in keep else c for h, c in zip(header, cells)))
+    ax.write_text("\n".join([lines[0]] + rows) + "\n")
+    with pytest.raises(InputFileError) as exc:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MocapWarning)
+            wand_only_calibrate_folder(tmp_path, model="dlt", distortion_terms=())
+    msg = str(exc.value)
+    assert "axis_xypts.csv" in msg and "wand_xypts.csv" not in msg and "\n" not in msg
+    assert "pt2" in msg
