@@ -246,7 +246,9 @@ def calibrate(
                                               "by bundle adjustment (repeatable)."),
     model: str = typer.Option("dlt", "--model", help="With --wand: dlt (11 parameters) or brown (pinhole with "
                               "Brown-Conrady distortion)."),
-    wand_frames: int = typer.Option(400, "--wand-frames", help="With --wand: frames in the adjustment (well spread)."),
+    wand_frames: Optional[int] = typer.Option(None, "--wand-frames", help="With --wand or a wand-only folder: frames "
+                                              "in the adjustment (well spread), at least 20 [default: 400; 2000 on a "
+                                              "wand-only folder]."),
     distortion: str = typer.Option("k1", "--distortion-terms", help="With --model brown: coefficients to estimate, "
                                    "comma-separated from k1,k2,p1,p2,k3."),
     distortion_test: bool = typer.Option(True, "--distortion-test/--no-distortion-test", help="With --model brown: "
@@ -265,6 +267,8 @@ def calibrate(
     wand_only = not wand and object_file is None and points is None and is_wand_folder(calib_dir)
     if model != "dlt" and not wand and not wand_only:
         raise OptionError("--model brown needs --wand TRIAL_DIR (the cube alone cannot fix lens distortion)")
+    if wand_frames is not None and wand_frames < 20:
+        raise OptionError(f"--wand-frames: expected at least 20 frames in the adjustment, got {wand_frames}")
     terms = tuple(t.strip() for t in distortion.split(",") if t.strip())
     size = None
     if image_size is not None:
@@ -292,12 +296,12 @@ def calibrate(
             raise OptionError("--camera-profile on a wand-only folder: name the profile in its calib.toml "
                               "([cameras] camera_profile = \"FILE\"), where it starts the intrinsics")
         return _calibrate_wand_only(calib_dir, model=model, output=output, dltdv_out=dltdv_out,
-                                    max_frames=2000 if wand_frames == 400 else wand_frames,
+                                    max_frames=2000 if wand_frames is None else wand_frames,
                                     distortion_terms=terms, image_size_px=size, distortion_test=distortion_test)
     if wand:
         return _calibrate_with_wand(calib_dir, wand, model=model, object_path=object_file, points_path=points,
                                     output=output, method=method, leave_one_out=loo, image_height_px=image_height,
-                                    dltdv_out=dltdv_out, max_frames=wand_frames, refine=refine,
+                                    dltdv_out=dltdv_out, max_frames=400 if wand_frames is None else wand_frames, refine=refine,
                                     distortion_terms=terms, image_size_px=size, distortion_test=distortion_test)
     from mocap.pipeline.steps_camera import calibrate_folder
 

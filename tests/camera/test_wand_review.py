@@ -59,3 +59,34 @@ def test_axis_point_seen_by_one_camera_names_the_axis_file(small, tmp_path):
     msg = str(exc.value)
     assert "axis_xypts.csv" in msg and "wand_xypts.csv" not in msg and "\n" not in msg
     assert "pt2" in msg
+
+
+@pytest.fixture(scope="module")
+def folder500(tmp_path_factory):
+    s = make_session(seed=5, duration_s=1.0)
+    w = make_wand_calibration(s.cameras, seed=5, n_frames=450)
+    out = tmp_path_factory.mktemp("wand450")
+    write_wand_calibration(w, out)
+    return out
+
+
+def test_cli_wand_frames_given_is_used_on_a_wand_only_folder(folder500, tmp_path):
+    """--wand-frames 400 was taken for "not given" (the --wand default) and replaced by 2000."""
+    import json
+
+    from helpers import invoke
+
+    out = tmp_path / "calibration.json"
+    res = invoke(["calibrate", folder500, "--model", "dlt", "--wand-frames", 400, "--output", out])
+    assert res.exit_code == 0, res.output
+    w = json.loads(out.read_text())["wand_only"]
+    assert w["n_frames_usable"] > 400 and w["n_frames_adjusted"] == 400
+
+
+@pytest.mark.parametrize("n", [0, -5, 19])
+def test_cli_too_few_wand_frames_is_refused(folder500, tmp_path, n):
+    from helpers import invoke
+
+    res = invoke(["calibrate", folder500, "--model", "dlt", "--wand-frames", n, "--output", tmp_path / "c.json"])
+    assert res.exit_code == 2 and "--wand-frames" in res.output
+    assert not (tmp_path / "c.json").exists()
