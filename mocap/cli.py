@@ -292,6 +292,9 @@ def calibrate(
             raise OptionError(f"--distortion-terms: expected distinct names from {','.join(DISTORTION_NAMES)}, "
                               f"got {distortion!r}")
     if wand_only:
+        if image_height is not None:
+            raise OptionError("--image-height on a wand-only folder: say that its xypts files are lower-left in "
+                              "its calib.toml ([dltdv] image_height_px = H), which every file of the folder follows")
         if camera_profile is not None:
             raise OptionError("--camera-profile on a wand-only folder: name the profile in its calib.toml "
                               "([cameras] camera_profile = \"FILE\"), where it starts the intrinsics")

@@ -90,3 +90,13 @@ def test_cli_too_few_wand_frames_is_refused(folder500, tmp_path, n):
     res = invoke(["calibrate", folder500, "--model", "dlt", "--wand-frames", n, "--output", tmp_path / "c.json"])
     assert res.exit_code == 2 and "--wand-frames" in res.output
     assert not (tmp_path / "c.json").exists()
+
+
+def test_cli_image_height_on_a_wand_only_folder_is_not_silently_ignored(folder500, tmp_path):
+    """--image-height flips a cube folder's xypts; on a wand-only folder it was dropped without a word
+    (the pixels then read upper-left), so lower-left wand files calibrated mirrored."""
+    from helpers import invoke
+
+    res = invoke(["calibrate", folder500, "--model", "dlt", "--image-height", 1024, "--output", tmp_path / "c.json"])
+    assert res.exit_code == 2 and "image_height_px" in res.output and "calib.toml" in res.output
+    assert not (tmp_path / "c.json").exists()
