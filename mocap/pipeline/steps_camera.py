@@ -692,8 +692,12 @@ def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_o
             distortion_terms=distortion_terms, loss=loss, max_frames=max_frames,
             origin_m=wf.origin_m, distortion_test=distortion_test)
     except MocapValueError as exc:
-        # the lab frame's points fail in their own file, not in the wand's
-        where = wf.axis_path if wf.axis_path is not None and str(exc).startswith("axis points") else wf.wand_path
+        # the lab frame's points and the profile fail in their own files, not in the wand's
+        where = wf.wand_path
+        if wf.axis_path is not None and str(exc).startswith("axis points"):
+            where = wf.axis_path
+        elif wf.profile_path is not None and str(exc).startswith("the camera profile"):
+            where = wf.profile_path
         raise InputFileError(where, str(exc)) from None
     output = Path(output) if output else Path(calib_dir) / "calibration.json"
     files = {"wand": wf.wand_path.name, "config": wf.config_path.name}

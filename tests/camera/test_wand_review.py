@@ -100,3 +100,17 @@ def test_cli_image_height_on_a_wand_only_folder_is_not_silently_ignored(folder50
     res = invoke(["calibrate", folder500, "--model", "dlt", "--image-height", 1024, "--output", tmp_path / "c.json"])
     assert res.exit_code == 2 and "image_height_px" in res.output and "calib.toml" in res.output
     assert not (tmp_path / "c.json").exists()
+
+
+def test_dlt_with_a_distorting_profile_names_the_profile(small, tmp_path):
+    from mocap.pipeline.steps_camera import wand_only_calibrate_folder
+
+    _, w = small
+    write_wand_calibration(w, tmp_path)
+    lines = [f"{c} 1500 1280 1024 640 512 1 -0.1 0 0 0 0" for c in range(1, 5)]
+    (tmp_path / "lab_profile.txt").write_text("\n".join(lines) + "\n")
+    toml = (tmp_path / "calib.toml").read_text().replace("[cameras]", "[cameras]\ncamera_profile = \"lab_profile.txt\"")
+    (tmp_path / "calib.toml").write_text(toml)
+    with pytest.raises(InputFileError) as exc:
+        wand_only_calibrate_folder(tmp_path, model="dlt", distortion_terms=())
+    assert "lab_profile.txt" in str(exc.value) and "wand_xypts.csv" not in str(exc.value)
