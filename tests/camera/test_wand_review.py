@@ -114,3 +114,37 @@ def test_dlt_with_a_distorting_profile_names_the_profile(small, tmp_path):
     with pytest.raises(InputFileError) as exc:
         wand_only_calibrate_folder(tmp_path, model="dlt", distortion_terms=())
     assert "lab_profile.txt" in str(exc.value) and "wand_xypts.csv" not in str(exc.value)
+
+
+def test_wand_score_matches_a_monte_carlo_of_the_pixel_noise():
+    """The score's expected value without predicted_length_sd: the true ends projected by the true
+    cameras, re-noised (the generator's 0.5 px) 30 times, triangulated by the true cameras with the
+    generator's visibility; the SD of those lengths over the mean. 300 frames: the score's own
+    standard error is about 1/sqrt(2 * 300) = 4 %."""
+    s = make_session(seed=6, duration_s=1.0)
+    w = make_wand_calibration(s.cameras, seed=6, n_frames=300)
+    from mocap.camera.cameraset import CameraSet
+    from mocap.camera.distortion import BrownCamera
+
+    c = s.cameras
+    tc = CameraSet.from_models(c.names, [BrownCamera(c.K[i], [c.k1, c.k2, 0, 0, 0], c.R[i], c.t_m[i])
+                                         for i in range(c.n_cameras)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapWarning)
+        r = wand_only_calibrate(w.uv_px, [w.image_size_px] * c.n_cameras, w.length_m,
+                                axis_uv=w.axis_uv_px.mean(axis=1), axes=parse_axes(w.axes), model="dlt",
+                                distortion_terms=())
+    kept = np.isfinite(r.lengths_m)
+    clean = tc.project(w.ends_m[kept].reshape(-1, 3)).reshape(c.n_cameras, kept.sum(), 2, 2)
+    visible = np.isfinite(w.uv_px[:, kept])
+    rng = np.random.default_rng(0)
+    L = []
+    for _ in range(30):
+        uv = np.where(visible, clean + rng.normal(0.0, w.pixel_noise_px, clean.shape), np.nan)
+        X = tc.triangulate(uv).points_m
+        L.append(np.linalg.norm(X[:, 1] - X[:, 0], axis=-1))
+    L = np.concatenate(L)
+    L = L[np.isfinite(L)]
+    mc_score = 100.0 * np.std(L, ddof=1) / np.mean(L)
+    assert r.wand_score == pytest.approx(mc_score, rel=0.15)
+    assert r.wand_score_predicted == pytest.approx(mc_score, rel=0.10)
