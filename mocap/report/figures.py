@@ -595,8 +595,9 @@ def _fig_dynamics(o: _Outputs):
     tq = o.torques
     if tq is None:
         return None, "no torques.csv (this trial's pipeline has no dynamics stage)"
+    # the load columns (tau_<j>_nm, f_<j>_n), not their gravity-only or SD companions
     joints = [c[4:-3] if c.startswith("tau_") else c[2:-2] for c in tq.columns
-              if (c.startswith("tau_") or c.startswith("f_")) and "_gravity" not in c]
+              if (c.startswith("tau_") or c.startswith("f_")) and "_gravity" not in c and "_sd_" not in c]
     if not joints:
         return None, "torques.csv has no joint columns"
     t = tq["time_s"].to_numpy(float)
@@ -609,6 +610,9 @@ def _fig_dynamics(o: _Outputs):
         grav = col.replace("_nm", "_gravity_nm") if col.endswith("_nm") else col.replace("_n", "_gravity_n")
         unit = "N·m" if col.endswith("_nm") else "N"
         ax = axes[0, c]
+        sd_col = col.replace("_nm", "_sd_nm") if col.endswith("_nm") else col[:-2] + "_sd_n"
+        y = tq[col].to_numpy(float)
+        _band(ax, t, y, tq[sd_col].to_numpy(float) if sd_col in tq.columns else None, _color(c))
         ax.plot(*_thin(t, tq[col]), color=_color(c), lw=0.9, label="full")
         if grav in tq.columns:
             ax.plot(*_thin(t, tq[grav]), color="0.4", lw=0.8, ls="--", label="gravity only")

@@ -266,7 +266,12 @@ def test_up_to_date_and_force(copy_trial):
     assert run_trial(spec, trial).status == "ok"
     assert run_trial(spec, trial).status == "up-to-date"
     assert run_trial(spec, trial, force=True).status == "ok"
-    (trial / "trial.toml").write_text((trial / "trial.toml").read_text() + "\n# edited\n")
+    toml = (trial / "trial.toml").read_text()
+    # trial.toml counts by what it says: a comment changes no output, a setting does
+    (trial / "trial.toml").write_text(toml + "\n# edited\n")
+    assert run_trial(spec, trial).status == "up-to-date"
+    assert "max_gap_s = 0.2" in toml
+    (trial / "trial.toml").write_text(toml.replace("max_gap_s = 0.2", "max_gap_s = 0.15", 1))
     assert run_trial(spec, trial).status == "ok"
 
 
