@@ -436,7 +436,7 @@ def triangulate(
                                   ["out/markers3d.csv", "out/triangulation.json"], section="triangulation",
                                   summary=summary)
     T, M = markers.points_m.shape[:2]
-    print(f"{T} frames x {M} markers, {summary['reconstructed_share'] * 100:.1f} % of samples reconstructed")
+    print(f"{T} frames x {M} markers, {summary['reconstructed_share'] * 100:.1f} % of samples triangulated")
     cal = summary.get("calibration_quality", {})
     if cal.get("reconstruction_rms_m") is not None:
         loo = cal.get("leave_one_out_rms_m")
@@ -448,7 +448,7 @@ def triangulate(
         print(f"  {name}: {rms} over {c['n_used']} observations{rej}")
     for name, m in summary["markers"].items():
         med = "-" if m["median_residual_px"] is None else f"{m['median_residual_px']:.3f} px median residual"
-        print(f"  {name}: {m['reconstructed_share'] * 100:.1f} % reconstructed, {med}")
+        print(f"  {name}: {m['reconstructed_share'] * 100:.1f} % triangulated, {med}")
     print(f"wrote {Path(trial_dir) / 'out' / 'markers3d.csv'}")
     if recorded:
         print(f"updated {recorded} (outputs changed after the pipeline run: the next `mocap run` runs this trial again)")
@@ -655,6 +655,8 @@ def _write_batch_table(path, results):
     for r in results:
         row = {"trial": r.trial, "status": r.status, "verdict": r.verdict, "n_warnings": r.n_warnings,
                "reason": r.first_reason, **r.figures}
+        if "triangulated_%" in row:         # the column's round-1 name, kept for scripts that read it
+            row["reconstructed_%"] = row["triangulated_%"]
         m = Path(r.trial) / "out" / "metrics.json"
         if m.is_file():
             try:

@@ -90,7 +90,7 @@ def test_calibrate_and_triangulate(lab):
     np.testing.assert_allclose(coefs.T, [c["dlt"] for c in cal["cameras"]], rtol=1e-10)
 
     r = _ok(["triangulate", lab["trial"]])
-    assert "reconstructed" in r.stdout
+    assert "triangulated" in r.stdout
     out = pd.read_csv(lab["trial"] / "out" / "markers3d.csv")
     assert list(out.columns) == ["frame", "time_s", "marker", "x_m", "y_m", "z_m", "residual_px", "n_cameras",
                                  "x_sd_m", "y_sd_m", "z_sd_m"]    # the pipeline stage's file (docs/formats.md)

@@ -247,7 +247,7 @@ def key_figures(quality: dict) -> dict:
     fig = {}
     tri = quality.get("triangulation", {})
     if "reconstructed_share" in tri:
-        fig["reconstructed_%"] = 100 * tri["reconstructed_share"]
+        fig["triangulated_%"] = 100 * tri["reconstructed_share"]
     gaps = quality.get("gaps", {}).get("markers", {})
     if gaps:
         fig["filled_%"] = 100 * max(g["filled_share"] for g in gaps.values())

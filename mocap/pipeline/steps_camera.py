@@ -643,10 +643,10 @@ def step_triangulate(state: TrialState, *, weighting="depth", reject_outliers=Fa
     state.outputs += [cfg.out / "markers3d.csv", cfg.out / "triangulation.json"]
     never = [n for n, v in summary["markers"].items() if v["reconstructed_share"] == 0]
     if never:
-        warnings.warn(f"marker(s) {', '.join(never)} never reconstructed (every frame seen by two or more cameras "
+        warnings.warn(f"marker(s) {', '.join(never)} never triangulated (every frame seen by two or more cameras "
                       "was rejected)", MocapWarning, stacklevel=2)
     elif summary["reconstructed_share"] < 0.5:
-        warnings.warn(f"only {100 * summary['reconstructed_share']:.0f} % of the samples were reconstructed",
+        warnings.warn(f"only {100 * summary['reconstructed_share']:.0f} % of the samples were triangulated",
                       MocapWarning, stacklevel=2)
     cal = {"file": str(cfg.calibration), **summary.pop("calibration_quality", {})}
     state.quality["calibration"] = cal

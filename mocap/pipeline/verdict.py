@@ -139,12 +139,12 @@ def _reconstruction_rules(q) -> list:
     tri = _d(q.get("triangulation"))
     share = tri.get("reconstructed_share")
     if _num(share) and share < MIN_RECONSTRUCTED_SHARE:
-        reasons.append(f"only {100 * share:.1f} % of the samples reconstructed (< {100 * MIN_RECONSTRUCTED_SHARE:.0f} %)")
+        reasons.append(f"only {100 * share:.1f} % of the samples triangulated (< {100 * MIN_RECONSTRUCTED_SHARE:.0f} %)")
     else:       # one marker nearly empty is as bad for the tool (its shaft needs both)
         for m, rec in _d(tri.get("markers")).items():
             s = _d(rec).get("reconstructed_share")
             if _num(s) and s < MIN_RECONSTRUCTED_SHARE:
-                reasons.append(f"marker {m}: only {100 * s:.1f} % of its frames reconstructed "
+                reasons.append(f"marker {m}: only {100 * s:.1f} % of its frames triangulated "
                                f"(< {100 * MIN_RECONSTRUCTED_SHARE:.0f} %)")
     gross = _d(tri.get("gross_errors"))
     n = gross.get("n_dropped")
@@ -226,7 +226,7 @@ def trial_verdict(quality: dict) -> tuple:
     >>> trial_verdict({"triangulation": {"reconstructed_share": 0.97}})
     ('ok', [])
     >>> trial_verdict({"triangulation": {"reconstructed_share": 0.1}})[1]
-    ['only 10.0 % of the samples reconstructed (< 50 %)']
+    ['only 10.0 % of the samples triangulated (< 50 %)']
     """
     q = _d(quality)
     reasons = _camera_rules(q) + _reconstruction_rules(q) + _tool_rules(q) + _dynamics_rules(q)

@@ -129,7 +129,7 @@ def _section_calibration(o: _Outputs) -> str:
     parts.append(_kv([
         ("control points rebuilt, RMS (mm)", _f(cal.get("reconstruction_rms_m"), 2, 1e3)),
         ("leave-one-out, RMS (mm)", _f(cal.get("leave_one_out_rms_m"), 2, 1e3)),
-        ("samples reconstructed (%)", _f(tri.get("reconstructed_share"), 1, 100.0)),
+        ("samples triangulated (%)", _f(tri.get("reconstructed_share"), 1, 100.0)),
         ("triangulation weighting", str(opts.get("weighting", "–"))),
         ("outlier rejection", _f(opts.get("reject_outliers")) + (
             f", threshold {_f(opts.get('outlier_threshold_px'), 2)} px" if _num(opts.get("outlier_threshold_px"))
@@ -159,7 +159,7 @@ def _section_markers(o: _Outputs) -> str:
                      _f(g.get("n_gaps")), _f(g.get("n_gaps_filled")), _f(g.get("longest_gap_s"), 2)))
     total = [sum(_d(counts.get(n)).get(k, 0) for n in names) for k in ("filled", "missing")]
     what = "kinematics.csv" if o.kinematics is not None else "markers3d.csv"
-    heads = ["marker", "reconstructed (%)", "median residual (px)", "filled samples", "filled (%)",
+    heads = ["marker", "triangulated (%)", "median residual (px)", "filled samples", "filled (%)",
              "missing samples", "missing (%)", "gaps", "gaps filled", "longest gap (s)"]
     n_pose = sum(_d(counts.get(n)).get("reconstructed", 0) for n in names)
     pose = ""
@@ -168,7 +168,7 @@ def _section_markers(o: _Outputs) -> str:
         rows = [r[:3] + (_f(_d(counts.get(r[0])).get("reconstructed")),) + r[3:] for r in rows]
         pose = (f" <span id='n-pose'>{n_pose}</span> samples were placed from the tool's pose and the trocar "
                 "(status reconstructed).")
-    return ("<section id='markers'><h2>Markers: reconstruction and gaps</h2>"
+    return ("<section id='markers'><h2>Markers: triangulation, reconstruction and gaps</h2>"
             f"<p>Sample counts by status in {what}, the samples the figures draw: <span id='n-filled'>{total[0]}"
             f"</span> filled and <span id='n-missing'>{total[1]}</span> missing in all.{pose} Gaps are those of "
             "the 3D input before filling.</p>"

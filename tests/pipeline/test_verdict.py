@@ -289,7 +289,7 @@ def test_a_nearly_empty_reconstruction(session, tmp_path):
     q = _run(trial, tmp_path, "triangulate")
     _figures(q)
     assert q["triangulation"]["reconstructed_share"] < 0.35
-    assert _has(q["verdict_reasons"], "of the samples reconstructed"), q["verdict_reasons"]
+    assert _has(q["verdict_reasons"], "of the samples triangulated"), q["verdict_reasons"]
 
 
 def test_one_nearly_empty_marker(session, tmp_path):
@@ -301,7 +301,7 @@ def test_one_nearly_empty_marker(session, tmp_path):
     _write_points2d(trial, X, keep={c: seen for c in ("cam2", "cam3", "cam4")})
     q = _run(trial, tmp_path, "triangulate")
     assert q["triangulation"]["reconstructed_share"] > 0.5
-    assert _has(q["verdict_reasons"], "marker T2", "reconstructed"), q["verdict_reasons"]
+    assert _has(q["verdict_reasons"], "marker T2", "triangulated"), q["verdict_reasons"]
 
 
 def test_ratings_exceeded(session, tmp_path):
@@ -337,6 +337,9 @@ def test_strict_exits_3_on_a_doubtful_trial_and_the_tables_say_why(session, tmp_
     assert row["verdict"] == "doubtful"
     assert row["reason"] == q["verdict_reasons"][0]
     assert int(row["n_warnings"]) == len(q["warnings"]) > 0
+    # the triangulated share under its name and, for old scripts, its round-1 name
+    share = 100 * q["triangulation"]["reconstructed_share"]
+    assert float(row["triangulated_%"]) == float(row["reconstructed_%"]) == pytest.approx(share, rel=1e-5)
     page = (trial / "out" / "report" / "report.html").read_text()
     body = page.split("<body>", 1)[1]
     assert body.startswith("<div id='verdict' class='verdict verdict-doubtful'><p>Verdict: <b>doubtful</b>")

@@ -62,7 +62,7 @@ def test_nearly_empty_reconstruction_and_marker():
     assert trial_verdict({"triangulation": {"reconstructed_share": 0.49}})[0] == "doubtful"
     q = {"triangulation": {"reconstructed_share": 0.6, "markers": {"T1": {"reconstructed_share": 0.9},
                                                                      "T2": {"reconstructed_share": 0.3}}}}
-    assert trial_verdict(q)[1] == ["marker T2: only 30.0 % of its frames reconstructed (< 50 %)"]
+    assert trial_verdict(q)[1] == ["marker T2: only 30.0 % of its frames triangulated (< 50 %)"]
 
 
 def test_shaft_and_trocar_against_their_prediction():

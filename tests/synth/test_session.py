@@ -76,7 +76,7 @@ def test_synth_calibrate_triangulate_commands(tmp_path):
     assert runner.invoke(app, ["calibrate", str(root / "calib")]).exit_code == 0
     r = runner.invoke(app, ["triangulate", str(root / "trial_01")])
     assert r.exit_code == 0, r.stderr
-    assert "mm" in r.stdout and "% of samples reconstructed" in r.stdout
+    assert "mm" in r.stdout and "% of samples triangulated" in r.stdout
     # A second synth into the same folder refuses to overwrite.
     r = runner.invoke(app, ["synth", str(root)])
     assert r.exit_code == 2 and "not empty" in r.stderr.lower() or "exists" in r.stderr.lower()
