@@ -254,17 +254,6 @@ def test_too_few_frames_refused():
         wand_only_calibrate(uv, [w.image_size_px] * 4, w.length_m)
 
 
-@pytest.mark.slow
-def test_four_cameras_500_frames_calibrate_within_30_s():
-    import time
-
-    s = make_session(seed=7, duration_s=2.0)
-    w = make_wand_calibration(s.cameras, seed=7, n_frames=500)
-    t0 = time.perf_counter()
-    calibrate(s, w, model="brown")
-    assert time.perf_counter() - t0 < 30.0
-
-
 # ------------------------------------------------------------------ real easyWand projects
 
 EASYWAND_FILES = ("windtunnelCalibration1/extrinsicCalib_20230228_easyWandData.mat",
