@@ -5,8 +5,8 @@ A profile is a text file with one line per camera and twelve numbers on each lin
     cam  f  width  height  ppx  ppy  AR  k1  k2  t1  t2  k3
 
 ``cam`` is the camera's number (1, 2, ...), ``f`` the focal length in pixels, ``width``
-and ``height`` the image size in pixels, ``ppx, ppy`` the principal point in pixels
-(upper-left origin, as the images are), ``AR`` the pixel aspect ratio (``fy = AR · f``;
+and ``height`` the image size in pixels, ``ppx, ppy`` the principal point in pixels,
+``AR`` the pixel aspect ratio (``fy = AR · f``;
 1 for square pixels), ``k1 k2 k3`` the radial and ``t1 t2`` the tangential distortion
 coefficients in normalised image coordinates. ``k1 k2 t1 t2 k3`` is OpenCV's
 ``distCoeffs`` order (``t1, t2`` = OpenCV's ``p1, p2``), so :meth:`CameraProfile.camera_matrix`
@@ -16,6 +16,11 @@ easyWand and DLTdv8 write and read this layout; Argus's pinhole profiles are the
 twelve columns (Argus also has omnidirectional profiles, with more columns, which are not
 read here). Numbers are separated by spaces, tabs or commas; blank lines and lines
 starting with ``#`` are skipped.
+
+A profile is in the pixel origin of the points it comes with: DLTdv7 and easyWand work
+in lower-left pixels, for the points and the profile alike, DLTdv8 in upper-left ones.
+Where the points are lower-left (``[dltdv] image_height_px``) and flipped to mocap's
+upper-left origin, the profile is flipped with them (:meth:`CameraProfile.flipped`).
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ class CameraProfile:
     width_px, height_px : float
         Image size, pixels.
     ppx_px, ppy_px : float
-        Principal point, pixels (upper-left origin).
+        Principal point, pixels (in the pixel origin of the points the profile is used with).
     aspect_ratio : float
         ``fy / fx``.
     k1, k2, t1, t2, k3 : float
@@ -83,6 +88,22 @@ class CameraProfile:
     def image_size_px(self) -> tuple:
         """``(width, height)``, pixels."""
         return (self.width_px, self.height_px)
+
+    def flipped(self, image_height_px: float) -> "CameraProfile":
+        """This profile in the other vertical pixel origin (lower-left <-> upper-left).
+
+        The same flip as the points' ``v -> H - v``: ``ppy -> H - ppy``, and ``t1 -> -t1``
+        (the tangential term ``2 t1 x y`` in x changes sign with y, and ``t1 (r² + 2y²)``
+        in y must follow y). Focal length, aspect ratio, ``k1 k2 k3`` and ``t2`` are unchanged.
+
+        Parameters
+        ----------
+        image_height_px : float
+            ``H``, pixels (``[dltdv] image_height_px``).
+        """
+        from dataclasses import replace
+
+        return replace(self, ppy_px=float(image_height_px) - self.ppy_px, t1=-self.t1)
 
     def values(self) -> tuple:
         """The twelve numbers of the profile line, in :data:`PROFILE_FIELDS` order."""

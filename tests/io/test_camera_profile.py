@@ -99,3 +99,43 @@ def test_empty_and_comment_only(tmp_path):
     with pytest.raises(InputFileError, match="no camera"):
         read_camera_profile(p)
     assert len(PROFILE_FIELDS) == 12
+
+
+def _distort_px(uv, f, ar, ppx, ppy, k1, k2, t1, t2, k3):
+    """The Brown/OpenCV lens written out here (independent of mocap.camera.distortion): ideal pixels
+    (N, 2) -> distorted pixels; t1 multiplies 2xy in x, t2 2xy in y."""
+    x, y = (uv[:, 0] - ppx) / f, (uv[:, 1] - ppy) / (ar * f)
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
+    xd = x * radial + 2 * t1 * x * y + t2 * (r2 + 2 * x * x)
+    yd = y * radial + t1 * (r2 + 2 * y * y) + 2 * t2 * x * y
+    return np.column_stack([f * xd + ppx, ar * f * yd + ppy])
+
+
+def test_flipped_profile_distorts_flipped_points_as_the_profile_does_before_the_flip():
+    """A profile in lower-left pixels, flipped with its points (v -> H - v): the flipped profile applied
+    to the flipped ideal points gives the flipped distorted points (ppy -> H - ppy, t1 -> -t1)."""
+    H = 1080.0
+    lower_left = CameraProfile(1, 1600.0, 1920, 1080, 970.0, 520.0, 1.01, -0.22, 0.09, 0.004, -0.003, -0.01)
+    up = lower_left.flipped(H)
+    assert (up.ppy_px, up.t1, up.t2, up.ppx_px, up.k1) == (H - 520.0, -0.004, -0.003, 970.0, -0.22)
+    uv = np.random.default_rng(3).uniform([0, 0], [1920, 1080], (400, 2))
+    p = lower_left
+    d_ll = _distort_px(uv, p.focal_px, p.aspect_ratio, p.ppx_px, p.ppy_px, p.k1, p.k2, p.t1, p.t2, p.k3)
+
+    def flip(a):
+        return np.column_stack([a[:, 0], H - a[:, 1]])
+
+    d_up = _distort_px(flip(uv), up.focal_px, up.aspect_ratio, up.ppx_px, up.ppy_px, up.k1, up.k2, up.t1, up.t2,
+                       up.k3)
+    np.testing.assert_allclose(d_up, flip(d_ll), atol=1e-9)
+    # the tangential terms are large enough here that the unflipped t1 would miss by pixels
+    wrong = _distort_px(flip(uv), up.focal_px, up.aspect_ratio, up.ppx_px, up.ppy_px, up.k1, up.k2, -up.t1, up.t2,
+                        up.k3)
+    assert np.abs(wrong - flip(d_ll)).max() > 1.0
+    # mocap's own lens model agrees: undistorting the flipped distorted points gives the flipped ideal ones
+    from mocap.camera.distortion import ProfileLens
+
+    np.testing.assert_allclose(ProfileLens(up.camera_matrix(), up.distortion()).undistort_pixels(d_up), flip(uv),
+                               atol=1e-6)
+    assert up.flipped(H) == lower_left                          # the flip undoes itself
