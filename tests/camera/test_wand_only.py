@@ -319,14 +319,51 @@ def easywand_project(path):
     return uv, bg, ax, profile, sizes, float(d.wandLen), float(d.wandScore)
 
 
-@pytest.mark.parametrize("rel", EASYWAND_FILES)
-def test_real_easywand_project_wand_score_within_5_percent_of_easywands(rel, tmp_path):
-    path = _easywand_file(rel, tmp_path)
-    uv, bg, ax, profile, sizes, length, score = easywand_project(path)
+def easywand_folder(path, folder, *, intrinsics):
+    """The project as a lab brings it to mocap: its xypts files and profile as easyWand has them
+    (lower-left pixels, for the points and the profile alike), ``[dltdv] image_height_px``."""
+    import scipy.io as sio
+
+    d = sio.loadmat(path, squeeze_me=True, struct_as_record=False)["easyWandData"]
+    C = int(d.nCams)
+    H = d.imageHeight.astype(float)
+    assert np.all(H == H[0])                  # one image_height_px for the folder
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def xypts(name, a, n_pts):
+        head = ",".join(f"pt{p + 1}_cam{c + 1}_{ax}" for p in range(n_pts) for c in range(C) for ax in "XY")
+        np.savetxt(folder / name, np.asarray(a, dtype=float).reshape(len(a), -1), delimiter=",", header=head,
+                   comments="", fmt="%.17g")
+
+    xypts("wand_xypts.csv", d.wandPts, 2)
+    xypts("background_xypts.csv", d.backgroundPts, 1)
+    xypts("axis_xypts.csv", d.axisPts, 1)
+    pp = d.principalPoints.astype(float).reshape(-1, 2)
+    nl = np.asarray(d.nlin, dtype=float).reshape(-1, 5)
+    f0 = d.estFocalLengths.astype(float)
+    (folder / "profile.txt").write_text("".join(
+        f"{c + 1} {float(f0[c])!r} {int(d.imageWidth[c])} {int(H[c])} {float(pp[c, 0])!r} {float(pp[c, 1])!r} 1 "
+        + " ".join(repr(float(v)) for v in nl[c]) + "\n" for c in range(C)))
+    (folder / "calib.toml").write_text(
+        f"[wand]\nlength_m = {float(d.wandLen)!r}\n[cameras]\ncamera_profile = \"profile.txt\"\n"
+        f"intrinsics = \"{intrinsics}\"\n[frame]\naxes = \"origin,+z\"\n[dltdv]\nimage_height_px = {float(H[0])!r}\n")
+    return folder
+
+
+def wand_only_folder(folder):
+    from mocap.pipeline.steps_camera import wand_only_calibrate_folder
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MocapWarning)
-        r = wand_only_calibrate(uv, sizes, length, background_uv=bg, axis_uv=ax, axes=("+z",), profile=profile,
-                                intrinsics="refine", model="brown", distortion_terms=())
+        return wand_only_calibrate_folder(folder, model="brown", distortion_terms=())[0]
+
+
+@pytest.mark.parametrize("rel", EASYWAND_FILES)
+def test_real_easywand_project_wand_score_within_5_percent_of_easywands(rel, tmp_path):
+    """The folder as easyWand has it (lower-left points and profile), through mocap's folder path."""
+    path = _easywand_file(rel, tmp_path)
+    *_, length, score = easywand_project(path)
+    r = wand_only_folder(easywand_folder(path, tmp_path / "calib", intrinsics="refine"))
     assert r.wand_score <= 1.05 * score
     # Not a degenerate fit: the wand's mean length is its given length within 1 %, the residuals a
     # few pixels at most (easyWand's own DLT residuals are 1.1-2.2 px on these projects).
@@ -334,6 +371,23 @@ def test_real_easywand_project_wand_score_within_5_percent_of_easywands(rel, tmp
     assert np.all(r.rms_px < 3.0)
     # Over every frame, the dropped ones included, still no worse than 1.25 x easyWand's.
     assert r.extra["wand_score_all_frames"] <= 1.25 * score
+
+
+@pytest.mark.parametrize("rel", EASYWAND_FILES)
+def test_real_easywand_profile_flipped_with_lower_left_points(rel, tmp_path):
+    """Intrinsics held at the profile, the score tells whether the principal point is where the lens
+    has it: the folder path (profile as-is, [dltdv] image_height_px) scores as the profile flipped to
+    upper-left in this test (easywand_project: ``H - ppy``, ``-t1``) does. Measured: 0.636 / 0.353,
+    against 0.772 / 0.685 with the profile left unflipped (easyWand's own: 0.558 / 0.245)."""
+    path = _easywand_file(rel, tmp_path)
+    uv, bg, ax, profile, sizes, length, score = easywand_project(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapWarning)
+        want = wand_only_calibrate(uv, sizes, length, background_uv=bg, axis_uv=ax, axes=("+z",), profile=profile,
+                                   intrinsics="fixed", model="brown", distortion_terms=())
+    r = wand_only_folder(easywand_folder(path, tmp_path / "calib", intrinsics="fixed"))
+    assert r.wand_score == pytest.approx(want.wand_score, rel=1e-6)
+    np.testing.assert_allclose(r.rms_px, want.rms_px, rtol=1e-6)
 
 
 # ------------------------------------------------------------------ the folder, end to end
