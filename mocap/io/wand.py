@@ -52,7 +52,9 @@ class WandFolder:
         One per camera.
     profile_path : Path or None
     profiles : tuple of mocap.io.camera_profile.CameraProfile or None
-        The lab's camera profile, one per camera (upper-left pixels, as the images are).
+        The lab's camera profile, one per camera, in mocap's upper-left pixels like ``uv_px``: the
+        file is in the pixel origin of the folder's points, so with ``[dltdv] image_height_px`` it
+        is flipped with them (:meth:`CameraProfile.flipped`).
     intrinsics : str
     axes : str or None
         ``[frame] axes`` text.
@@ -183,6 +185,9 @@ def read_wand_folder(folder) -> WandFolder:
     if intr not in INTRINSICS:
         raise InputFileError(cfg_path, f"expected 'refine' or 'fixed', got {intr!r}", field="cameras.intrinsics")
     prof_path, profiles = _profiles(cfg_path, folder, cams_t.get("camera_profile"), obs.cameras)
+    if profiles is not None and height is not None:
+        # easyWand / DLTdv7 folders are lower-left for the points and the profile alike
+        profiles = tuple(p.flipped(height) for p in profiles)
     if profiles is None and intr == "fixed":
         raise InputFileError(cfg_path, "intrinsics = \"fixed\" needs [cameras] camera_profile (the intrinsics to "
                                        "hold)", field="cameras.intrinsics")

@@ -683,8 +683,7 @@ def wand_only_calibrate_folder(calib_dir, *, model="brown", output=None, dltdv_o
         if wf.axis_uv_px is not None and wf.axis_uv_px.shape[1] != len(axes) + 1:
             raise InputFileError(wf.axis_path, f"{wf.axis_uv_px.shape[1]} axis points for axes {wf.axes!r} "
                                                f"({len(axes) + 1} expected: the origin first)")
-    # The profile is in the images' upper-left pixels (docs/formats.md, camera profiles), as the
-    # observations are after the [dltdv] image_height_px conversion: no flip here.
+    # read_wand_folder flipped the profile with the points ([dltdv] image_height_px): both upper-left here.
     profile = None if wf.profiles is None else [(p.camera_matrix(), p.distortion()) for p in wf.profiles]
     try:
         result = wand_only_calibrate(

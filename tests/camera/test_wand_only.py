@@ -490,7 +490,7 @@ def test_reader_averages_axis_frames_and_flips_lower_left_pixels(tmp_path):
     assert not is_wand_folder(folder)
 
 
-def test_folder_profile_read_by_camera_profile_gives_sizes_and_is_not_flipped(tmp_path):
+def test_folder_profile_read_by_camera_profile_gives_sizes_and_is_flipped_with_lower_left_points(tmp_path):
     from mocap.core.errors import InputFileError
     from mocap.io.wand import read_wand_folder
 
@@ -502,11 +502,12 @@ def test_folder_profile_read_by_camera_profile_gives_sizes_and_is_not_flipped(tm
     assert wf.image_size_px == [(1280, 1024)] * 4 and len(wf.profiles) == 4
     K = wf.profiles[1].camera_matrix()
     assert K[0, 0] == 1720 and K[0, 2] == 642 and K[1, 2] == 510
-    # Lower-left xypts: the pixels are flipped, the profile (upper-left, as the images are) is not.
+    # Lower-left xypts: the profile is in the points' origin, so it is flipped with them.
     (folder / "calib.toml").write_text("[wand]\nlength_m = 0.5\n[cameras]\ncamera_profile = \"lab.txt\"\n"
                                        "[frame]\naxes = \"origin,+x,+y\"\n[dltdv]\nimage_height_px = 1024\n")
     flipped = read_wand_folder(folder)
-    assert flipped.profiles[1].camera_matrix()[1, 2] == 510 and flipped.profiles[0].t1 == 0.001
+    assert flipped.profiles[1].camera_matrix()[1, 2] == 1024 - 510 and flipped.profiles[0].t1 == -0.001
+    assert flipped.profiles[0].t2 == 0.002 and flipped.profiles[0].ppx_px == 641
     # A size that contradicts the profile, and a profile with the wrong number of cameras, are refused.
     (folder / "calib.toml").write_text("[wand]\nlength_m = 0.5\n[cameras]\ncamera_profile = \"lab.txt\"\n"
                                        "image_size_px = [1920, 1080]\n[frame]\naxes = \"origin,+x,+y\"\n")
