@@ -340,7 +340,10 @@ class CameraSet:
 
         ``[dltdv] camera_profile`` (an easyWand / DLTdv8 profile, :mod:`mocap.io.camera_profile`)
         gives each camera a :class:`ProfileLens`, line *n* for the calibration's *n*-th camera:
-        the observed pixels are undistorted with it before the DLT, as DLTdv8 does.
+        the observed pixels are undistorted with it before the DLT, as DLTdv8 does. The profile
+        is in the pixel origin of the trial's points: with ``[dltdv] image_height_px`` (DLTdv7 /
+        easyWand, lower-left) it is flipped with them (:meth:`CameraProfile.flipped`); a DLTdv8
+        project is upper-left, points and profile, and sets no ``image_height_px``.
         """
         cams = cls.load(cfg.calibration, camera_names=cfg.dltdv_cameras, image_height_px=cfg.image_height_px)
         profile = getattr(cfg, "camera_profile", None)
@@ -349,6 +352,8 @@ class CameraSet:
         from mocap.io.camera_profile import read_camera_profile
 
         profiles = read_camera_profile(profile)
+        if cfg.image_height_px is not None:
+            profiles = tuple(p.flipped(cfg.image_height_px) for p in profiles)
         try:
             return cams.with_profiles([(p.camera_matrix(), p.distortion()) for p in profiles])
         except MocapValueError as exc:
@@ -395,8 +400,9 @@ class CameraSet:
         Parameters
         ----------
         image_height_px : float, optional
-            Convert the coefficients to a lower-left pixel origin (the lenses stay upper-left,
-            in the image's own pixels).
+            Convert the coefficients to a lower-left pixel origin. The lenses are returned
+            upper-left (mocap's origin); :func:`mocap.pipeline.steps_camera.export_dltdv` flips
+            the profile it writes with the coefficients.
 
         Returns
         -------

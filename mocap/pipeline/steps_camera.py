@@ -84,7 +84,9 @@ def calibrate_folder(calib_dir, *, object_path=None, points_path=None, output=No
     the points file) the control points are undistorted with it first, the DLT is computed
     from the undistorted pixels (as DLTdv8's calibration does), and each camera of
     ``calibration.json`` keeps the profile as its ``lens_profile``, so trials triangulate
-    their raw pixels. The reprojection figures are then in undistorted pixels.
+    their raw pixels. The reprojection figures are then in undistorted pixels. The profile is in
+    the pixel origin of the points: with ``image_height_px`` (lower-left points) it is flipped
+    with them to mocap's upper-left origin (:meth:`CameraProfile.flipped`).
 
     Returns
     -------
@@ -103,6 +105,8 @@ def calibrate_folder(calib_dir, *, object_path=None, points_path=None, output=No
         from mocap.io.camera_profile import read_camera_profile
 
         profiles = read_camera_profile(camera_profile)
+        if image_height_px is not None:
+            profiles = tuple(p.flipped(image_height_px) for p in profiles)
         if len(profiles) != len(cameras):
             raise InputFileError(camera_profile, f"{len(profiles)} camera(s) in the profile, {len(cameras)} in "
                                                  f"the control points ({', '.join(cameras)}): one line per camera, "
@@ -156,7 +160,8 @@ def export_dltdv(cams, dltdv_out, *, image_height_px=None, image_size_px=None):
     cams : CameraSet
     dltdv_out : path-like
     image_height_px : float, optional
-        Write the coefficients lower-left (the profile stays in the image's upper-left pixels).
+        Write the coefficients and the profile lower-left (DLTdv7 / easyWand style: a profile is
+        in the pixel origin of the points it is used with).
     image_size_px : (W, H) or sequence of (W, H) per camera, optional
         The images' size, which a profile states; needed when a profile is written.
 
@@ -173,8 +178,10 @@ def export_dltdv(cams, dltdv_out, *, image_height_px=None, image_size_px=None):
     if needs_profile(cams):
         sizes = _image_sizes(image_size_px, cams)
         profile = profile_path_for(dltdv_out)
-        write_camera_profile(profile, [profile_from_camera(K, d, size, camera=c + 1)
-                                       for c, ((K, d), size) in enumerate(zip(lenses, sizes))])
+        lines = [profile_from_camera(K, d, size, camera=c + 1) for c, ((K, d), size) in enumerate(zip(lenses, sizes))]
+        if image_height_px is not None:
+            lines = [p.flipped(image_height_px) for p in lines]
+        write_camera_profile(profile, lines)
     write_dltdv_coefficients(dltdv_out, dlt)
     return profile
 

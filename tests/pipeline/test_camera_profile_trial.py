@@ -98,11 +98,17 @@ def _coef_text(cams):
     return "\n".join(",".join(repr(float(x)) for x in row) for row in L.T) + "\n"
 
 
-def _profile_text(cams):
+def _profile_text(cams, lower_left=False):
+    """The cameras' profile lines; ``lower_left``: as DLTdv7 / easyWand state them for lower-left points
+    (v = H - v_ul, so y = -y_ul: the principal point's row H - ppy, and t1, which multiplies 2xy in x,
+    changes sign)."""
     lines = []
     for c, cam in enumerate(cams):
-        K, d = cam.K, cam.dist
-        lines.append(" ".join(str(v) for v in (c + 1, K[0, 0], W, H, K[0, 2], K[1, 2], K[1, 1] / K[0, 0], *d)))
+        K, d = cam.K, np.array(cam.dist, dtype=float)
+        ppy = K[1, 2]
+        if lower_left:
+            ppy, d = H - ppy, d * [1, 1, -1, 1, 1]
+        lines.append(" ".join(str(v) for v in (c + 1, K[0, 0], W, H, K[0, 2], ppy, K[1, 1] / K[0, 0], *d)))
     return "\n".join(lines) + "\n"
 
 
@@ -123,16 +129,22 @@ def test_dltdv8_style_trial_equals_undistort_then_dlt(tmp_path):
     assert np.sqrt(np.mean((expect - truth) ** 2)) < 2e-3           # and the independent 3D is the truth's
 
 
-def test_lower_left_project_converts_pixels_and_coefficients_not_the_profile(tmp_path):
+def test_lower_left_project_converts_pixels_coefficients_and_profile(tmp_path):
+    """A DLTdv7 / easyWand project: points, coefficients and profile all lower-left."""
     cams = _cameras()
     uv, _ = _raw_pixels(cams, np.random.default_rng(12), n_frames=10)
     from mocap.camera.dlt import flip_image_origin
 
     L = flip_image_origin(np.array([c.pinhole_dlt() for c in cams]), H)
     coef = "\n".join(",".join(repr(float(x)) for x in row) for row in L.T) + "\n"
-    trial = _trial(tmp_path / "t", uv, coef, _profile_text(cams), image_height_px=H)
+    trial = _trial(tmp_path / "t", uv, coef, _profile_text(cams, lower_left=True), image_height_px=H)
     markers, _ = triangulate_trial(trial, weighting="none", write=False, uncertainty=False)
-    assert np.abs(markers.points_m - _independent_3d(cams, uv)).max() < 1e-6
+    expect = _independent_3d(cams, uv)
+    assert np.abs(markers.points_m - expect).max() < 1e-6
+    # the upper-left profile with lower-left points puts the principal points ~10 px off: millimetres
+    (trial / "profile.txt").write_text(_profile_text(cams))
+    wrong, _ = triangulate_trial(trial, weighting="none", write=False, uncertainty=False)
+    assert np.abs(wrong.points_m - expect).max() > 1e-4
 
 
 def test_brown_calibration_round_trip_through_profile_and_coefficients(tmp_path):
@@ -159,6 +171,26 @@ def test_brown_calibration_round_trip_through_profile_and_coefficients(tmp_path)
     assert np.abs(back.points_m - direct.points_m).max() < 1e-6
     # the residuals are in raw pixels, as the Brown calibration's
     np.testing.assert_allclose(back.residual_px, direct.residual_px.reshape(back.residual_px.shape), atol=1e-6)
+
+
+def test_lower_left_round_trip_through_profile_and_coefficients(tmp_path):
+    """--dltdv-out with image_height_px writes coefficients and profile lower-left (as easyWand would),
+    and a lower-left trial read back with them gives the Brown calibration's 3D."""
+    cams = _cameras()
+    brown = CameraSet.from_models(["cam1", "cam2", "cam3"], cams)
+    uv, _ = _raw_pixels(cams, np.random.default_rng(14), n_frames=15)
+    folder = tmp_path / "t"
+    folder.mkdir()
+    profile = export_dltdv(brown, folder / "coefs.csv", image_height_px=H, image_size_px=(W, H))
+    lines = [[float(v) for v in ln.split()] for ln in profile.read_text().splitlines()]
+    for cam, vals in zip(cams, lines):                          # the lower-left profile, stated independently
+        assert vals[5] == H - cam.K[1, 2] and vals[9] == -cam.dist[2] and vals[10] == cam.dist[3]
+    _write_xypts(folder / "xypts.csv", uv, image_height_px=H)
+    (folder / "trial.toml").write_text('calibration = "coefs.csv"\n[dltdv]\nmarkers = ["T1", "T2"]\n'
+                                       f'camera_profile = "coefs_profile.txt"\nimage_height_px = {H}\n')
+    back, _ = triangulate_trial(folder, write=False, uncertainty=False)
+    direct = brown.triangulate(uv)
+    assert np.abs(back.points_m - direct.points_m).max() < 1e-6
 
 
 def test_calibration_json_keeps_the_profile(tmp_path):
