@@ -235,3 +235,31 @@ def test_dltdv8_style_trial_covariance_goes_through_the_profiles_lens(tmp_path):
     assert ok.mean() > 0.9
     np.testing.assert_allclose(got[ok], bent[ok], rtol=1e-6, atol=1e-16)
     assert np.abs(flat[ok] / bent[ok] - 1).max() > 0.01      # the lens matters here
+
+
+def test_cube_calibration_with_a_lower_left_profile_equals_the_upper_left_one(tmp_path):
+    """calibrate --camera-profile --image-height: lower-left control points with the profile lower-left
+    too (DLTdv7 / easyWand) calibrate the same cameras as the upper-left points with the upper-left profile."""
+    from mocap.io.calibration import default_object_path, read_object
+    from mocap.pipeline.steps_camera import calibrate_folder
+
+    cams = _cameras()
+    _, xyz = read_object(default_object_path())
+    grid = np.stack(np.meshgrid(*[np.linspace(-0.5, 0.5, 3)] * 3), -1).reshape(-1, 3) * [1.0, 1.0, 0.8]
+    # the cube's corners as control points, seen once (C, 1 frame, 8 points, 2)
+    uv = np.stack([cam.project(xyz) for cam in cams])[:, None]
+    assert ((uv > 0) & (uv < [W, H])).all()
+    results = []
+    for name, ll in (("ul", False), ("ll", True)):
+        folder = tmp_path / name
+        folder.mkdir()
+        _write_xypts(folder / "xypts.csv", uv, H if ll else None)
+        (folder / "profile.txt").write_text(_profile_text(cams, lower_left=ll))
+        result, _, _ = calibrate_folder(folder, camera_profile=folder / "profile.txt", leave_one_out=False,
+                                        image_height_px=H if ll else None)
+        results.append(result.cameras)
+    # raw pixels of points inside the cube, triangulated with each calibration
+    probe = np.stack([cam.project(grid) for cam in cams])
+    up, low = (c.triangulate(probe).points_m for c in results)
+    assert np.abs(up - grid).max() < 1e-6                    # noise-free: the profile's lens is the truth
+    assert np.abs(low - up).max() < 1e-9
