@@ -148,3 +148,52 @@ def test_wand_score_matches_a_monte_carlo_of_the_pixel_noise():
     mc_score = 100.0 * np.std(L, ddof=1) / np.mean(L)
     assert r.wand_score == pytest.approx(mc_score, rel=0.15)
     assert r.wand_score_predicted == pytest.approx(mc_score, rel=0.10)
+
+
+def test_lower_left_wand_folder_exports_and_reads_back_lower_left(small, tmp_path):
+    """A wand-only folder as easyWand has it (xypts and profile lower-left, [dltdv] image_height_px):
+    the --dltdv-out coefficients and profile come out lower-left too, and a lower-left trial read back
+    with them gives the 3D of calibration.json's cameras on the same (upper-left) pixels."""
+    import pandas as pd
+
+    from mocap.pipeline.steps_camera import triangulate_trial, wand_only_calibrate_folder
+
+    s, w = small
+    W, H = w.image_size_px
+    calib = tmp_path / "calib"
+    write_wand_calibration(w, calib)
+    for name in ("wand_xypts.csv", "axis_xypts.csv"):          # to DLTdv7 / easyWand's lower-left pixels
+        df = pd.read_csv(calib / name)
+        ys = [c for c in df.columns if c.endswith("_Y")]
+        df[ys] = H - df[ys]
+        df.to_csv(calib / name, index=False, float_format="%.17g", na_rep="NaN")
+    c = s.cameras
+    lines = [" ".join(repr(float(v)) for v in (i + 1, K[0, 0], W, H, K[0, 2], H - K[1, 2], K[1, 1] / K[0, 0], c.k1, c.k2,
+                                                0, 0, 0)) for i, K in enumerate(np.asarray(c.K))]
+    (calib / "lab_profile.txt").write_text("\n".join(lines) + "\n")
+    toml = (calib / "calib.toml").read_text().replace("[cameras]\nimage_size_px", "[cameras]\ncamera_profile = "
+                                                      "\"lab_profile.txt\"\n#image_size_px")
+    (calib / "calib.toml").write_text(toml + f"\n[dltdv]\nimage_height_px = {H}\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapWarning)
+        r, _, _, _ = wand_only_calibrate_folder(calib, model="brown", distortion_terms=(), dltdv_out=calib / "coefs.csv")
+    written = [[float(v) for v in ln.split()] for ln in (calib / "coefs_profile.txt").read_text().splitlines()]
+    for cam, vals in zip(r.cameras.lenses, written):            # the profile is lower-left, as it was read
+        assert vals[5] == pytest.approx(H - cam.K[1, 2], abs=1e-9) and vals[9] == pytest.approx(-cam.dist[2])
+    # a lower-left trial: the wand's ends as two markers
+    trial = tmp_path / "trial"
+    trial.mkdir()
+    cols, data = [], []
+    for m in range(2):
+        for k in range(c.n_cameras):
+            cols += [f"pt{m + 1}_cam{k + 1}_X", f"pt{m + 1}_cam{k + 1}_Y"]
+            data += [w.uv_px[k, :, m, 0], H - w.uv_px[k, :, m, 1]]
+    pd.DataFrame(np.array(data).T, columns=cols).to_csv(trial / "xypts.csv", index=False, float_format="%.17g",
+                                                        na_rep="NaN")
+    (trial / "trial.toml").write_text(f'calibration = "{calib / "coefs.csv"}"\n[tool]\nmarkers = ["T1", "T2"]\n'
+                                      f'[dltdv]\nmarkers = ["T1", "T2"]\ncamera_profile = "{calib / "coefs_profile.txt"}"\n'
+                                      f"image_height_px = {H}\n")
+    back, _ = triangulate_trial(trial, weighting="none", write=False, uncertainty=False)
+    direct = r.cameras.triangulate(w.uv_px, weighting="none").points_m
+    ok = np.isfinite(direct).all(axis=-1)
+    assert ok.mean() > 0.5 and np.abs(back.points_m - direct)[ok].max() < 1e-6
