@@ -233,8 +233,9 @@ def calibrate(
     method: str = typer.Option("hartley", help="hartley (normalised SVD) or lstsq (plain 2n x 11, as DLTdv/vailá)."),
     refine: bool = typer.Option(False, "--refine/--no-refine", help="Nonlinear refinement of the reprojection error."),
     loo: bool = typer.Option(True, "--loo/--no-loo", help="Leave-one-out error."),
-    image_height: Optional[float] = typer.Option(None, "--image-height", help="xypts.csv with a lower-left origin: "
-                                                 "image height, px."),
+    image_height: Optional[float] = typer.Option(None, "--image-height", help="xypts.csv (and the --camera-profile) "
+                                                 "with a lower-left origin: image height, px; --dltdv-out is then "
+                                                 "written lower-left too."),
     dltdv_out: Optional[Path] = typer.Option(None, "--dltdv-out", help="Also write DLTdv/Argus coefficients (11 x C CSV) "
                                              "of the undistorted cameras, and with lens distortion the easyWand/DLTdv8 "
                                              "camera profile beside them (F's stem + _profile.txt)."),
