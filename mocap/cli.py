@@ -655,9 +655,11 @@ def _write_batch_table(path, results):
     rows = []
     for r in results:
         row = {"trial": r.trial, "status": r.status, "verdict": r.verdict, "n_warnings": r.n_warnings,
-               "reason": r.first_reason, **r.figures}
-        if "triangulated_%" in row:         # the column's round-1 name, kept for scripts that read it
-            row["reconstructed_%"] = row["triangulated_%"]
+               "reason": r.first_reason}
+        for k, v in r.figures.items():
+            row[k] = v
+            if k == "triangulated_%":       # the column's round-1 name, kept for scripts that read it
+                row["reconstructed_%"] = v
         m = Path(r.trial) / "out" / "metrics.json"
         if m.is_file():
             try:
