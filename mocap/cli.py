@@ -233,8 +233,9 @@ def calibrate(
     method: str = typer.Option("hartley", help="hartley (normalised SVD) or lstsq (plain 2n x 11, as DLTdv/vailá)."),
     refine: bool = typer.Option(False, "--refine/--no-refine", help="Nonlinear refinement of the reprojection error."),
     loo: bool = typer.Option(True, "--loo/--no-loo", help="Leave-one-out error."),
-    image_height: Optional[float] = typer.Option(None, "--image-height", help="xypts.csv with a lower-left origin: "
-                                                 "image height, px."),
+    image_height: Optional[float] = typer.Option(None, "--image-height", help="xypts.csv (and the --camera-profile) "
+                                                 "with a lower-left origin: image height, px; --dltdv-out is then "
+                                                 "written lower-left too."),
     dltdv_out: Optional[Path] = typer.Option(None, "--dltdv-out", help="Also write DLTdv/Argus coefficients (11 x C CSV) "
                                              "of the undistorted cameras, and with lens distortion the easyWand/DLTdv8 "
                                              "camera profile beside them (F's stem + _profile.txt)."),
@@ -246,7 +247,9 @@ def calibrate(
                                               "by bundle adjustment (repeatable)."),
     model: str = typer.Option("dlt", "--model", help="With --wand: dlt (11 parameters) or brown (pinhole with "
                               "Brown-Conrady distortion)."),
-    wand_frames: int = typer.Option(400, "--wand-frames", help="With --wand: frames in the adjustment (well spread)."),
+    wand_frames: Optional[int] = typer.Option(None, "--wand-frames", help="With --wand or a wand-only folder: frames "
+                                              "in the adjustment (well spread), at least 20 [default: 400; 2000 on a "
+                                              "wand-only folder]."),
     distortion: str = typer.Option("k1", "--distortion-terms", help="With --model brown: coefficients to estimate, "
                                    "comma-separated from k1,k2,p1,p2,k3."),
     distortion_test: bool = typer.Option(True, "--distortion-test/--no-distortion-test", help="With --model brown: "
@@ -265,6 +268,8 @@ def calibrate(
     wand_only = not wand and object_file is None and points is None and is_wand_folder(calib_dir)
     if model != "dlt" and not wand and not wand_only:
         raise OptionError("--model brown needs --wand TRIAL_DIR (the cube alone cannot fix lens distortion)")
+    if wand_frames is not None and wand_frames < 20:
+        raise OptionError(f"--wand-frames: expected at least 20 frames in the adjustment, got {wand_frames}")
     terms = tuple(t.strip() for t in distortion.split(",") if t.strip())
     size = None
     if image_size is not None:
@@ -288,16 +293,19 @@ def calibrate(
             raise OptionError(f"--distortion-terms: expected distinct names from {','.join(DISTORTION_NAMES)}, "
                               f"got {distortion!r}")
     if wand_only:
+        if image_height is not None:
+            raise OptionError("--image-height on a wand-only folder: say that its xypts files are lower-left in "
+                              "its calib.toml ([dltdv] image_height_px = H), which every file of the folder follows")
         if camera_profile is not None:
             raise OptionError("--camera-profile on a wand-only folder: name the profile in its calib.toml "
                               "([cameras] camera_profile = \"FILE\"), where it starts the intrinsics")
         return _calibrate_wand_only(calib_dir, model=model, output=output, dltdv_out=dltdv_out,
-                                    max_frames=2000 if wand_frames == 400 else wand_frames,
+                                    max_frames=2000 if wand_frames is None else wand_frames,
                                     distortion_terms=terms, image_size_px=size, distortion_test=distortion_test)
     if wand:
         return _calibrate_with_wand(calib_dir, wand, model=model, object_path=object_file, points_path=points,
                                     output=output, method=method, leave_one_out=loo, image_height_px=image_height,
-                                    dltdv_out=dltdv_out, max_frames=wand_frames, refine=refine,
+                                    dltdv_out=dltdv_out, max_frames=400 if wand_frames is None else wand_frames, refine=refine,
                                     distortion_terms=terms, image_size_px=size, distortion_test=distortion_test)
     from mocap.pipeline.steps_camera import calibrate_folder
 
@@ -429,7 +437,7 @@ def triangulate(
                                   ["out/markers3d.csv", "out/triangulation.json"], section="triangulation",
                                   summary=summary)
     T, M = markers.points_m.shape[:2]
-    print(f"{T} frames x {M} markers, {summary['reconstructed_share'] * 100:.1f} % of samples reconstructed")
+    print(f"{T} frames x {M} markers, {summary['reconstructed_share'] * 100:.1f} % of samples triangulated")
     cal = summary.get("calibration_quality", {})
     if cal.get("reconstruction_rms_m") is not None:
         loo = cal.get("leave_one_out_rms_m")
@@ -441,7 +449,7 @@ def triangulate(
         print(f"  {name}: {rms} over {c['n_used']} observations{rej}")
     for name, m in summary["markers"].items():
         med = "-" if m["median_residual_px"] is None else f"{m['median_residual_px']:.3f} px median residual"
-        print(f"  {name}: {m['reconstructed_share'] * 100:.1f} % reconstructed, {med}")
+        print(f"  {name}: {m['reconstructed_share'] * 100:.1f} % triangulated, {med}")
     print(f"wrote {Path(trial_dir) / 'out' / 'markers3d.csv'}")
     if recorded:
         print(f"updated {recorded} (outputs changed after the pipeline run: the next `mocap run` runs this trial again)")
@@ -647,7 +655,11 @@ def _write_batch_table(path, results):
     rows = []
     for r in results:
         row = {"trial": r.trial, "status": r.status, "verdict": r.verdict, "n_warnings": r.n_warnings,
-               "reason": r.first_reason, **r.figures}
+               "reason": r.first_reason}
+        for k, v in r.figures.items():
+            row[k] = v
+            if k == "triangulated_%":       # the column's round-1 name, kept for scripts that read it
+                row["reconstructed_%"] = v
         m = Path(r.trial) / "out" / "metrics.json"
         if m.is_file():
             try:

@@ -52,7 +52,9 @@ class WandFolder:
         One per camera.
     profile_path : Path or None
     profiles : tuple of mocap.io.camera_profile.CameraProfile or None
-        The lab's camera profile, one per camera (upper-left pixels, as the images are).
+        The lab's camera profile, one per camera, in mocap's upper-left pixels like ``uv_px``: the
+        file is in the pixel origin of the folder's points, so with ``[dltdv] image_height_px`` it
+        is flipped with them (:meth:`CameraProfile.flipped`).
     intrinsics : str
     axes : str or None
         ``[frame] axes`` text.
@@ -183,6 +185,9 @@ def read_wand_folder(folder) -> WandFolder:
     if intr not in INTRINSICS:
         raise InputFileError(cfg_path, f"expected 'refine' or 'fixed', got {intr!r}", field="cameras.intrinsics")
     prof_path, profiles = _profiles(cfg_path, folder, cams_t.get("camera_profile"), obs.cameras)
+    if profiles is not None and height is not None:
+        # easyWand / DLTdv7 folders are lower-left for the points and the profile alike
+        profiles = tuple(p.flipped(height) for p in profiles)
     if profiles is None and intr == "fixed":
         raise InputFileError(cfg_path, "intrinsics = \"fixed\" needs [cameras] camera_profile (the intrinsics to "
                                        "hold)", field="cameras.intrinsics")
@@ -226,6 +231,7 @@ def read_wand_folder(folder) -> WandFolder:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             ax = np.nanmean(a.uv, axis=1) if len(a.markers) > 1 else a.uv[:, :, 0]
+        _check_axis_seen(ax_path, ax, by_columns=len(a.markers) > 1)
     else:
         ax_path = None
     return WandFolder(folder=folder, config_path=cfg_path, wand_path=wand_path, length_m=length,
@@ -233,6 +239,18 @@ def read_wand_folder(folder) -> WandFolder:
                       profile_path=prof_path, profiles=profiles, intrinsics=intr, axes=axes,
                       origin_m=np.asarray(origin, dtype=float), background_uv_px=bg, axis_uv_px=ax,
                       axis_path=ax_path, image_height_px=height)
+
+
+def _check_axis_seen(path, ax, *, by_columns):
+    """Every axis point (C, K, 2) needs two or more cameras to be rebuilt: else name it."""
+    n_seen = np.isfinite(ax).all(axis=-1).sum(axis=0)
+    for k in np.flatnonzero(n_seen < 2):
+        what = "the origin" if k == 0 else f"axis point {k}"
+        if by_columns:
+            raise InputFileError(path, f"{what} (pt{k + 1}) is seen by {int(n_seen[k])} camera(s), two or more "
+                                       "needed to rebuild it", field=f"pt{k + 1}_cam1_X")
+        raise InputFileError(path, f"{what} (pt1 of this row) is seen by {int(n_seen[k])} camera(s), two or more "
+                                   "needed to rebuild it", row=int(k) + 2)
 
 
 def _profiles(cfg_path, folder, name, cameras):

@@ -595,7 +595,7 @@ def _fig_dynamics(o: _Outputs):
     tq = o.torques
     if tq is None:
         return None, "no torques.csv (this trial's pipeline has no dynamics stage)"
-    # the load columns: tau_<joint>_nm, f_<joint>_n (not the gravity-only ones, nor the _sd columns)
+    # the load columns (tau_<j>_nm, f_<j>_n), not their gravity-only or SD companions
     joints = [c[4:-3] if c.startswith("tau_") else c[2:-2] for c in tq.columns
               if (c.startswith("tau_") or c.startswith("f_")) and "_gravity" not in c and "_sd_" not in c]
     if not joints:
@@ -610,10 +610,10 @@ def _fig_dynamics(o: _Outputs):
         grav = col.replace("_nm", "_gravity_nm") if col.endswith("_nm") else col.replace("_n", "_gravity_n")
         unit = "N·m" if col.endswith("_nm") else "N"
         ax = axes[0, c]
-        ax.plot(*_thin(t, tq[col]), color=_color(c), lw=0.9, label="full")
         sd_col = col.replace("_nm", "_sd_nm") if col.endswith("_nm") else col[:-2] + "_sd_n"
-        _band(ax, t, tq[col].to_numpy(float), tq[sd_col].to_numpy(float) if sd_col in tq.columns else None,
-              _color(c))
+        y = tq[col].to_numpy(float)
+        _band(ax, t, y, tq[sd_col].to_numpy(float) if sd_col in tq.columns else None, _color(c))
+        ax.plot(*_thin(t, tq[col]), color=_color(c), lw=0.9, label="full")
         if grav in tq.columns:
             ax.plot(*_thin(t, tq[grav]), color="0.4", lw=0.8, ls="--", label="gravity only")
         if "bridged" in tq.columns:
@@ -629,10 +629,10 @@ def _fig_dynamics(o: _Outputs):
         sat = mo[f"{j}_saturated"].to_numpy() > 0 if f"{j}_saturated" in mo.columns else np.zeros(len(mo), bool)
         for r, (qty, label) in enumerate((("voltage_v", "voltage (V)"), ("current_a", "current (A)")), start=1):
             ax = axes[r, c]
-            ax.plot(*_thin(tm, mo[f"{j}_{qty}"]), color=_color(c), lw=0.8)
             sd_col = f"{j}_{qty.replace('_', '_sd_')}"                  # phi1_voltage_sd_v, phi1_current_sd_a
             _band(ax, tm, mo[f"{j}_{qty}"].to_numpy(float),
                   mo[sd_col].to_numpy(float) if sd_col in mo.columns else None, _color(c))
+            ax.plot(*_thin(tm, mo[f"{j}_{qty}"]), color=_color(c), lw=0.8)
             rating = (drives.get(j) or {}).get("voltage_rating_v") if qty == "voltage_v" else None
             if rating:
                 for sgn in (1, -1):
