@@ -86,9 +86,12 @@ def step_reconstruct(state: TrialState, *, enabled=True, markers=None, max_resid
     if m.cameras_used is not None:
         used = np.moveaxis(m.cameras_used[:, idx], -1, 0)                   # (C, T, K)
         uv = np.where((used | ~measured[None])[..., None], uv, np.nan)
-    pixel_sd = _pixel_sd(state, obs.cameras, uv)
+    pixel_sd = _pixel_sd(state, obs.cameras, obs.uv)
     Xfull = np.where(full[:, None, None], X, np.nan)
-    S = m.covariance_m2[:, idx] if m.covariance_m2 is not None else None
+    # the trocar prior's weights need the measured markers' covariances: the triangulate
+    # stage's, or (uncertainty off) the same ones made here, so the switch changes no estimate
+    S = m.covariance_m2 if m.covariance_m2 is not None else _marker_covariance(m, cams, pixel_sd)
+    S = None if S is None else S[:, idx]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MocapWarning)     # the rcm stage warns about the excursion
         est = estimate_trocar(Xfull)
@@ -156,7 +159,8 @@ def step_reconstruct(state: TrialState, *, enabled=True, markers=None, max_resid
 
 
 def _pixel_sd(state, cameras, uv):
-    """Per-camera pixel SD: the triangulate stage's, else the trial's own 2D tracks."""
+    """Per-camera pixel SD: the triangulate stage's, else the trial's own 2D tracks as the
+    triangulate stage measures them (``uv``: the observed pixels, every marker)."""
     got = (state.quality.get("triangulation", {}).get("uncertainty") or {}).get("pixel_sd_px") or {}
     if all(c in got and got[c] for c in cameras):
         return np.array([float(got[c]) for c in cameras])
@@ -164,6 +168,18 @@ def _pixel_sd(state, cameras, uv):
 
     sd = np.asarray(pixel_sd_from_tracks(uv), dtype=float)
     return np.where(np.isfinite(sd), sd, np.nanmax(sd) if np.isfinite(sd).any() else 1.0)
+
+
+def _marker_covariance(m, cams, pixel_sd):
+    """(T, M, 3, 3) triangulation covariances of the markers, as the triangulate stage makes
+    them with its uncertainty on (same cameras used, same lenses, same pixel SD)."""
+    from mocap.camera.triangulate import triangulation_covariance
+
+    if m.cameras_used is None:
+        return None
+    lenses = [None if x is None else (x.K, x.dist) for x in cams.lenses] if cams.has_distortion else None
+    used = np.moveaxis(m.cameras_used, -1, 0)                                # (C, T, M)
+    return triangulation_covariance(cams.dlt, m.points_m, used, pixel_sd_px=pixel_sd, lenses=lenses)
 
 
 def _stats(x):

@@ -120,3 +120,34 @@ def test_coverage_holds_in_each_class_of_sample(tmp_path):
         for c in ("filled", "near_fill", "edge", "interior"):
             hit, n = totals[(q, c)]
             assert n > 300 and 0.90 <= hit / n <= 0.985, (q, c, hit / n, n)
+
+
+@pytest.mark.slow
+def test_off_switch_changes_no_value_of_the_shipped_pipeline_with_reconstructed_samples(copy_trial, tmp_path):
+    """joint-inputs.toml (reconstruct stage on) with and without the uncertainty: the same
+    numbers in every column both write, reconstructed samples included (the stage's trocar
+    prior once weighted its fit by covariances only the uncertainty made: 0.9 mm apart)."""
+    from pathlib import Path
+
+    from mocap.core.vocabulary import RECONSTRUCTED
+
+    shipped = Path(__file__).resolve().parents[2] / "pipelines" / "joint-inputs.toml"
+    text = shipped.read_text()
+    assert text.count('stage = "triangulate"\n') == 1
+    off_toml = tmp_path / "off.toml"
+    off_toml.write_text(text.replace('stage = "triangulate"\n', 'stage = "triangulate"\nuncertainty = false\n'))
+    tables = {}
+    for name, pipe in (("on", shipped), ("off", off_toml)):
+        trial = copy_trial()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = run_trial(load_pipeline(pipe), trial, force=True)
+        assert r.status == "ok", r.reason
+        tables[name] = {f: pd.read_csv(trial / "out" / f) for f in ("kinematics.csv", "joints.csv", "torques.csv")}
+        trial.rename(tmp_path / f"trial_{name}")
+    assert (tables["on"]["kinematics.csv"]["status"] == "reconstructed").any() or \
+        (tables["on"]["kinematics.csv"]["status"] == RECONSTRUCTED).any()
+    for f, off in tables["off"].items():
+        on = tables["on"][f]
+        assert [c for c in on.columns if c not in off.columns]                 # the SD columns
+        pd.testing.assert_frame_equal(on[list(off.columns)], off)
