@@ -85,13 +85,15 @@ def _read_columns(path, columns, optional):
     from .csvdialect import read_csv_frame
     from .tables import _to_float
 
-    header = csv_header(path)
-    missing = [c for c in columns if c not in header]
+    wanted = set(columns) | set(optional)
+    # the columns chosen by name as pandas reads the header: one dialect sniff per file
+    # (a separate csv_header call sniffed it again; a third of the reading time on short trials)
+    df, dialect = read_csv_frame(path, path.read_bytes(), usecols=lambda c: c.strip() in wanted,
+                                 dtype={"status": str}, keep_default_na=True, na_values=["", "NaN", "nan", "NA"])
+    missing = [c for c in columns if c not in df.columns]
     if missing:
         raise InputFileError(path, f"missing column; the study needs {', '.join(columns)}", field=missing[0])
-    use = list(columns) + [c for c in optional if c in header]
-    df, dialect = read_csv_frame(path, path.read_bytes(), usecols=use, dtype={"status": str},
-                                 keep_default_na=True, na_values=["", "NaN", "nan", "NA"])
+    use = [c for c in (*columns, *optional) if c in df.columns]
     if df.empty:
         raise InputFileError(path, "no data rows after the header")
     for c in use:
