@@ -35,8 +35,11 @@ demo-video: install
 
 # Two pytest workers (pytest-xdist; the machine's cores), work stealing so a slow test at the end
 # does not leave one worker idle; the 15 slowest tests are listed so a change sees what it made slow.
+# One BLAS thread per worker: the workers already take the cores, and a threaded BLAS in each
+# made them fight over them (the 2000-frame wand bundle: 12 s alone, 77 s in a loaded run).
 TEST_JOBS ?= auto
 test: install
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
 	$(PY) -m pytest -q -n $(TEST_JOBS) --dist worksteal --durations=15
 
 # Everything but the tests marked slow (end-to-end runs, Monte Carlo, video): under 30 s idle.
