@@ -885,9 +885,13 @@ def _joint_uncertainty_input(joints, config: RobotConfig, joint_covariance):
         T = len(joints["time_s"])
         if cov.shape != (T, 3 * n, 3 * n):
             raise MocapValueError(f"joint_covariance['cov'] must have shape ({T}, {3 * n}, {3 * n}), got {cov.shape}")
-        return {"cov": cov, "systematic_q_sd": joint_covariance.get("systematic_q_sd"),
-                "noise": joint_covariance.get("noise"), "trocar": joint_covariance.get("trocar"),
-                "source": "covariance"}
+        from mocap.robot.load_uncertainty import finite_figure_inputs
+
+        # NaNs replaced by zeros once here, not again in each of the trial's dozen RMS SDs
+        noise, systematic, trocar = finite_figure_inputs(joint_covariance.get("noise"),
+                                                         joint_covariance.get("systematic_q_sd"),
+                                                         joint_covariance.get("trocar"))
+        return {"cov": cov, "systematic_q_sd": systematic, "noise": noise, "trocar": trocar, "source": "covariance"}
     cols = set(joints.columns) if hasattr(joints, "columns") else set(joints.keys())
     names = [[sd_column(getattr(j, kind)) for j in config.joints]
              for kind in ("position_column", "velocity_column", "acceleration_column")]

@@ -167,17 +167,36 @@ def peak_rms_sd(values, sd, *, gradients=None, noise=None, systematic=None, troc
     kernels, white = noise
     wg = np.nan_to_num(w[:, None] * gradients)                                  # (T, 3n)
     c = kernel_correlation(wg.reshape(T, 3, n), kernels)
-    white = np.nan_to_num(np.asarray(white, dtype=float))
+    white = _finite(white)
     var = float(np.einsum("ti,ti->", c, np.einsum("tij,tj->ti", white, c)))     # two operands: no BLAS threads
     if systematic is not None:
-        var += float(np.sum(np.einsum("ti,ti->i", wg[:, :n], np.nan_to_num(np.asarray(systematic, dtype=float))) ** 2))
+        var += float(np.sum(np.einsum("ti,ti->i", wg[:, :n], _finite(systematic)) ** 2))
     if trocar is not None:
         tg, tcov = trocar
-        tg = np.nan_to_num(np.asarray(tg, dtype=float))
+        tg = _finite(tg)
         s3 = n - 1
         d = sum(np.einsum("t,tk->k", wg[:, b * n + s3], tg[b]) for b in range(3))
         var += float(d @ np.asarray(tcov, dtype=float) @ d)
     return peak_sd, float(np.sqrt(max(var, 0.0)))
+
+
+def finite_figure_inputs(noise, systematic, trocar):
+    """:func:`peak_rms_sd`'s ``noise``, ``systematic`` and ``trocar`` with NaN (unknown)
+    replaced by 0, as it takes them: made once per trial, so that its dozen calls on the
+    same (T, n, n) arrays do not each copy them again. None stays None."""
+    if noise is not None:
+        noise = (noise[0], np.nan_to_num(np.asarray(noise[1], dtype=float)))
+    if systematic is not None:
+        systematic = np.nan_to_num(np.asarray(systematic, dtype=float))
+    if trocar is not None:
+        trocar = (np.nan_to_num(np.asarray(trocar[0], dtype=float)), trocar[1])
+    return noise, systematic, trocar
+
+
+def _finite(x) -> np.ndarray:
+    """``np.nan_to_num(x)`` as float (NaN -> 0), without the copy when x is already finite."""
+    x = np.asarray(x, dtype=float)
+    return x if np.isfinite(x).all() else np.nan_to_num(x)
 
 
 def kernel_correlation(x, kernels) -> np.ndarray:
