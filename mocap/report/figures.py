@@ -222,14 +222,19 @@ def _shade(ax, t, mask, color, label=None):
 _BAND_NOTE = " Light bands about a line: ±2σ, where the files carry _sd columns (docs/uncertainty.md)."
 
 
-def _band(ax, t, y, sd, color, *, max_bins=2000):
+def _band(ax, t, y, sd, color, *, max_bins=None):
     """Shade ±2σ about a series (docs/uncertainty.md), where its SD is known.
 
     Long series are drawn per bin of samples, from the bin's lowest lower bound to its
-    highest upper bound (a screen shows no more); an all-missing bin stays a gap.
+    highest upper bound, at most ``max_bins`` bins: by default one per pixel column of the
+    axes (a PNG shows no more; 2,000 bins in a 330-pixel axes cost the joints' figure
+    about 0.1 s of drawing). An all-missing bin stays a gap.
     """
     if sd is None or not np.isfinite(sd).any():
         return
+    if max_bins is None:
+        fig = ax.get_figure()
+        max_bins = max(100, int(np.ceil(ax.get_position().width * fig.get_figwidth() * fig.dpi)))
     t, lo, hi = np.asarray(t, float), y - 2 * sd, y + 2 * sd
     if t.size > max_bins:
         starts = np.arange(0, t.size, -(-t.size // max_bins))
