@@ -475,6 +475,7 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
     a, BB, Finv = (None, None, None) if trocar_weights is None else trocar_weights
     var, s3_row, dC = np.empty((T, 6)), np.empty((T, n_par)), np.zeros((3, n_par))
     tip = np.empty((T, 3, n_par), dtype=np.float32)        # ∂tip/∂ξ, for the metrics' SDs
+    jac32 = jac.astype(np.float32)
     for s in range(0, T, _SENSITIVITY_BLOCK):              # blocks bound the (n, 3K, P) sensitivities
         blk = slice(s, min(s + _SENSITIVITY_BLOCK, T))
         n = blk.stop - blk.start
@@ -482,8 +483,10 @@ def _calibration_joint_covariance(state, idx, X, jac, u, trocar_weights):
         if placed is not None:                             # reconstructed samples: the pose fit's own
             sel = (placed[0] >= blk.start) & (placed[0] < blk.stop)
             S[placed[0][sel] - blk.start, placed[1][sel]] = placed[2][sel]
-        Sq = jac[blk] @ S.reshape(n, 3 * K, n_par)         # (n, 6, P)
-        var[blk] = np.einsum("tip,tip->ti", Sq, Sq)
+        # in float32, as the field is stored: a relative error ~1e-7 against its 1 % interpolation
+        # bound, and 3 x faster than casting S to float64 for the product
+        Sq = jac32[blk] @ S.reshape(n, 3 * K, n_par)       # (n, 6, P)
+        var[blk] = np.einsum("tip,tip->ti", Sq, Sq, dtype=float)
         s3_row[blk] = Sq[:, 2]
         tip[blk] = Sq[:, 3:]
         if a is not None:                                  # ∂c/∂ξ = F⁻¹ Σ_t B_tB_tᵀ Σ_k a_tk ∂M_tk/∂ξ
