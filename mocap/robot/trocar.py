@@ -388,14 +388,14 @@ def _model_covariance(g: _Lines, S) -> TrocarCovariance:
     w11, w12, w22 = _inv2_entries(s11, s12, s22)
     w11, w12, w22 = w11 * valid, w12 * valid, w22 * valid              # W = (Bᵀ Σ B)⁻¹, 0 where unused
     dd = d * d
-    l11, l12, l22 = (dd * w11).sum(axis=1), (dd * w12).sum(axis=1), (dd * w22).sum(axis=1)   # Σ d² W
+    l11, l12, l22 = _over_markers(dd * w11), _over_markers(dd * w12), _over_markers(dd * w22)   # Σ d² W
     i11, i12, i22 = _inv2_entries(l11, l12, l22)
-    r1, r2 = (d * (w11 * z1 + w12 * z2)).sum(axis=1), (d * (w12 * z1 + w22 * z2)).sum(axis=1)
+    r1, r2 = _over_markers(d * (w11 * z1 + w12 * z2)), _over_markers(d * (w12 * z1 + w22 * z2))
     t1, t2 = i11 * r1 + i12 * r2, i12 * r1 + i22 * r2                   # each frame's LS tilt
     e1, e2 = z1 - d * t1[:, None], z2 - d * t2[:, None]
     chi2 = float(np.sum(w11 * e1 * e1 + 2.0 * w12 * e1 * e2 + w22 * e2 * e2))
-    ws11, ws12, ws22 = w11.sum(axis=1), w12.sum(axis=1), w22.sum(axis=1)
-    wd11, wd12, wd22 = (d * w11).sum(axis=1), (d * w12).sum(axis=1), (d * w22).sum(axis=1)
+    ws11, ws12, ws22 = _over_markers(w11), _over_markers(w12), _over_markers(w22)
+    wd11, wd12, wd22 = _over_markers(d * w11), _over_markers(d * w12), _over_markers(d * w22)
     h1 = b1 * wd11[:, None] + b2 * wd12[:, None]                        # B W_d, column by column
     h2 = b1 * wd12[:, None] + b2 * wd22[:, None]
     # Σ_t B W Bᵀ - (B W_d) W_dd⁻¹ (B W_d)ᵀ, each 2 x 2 expanded into outer products of 3-vectors
@@ -407,6 +407,13 @@ def _model_covariance(g: _Lines, S) -> TrocarCovariance:
     chi2_dof = chi2 / dof if dof > 0 else math.nan
     scale = max(1.0, chi2_dof) if np.isfinite(chi2_dof) else 1.0
     return TrocarCovariance(covariance_m2=np.linalg.inv(Fred) * scale, chi2_per_dof=chi2_dof, dof=dof, scale=scale)
+
+
+def _over_markers(x) -> np.ndarray:
+    """``x.sum(axis=1)`` of an (n, K) array. For two markers, the one addition numpy's sum
+    makes, as a column add: a sum along the short contiguous axis costs 24 x more (0.8 ms
+    against 35 µs for 60,000 frames), and these sums were a third of the trocar's covariances."""
+    return x[:, 0] + x[:, 1] if x.ndim == 2 and x.shape[1] == 2 else x.sum(axis=1)
 
 
 #: Rows per BLAS call of :func:`_xt_y`: 3 x 3 x 20,000 stays below OpenBLAS's threading
@@ -490,11 +497,11 @@ def trocar_covariance_sandwich(markers, point_m, *, block_frames: int = 1) -> np
 def _sandwich(g: _Lines, block_frames) -> np.ndarray:
     """:func:`trocar_covariance_sandwich` from the shared line geometry."""
     B, d, z, valid = g.B, g.d, g.z, g.valid
-    sdd = np.sum(d * d, axis=1)
+    sdd = _over_markers(d * d)
     tilt = (d[..., None] * z).sum(axis=1) / sdd[:, None]
     r = np.where(valid[..., None], z - d[..., None] * tilt[:, None, :], 0.0)
     score = -(B @ r.sum(axis=1)[..., None])[..., 0]                       # (T, 3)
-    f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
+    f = valid.sum(axis=1) - _over_markers(d) ** 2 / sdd
     F = _xt_y(f[:, None] * B[:, :, 0], B[:, :, 0]) + _xt_y(f[:, None] * B[:, :, 1], B[:, :, 1])   # Σ f B Bᵀ
     block = g.frames // max(int(block_frames), 1)
     _, inverse = np.unique(block, return_inverse=True)
@@ -545,11 +552,12 @@ def trocar_point_weights(markers, point_m):
 def _point_weights(g: _Lines):
     """:func:`trocar_point_weights` from the shared line geometry."""
     d, valid = g.d, g.valid
-    sdd = np.sum(d * d, axis=1)
+    sdd = _over_markers(d * d)
     sdd[sdd == 0] = 1.0
     a = np.zeros((g.n_total, valid.shape[1]))
-    a[g.frames] = np.where(valid, 1.0 - d * np.sum(d, axis=1, keepdims=True) / sdd[:, None], 0.0)
-    f = valid.sum(axis=1) - np.sum(d, axis=1) ** 2 / sdd
+    sd = _over_markers(d)
+    a[g.frames] = np.where(valid, 1.0 - d * sd[:, None] / sdd[:, None], 0.0)
+    f = valid.sum(axis=1) - sd ** 2 / sdd
     BB = np.broadcast_to(np.eye(3), (g.n_total, 3, 3)).copy()
     BB[g.frames] -= g.u[:, :, None] * g.u[:, None, :]
     Finv = np.linalg.inv(np.einsum("t,tij->ij", f, BB[g.frames]))
