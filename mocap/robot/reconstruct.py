@@ -427,18 +427,21 @@ def reconstruct_tool_markers(dlt, uv_px, points_m, pixel_sd_px, offsets_m, troca
     X1[full] = X[full, 0]
     known = full.copy()
     todo = attempted.copy()
+    # which way the trocar lies from the first marker along u (first -> last marker): with one
+    # marker seen the cost cannot tell u from -u, so the start must take it from the measured frames
+    side = 1.0 if np.median(np.einsum("fi,fi->f", C[None] - X1[full], u[full])) >= 0 else -1.0
     for _ in range(max(int(n_passes), 1)):
         f = np.flatnonzero(todo)
         if not f.size:
             break
         Xi, ui = _interpolate_poses(known, X1, u, f)
-        # one measured marker: the line from it towards the trocar
+        # one measured marker: the line from it through the trocar, on the measured frames' side
         one = measured[f]
         k_first = np.argmax(one, axis=1)
         has = one.any(axis=1)
         if has.any():
             Xk = X[f, k_first]
-            towards = C[None, :] - Xk
+            towards = side * (C[None, :] - Xk)
             towards /= np.linalg.norm(towards, axis=1, keepdims=True)
             ui = np.where(has[:, None], towards, ui)
             Xi = np.where(has[:, None], Xk - off[k_first][:, None] * ui, Xi)

@@ -214,3 +214,21 @@ def test_offsets_and_miss_scatter():
     shift -= np.einsum("ti,ti->t", shift, u)[:, None] * u     # across the line: 2 mm on each of its two axes
     s = trocar_miss_scatter(noisy + shift[:, None], cov, C_TROCAR)
     assert s["sd_m"] == pytest.approx(2e-3, rel=0.1)
+
+
+def test_one_marker_seen_takes_the_shaft_side_of_the_trocar_from_the_measured_frames():
+    """Markers named distal first (the trocar behind the first marker): with only one marker
+    seen, the cost cannot tell u from -u, so the start must not put the hidden marker on the
+    trocar's side of the seen one (0.3 m off with no warning)."""
+    L = _cameras()
+    X, _ = _shafts(300, seed=7)
+    X = X[:, ::-1].copy()                                         # distal marker first
+    rng = np.random.default_rng(8)
+    uv = project(L, X) + rng.normal(0, 0.3, (4, 300, 2, 2))
+    uv[:, 100:140, 1] = np.nan                                    # the proximal one blind
+    pts = X + rng.normal(0, 2e-4, X.shape)
+    pts[100:140, 1] = np.nan
+    rec = reconstruct_tool_markers(L, uv, pts, np.full(4, 0.3), OFFSETS, C_TROCAR, miss_sd_m=3e-4)
+    assert rec.placed[100:140, 1].all()
+    e = np.linalg.norm(rec.points_m[rec.placed] - X[rec.placed], axis=-1)
+    assert e.max() < 0.01
