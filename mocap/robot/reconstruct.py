@@ -28,6 +28,10 @@ from mocap.core.types import short_repr
 MAX_RESIDUAL_SD = 5.0
 #: ... or when the fitted line misses the trocar by more than this many SDs of the prior.
 MAX_TROCAR_SD = 5.0
+#: ... or when a placed marker's first-order SD exceeds this (m, largest axis): the pose is
+#: then so weakly determined (a shaft along the ray of the only camera seeing it) that it is
+#: far from linear in the noise and the first-order SD understates the error several times.
+MAX_MARKER_SD_M = 0.01
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -93,10 +97,14 @@ class ToolPoses:
     calibration_covariance_m2: np.ndarray | None = None
     calibration_sensitivity: np.ndarray | None = None
 
-    def plausible(self, *, max_residual_sd: float = MAX_RESIDUAL_SD, max_trocar_sd: float = MAX_TROCAR_SD):
-        """(F,) bool: converged, every observation and the trocar miss within their limits."""
+    def plausible(self, *, max_residual_sd: float = MAX_RESIDUAL_SD, max_trocar_sd: float = MAX_TROCAR_SD,
+                  max_marker_sd_m: float = MAX_MARKER_SD_M):
+        """(F,) bool: converged, every observation and the trocar miss within their limits,
+        every marker's first-order SD (largest axis) at most ``max_marker_sd_m``."""
+        finite = np.isfinite(self.covariance_m2).all(axis=(1, 2, 3))
+        var = np.linalg.eigvalsh(np.where(finite[:, None, None, None], self.covariance_m2, 0.0))[..., -1]
         return (self.converged & (self.max_residual_sd <= max_residual_sd) & (self.trocar_sd <= max_trocar_sd)
-                & np.isfinite(self.covariance_m2).all(axis=(1, 2, 3)))
+                & finite & (var.max(axis=1) <= max_marker_sd_m**2))
 
 
 def _basis(u):

@@ -232,3 +232,26 @@ def test_one_marker_seen_takes_the_shaft_side_of_the_trocar_from_the_measured_fr
     assert rec.placed[100:140, 1].all()
     e = np.linalg.norm(rec.points_m[rec.placed] - X[rec.placed], axis=-1)
     assert e.max() < 0.01
+
+
+def test_a_shaft_along_the_only_cameras_ray_is_dropped_not_placed_with_a_confident_sd():
+    """One camera sees both markers and the shaft points at it: the depth along the ray is
+    barely determined and the first-order SD no longer describes the error. Kept frames must
+    have errors their SDs cover (none over 5 SDs); the rest are dropped."""
+    from mocap.camera.dlt import camera_center
+
+    L = _cameras()
+    u = C_TROCAR - camera_center(L[0])
+    u /= np.linalg.norm(u)
+    X1 = C_TROCAR - 0.3 * u
+    X = np.stack([X1, X1 + 0.15 * u])[None]
+    n = 300
+    rng = np.random.default_rng(11)
+    uv = project(L, np.repeat(X, n, 0)) + rng.normal(0, 0.5, (4, n, 2, 2))
+    uv[1:] = np.nan                                               # cam1 alone
+    p = fit_tool_poses(L, uv, np.full(4, 0.5), OFFSETS, C_TROCAR, miss_sd_m=3e-4,
+                       point_init_m=np.repeat(X[:, 0], n, 0) + 0.003, direction_init=np.repeat(u[None], n, 0))
+    ok = p.plausible()
+    sd = np.sqrt(np.diagonal(p.covariance_m2[ok], axis1=-2, axis2=-1))
+    z = np.abs(p.markers_m[ok] - X) / sd
+    assert not ok.any() or z.max() < 5
