@@ -171,6 +171,10 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
     run.included = [str(r["folder"]) for r, *_ in used]
     run.warnings += _frame_warnings([r for r, *_ in used])
     run.warnings += _robot_warnings([r for r, *_ in used], cfg)
+    if group_by is not None and not any(group_by in r["study"] for r, *_ in used):
+        # a mistyped key would otherwise give one silent group
+        run.warnings.append(f"--group-by {group_by}: no trial has this key in its trial.toml [study] table; "
+                            f"all are in the group {UNSET_GROUP}")
     body = _study_json(study, cfg, run, records=[r for r, *_ in used], motors=motors, group_by=group_by,
                        include_doubtful=include_doubtful)
     run.lightest = {j: s["lightest_passing"] for j, s in body["sizing"].items()} if candidates else {}

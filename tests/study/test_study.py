@@ -500,3 +500,12 @@ def test_top_digits_are_the_top_bits_of_the_order_keys():
     assert np.array_equal(top_digits(v), (order_keys(v) >> np.uint64(48)).astype(np.uint16))
     order = np.argsort(order_keys(v), kind="stable")
     assert np.all(np.diff(v[order]) >= 0)               # the keys sort the numbers
+
+
+def test_a_group_by_key_no_trial_has_is_warned(trials, tmp_path):
+    # a mistyped key would otherwise give one silent "(unset)" group
+    _, body = _run(trials, tmp_path / "s", group_by="surgen")
+    assert set(body["groups"]) == {"(unset)"}
+    assert any("surgen" in w and "no trial" in w for w in body["warnings"])
+    _, body = _run(trials, tmp_path / "s2", group_by="surgeon")
+    assert not any("surgeon" in w for w in body["warnings"])
