@@ -111,8 +111,14 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
         raise OptionError(f"--window: expected a window length > 0 s, got {window_s:g}")
     out_dir = Path(out_dir)
     run = StudyRun(out_dir=out_dir, files={}, included=[])
-    records = []
+    records, seen = [], {}
     for t in trial_dirs:
+        key = Path(t).resolve()
+        if key in seen:
+            # overlapping globs (trial_* trial_02) would weigh the trial's samples twice
+            run.warnings.append(f"{t}: given twice (as {seen[key]}): counted once")
+            continue
+        seen[key] = str(t)
         try:
             records.append(read_trial_record(t))
         except (MocapValueError, OSError) as exc:

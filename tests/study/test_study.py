@@ -509,3 +509,15 @@ def test_a_group_by_key_no_trial_has_is_warned(trials, tmp_path):
     assert any("surgen" in w and "no trial" in w for w in body["warnings"])
     _, body = _run(trials, tmp_path / "s2", group_by="surgeon")
     assert not any("surgeon" in w for w in body["warnings"])
+
+
+def test_a_trial_given_twice_is_counted_once(trials, tmp_path):
+    # overlapping globs (trial_* trial_02) must not weigh a trial's samples twice
+    again = trials[0].parent / ".." / trials[0].parent.name / trials[0].name    # another spelling
+    run, body = _run([trials[0], trials[1], again], tmp_path / "s")
+    assert run.included == [str(trials[0]), str(trials[1])]
+    exp = _measured(trials[:2])
+    v = body["joints"]["phi1"]["velocity"]
+    assert [v["p50"], v["p95"], v["n_samples"]] == [*np.percentile(exp["phi1"]["velocity"], [50, 95]),
+                                                    exp["phi1"]["velocity"].size]
+    assert any("given twice" in w and str(again) in w for w in body["warnings"])
