@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputFileError
-from ..core.vocabulary import sd_column
+from ..core.vocabulary import STATUS_NAMES, sd_column
 from .atomic import atomic_path
 from .tables import check_input_file, csv_header
 
@@ -99,6 +99,14 @@ def _read_columns(path, columns, optional):
     for c in use:
         if c != "status":
             df[c] = _to_float(df[c], path, c, allow_empty=True, decimal=dialect.decimal)
+    if "status" in df.columns:
+        # an unknown status would silently drop its sample from every figure
+        st = df["status"]
+        bad = (st.notna() & ~st.isin(STATUS_NAMES)).to_numpy()
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InputFileError(path, f"unknown status {st.iloc[i]!r}, expected one of {', '.join(STATUS_NAMES)}",
+                                 row=i + 2, field="status")
     return df
 
 

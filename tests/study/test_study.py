@@ -521,3 +521,20 @@ def test_a_trial_given_twice_is_counted_once(trials, tmp_path):
     assert [v["p50"], v["p95"], v["n_samples"]] == [*np.percentile(exp["phi1"]["velocity"], [50, 95]),
                                                     exp["phi1"]["velocity"].size]
     assert any("given twice" in w and str(again) in w for w in body["warnings"])
+
+
+def test_a_misspelled_status_is_an_error_naming_its_row(trials, tmp_path):
+    # an unknown status would silently drop the sample from every figure
+    import shutil
+
+    t = tmp_path / "t"
+    shutil.copytree(trials[0], t)
+    p = t / "out" / "joints.csv"
+    jd = pd.read_csv(p)
+    jd["status"] = jd["status"].astype(object)
+    jd.loc[3, "status"] = "measurd"
+    jd.to_csv(p, index=False)
+    r = invoke(["study", str(t), str(trials[1]), "--out", str(tmp_path / "s")])
+    line = [x for x in r.output.splitlines() if x.startswith("error:")]
+    assert r.exit_code == 1 and len(line) == 1, r.output
+    assert "joints.csv" in line[0] and "row 5" in line[0] and "'status'" in line[0] and "measurd" in line[0]
