@@ -110,6 +110,8 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
     if not (math.isfinite(window_s) and window_s > 0):
         raise OptionError(f"--window: expected a window length > 0 s, got {window_s:g}")
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OptionError(f"--out {out_dir}: exists and is not a folder (the study writes a folder)")
     run = StudyRun(out_dir=out_dir, files={}, included=[])
     records, seen = [], {}
     for t in trial_dirs:

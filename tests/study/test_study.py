@@ -538,3 +538,13 @@ def test_a_misspelled_status_is_an_error_naming_its_row(trials, tmp_path):
     line = [x for x in r.output.splitlines() if x.startswith("error:")]
     assert r.exit_code == 1 and len(line) == 1, r.output
     assert "joints.csv" in line[0] and "row 5" in line[0] and "'status'" in line[0] and "measurd" in line[0]
+
+
+def test_an_out_that_is_a_file_is_one_line_naming_the_option(trials, tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    r = invoke(["study", str(trials[0]), "--out", str(f)])
+    line = [x for x in r.output.splitlines() if x.startswith("error:")]
+    assert r.exit_code == 2 and len(line) == 1, r.output
+    assert "--out" in line[0] and "not a folder" in line[0] and "Errno" not in line[0]
+    assert f.read_text() == "x"
