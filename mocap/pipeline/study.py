@@ -143,7 +143,9 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
     for r in chosen:
         name = str(r["folder"])
         try:
-            stamp = source_stamp(r["folder"] / "out")
+            # the joints' columns in the key: a study of another robot in this folder reads its own
+            columns = ",".join(f"{j.position_column}:{j.torque_column}" for j in cfg.joints)
+            stamp = source_stamp(r["folder"] / "out") + "|" + columns
             path = cache / _cache_name(r["folder"])
             samples = load_samples(path, stamp)
             if samples is None:

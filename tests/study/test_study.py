@@ -548,3 +548,15 @@ def test_an_out_that_is_a_file_is_one_line_naming_the_option(trials, tmp_path):
     assert r.exit_code == 2 and len(line) == 1, r.output
     assert "--out" in line[0] and "not a folder" in line[0] and "Errno" not in line[0]
     assert f.read_text() == "x"
+
+
+def test_the_cache_of_another_robots_study_is_not_taken(trials, tmp_path):
+    # the cache held the first robot's joints: a study of the same folder with another
+    # robot's joints took it and failed with a KeyError traceback
+    out = tmp_path / "s"
+    assert invoke(["study", str(trials[0]), "--out", str(out)]).exit_code == 0
+    fresh = invoke(["study", str(trials[0]), "--out", str(tmp_path / "s2"), "--robot", "sar"])
+    again = invoke(["study", str(trials[0]), "--out", str(out), "--robot", "sar"])
+    assert fresh.exit_code == 2 and again.exit_code == 2, again.output
+    assert again.exception is None or isinstance(again.exception, SystemExit)
+    assert "Traceback" not in again.output and "q1" in again.output and "error:" in again.output
