@@ -159,6 +159,11 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
         group = None
         if group_by is not None:
             group = r["study"].get(group_by, UNSET_GROUP)
+        if not (samples["kin.frame"].size and samples["dyn.frame"].size):
+            # aggregated, yet it weighs nothing (or nothing in the sizing): say so
+            what = ("joint table: it adds nothing to the figures" if not samples["kin.frame"].size else
+                    "torques.csv: it adds nothing to the load, power and sizing figures")
+            run.warnings.append(f"{name}: no measured sample in its {what}")
         study.add_trial(name, samples, r["rate_hz"], group)
         del samples
         used.append((r, path, stamp, group))

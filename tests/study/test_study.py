@@ -560,3 +560,20 @@ def test_the_cache_of_another_robots_study_is_not_taken(trials, tmp_path):
     assert fresh.exit_code == 2 and again.exit_code == 2, again.output
     assert again.exception is None or isinstance(again.exception, SystemExit)
     assert "Traceback" not in again.output and "q1" in again.output and "error:" in again.output
+
+
+def test_a_trial_without_measured_samples_is_warned(trials, tmp_path):
+    # it is aggregated (it adds nothing) but a designer must know it weighs nothing
+    import shutil
+
+    t = tmp_path / "t"
+    shutil.copytree(trials[0], t)
+    for name in ("joints.csv", "torques.csv"):
+        p = t / "out" / name
+        d = pd.read_csv(p)
+        d["status"] = "filled"
+        d.to_csv(p, index=False)
+    _, body = _run([t, trials[1]], tmp_path / "s")
+    assert [w for w in body["warnings"] if str(t) in w and "no measured sample" in w]
+    _, body = _run([trials[0], trials[1]], tmp_path / "s2")
+    assert not [w for w in body["warnings"] if "no measured sample" in w]
