@@ -110,9 +110,17 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
     if not (math.isfinite(window_s) and window_s > 0):
         raise OptionError(f"--window: expected a window length > 0 s, got {window_s:g}")
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OptionError(f"--out {out_dir}: exists and is not a folder (the study writes a folder)")
     run = StudyRun(out_dir=out_dir, files={}, included=[])
-    records = []
+    records, seen = [], {}
     for t in trial_dirs:
+        key = Path(t).resolve()
+        if key in seen:
+            # overlapping globs (trial_* trial_02) would weigh the trial's samples twice
+            run.warnings.append(f"{t}: given twice (as {seen[key]}): counted once")
+            continue
+        seen[key] = str(t)
         try:
             records.append(read_trial_record(t))
         except (MocapValueError, OSError) as exc:
@@ -135,7 +143,9 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
     for r in chosen:
         name = str(r["folder"])
         try:
-            stamp = source_stamp(r["folder"] / "out")
+            # the joints' columns in the key: a study of another robot in this folder reads its own
+            columns = ",".join(f"{j.position_column}:{j.torque_column}" for j in cfg.joints)
+            stamp = source_stamp(r["folder"] / "out") + "|" + columns
             path = cache / _cache_name(r["folder"])
             samples = load_samples(path, stamp)
             if samples is None:
@@ -149,6 +159,11 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
         group = None
         if group_by is not None:
             group = r["study"].get(group_by, UNSET_GROUP)
+        if not (samples["kin.frame"].size and samples["dyn.frame"].size):
+            # aggregated, yet it weighs nothing (or nothing in the sizing): say so
+            what = ("joint table: it adds nothing to the figures" if not samples["kin.frame"].size else
+                    "torques.csv: it adds nothing to the load, power and sizing figures")
+            run.warnings.append(f"{name}: no measured sample in its {what}")
         study.add_trial(name, samples, r["rate_hz"], group)
         del samples
         used.append((r, path, stamp, group))
@@ -171,6 +186,10 @@ def run_study(trial_dirs, out_dir, *, robot=None, motors=None, group_by=None, in
     run.included = [str(r["folder"]) for r, *_ in used]
     run.warnings += _frame_warnings([r for r, *_ in used])
     run.warnings += _robot_warnings([r for r, *_ in used], cfg)
+    if group_by is not None and not any(group_by in r["study"] for r, *_ in used):
+        # a mistyped key would otherwise give one silent group
+        run.warnings.append(f"--group-by {group_by}: no trial has this key in its trial.toml [study] table; "
+                            f"all are in the group {UNSET_GROUP}")
     body = _study_json(study, cfg, run, records=[r for r, *_ in used], motors=motors, group_by=group_by,
                        include_doubtful=include_doubtful)
     run.lightest = {j: s["lightest_passing"] for j, s in body["sizing"].items()} if candidates else {}

@@ -500,3 +500,80 @@ def test_top_digits_are_the_top_bits_of_the_order_keys():
     assert np.array_equal(top_digits(v), (order_keys(v) >> np.uint64(48)).astype(np.uint16))
     order = np.argsort(order_keys(v), kind="stable")
     assert np.all(np.diff(v[order]) >= 0)               # the keys sort the numbers
+
+
+def test_a_group_by_key_no_trial_has_is_warned(trials, tmp_path):
+    # a mistyped key would otherwise give one silent "(unset)" group
+    _, body = _run(trials, tmp_path / "s", group_by="surgen")
+    assert set(body["groups"]) == {"(unset)"}
+    assert any("surgen" in w and "no trial" in w for w in body["warnings"])
+    _, body = _run(trials, tmp_path / "s2", group_by="surgeon")
+    assert not any("surgeon" in w for w in body["warnings"])
+
+
+def test_a_trial_given_twice_is_counted_once(trials, tmp_path):
+    # overlapping globs (trial_* trial_02) must not weigh a trial's samples twice
+    again = trials[0].parent / ".." / trials[0].parent.name / trials[0].name    # another spelling
+    run, body = _run([trials[0], trials[1], again], tmp_path / "s")
+    assert run.included == [str(trials[0]), str(trials[1])]
+    exp = _measured(trials[:2])
+    v = body["joints"]["phi1"]["velocity"]
+    assert [v["p50"], v["p95"], v["n_samples"]] == [*np.percentile(exp["phi1"]["velocity"], [50, 95]),
+                                                    exp["phi1"]["velocity"].size]
+    assert any("given twice" in w and str(again) in w for w in body["warnings"])
+
+
+def test_a_misspelled_status_is_an_error_naming_its_row(trials, tmp_path):
+    # an unknown status would silently drop the sample from every figure
+    import shutil
+
+    t = tmp_path / "t"
+    shutil.copytree(trials[0], t)
+    p = t / "out" / "joints.csv"
+    jd = pd.read_csv(p)
+    jd["status"] = jd["status"].astype(object)
+    jd.loc[3, "status"] = "measurd"
+    jd.to_csv(p, index=False)
+    r = invoke(["study", str(t), str(trials[1]), "--out", str(tmp_path / "s")])
+    line = [x for x in r.output.splitlines() if x.startswith("error:")]
+    assert r.exit_code == 1 and len(line) == 1, r.output
+    assert "joints.csv" in line[0] and "row 5" in line[0] and "'status'" in line[0] and "measurd" in line[0]
+
+
+def test_an_out_that_is_a_file_is_one_line_naming_the_option(trials, tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    r = invoke(["study", str(trials[0]), "--out", str(f)])
+    line = [x for x in r.output.splitlines() if x.startswith("error:")]
+    assert r.exit_code == 2 and len(line) == 1, r.output
+    assert "--out" in line[0] and "not a folder" in line[0] and "Errno" not in line[0]
+    assert f.read_text() == "x"
+
+
+def test_the_cache_of_another_robots_study_is_not_taken(trials, tmp_path):
+    # the cache held the first robot's joints: a study of the same folder with another
+    # robot's joints took it and failed with a KeyError traceback
+    out = tmp_path / "s"
+    assert invoke(["study", str(trials[0]), "--out", str(out)]).exit_code == 0
+    fresh = invoke(["study", str(trials[0]), "--out", str(tmp_path / "s2"), "--robot", "sar"])
+    again = invoke(["study", str(trials[0]), "--out", str(out), "--robot", "sar"])
+    assert fresh.exit_code == 2 and again.exit_code == 2, again.output
+    assert again.exception is None or isinstance(again.exception, SystemExit)
+    assert "Traceback" not in again.output and "q1" in again.output and "error:" in again.output
+
+
+def test_a_trial_without_measured_samples_is_warned(trials, tmp_path):
+    # it is aggregated (it adds nothing) but a designer must know it weighs nothing
+    import shutil
+
+    t = tmp_path / "t"
+    shutil.copytree(trials[0], t)
+    for name in ("joints.csv", "torques.csv"):
+        p = t / "out" / name
+        d = pd.read_csv(p)
+        d["status"] = "filled"
+        d.to_csv(p, index=False)
+    _, body = _run([t, trials[1]], tmp_path / "s")
+    assert [w for w in body["warnings"] if str(t) in w and "no measured sample" in w]
+    _, body = _run([trials[0], trials[1]], tmp_path / "s2")
+    assert not [w for w in body["warnings"] if "no measured sample" in w]
