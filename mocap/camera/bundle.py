@@ -679,23 +679,49 @@ def distortion_significance(prob, sol, sigma, *, p_threshold: float = DISTORTION
         ``z`` (= estimate / se, one per camera, in camera order), ``chi2``, ``dof``,
         ``p_value`` and ``kept``.
     """
+    cam, _, _ = prob.split(sol.x)
+    C = prob.C
+    columns = [c * prob.nc + 10 + k for k in range(len(prob.terms)) for c in range(C)]
+    return wald_term_tests(sol.jac, sigma, columns, cam[:, 10:10 + len(prob.terms)], prob.terms,
+                           p_threshold=p_threshold)
+
+
+def wald_term_tests(jac, sigma, columns, estimates, names, *, p_threshold: float) -> dict:
+    """Joint Wald test of each lens term over the cameras (:func:`distortion_significance`).
+
+    Parameters
+    ----------
+    jac : sparse or ndarray, shape (n_residuals, n_parameters)
+        The adjustment's Jacobian at the solution.
+    sigma : float
+        Robust pixel noise (the covariance is ``sigma² (JᵀJ)⁻¹``).
+    columns : sequence of int, length K C
+        The Jacobian columns of the tested terms, term-major (term 1 in cameras 1..C, ...).
+    estimates : ndarray, shape (C, K)
+        The terms' estimates per camera, in the order of ``names``.
+    names : sequence of str, length K
+    p_threshold : float
+
+    Returns
+    -------
+    dict
+        ``p_threshold``, ``dropped`` and ``terms``, as :func:`distortion_significance`.
+    """
     from scipy import sparse
     from scipy.sparse.linalg import splu
     from scipy.stats import chi2 as chi2_dist
 
-    J = sparse.csr_matrix(sol.jac)
-    cam, _, _ = prob.split(sol.x)
-    C = prob.C
-    every = [c * prob.nc + 10 + k for k in range(len(prob.terms)) for c in range(C)]
-    E = np.zeros((J.shape[1], len(every)))
-    E[every, np.arange(len(every))] = 1.0
+    J = sparse.csr_matrix(jac)
+    C = estimates.shape[0]
+    E = np.zeros((J.shape[1], len(columns)))
+    E[columns, np.arange(len(columns))] = 1.0
     try:
-        cov = sigma**2 * splu((J.T @ J).tocsc()).solve(E)[every]      # (K C, K C)
+        cov = sigma**2 * splu((J.T @ J).tocsc()).solve(E)[columns]    # (K C, K C)
     except RuntimeError:                                  # singular: nothing can be said, keep the terms
-        cov = np.full((len(every), len(every)), np.nan)
+        cov = np.full((len(columns), len(columns)), np.nan)
     out = {}
-    for k, t in enumerate(prob.terms):
-        est = cam[:, 10 + k]
+    for k, t in enumerate(names):
+        est = estimates[:, k]
         S = cov[k * C:(k + 1) * C, k * C:(k + 1) * C]
         se = np.sqrt(np.maximum(np.diag(S), 0.0))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -708,8 +734,7 @@ def distortion_significance(prob, sol, sigma, *, p_threshold: float = DISTORTION
         kept = bool(not np.isfinite(p) or p < p_threshold)
         out[t] = {"estimate": [float(v) for v in est], "se": [_num(v) for v in se], "z": [_num(v) for v in z],
                   "chi2": _num(W), "dof": C, "p_value": _num(p), "kept": kept}
-    return {"p_threshold": float(p_threshold), "dropped": [t for t in prob.terms if not out[t]["kept"]],
-            "terms": out}
+    return {"p_threshold": float(p_threshold), "dropped": [t for t in names if not out[t]["kept"]], "terms": out}
 
 
 def _leave_one_out(prob, x, object_points, object_uv, *, loss, f_scale, max_nfev=6):

@@ -687,41 +687,15 @@ def distortion_test_of(masked, sol, sigma, prob, free, terms, tested, *, p_thres
         ``p_threshold``, ``dropped`` and ``terms`` (per name ``estimate``, ``se``, ``z``,
         ``chi2``, ``dof``, ``p_value``, ``kept``), as the cube + wand test reports.
     """
-    from scipy import sparse
-    from scipy.sparse.linalg import splu
-    from scipy.stats import chi2 as chi2_dist
-
-    from mocap.camera.bundle import DISTORTION_P, _num
+    from mocap.camera.bundle import DISTORTION_P, wald_term_tests
 
     p_threshold = DISTORTION_P if p_threshold is None else float(p_threshold)
     C, nc = prob.C, prob.nc
-    x = masked.full(sol.x)
-    cam, _, _ = prob.split(x)
-    J = sparse.csr_matrix(sol.jac)
+    cam, _, _ = prob.split(masked.full(sol.x))
     where = {int(j): i for i, j in enumerate(free)}
-    idx = [where[c * nc + 10 + terms.index(t)] for t in tested for c in range(C)]
-    E = np.zeros((J.shape[1], len(idx)))
-    E[idx, np.arange(len(idx))] = 1.0
-    try:
-        cov = sigma**2 * splu((J.T @ J).tocsc()).solve(E)[idx]
-    except RuntimeError:                                  # singular: nothing can be said, keep the terms
-        cov = np.full((len(idx), len(idx)), np.nan)
-    out = {}
-    for k, t in enumerate(tested):
-        est = cam[:, 10 + terms.index(t)]
-        S = cov[k * C:(k + 1) * C, k * C:(k + 1) * C]
-        se = np.sqrt(np.maximum(np.diag(S), 0.0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = est / se
-        try:
-            W = float(est @ np.linalg.solve(0.5 * (S + S.T), est))
-        except np.linalg.LinAlgError:
-            W = float("nan")
-        p = float(chi2_dist.sf(W, C)) if np.isfinite(W) else float("nan")
-        kept = bool(not np.isfinite(p) or p < p_threshold)
-        out[t] = {"estimate": [float(v) for v in est], "se": [_num(v) for v in se], "z": [_num(v) for v in z],
-                  "chi2": _num(W), "dof": C, "p_value": _num(p), "kept": kept}
-    return {"p_threshold": p_threshold, "dropped": [t for t in tested if not out[t]["kept"]], "terms": out}
+    columns = [where[c * nc + 10 + terms.index(t)] for t in tested for c in range(C)]
+    estimates = cam[:, [10 + terms.index(t) for t in tested]]
+    return wald_term_tests(sol.jac, sigma, columns, estimates, tested, p_threshold=p_threshold)
 
 
 def _kd(cams):
