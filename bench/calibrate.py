@@ -50,17 +50,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mocap.camera.bundle import Wand, bundle_adjust  # noqa: E402
 from mocap.camera.calibration import calibrate_cameras  # noqa: E402
-from mocap.camera.cameraset import CameraSet  # noqa: E402
-from mocap.camera.distortion import BrownCamera  # noqa: E402
 from mocap.synth import make_session  # noqa: E402
 
 LEVELS = {"none": 0.0, "mild": -0.1, "strong": 0.5}
 
 
 def true_cameras(s):
-    c = s.cameras
-    return CameraSet.from_models(c.names, [BrownCamera(c.K[i], [c.k1, c.k2, 0, 0, 0], c.R[i], c.t_m[i])
-                                           for i in range(c.n_cameras)])
+    return s.cameras.camera_set()
 
 
 def errors_mm(cams, trial):

@@ -174,6 +174,15 @@ class SyntheticCameras:
             for c in range(self.n_cameras)
         ])
 
+    def camera_set(self):
+        """The true cameras as a :class:`~mocap.camera.cameraset.CameraSet` of Brown cameras
+        (their ``k1, k2``; no tangential or ``k3`` term), to compare a calibration with."""
+        from mocap.camera.cameraset import CameraSet
+        from mocap.camera.distortion import BrownCamera
+
+        return CameraSet.from_models(self.names, [BrownCamera(self.K[i], [self.k1, self.k2, 0, 0, 0], self.R[i],
+                                                              self.t_m[i]) for i in range(self.n_cameras)])
+
     def depth_m(self, points) -> np.ndarray:
         """Depth along each camera's optical axis, (..., 3) -> (C, ...)."""
         X = np.asarray(points, dtype=float)

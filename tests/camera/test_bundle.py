@@ -11,8 +11,6 @@ from mocap.camera.bundle import (
     usable_frames,
 )
 from mocap.camera.calibration import calibrate_cameras
-from mocap.camera.cameraset import CameraSet
-from mocap.camera.distortion import BrownCamera
 from mocap.core.errors import MocapValueError, MocapWarning
 from mocap.synth import make_session
 
@@ -22,9 +20,7 @@ MILD, STRONG = -0.1, 0.5
 
 
 def _true_cameras(session):
-    c = session.cameras
-    return CameraSet.from_models(c.names, [BrownCamera(c.K[i], [c.k1, c.k2, 0, 0, 0], c.R[i], c.t_m[i])
-                                           for i in range(c.n_cameras)])
+    return session.cameras.camera_set()
 
 
 def _cube_calibration(session):

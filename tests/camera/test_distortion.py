@@ -74,9 +74,7 @@ def test_undistortion_keeps_nan_rows():
 
 
 def _true_brown_cameras(session):
-    c = session.cameras
-    return CameraSet.from_models(c.names, [BrownCamera(c.K[i], [c.k1, c.k2, 0, 0, 0], c.R[i], c.t_m[i])
-                                           for i in range(c.n_cameras)])
+    return session.cameras.camera_set()
 
 
 def test_camera_set_with_brown_cameras_triangulates_distorted_observations_exactly():

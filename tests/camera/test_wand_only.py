@@ -32,9 +32,7 @@ from conftest import REAL_DATA
 
 
 def true_cameras(s):
-    c = s.cameras
-    return CameraSet.from_models(c.names, [BrownCamera(c.K[i], [c.k1, c.k2, 0, 0, 0], c.R[i], c.t_m[i])
-                                           for i in range(c.n_cameras)])
+    return s.cameras.camera_set()
 
 
 def marker_errors_m(cams, trial):

@@ -123,12 +123,8 @@ def test_wand_score_matches_a_monte_carlo_of_the_pixel_noise():
     standard error is about 1/sqrt(2 * 300) = 4 %."""
     s = make_session(seed=6, duration_s=1.0)
     w = make_wand_calibration(s.cameras, seed=6, n_frames=300)
-    from mocap.camera.cameraset import CameraSet
-    from mocap.camera.distortion import BrownCamera
-
     c = s.cameras
-    tc = CameraSet.from_models(c.names, [BrownCamera(c.K[i], [c.k1, c.k2, 0, 0, 0], c.R[i], c.t_m[i])
-                                         for i in range(c.n_cameras)])
+    tc = c.camera_set()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MocapWarning)
         r = wand_only_calibrate(w.uv_px, [w.image_size_px] * c.n_cameras, w.length_m,
