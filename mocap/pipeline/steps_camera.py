@@ -471,12 +471,11 @@ def triangulate_trial(trial_dir, *, weighting="depth", reject_outliers=False, ou
     if uncertainty:
         from dataclasses import replace
 
-        from .steps_uncertainty import calibration_errors, triangulation_covariance_for
+        from .steps_uncertainty import calibration_errors, lens_matrices, triangulation_covariance_for
 
-        lenses = [None if x is None else (x.K, x.dist) for x in cams.lenses] if cams.has_distortion else None
         cov, sd_px, source = triangulation_covariance_for(      # Brown: σ of the observed pixels, then the lens
             tri, cams.dlt, obs.uv, pixel_sd_px=pixel_sd_px, calibration_path=cfg.calibration, camera_names=obs.cameras,
-            lenses=lenses)
+            lenses=lens_matrices(cams))
         cal = calibration_errors(cfg.calibration, obs.cameras, cams.dlt, tri, sd_px)
         markers = replace(markers, covariance_m2=cov, calibration_var_m2=cal["variance_m2"],
                           calibration_cov_m2=cal["covariance_m2"], calibration_model=cal["model"])

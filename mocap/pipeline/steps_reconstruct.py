@@ -175,11 +175,12 @@ def _marker_covariance(m, cams, pixel_sd):
     them with its uncertainty on (same cameras used, same lenses, same pixel SD)."""
     from mocap.camera.triangulate import triangulation_covariance
 
+    from .steps_uncertainty import lens_matrices
+
     if m.cameras_used is None:
         return None
-    lenses = [None if x is None else (x.K, x.dist) for x in cams.lenses] if cams.has_distortion else None
     used = np.moveaxis(m.cameras_used, -1, 0)                                # (C, T, M)
-    return triangulation_covariance(cams.dlt, m.points_m, used, pixel_sd_px=pixel_sd, lenses=lenses)
+    return triangulation_covariance(cams.dlt, m.points_m, used, pixel_sd_px=pixel_sd, lenses=lens_matrices(cams))
 
 
 def _stats(x):

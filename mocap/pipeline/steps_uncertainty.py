@@ -110,6 +110,12 @@ def calibration_covariance_samples(dlt, parameter_covariances, points_m, used) -
     return expand_field(*field).reshape(T, M, 3, 3)
 
 
+def lens_matrices(cams):
+    """Each camera's ``(K, dist)`` for :func:`~mocap.camera.triangulate.triangulation_covariance`
+    (None for a DLT camera), or None when no camera has a lens model."""
+    return [None if x is None else (x.K, x.dist) for x in cams.lenses] if cams.has_distortion else None
+
+
 def triangulation_covariance_for(tri, dlt, uv, *, pixel_sd_px, calibration_path, camera_names, lenses=None):
     """(covariance (T, M, 3, 3), pixel SD per camera (C,), calibration variance, source).
 
